@@ -1,0 +1,142 @@
+//! Frame assembly: asynchronous range samples → synchronous [`PwdFrame`]s.
+//!
+//! Each pair keeps its latest sample. A frame at time `t` takes, for every pair, the latest sample with a
+//! time stamp in `(t − timeout, t]`; older or missing pairs are masked. Samples that cannot be right
+//! (unknown node, NaN, infinite or negative distance) are rejected and counted, never stored.
+
+use crate::pwd::PwdFrame;
+use crate::sim::RangeSample;
+use crate::skeleton::Anchors;
+
+/// Why a sample was rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SampleError {
+    /// A node index outside the subject's node table, or a node ranged against itself.
+    #[error("sample at t={t}: pair ({a}, {b}) is not a valid pair of the {nodes} nodes")]
+    BadPair {
+        /// Time stamp of the sample.
+        t: f64,
+        /// First node.
+        a: u16,
+        /// Second node.
+        b: u16,
+        /// Number of nodes.
+        nodes: usize,
+    },
+    /// A distance that is NaN, infinite or negative, or a non-finite time stamp.
+    #[error("sample at t={t} for pair ({a}, {b}): invalid distance {d}")]
+    BadValue {
+        /// Time stamp of the sample.
+        t: f64,
+        /// First node.
+        a: u16,
+        /// Second node.
+        b: u16,
+        /// The distance.
+        d: f64,
+    },
+}
+
+/// Builds fixed-rate PWD frames from samples.
+#[derive(Clone, Debug)]
+pub struct FrameAssembler {
+    sites: usize,
+    anchors: Anchors,
+    timeout: f64,
+    latest: Vec<Option<(f64, f64)>>,
+    received: Vec<u64>,
+    rejected: u64,
+}
+
+impl FrameAssembler {
+    /// An assembler for `sites` body sites plus the anchors; pairs older than `timeout` seconds are masked.
+    pub fn new(sites: usize, anchors: Anchors, timeout: f64) -> Self {
+        let n = sites + 3;
+        Self { sites, anchors, timeout, latest: vec![None; n * n], received: vec![0; n * n], rejected: 0 }
+    }
+
+    /// Takes one sample (keeps it if it is newer than what the pair has).
+    pub fn push(&mut self, s: &RangeSample) -> Result<(), SampleError> {
+        let n = self.sites + 3;
+        let (a, b) = (s.node_a as usize, s.node_b as usize);
+        if a >= n || b >= n || a == b {
+            self.rejected += 1;
+            return Err(SampleError::BadPair { t: s.t, a: s.node_a, b: s.node_b, nodes: n });
+        }
+        if !s.distance_m.is_finite() || s.distance_m < 0.0 || !s.t.is_finite() {
+            self.rejected += 1;
+            return Err(SampleError::BadValue { t: s.t, a: s.node_a, b: s.node_b, d: s.distance_m });
+        }
+        let k = a.min(b) * n + a.max(b);
+        self.received[k] += 1;
+        if self.latest[k].is_none_or(|(t, _)| s.t >= t) {
+            self.latest[k] = Some((s.t, s.distance_m));
+        }
+        Ok(())
+    }
+
+    /// The frame at time `t`.
+    pub fn frame_at(&self, t: f64) -> PwdFrame {
+        let n = self.sites + 3;
+        let mut f = PwdFrame::new(t, self.sites, &self.anchors);
+        for i in 0..self.sites {
+            for j in i + 1..n {
+                if let Some((ts, d)) = self.latest[i * n + j]
+                    && ts <= t
+                    && t - ts < self.timeout
+                {
+                    f.set(i, j, d);
+                }
+            }
+        }
+        f
+    }
+
+    /// Samples rejected so far.
+    pub fn rejected(&self) -> u64 {
+        self.rejected
+    }
+
+    /// Samples accepted so far for pair `(i, j)`.
+    pub fn received(&self, i: usize, j: usize) -> u64 {
+        let n = self.sites + 3;
+        self.received[i.min(j) * n + i.max(j)]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn s(t: f64, a: u16, b: u16, d: f64) -> RangeSample {
+        RangeSample { t, node_a: a, node_b: b, distance_m: d, quality: 1.0 }
+    }
+
+    #[test]
+    fn latest_fresh_sample_wins_and_stale_pairs_are_masked() {
+        let mut fa = FrameAssembler::new(2, Anchors::square(3.0), 0.1);
+        fa.push(&s(0.00, 0, 1, 1.0)).unwrap();
+        fa.push(&s(0.02, 1, 0, 1.1)).unwrap();
+        fa.push(&s(0.01, 0, 2, 2.0)).unwrap();
+        let f = fa.frame_at(0.05);
+        assert_eq!(f.get(0, 1), Some(1.1));
+        assert_eq!(f.get(0, 2), Some(2.0));
+        assert_eq!(f.get(1, 2), None);
+        assert_eq!(f.get(2, 3), Some(3.0), "anchor–anchor comes from the rig");
+        assert_eq!(fa.frame_at(0.2).get(0, 1), None, "stale after the timeout");
+        assert_eq!(fa.frame_at(0.015).get(0, 1), None, "a frame never uses samples from its future");
+        assert_eq!(fa.received(1, 0), 2);
+    }
+
+    #[test]
+    fn bad_samples_are_rejected_and_counted() {
+        let mut fa = FrameAssembler::new(2, Anchors::square(3.0), 0.1);
+        assert!(fa.push(&s(0.0, 0, 9, 1.0)).unwrap_err().to_string().contains("(0, 9)"));
+        assert!(fa.push(&s(0.0, 1, 1, 1.0)).is_err());
+        assert!(fa.push(&s(0.0, 0, 1, f64::NAN)).is_err());
+        assert!(fa.push(&s(0.0, 0, 1, -0.5)).is_err());
+        assert!(fa.push(&s(f64::INFINITY, 0, 1, 0.5)).is_err());
+        assert_eq!(fa.rejected(), 5);
+        assert_eq!(fa.frame_at(0.0).measured_pairs(), 0);
+    }
+}

@@ -1,0 +1,360 @@
+//! `wip-mocap`: the command-line tool over the engine-agnostic core.
+//!
+//! - `eval`: motion → simulated UWB → solver → metrics (table, and JSON with `--json`).
+//! - `simulate`: motion → a recording of simulated ranges.
+//! - `dataset build`: a BVH tree → one `.npz` for training.
+//! - `demo`: writes the built-in demo motion as BVH.
+//!
+//! Without `--motion`, `eval` and `simulate` use the built-in demo walk, so the tool works with no set-up.
+
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use wip_mocap::eval::{EvalConfig, ReportBuilder, evaluate_clip, joints_evaluated};
+use wip_mocap::motion::dataset::{build_dataset, find_bvh_files, split_files};
+use wip_mocap::motion::demo::demo_bvh;
+use wip_mocap::motion::{Clip, ClipOptions, MapFile, UpAxis, Units, clip_from_bvh, load_clip};
+use wip_mocap::pwd::node_names;
+use wip_mocap::recording::RecordingWriter;
+use wip_mocap::sim::{NoiseModel, SimConfig, simulate};
+use wip_mocap::skeleton::{Anchors, LayoutRegistry};
+use wip_mocap::solve::{MdsProcrustes, Solver};
+
+#[derive(Parser)]
+#[command(name = "wip-mocap", version, about = "Motion capture from UWB pairwise distances")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate UWB ranges for motion, reconstruct it with a solver and report the metrics.
+    Eval(EvalArgs),
+    /// Simulate UWB ranges for a motion and write them as a recording (CSV).
+    Simulate(SimulateArgs),
+    /// Build training datasets.
+    Dataset {
+        #[command(subcommand)]
+        command: DatasetCommand,
+    },
+    /// Write the built-in demo motion (a procedural walk) as a BVH file.
+    Demo {
+        /// Output BVH file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Duration in seconds.
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+    },
+}
+
+#[derive(Subcommand)]
+enum DatasetCommand {
+    /// Convert a tree of BVH files into one .npz of SMPL-24 joint positions.
+    Build {
+        /// A BVH file or a directory searched recursively.
+        #[arg(long)]
+        motion: PathBuf,
+        /// Output .npz file.
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        conv: ConversionArgs,
+        /// Validation share, as `val=0.1`.
+        #[arg(long, default_value = "val=0.1")]
+        split: String,
+        /// Seed of the split.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+}
+
+#[derive(Args, Clone)]
+struct ConversionArgs {
+    /// Target frame rate.
+    #[arg(long, default_value_t = 30.0)]
+    fps: f64,
+    /// Explicit skeleton map (TOML) for rigs the automatic mapping does not know.
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// Source units: auto, m, cm, in, cmu, or metres per unit.
+    #[arg(long, default_value = "auto")]
+    units: String,
+    /// Source up axis: auto, y, z, x, -y, -z, -x.
+    #[arg(long, default_value = "auto")]
+    up: String,
+}
+
+#[derive(Args, Clone)]
+struct SetupArgs {
+    /// Sensor layout: feet or knees.
+    #[arg(long, default_value = "feet")]
+    layout: String,
+    /// Noise model: clean, paper or realistic.
+    #[arg(long, default_value = "paper")]
+    noise: String,
+    /// Seed of the noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Anchor spacing in metres (anchors at the origin, +X and +Z).
+    #[arg(long, default_value_t = 3.0)]
+    anchor_spacing: f64,
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// A BVH file or a directory of them; the built-in demo walk when absent.
+    #[arg(long)]
+    motion: Option<PathBuf>,
+    /// Solver: `mds`, or a WiP model (`PATH.onnx`).
+    #[arg(long, default_value = "mds")]
+    solver: String,
+    #[command(flatten)]
+    conv: ConversionArgs,
+    #[command(flatten)]
+    setup: SetupArgs,
+    /// Evaluate only one side of the dataset split (`val` or `train`), chosen by the same rule as
+    /// `dataset build --split val=F --seed S`.
+    #[arg(long)]
+    only_split: Option<String>,
+    /// Validation share for `--only-split`, as `val=0.1`.
+    #[arg(long, default_value = "val=0.1")]
+    split: String,
+    /// Seed of the split for `--only-split`.
+    #[arg(long, default_value_t = 0)]
+    split_seed: u64,
+    /// Write the report as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct SimulateArgs {
+    /// A BVH file; the built-in demo walk when absent.
+    #[arg(long)]
+    motion: Option<PathBuf>,
+    /// Output recording (CSV).
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    conv: ConversionArgs,
+    #[command(flatten)]
+    setup: SetupArgs,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Eval(a) => run_eval(a),
+        Command::Simulate(a) => run_simulate(a),
+        Command::Dataset { command: DatasetCommand::Build { motion, out, conv, split, seed } } => run_dataset(&motion, &out, &conv, &split, seed),
+        Command::Demo { out, seconds } => {
+            if !(seconds > 0.0 && seconds.is_finite()) {
+                Err(format!("--seconds must be positive, got {seconds}"))
+            } else {
+                demo_bvh(seconds).write(&out).map_err(|e| e.to_string()).map(|_| eprintln!("wrote {} ({seconds} s of demo walk)", out.display()))
+            }
+        }
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn clip_options(c: &ConversionArgs) -> Result<ClipOptions, String> {
+    if !(c.fps > 0.0 && c.fps.is_finite()) {
+        return Err(format!("--fps must be positive, got {}", c.fps));
+    }
+    let map = c.map.as_deref().map(MapFile::read).transpose().map_err(|e| e.to_string())?;
+    Ok(ClipOptions { fps: Some(c.fps), units: Units::parse(&c.units)?, up: UpAxis::parse(&c.up)?, map })
+}
+
+fn parse_split(s: &str) -> Result<f64, String> {
+    let v = s.strip_prefix("val=").ok_or_else(|| format!("--split must look like `val=0.1`, got `{s}`"))?;
+    let f: f64 = v.parse().map_err(|_| format!("--split: `{v}` is not a number"))?;
+    if !(0.0..=1.0).contains(&f) {
+        return Err(format!("--split: the validation share must be within 0..1, got {f}"));
+    }
+    Ok(f)
+}
+
+fn setup(s: &SetupArgs) -> Result<EvalConfig, String> {
+    let layout = LayoutRegistry::default().get(&s.layout)?.clone();
+    if !(s.anchor_spacing > 0.2 && s.anchor_spacing.is_finite()) {
+        return Err(format!("--anchor-spacing must be more than 0.2 m, got {}", s.anchor_spacing));
+    }
+    Ok(EvalConfig { layout, anchors: Anchors::square(s.anchor_spacing), noise: NoiseModel::parse(&s.noise)?, seed: s.seed, pair_timeout_s: 0.2 })
+}
+
+fn make_solver(name: &str, cfg: &EvalConfig) -> Result<Box<dyn Solver>, String> {
+    match name {
+        "mds" => Ok(Box::new(MdsProcrustes::new(cfg.layout.clone(), cfg.anchors.clone()))),
+        other if other.ends_with(".onnx") => Err(format!(
+            "--solver {other}: this build has no WiP runtime yet (the ONNX runtime lands with the `onnxruntime` feature); use --solver mds"
+        )),
+        other => Err(format!("unknown solver `{other}`: expected `mds` or a WiP model file `PATH.onnx`")),
+    }
+}
+
+fn demo_clip(opts: &ClipOptions) -> Clip {
+    clip_from_bvh(&demo_bvh(60.0), "demo-walk", "<demo>", opts).expect("the built-in demo motion converts")
+}
+
+fn bar(len: usize, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len as u64);
+    pb.set_style(ProgressStyle::with_template(&format!("{{bar:40}} {{pos}}/{{len}} {what} {{elapsed}} {{msg}}")).unwrap_or_else(|_| ProgressStyle::default_bar()));
+    pb
+}
+
+fn run_eval(a: EvalArgs) -> Result<(), String> {
+    let opts = clip_options(&a.conv)?;
+    let cfg = setup(&a.setup)?;
+    let mut solver = make_solver(&a.solver, &cfg)?;
+    let mut report = ReportBuilder::default();
+    let mut skipped = 0usize;
+    let mut source = "built-in demo walk (60 s)".to_string();
+    match &a.motion {
+        None => {
+            if a.only_split.is_some() {
+                return Err("--only-split needs --motion".into());
+            }
+            let clip = demo_clip(&opts);
+            report.add(evaluate_clip(&clip, solver.as_mut(), 0, &cfg), clip.fps);
+        }
+        Some(path) => {
+            let mut files = find_bvh_files(path).map_err(|e| e.to_string())?;
+            if let Some(which) = &a.only_split {
+                let want_val = match which.as_str() {
+                    "val" => true,
+                    "train" => false,
+                    other => return Err(format!("--only-split must be `val` or `train`, got `{other}`")),
+                };
+                let base = if path.is_dir() { path.clone() } else { path.parent().map(Path::to_path_buf).unwrap_or_default() };
+                let rel: Vec<String> = files.iter().map(|f| f.strip_prefix(&base).unwrap_or(f).display().to_string()).collect();
+                let val = split_files(&rel, parse_split(&a.split)?, a.split_seed);
+                files = files.into_iter().zip(val).filter(|(_, v)| *v == want_val).map(|(f, _)| f).collect();
+                if files.is_empty() {
+                    return Err(format!("no files in the `{which}` split of {}", path.display()));
+                }
+            }
+            source = format!("{} ({} files)", path.display(), files.len());
+            let pb = bar(files.len(), "files");
+            for (k, f) in files.iter().enumerate() {
+                pb.set_message(f.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default());
+                match load_clip(f, &opts) {
+                    Ok(clip) => {
+                        let mut c = cfg.clone();
+                        c.seed = cfg.seed.wrapping_add(k as u64);
+                        report.add(evaluate_clip(&clip, solver.as_mut(), 0, &c), clip.fps);
+                    }
+                    Err(e) => {
+                        pb.suspend(|| eprintln!("warning: skipping {e}"));
+                        skipped += 1;
+                    }
+                }
+                pb.inc(1);
+            }
+            pb.finish_and_clear();
+            if skipped > 0 {
+                eprintln!("skipped {skipped} of {} files", files.len());
+            }
+            if skipped == files.len() {
+                return Err(format!("none of the {} files under {} could be evaluated", files.len(), path.display()));
+            }
+        }
+    }
+    let r = report.finish(solver.as_ref(), &cfg, skipped, joints_evaluated(solver.as_ref(), &cfg.layout));
+    print_report(&r, &source);
+    if let Some(out) = a.json {
+        let text = serde_json::to_string_pretty(&r).map_err(|e| e.to_string())?;
+        std::fs::write(&out, text + "\n").map_err(|e| format!("{}: {e}", out.display()))?;
+        eprintln!("wrote {}", out.display());
+    }
+    Ok(())
+}
+
+fn print_report(r: &wip_mocap::eval::Report, source: &str) {
+    let na = if r.solver_output == "sites" { "n/a (solver reconstructs the sensor sites only)" } else { "n/a" };
+    let f = |v: Option<f64>, unit: &str, digits: usize| v.map_or(na.to_string(), |v| format!("{v:.digits$} {unit}"));
+    println!("motion       {source}");
+    println!("solver       {} (output: {})   layout {}   noise {}   seed {}", r.solver, r.solver_output, r.layout, r.noise, r.seed);
+    println!("frames       {} ({:.1} s at {} fps, {} clips, {} skipped files, {} frames without a pose)", r.frames, r.seconds, r.fps, r.clips, r.skipped_files, r.frames_without_pose);
+    println!("joints       {}", r.joints_evaluated.join(", "));
+    println!("PE           {}", f(r.pe_cm, "cm", 2));
+    println!("EEE          {}", f(r.eee_cm, "cm", 2));
+    println!("GTE          {}", f(r.gte_cm, "cm", 2));
+    println!("GSE          {}", f(r.gse_cm, "cm", 2));
+    println!("jerk         {} (truth {})", f(r.jerk_km_s3, "km/s³", 3), f(r.jerk_truth_km_s3, "km/s³", 3));
+    println!("AJE          {}", f(r.aje_km_s3, "km/s³", 3));
+    println!("foot contact {}", f(r.foot_contact, "", 3));
+    println!("foot skate   {}", f(r.foot_skate_cm_s, "cm/s", 2));
+    println!("input PWD    CEV {}  TIS {}", f(r.input_cev, "", 3), f(r.input_tis, "", 3));
+}
+
+fn run_simulate(a: SimulateArgs) -> Result<(), String> {
+    let opts = clip_options(&a.conv)?;
+    let cfg = setup(&a.setup)?;
+    let mut clip = match &a.motion {
+        None => demo_clip(&opts),
+        Some(p) => load_clip(p, &opts).map_err(|e| e.to_string())?,
+    };
+    let c = cfg.anchors.centroid();
+    clip.center_at(c.x, c.z);
+    let sim = SimConfig { layout: cfg.layout.clone(), anchors: cfg.anchors.clone(), noise: cfg.noise.clone(), seed: cfg.seed };
+    let samples = simulate(&clip, &sim);
+    let nodes = node_names(&cfg.layout.site_names(), &cfg.anchors);
+    let file = std::fs::File::create(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    let meta = vec![
+        ("source".to_string(), format!("wip-mocap simulate {}", clip.source)),
+        ("noise".to_string(), cfg.noise.name().to_string()),
+        ("seed".to_string(), cfg.seed.to_string()),
+        ("layout".to_string(), cfg.layout.name.clone()),
+    ];
+    let io = |e: std::io::Error| format!("{}: {e}", a.out.display());
+    let mut w = RecordingWriter::new(std::io::BufWriter::new(file), nodes, cfg.layout.sites.len(), Some(&cfg.anchors), &meta).map_err(io)?;
+    let pb = bar(samples.len(), "samples");
+    for (k, s) in samples.iter().enumerate() {
+        w.write(s).map_err(io)?;
+        if k % 10_000 == 0 {
+            pb.set_position(k as u64);
+        }
+    }
+    w.finish().map_err(io)?;
+    pb.finish_and_clear();
+    eprintln!("wrote {} samples ({:.1} s, {} noise) to {}", samples.len(), clip.seconds(), cfg.noise.name(), a.out.display());
+    Ok(())
+}
+
+fn run_dataset(motion: &Path, out: &Path, conv: &ConversionArgs, split: &str, seed: u64) -> Result<(), String> {
+    let opts = clip_options(conv)?;
+    let val = parse_split(split)?;
+    let pb = bar(0, "files");
+    let summary = build_dataset(motion, out, &opts, val, seed, |k, n| {
+        pb.set_length(n as u64);
+        pb.set_position(k as u64);
+    })
+    .map_err(|e| e.to_string())?;
+    pb.finish_and_clear();
+    for s in &summary.skipped {
+        eprintln!("warning: skipped {s}");
+    }
+    if !summary.skipped.is_empty() {
+        eprintln!("skipped {} files", summary.skipped.len());
+    }
+    eprintln!(
+        "wrote {}: {} clips ({} val), {} frames ({:.1} min at {} fps)",
+        out.display(),
+        summary.clips,
+        summary.val_clips,
+        summary.frames,
+        summary.frames as f64 / conv.fps / 60.0,
+        conv.fps
+    );
+    Ok(())
+}

@@ -1,0 +1,281 @@
+//! End-to-end evaluation: clip → simulated UWB → frame assembly → solver → metrics.
+//!
+//! [`evaluate_clip`] runs one clip; [`Report`] aggregates clips (each metric is averaged over clips weighted
+//! by their frame counts) and serialises to the CLI's JSON. A metric a solver cannot produce is `None`
+//! (JSON `null`): PE needs all 24 joints, foot contact needs ankles and feet.
+
+use crate::assemble::FrameAssembler;
+use crate::metrics::{self, Track};
+use crate::motion::Clip;
+use crate::sim::{NoiseModel, SimConfig, simulate};
+use crate::skeleton::{Anchors, SMPL24_NAMES, SensorLayout, smpl};
+use crate::solve::{Reconstructs, Solver, SubjectId};
+use serde::Serialize;
+
+/// The capture setup of an evaluation.
+#[derive(Clone, Debug)]
+pub struct EvalConfig {
+    /// Sensor layout.
+    pub layout: SensorLayout,
+    /// Anchors (the subject's clip is centred over their centroid).
+    pub anchors: Anchors,
+    /// Noise model.
+    pub noise: NoiseModel,
+    /// Seed (each clip gets its own stream derived from it).
+    pub seed: u64,
+    /// Pairs older than this are masked, seconds.
+    pub pair_timeout_s: f64,
+}
+
+/// Metrics of one clip (metres and seconds; `None` where not computable).
+#[derive(Clone, Debug, Default)]
+pub struct ClipMetrics {
+    /// Frames evaluated (frames with a pose).
+    pub frames: usize,
+    /// Frames for which the solver gave no pose (not enough data yet).
+    pub frames_without_pose: usize,
+    /// PE over all 24 joints.
+    pub pe: Option<f64>,
+    /// End-effector error.
+    pub eee: Option<f64>,
+    /// Global translation error.
+    pub gte: Option<f64>,
+    /// Geometric structure error over the evaluated joints.
+    pub gse: Option<f64>,
+    /// Predicted jerk over the evaluated joints.
+    pub jerk: Option<f64>,
+    /// True jerk over the same joints.
+    pub jerk_truth: Option<f64>,
+    /// Foot contact accuracy.
+    pub foot_contact: Option<f64>,
+    /// Foot skate.
+    pub foot_skate: Option<f64>,
+    /// Mean CEV(3) of the input PWD frames (fully measured frames, every 10th).
+    pub input_cev: Option<f64>,
+    /// Mean TIS of the input PWD frames.
+    pub input_tis: Option<f64>,
+}
+
+/// Runs one clip through the simulator and `solver` and measures it against the clip.
+pub fn evaluate_clip(clip: &Clip, solver: &mut dyn Solver, subject: SubjectId, cfg: &EvalConfig) -> ClipMetrics {
+    let mut clip = clip.clone();
+    let c = cfg.anchors.centroid();
+    clip.center_at(c.x, c.z);
+    let sim = SimConfig { layout: cfg.layout.clone(), anchors: cfg.anchors.clone(), noise: cfg.noise.clone(), seed: cfg.seed, };
+    let samples = simulate(&clip, &sim);
+    let ns = cfg.layout.sites.len();
+    let mut asm = FrameAssembler::new(ns, cfg.anchors.clone(), cfg.pair_timeout_s);
+    solver.reset(subject);
+    let nj = smpl::COUNT;
+    let mut truth = Vec::with_capacity(clip.joints.len());
+    let mut pred = Vec::with_capacity(clip.joints.len());
+    let mut valid: Option<Vec<bool>> = None;
+    let mut next = 0;
+    let mut out = ClipMetrics::default();
+    let (mut cev_sum, mut tis_sum, mut q_n) = (0.0, 0.0, 0usize);
+    for f in 0..clip.frame_count() {
+        let t = f as f64 / clip.fps;
+        while next < samples.len() && samples[next].t <= t + 1e-9 {
+            // Simulated samples are always valid; a rejection here would be a simulator bug worth seeing.
+            asm.push(&samples[next]).expect("simulated samples are valid");
+            next += 1;
+        }
+        let frame = asm.frame_at(t + 1e-9);
+        if f % 10 == 0 && frame.mask.iter().all(|m| *m) {
+            cev_sum += metrics::cev3(&frame.distances, frame.nodes());
+            tis_sum += metrics::tis(&frame.distances, frame.nodes());
+            q_n += 1;
+        }
+        match solver.step(subject, &frame) {
+            Ok(pose) => {
+                valid.get_or_insert_with(|| pose.valid.clone());
+                truth.extend_from_slice(clip.frame(f));
+                pred.extend_from_slice(&pose.joints);
+            }
+            Err(_) => out.frames_without_pose += 1,
+        }
+    }
+    out.frames = truth.len() / nj;
+    if q_n > 0 {
+        out.input_cev = Some(cev_sum / q_n as f64);
+        out.input_tis = Some(tis_sum / q_n as f64);
+    }
+    let Some(valid) = valid else { return out };
+    let (p, tr) = (Track::new(&pred, nj), Track::new(&truth, nj));
+    let evaluated: Vec<usize> = (0..nj).filter(|&j| valid[j]).collect();
+    let full = solver.reconstructs() == Reconstructs::FullBody && evaluated.len() == nj;
+    let root = cfg.layout.sites[0].joint;
+    let ee: Vec<usize> = cfg.layout.end_effectors().into_iter().filter(|j| valid[*j]).collect();
+    out.pe = full.then(|| metrics::pe(p, tr, &evaluated, root));
+    out.eee = (!ee.is_empty() && valid[root]).then(|| metrics::pe(p, tr, &ee, root));
+    out.gte = valid[root].then(|| metrics::gte(p, tr, root));
+    out.gse = (evaluated.len() >= 2).then(|| metrics::gse(p, tr, &evaluated));
+    out.jerk = metrics::jerk(p, &evaluated, clip.fps);
+    out.jerk_truth = metrics::jerk(tr, &evaluated, clip.fps);
+    let has = |js: &[usize]| js.iter().all(|&j| valid[j]);
+    out.foot_contact = has(&[smpl::L_ANKLE, smpl::R_ANKLE, smpl::L_FOOT, smpl::R_FOOT]).then(|| metrics::foot_contact_accuracy(p, tr, clip.fps));
+    out.foot_skate = if has(&[smpl::L_FOOT, smpl::R_FOOT]) { metrics::foot_skate(p, tr, clip.fps) } else { None };
+    out
+}
+
+/// The CLI's JSON report (metrics in cm, km/s³ and cm/s).
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    /// Frames evaluated in all.
+    pub frames: usize,
+    /// Seconds of motion evaluated.
+    pub seconds: f64,
+    /// Clips evaluated.
+    pub clips: usize,
+    /// Files skipped because they could not be read or mapped.
+    pub skipped_files: usize,
+    /// Frames without a pose (solver had too little data).
+    pub frames_without_pose: usize,
+    /// The joints the metrics were computed over.
+    pub joints_evaluated: Vec<String>,
+    /// PE (all 24 joints), cm.
+    pub pe_cm: Option<f64>,
+    /// EEE, cm.
+    pub eee_cm: Option<f64>,
+    /// GTE, cm.
+    pub gte_cm: Option<f64>,
+    /// GSE over the evaluated joints, cm.
+    pub gse_cm: Option<f64>,
+    /// Predicted jerk over the evaluated joints, km/s³.
+    pub jerk_km_s3: Option<f64>,
+    /// True jerk over the same joints, km/s³.
+    pub jerk_truth_km_s3: Option<f64>,
+    /// AJE, km/s³.
+    pub aje_km_s3: Option<f64>,
+    /// Foot contact accuracy, 0–1.
+    pub foot_contact: Option<f64>,
+    /// Foot skate, cm/s.
+    pub foot_skate_cm_s: Option<f64>,
+    /// Mean CEV(3) of the solver's input PWDs.
+    pub input_cev: Option<f64>,
+    /// Mean TIS of the solver's input PWDs.
+    pub input_tis: Option<f64>,
+    /// Solver name.
+    pub solver: String,
+    /// `sites` or `full_body`.
+    pub solver_output: String,
+    /// Noise model.
+    pub noise: String,
+    /// Layout.
+    pub layout: String,
+    /// Seed.
+    pub seed: u64,
+    /// Evaluation frame rate.
+    pub fps: f64,
+}
+
+/// Accumulates clip results into a [`Report`].
+#[derive(Default)]
+pub struct ReportBuilder {
+    clips: Vec<ClipMetrics>,
+    fps: f64,
+}
+
+impl ReportBuilder {
+    /// Adds one clip's metrics.
+    pub fn add(&mut self, m: ClipMetrics, fps: f64) {
+        self.fps = fps;
+        self.clips.push(m);
+    }
+
+    /// Frame-weighted mean of a metric over the clips that have it (a clip may lack one for a reason of its
+    /// own, e.g. foot skate in a clip whose feet never touch the floor); `None` when no clip has it.
+    fn weighted(&self, get: impl Fn(&ClipMetrics) -> Option<f64>) -> Option<f64> {
+        let mut s = 0.0;
+        let mut w = 0.0;
+        for c in self.clips.iter().filter(|c| c.frames > 0) {
+            let Some(v) = get(c) else { continue };
+            s += v * c.frames as f64;
+            w += c.frames as f64;
+        }
+        (w > 0.0).then(|| s / w)
+    }
+
+    /// Builds the report.
+    pub fn finish(&self, solver: &dyn Solver, cfg: &EvalConfig, skipped_files: usize, joints_evaluated: Vec<usize>) -> Report {
+        let frames: usize = self.clips.iter().map(|c| c.frames).sum();
+        let jerk = self.weighted(|c| c.jerk);
+        let jerk_truth = self.weighted(|c| c.jerk_truth);
+        Report {
+            frames,
+            seconds: frames as f64 / self.fps.max(1e-9),
+            clips: self.clips.len(),
+            skipped_files,
+            frames_without_pose: self.clips.iter().map(|c| c.frames_without_pose).sum(),
+            joints_evaluated: joints_evaluated.iter().map(|&j| SMPL24_NAMES[j].to_string()).collect(),
+            pe_cm: self.weighted(|c| c.pe).map(|v| v * 100.0),
+            eee_cm: self.weighted(|c| c.eee).map(|v| v * 100.0),
+            gte_cm: self.weighted(|c| c.gte).map(|v| v * 100.0),
+            gse_cm: self.weighted(|c| c.gse).map(|v| v * 100.0),
+            jerk_km_s3: jerk.map(|v| v / 1000.0),
+            jerk_truth_km_s3: jerk_truth.map(|v| v / 1000.0),
+            aje_km_s3: jerk.zip(jerk_truth).map(|(a, b)| (a - b).abs() / 1000.0),
+            foot_contact: self.weighted(|c| c.foot_contact),
+            foot_skate_cm_s: self.weighted(|c| c.foot_skate).map(|v| v * 100.0),
+            input_cev: self.weighted(|c| c.input_cev),
+            input_tis: self.weighted(|c| c.input_tis),
+            solver: solver.name(),
+            solver_output: match solver.reconstructs() {
+                Reconstructs::FullBody => "full_body".into(),
+                Reconstructs::SitesOnly => "sites".into(),
+            },
+            noise: cfg.noise.name().into(),
+            layout: cfg.layout.name.clone(),
+            seed: cfg.seed,
+            fps: self.fps,
+        }
+    }
+}
+
+/// The joints a solver's poses cover for a layout (all 24, or the sites).
+pub fn joints_evaluated(solver: &dyn Solver, layout: &SensorLayout) -> Vec<usize> {
+    match solver.reconstructs() {
+        Reconstructs::FullBody => (0..layout.joints.len()).collect(),
+        Reconstructs::SitesOnly => {
+            let mut v = layout.site_joints();
+            v.sort();
+            v
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::{ClipOptions, clip_from_bvh, demo::demo_bvh};
+    use crate::solve::MdsProcrustes;
+
+    fn cfg(noise: NoiseModel) -> EvalConfig {
+        EvalConfig { layout: SensorLayout::feet(), anchors: Anchors::square(3.0), noise, seed: 0, pair_timeout_s: 0.2 }
+    }
+
+    #[test]
+    fn mds_on_clean_ranges_is_exact_at_the_sites_and_degrades_with_noise() {
+        let clip = clip_from_bvh(&demo_bvh(10.0), "demo", "<demo>", &ClipOptions::default()).unwrap();
+        let layout = SensorLayout::feet();
+        let mut mds = MdsProcrustes::new(layout.clone(), Anchors::square(3.0));
+        let clean = evaluate_clip(&clip, &mut mds, 0, &cfg(NoiseModel::Clean));
+        assert_eq!(clean.frames, clip.frame_count());
+        assert!(clean.pe.is_none(), "MDS has no full body");
+        assert!(clean.foot_contact.is_none(), "no ankles");
+        // Not exactly zero: a foot a few mm below the estimated floor trilaterates to its mirror image above it.
+        assert!(clean.eee.unwrap() < 1e-4 && clean.gte.unwrap() < 1e-4, "{clean:?}");
+        assert!((clean.jerk.unwrap() - clean.jerk_truth.unwrap()).abs() < 0.05 * clean.jerk_truth.unwrap());
+        assert!((clean.input_cev.unwrap() - 1.0).abs() < 1e-9 && clean.input_tis.unwrap() == 1.0);
+        let noisy = evaluate_clip(&clip, &mut mds, 0, &cfg(NoiseModel::paper()));
+        assert!(noisy.eee.unwrap() > 0.03, "{noisy:?}");
+        assert!(noisy.input_cev.unwrap() < 1.0);
+        let mut b = ReportBuilder::default();
+        b.add(noisy.clone(), 30.0);
+        let r = b.finish(&mds, &cfg(NoiseModel::paper()), 0, joints_evaluated(&mds, &layout));
+        assert_eq!(r.joints_evaluated, ["pelvis", "l_foot", "r_foot", "head", "l_wrist", "r_wrist"]);
+        assert!((r.eee_cm.unwrap() - noisy.eee.unwrap() * 100.0).abs() < 1e-9);
+        let json = serde_json::to_value(&r).unwrap();
+        assert!(json["pe_cm"].is_null() && json["foot_contact"].is_null());
+    }
+}

@@ -1,0 +1,47 @@
+//! # wip_mocap
+//!
+//! Motion capture from UWB pairwise distances. Six tags on a body (pelvis, head, wrists, feet) range each
+//! other and three ground anchors; solvers turn the noisy distance matrices into joint positions in the
+//! anchors' world frame.
+//!
+//! This crate's engine-agnostic core (everything here; no Bevy) covers the data flow of one frame:
+//!
+//! ```text
+//! motion (BVH → SMPL-24 clip) ─▶ sim (UWB ranges + noise) ─▶ assemble (PwdFrame + mask)
+//!        ─▶ solve (Solver: MDS+Procrustes, later WiP) ─▶ Pose ─▶ metrics / eval
+//! ```
+//!
+//! - [`skeleton`]: SMPL-24, sensor layouts (`feet`, `knees`, declared ones), anchors.
+//! - [`motion`]: BVH read/write, forward kinematics, skeleton maps, units and axes, resampling, datasets.
+//! - [`sim`]: the UWB simulator and its noise models (`clean`, `paper`, `realistic`).
+//! - [`assemble`]: asynchronous range samples → fixed-rate [`pwd::PwdFrame`]s.
+//! - [`solve`]: the [`solve::Solver`] trait and the geometric baseline [`solve::MdsProcrustes`].
+//! - [`metrics`] and [`eval`]: the project's metrics and the end-to-end evaluation behind `wip-mocap eval`.
+//! - [`recording`]: the CSV recording format.
+//!
+//! Conventions: metres and seconds; world frame right-handed, Y up, floor at y = 0, origin at the first
+//! anchor, +X towards the second; joints in SMPL-24 order ([`skeleton::SMPL24_NAMES`]).
+//!
+//! ```
+//! use wip_mocap::{motion::{demo::demo_bvh, clip_from_bvh, ClipOptions}, eval::{evaluate_clip, EvalConfig},
+//!     sim::NoiseModel, skeleton::{Anchors, SensorLayout}, solve::MdsProcrustes};
+//!
+//! let clip = clip_from_bvh(&demo_bvh(5.0), "demo", "<demo>", &ClipOptions::default()).unwrap();
+//! let cfg = EvalConfig { layout: SensorLayout::feet(), anchors: Anchors::square(3.0),
+//!     noise: NoiseModel::Clean, seed: 0, pair_timeout_s: 0.2 };
+//! let mut solver = MdsProcrustes::new(cfg.layout.clone(), cfg.anchors.clone());
+//! let m = evaluate_clip(&clip, &mut solver, 0, &cfg);
+//! assert!(m.eee.unwrap() < 1e-4); // clean ranges: the sites come back to within 0.1 mm
+//! ```
+#![warn(missing_docs)]
+
+pub mod assemble;
+pub mod eval;
+pub mod linalg;
+pub mod metrics;
+pub mod motion;
+pub mod pwd;
+pub mod recording;
+pub mod sim;
+pub mod skeleton;
+pub mod solve;

@@ -1,0 +1,287 @@
+//! Training datasets: a tree of BVH files → one `.npz` that Python reads with numpy alone.
+//!
+//! # Format (`np.load(path)`, no pickle needed)
+//!
+//! | array | dtype | shape | meaning |
+//! |---|---|---|---|
+//! | `joints` | `<f4` | (N, 24, 3) | SMPL-24 positions of all clips, concatenated; metres, Y up, floor y = 0 |
+//! | `clip_start` | `<i8` | (C,) | first row of each clip in `joints` |
+//! | `clip_frames` | `<i8` | (C,) | frames of each clip |
+//! | `clip_name` | `<U…` | (C,) | file stem |
+//! | `clip_source` | `<U…` | (C,) | path relative to the `--motion` directory |
+//! | `clip_split` | `<U5` | (C,) | `train` or `val` |
+//! | `clip_family` | `<U…` | (C,) | recognised skeleton family (e.g. `bandai-namco`, `cmu-daz`) |
+//! | `joint_names` | `<U10` | (24,) | SMPL-24 names |
+//! | `parents` | `<i8` | (24,) | SMPL-24 parents (−1 for the pelvis) |
+//! | `fps` | `<f8` | () | frame rate of every clip |
+//!
+//! The split is by file: files are ordered by a hash of (seed, relative path) and the first
+//! `round(val × files)` go to `val`. A file's split therefore depends only on its path and the seed.
+
+use super::clip::{ClipOptions, load_clip};
+use super::MotionError;
+use crate::skeleton::{SMPL24_NAMES, SMPL24_PARENTS};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// All `.bvh` files under `dir` (recursively, case-insensitive extension), sorted. A file path is returned as is.
+pub fn find_bvh_files(path: &Path) -> Result<Vec<PathBuf>, MotionError> {
+    if path.is_file() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    if !path.is_dir() {
+        return Err(MotionError::Io { path: path.display().to_string(), message: "no such file or directory".into() });
+    }
+    let mut out = Vec::new();
+    let mut stack = vec![path.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let entries = std::fs::read_dir(&d).map_err(|e| MotionError::Io { path: d.display().to_string(), message: e.to_string() })?;
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x.eq_ignore_ascii_case("bvh")) {
+                out.push(p);
+            }
+        }
+    }
+    out.sort();
+    if out.is_empty() {
+        return Err(MotionError::Invalid(format!("{}: no .bvh files found", path.display())));
+    }
+    Ok(out)
+}
+
+/// FNV-1a, for a split that does not depend on the Rust version's hasher.
+fn fnv1a(seed: u64, s: &str) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64 ^ seed.wrapping_mul(0x100_0000_01b3);
+    for b in s.bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x100_0000_01b3);
+    }
+    h
+}
+
+/// Which of `rel_paths` go to validation (by the documented hash rule).
+pub fn split_files(rel_paths: &[String], val_fraction: f64, seed: u64) -> Vec<bool> {
+    let mut order: Vec<usize> = (0..rel_paths.len()).collect();
+    order.sort_by_key(|&i| (fnv1a(seed, &rel_paths[i]), i));
+    let n_val = (val_fraction.clamp(0.0, 1.0) * rel_paths.len() as f64).round() as usize;
+    let mut val = vec![false; rel_paths.len()];
+    for &i in order.iter().take(n_val) {
+        val[i] = true;
+    }
+    val
+}
+
+/// What [`build_dataset`] did.
+#[derive(Debug, Default)]
+pub struct DatasetSummary {
+    /// Clips written.
+    pub clips: usize,
+    /// Frames written.
+    pub frames: usize,
+    /// Clips in the validation split.
+    pub val_clips: usize,
+    /// Files that failed, with their errors.
+    pub skipped: Vec<String>,
+}
+
+/// Converts every BVH under `motion` into one `.npz` at `out`. Bad files are skipped and reported.
+pub fn build_dataset(
+    motion: &Path,
+    out: &Path,
+    opts: &ClipOptions,
+    val_fraction: f64,
+    seed: u64,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<DatasetSummary, MotionError> {
+    let files = find_bvh_files(motion)?;
+    let base = if motion.is_dir() { motion.to_path_buf() } else { motion.parent().map(Path::to_path_buf).unwrap_or_default() };
+    let rel: Vec<String> = files.iter().map(|f| f.strip_prefix(&base).unwrap_or(f).display().to_string()).collect();
+    let val = split_files(&rel, val_fraction, seed);
+    let mut summary = DatasetSummary::default();
+    let mut joints: Vec<f32> = Vec::new();
+    let (mut starts, mut counts, mut names, mut sources, mut splits, mut families) = (vec![], vec![], vec![], vec![], vec![], vec![]);
+    for (k, f) in files.iter().enumerate() {
+        progress(k, files.len());
+        match load_clip(f, opts) {
+            Ok(clip) => {
+                starts.push((joints.len() / 72) as i64);
+                counts.push(clip.frame_count() as i64);
+                joints.extend(clip.joints.iter().flat_map(|p| [p.x as f32, p.y as f32, p.z as f32]));
+                names.push(clip.name.clone());
+                sources.push(rel[k].clone());
+                splits.push(if val[k] { "val" } else { "train" }.to_string());
+                families.push(clip.notes.first().and_then(|n| n.strip_prefix("skeleton family: ")).unwrap_or("").to_string());
+                summary.clips += 1;
+                summary.frames += clip.frame_count();
+                summary.val_clips += val[k] as usize;
+            }
+            Err(e) => summary.skipped.push(e.to_string()),
+        }
+    }
+    progress(files.len(), files.len());
+    if summary.clips == 0 {
+        return Err(MotionError::Invalid(format!("{}: none of the {} BVH files could be converted", motion.display(), files.len())));
+    }
+    let fps = opts.fps.unwrap_or(f64::NAN);
+    let mut npz = NpzWriter::default();
+    npz.add("joints", "<f4", &[summary.frames, 24, 3], &joints.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<_>>());
+    npz.add("clip_start", "<i8", &[starts.len()], &starts.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<_>>());
+    npz.add("clip_frames", "<i8", &[counts.len()], &counts.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<_>>());
+    npz.add_strings("clip_name", &names);
+    npz.add_strings("clip_source", &sources);
+    npz.add_strings("clip_split", &splits);
+    npz.add_strings("clip_family", &families);
+    npz.add_strings("joint_names", &SMPL24_NAMES.iter().map(|s| s.to_string()).collect::<Vec<_>>());
+    npz.add("parents", "<i8", &[24], &SMPL24_PARENTS.iter().flat_map(|&p| (p as i64).to_le_bytes()).collect::<Vec<_>>());
+    npz.add("fps", "<f8", &[], &fps.to_le_bytes());
+    let bytes = npz.finish().map_err(|m| MotionError::Invalid(format!("{}: {m}", out.display())))?;
+    let mut file = std::fs::File::create(out).map_err(|e| MotionError::Io { path: out.display().to_string(), message: e.to_string() })?;
+    file.write_all(&bytes).map_err(|e| MotionError::Io { path: out.display().to_string(), message: e.to_string() })?;
+    Ok(summary)
+}
+
+/// A minimal `.npz` writer: NPY v1.0 arrays in an uncompressed ZIP archive.
+#[derive(Default)]
+pub struct NpzWriter {
+    entries: Vec<(String, Vec<u8>)>,
+}
+
+impl NpzWriter {
+    /// Adds an array with a numpy dtype string, shape and raw little-endian data.
+    pub fn add(&mut self, name: &str, dtype: &str, shape: &[usize], data: &[u8]) {
+        let shape_s = match shape.len() {
+            0 => "()".to_string(),
+            1 => format!("({},)", shape[0]),
+            _ => format!("({})", shape.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ")),
+        };
+        let mut header = format!("{{'descr': '{dtype}', 'fortran_order': False, 'shape': {shape_s}, }}");
+        // Magic (6) + version (2) + length (2) + header, padded with spaces to a multiple of 64, ending in \n.
+        let total = 10 + header.len() + 1;
+        header.push_str(&" ".repeat((64 - total % 64) % 64));
+        header.push('\n');
+        let mut npy = Vec::with_capacity(10 + header.len() + data.len());
+        npy.extend_from_slice(b"\x93NUMPY\x01\x00");
+        npy.extend_from_slice(&(header.len() as u16).to_le_bytes());
+        npy.extend_from_slice(header.as_bytes());
+        npy.extend_from_slice(data);
+        self.entries.push((format!("{name}.npy"), npy));
+    }
+
+    /// Adds a 1-D array of fixed-width unicode strings (`<U n`, UTF-32 LE).
+    pub fn add_strings(&mut self, name: &str, values: &[String]) {
+        let width = values.iter().map(|s| s.chars().count()).max().unwrap_or(0).max(1);
+        let mut data = Vec::with_capacity(values.len() * width * 4);
+        for v in values {
+            let mut n = 0;
+            for c in v.chars() {
+                data.extend_from_slice(&(c as u32).to_le_bytes());
+                n += 1;
+            }
+            data.extend(std::iter::repeat_n(0u8, (width - n) * 4));
+        }
+        self.add(name, &format!("<U{width}"), &[values.len()], &data);
+    }
+
+    /// The archive's bytes. Fails beyond the 4 GiB limit of a ZIP without ZIP64.
+    pub fn finish(self) -> Result<Vec<u8>, String> {
+        let mut out = Vec::new();
+        let mut central = Vec::new();
+        for (name, data) in &self.entries {
+            if data.len() > u32::MAX as usize || out.len() > u32::MAX as usize {
+                return Err("dataset larger than 4 GiB: split it into several files".into());
+            }
+            let crc = crc32(data);
+            let offset = out.len() as u32;
+            let header = |sig: u32, central: bool| {
+                let mut h = Vec::new();
+                h.extend_from_slice(&sig.to_le_bytes());
+                if central {
+                    h.extend_from_slice(&20u16.to_le_bytes()); // version made by
+                }
+                h.extend_from_slice(&20u16.to_le_bytes()); // version needed
+                h.extend_from_slice(&0u16.to_le_bytes()); // flags
+                h.extend_from_slice(&0u16.to_le_bytes()); // method: stored
+                h.extend_from_slice(&0u16.to_le_bytes()); // time
+                h.extend_from_slice(&0x21u16.to_le_bytes()); // date 1980-01-01
+                h.extend_from_slice(&crc.to_le_bytes());
+                h.extend_from_slice(&(data.len() as u32).to_le_bytes());
+                h.extend_from_slice(&(data.len() as u32).to_le_bytes());
+                h.extend_from_slice(&(name.len() as u16).to_le_bytes());
+                h.extend_from_slice(&0u16.to_le_bytes()); // extra length
+                if central {
+                    h.extend_from_slice(&0u16.to_le_bytes()); // comment length
+                    h.extend_from_slice(&0u16.to_le_bytes()); // disk number
+                    h.extend_from_slice(&0u16.to_le_bytes()); // internal attributes
+                    h.extend_from_slice(&0u32.to_le_bytes()); // external attributes
+                    h.extend_from_slice(&offset.to_le_bytes());
+                }
+                h.extend_from_slice(name.as_bytes());
+                h
+            };
+            out.extend(header(0x0403_4b50, false));
+            out.extend_from_slice(data);
+            central.extend(header(0x0201_4b50, true));
+        }
+        let cd_offset = out.len() as u32;
+        let cd_len = central.len() as u32;
+        out.extend(central);
+        out.extend_from_slice(&0x0605_4b50u32.to_le_bytes());
+        out.extend_from_slice(&0u16.to_le_bytes());
+        out.extend_from_slice(&0u16.to_le_bytes());
+        out.extend_from_slice(&(self.entries.len() as u16).to_le_bytes());
+        out.extend_from_slice(&(self.entries.len() as u16).to_le_bytes());
+        out.extend_from_slice(&cd_len.to_le_bytes());
+        out.extend_from_slice(&cd_offset.to_le_bytes());
+        out.extend_from_slice(&0u16.to_le_bytes());
+        Ok(out)
+    }
+}
+
+/// CRC-32 (IEEE 802.3, as ZIP uses).
+pub fn crc32(data: &[u8]) -> u32 {
+    static TABLE: std::sync::OnceLock<[u32; 256]> = std::sync::OnceLock::new();
+    let table = TABLE.get_or_init(|| {
+        let mut t = [0u32; 256];
+        for (i, e) in t.iter_mut().enumerate() {
+            let mut c = i as u32;
+            for _ in 0..8 {
+                c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
+            }
+            *e = c;
+        }
+        t
+    });
+    let mut c = 0xFFFF_FFFFu32;
+    for &b in data {
+        c = table[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8);
+    }
+    c ^ 0xFFFF_FFFF
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crc32_matches_the_standard_check_value() {
+        assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
+    }
+
+    #[test]
+    fn npy_headers_are_aligned_and_split_is_stable() {
+        let mut w = NpzWriter::default();
+        w.add("x", "<f8", &[2], &[0u8; 16]);
+        let npy = &w.entries[0].1;
+        let hl = u16::from_le_bytes([npy[8], npy[9]]) as usize;
+        assert_eq!((10 + hl) % 64, 0);
+        assert_eq!(npy[10 + hl - 1], b'\n');
+        let paths: Vec<String> = (0..100).map(|i| format!("d/f{i}.bvh")).collect();
+        let a = split_files(&paths, 0.1, 7);
+        assert_eq!(a.iter().filter(|v| **v).count(), 10);
+        assert_eq!(a, split_files(&paths, 0.1, 7));
+        assert_ne!(a, split_files(&paths, 0.1, 8));
+    }
+}

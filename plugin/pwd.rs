@@ -1,0 +1,113 @@
+//! Pairwise-distance (PWD) frames: what every solver consumes.
+//!
+//! A [`PwdFrame`] holds the distances between a subject's sensor sites and the three anchors at one instant,
+//! with a mask that marks which entries were measured (or, for anchor–anchor pairs, known from the rig).
+//! Missing data is a mask bit, never a silent zero or NaN.
+
+use crate::skeleton::Anchors;
+use glam::DVec3;
+
+/// One synchronous PWD matrix over `sites + anchors` nodes (sites first, then anchors `o, x, z`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PwdFrame {
+    /// Time of the frame, seconds.
+    pub t: f64,
+    /// Number of body sites (the first `sites` nodes); the remaining three are anchors.
+    pub sites: usize,
+    /// Row-major symmetric `n × n` distances in metres, zero diagonal; masked entries hold 0.
+    pub distances: Vec<f64>,
+    /// Row-major `n × n`; `true` where the distance is valid.
+    pub mask: Vec<bool>,
+}
+
+impl PwdFrame {
+    /// An empty frame (everything masked except the diagonal and the anchor–anchor pairs, which the anchor
+    /// geometry fixes).
+    pub fn new(t: f64, sites: usize, anchors: &Anchors) -> Self {
+        let n = sites + 3;
+        let mut f = Self { t, sites, distances: vec![0.0; n * n], mask: vec![false; n * n] };
+        for i in 0..n {
+            f.mask[i * n + i] = true;
+        }
+        for a in 0..3 {
+            for b in 0..3 {
+                if a != b {
+                    f.set(sites + a, sites + b, (anchors.positions[a] - anchors.positions[b]).length());
+                }
+            }
+        }
+        f
+    }
+
+    /// The exact frame for known node positions (sites then anchors).
+    pub fn from_positions(t: f64, sites: &[DVec3], anchors: &Anchors) -> Self {
+        let mut f = Self::new(t, sites.len(), anchors);
+        let all: Vec<DVec3> = sites.iter().copied().chain(anchors.positions).collect();
+        for i in 0..all.len() {
+            for j in i + 1..all.len() {
+                f.set(i, j, (all[i] - all[j]).length());
+            }
+        }
+        f
+    }
+
+    /// Number of nodes.
+    pub fn nodes(&self) -> usize {
+        self.sites + 3
+    }
+
+    /// Sets a valid distance on both triangles.
+    pub fn set(&mut self, i: usize, j: usize, d: f64) {
+        let n = self.nodes();
+        self.distances[i * n + j] = d;
+        self.distances[j * n + i] = d;
+        self.mask[i * n + j] = true;
+        self.mask[j * n + i] = true;
+    }
+
+    /// Masks an entry on both triangles.
+    pub fn clear(&mut self, i: usize, j: usize) {
+        let n = self.nodes();
+        self.distances[i * n + j] = 0.0;
+        self.distances[j * n + i] = 0.0;
+        self.mask[i * n + j] = false;
+        self.mask[j * n + i] = false;
+    }
+
+    /// The distance between nodes `i` and `j`, if valid.
+    pub fn get(&self, i: usize, j: usize) -> Option<f64> {
+        let n = self.nodes();
+        self.mask[i * n + j].then(|| self.distances[i * n + j])
+    }
+
+    /// Number of valid measured pairs (upper triangle, anchor–anchor pairs excluded).
+    pub fn measured_pairs(&self) -> usize {
+        let n = self.nodes();
+        (0..self.sites).map(|i| (i + 1..n).filter(|&j| self.mask[i * n + j]).count()).sum()
+    }
+}
+
+/// Node names of a frame: the layout's sites, then the anchors.
+pub fn node_names(sites: &[String], anchors: &Anchors) -> Vec<String> {
+    sites.iter().cloned().chain(anchors.names.iter().cloned()).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_from_positions_are_symmetric_and_fully_valid() {
+        let a = Anchors::square(2.0);
+        let f = PwdFrame::from_positions(0.5, &[DVec3::new(1.0, 1.0, 1.0), DVec3::new(1.0, 0.0, 1.0)], &a);
+        assert_eq!(f.nodes(), 5);
+        assert_eq!(f.get(0, 1), Some(1.0));
+        assert_eq!(f.get(2, 3), Some(2.0));
+        assert!((f.get(3, 4).unwrap() - 8f64.sqrt()).abs() < 1e-12);
+        assert_eq!(f.measured_pairs(), 1 + 2 * 3);
+        let mut g = f.clone();
+        g.clear(1, 0);
+        assert_eq!(g.get(0, 1), None);
+        assert_eq!(g.measured_pairs(), 6);
+    }
+}

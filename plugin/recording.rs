@@ -1,0 +1,230 @@
+//! The project's recording format: CSV range samples with a commented header.
+//!
+//! ```text
+//! # wip_mocap recording v1
+//! # sites: pelvis,head,l_wrist,r_wrist,l_foot,r_foot
+//! # anchors: anchor_o=0,0,0;anchor_x=3,0,0;anchor_z=0,0,3
+//! # source: simulate demo noise=paper seed=0
+//! t,node_a,node_b,distance_m,quality
+//! 0.000000,pelvis,head,0.612345,1.000
+//! ```
+//!
+//! - `t` seconds (f64, the source's clock), nodes by name (a site, an anchor, or — for raw device
+//!   recordings without a rig — any device id without commas), `distance_m` metres, `quality` 0–1.
+//! - `# sites:` and `# anchors:` are optional (a raw recording has neither); when present, every row's
+//!   nodes must be among them. Anchor positions are metres in the world frame.
+//! - Further `# key: value` lines are free-form metadata and are kept.
+//!
+//! Reading never panics: every error names the file and line.
+
+use crate::sim::RangeSample;
+use crate::skeleton::Anchors;
+use glam::DVec3;
+use std::io::{BufRead, Write};
+
+/// First line of every recording.
+pub const MAGIC: &str = "# wip_mocap recording v1";
+/// The column header line.
+pub const COLUMNS: &str = "t,node_a,node_b,distance_m,quality";
+
+/// A recording in memory.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Recording {
+    /// Node names; samples index into this table. With a `# sites:` header: sites, then anchors.
+    pub nodes: Vec<String>,
+    /// Number of body sites at the start of `nodes` (0 for a raw recording).
+    pub sites: usize,
+    /// The anchors, if the header declares them.
+    pub anchors: Option<Anchors>,
+    /// Other `# key: value` header lines.
+    pub metadata: Vec<(String, String)>,
+    /// The samples, in file order.
+    pub samples: Vec<RangeSample>,
+}
+
+/// A recording error with its location.
+#[derive(Debug, thiserror::Error)]
+#[error("{path}:{line}: {message}")]
+pub struct RecordingError {
+    /// File.
+    pub path: String,
+    /// 1-based line (0 when the file could not be opened).
+    pub line: usize,
+    /// What is wrong.
+    pub message: String,
+}
+
+/// Writes samples as they come (the header first).
+pub struct RecordingWriter<W: Write> {
+    out: W,
+    nodes: Vec<String>,
+}
+
+impl<W: Write> RecordingWriter<W> {
+    /// Starts a recording with the given node table (`sites` first), anchors and metadata.
+    pub fn new(mut out: W, nodes: Vec<String>, sites: usize, anchors: Option<&Anchors>, metadata: &[(String, String)]) -> std::io::Result<Self> {
+        writeln!(out, "{MAGIC}")?;
+        if sites > 0 {
+            writeln!(out, "# sites: {}", nodes[..sites].join(","))?;
+        }
+        if let Some(a) = anchors {
+            let parts: Vec<String> = a.names.iter().zip(a.positions).map(|(n, p)| format!("{n}={},{},{}", p.x, p.y, p.z)).collect();
+            writeln!(out, "# anchors: {}", parts.join(";"))?;
+        }
+        for (k, v) in metadata {
+            writeln!(out, "# {k}: {v}")?;
+        }
+        writeln!(out, "{COLUMNS}")?;
+        Ok(Self { out, nodes })
+    }
+
+    /// Appends one sample.
+    pub fn write(&mut self, s: &RangeSample) -> std::io::Result<()> {
+        writeln!(self.out, "{:.6},{},{},{:.6},{:.3}", s.t, self.nodes[s.node_a as usize], self.nodes[s.node_b as usize], s.distance_m, s.quality)
+    }
+
+    /// Flushes and returns the writer.
+    pub fn finish(mut self) -> std::io::Result<W> {
+        self.out.flush()?;
+        Ok(self.out)
+    }
+}
+
+fn parse_anchors(v: &str) -> Result<Anchors, String> {
+    let parts: Vec<&str> = v.split(';').map(str::trim).collect();
+    if parts.len() != 3 {
+        return Err(format!("expected three anchors `name=x,y,z` separated by `;`, found {}", parts.len()));
+    }
+    let mut names: [String; 3] = Default::default();
+    let mut pos = [DVec3::ZERO; 3];
+    for (k, p) in parts.iter().enumerate() {
+        let (n, xyz) = p.split_once('=').ok_or_else(|| format!("anchor `{p}` lacks `=`"))?;
+        let c: Vec<f64> = xyz.split(',').map(|x| x.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|_| format!("anchor `{n}`: `{xyz}` is not x,y,z"))?;
+        if c.len() != 3 || c.iter().any(|x| !x.is_finite()) {
+            return Err(format!("anchor `{n}`: `{xyz}` is not three finite numbers"));
+        }
+        names[k] = n.trim().to_string();
+        pos[k] = DVec3::new(c[0], c[1], c[2]);
+    }
+    Ok(Anchors { names, positions: pos })
+}
+
+/// Reads a recording from any buffered reader; `origin` names it in errors.
+pub fn read_recording(input: impl BufRead, origin: &str) -> Result<Recording, RecordingError> {
+    let err = |line: usize, message: String| RecordingError { path: origin.into(), line, message };
+    let mut rec = Recording { nodes: vec![], sites: 0, anchors: None, metadata: vec![], samples: vec![] };
+    let mut declared = false;
+    let mut seen_columns = false;
+    for (i, line) in input.lines().enumerate() {
+        let n = i + 1;
+        let line = line.map_err(|e| err(n, format!("cannot read: {e}")))?;
+        let line = line.trim_end_matches('\r');
+        if n == 1 {
+            if line.trim() != MAGIC {
+                return Err(err(1, format!("not a wip_mocap recording: expected `{MAGIC}`")));
+            }
+            continue;
+        }
+        if line.trim().is_empty() {
+            continue;
+        }
+        if let Some(h) = line.strip_prefix('#') {
+            if seen_columns {
+                continue;
+            }
+            let (k, v) = h.split_once(':').map(|(k, v)| (k.trim(), v.trim())).unwrap_or((h.trim(), ""));
+            match k {
+                "sites" => {
+                    rec.nodes = v.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect();
+                    rec.sites = rec.nodes.len();
+                    declared = true;
+                }
+                "anchors" => rec.anchors = Some(parse_anchors(v).map_err(|m| err(n, m))?),
+                _ => rec.metadata.push((k.to_string(), v.to_string())),
+            }
+            continue;
+        }
+        if !seen_columns {
+            if line.trim() != COLUMNS {
+                return Err(err(n, format!("expected the column header `{COLUMNS}`, found `{line}`")));
+            }
+            seen_columns = true;
+            if let Some(a) = &rec.anchors {
+                rec.nodes.extend(a.names.iter().cloned());
+            }
+            continue;
+        }
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        if f.len() != 5 {
+            return Err(err(n, format!("expected 5 fields, found {}", f.len())));
+        }
+        let num = |s: &str, what: &str| -> Result<f64, RecordingError> {
+            let v: f64 = s.parse().map_err(|_| err(n, format!("{what} `{s}` is not a number")))?;
+            if !v.is_finite() {
+                return Err(err(n, format!("{what} `{s}` is not finite")));
+            }
+            Ok(v)
+        };
+        let t = num(f[0], "t")?;
+        let d = num(f[3], "distance_m")?;
+        if d < 0.0 {
+            return Err(err(n, format!("distance_m {d} is negative")));
+        }
+        let q = num(f[4], "quality")?;
+        let mut node = |name: &str| -> Result<u16, RecordingError> {
+            if let Some(k) = rec.nodes.iter().position(|x| x == name) {
+                return Ok(k as u16);
+            }
+            if declared || rec.anchors.is_some() {
+                return Err(err(n, format!("node `{name}` is not among the header's sites and anchors")));
+            }
+            if rec.nodes.len() >= u16::MAX as usize {
+                return Err(err(n, "too many distinct nodes".into()));
+            }
+            rec.nodes.push(name.to_string());
+            Ok((rec.nodes.len() - 1) as u16)
+        };
+        let (a, b) = (node(f[1])?, node(f[2])?);
+        if a == b {
+            return Err(err(n, format!("node `{}` ranged against itself", f[1])));
+        }
+        rec.samples.push(RangeSample { t, node_a: a, node_b: b, distance_m: d, quality: q as f32 });
+    }
+    if !seen_columns {
+        return Err(err(0, format!("no column header `{COLUMNS}`: the file is empty or truncated")));
+    }
+    Ok(rec)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_errors_with_lines() {
+        let anchors = Anchors::square(3.0);
+        let nodes: Vec<String> = ["pelvis", "head"].iter().map(|s| s.to_string()).chain(anchors.names.iter().cloned()).collect();
+        let mut w = RecordingWriter::new(Vec::new(), nodes.clone(), 2, Some(&anchors), &[("source".into(), "test".into())]).unwrap();
+        let s = RangeSample { t: 0.5, node_a: 0, node_b: 3, distance_m: 1.25, quality: 0.5 };
+        w.write(&s).unwrap();
+        let bytes = w.finish().unwrap();
+        let rec = read_recording(&bytes[..], "r.csv").unwrap();
+        assert_eq!(rec.nodes, nodes);
+        assert_eq!(rec.sites, 2);
+        assert_eq!(rec.anchors, Some(anchors));
+        assert_eq!(rec.samples, vec![s]);
+        assert_eq!(rec.metadata, vec![("source".to_string(), "test".to_string())]);
+
+        let text = String::from_utf8(bytes).unwrap();
+        let bad = text.replace("1.250000", "-1");
+        assert!(read_recording(bad.as_bytes(), "r.csv").unwrap_err().to_string().starts_with("r.csv:6:"));
+        let bad = text.replace("anchor_x,", "elbow,");
+        assert!(read_recording(bad.as_bytes(), "r.csv").unwrap_err().to_string().contains("`elbow`"));
+        assert!(read_recording("hello\n".as_bytes(), "r.csv").unwrap_err().to_string().contains("not a wip_mocap recording"));
+        assert!(read_recording(format!("{MAGIC}\n").as_bytes(), "r.csv").unwrap_err().to_string().contains("truncated"));
+        // Raw recordings (no rig) take any device ids.
+        let raw = format!("{MAGIC}\n{COLUMNS}\n0.1,4E:21:0001,4E:21:0002,2.5,0.9\n");
+        let rec = read_recording(raw.as_bytes(), "raw.csv").unwrap();
+        assert_eq!(rec.nodes.len(), 2);
+    }
+}

@@ -1,0 +1,323 @@
+//! UWB simulator: joint trajectories in, timestamped pairwise ranges out.
+//!
+//! Nodes are the layout's sites (in layout order) followed by the three anchors. Every pair of sites and
+//! every site–anchor pair is ranged; anchor–anchor distances are fixed by the rig and never simulated.
+//!
+//! Noise models ([`NoiseModel`]), all deterministic for a seed:
+//! - `clean`: exact distances, one sample per pair at every frame time.
+//! - `paper`: the paper's eq. 15 — N(0, σ²) per pair and frame, averaged over a centred window of `w` frames
+//!   (σ = 0.15 m, w = 5), one sample per pair per frame.
+//! - `realistic`: see [`RealisticNoise`] — per-pair antenna-delay offsets, line-of-sight σ growing with the
+//!   share of the path inside the body, a positive NLoS bias (Gaussian-plus-exponential-tail) where the
+//!   path passes through the body's capsules ([`body`]), gross outliers, independent and burst dropouts,
+//!   per-pair TDMA slots with jitter, and host latency.
+
+pub mod body;
+pub mod rng;
+
+use crate::motion::Clip;
+use crate::skeleton::{Anchors, SensorLayout, smpl};
+use glam::DVec3;
+use rng::Rng;
+
+/// One range measurement between two nodes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RangeSample {
+    /// Time stamp, seconds (the host's receive time for the realistic model).
+    pub t: f64,
+    /// First node (index into the node table: sites, then anchors).
+    pub node_a: u16,
+    /// Second node.
+    pub node_b: u16,
+    /// Measured distance, metres (never negative).
+    pub distance_m: f64,
+    /// Link quality in [0, 1] as a device would report it.
+    pub quality: f32,
+}
+
+/// Parameters of the realistic noise model. Defaults follow `docs/uwb.md` of the design notes: LoS σ a few cm,
+/// antenna-delay offsets of ±5–10 cm, NLoS bias of tens of cm, a 25 Hz per-pair rate, ~30 ms host latency.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RealisticNoise {
+    /// σ of the constant per-pair offset (clipped to ±2σ), metres.
+    pub offset_sigma: f64,
+    /// LoS σ when at least 90 % of the path is clear, metres.
+    pub sigma_clear: f64,
+    /// σ when the path is entirely blocked (linear in between), metres.
+    pub sigma_blocked: f64,
+    /// NLoS bias per metre of path inside the body.
+    pub nlos_bias_per_m: f64,
+    /// Mean of the exponential tail added to blocked paths, metres.
+    pub nlos_tail_mean: f64,
+    /// Probability that a sample is a gross outlier (positive error of 0.3–3 m).
+    pub outlier_prob: f64,
+    /// Probability that a sample is lost on its own.
+    pub dropout_prob: f64,
+    /// Per-sample probability that a pair enters a dropout burst.
+    pub burst_enter_prob: f64,
+    /// Per-sample probability that a burst ends (mean burst = 1 / this samples).
+    pub burst_leave_prob: f64,
+    /// Ranging rate of each pair, Hz (TDMA: the pairs take turns within each cycle).
+    pub rate_hz: f64,
+    /// σ of the jitter of a pair's TDMA slot, seconds.
+    pub slot_jitter_s: f64,
+    /// Mean latency from measurement to host time stamp, seconds.
+    pub latency_s: f64,
+    /// Extra uniform latency jitter, seconds.
+    pub latency_jitter_s: f64,
+}
+
+impl Default for RealisticNoise {
+    fn default() -> Self {
+        Self {
+            offset_sigma: 0.04,
+            sigma_clear: 0.03,
+            sigma_blocked: 0.25,
+            nlos_bias_per_m: 0.6,
+            nlos_tail_mean: 0.05,
+            outlier_prob: 0.003,
+            dropout_prob: 0.02,
+            burst_enter_prob: 0.004,
+            burst_leave_prob: 0.15,
+            rate_hz: 25.0,
+            slot_jitter_s: 0.0005,
+            latency_s: 0.030,
+            latency_jitter_s: 0.010,
+        }
+    }
+}
+
+/// How measured ranges differ from the truth.
+#[derive(Clone, Debug, PartialEq)]
+pub enum NoiseModel {
+    /// Exact distances at every frame.
+    Clean,
+    /// The paper's eq. 15 (σ metres, centred window of `window` frames).
+    Paper {
+        /// Per-frame σ before averaging, metres.
+        sigma: f64,
+        /// Averaging window, frames (odd).
+        window: usize,
+    },
+    /// The realistic model.
+    Realistic(RealisticNoise),
+}
+
+impl NoiseModel {
+    /// `clean`, `paper` (σ = 0.15 m, w = 5) or `realistic` (defaults).
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "clean" => Ok(Self::Clean),
+            "paper" => Ok(Self::paper()),
+            "realistic" => Ok(Self::Realistic(RealisticNoise::default())),
+            _ => Err(format!("unknown noise model `{s}`: expected clean, paper or realistic")),
+        }
+    }
+
+    /// The paper's setting: σ = 0.15 m, w = 5.
+    pub fn paper() -> Self {
+        Self::Paper { sigma: 0.15, window: 5 }
+    }
+
+    /// Short name for reports.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Clean => "clean",
+            Self::Paper { .. } => "paper",
+            Self::Realistic(_) => "realistic",
+        }
+    }
+}
+
+/// A simulated capture setup.
+#[derive(Clone, Debug)]
+pub struct SimConfig {
+    /// Where the tags sit.
+    pub layout: SensorLayout,
+    /// The ground anchors.
+    pub anchors: Anchors,
+    /// The noise model.
+    pub noise: NoiseModel,
+    /// Seed of all random choices.
+    pub seed: u64,
+}
+
+/// All measured pairs of a layout: site–site (i < j), then site–anchor.
+pub fn measured_pairs(sites: usize) -> Vec<(u16, u16)> {
+    let mut v = Vec::new();
+    for i in 0..sites {
+        for j in i + 1..sites {
+            v.push((i as u16, j as u16));
+        }
+    }
+    for i in 0..sites {
+        for a in 0..3 {
+            v.push((i as u16, (sites + a) as u16));
+        }
+    }
+    v
+}
+
+/// Simulates a whole clip. Samples come back sorted by time stamp.
+pub fn simulate(clip: &Clip, cfg: &SimConfig) -> Vec<RangeSample> {
+    let sites = cfg.layout.site_joints();
+    let pairs = measured_pairs(sites.len());
+    let node_pos = |frame: &[DVec3], k: u16| -> DVec3 {
+        let k = k as usize;
+        if k < sites.len() { frame[sites[k]] } else { cfg.anchors.positions[k - sites.len()] }
+    };
+    let frames = clip.frame_count();
+    let mut out = Vec::new();
+    match &cfg.noise {
+        NoiseModel::Clean | NoiseModel::Paper { .. } => {
+            let (sigma, window) = match cfg.noise {
+                NoiseModel::Paper { sigma, window } => (sigma, window.max(1)),
+                _ => (0.0, 1),
+            };
+            // Per-pair noise sequences, then a centred moving average (clipped at the clip's ends).
+            let half = window / 2;
+            let noise: Vec<Vec<f64>> = pairs
+                .iter()
+                .enumerate()
+                .map(|(k, _)| {
+                    if sigma == 0.0 {
+                        return vec![0.0; frames];
+                    }
+                    let mut rng = Rng::stream(cfg.seed, k as u64);
+                    let raw: Vec<f64> = (0..frames).map(|_| rng.normal() * sigma).collect();
+                    let mut prefix = vec![0.0; frames + 1];
+                    for f in 0..frames {
+                        prefix[f + 1] = prefix[f] + raw[f];
+                    }
+                    (0..frames)
+                        .map(|f| {
+                            let lo = f.saturating_sub(half);
+                            let hi = (f + half + 1).min(frames);
+                            (prefix[hi] - prefix[lo]) / (hi - lo) as f64
+                        })
+                        .collect()
+                })
+                .collect();
+            out.reserve(frames * pairs.len());
+            for f in 0..frames {
+                let fr = clip.frame(f);
+                let t = f as f64 / clip.fps;
+                for (&(a, b), pair_noise) in pairs.iter().zip(&noise) {
+                    let d = (node_pos(fr, a) - node_pos(fr, b)).length();
+                    out.push(RangeSample { t, node_a: a, node_b: b, distance_m: (d + pair_noise[f]).max(0.0), quality: 1.0 });
+                }
+            }
+        }
+        NoiseModel::Realistic(p) => {
+            let duration = (frames - 1) as f64 / clip.fps;
+            let cycle = 1.0 / p.rate_hz;
+            let slot = cycle / pairs.len() as f64;
+            let mut joints = vec![DVec3::ZERO; smpl::COUNT];
+            let mut rngs: Vec<Rng> = (0..pairs.len()).map(|k| Rng::stream(cfg.seed, 1000 + k as u64)).collect();
+            let offsets: Vec<f64> = rngs.iter_mut().map(|r| (r.normal() * p.offset_sigma).clamp(-2.0 * p.offset_sigma, 2.0 * p.offset_sigma)).collect();
+            let mut in_burst = vec![false; pairs.len()];
+            let cycles = (duration / cycle).floor() as usize + 1;
+            for c in 0..cycles {
+                for (k, &(a, b)) in pairs.iter().enumerate() {
+                    let rng = &mut rngs[k];
+                    let t_meas = (c as f64 * cycle + k as f64 * slot + rng.normal() * p.slot_jitter_s).max(0.0);
+                    if t_meas > duration {
+                        continue;
+                    }
+                    // Dropouts: a two-state burst process plus independent losses.
+                    in_burst[k] = if in_burst[k] { !rng.chance(p.burst_leave_prob) } else { rng.chance(p.burst_enter_prob) };
+                    let lost = in_burst[k] | rng.chance(p.dropout_prob);
+                    clip.sample(t_meas, &mut joints);
+                    let (pa, pb) = (node_pos(&joints, a), node_pos(&joints, b));
+                    let d = (pa - pb).length();
+                    let blocked = body::blocked_length(pa, pb, &joints);
+                    let clear = if d > 0.0 { 1.0 - blocked / d } else { 1.0 };
+                    let sigma = if clear >= 0.9 { p.sigma_clear } else { p.sigma_clear + (p.sigma_blocked - p.sigma_clear) * (0.9 - clear) / 0.9 };
+                    let mut err = offsets[k] + rng.normal() * sigma;
+                    if blocked > 0.0 {
+                        err += p.nlos_bias_per_m * blocked + rng.exponential(p.nlos_tail_mean);
+                    }
+                    if rng.chance(p.outlier_prob) {
+                        err += rng.range(0.3, 3.0);
+                    }
+                    let quality = (1.0 - 0.8 * (1.0 - clear) + rng.normal() * 0.05).clamp(0.0, 1.0) as f32;
+                    let t = t_meas + p.latency_s + rng.uniform() * p.latency_jitter_s;
+                    if !lost {
+                        out.push(RangeSample { t, node_a: a, node_b: b, distance_m: (d + err).max(0.0), quality });
+                    }
+                }
+            }
+            out.sort_by(|x, y| x.t.total_cmp(&y.t));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::{ClipOptions, clip_from_bvh, demo::demo_bvh};
+
+    fn demo_clip() -> Clip {
+        let mut c = clip_from_bvh(&demo_bvh(12.0), "demo", "<demo>", &ClipOptions::default()).unwrap();
+        c.center_at(1.5, 1.5);
+        c
+    }
+
+    fn cfg(noise: NoiseModel, seed: u64) -> SimConfig {
+        SimConfig { layout: SensorLayout::feet(), anchors: Anchors::square(3.0), noise, seed }
+    }
+
+    #[test]
+    fn clean_ranges_are_exact() {
+        let clip = demo_clip();
+        let s = simulate(&clip, &cfg(NoiseModel::Clean, 0));
+        assert_eq!(s.len(), clip.frame_count() * 33);
+        let f = clip.frame(10);
+        let x = s.iter().find(|r| r.t == 10.0 / 30.0 && r.node_a == 0 && r.node_b == 1).unwrap();
+        assert!((x.distance_m - (f[0] - f[15]).length()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn paper_noise_has_the_averaged_spread_and_is_deterministic() {
+        let clip = demo_clip();
+        let clean = simulate(&clip, &cfg(NoiseModel::Clean, 0));
+        let a = simulate(&clip, &cfg(NoiseModel::paper(), 3));
+        let b = simulate(&clip, &cfg(NoiseModel::paper(), 3));
+        let c = simulate(&clip, &cfg(NoiseModel::paper(), 4));
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+        let errs: Vec<f64> = a.iter().zip(&clean).map(|(x, y)| x.distance_m - y.distance_m).collect();
+        let sd = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
+        // Averaging five N(0, 0.15²) gives σ = 0.15 / √5 ≈ 0.067 m.
+        assert!((0.06..0.075).contains(&sd), "sd {sd}");
+        // Neighbouring frames are correlated by the window (lag-1 autocorrelation 4/5 in theory).
+        let pair0: Vec<f64> = errs.iter().step_by(33).copied().collect();
+        let r1 = pair0.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / pair0.iter().map(|e| e * e).sum::<f64>();
+        assert!(r1 > 0.65, "lag-1 autocorrelation {r1}");
+    }
+
+    #[test]
+    fn realistic_noise_is_biased_positive_through_the_body_and_drops_samples() {
+        let clip = demo_clip();
+        let s = simulate(&clip, &cfg(NoiseModel::Realistic(RealisticNoise::default()), 1));
+        let expected = (clip.seconds() * 25.0) as usize * 33;
+        assert!(s.len() < expected && s.len() > expected * 9 / 10, "{} of {expected}", s.len());
+        assert!(s.windows(2).all(|w| w[0].t <= w[1].t));
+        // Pelvis–head (through the torso) errors are positive on average; wrist–wrist errors less so.
+        let mut joints = vec![DVec3::ZERO; 24];
+        let mut mean_err = |a: u16, b: u16, ja: usize, jb: usize| {
+            let mut v = Vec::new();
+            for r in s.iter().filter(|r| r.node_a == a && r.node_b == b) {
+                clip.sample(r.t - 0.035, &mut joints);
+                v.push(r.distance_m - (joints[ja] - joints[jb]).length());
+            }
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let foot_foot = mean_err(4, 5, smpl::L_FOOT, smpl::R_FOOT);
+        let pelvis_head = mean_err(0, 1, smpl::PELVIS, smpl::HEAD);
+        assert!(pelvis_head > foot_foot, "pelvis–head median error {pelvis_head} vs feet {foot_foot}");
+        assert!(s.iter().all(|r| r.distance_m >= 0.0 && (0.0..=1.0).contains(&r.quality)));
+    }
+}

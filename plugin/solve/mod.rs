@@ -1,0 +1,80 @@
+//! Solvers: PWD frames in, poses out.
+//!
+//! A [`Solver`] keeps per-subject state (keyed by [`SubjectId`]) so one instance can serve many subjects.
+//! Geometric solvers reconstruct the sensor sites only; learned ones (WiP) the full body — a [`Pose`] says
+//! which of its joints are real through [`Pose::valid`] and the solver through [`Solver::reconstructs`].
+
+pub mod mds;
+pub mod trilateration;
+
+pub use mds::MdsProcrustes;
+
+use crate::pwd::PwdFrame;
+use glam::DVec3;
+
+/// Identifies a subject within a solver.
+pub type SubjectId = u32;
+
+/// What a solver's poses contain.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reconstructs {
+    /// Every joint of the layout's joint set.
+    FullBody,
+    /// Only the layout's sensor sites; other joints are marked invalid.
+    SitesOnly,
+}
+
+/// One reconstructed pose.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Pose {
+    /// Time of the frame it was solved from, seconds.
+    pub t: f64,
+    /// Joint positions in the world (anchor) frame, metres; one per joint of the layout's joint set.
+    /// Invalid joints hold a finite placeholder (the root site's position), never NaN.
+    pub joints: Vec<DVec3>,
+    /// Which joints were reconstructed.
+    pub valid: Vec<bool>,
+    /// 0 (a guess or a held pose) to 1 (all pairs measured and consistent).
+    pub confidence: f32,
+    /// True when the pose is placed in the anchors' frame; false when only its shape is known.
+    pub world_anchored: bool,
+}
+
+/// Why a solver produced no pose.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SolveError {
+    /// The frame's node count does not match the solver's layout.
+    #[error("frame has {got} sites, the solver's layout has {expected}")]
+    WrongShape {
+        /// Sites the layout expects.
+        expected: usize,
+        /// Sites the frame has.
+        got: usize,
+    },
+    /// Not enough valid pairs to place anything, and no earlier pose to hold.
+    #[error("subject {subject}: only {measured} valid pairs at t={t} and no earlier pose to hold")]
+    NotEnoughData {
+        /// The subject.
+        subject: SubjectId,
+        /// Valid measured pairs in the frame.
+        measured: usize,
+        /// Frame time.
+        t: f64,
+    },
+}
+
+/// A reconstruction algorithm with per-subject state.
+pub trait Solver: Send {
+    /// Name for reports (`mds`, a model file, …).
+    fn name(&self) -> String;
+    /// Whether poses hold the full body or the sites only.
+    fn reconstructs(&self) -> Reconstructs;
+    /// Solves one frame of one subject, updating that subject's state.
+    fn step(&mut self, subject: SubjectId, frame: &PwdFrame) -> Result<Pose, SolveError>;
+    /// Forgets a subject's state (after a gap, or when the subject leaves).
+    fn reset(&mut self, subject: SubjectId);
+    /// Solves one frame for each of several subjects; solvers that batch override this.
+    fn step_many(&mut self, frames: &[(SubjectId, &PwdFrame)]) -> Vec<Result<Pose, SolveError>> {
+        frames.iter().map(|(s, f)| self.step(*s, f)).collect()
+    }
+}

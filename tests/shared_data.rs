@@ -1,0 +1,186 @@
+//! Tests on real third-party motion capture from `../shared/data` (never committed into the project).
+//!
+//! Each test extracts the few files it needs from the archives with the system's `tar` into a temporary
+//! directory. When `../shared` (or `tar`) is absent the tests print that they were skipped and why, and pass,
+//! so `cargo test` works on a fresh machine with the project's own fixtures only.
+
+use glam::DVec3;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use wip_mocap::eval::{EvalConfig, evaluate_clip};
+use wip_mocap::motion::{Clip, ClipOptions, load_clip};
+use wip_mocap::sim::NoiseModel;
+use wip_mocap::skeleton::{Anchors, SensorLayout, smpl};
+use wip_mocap::solve::MdsProcrustes;
+
+fn shared_data() -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
+    p.is_dir().then_some(p)
+}
+
+/// Extracts `members` of `archive` into a fresh temp dir, or says why it cannot.
+fn extract(archive: &str, members: &[&str]) -> Result<(tempfile::TempDir, Vec<PathBuf>), String> {
+    let data = shared_data().ok_or("../shared/data is absent")?;
+    let tar = data.join(archive);
+    if !tar.is_file() {
+        return Err(format!("{} is absent", tar.display()));
+    }
+    let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
+    let status = Command::new("tar")
+        .arg("-xJf")
+        .arg(&tar)
+        .arg("-C")
+        .arg(dir.path())
+        .arg("--occurrence=1")
+        .args(members)
+        .status()
+        .map_err(|e| format!("cannot run tar: {e}"))?;
+    if !status.success() {
+        return Err(format!("tar failed on {}", tar.display()));
+    }
+    let paths = members.iter().map(|m| dir.path().join(m)).collect();
+    Ok((dir, paths))
+}
+
+macro_rules! or_skip {
+    ($e:expr) => {
+        match $e {
+            Ok(v) => v,
+            Err(why) => {
+                eprintln!("SKIPPED: {why}; this test needs the third-party data in ../shared/data");
+                return;
+            }
+        }
+    };
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Anatomical checks that catch wrong units, up axes, left/right swaps and bad joint choices. The ranges
+/// are wide on purpose: the CMU `_scaled` files put the subject at about 1.4 m tall.
+fn check_plausible(clip: &Clip, what: &str) {
+    let n = clip.frame_count();
+    assert!(n > 10, "{what}: {n} frames");
+    // Heights above the lowest foot of the frame: the CMU playground clips climb.
+    let low = |f: usize| clip.frame(f)[smpl::L_FOOT].y.min(clip.frame(f)[smpl::R_FOOT].y);
+    let head = median((0..n).map(|f| clip.frame(f)[smpl::HEAD].y - low(f)).collect());
+    assert!((1.0..2.0).contains(&head), "{what}: median head height above the feet {head:.3} m ({:?})", clip.notes);
+    let pelvis = median((0..n).map(|f| clip.frame(f)[smpl::PELVIS].y - low(f)).collect());
+    assert!((0.55..1.2).contains(&pelvis), "{what}: median pelvis height above the feet {pelvis:.3} m");
+    // Forward = (left hip − right hip) × up; the toes must point forward (a left/right swap reverses it).
+    let toes: Vec<f64> = (0..n)
+        .map(|f| {
+            let j = clip.frame(f);
+            let fwd = (j[smpl::L_HIP] - j[smpl::R_HIP]).cross(DVec3::Y).normalize();
+            (j[smpl::L_FOOT] - j[smpl::L_ANKLE]).dot(fwd) + (j[smpl::R_FOOT] - j[smpl::R_ANKLE]).dot(fwd)
+        })
+        .collect();
+    assert!(median(toes) > 0.05, "{what}: toes do not point forward: left/right or axes are wrong");
+    let len = |f: usize, a: usize, b: usize| (clip.frame(f)[a] - clip.frame(f)[b]).length();
+    for (name, l, r, lo, hi) in [
+        ("thigh", (smpl::L_HIP, smpl::L_KNEE), (smpl::R_HIP, smpl::R_KNEE), 0.24, 0.55),
+        ("shin", (smpl::L_KNEE, smpl::L_ANKLE), (smpl::R_KNEE, smpl::R_ANKLE), 0.24, 0.55),
+        ("upper arm", (smpl::L_SHOULDER, smpl::L_ELBOW), (smpl::R_SHOULDER, smpl::R_ELBOW), 0.16, 0.4),
+        ("forearm", (smpl::L_ELBOW, smpl::L_WRIST), (smpl::R_ELBOW, smpl::R_WRIST), 0.14, 0.35),
+        ("foot", (smpl::L_ANKLE, smpl::L_FOOT), (smpl::R_ANKLE, smpl::R_FOOT), 0.06, 0.22),
+    ] {
+        let (a, b) = (len(0, l.0, l.1), len(0, r.0, r.1));
+        assert!((lo..hi).contains(&a), "{what}: left {name} {a:.3} m");
+        assert!((a - b).abs() < 0.1 * a, "{what}: {name} left {a:.3} vs right {b:.3}");
+    }
+    // The spine fill-in stays between pelvis and neck.
+    let f0 = clip.frame(0);
+    let chain = [smpl::PELVIS, smpl::SPINE1, smpl::SPINE2, smpl::SPINE3, smpl::NECK, smpl::HEAD];
+    let up: Vec<f64> = chain.iter().map(|&j| (f0[j] - f0[smpl::PELVIS]).dot((f0[smpl::NECK] - f0[smpl::PELVIS]).normalize())).collect();
+    assert!(up.windows(2).all(|w| w[1] > w[0] - 0.02), "{what}: spine order {up:?}");
+    // Floor: the feet reach y = 0 (by construction) and rarely go below it. (Some CMU conversions have single
+    // glitch frames 20 cm under the floor, hence a percentile rather than the minimum.)
+    let mut lows: Vec<f64> = (0..n).map(low).collect();
+    lows.sort_by(f64::total_cmp);
+    assert!(lows[n / 100] > -0.05, "{what}: in 1 % of frames a foot sinks {:.3} m below the floor", lows[n / 100]);
+}
+
+#[test]
+fn every_skeleton_family_maps_to_plausible_smpl() {
+    let bandai = [
+        "bandai-namco-motiondataset/dataset/Bandai-Namco-Research-Motiondataset-1/data/dataset-1_bye_feminine_001.bvh",
+        "bandai-namco-motiondataset/dataset/Bandai-Namco-Research-Motiondataset-2/data/dataset-2_raise-up-both-hands_active_001.bvh",
+    ];
+    let cmu = [
+        "cmu-bvh-sampler/Przestr_motion-capture/data/02/02_01.bvh",
+        "cmu-bvh-sampler/Przestr_motion-capture/data/16/16_01.bvh",
+        "cmu-bvh-sampler/TMoCo_InverseKinematics/bvh/02_01.bvh",
+        "cmu-bvh-sampler/beemsoft_webxr-handtracking-playground/public/shared/bvh/60/60_01_scaled.bvh",
+        "cmu-bvh-sampler/yuki-koyama_bvh11/resources/131_01.bvh",
+    ];
+    let extra = ["cmu-extra/IClone_CMU_subject001/All_BVH/subjects/001/001_08.bvh", "cmu-extra/acLSTM_CMU_daz/train_data_bvh/martial/08.bvh"];
+    let expected_family = ["bandai-namco", "bandai-namco", "cmu-daz", "cmu-raw", "cmu-motionbuilder", "cmu-daz", "cmu-3dsmax", "reallusion-cc", "cmu-daz"];
+    let (_a, mut files) = or_skip!(extract("bandai-namco.tar.xz", &bandai));
+    let (_b, f2) = or_skip!(extract("cmu-sampler.tar.xz", &cmu));
+    let (_c, f3) = or_skip!(extract("cmu-extra.tar.xz", &extra));
+    files.extend(f2);
+    files.extend(f3);
+    for (f, family) in files.iter().zip(expected_family) {
+        let clip = load_clip(f, &ClipOptions::default()).unwrap_or_else(|e| panic!("{e}"));
+        let what = f.file_name().unwrap().to_string_lossy().to_string();
+        eprintln!("{what}: {:?}", clip.notes);
+        assert_eq!(clip.notes[0], format!("skeleton family: {family}"), "{what}");
+        check_plausible(&clip, &what);
+    }
+}
+
+#[test]
+fn raw_cmu_units_and_bandai_centimetres_are_detected() {
+    let (_d, files) = or_skip!(extract(
+        "cmu-sampler.tar.xz",
+        &["cmu-bvh-sampler/Przestr_motion-capture/data/16/16_01.bvh", "cmu-bvh-sampler/beemsoft_webxr-handtracking-playground/public/shared/bvh/60/60_01_scaled.bvh"]
+    ));
+    let raw = load_clip(&files[0], &ClipOptions::default()).unwrap();
+    assert!(raw.notes.iter().any(|n| n.starts_with("units: CMU units (auto")), "{:?}", raw.notes);
+    let scaled = load_clip(&files[1], &ClipOptions::default()).unwrap();
+    assert!(scaled.notes.iter().any(|n| n.starts_with("units: m (auto")), "{:?}", scaled.notes);
+    let (_e, b) = or_skip!(extract(
+        "bandai-namco.tar.xz",
+        &["bandai-namco-motiondataset/dataset/Bandai-Namco-Research-Motiondataset-1/data/dataset-1_bye_feminine_001.bvh"]
+    ));
+    let clip = load_clip(&b[0], &ClipOptions::default()).unwrap();
+    assert!(clip.notes.iter().any(|n| n.starts_with("units: cm (auto")), "{:?}", clip.notes);
+    assert_eq!(clip.fps, 30.0);
+}
+
+#[test]
+fn mds_on_real_motion_is_exact_when_clean_and_worse_with_each_noise_model() {
+    let (_d, files) = or_skip!(extract("cmu-sampler.tar.xz", &["cmu-bvh-sampler/TMoCo_InverseKinematics/bvh/02_01.bvh"]));
+    let clip = load_clip(&files[0], &ClipOptions::default()).unwrap();
+    let run = |noise| {
+        let cfg = EvalConfig { layout: SensorLayout::feet(), anchors: Anchors::square(3.0), noise, seed: 1, pair_timeout_s: 0.2 };
+        let mut mds = MdsProcrustes::new(cfg.layout.clone(), cfg.anchors.clone());
+        evaluate_clip(&clip, &mut mds, 0, &cfg)
+    };
+    let clean = run(NoiseModel::Clean);
+    let paper = run(NoiseModel::paper());
+    let realistic = run(NoiseModel::parse("realistic").unwrap());
+    eprintln!("EEE clean {:?} paper {:?} realistic {:?}", clean.eee, paper.eee, realistic.eee);
+    assert!(clean.eee.unwrap() < 0.005);
+    assert!(paper.eee.unwrap() > 0.05 && realistic.eee.unwrap() > 0.05);
+}
+
+#[test]
+fn real_files_round_trip_through_the_bvh_writer() {
+    let (_d, files) = or_skip!(extract(
+        "cmu-sampler.tar.xz",
+        &["cmu-bvh-sampler/Przestr_motion-capture/data/02/02_01.bvh", "cmu-bvh-sampler/TMoCo_InverseKinematics/bvh/02_01.bvh"]
+    ));
+    let (_e, b) = or_skip!(extract(
+        "bandai-namco.tar.xz",
+        &["bandai-namco-motiondataset/dataset/Bandai-Namco-Research-Motiondataset-1/data/dataset-1_bye_feminine_001.bvh"]
+    ));
+    for f in files.iter().chain(&b) {
+        let original = wip_mocap::motion::Bvh::read(f).unwrap();
+        let again = wip_mocap::motion::Bvh::parse(&original.to_text(), "written").unwrap();
+        assert_eq!(original, again, "{}", f.display());
+    }
+}
