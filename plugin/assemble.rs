@@ -45,14 +45,31 @@ pub struct FrameAssembler {
     timeout: f64,
     latest: Vec<Option<(f64, f64)>>,
     received: Vec<u64>,
+    // Exponential moving average of each pair's sample interval, seconds.
+    interval: Vec<Option<f64>>,
     rejected: u64,
+}
+
+/// Rate and age of one pair at a given time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PairStats {
+    /// First node.
+    pub a: usize,
+    /// Second node.
+    pub b: usize,
+    /// Samples received so far.
+    pub received: u64,
+    /// Recent sample rate, Hz (`None` before two samples).
+    pub rate_hz: Option<f64>,
+    /// Age of the latest sample, seconds (`None` before the first).
+    pub age_s: Option<f64>,
 }
 
 impl FrameAssembler {
     /// An assembler for `sites` body sites plus the anchors; pairs older than `timeout` seconds are masked.
     pub fn new(sites: usize, anchors: Anchors, timeout: f64) -> Self {
         let n = sites + 3;
-        Self { sites, anchors, timeout, latest: vec![None; n * n], received: vec![0; n * n], rejected: 0 }
+        Self { sites, anchors, timeout, latest: vec![None; n * n], received: vec![0; n * n], interval: vec![None; n * n], rejected: 0 }
     }
 
     /// Takes one sample (keeps it if it is newer than what the pair has).
@@ -69,6 +86,12 @@ impl FrameAssembler {
         }
         let k = a.min(b) * n + a.max(b);
         self.received[k] += 1;
+        if let Some((last, _)) = self.latest[k]
+            && s.t > last
+        {
+            let dt = s.t - last;
+            self.interval[k] = Some(self.interval[k].map_or(dt, |e| 0.9 * e + 0.1 * dt));
+        }
         if self.latest[k].is_none_or(|(t, _)| s.t >= t) {
             self.latest[k] = Some((s.t, s.distance_m));
         }
@@ -90,6 +113,25 @@ impl FrameAssembler {
             }
         }
         f
+    }
+
+    /// Rate and age of every measured pair (site–site and site–anchor) at time `now`.
+    pub fn pair_stats(&self, now: f64) -> Vec<PairStats> {
+        let n = self.sites + 3;
+        let mut v = Vec::new();
+        for a in 0..self.sites {
+            for b in a + 1..n {
+                let k = a * n + b;
+                v.push(PairStats {
+                    a,
+                    b,
+                    received: self.received[k],
+                    rate_hz: self.interval[k].filter(|i| *i > 0.0).map(|i| 1.0 / i),
+                    age_s: self.latest[k].map(|(t, _)| (now - t).max(0.0)),
+                });
+            }
+        }
+        v
     }
 
     /// Samples rejected so far.
@@ -126,6 +168,10 @@ mod tests {
         assert_eq!(fa.frame_at(0.2).get(0, 1), None, "stale after the timeout");
         assert_eq!(fa.frame_at(0.015).get(0, 1), None, "a frame never uses samples from its future");
         assert_eq!(fa.received(1, 0), 2);
+        let st = fa.pair_stats(0.05);
+        let p01 = st.iter().find(|p| (p.a, p.b) == (0, 1)).unwrap();
+        assert!((p01.rate_hz.unwrap() - 50.0).abs() < 1e-9 && (p01.age_s.unwrap() - 0.03).abs() < 1e-12);
+        assert_eq!(st.iter().find(|p| (p.a, p.b) == (1, 2)).unwrap().age_s, None);
     }
 
     #[test]

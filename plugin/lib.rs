@@ -18,6 +18,8 @@
 //! - [`solve`]: the [`solve::Solver`] trait and the geometric baseline [`solve::MdsProcrustes`].
 //! - [`metrics`] and [`eval`]: the project's metrics and the end-to-end evaluation behind `wip-mocap eval`.
 //! - [`recording`]: the CSV recording format.
+//! - [`device`]: UWB sources (CDP over UDP, NLink and text over serial, replays, the simulator), the rig
+//!   config, and the recorder.
 //!
 //! Conventions: metres and seconds; world frame right-handed, Y up, floor at y = 0, origin at the first
 //! anchor, +X towards the second; joints in SMPL-24 order ([`skeleton::SMPL24_NAMES`]).
@@ -45,3 +47,4 @@ pub mod recording;
 pub mod sim;
 pub mod skeleton;
 pub mod solve;
+pub mod device;

@@ -241,3 +241,62 @@ fn demo_bvh_round_trips_through_the_cli() {
     let back = wip_mocap::motion::Bvh::read(&out).unwrap();
     assert_eq!(back, demo_bvh(2.0));
 }
+
+#[test]
+fn record_from_the_simulator_and_from_a_replay_with_limits() {
+    let dir = tempfile::tempdir().unwrap();
+    let motion = dir.path().join("walk.bvh");
+    demo_bvh(2.0).write(&motion).unwrap();
+    let a = dir.path().join("a.csv");
+    let src = format!("sim://{}?noise=paper&speed=max", motion.display());
+    let o = run(&["record", "--source", &src, "--out", a.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("wrote 1980 samples"), "{}", stderr(&o));
+    let rec = read_recording(std::io::BufReader::new(std::fs::File::open(&a).unwrap()), "a.csv").unwrap();
+    assert_eq!((rec.samples.len(), rec.sites), (1980, 6));
+    let b = dir.path().join("b.csv");
+    let o = run(&["record", "--source", &format!("replay://{}?speed=max", a.display()), "--out", b.to_str().unwrap(), "--samples", "500"]);
+    assert!(o.status.success() && stderr(&o).contains("wrote 500 samples"), "{}", stderr(&o));
+    let c = dir.path().join("c.csv");
+    let o = run(&["record", "--source", &format!("replay://{}", a.display()), "--out", c.to_str().unwrap(), "--seconds", "0.5"]);
+    assert!(o.status.success() && stderr(&o).contains("stopped by 0.5 s elapsed"), "{}", stderr(&o));
+
+    let rig = dir.path().join("rig.toml");
+    let bad_rig = include_str!("../assets/config/rig.example.toml").replace("position = [0.0, 0.0, 0.0]", "position = [1.0, 0.0, 0.0]");
+    std::fs::write(&rig, bad_rig).unwrap();
+    let o = run(&["record", "--source", &src, "--rig", rig.to_str().unwrap(), "--out", c.to_str().unwrap()]);
+    assert!(!o.status.success() && stderr(&o).contains("rig.toml:10: anchor_o must be at [0, 0, 0]"), "{}", stderr(&o));
+    let o = run(&["record", "--source", "cdp://nowhere", "--out", c.to_str().unwrap()]);
+    assert!(!o.status.success() && stderr(&o).contains("not IPv4-address:port"));
+    let o = run(&["record", "--source", "replay:///no/such.csv", "--out", c.to_str().unwrap()]);
+    assert!(!o.status.success() && stderr(&o).contains("/no/such.csv"));
+}
+
+#[test]
+fn record_flushes_everything_on_sigint() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("live.csv");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_wip-mocap"))
+        .args(["record", "--source", "sim://demo?noise=clean", "--out", out.to_str().unwrap()])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Let it record for a while in real time, then interrupt it as Ctrl-C would.
+    let start = std::time::Instant::now();
+    while start.elapsed() < std::time::Duration::from_secs(20) {
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        if std::fs::metadata(&out).map(|m| m.len() > 20_000).unwrap_or(false) {
+            break;
+        }
+    }
+    // SAFETY: sending a signal to our own child process.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let o = child.wait_with_output().unwrap();
+    let err = stderr(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("stopped by signal"), "{err}");
+    let n: usize = err.split("wrote ").nth(1).and_then(|r| r.split(' ').next()).and_then(|n| n.parse().ok()).unwrap();
+    let rec = read_recording(std::io::BufReader::new(std::fs::File::open(&out).unwrap()), "live.csv").unwrap();
+    assert_eq!(rec.samples.len(), n, "every sample the recorder counted is in the file");
+    assert!(n > 100);
+}

@@ -4,6 +4,7 @@
 //! - `simulate`: motion → a recording of simulated ranges.
 //! - `dataset build`: a BVH tree → one `.npz` for training.
 //! - `demo`: writes the built-in demo motion as BVH.
+//! - `record`: any source URI to a recording; `devices`: what UWB hardware answers.
 //!
 //! Without `--motion`, `eval` and `simulate` use the built-in demo walk, so the tool works with no set-up.
 
@@ -38,6 +39,30 @@ enum Command {
     Dataset {
         #[command(subcommand)]
         command: DatasetCommand,
+    },
+    /// Record a UWB source (cdp://, nlink://, serial://, replay://, sim://) to a recording (CSV).
+    Record {
+        /// Source URI, e.g. `cdp://239.255.76.67:7667?iface=192.168.1.10` or `sim://demo?noise=realistic`.
+        #[arg(long)]
+        source: String,
+        /// Rig config (TOML) mapping device ids to sites and anchors; without it raw device ids are recorded.
+        #[arg(long)]
+        rig: Option<PathBuf>,
+        /// Output recording.
+        #[arg(long)]
+        out: PathBuf,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Stop after this many samples.
+        #[arg(long)]
+        samples: Option<u64>,
+    },
+    /// List serial ports and what answers on them, and listen for CDP on the default multicast group.
+    Devices {
+        /// Seconds to listen on each port and baud rate.
+        #[arg(long, default_value_t = 0.5)]
+        listen: f64,
     },
     /// Write the built-in demo motion (a procedural walk) as a BVH file.
     Demo {
@@ -150,6 +175,8 @@ fn main() -> ExitCode {
         Command::Eval(a) => run_eval(a),
         Command::Simulate(a) => run_simulate(a),
         Command::Dataset { command: DatasetCommand::Build { motion, out, conv, split, seed } } => run_dataset(&motion, &out, &conv, &split, seed),
+        Command::Record { source, rig, out, seconds, samples } => run_record(&source, rig.as_deref(), &out, seconds, samples),
+        Command::Devices { listen } => run_devices(listen),
         Command::Demo { out, seconds } => {
             if !(seconds > 0.0 && seconds.is_finite()) {
                 Err(format!("--seconds must be positive, got {seconds}"))
@@ -356,5 +383,86 @@ fn run_dataset(motion: &Path, out: &Path, conv: &ConversionArgs, split: &str, se
         summary.frames as f64 / conv.fps / 60.0,
         conv.fps
     );
+    Ok(())
+}
+
+fn run_record(uri: &str, rig: Option<&Path>, out: &Path, seconds: Option<f64>, samples: Option<u64>) -> Result<(), String> {
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+    use wip_mocap::device::{self, SourceSpec, recorder, rig::Rig};
+    if let Some(s) = seconds
+        && !(s > 0.0 && s.is_finite())
+    {
+        return Err(format!("--seconds must be positive, got {s}"));
+    }
+    let layouts = LayoutRegistry::default();
+    let spec = SourceSpec::parse(uri)?;
+    let rig = match rig {
+        Some(p) => Some(Rig::read(p, &layouts).map_err(|e| e.to_string())?),
+        None => spec.implied_rig(&layouts),
+    };
+    let flag = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, flag.clone()).map_err(|e| format!("cannot install the signal handler: {e}"))?;
+    }
+    let mut source = device::open_source(uri, device::DEFAULT_CAPACITY)?;
+    let file = std::fs::File::create(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let meta = vec![("source".to_string(), uri.to_string())];
+    let stop = recorder::StopWhen { seconds, samples, flag: Some(flag) };
+    eprintln!("recording {uri} to {} (Ctrl-C stops and flushes)", out.display());
+    let sum = recorder::record(&mut source, rig.as_ref(), file, &stop, &meta).map_err(|e| format!("{}: {e}", out.display()))?;
+    let c = source.counters.snapshot();
+    eprintln!(
+        "wrote {} samples to {} (stopped by {}); source: {} packets, {} malformed, {} unknown items, {} dropped by overflow, {} reconnects",
+        sum.samples, out.display(), sum.stopped_by, c.packets, c.malformed, c.unknown_items, c.dropped_overflow, c.reconnects
+    );
+    if rig.is_some() && sum.unmapped > 0 {
+        eprintln!("warning: {} samples came from devices the rig does not name (written with their raw ids)", sum.unmapped);
+    }
+    for e in sum.events.iter().filter(|e| !e.starts_with("Connected") && !e.starts_with("Finished")) {
+        eprintln!("event: {e}");
+    }
+    Ok(())
+}
+
+fn run_devices(listen: f64) -> Result<(), String> {
+    use wip_mocap::device::{self, SourceMessage};
+    if !(listen > 0.0 && listen.is_finite()) {
+        return Err(format!("--listen must be positive, got {listen}"));
+    }
+    let dur = std::time::Duration::from_secs_f64(listen);
+    #[cfg(feature = "serial")]
+    {
+        let ports = device::serial::list_ports();
+        if ports.is_empty() {
+            println!("serial: no ports found");
+        }
+        for p in ports {
+            println!("serial {p}: {}", device::serial::probe(&p, dur));
+        }
+    }
+    #[cfg(not(feature = "serial"))]
+    println!("serial: this build has no serial support (feature `serial`)");
+    let uri = "cdp://239.255.76.67:7667";
+    match device::open_source(uri, device::DEFAULT_CAPACITY) {
+        Err(e) => println!("{uri}: {e}"),
+        Ok(mut h) => {
+            std::thread::sleep(dur.max(std::time::Duration::from_secs(1)));
+            h.stop();
+            let mut ids = std::collections::BTreeSet::new();
+            for m in h.rx.try_iter() {
+                if let SourceMessage::Sample(s) = m {
+                    ids.insert(s.a);
+                    ids.insert(s.b);
+                }
+            }
+            let c = h.counters.snapshot();
+            if c.packets == 0 {
+                println!("{uri}: nothing heard");
+            } else {
+                println!("{uri}: {} packets ({} malformed) from devices {}", c.packets, c.malformed, ids.into_iter().collect::<Vec<_>>().join(", "));
+            }
+        }
+    }
     Ok(())
 }

@@ -1,0 +1,141 @@
+//! The recorder: any source to the recording format, without losing a sample.
+//!
+//! With a rig, device ids become node names (the site, or `subject.site` when the rig has several
+//! subjects, and the anchor names) and the header carries the sites and anchor positions, so the file
+//! replays without the rig. Without a rig the raw device ids are written and the header has no sites.
+//! Samples between devices the rig does not know are still written, under their raw ids, and counted:
+//! nothing recorded is lost. The file is flushed every quarter second, at the end, and when the stop
+//! flag is raised (the CLI raises it on SIGINT/SIGTERM).
+
+use super::rig::Rig;
+use super::{SourceHandle, SourceMessage, SourceStatus};
+use crate::recording::{COLUMNS, MAGIC};
+use std::collections::HashMap;
+use std::io::Write;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// When to stop recording (whichever comes first; the source finishing always stops).
+#[derive(Clone, Debug, Default)]
+pub struct StopWhen {
+    /// After this many seconds of wall time.
+    pub seconds: Option<f64>,
+    /// After this many samples.
+    pub samples: Option<u64>,
+    /// When this flag is raised (signals).
+    pub flag: Option<Arc<AtomicBool>>,
+}
+
+/// What a recording session did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RecordSummary {
+    /// Samples written.
+    pub samples: u64,
+    /// Samples whose devices the rig does not know (written with raw ids).
+    pub unmapped: u64,
+    /// Status events seen (connects, disconnects, errors).
+    pub events: Vec<String>,
+    /// Why recording stopped.
+    pub stopped_by: String,
+}
+
+/// The node names a rig gives to device ids.
+pub fn rig_names(rig: &Rig) -> HashMap<String, String> {
+    let mut m = HashMap::new();
+    let many = rig.subjects.len() > 1;
+    for s in &rig.subjects {
+        for (site, id) in s.layout.site_names().iter().zip(&s.site_ids) {
+            m.insert(id.clone(), if many { format!("{}.{site}", s.name) } else { site.clone() });
+        }
+    }
+    for (name, id) in rig.anchors.names.iter().zip(&rig.anchor_ids) {
+        m.insert(id.clone(), name.clone());
+    }
+    m
+}
+
+/// Writes `source` to `out` until a stop condition holds.
+pub fn record(source: &mut SourceHandle, rig: Option<&Rig>, out: impl Write, stop: &StopWhen, meta: &[(String, String)]) -> std::io::Result<RecordSummary> {
+    let mut out = std::io::BufWriter::new(out);
+    writeln!(out, "{MAGIC}")?;
+    let names = rig.map(rig_names).unwrap_or_default();
+    if let Some(rig) = rig {
+        let many = rig.subjects.len() > 1;
+        let sites: Vec<String> = rig
+            .subjects
+            .iter()
+            .flat_map(|s| s.layout.site_names().into_iter().map(move |n| if many { format!("{}.{n}", s.name) } else { n }))
+            .collect();
+        writeln!(out, "# sites: {}", sites.join(","))?;
+        let a: Vec<String> = rig.anchors.names.iter().zip(rig.anchors.positions).map(|(n, p)| format!("{n}={},{},{}", p.x, p.y, p.z)).collect();
+        writeln!(out, "# anchors: {}", a.join(";"))?;
+        let subj: Vec<String> = rig.subjects.iter().map(|s| format!("{}:{}", s.name, s.layout.name)).collect();
+        writeln!(out, "# subjects: {}", subj.join(","))?;
+    }
+    for (k, v) in meta {
+        writeln!(out, "# {k}: {v}")?;
+    }
+    writeln!(out, "{COLUMNS}")?;
+    let start = Instant::now();
+    let mut last_flush = Instant::now();
+    let mut sum = RecordSummary::default();
+    let stopped_by = loop {
+        if let Some(f) = &stop.flag
+            && f.load(Ordering::Relaxed)
+        {
+            break "signal".to_string();
+        }
+        if let Some(s) = stop.seconds
+            && start.elapsed().as_secs_f64() >= s
+        {
+            break format!("{s} s elapsed");
+        }
+        if let Some(n) = stop.samples
+            && sum.samples >= n
+        {
+            break format!("{n} samples");
+        }
+        match source.rx.recv_timeout(Duration::from_millis(20)) {
+            Ok(SourceMessage::Sample(s)) => {
+                let name = |id: &String| match names.get(id) {
+                    Some(n) => (n.clone(), true),
+                    None => (id.clone(), rig.is_none()),
+                };
+                let ((a, ka), (b, kb)) = (name(&s.a), name(&s.b));
+                if !(ka && kb) {
+                    sum.unmapped += 1;
+                }
+                writeln!(out, "{:.6},{a},{b},{:.6},{:.3}", s.t, s.distance_m, s.quality)?;
+                sum.samples += 1;
+            }
+            Ok(SourceMessage::Status(st)) => {
+                sum.events.push(format!("{st:?}"));
+                if st == SourceStatus::Finished {
+                    break "source finished".into();
+                }
+            }
+            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
+            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break "source ended".into(),
+        }
+        if last_flush.elapsed() > Duration::from_millis(250) {
+            out.flush()?;
+            last_flush = Instant::now();
+        }
+    };
+    // Whatever the source still holds is written too: a stop never drops queued samples (a sample-count
+    // limit is exact, so it keeps none).
+    source.stop();
+    let drain: Vec<SourceMessage> = if stop.samples.is_some_and(|n| sum.samples >= n) { vec![] } else { source.rx.try_iter().collect() };
+    for m in drain {
+        if let SourceMessage::Sample(s) = m {
+            let a = names.get(&s.a).cloned().unwrap_or(s.a.clone());
+            let b = names.get(&s.b).cloned().unwrap_or(s.b.clone());
+            writeln!(out, "{:.6},{a},{b},{:.6},{:.3}", s.t, s.distance_m, s.quality)?;
+            sum.samples += 1;
+        }
+    }
+    out.flush()?;
+    sum.stopped_by = stopped_by;
+    Ok(sum)
+}

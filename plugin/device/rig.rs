@@ -1,0 +1,283 @@
+//! The rig config: which device sits where.
+//!
+//! ```toml
+//! # Anchors define the world frame: anchor_o at the origin, anchor_x on +X, anchor_z on the floor at +Z.
+//! [anchors]
+//! anchor_o = { id = "4E:21:0100", position = [0.0, 0.0, 0.0] }
+//! anchor_x = { id = "4E:21:0101", position = [3.0, 0.0, 0.0] }
+//! anchor_z = { id = "4E:21:0102", position = [0.0, 0.0, 3.0] }
+//!
+//! [[subject]]
+//! name = "performer"
+//! layout = "feet"
+//! sites = { pelvis = "4E:21:0001", head = "4E:21:0002", l_wrist = "4E:21:0003",
+//!           r_wrist = "4E:21:0004", l_foot = "4E:21:0005", r_foot = "4E:21:0006" }
+//! ```
+//!
+//! Device ids are strings: a CDP serial as printed (`4E:21:0001`), an NLink id with its role (`T1`, `A0`),
+//! or a text board's label. Several subjects share the anchors. Every error names the file and line.
+
+use crate::pwd::node_names;
+use crate::sim::RangeSample;
+use crate::skeleton::{Anchors, LayoutRegistry, SensorLayout};
+use glam::DVec3;
+use serde::Deserialize;
+use std::collections::{BTreeMap, HashMap};
+
+use super::DeviceSample;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RigFile {
+    anchors: BTreeMap<String, AnchorEntry>,
+    #[serde(default, rename = "subject")]
+    subjects: Vec<SubjectEntry>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AnchorEntry {
+    id: String,
+    position: [f64; 3],
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SubjectEntry {
+    name: String,
+    #[serde(default = "default_layout")]
+    layout: String,
+    sites: BTreeMap<String, String>,
+}
+
+fn default_layout() -> String {
+    "feet".into()
+}
+
+/// One subject of a rig.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RigSubject {
+    /// Subject name.
+    pub name: String,
+    /// Its sensor layout.
+    pub layout: SensorLayout,
+    /// Device id of each site, in layout order.
+    pub site_ids: Vec<String>,
+}
+
+impl RigSubject {
+    /// Node names of this subject's frames (sites, then anchors).
+    pub fn node_names(&self, anchors: &Anchors) -> Vec<String> {
+        node_names(&self.layout.site_names(), anchors)
+    }
+}
+
+/// A validated rig.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Rig {
+    /// Anchor names and positions (the world frame).
+    pub anchors: Anchors,
+    /// Device ids of the anchors, `[o, x, z]`.
+    pub anchor_ids: [String; 3],
+    /// The subjects.
+    pub subjects: Vec<RigSubject>,
+}
+
+/// A rig error with its location.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{path}:{line}: {message}")]
+pub struct RigError {
+    /// The file.
+    pub path: String,
+    /// 1-based line (0 when not known).
+    pub line: usize,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl Rig {
+    /// Reads and validates a rig file.
+    pub fn read(path: &std::path::Path, layouts: &LayoutRegistry) -> Result<Self, RigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| RigError { path: path.display().to_string(), line: 0, message: e.to_string() })?;
+        Self::parse(&text, &path.display().to_string(), layouts)
+    }
+
+    /// Parses and validates rig TOML; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str, layouts: &LayoutRegistry) -> Result<Self, RigError> {
+        // The first non-comment line that mentions `needle` (serde's spans do not reach validation errors).
+        let line_of = |needle: &str| text.lines().position(|l| !l.trim_start().starts_with('#') && l.contains(needle)).map_or(0, |i| i + 1);
+        let err = |line: usize, message: String| RigError { path: origin.into(), line, message };
+        let file: RigFile = toml::from_str(text).map_err(|e| {
+            let line = e.span().map(|s| text[..s.start].lines().count().max(1)).unwrap_or(0);
+            err(line, e.message().to_string())
+        })?;
+        let names = ["anchor_o", "anchor_x", "anchor_z"];
+        for k in file.anchors.keys() {
+            if !names.contains(&k.as_str()) {
+                return Err(err(line_of(k), format!("unknown anchor `{k}`: the anchors are anchor_o, anchor_x and anchor_z")));
+            }
+        }
+        let mut pos = [DVec3::ZERO; 3];
+        let mut ids: [String; 3] = Default::default();
+        for (k, n) in names.iter().enumerate() {
+            let a = file.anchors.get(*n).ok_or_else(|| err(line_of("[anchors]"), format!("anchor `{n}` is missing")))?;
+            if a.position.iter().any(|v| !v.is_finite()) {
+                return Err(err(line_of(n), format!("anchor `{n}`: position is not finite")));
+            }
+            pos[k] = DVec3::from_array(a.position);
+            ids[k] = a.id.clone();
+        }
+        let tol = 1e-6;
+        if pos[0].length() > tol {
+            return Err(err(line_of("anchor_o"), "anchor_o must be at [0, 0, 0]: its position defines the world origin".into()));
+        }
+        if pos[1].x <= 0.2 || pos[1].y.abs() > tol || pos[1].z.abs() > tol {
+            return Err(err(line_of("anchor_x"), "anchor_x must be at [x, 0, 0] with x > 0.2 m: it defines +X".into()));
+        }
+        if pos[2].y.abs() > tol || pos[2].z <= 0.2 {
+            return Err(err(line_of("anchor_z"), "anchor_z must lie on the floor (y = 0) at z > 0.2 m".into()));
+        }
+        let anchors = Anchors::new(pos[1].x, pos[2]);
+        let mut seen: HashMap<String, String> = HashMap::new();
+        for (k, id) in ids.iter().enumerate() {
+            if let Some(other) = seen.insert(id.clone(), names[k].to_string()) {
+                return Err(err(line_of(id), format!("device `{id}` is used twice ({other} and {})", names[k])));
+            }
+        }
+        if file.subjects.is_empty() {
+            return Err(err(0, "the rig has no [[subject]]".into()));
+        }
+        let mut subjects = Vec::new();
+        for s in &file.subjects {
+            if subjects.iter().any(|x: &RigSubject| x.name == s.name) {
+                return Err(err(line_of(&s.name), format!("subject `{}` is declared twice", s.name)));
+            }
+            let layout = layouts.get(&s.layout).map_err(|m| err(line_of(&s.layout), m))?.clone();
+            for k in s.sites.keys() {
+                if !layout.sites.iter().any(|x| &x.name == k) {
+                    return Err(err(line_of(k), format!("subject `{}`: `{k}` is not a site of layout `{}` ({})", s.name, layout.name, layout.site_names().join(", "))));
+                }
+            }
+            let mut site_ids = Vec::new();
+            for site in &layout.sites {
+                let id = s.sites.get(&site.name).ok_or_else(|| err(line_of(&s.name), format!("subject `{}`: site `{}` has no device", s.name, site.name)))?;
+                if let Some(other) = seen.insert(id.clone(), format!("{}.{}", s.name, site.name)) {
+                    return Err(err(line_of(id), format!("device `{id}` is used twice ({other} and {}.{})", s.name, site.name)));
+                }
+                site_ids.push(id.clone());
+            }
+            subjects.push(RigSubject { name: s.name.clone(), layout, site_ids });
+        }
+        Ok(Self { anchors, anchor_ids: ids, subjects })
+    }
+
+    /// A rig whose device ids are the node names themselves (the simulator and replays of simulated
+    /// recordings use it).
+    pub fn by_name(layout: SensorLayout, anchors: Anchors) -> Self {
+        let site_ids = layout.site_names();
+        let anchor_ids = anchors.names.clone();
+        Self { anchors, anchor_ids, subjects: vec![RigSubject { name: "subject".into(), layout, site_ids }] }
+    }
+}
+
+/// Maps device samples onto subjects' nodes.
+#[derive(Clone, Debug)]
+pub struct Router {
+    nodes: HashMap<String, Vec<(usize, u16)>>,
+    sites: Vec<u16>,
+    /// Samples with a device id the rig does not know, by id.
+    pub unknown: BTreeMap<String, u64>,
+}
+
+impl Router {
+    /// A router for `rig`.
+    pub fn new(rig: &Rig) -> Self {
+        let mut nodes: HashMap<String, Vec<(usize, u16)>> = HashMap::new();
+        for (si, s) in rig.subjects.iter().enumerate() {
+            for (k, id) in s.site_ids.iter().enumerate() {
+                nodes.entry(id.clone()).or_default().push((si, k as u16));
+            }
+            for (k, id) in rig.anchor_ids.iter().enumerate() {
+                nodes.entry(id.clone()).or_default().push((si, (s.site_ids.len() + k) as u16));
+            }
+        }
+        Self { nodes, sites: rig.subjects.iter().map(|s| s.site_ids.len() as u16).collect(), unknown: BTreeMap::new() }
+    }
+
+    /// The subject samples for one device sample: one per subject that has both devices (anchor–anchor
+    /// pairs and pairs across subjects give none).
+    pub fn route(&mut self, s: &DeviceSample, mut out: impl FnMut(usize, RangeSample)) {
+        let (Some(a), Some(b)) = (self.nodes.get(&s.a), self.nodes.get(&s.b)) else {
+            for id in [&s.a, &s.b] {
+                if !self.nodes.contains_key(id) {
+                    *self.unknown.entry(id.clone()).or_default() += 1;
+                }
+            }
+            return;
+        };
+        for &(sa, na) in a {
+            for &(sb, nb) in b {
+                // Anchor–anchor distances come from the rig, never from measurements.
+                if sa == sb && na != nb && na.min(nb) < self.sites[sa] {
+                    out(sa, RangeSample { t: s.t, node_a: na, node_b: nb, distance_m: s.distance_m, quality: s.quality });
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const RIG: &str = r#"
+[anchors]
+anchor_o = { id = "A0", position = [0.0, 0.0, 0.0] }
+anchor_x = { id = "A1", position = [4.0, 0.0, 0.0] }
+anchor_z = { id = "A2", position = [0.5, 0.0, 3.0] }
+
+[[subject]]
+name = "alice"
+sites = { pelvis = "T0", head = "T1", l_wrist = "T2", r_wrist = "T3", l_foot = "T4", r_foot = "T5" }
+
+[[subject]]
+name = "bob"
+layout = "knees"
+sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee = "T14", r_knee = "T15" }
+"#;
+
+    #[test]
+    fn a_two_subject_rig_routes_samples_to_the_right_nodes() {
+        let rig = Rig::parse(RIG, "rig.toml", &LayoutRegistry::default()).unwrap();
+        assert_eq!(rig.subjects.len(), 2);
+        assert_eq!(rig.anchors.positions[2], DVec3::new(0.5, 0.0, 3.0));
+        let mut r = Router::new(&rig);
+        let s = |a: &str, b: &str| DeviceSample { t: 1.0, a: a.into(), b: b.into(), distance_m: 2.0, quality: 1.0, rssi_dbm: None };
+        let mut got = Vec::new();
+        for x in [s("T1", "T0"), s("T14", "A1"), s("T0", "T10"), s("A0", "A1"), s("Z9", "T0")] {
+            r.route(&x, |subj, rs| got.push((subj, rs.node_a, rs.node_b)));
+        }
+        assert_eq!(got, vec![(0, 1, 0), (1, 4, 7)]);
+        assert_eq!(r.unknown.get("Z9"), Some(&1));
+    }
+
+    #[test]
+    fn the_shipped_example_rig_parses() {
+        let rig = Rig::parse(include_str!("../../assets/config/rig.example.toml"), "rig.example.toml", &LayoutRegistry::default()).unwrap();
+        assert_eq!(rig.subjects[0].site_ids[0], "4E:21:0001");
+        assert_eq!(rig.anchor_ids[2], "4E:21:0102");
+    }
+
+    #[test]
+    fn rig_errors_name_file_line_and_what() {
+        let reg = LayoutRegistry::default();
+        let e = |t: &str| Rig::parse(t, "rig.toml", &reg).unwrap_err().to_string();
+        assert!(e(&RIG.replace("[4.0, 0.0, 0.0]", "[4.0, 1.0, 0.0]")).starts_with("rig.toml:4: anchor_x must be"));
+        assert!(e(&RIG.replace("\"T5\"", "\"T4\"")).contains("device `T4` is used twice"));
+        assert!(e(&RIG.replace("l_foot = \"T4\", ", "")).contains("site `l_foot` has no device"));
+        assert!(e(&RIG.replace("l_knee", "l_elbow")).contains("`l_elbow` is not a site of layout `knees`"));
+        assert!(e(&RIG.replace("knees", "tripod")).contains("unknown layout `tripod`"));
+        assert!(e(&RIG.replace("position = [0.0, 0.0, 0.0]", "position = [0.0, 0.0]")).starts_with("rig.toml:3:"));
+        assert!(e("[anchors]\n").contains("anchor `anchor_o` is missing"));
+    }
+}
