@@ -18,6 +18,7 @@
 //! - [`solve`]: the [`solve::Solver`] trait and the geometric baseline [`solve::MdsProcrustes`].
 //! - [`metrics`] and [`eval`]: the project's metrics and the end-to-end evaluation behind `wip-mocap eval`.
 //! - [`recording`]: the CSV recording format.
+//! - [`ik`]: FABRIK, CCD and two-bone IK on joint positions, with hinge and cone limits.
 //! - [`device`]: UWB sources (CDP over UDP, NLink and text over serial, replays, the simulator), the rig
 //!   config, and the recorder.
 //!
@@ -48,3 +49,4 @@ pub mod sim;
 pub mod skeleton;
 pub mod solve;
 pub mod device;
+pub mod ik;

@@ -276,7 +276,7 @@ fn record_from_the_simulator_and_from_a_replay_with_limits() {
 fn record_flushes_everything_on_sigint() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("live.csv");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_wip-mocap"))
+    let child = Command::new(env!("CARGO_BIN_EXE_wip-mocap"))
         .args(["record", "--source", "sim://demo?noise=clean", "--out", out.to_str().unwrap()])
         .stderr(std::process::Stdio::piped())
         .spawn()

@@ -1,0 +1,81 @@
+//! CCD (cyclic coordinate descent) on a serial chain, limits applied after every joint update.
+
+use super::{Budget, Chain, SolveReport};
+use glam::{Quat, Vec3};
+
+/// Solves `chain` towards `target` in place (one iteration = one sweep from the tip's parent to the root).
+pub fn solve(chain: &mut Chain, target: Vec3, budget: Budget) -> SolveReport {
+    let n = chain.joints.len();
+    let mut iterations = 0;
+    let mut error = (chain.tip() - target).length();
+    while iterations < budget.max_iterations && error > budget.tolerance {
+        for i in (0..n - 1).rev() {
+            let pivot = chain.joints[i];
+            let to_tip = chain.tip() - pivot;
+            let to_target = target - pivot;
+            if to_tip.length_squared() < 1e-12 || to_target.length_squared() < 1e-12 {
+                continue;
+            }
+            let q = Quat::from_rotation_arc(to_tip.normalize(), to_target.normalize());
+            for j in i + 1..n {
+                chain.joints[j] = pivot + q * (chain.joints[j] - pivot);
+            }
+            chain.enforce();
+        }
+        iterations += 1;
+        let e = (chain.tip() - target).length();
+        if (error - e).abs() < 1e-7 && e > budget.tolerance && iterations > 4 {
+            error = e;
+            break; // stalled: unreachable or blocked by limits
+        }
+        error = e;
+    }
+    SolveReport { iterations, error, reached: error <= budget.tolerance }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ik::JointLimit;
+    use crate::ik::test_util::{random_chain, random_target};
+    use crate::sim::rng::Rng;
+
+    #[test]
+    fn reachable_targets_are_met_within_a_millimetre() {
+        let mut rng = Rng::new(4);
+        let budget = Budget { max_iterations: 300, tolerance: 1e-4 };
+        let mut met = 0;
+        let trials = 200;
+        for _ in 0..trials {
+            let mut c = random_chain(&mut rng, 3);
+            let max_len = c.lengths.iter().copied().fold(0.0, f32::max);
+            let min_reach = (2.0 * max_len - c.reach()).max(0.0);
+            let target = loop {
+                let t = random_target(&mut rng, 0.85 * c.reach());
+                if t.length() > min_reach + 0.05 {
+                    break t;
+                }
+            };
+            let r = solve(&mut c, target, budget);
+            assert!(c.is_valid(1e-4));
+            met += (r.error < 1e-3) as usize;
+        }
+        // CCD can stall in rare configurations; it must converge in the overwhelming majority.
+        assert!(met >= trials * 97 / 100, "{met} of {trials}");
+    }
+
+    #[test]
+    fn limits_are_never_exceeded() {
+        let mut rng = Rng::new(5);
+        for _ in 0..200 {
+            let mut c = random_chain(&mut rng, 4);
+            for l in c.limits.iter_mut() {
+                *l = JointLimit::Cone { max: rng.range(0.2, 1.0) as f32 };
+            }
+            c.enforce();
+            let t = random_target(&mut rng, c.reach());
+            solve(&mut c, t, Budget::default());
+            assert!(c.is_valid(1e-4));
+        }
+    }
+}

@@ -1,0 +1,102 @@
+//! FABRIK (forward and backward reaching IK) on a serial chain, limits applied in every forward pass.
+
+use super::{Budget, Chain, SolveReport};
+use glam::Vec3;
+
+/// Solves `chain` towards `target` in place. Unreachable targets straighten the chain towards them.
+pub fn solve(chain: &mut Chain, target: Vec3, budget: Budget) -> SolveReport {
+    let root = chain.joints[0];
+    let n = chain.joints.len();
+    if (target - root).length() >= chain.reach() {
+        let dir = (target - root).normalize_or(chain.root_dir);
+        for i in 1..n {
+            chain.joints[i] = chain.joints[i - 1] + dir * chain.lengths[i - 1];
+        }
+        chain.enforce();
+        return SolveReport { iterations: 1, error: (chain.tip() - target).length(), reached: false };
+    }
+    let mut iterations = 0;
+    let mut error = (chain.tip() - target).length();
+    while iterations < budget.max_iterations && error > budget.tolerance {
+        // Backward: pin the tip on the target and walk to the root.
+        chain.joints[n - 1] = target;
+        for i in (0..n - 1).rev() {
+            let dir = (chain.joints[i] - chain.joints[i + 1]).normalize_or(-chain.root_dir);
+            chain.joints[i] = chain.joints[i + 1] + dir * chain.lengths[i];
+        }
+        // Forward: pin the root and walk out, applying each joint's limit.
+        chain.joints[0] = root;
+        chain.enforce();
+        iterations += 1;
+        error = (chain.tip() - target).length();
+    }
+    SolveReport { iterations, error, reached: error <= budget.tolerance }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ik::JointLimit;
+    use crate::ik::test_util::{random_chain, random_target};
+    use crate::sim::rng::Rng;
+
+    #[test]
+    fn reachable_targets_are_met_within_a_millimetre() {
+        let mut rng = Rng::new(1);
+        let budget = Budget { max_iterations: 100, tolerance: 1e-4 };
+        let mut worst = 0usize;
+        for _ in 0..300 {
+            let bones = 2 + (rng.uniform() * 5.0) as usize;
+            let mut c = random_chain(&mut rng, bones);
+            let max_len = c.lengths.iter().copied().fold(0.0, f32::max);
+            let min_reach = (2.0 * max_len - c.reach()).max(0.0);
+            let target = loop {
+                let t = random_target(&mut rng, 0.9 * c.reach());
+                if t.length() > min_reach + 0.05 {
+                    break t;
+                }
+            };
+            let r = solve(&mut c, target, budget);
+            assert!(r.error < 1e-3, "error {} after {} iterations", r.error, r.iterations);
+            assert!(c.is_valid(1e-4));
+            assert_eq!(c.joints[0], Vec3::ZERO);
+            worst = worst.max(r.iterations);
+        }
+        assert!(worst <= 100);
+    }
+
+    #[test]
+    fn unreachable_targets_straighten_the_chain_towards_them() {
+        let mut rng = Rng::new(2);
+        let mut c = random_chain(&mut rng, 4);
+        let target = Vec3::new(3.0, 1.0, -2.0) * c.reach();
+        let r = solve(&mut c, target, Budget::default());
+        assert!(!r.reached);
+        let dir = target.normalize();
+        for (i, p) in c.joints.iter().enumerate() {
+            let along: f32 = c.lengths[..i].iter().sum();
+            assert!((*p - dir * along).length() < 1e-4, "joint {i} off the line");
+        }
+    }
+
+    #[test]
+    fn limits_are_never_exceeded() {
+        let mut rng = Rng::new(3);
+        for _ in 0..300 {
+            let mut c = random_chain(&mut rng, 4);
+            for i in 0..c.limits.len() {
+                c.limits[i] = if rng.chance(0.5) {
+                    JointLimit::Cone { max: rng.range(0.2, 1.2) as f32 }
+                } else {
+                    let axis = Vec3::new(rng.range(-1.0, 1.0) as f32, rng.range(-1.0, 1.0) as f32, rng.range(-1.0, 1.0) as f32).normalize();
+                    JointLimit::Hinge { axis, min: -(rng.range(0.0, 1.0) as f32), max: rng.range(0.0, 1.5) as f32 }
+                };
+            }
+            c.enforce();
+            assert!(c.is_valid(1e-4), "enforce makes any pose valid");
+            let target = random_target(&mut rng, 1.2 * c.reach());
+            solve(&mut c, target, Budget::default());
+            assert!(c.is_valid(1e-4), "a solve never returns a pose outside the limits");
+        }
+    }
+}

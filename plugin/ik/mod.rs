@@ -1,0 +1,215 @@
+//! Inverse kinematics on joint positions (glam, f32): FABRIK, CCD and the analytic two-bone solver.
+//!
+//! A [`Chain`] is a serial chain of joint positions with fixed bone lengths. Solvers move the joints so the
+//! tip reaches a target while the root stays put and every bone keeps its length. Per-joint
+//! [`JointLimit`]s (a hinge with an angle range, or a swing cone) are applied inside every pass, so a solve
+//! never returns a pose that violates them. Every solver is deterministic and starts from the chain's
+//! current pose (warm start); [`Budget`] bounds iterations and sets the tolerance.
+//!
+//! Twist limits and multi-effector trees (sub-bases meeting at the centroid) need bone frames and are not
+//! here yet; neither is the humanoid retargeting that will drive glTF rigs.
+
+pub mod ccd;
+pub mod fabrik;
+pub mod two_bone;
+
+use glam::{Quat, Vec3};
+
+/// Iteration and tolerance budget of one solve.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Budget {
+    /// Most iterations (one backward + forward pass for FABRIK, one sweep for CCD).
+    pub max_iterations: usize,
+    /// Stop when the tip is this close to the target, metres.
+    pub tolerance: f32,
+}
+
+impl Default for Budget {
+    fn default() -> Self {
+        Self { max_iterations: 32, tolerance: 1e-4 }
+    }
+}
+
+/// What a solve did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SolveReport {
+    /// Iterations used.
+    pub iterations: usize,
+    /// Final tip-to-target distance, metres.
+    pub error: f32,
+    /// True when the target was within the chain's reach (and limits allowed it).
+    pub reached: bool,
+}
+
+/// A limit on the bend at a joint: the angle between the incoming bone (parent → joint) and the outgoing bone
+/// (joint → child).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum JointLimit {
+    /// No limit.
+    Free,
+    /// A hinge: the outgoing bone stays in the plane normal to `axis` (in world space), bent by an angle in
+    /// `[min, max]` radians about `axis` from the incoming bone's direction.
+    Hinge {
+        /// Hinge axis, world space (normalised internally).
+        axis: Vec3,
+        /// Smallest bend angle, radians.
+        min: f32,
+        /// Largest bend angle, radians.
+        max: f32,
+    },
+    /// A swing cone: the outgoing bone deviates from the incoming bone's direction by at most `max` radians.
+    Cone {
+        /// Half-angle of the cone, radians.
+        max: f32,
+    },
+}
+
+impl JointLimit {
+    /// The allowed outgoing direction closest to `dir`, given the incoming direction `incoming` (both unit).
+    pub fn constrain(&self, incoming: Vec3, dir: Vec3) -> Vec3 {
+        match *self {
+            JointLimit::Free => dir,
+            JointLimit::Cone { max } => {
+                let angle = incoming.angle_between(dir);
+                if angle <= max {
+                    return dir;
+                }
+                let axis = incoming.cross(dir);
+                let axis = if axis.length_squared() < 1e-12 { incoming.any_orthonormal_vector() } else { axis.normalize() };
+                Quat::from_axis_angle(axis, max) * incoming
+            }
+            JointLimit::Hinge { axis, min, max } => {
+                let axis = axis.normalize();
+                let inc = (incoming - axis * incoming.dot(axis)).normalize_or_zero();
+                if inc == Vec3::ZERO {
+                    return dir;
+                }
+                let d = dir - axis * dir.dot(axis);
+                let d = if d.length_squared() < 1e-12 { inc } else { d.normalize() };
+                let angle = inc.cross(d).dot(axis).atan2(inc.dot(d)).clamp(min, max);
+                Quat::from_axis_angle(axis, angle) * inc
+            }
+        }
+    }
+
+    /// True when the bend from `incoming` to `dir` satisfies the limit (within `eps` radians).
+    pub fn allows(&self, incoming: Vec3, dir: Vec3, eps: f32) -> bool {
+        match *self {
+            JointLimit::Free => true,
+            JointLimit::Cone { max } => incoming.angle_between(dir) <= max + eps,
+            JointLimit::Hinge { axis, min, max } => {
+                let axis = axis.normalize();
+                let inc = (incoming - axis * incoming.dot(axis)).normalize_or_zero();
+                if dir.dot(axis).abs() > eps.sin().max(1e-3) {
+                    return false;
+                }
+                let a = inc.cross(dir).dot(axis).atan2(inc.dot(dir));
+                a >= min - eps && a <= max + eps
+            }
+        }
+    }
+}
+
+/// A serial chain: joint positions root first, fixed bone lengths, a limit per joint.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Chain {
+    /// Joint positions, world space, root first.
+    pub joints: Vec<Vec3>,
+    /// Bone lengths (`joints.len() - 1`), taken from the initial pose.
+    pub lengths: Vec<f32>,
+    /// `limits[i]` constrains the bend at joint `i` (`limits[0]`, the root, bends relative to `root_dir`).
+    pub limits: Vec<JointLimit>,
+    /// The direction the root's incoming bone points in (the parent bone outside the chain), for the root's limit.
+    pub root_dir: Vec3,
+}
+
+impl Chain {
+    /// A chain through `joints` (at least two), all joints free.
+    pub fn new(joints: Vec<Vec3>) -> Self {
+        assert!(joints.len() >= 2, "a chain needs at least two joints");
+        let lengths = joints.windows(2).map(|w| (w[1] - w[0]).length()).collect();
+        let n = joints.len();
+        let root_dir = (joints[1] - joints[0]).normalize_or(Vec3::Y);
+        Self { joints, lengths, limits: vec![JointLimit::Free; n], root_dir }
+    }
+
+    /// Total length.
+    pub fn reach(&self) -> f32 {
+        self.lengths.iter().sum()
+    }
+
+    /// The tip position.
+    pub fn tip(&self) -> Vec3 {
+        *self.joints.last().expect("chains have joints")
+    }
+
+    /// Incoming direction at joint `i`.
+    fn incoming(&self, i: usize) -> Vec3 {
+        if i == 0 { self.root_dir } else { (self.joints[i] - self.joints[i - 1]).normalize_or(self.root_dir) }
+    }
+
+    /// Re-places joints from the root outwards with exact lengths and every limit applied.
+    pub fn enforce(&mut self) {
+        for i in 0..self.lengths.len() {
+            let inc = self.incoming(i);
+            let dir = (self.joints[i + 1] - self.joints[i]).normalize_or(inc);
+            let dir = self.limits[i].constrain(inc, dir);
+            self.joints[i + 1] = self.joints[i] + dir * self.lengths[i];
+        }
+    }
+
+    /// True when every bone has its length (within `eps`) and every limit holds.
+    pub fn is_valid(&self, eps: f32) -> bool {
+        (0..self.lengths.len()).all(|i| {
+            let d = self.joints[i + 1] - self.joints[i];
+            (d.length() - self.lengths[i]).abs() <= eps && self.limits[i].allows(self.incoming(i), d.normalize_or_zero(), 1e-3)
+        })
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod test_util {
+    use super::*;
+    use crate::sim::rng::Rng;
+
+    pub fn random_chain(rng: &mut Rng, bones: usize) -> Chain {
+        let mut p = vec![Vec3::ZERO];
+        let mut dir = Vec3::Y;
+        for _ in 0..bones {
+            let jitter = Vec3::new(rng.range(-0.5, 0.5) as f32, rng.range(-0.5, 0.5) as f32, rng.range(-0.5, 0.5) as f32);
+            dir = (dir + jitter).normalize();
+            let len = rng.range(0.1, 0.5) as f32;
+            p.push(*p.last().unwrap() + dir * len);
+        }
+        Chain::new(p)
+    }
+
+    pub fn random_target(rng: &mut Rng, radius: f32) -> Vec3 {
+        loop {
+            let v = Vec3::new(rng.range(-1.0, 1.0) as f32, rng.range(-1.0, 1.0) as f32, rng.range(-1.0, 1.0) as f32);
+            if v.length() <= 1.0 && v.length() > 0.05 {
+                return v * radius;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn limits_project_onto_the_allowed_set() {
+        let cone = JointLimit::Cone { max: 0.5 };
+        let c = cone.constrain(Vec3::Y, Vec3::X);
+        assert!((c.angle_between(Vec3::Y) - 0.5).abs() < 1e-5 && cone.allows(Vec3::Y, c, 1e-4));
+        assert_eq!(cone.constrain(Vec3::Y, Vec3::Y), Vec3::Y);
+        let hinge = JointLimit::Hinge { axis: Vec3::X, min: 0.0, max: 1.0 };
+        // Bending "backwards" (negative angle) clamps to the straight direction; off-plane components vanish.
+        let h = hinge.constrain(Vec3::Y, Vec3::new(0.3, 0.5, -0.5).normalize());
+        assert!(hinge.allows(Vec3::Y, h, 1e-4), "{h:?}");
+        assert!(h.x.abs() < 1e-6);
+        let bent = hinge.constrain(Vec3::Y, Vec3::Z);
+        assert!((bent.angle_between(Vec3::Y) - 1.0).abs() < 1e-5);
+    }
+}

@@ -1,0 +1,95 @@
+import numpy as np
+import torch
+
+from wip_train.data import MotionData, WindowSampler, paper_noise, pwd_np
+from wip_train.evaluate import evaluate_segments
+from wip_train.losses import losses
+from wip_train.train import build_model, fill_startup_stats, load_config, main
+
+
+def target(b=2, t=3):
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(b, t, 27, 3, generator=g)
+    x[..., 1] += 0.1
+    return x
+
+
+def test_each_loss_on_known_cases():
+    y = target()
+    d = torch.cdist(y, y)
+    total, terms = losses(y, d, y, stage=2)
+    assert all(v.item() < 1e-6 for v in terms.values()), terms
+    shifted = y + torch.tensor([0.3, 0.0, 0.0])
+    _, terms = losses(shifted, d, y, stage=2)
+    assert abs(terms["pos"].item() - 0.03) < 1e-6  # 0.3^2 / 3 coordinates
+    assert abs(terms["refs"].item() - 0.03) < 1e-6
+    assert terms["pd"].item() < 1e-6 and terms["rig"].item() < 1e-6 and terms["velo"].item() < 1e-9
+    below = y.clone()
+    below[..., 1] = -0.5
+    _, terms = losses(below, d, y)
+    assert abs(terms["grav"].item() - 0.5) < 1e-6
+    _, terms = losses(y, d + 0.2, y)
+    assert abs(terms["dd"].item() - 0.04 * (27 * 26) / (27 * 27)) < 1e-4 or abs(terms["dd"].item() - 0.04) < 1e-4
+    assert "velo" not in losses(y, d, y, stage=1)[1]
+
+
+def test_paper_noise_has_the_averaged_spread():
+    rng = np.random.default_rng(0)
+    n = paper_noise(rng, (4000, 9, 9), 0.15, 5)
+    assert np.allclose(n, np.swapaxes(n, 1, 2))
+    assert abs(n[:, 0, 1].std() - 0.15 / np.sqrt(5)) < 0.005
+    r1 = np.corrcoef(n[1:, 0, 1], n[:-1, 0, 1])[0, 1]
+    assert abs(r1 - 0.8) < 0.05
+
+
+def test_sampler_windows_are_normalised_masked_and_consistent(tiny_npz):
+    data = MotionData(tiny_npz, "train")
+    s = WindowSampler(data, window=4, seed=1)
+    b = s.sample(16)
+    assert b["prev_pwd"].shape == (16, 4, 27, 27) and b["meas_pwd"].shape == (16, 4, 9, 9) and b["target"].shape == (16, 4, 27, 3)
+    assert np.allclose(b["meas_mask"], np.swapaxes(b["meas_mask"], -1, -2))
+    assert (b["meas_mask"][..., -3:, -3:] == 1).all(), "anchor-anchor pairs are never masked"
+    # Targets are normalised by the measured head-pelvis distance: about 1 on average.
+    hp = np.linalg.norm(b["target"][..., 0, :] - b["target"][..., 15, :], axis=-1)
+    assert 0.85 < hp.mean() < 1.15
+    # Teacher forcing: position t's history is (a jittered copy of) the previous target frame.
+    assert np.abs(pwd_np(b["target"][:, 0]) - b["prev_pwd"][:, 1]).mean() < 0.1
+    # Anchors sit at their fixed normalised places.
+    assert np.allclose(b["target"][:, :, 24], 0, atol=1e-6)
+    si = WindowSampler(data, window=4, variant="si", seed=2).sample(4)
+    assert si["target"].shape == (4, 4, 9, 3)
+
+
+def test_training_runs_resumes_and_evaluates(tiny_npz, tmp_path):
+    import json
+
+    cfg = load_config(None)
+    cfg.update(window=4, d=16, heads=2, layers=1, ff=32, batch=4, steps_stage1=3, steps_stage2=2, log_every=1, eval_every=5, eval_segments=2,
+               data=tiny_npz, val_same_lab=tiny_npz, val_other_lab=tiny_npz, threads=1, self_feed_after=1, self_feed_prob=1.0)
+    conf = tmp_path / "c.json"
+    conf.write_text(json.dumps(cfg))
+    out = tmp_path / "run"
+    main(["--config", str(conf), "--out", str(out), "--set", "steps_stage1=2", "steps_stage2=0"])
+    ck = torch.load(out / "ckpt.pt", weights_only=False)
+    assert ck["step"] == 2
+    main(["--config", str(conf), "--out", str(out)])
+    ck = torch.load(out / "ckpt.pt", weights_only=False)
+    assert ck["step"] == 5 and ck["stage"] == 2
+    assert (out / "best.pt").exists() and (out / "loss.png").exists()
+    m = build_model(cfg)
+    fill_startup_stats(m, MotionData(tiny_npz, "train"), "feet")
+    assert torch.isfinite(m.seed_body_pwd).all() and m.seed_body_pwd[0, 15] > 0.99
+    r = evaluate_segments(m, cfg, MotionData(tiny_npz, "val"), segments=3, length=40)
+    assert np.isfinite(r["pe_cm"]) and r["frames"] == 120
+
+
+def test_mds_baseline_is_exact_on_clean_ranges(tiny_npz):
+    from wip_train.evaluate import mds_baseline_eee
+    from wip_train.skeleton import LAYOUTS
+
+    data = MotionData(tiny_npz, "val")
+    j = data.clips[0][:50] + np.array([1.0, 0.0, 1.0], dtype=np.float32)
+    anchors = np.array([[0, 0, 0], [3, 0, 0], [0, 0, 3]], dtype=np.float32)
+    nodes = np.concatenate([j[:, LAYOUTS["feet"]], np.broadcast_to(anchors, (50, 3, 3))], axis=1)
+    truth = np.concatenate([j, np.broadcast_to(anchors, (50, 3, 3))], axis=1)
+    assert mds_baseline_eee(pwd_np(nodes)[None], truth[None], "feet") < 0.5

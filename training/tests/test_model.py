@@ -1,0 +1,105 @@
+import numpy as np
+import onnxruntime as ort
+import torch
+
+from wip_train.export import export
+from wip_train.model import pairwise_distances
+from wip_train.train import build_model, load_config
+
+
+def cfg_for(variant="h", **over):
+    cfg = load_config(None)
+    cfg.update(variant=variant, window=4, d=32, heads=2, layers=2, ff=64, dropout=0.0)
+    cfg.update(over)
+    return cfg
+
+
+def inputs(b, w, n, m, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(b, w, n, n, generator=g), torch.rand(b, w, m, m, generator=g), torch.ones(b, w, m, m)
+
+
+def geometric_inputs(b, w, n, m, seed=0):
+    """PWDs of real point sets (a body near anchors at 3 normalised units), as the model sees at run time."""
+    g = torch.Generator().manual_seed(seed)
+    anchors = torch.tensor([[0.0, 0, 0], [3, 0, 0], [0, 0, 3]])
+    body = torch.rand(b, w, n - 3, 3, generator=g) * torch.tensor([1.0, 1.8, 1.0]) + torch.tensor([1.0, 0.05, 1.0])
+    nodes = torch.cat([body, anchors.expand(b, w, 3, 3)], dim=2)
+    d = torch.cdist(nodes, nodes)
+    sites = [0, 15, 20, 21, 10, 11] if n == 27 else list(range(n - 3))
+    idx = sites + [n - 3, n - 2, n - 1]
+    meas = d[:, :, idx][:, :, :, idx]
+    return d, meas, torch.ones_like(meas)
+
+
+def test_shapes_for_both_variants():
+    for variant, n in (("h", 27), ("si", 9)):
+        m = build_model(cfg_for(variant)).eval()
+        pose, pwd = m(*inputs(2, 4, n, 9))
+        assert pose.shape == (2, 4, n, 3) and pwd.shape == (2, 4, n, n)
+        assert torch.all(pwd >= 0) and torch.allclose(pwd, pwd.transpose(-1, -2))
+        assert torch.all(torch.diagonal(pwd, dim1=-2, dim2=-1) == 0)
+
+
+def test_outputs_are_causal_in_time():
+    m = build_model(cfg_for()).eval()
+    a = inputs(1, 4, 27, 9, seed=1)
+    b = [x.clone() for x in a]
+    b[0][:, 3] += 1.0
+    b[1][:, 3] += 1.0
+    pa, _ = m(*a)
+    pb, _ = m(*b)
+    assert torch.allclose(pa[:, :3], pb[:, :3], atol=1e-6), "earlier positions must not see later inputs"
+    assert not torch.allclose(pa[:, 3], pb[:, 3])
+
+
+def test_masked_entries_do_not_matter_and_all_masked_stays_finite():
+    m = build_model(cfg_for()).eval()
+    prev, meas, mask = inputs(1, 4, 27, 9, seed=2)
+    mask[:, :, 0, 1] = mask[:, :, 1, 0] = 0
+    other = meas.clone()
+    other[:, :, 0, 1] = other[:, :, 1, 0] = 99.0
+    assert torch.allclose(m(prev, meas, mask)[0], m(prev, other, mask)[0], atol=1e-6)
+    none = torch.zeros_like(mask)
+    pose, pwd = m(prev, meas, none)
+    assert torch.isfinite(pose).all() and torch.isfinite(pwd).all()
+
+
+def test_wip_si_is_equivariant_to_permuting_the_sites():
+    m = build_model(cfg_for("si")).eval()
+    prev, meas, mask = inputs(1, 4, 9, 9, seed=3)
+    sym = lambda x: 0.5 * (x + x.transpose(-1, -2))
+    prev, meas = sym(prev), sym(meas)
+    perm = torch.tensor([3, 0, 5, 1, 4, 2, 6, 7, 8])  # sites permuted, anchors stay last
+    pp = prev[..., perm, :][..., :, perm]
+    mp = meas[..., perm, :][..., :, perm]
+    pose, pwd = m(prev, meas, mask)
+    pose_p, pwd_p = m(pp, mp, mask)
+    assert torch.allclose(pose[..., perm, :], pose_p, atol=1e-5)
+    assert torch.allclose(pwd[..., perm, :][..., :, perm], pwd_p, atol=1e-5)
+
+
+def test_pairwise_distances_known_case():
+    p = torch.tensor([[0.0, 0, 0], [3, 4, 0], [0, 0, 1]])
+    d = pairwise_distances(p)
+    assert torch.allclose(d, torch.tensor([[0, 5, 1], [5, 0, 26 ** 0.5], [1, 26 ** 0.5, 0]]), atol=1e-4)
+
+
+def test_onnx_export_matches_pytorch(tmp_path):
+    for variant, n in (("h", 27), ("si", 9)):
+        cfg = cfg_for(variant)
+        m = build_model(cfg).eval()
+        out = str(tmp_path / f"{variant}.onnx")
+        export(m, cfg, out)
+        assert not m.training, "export leaves the model in eval mode"
+        s = ort.InferenceSession(out, providers=["CPUExecutionProvider"])
+        x = geometric_inputs(3, 4, n, 9, seed=4)
+        x[2][0, :, 2, 3] = x[2][0, :, 3, 2] = 0
+        o = s.run(None, {"prev_pwd": x[0].numpy(), "meas_pwd": x[1].numpy(), "meas_mask": x[2].numpy()})
+        with torch.no_grad():
+            pose, pwd = m(*x)
+        assert np.abs(o[0] - pose[:, -1].numpy()).max() < 1e-4
+        assert np.abs(o[1] - pwd[:, -1].numpy()).max() < 1e-4
+        meta = {p.key: p.value for p in __import__("onnx").load(out).metadata_props}
+        for key in ("wip_contract_version", "variant", "node_names", "measured_nodes", "window", "fps", "normalisation", "seed_body_pwd", "nearest_site", "training_data_licence"):
+            assert key in meta, key

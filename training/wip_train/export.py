@@ -1,0 +1,104 @@
+"""Export a checkpoint to ONNX with the WiP contract (see docs/wip-contract.md) in `metadata_props`.
+
+`python -m wip_train.export --ckpt runs/X/best.pt --out ../assets/models/wip_h_feet.onnx`
+"""
+
+import argparse
+import json
+import subprocess
+
+import numpy as np
+import onnx
+import torch
+
+from . import CONTRACT_VERSION
+from .skeleton import ANCHOR_NAMES, LAYOUTS, SMPL24_NAMES
+
+OPSET = 17
+
+
+class LastStep(torch.nn.Module):
+    """The contract's graph: the window in, the current frame (last position) out."""
+
+    def __init__(self, model):
+        super().__init__()
+        self.model = model
+
+    def forward(self, prev_pwd, meas_pwd, meas_mask):
+        pose, pwd = self.model(prev_pwd, meas_pwd, meas_mask)
+        return pose[:, -1], pwd[:, -1]
+
+
+def git_revision():
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    except Exception:
+        return "unknown"
+
+
+def metadata(model, cfg, extra=None):
+    sites = LAYOUTS[cfg["layout"]]
+    site_names = [SMPL24_NAMES[s] for s in sites]
+    if cfg["variant"] == "h":
+        nodes = SMPL24_NAMES + ANCHOR_NAMES
+        site_nodes = sites + [24, 25, 26]
+    else:
+        nodes = [f"site{k}" for k in range(len(sites))] + ANCHOR_NAMES
+        site_nodes = list(range(len(sites) + 3))
+    meta = {
+        "wip_contract_version": str(CONTRACT_VERSION),
+        "variant": "wip-h" if cfg["variant"] == "h" else "wip-si",
+        "layout": cfg["layout"],
+        "node_names": json.dumps(nodes),
+        "measured_nodes": json.dumps(site_names + ANCHOR_NAMES),
+        "measured_to_node": json.dumps(site_nodes),
+        "anchor_names": json.dumps(ANCHOR_NAMES),
+        "window": str(cfg["window"]),
+        "fps": "30",
+        "normalisation": "divide every distance by the running mean of the measured distance between measured nodes 0 and 1 (pelvis and head); multiply outputs by it",
+        "startup": "every history slot = seed PWD (body-body seed_body_pwd, body-anchor = measured distance of nearest_site, anchor-anchor from the rig); every measurement slot = the first measurement",
+        "seed_body_pwd": json.dumps(np.round(model.seed_body_pwd.numpy().astype(float), 6).tolist()),
+        "nearest_site": json.dumps(model.nearest_site.tolist()),
+        "training_data": "Bandai Namco Research Motion Dataset 1+2 (train split of wip-mocap dataset build --split val=0.1 --seed 0)",
+        "training_data_licence": "CC BY-NC 4.0 (non-commercial); see assets/models/README.md",
+        "training_config": json.dumps(cfg),
+        "training_git_revision": git_revision(),
+    }
+    meta.update(extra or {})
+    return meta
+
+
+def export(model, cfg, out, extra_meta=None):
+    model.eval()
+    w = cfg["window"]
+    n = model.nodes
+    m = model.meas_nodes
+    args = (torch.rand(1, w, n, n), torch.rand(1, w, m, m), torch.ones(1, w, m, m))
+    torch.onnx.export(
+        LastStep(model).eval(), args, out, opset_version=OPSET, dynamo=False,
+        input_names=["prev_pwd", "meas_pwd", "meas_mask"], output_names=["pose", "pwd"],
+        dynamic_axes={"prev_pwd": {0: "batch"}, "meas_pwd": {0: "batch"}, "meas_mask": {0: "batch"}, "pose": {0: "batch"}, "pwd": {0: "batch"}},
+    )
+    proto = onnx.load(out)
+    for k, v in metadata(model, cfg, extra_meta).items():
+        e = proto.metadata_props.add()
+        e.key, e.value = k, v
+    onnx.checker.check_model(proto)
+    onnx.save(proto, out)
+    return out
+
+
+def main(argv=None):
+    from .evaluate import load
+
+    ap = argparse.ArgumentParser(description="Export a WiP checkpoint to ONNX")
+    ap.add_argument("--ckpt", required=True)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    model, cfg = load(args.ckpt)
+    export(model, cfg, args.out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

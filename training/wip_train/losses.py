@@ -1,0 +1,44 @@
+"""The paper's losses (weights from the paper), plus a direct position term (beyond the paper).
+
+All in normalised units (head-pelvis distance = 1). `pose`, `target`: [B,T,N,3] with the anchors as the
+last three nodes; `pwd`: [B,T,N,N] from the PWD head.
+- L_pd   = MSE(pwd(P^), D)             1.0
+- L_dd   = MSE(D^, D)                  1.0
+- L_cons = MSE(pwd(P^), D^)            0.5
+- L_refs = MSE(P^_anchors, anchors)    0.5
+- R_grav = mean max(0, -y)             0.05
+- L_velo = MSE(dP^/dt, dP/dt)          0.1 (stage II)
+- L_rig  = MSE of SMPL bone lengths    1.0 (full-body variant)
+- L_pos  = MSE(P^, P)                  1.0 (ours: speeds up convergence and fixes the mirror ambiguity)
+"""
+
+import torch
+
+from .model import pairwise_distances
+from .skeleton import BONES
+
+WEIGHTS = {"pd": 1.0, "dd": 1.0, "cons": 0.5, "refs": 0.5, "grav": 0.05, "velo": 0.1, "rig": 1.0, "pos": 1.0}
+
+
+def losses(pose, pwd, target, stage: int = 1, full_body: bool = True, weights=None):
+    """Returns (total, dict of terms)."""
+    w = dict(WEIGHTS, **(weights or {}))
+    d_true = pairwise_distances(target)
+    d_pose = pairwise_distances(pose)
+    terms = {
+        "pd": ((d_pose - d_true) ** 2).mean(),
+        "dd": ((pwd - d_true) ** 2).mean(),
+        "cons": ((d_pose - pwd) ** 2).mean(),
+        "refs": ((pose[..., -3:, :] - target[..., -3:, :]) ** 2).mean(),
+        "grav": torch.relu(-pose[..., 1]).mean(),
+        "pos": ((pose - target) ** 2).mean(),
+    }
+    if stage >= 2 and pose.shape[1] > 1:
+        terms["velo"] = (((pose[:, 1:] - pose[:, :-1]) - (target[:, 1:] - target[:, :-1])) ** 2).mean()
+    if full_body:
+        p, c = zip(*BONES)
+        lp = (pose[..., list(c), :] - pose[..., list(p), :]).norm(dim=-1)
+        lt = (target[..., list(c), :] - target[..., list(p), :]).norm(dim=-1)
+        terms["rig"] = ((lp - lt) ** 2).mean()
+    total = sum(w[k] * v for k, v in terms.items())
+    return total, terms

@@ -1,0 +1,217 @@
+"""The WiP network: a refinement-generative decoder over pairwise-distance (PWD) matrices.
+
+Sequence layout (teacher forcing over whole windows, and the ONNX contract): position t of a window holds
+the full PWD predicted for frame t-1 (`prev_pwd[:, t]`) and the sparse measurement of frame t
+(`meas_pwd[:, t]`, `meas_mask[:, t]`); the output at position t is frame t's pose and full PWD. Every
+attention is causal in time, so one pass trains all positions and at run time the last position is the
+current frame.
+
+Blocks (the paper's design):
+- PWD embedding: each node's row of a PWD matrix becomes a d-dim token (a linear map of the row, i.e. a
+  1-D convolution with kernel and stride = node count), plus node and time embeddings;
+- masked (causal) temporal self-attention per node;
+- gated cross-attention to the current measurement: A = CA(h, Emb(D~_t)), g = sigmoid(W_g h),
+  h <- A * g + dropout(h);
+- STJ-SA: self-attention over all T x N tokens of the window (block-causal in time), post-norm;
+- a feed-forward layer;
+- heads: pose (N x 3) and PWD (N x N, symmetrised, non-negative, zero diagonal).
+
+WiP-SI (shape-invariant) uses no per-node identity embedding for body nodes (only body vs anchor), so it is
+equivariant to permutations of the sites, and is trained on randomly permuted sites.
+"""
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+def pairwise_distances(p: torch.Tensor) -> torch.Tensor:
+    """Euclidean distance matrix of points [..., N, 3] -> [..., N, N], with a gradient-safe diagonal."""
+    diff = p.unsqueeze(-2) - p.unsqueeze(-3)
+    return torch.sqrt((diff * diff).sum(-1) + 1e-9) * (1 - torch.eye(p.shape[-2], device=p.device, dtype=p.dtype))
+
+
+def trilaterate(meas, mask):
+    """Positions [B,T,M,3] of the measured nodes in the anchors' frame from a measurement [B,T,M,M] (sites
+    first, anchors o, x, z last), and their availability [B,T,M] (1 when all three anchor ranges are valid;
+    anchors are always available at their places)."""
+    eps = 1e-6
+    a = meas[..., -3, -2].clamp(min=1e-3)
+    d_oz, d_xz = meas[..., -3, -1], meas[..., -2, -1]
+    bx = (d_oz**2 - d_xz**2 + a**2) / (2 * a)
+    bz = torch.sqrt((d_oz**2 - bx**2).clamp(min=eps))
+    do, dx, dz = meas[..., :-3, -3], meas[..., :-3, -2], meas[..., :-3, -1]
+    a_, bx_, bz_ = a.unsqueeze(-1), bx.unsqueeze(-1), bz.unsqueeze(-1)
+    x = (do**2 - dx**2 + a_**2) / (2 * a_)
+    z = (do**2 - dz**2 + bx_**2 + bz_**2 - 2 * bx_ * x) / (2 * bz_)
+    y = torch.sqrt((do**2 - x**2 - z**2).clamp(min=eps))
+    sites = torch.stack([x, y, z], dim=-1)
+    zero = torch.zeros_like(a)
+    anchors = torch.stack([torch.stack([zero, zero, zero], -1), torch.stack([a, zero, zero], -1), torch.stack([bx, zero, bz], -1)], dim=-2)
+    avail = mask[..., :-3, -3] * mask[..., :-3, -2] * mask[..., :-3, -1]
+    pos = torch.cat([sites, anchors], dim=-2)
+    avail = torch.cat([avail, torch.ones_like(avail[..., :3])], dim=-1)
+    return pos, avail
+
+
+class Attention(nn.Module):
+    """Multi-head attention written out (matmul + softmax), so the ONNX graph is plain and identical in
+    every runtime. `bias` is added to the logits: 0 where allowed, a large negative number where not."""
+
+    def __init__(self, d: int, heads: int, dropout: float):
+        super().__init__()
+        self.h, self.dk = heads, d // heads
+        self.q = nn.Linear(d, d)
+        self.kv = nn.Linear(d, 2 * d)
+        self.o = nn.Linear(d, d)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x, ctx, bias=None):
+        b, lq, d = x.shape
+        lk = ctx.shape[1]
+        q = self.q(x).reshape(b, lq, self.h, self.dk).transpose(1, 2)
+        kv = self.kv(ctx).reshape(b, lk, 2, self.h, self.dk).permute(2, 0, 3, 1, 4)
+        k, v = kv[0], kv[1]
+        logits = q @ k.transpose(-1, -2) * (self.dk ** -0.5)
+        if bias is not None:
+            logits = logits + bias
+        a = self.drop(torch.softmax(logits, dim=-1))
+        return self.o((a @ v).transpose(1, 2).reshape(b, lq, d))
+
+
+NEG = -1e4
+
+
+class Block(nn.Module):
+    def __init__(self, d: int, heads: int, ff: int, dropout: float, use_stj: bool, use_gate: bool):
+        super().__init__()
+        self.temporal = Attention(d, heads, dropout)
+        self.norm_t = nn.LayerNorm(d)
+        self.cross = Attention(d, heads, dropout)
+        self.norm_c = nn.LayerNorm(d)
+        self.gate = nn.Linear(d, d) if use_gate else None
+        self.drop = nn.Dropout(dropout)
+        self.stj = Attention(d, heads, dropout) if use_stj else None
+        self.norm_s = nn.LayerNorm(d)
+        self.ff = nn.Sequential(nn.Linear(d, ff), nn.GELU(), nn.Linear(ff, d))
+        self.norm_f = nn.LayerNorm(d)
+
+    def forward(self, h, meas, meas_bias, time_bias, stj_bias):
+        b, t, n, d = h.shape
+        # Temporal causal self-attention, per node.
+        x = h.permute(0, 2, 1, 3).reshape(b * n, t, d)
+        xn = self.norm_t(x)
+        x = x + self.drop(self.temporal(xn, xn, time_bias))
+        h = x.reshape(b, n, t, d).permute(0, 2, 1, 3)
+        # Gated cross-attention to this position's measurement tokens.
+        q = self.norm_c(h).reshape(b * t, n, d)
+        kv = meas.reshape(b * t, meas.shape[2], d)
+        a = self.cross(q, kv, meas_bias).reshape(b, t, n, d)
+        if self.gate is not None:
+            a = a * torch.sigmoid(self.gate(h))
+        h = a + self.drop(h)
+        # STJ-SA over all T x N tokens (post-norm), block-causal in time.
+        if self.stj is not None:
+            x = h.reshape(b, t * n, d)
+            h = self.norm_s(x + self.drop(self.stj(x, x, stj_bias))).reshape(b, t, n, d)
+        return h + self.drop(self.ff(self.norm_f(h)))
+
+
+class WiP(nn.Module):
+    """WiP over `nodes` output nodes (joints + anchors) and `meas_nodes` measured nodes (sites + anchors).
+
+    `site_index[k]` is the output node carrying measured node k (sites then anchors), used to place the
+    measurement tokens' identities.
+    """
+
+    def __init__(self, nodes: int, meas_nodes: int, site_index, window: int, d: int = 64, heads: int = 4, layers: int = 2,
+                 ff: int = 128, dropout: float = 0.1, shape_invariant: bool = False, use_stj: bool = True,
+                 use_gate: bool = True, use_pwd_head: bool = True):
+        super().__init__()
+        self.nodes, self.meas_nodes, self.window = nodes, meas_nodes, window
+        self.shape_invariant = shape_invariant
+        self.use_pwd_head = use_pwd_head
+        self.register_buffer("site_index", torch.tensor(site_index, dtype=torch.long), persistent=False)
+        self.row_embed = nn.Linear(nodes, d)
+        self.meas_embed = nn.Linear(2 * meas_nodes + 4, d)
+        # Node identity: per joint for WiP-H; only body-vs-anchor (plus which anchor) for WiP-SI.
+        self.node_embed = nn.Embedding(nodes if not shape_invariant else 4, d)
+        self.time_embed = nn.Parameter(torch.zeros(window, d))
+        nn.init.normal_(self.time_embed, std=0.02)
+        self.blocks = nn.ModuleList(Block(d, heads, ff, dropout, use_stj, use_gate) for _ in range(layers))
+        self.norm = nn.LayerNorm(d)
+        self.pose_head = nn.Linear(d, 3)
+        self.pwd_head = nn.Linear(d, max(nodes, 16))
+        # Start-up statistics (see `evaluate.seed_history`), filled from the training data before training.
+        self.register_buffer("seed_body_pwd", torch.zeros(24, 24))
+        self.register_buffer("nearest_site", torch.zeros(24, dtype=torch.long))
+        t = torch.arange(window)
+        self.register_buffer("time_bias", (t[None, :] > t[:, None]).float() * NEG, persistent=False)
+        tt = t.repeat_interleave(nodes)
+        self.register_buffer("stj_bias", (tt[None, :] > tt[:, None]).float() * NEG, persistent=False)
+
+    def node_ids(self, n: int, device):
+        if not self.shape_invariant:
+            return torch.arange(n, device=device)
+        body = n - 3
+        return torch.cat([torch.zeros(body, dtype=torch.long, device=device), torch.arange(1, 4, device=device)])
+
+    def rows(self, x, mask=None):
+        """Row features: the raw rows for WiP-H; for WiP-SI the body entries sorted (a permutation-invariant
+        description of the row) followed by the anchor entries, so the network is equivariant to the sites' order."""
+        if mask is None:
+            if not self.shape_invariant:
+                return x
+            return torch.cat([torch.sort(x[..., :-3], dim=-1).values, x[..., -3:]], dim=-1)
+        v = x * mask
+        if not self.shape_invariant:
+            return torch.cat([v, mask], dim=-1)
+        sv, idx = torch.sort(v[..., :-3] + (1.0 - mask[..., :-3]) * 1e3, dim=-1)
+        sm = torch.gather(mask[..., :-3], -1, idx)
+        return torch.cat([sv * sm, v[..., -3:], sm, mask[..., -3:]], dim=-1)
+
+    def forward(self, prev_pwd, meas_pwd, meas_mask):
+        """prev_pwd [B,T,N,N], meas_pwd [B,T,M,M], meas_mask [B,T,M,M] -> pose [B,T,N,3], pwd [B,T,N,N]."""
+        b, t, n, _ = prev_pwd.shape
+        ids = self.node_ids(n, prev_pwd.device)
+        h = self.row_embed(self.rows(prev_pwd)) + self.node_embed(ids) + self.time_embed[:t, None, :]
+        # Measured geometry: each site trilaterated from the anchors (gravity picks y > 0), relative to a base
+        # point (the pelvis site, or the mean of the sites that have all three anchor ranges). The pose head
+        # predicts offsets from the same base: the network refines the measured geometry instead of
+        # regressing absolute coordinates.
+        pos, avail = trilaterate(meas_pwd, meas_mask)
+        # (WiP-SI weighs all sites alike, which keeps it equivariant to their order.)
+        first = 1.0 if self.shape_invariant else 100.0
+        wgt = avail * torch.cat([first * torch.ones_like(avail[..., :1]), torch.ones_like(avail[..., 1:-3]), 0.0 * avail[..., -3:]], dim=-1)
+        base = (pos * wgt.unsqueeze(-1)).sum(-2) / (wgt.sum(-1, keepdim=True) + 1e-6)
+        rel = (pos - base.unsqueeze(-2)) * avail.unsqueeze(-1)
+        m = self.meas_embed(torch.cat([self.rows(meas_pwd, meas_mask), rel, avail.unsqueeze(-1)], dim=-1))
+        m = m + self.node_embed(ids[self.site_index])
+        # A measured node with no valid pair in this frame is hidden from the cross-attention (the anchors
+        # always stay visible, so the softmax is defined even when every pair is masked).
+        valid = (meas_mask.sum(-1) > 1.5).float()
+        anchor = torch.zeros(valid.shape[-1], device=valid.device)
+        anchor[-3:] = 1.0
+        visible = torch.maximum(valid, anchor)
+        meas_bias = ((1.0 - visible) * NEG).reshape(b * t, 1, 1, -1)
+        time_bias = self.time_bias[:t, :t]
+        stj_bias = self.stj_bias[: t * n, : t * n]
+        for blk in self.blocks:
+            h = blk(h, m, meas_bias, time_bias, stj_bias)
+        h = self.norm(h)
+        # Sites start from their own trilaterated position (where available), every other node from the base.
+        prior = base.unsqueeze(-2).expand(b, t, n, 3)
+        site_prior = torch.where(avail.unsqueeze(-1) > 0, pos, base.unsqueeze(-2).expand_as(pos))
+        onehot = F.one_hot(self.site_index, n).to(h.dtype)  # [M, N]: measured node -> output node
+        covered = onehot.sum(0)  # [N]
+        prior = prior * (1 - covered)[:, None] + torch.einsum("mn,btmc->btnc", onehot, site_prior)
+        pose = self.pose_head(h) + prior
+        if self.use_pwd_head and self.shape_invariant:
+            # Pairwise head (equivariant): distances between per-node embeddings.
+            pwd = pairwise_distances(self.pwd_head(h)[..., :16])
+        elif self.use_pwd_head:
+            raw = self.pwd_head(h)
+            pwd = F.softplus(0.5 * (raw + raw.transpose(-1, -2))) * (1 - torch.eye(n, device=h.device, dtype=h.dtype))
+        else:
+            pwd = pairwise_distances(pose)
+        return pose, pwd

@@ -1,0 +1,244 @@
+"""Training loop: `python -m wip_train.train --config configs/wip_h_small.json --out runs/NAME`.
+
+- Teacher forcing over whole windows (one pass trains every position of a window), with self-feeding
+  against exposure bias: after a warm-up, most windows take the model's own detached PWD predictions as
+  their history (the run-time situation).
+- Stage I on clean distances; stage II adds eq.-15 noise and trains only the gated cross-attention and the
+  STJ-SA layers (the rest frozen), as in the paper.
+- Resumable: `runs/NAME/ckpt.pt` holds model, optimiser, step and the best validation score; rerunning the
+  same command continues. `best.pt` is the checkpoint with the lowest second-lab validation PE.
+- Logs: `log.csv` (one row per log interval) and `loss.png` (curves).
+- `torchrun --nproc_per_node=K -m wip_train.train ...` runs DDP (gloo on CPU, nccl on GPUs); only rank 0
+  writes.
+"""
+
+import argparse
+import csv
+import json
+import os
+import time
+
+import numpy as np
+import torch
+
+from .data import MotionData, WindowSampler
+from .losses import losses
+from .model import WiP
+from .skeleton import LAYOUTS
+
+DEFAULTS = {
+    "variant": "h", "layout": "feet", "window": 8, "d": 64, "heads": 4, "layers": 2, "ff": 128, "dropout": 0.1,
+    "use_stj": True, "use_gate": True, "use_pwd_head": True,
+    "batch": 32, "lr": 1e-3, "weight_decay": 1e-4, "steps_stage1": 2000, "steps_stage2": 2000,
+    "noise_sigma": 0.15, "noise_window": 5, "stage1_noise_prob": 0.0, "stage2_noise_prob": 1.0, "freeze_in_stage2": True,
+    "data": "../data/bandai.npz", "val_same_lab": "../data/bandai.npz", "val_other_lab": "../data/cmu.npz",
+    "log_every": 50, "eval_every": 500, "eval_segments": 48, "seed": 0, "threads": 0,
+    "self_feed_after": 500, "self_feed_prob": 0.75, "self_feed_passes": 2,
+}
+
+
+def load_config(path):
+    cfg = dict(DEFAULTS)
+    if path:
+        with open(path) as f:
+            cfg.update(json.load(f))
+    return cfg
+
+
+def build_model(cfg):
+    sites = LAYOUTS[cfg["layout"]]
+    if cfg["variant"] == "h":
+        nodes, site_index = 27, sites + [24, 25, 26]
+    else:
+        nodes, site_index = len(sites) + 3, list(range(len(sites) + 3))
+    return WiP(nodes, len(sites) + 3, site_index, cfg["window"], d=cfg["d"], heads=cfg["heads"], layers=cfg["layers"], ff=cfg["ff"],
+               dropout=cfg["dropout"], shape_invariant=cfg["variant"] == "si", use_stj=cfg["use_stj"], use_gate=cfg["use_gate"],
+               use_pwd_head=cfg["use_pwd_head"])
+
+
+def fill_startup_stats(model, data, layout, frames=5000, seed=0):
+    """The start-up rule's statistics: the mean normalised body PWD and each joint's nearest site."""
+    rng = np.random.default_rng(seed)
+    all_frames = np.concatenate(data.clips)
+    pick = all_frames[rng.integers(0, len(all_frames), size=min(frames, len(all_frames)))]
+    d = np.sqrt(((pick[:, :, None] - pick[:, None, :]) ** 2).sum(-1))
+    d = d / d[:, 0, 15][:, None, None]
+    mean = d.mean(0)
+    sites = LAYOUTS[layout]
+    model.seed_body_pwd.copy_(torch.from_numpy(mean.astype(np.float32)))
+    model.nearest_site.copy_(torch.from_numpy(mean[:, sites].argmin(1)))
+
+
+def stage2_trainable(name: str) -> bool:
+    """Parameters trained in stage II: the gated cross-attention and the STJ-SA layers."""
+    return any(k in name for k in (".cross.", ".norm_c.", ".gate.", ".stj.", ".norm_s."))
+
+
+def to_t(batch, device):
+    return {k: torch.from_numpy(v).to(device) for k, v in batch.items()}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--set", nargs="*", default=[], help="overrides, key=json-value")
+    ap.add_argument("--max-minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
+    args = ap.parse_args(argv)
+    cfg = load_config(args.config)
+    for kv in args.set:
+        k, v = kv.split("=", 1)
+        cfg[k] = json.loads(v)
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    if world > 1:
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        torch.distributed.init_process_group(backend)
+    device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}" if torch.cuda.is_available() else "cpu")
+    if cfg["threads"]:
+        torch.set_num_threads(cfg["threads"])
+    torch.manual_seed(cfg["seed"] + rank)
+
+    os.makedirs(args.out, exist_ok=True)
+    model = build_model(cfg).to(device)
+    full = cfg["variant"] == "h"
+    train = MotionData(cfg["data"], "train")
+    sampler = WindowSampler(train, cfg["window"], cfg["layout"], cfg["variant"], cfg["noise_sigma"], cfg["noise_window"], seed=cfg["seed"] + 1000 * rank)
+    ckpt_path = os.path.join(args.out, "ckpt.pt")
+    step, best = 0, float("inf")
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
+    if os.path.exists(ckpt_path):
+        ck = torch.load(ckpt_path, map_location=device, weights_only=False)
+        model.load_state_dict(ck["model"])
+        step, best = ck["step"], ck["best"]
+        if rank == 0:
+            print(f"resumed {ckpt_path} at step {step}")
+    else:
+        fill_startup_stats(model, train, cfg["layout"])
+    total_steps = cfg["steps_stage1"] + cfg["steps_stage2"]
+
+    def configure_stage(stage):
+        for n, p in model.named_parameters():
+            p.requires_grad = (stage == 1) or not cfg["freeze_in_stage2"] or stage2_trainable(n)
+        params = [p for p in model.parameters() if p.requires_grad]
+        o = torch.optim.AdamW(params, lr=cfg["lr"] * (1.0 if stage == 1 else 0.5), weight_decay=cfg["weight_decay"])
+        return o
+
+    stage = 1 if step < cfg["steps_stage1"] else 2
+    opt = configure_stage(stage)
+    if os.path.exists(ckpt_path):
+        ck = torch.load(ckpt_path, map_location=device, weights_only=False)
+        if ck.get("stage") == stage and "opt" in ck:
+            opt.load_state_dict(ck["opt"])
+    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    frac = sum(p.numel() for p in model.parameters() if p.requires_grad) / sum(p.numel() for p in model.parameters())
+    if rank == 0:
+        print(f"model: {sum(p.numel() for p in model.parameters())} parameters; stage {stage} trains {frac:.0%}")
+    log_path = os.path.join(args.out, "log.csv")
+    new_log = not os.path.exists(log_path)
+    logf = open(log_path, "a", newline="") if rank == 0 else None
+    log = csv.writer(logf) if logf else None
+    if log and new_log:
+        log.writerow(["step", "stage", "loss", "pd", "pos", "val_same_pe_cm", "val_other_pe_cm", "val_other_eee_cm", "seconds"])
+    from .evaluate import evaluate_segments
+    val_same = MotionData(cfg["val_same_lab"], "val")
+    val_other = MotionData(cfg["val_other_lab"], None)
+    start = time.time()
+    run_avg = {}
+    while step < total_steps:
+        new_stage = 1 if step < cfg["steps_stage1"] else 2
+        if new_stage != stage:
+            stage = new_stage
+            opt = configure_stage(stage)
+            net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+            if rank == 0:
+                frac = sum(p.numel() for p in model.parameters() if p.requires_grad) / sum(p.numel() for p in model.parameters())
+                print(f"stage {stage}: training {frac:.0%} of the parameters")
+        sampler.noise_prob = cfg["stage1_noise_prob"] if stage == 1 else cfg["stage2_noise_prob"]
+        lr_scale = 0.5 * (1 + np.cos(np.pi * min(step / total_steps, 1.0)))
+        for g in opt.param_groups:
+            g["lr"] = cfg["lr"] * (1.0 if stage == 1 else 0.5) * max(lr_scale, 0.05)
+        model.train()
+        b = to_t(sampler.sample(cfg["batch"]), device)
+        # Self-feeding against exposure bias: at run time the history is the model's own output, so after a
+        # warm-up most windows replace the teacher-forced history by the model's own (detached) PWD
+        # predictions, iterated `self_feed_passes` times.
+        if step >= cfg["self_feed_after"] and np.random.random() < cfg["self_feed_prob"]:
+            with torch.no_grad():
+                hist = b["prev_pwd"]
+                for _ in range(cfg["self_feed_passes"]):
+                    _, own = model(hist, b["meas_pwd"], b["meas_mask"])
+                    hist = torch.cat([b["prev_pwd"][:, :1], own[:, :-1]], dim=1)
+            b["prev_pwd"] = hist
+        pose, pwd = net(b["prev_pwd"], b["meas_pwd"], b["meas_mask"])
+        loss, terms = losses(pose, pwd, b["target"], stage=stage, full_body=full)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        step += 1
+        for k, v in [("loss", loss.item())] + [(k, v.item()) for k, v in terms.items()]:
+            run_avg[k] = 0.9 * run_avg.get(k, v) + 0.1 * v
+        if rank != 0:
+            continue
+        evaluated = None
+        if step % cfg["eval_every"] == 0 or step == total_steps:
+            model.eval()
+            same = evaluate_segments(model, cfg, val_same, segments=cfg["eval_segments"], noise=True, seed=1)
+            other = evaluate_segments(model, cfg, val_other, segments=cfg["eval_segments"], noise=True, seed=2)
+            key = other["pe_cm"] if full else other["eee_cm"]
+            evaluated = (same, other)
+            if key < best:
+                best = key
+                torch.save({"model": model.state_dict(), "cfg": cfg, "step": step, "val_other": other, "val_same": same}, os.path.join(args.out, "best.pt"))
+            print(f"step {step} stage {stage} loss {run_avg['loss']:.4f} | val same-lab PE {same['pe_cm']:.1f} EEE {same['eee_cm']:.1f} | "
+                  f"other-lab PE {other['pe_cm']:.1f} EEE {other['eee_cm']:.1f} cm | {time.time() - start:.0f} s", flush=True)
+        if step % cfg["log_every"] == 0 or evaluated:
+            log.writerow([step, stage, f"{run_avg['loss']:.5f}", f"{run_avg['pd']:.5f}", f"{run_avg['pos']:.5f}",
+                          f"{evaluated[0]['pe_cm']:.2f}" if evaluated else "", f"{evaluated[1]['pe_cm']:.2f}" if evaluated else "",
+                          f"{evaluated[1]['eee_cm']:.2f}" if evaluated else "", f"{time.time() - start:.0f}"])
+            logf.flush()
+            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "cfg": cfg, "step": step, "stage": stage, "best": best}, ckpt_path)
+        if args.max_minutes and time.time() - start > 60 * args.max_minutes:
+            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "cfg": cfg, "step": step, "stage": stage, "best": best}, ckpt_path)
+            print(f"stopping after {args.max_minutes} min at step {step}; rerun to resume")
+            break
+    if rank == 0:
+        plot(log_path, os.path.join(args.out, "loss.png"))
+    if world > 1:
+        torch.distributed.destroy_process_group()
+
+
+def plot(log_path, png):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(open(log_path)))
+    if not rows:
+        return
+    steps = [int(r["step"]) for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    ax[0].semilogy(steps, [float(r["loss"]) for r in rows], label="total")
+    ax[0].semilogy(steps, [float(r["pd"]) for r in rows], label="L_pd")
+    ax[0].semilogy(steps, [float(r["pos"]) for r in rows], label="L_pos")
+    ax[0].set_xlabel("step")
+    ax[0].legend()
+    ax[0].set_title("training loss (normalised units)")
+    ev = [r for r in rows if r["val_other_pe_cm"]]
+    if ev:
+        s = [int(r["step"]) for r in ev]
+        ax[1].plot(s, [float(r["val_same_pe_cm"]) for r in ev], "o-", label="PE same lab")
+        ax[1].plot(s, [float(r["val_other_pe_cm"]) for r in ev], "o-", label="PE other lab")
+        ax[1].plot(s, [float(r["val_other_eee_cm"]) for r in ev], "o-", label="EEE other lab")
+        ax[1].set_xlabel("step")
+        ax[1].set_ylabel("cm (autoregressive, paper noise)")
+        ax[1].legend()
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+
+
+if __name__ == "__main__":
+    main()
