@@ -1,4 +1,5 @@
-//! Frame assembly: asynchronous range samples → synchronous [`PwdFrame`]s.
+//! Frame assembly: asynchronous range samples → synchronous [`PwdFrame`]s at a fixed rate
+//! ([`FrameClock`], 30 Hz by default).
 //!
 //! Each pair keeps its latest sample. A frame at time `t` takes, for every pair, the latest sample with a
 //! time stamp in `(t − timeout, t]`; older or missing pairs are masked. Samples that cannot be right
@@ -146,6 +147,49 @@ impl FrameAssembler {
     }
 }
 
+/// The fixed frame rate of assembly: which frame times are due by a given time.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FrameClock {
+    rate_hz: f64,
+    start: Option<f64>,
+    next: u64,
+}
+
+impl Default for FrameClock {
+    /// 30 Hz, the rate the models are trained at.
+    fn default() -> Self {
+        Self::new(30.0)
+    }
+}
+
+impl FrameClock {
+    /// A clock at `rate_hz` (clamped to at least 1 Hz); the first call to [`FrameClock::due`] sets frame 0.
+    pub fn new(rate_hz: f64) -> Self {
+        Self { rate_hz: if rate_hz.is_finite() { rate_hz.max(1.0) } else { 30.0 }, start: None, next: 0 }
+    }
+
+    /// The frame rate.
+    pub fn rate_hz(&self) -> f64 {
+        self.rate_hz
+    }
+
+    /// Frame times that have come due by `now` and were not returned before (oldest first). A caller that
+    /// falls far behind gets at most `max_frames` of the newest; the skipped ones are counted in the return.
+    pub fn due(&mut self, now: f64, max_frames: usize) -> (Vec<f64>, u64) {
+        let start = *self.start.get_or_insert(now);
+        let last = ((now - start) * self.rate_hz + 1e-9).floor();
+        if last < self.next as f64 {
+            return (vec![], 0);
+        }
+        let last = last as u64;
+        let count = last - self.next + 1;
+        let skipped = count.saturating_sub(max_frames as u64);
+        let first = self.next + skipped;
+        self.next = last + 1;
+        ((first..=last).map(|k| start + k as f64 / self.rate_hz).collect(), skipped)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -172,6 +216,20 @@ mod tests {
         let p01 = st.iter().find(|p| (p.a, p.b) == (0, 1)).unwrap();
         assert!((p01.rate_hz.unwrap() - 50.0).abs() < 1e-9 && (p01.age_s.unwrap() - 0.03).abs() < 1e-12);
         assert_eq!(st.iter().find(|p| (p.a, p.b) == (1, 2)).unwrap().age_s, None);
+    }
+
+    #[test]
+    fn the_frame_clock_ticks_at_its_rate_and_skips_when_far_behind() {
+        let mut c = FrameClock::default();
+        assert_eq!(c.due(10.0, 8), (vec![10.0], 0));
+        assert_eq!(c.due(10.01, 8), (vec![], 0));
+        let (t, skipped) = c.due(10.1, 8);
+        assert_eq!(skipped, 0);
+        assert_eq!(t.len(), 3);
+        assert!((t[2] - 10.1).abs() < 1e-9);
+        let (t, skipped) = c.due(20.1, 8);
+        assert_eq!((t.len(), skipped), (8, 292));
+        assert!((t[7] - 20.1).abs() < 1e-9);
     }
 
     #[test]
