@@ -12,7 +12,7 @@ head-pelvis distance.
 
 import numpy as np
 
-from .skeleton import BONES, HEAD, LAYOUTS, MIRROR, PELVIS, SMPL24_PARENTS
+from .skeleton import BONES, LAYOUTS, MIRROR, SMPL24_PARENTS
 
 
 class MotionData:
@@ -165,9 +165,3 @@ class WindowSampler:
             out["anchors"].append(anchors / scale)
         return {k: np.asarray(v, dtype=np.float32) for k, v in out.items()}
 
-
-def head_pelvis(layout: str):
-    """Indices of pelvis and head among the measured nodes (always the first two sites)."""
-    s = LAYOUTS[layout]
-    assert s[0] == PELVIS and s[1] == HEAD
-    return 0, 1
