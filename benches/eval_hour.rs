@@ -14,12 +14,25 @@ use wip_mocap::skeleton::{Anchors, SensorLayout};
 use wip_mocap::solve::MdsProcrustes;
 
 fn main() {
-    let runs: usize = std::env::var("WIP_BENCH_RUNS").ok().and_then(|v| v.parse().ok()).unwrap_or(5);
+    let runs: usize = std::env::var("WIP_BENCH_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(5);
     let dir = tempfile::tempdir().expect("temp dir");
     let path = dir.path().join("hour.bvh");
-    demo_bvh(3600.0).write(&path).expect("write the benchmark BVH");
-    let size_mb = std::fs::metadata(&path).map(|m| m.len() as f64 / 1e6).unwrap_or(0.0);
-    let cfg = EvalConfig { layout: SensorLayout::feet(), anchors: Anchors::square(3.0), noise: NoiseModel::paper(), seed: 0, pair_timeout_s: 0.2 };
+    demo_bvh(3600.0)
+        .write(&path)
+        .expect("write the benchmark BVH");
+    let size_mb = std::fs::metadata(&path)
+        .map(|m| m.len() as f64 / 1e6)
+        .unwrap_or(0.0);
+    let cfg = EvalConfig {
+        layout: SensorLayout::feet(),
+        anchors: Anchors::square(3.0),
+        noise: NoiseModel::paper(),
+        seed: 0,
+        pair_timeout_s: 0.2,
+    };
     let mut load_s = Vec::new();
     let mut eval_s = Vec::new();
     let mut total_s = Vec::new();
@@ -41,10 +54,24 @@ fn main() {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
-    let (min, max) = (total_s.iter().copied().fold(f64::INFINITY, f64::min), total_s.iter().copied().fold(0.0, f64::max));
-    println!("eval_hour: 1 h of 30 fps motion ({size_mb:.0} MB BVH at 60 fps), MDS + Procrustes, paper noise, {runs} runs");
-    println!("  load (parse + FK + map + resample)  median {:.3} s", med(&mut load_s));
-    println!("  simulate + assemble + solve + metrics median {:.3} s", med(&mut eval_s));
-    println!("  total                                median {:.3} s  (min {min:.3}, max {max:.3}; target < 10 s)", med(&mut total_s));
+    let (min, max) = (
+        total_s.iter().copied().fold(f64::INFINITY, f64::min),
+        total_s.iter().copied().fold(0.0, f64::max),
+    );
+    println!(
+        "eval_hour: 1 h of 30 fps motion ({size_mb:.0} MB BVH at 60 fps), MDS + Procrustes, paper noise, {runs} runs"
+    );
+    println!(
+        "  load (parse + FK + map + resample)  median {:.3} s",
+        med(&mut load_s)
+    );
+    println!(
+        "  simulate + assemble + solve + metrics median {:.3} s",
+        med(&mut eval_s)
+    );
+    println!(
+        "  total                                median {:.3} s  (min {min:.3}, max {max:.3}; target < 10 s)",
+        med(&mut total_s)
+    );
     println!("  EEE {:.2} cm", eee * 100.0);
 }

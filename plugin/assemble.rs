@@ -70,7 +70,15 @@ impl FrameAssembler {
     /// An assembler for `sites` body sites plus the anchors; pairs older than `timeout` seconds are masked.
     pub fn new(sites: usize, anchors: Anchors, timeout: f64) -> Self {
         let n = sites + 3;
-        Self { sites, anchors, timeout, latest: vec![None; n * n], received: vec![0; n * n], interval: vec![None; n * n], rejected: 0 }
+        Self {
+            sites,
+            anchors,
+            timeout,
+            latest: vec![None; n * n],
+            received: vec![0; n * n],
+            interval: vec![None; n * n],
+            rejected: 0,
+        }
     }
 
     /// Takes one sample (keeps it if it is newer than what the pair has).
@@ -79,11 +87,21 @@ impl FrameAssembler {
         let (a, b) = (s.node_a as usize, s.node_b as usize);
         if a >= n || b >= n || a == b {
             self.rejected += 1;
-            return Err(SampleError::BadPair { t: s.t, a: s.node_a, b: s.node_b, nodes: n });
+            return Err(SampleError::BadPair {
+                t: s.t,
+                a: s.node_a,
+                b: s.node_b,
+                nodes: n,
+            });
         }
         if !s.distance_m.is_finite() || s.distance_m < 0.0 || !s.t.is_finite() {
             self.rejected += 1;
-            return Err(SampleError::BadValue { t: s.t, a: s.node_a, b: s.node_b, d: s.distance_m });
+            return Err(SampleError::BadValue {
+                t: s.t,
+                a: s.node_a,
+                b: s.node_b,
+                d: s.distance_m,
+            });
         }
         let k = a.min(b) * n + a.max(b);
         self.received[k] += 1;
@@ -165,7 +183,15 @@ impl Default for FrameClock {
 impl FrameClock {
     /// A clock at `rate_hz` (clamped to at least 1 Hz); the first call to [`FrameClock::due`] sets frame 0.
     pub fn new(rate_hz: f64) -> Self {
-        Self { rate_hz: if rate_hz.is_finite() { rate_hz.max(1.0) } else { 30.0 }, start: None, next: 0 }
+        Self {
+            rate_hz: if rate_hz.is_finite() {
+                rate_hz.max(1.0)
+            } else {
+                30.0
+            },
+            start: None,
+            next: 0,
+        }
     }
 
     /// The frame rate.
@@ -186,7 +212,12 @@ impl FrameClock {
         let skipped = count.saturating_sub(max_frames as u64);
         let first = self.next + skipped;
         self.next = last + 1;
-        ((first..=last).map(|k| start + k as f64 / self.rate_hz).collect(), skipped)
+        (
+            (first..=last)
+                .map(|k| start + k as f64 / self.rate_hz)
+                .collect(),
+            skipped,
+        )
     }
 }
 
@@ -195,7 +226,13 @@ mod tests {
     use super::*;
 
     fn s(t: f64, a: u16, b: u16, d: f64) -> RangeSample {
-        RangeSample { t, node_a: a, node_b: b, distance_m: d, quality: 1.0 }
+        RangeSample {
+            t,
+            node_a: a,
+            node_b: b,
+            distance_m: d,
+            quality: 1.0,
+        }
     }
 
     #[test]
@@ -210,12 +247,21 @@ mod tests {
         assert_eq!(f.get(1, 2), None);
         assert_eq!(f.get(2, 3), Some(3.0), "anchor–anchor comes from the rig");
         assert_eq!(fa.frame_at(0.2).get(0, 1), None, "stale after the timeout");
-        assert_eq!(fa.frame_at(0.015).get(0, 1), None, "a frame never uses samples from its future");
+        assert_eq!(
+            fa.frame_at(0.015).get(0, 1),
+            None,
+            "a frame never uses samples from its future"
+        );
         assert_eq!(fa.received(1, 0), 2);
         let st = fa.pair_stats(0.05);
         let p01 = st.iter().find(|p| (p.a, p.b) == (0, 1)).unwrap();
-        assert!((p01.rate_hz.unwrap() - 50.0).abs() < 1e-9 && (p01.age_s.unwrap() - 0.03).abs() < 1e-12);
-        assert_eq!(st.iter().find(|p| (p.a, p.b) == (1, 2)).unwrap().age_s, None);
+        assert!(
+            (p01.rate_hz.unwrap() - 50.0).abs() < 1e-9 && (p01.age_s.unwrap() - 0.03).abs() < 1e-12
+        );
+        assert_eq!(
+            st.iter().find(|p| (p.a, p.b) == (1, 2)).unwrap().age_s,
+            None
+        );
     }
 
     #[test]
@@ -235,7 +281,12 @@ mod tests {
     #[test]
     fn bad_samples_are_rejected_and_counted() {
         let mut fa = FrameAssembler::new(2, Anchors::square(3.0), 0.1);
-        assert!(fa.push(&s(0.0, 0, 9, 1.0)).unwrap_err().to_string().contains("(0, 9)"));
+        assert!(
+            fa.push(&s(0.0, 0, 9, 1.0))
+                .unwrap_err()
+                .to_string()
+                .contains("(0, 9)")
+        );
         assert!(fa.push(&s(0.0, 1, 1, 1.0)).is_err());
         assert!(fa.push(&s(0.0, 0, 1, f64::NAN)).is_err());
         assert!(fa.push(&s(0.0, 0, 1, -0.5)).is_err());

@@ -57,11 +57,21 @@ pub struct ClipMetrics {
 }
 
 /// Runs one clip through the simulator and `solver` and measures it against the clip.
-pub fn evaluate_clip(clip: &Clip, solver: &mut dyn Solver, subject: SubjectId, cfg: &EvalConfig) -> ClipMetrics {
+pub fn evaluate_clip(
+    clip: &Clip,
+    solver: &mut dyn Solver,
+    subject: SubjectId,
+    cfg: &EvalConfig,
+) -> ClipMetrics {
     let mut clip = clip.clone();
     let c = cfg.anchors.centroid();
     clip.center_at(c.x, c.z);
-    let sim = SimConfig { layout: cfg.layout.clone(), anchors: cfg.anchors.clone(), noise: cfg.noise.clone(), seed: cfg.seed, };
+    let sim = SimConfig {
+        layout: cfg.layout.clone(),
+        anchors: cfg.anchors.clone(),
+        noise: cfg.noise.clone(),
+        seed: cfg.seed,
+    };
     let samples = simulate(&clip, &sim);
     let ns = cfg.layout.sites.len();
     let mut asm = FrameAssembler::new(ns, cfg.anchors.clone(), cfg.pair_timeout_s);
@@ -77,7 +87,8 @@ pub fn evaluate_clip(clip: &Clip, solver: &mut dyn Solver, subject: SubjectId, c
         let t = f as f64 / clip.fps;
         while next < samples.len() && samples[next].t <= t + 1e-9 {
             // Simulated samples are always valid; a rejection here would be a simulator bug worth seeing.
-            asm.push(&samples[next]).expect("simulated samples are valid");
+            asm.push(&samples[next])
+                .expect("simulated samples are valid");
             next += 1;
         }
         let frame = asm.frame_at(t + 1e-9);
@@ -105,7 +116,12 @@ pub fn evaluate_clip(clip: &Clip, solver: &mut dyn Solver, subject: SubjectId, c
     let evaluated: Vec<usize> = (0..nj).filter(|&j| valid[j]).collect();
     let full = solver.reconstructs() == Reconstructs::FullBody && evaluated.len() == nj;
     let root = cfg.layout.sites[0].joint;
-    let ee: Vec<usize> = cfg.layout.end_effectors().into_iter().filter(|j| valid[*j]).collect();
+    let ee: Vec<usize> = cfg
+        .layout
+        .end_effectors()
+        .into_iter()
+        .filter(|j| valid[*j])
+        .collect();
     out.pe = full.then(|| metrics::pe(p, tr, &evaluated, root));
     out.eee = (!ee.is_empty() && valid[root]).then(|| metrics::pe(p, tr, &ee, root));
     out.gte = valid[root].then(|| metrics::gte(p, tr, root));
@@ -113,8 +129,13 @@ pub fn evaluate_clip(clip: &Clip, solver: &mut dyn Solver, subject: SubjectId, c
     out.jerk = metrics::jerk(p, &evaluated, clip.fps);
     out.jerk_truth = metrics::jerk(tr, &evaluated, clip.fps);
     let has = |js: &[usize]| js.iter().all(|&j| valid[j]);
-    out.foot_contact = has(&[smpl::L_ANKLE, smpl::R_ANKLE, smpl::L_FOOT, smpl::R_FOOT]).then(|| metrics::foot_contact_accuracy(p, tr, clip.fps));
-    out.foot_skate = if has(&[smpl::L_FOOT, smpl::R_FOOT]) { metrics::foot_skate(p, tr, clip.fps) } else { None };
+    out.foot_contact = has(&[smpl::L_ANKLE, smpl::R_ANKLE, smpl::L_FOOT, smpl::R_FOOT])
+        .then(|| metrics::foot_contact_accuracy(p, tr, clip.fps));
+    out.foot_skate = if has(&[smpl::L_FOOT, smpl::R_FOOT]) {
+        metrics::foot_skate(p, tr, clip.fps)
+    } else {
+        None
+    };
     out
 }
 
@@ -197,7 +218,13 @@ impl ReportBuilder {
     }
 
     /// Builds the report.
-    pub fn finish(&self, solver: &dyn Solver, cfg: &EvalConfig, skipped_files: usize, joints_evaluated: Vec<usize>) -> Report {
+    pub fn finish(
+        &self,
+        solver: &dyn Solver,
+        cfg: &EvalConfig,
+        skipped_files: usize,
+        joints_evaluated: Vec<usize>,
+    ) -> Report {
         let frames: usize = self.clips.iter().map(|c| c.frames).sum();
         let jerk = self.weighted(|c| c.jerk);
         let jerk_truth = self.weighted(|c| c.jerk_truth);
@@ -207,7 +234,10 @@ impl ReportBuilder {
             clips: self.clips.len(),
             skipped_files,
             frames_without_pose: self.clips.iter().map(|c| c.frames_without_pose).sum(),
-            joints_evaluated: joints_evaluated.iter().map(|&j| SMPL24_NAMES[j].to_string()).collect(),
+            joints_evaluated: joints_evaluated
+                .iter()
+                .map(|&j| SMPL24_NAMES[j].to_string())
+                .collect(),
             pe_cm: self.weighted(|c| c.pe).map(|v| v * 100.0),
             eee_cm: self.weighted(|c| c.eee).map(|v| v * 100.0),
             gte_cm: self.weighted(|c| c.gte).map(|v| v * 100.0),
@@ -251,12 +281,19 @@ mod tests {
     use crate::solve::MdsProcrustes;
 
     fn cfg(noise: NoiseModel) -> EvalConfig {
-        EvalConfig { layout: SensorLayout::feet(), anchors: Anchors::square(3.0), noise, seed: 0, pair_timeout_s: 0.2 }
+        EvalConfig {
+            layout: SensorLayout::feet(),
+            anchors: Anchors::square(3.0),
+            noise,
+            seed: 0,
+            pair_timeout_s: 0.2,
+        }
     }
 
     #[test]
     fn mds_on_clean_ranges_is_exact_at_the_sites_and_degrades_with_noise() {
-        let clip = clip_from_bvh(&demo_bvh(10.0), "demo", "<demo>", &ClipOptions::default()).unwrap();
+        let clip =
+            clip_from_bvh(&demo_bvh(10.0), "demo", "<demo>", &ClipOptions::default()).unwrap();
         let layout = SensorLayout::feet();
         let mut mds = MdsProcrustes::new(layout.clone(), Anchors::square(3.0));
         let clean = evaluate_clip(&clip, &mut mds, 0, &cfg(NoiseModel::Clean));
@@ -264,16 +301,30 @@ mod tests {
         assert!(clean.pe.is_none(), "MDS has no full body");
         assert!(clean.foot_contact.is_none(), "no ankles");
         // Not exactly zero: a foot a few mm below the estimated floor trilaterates to its mirror image above it.
-        assert!(clean.eee.unwrap() < 1e-4 && clean.gte.unwrap() < 1e-4, "{clean:?}");
-        assert!((clean.jerk.unwrap() - clean.jerk_truth.unwrap()).abs() < 0.05 * clean.jerk_truth.unwrap());
+        assert!(
+            clean.eee.unwrap() < 1e-4 && clean.gte.unwrap() < 1e-4,
+            "{clean:?}"
+        );
+        assert!(
+            (clean.jerk.unwrap() - clean.jerk_truth.unwrap()).abs()
+                < 0.05 * clean.jerk_truth.unwrap()
+        );
         assert!((clean.input_cev.unwrap() - 1.0).abs() < 1e-9 && clean.input_tis.unwrap() == 1.0);
         let noisy = evaluate_clip(&clip, &mut mds, 0, &cfg(NoiseModel::paper()));
         assert!(noisy.eee.unwrap() > 0.03, "{noisy:?}");
         assert!(noisy.input_cev.unwrap() < 1.0);
         let mut b = ReportBuilder::default();
         b.add(noisy.clone(), 30.0);
-        let r = b.finish(&mds, &cfg(NoiseModel::paper()), 0, joints_evaluated(&mds, &layout));
-        assert_eq!(r.joints_evaluated, ["pelvis", "l_foot", "r_foot", "head", "l_wrist", "r_wrist"]);
+        let r = b.finish(
+            &mds,
+            &cfg(NoiseModel::paper()),
+            0,
+            joints_evaluated(&mds, &layout),
+        );
+        assert_eq!(
+            r.joints_evaluated,
+            ["pelvis", "l_foot", "r_foot", "head", "l_wrist", "r_wrist"]
+        );
         assert!((r.eee_cm.unwrap() - noisy.eee.unwrap() * 100.0).abs() < 1e-9);
         let json = serde_json::to_value(&r).unwrap();
         assert!(json["pe_cm"].is_null() && json["foot_contact"].is_null());

@@ -39,7 +39,9 @@
 #![warn(missing_docs)]
 
 pub mod assemble;
+pub mod device;
 pub mod eval;
+pub mod ik;
 pub mod linalg;
 pub mod metrics;
 pub mod motion;
@@ -48,5 +50,3 @@ pub mod recording;
 pub mod sim;
 pub mod skeleton;
 pub mod solve;
-pub mod device;
-pub mod ik;

@@ -14,7 +14,10 @@ pub fn symmetric_eigen(a: &[f64], n: usize) -> (Vec<f64>, Vec<Vec<f64>>) {
         v[i * n + i] = 1.0;
     }
     for _sweep in 0..60 {
-        let off: f64 = (0..n).flat_map(|i| (0..n).filter(move |&j| j != i).map(move |j| (i, j))).map(|(i, j)| m[i * n + j].powi(2)).sum();
+        let off: f64 = (0..n)
+            .flat_map(|i| (0..n).filter(move |&j| j != i).map(move |j| (i, j)))
+            .map(|(i, j)| m[i * n + j].powi(2))
+            .sum();
         let scale: f64 = m.iter().map(|x| x * x).sum::<f64>().max(1e-300);
         if off <= 1e-26 * scale {
             break;
@@ -54,7 +57,10 @@ pub fn symmetric_eigen(a: &[f64], n: usize) -> (Vec<f64>, Vec<Vec<f64>>) {
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&i, &j| m[j * n + j].total_cmp(&m[i * n + i]));
     let values = order.iter().map(|&i| m[i * n + i]).collect();
-    let vectors = order.iter().map(|&i| (0..n).map(|k| v[k * n + i]).collect()).collect();
+    let vectors = order
+        .iter()
+        .map(|&i| (0..n).map(|k| v[k * n + i]).collect())
+        .collect();
     (values, vectors)
 }
 
@@ -75,31 +81,63 @@ pub struct RigidFit {
 impl RigidFit {
     /// Applies the transform to a point.
     pub fn apply(&self, p: DVec3) -> DVec3 {
-        let p = if self.reflected { DVec3::new(-p.x, p.y, p.z) } else { p };
+        let p = if self.reflected {
+            DVec3::new(-p.x, p.y, p.z)
+        } else {
+            p
+        };
         self.rotation * p + self.translation
     }
 }
 
 /// Weighted least-squares rotation + translation taking `src` onto `dst` (Horn's quaternion method).
 /// With `allow_reflection`, also tries the mirrored source and keeps the better fit.
-pub fn fit_rigid(src: &[DVec3], dst: &[DVec3], weights: &[f64], allow_reflection: bool) -> Option<RigidFit> {
+pub fn fit_rigid(
+    src: &[DVec3],
+    dst: &[DVec3],
+    weights: &[f64],
+    allow_reflection: bool,
+) -> Option<RigidFit> {
     let proper = fit_proper(src, dst, weights, false)?;
     if !allow_reflection {
         return Some(proper);
     }
     let mirrored = fit_proper(src, dst, weights, true)?;
-    Some(if mirrored.rms < proper.rms { mirrored } else { proper })
+    Some(if mirrored.rms < proper.rms {
+        mirrored
+    } else {
+        proper
+    })
 }
 
 /// Fits with a fixed choice of mirroring.
-pub fn fit_proper(src: &[DVec3], dst: &[DVec3], weights: &[f64], reflected: bool) -> Option<RigidFit> {
+pub fn fit_proper(
+    src: &[DVec3],
+    dst: &[DVec3],
+    weights: &[f64],
+    reflected: bool,
+) -> Option<RigidFit> {
     let wsum: f64 = weights.iter().sum();
     if src.len() != dst.len() || src.len() != weights.len() || wsum <= 0.0 {
         return None;
     }
-    let m = |p: DVec3| if reflected { DVec3::new(-p.x, p.y, p.z) } else { p };
-    let cs = src.iter().zip(weights).fold(DVec3::ZERO, |a, (p, w)| a + m(*p) * *w) / wsum;
-    let cd = dst.iter().zip(weights).fold(DVec3::ZERO, |a, (p, w)| a + *p * *w) / wsum;
+    let m = |p: DVec3| {
+        if reflected {
+            DVec3::new(-p.x, p.y, p.z)
+        } else {
+            p
+        }
+    };
+    let cs = src
+        .iter()
+        .zip(weights)
+        .fold(DVec3::ZERO, |a, (p, w)| a + m(*p) * *w)
+        / wsum;
+    let cd = dst
+        .iter()
+        .zip(weights)
+        .fold(DVec3::ZERO, |a, (p, w)| a + *p * *w)
+        / wsum;
     let mut s = DMat3::ZERO;
     for ((p, q), w) in src.iter().zip(dst).zip(weights) {
         let a = m(*p) - cs;
@@ -108,19 +146,51 @@ pub fn fit_proper(src: &[DVec3], dst: &[DVec3], weights: &[f64], reflected: bool
         s += DMat3::from_cols(a * b.x, a * b.y, a * b.z) * *w;
     }
     let e = |i: usize, j: usize| s.col(j)[i];
-    let (sxx, sxy, sxz, syx, syy, syz, szx, szy, szz) = (e(0, 0), e(0, 1), e(0, 2), e(1, 0), e(1, 1), e(1, 2), e(2, 0), e(2, 1), e(2, 2));
+    let (sxx, sxy, sxz, syx, syy, syz, szx, szy, szz) = (
+        e(0, 0),
+        e(0, 1),
+        e(0, 2),
+        e(1, 0),
+        e(1, 1),
+        e(1, 2),
+        e(2, 0),
+        e(2, 1),
+        e(2, 2),
+    );
     let n = [
-        sxx + syy + szz, syz - szy, szx - sxz, sxy - syx,
-        syz - szy, sxx - syy - szz, sxy + syx, szx + sxz,
-        szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy,
-        sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz,
+        sxx + syy + szz,
+        syz - szy,
+        szx - sxz,
+        sxy - syx,
+        syz - szy,
+        sxx - syy - szz,
+        sxy + syx,
+        szx + sxz,
+        szx - sxz,
+        sxy + syx,
+        -sxx + syy - szz,
+        syz + szy,
+        sxy - syx,
+        szx + sxz,
+        syz + szy,
+        -sxx - syy + szz,
     ];
     let (_, vecs) = symmetric_eigen(&n, 4);
     let q = &vecs[0];
     let rotation = DQuat::from_xyzw(q[1], q[2], q[3], q[0]).normalize();
     let translation = cd - rotation * cs;
-    let mut fit = RigidFit { rotation, translation, reflected, rms: 0.0 };
-    let err: f64 = src.iter().zip(dst).zip(weights).map(|((p, q), w)| (fit.apply(*p) - *q).length_squared() * w).sum();
+    let mut fit = RigidFit {
+        rotation,
+        translation,
+        reflected,
+        rms: 0.0,
+    };
+    let err: f64 = src
+        .iter()
+        .zip(dst)
+        .zip(weights)
+        .map(|((p, q), w)| (fit.apply(*p) - *q).length_squared() * w)
+        .sum();
     fit.rms = (err / wsum).sqrt();
     Some(fit)
 }
@@ -140,14 +210,22 @@ mod tests {
 
     #[test]
     fn rigid_fit_recovers_rotation_translation_and_mirror() {
-        let pts = [DVec3::new(0.0, 0.0, 0.0), DVec3::new(1.0, 0.2, 0.0), DVec3::new(0.0, 1.0, 0.3), DVec3::new(0.3, 0.1, 1.0)];
+        let pts = [
+            DVec3::new(0.0, 0.0, 0.0),
+            DVec3::new(1.0, 0.2, 0.0),
+            DVec3::new(0.0, 1.0, 0.3),
+            DVec3::new(0.3, 0.1, 1.0),
+        ];
         let rot = DQuat::from_euler(glam::EulerRot::YXZ, 0.7, -0.3, 1.1);
         let tr = DVec3::new(1.0, -2.0, 0.5);
         let dst: Vec<DVec3> = pts.iter().map(|p| rot * *p + tr).collect();
         let w = [1.0; 4];
         let fit = fit_rigid(&pts, &dst, &w, true).unwrap();
         assert!(!fit.reflected && fit.rms < 1e-9, "{fit:?}");
-        let mirrored: Vec<DVec3> = pts.iter().map(|p| rot * DVec3::new(-p.x, p.y, p.z) + tr).collect();
+        let mirrored: Vec<DVec3> = pts
+            .iter()
+            .map(|p| rot * DVec3::new(-p.x, p.y, p.z) + tr)
+            .collect();
         let fit = fit_rigid(&pts, &mirrored, &w, true).unwrap();
         assert!(fit.reflected && fit.rms < 1e-9, "{fit:?}");
         let no_mirror = fit_rigid(&pts, &mirrored, &w, false).unwrap();

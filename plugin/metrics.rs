@@ -31,7 +31,10 @@ pub struct Track<'a> {
 impl<'a> Track<'a> {
     /// Wraps a frame-major slice.
     pub fn new(positions: &'a [DVec3], joints: usize) -> Self {
-        assert!(joints > 0 && positions.len().is_multiple_of(joints), "track length is not a multiple of the joint count");
+        assert!(
+            joints > 0 && positions.len().is_multiple_of(joints),
+            "track length is not a multiple of the joint count"
+        );
         Self { positions, joints }
     }
     /// Number of frames.
@@ -62,7 +65,9 @@ pub fn pe(pred: Track, truth: Track, joints: &[usize], root: usize) -> f64 {
 
 /// Global translation error of the root.
 pub fn gte(pred: Track, truth: Track, root: usize) -> f64 {
-    let s: f64 = (0..truth.frames()).map(|f| (pred.at(f, root) - truth.at(f, root)).length()).sum();
+    let s: f64 = (0..truth.frames())
+        .map(|f| (pred.at(f, root) - truth.at(f, root)).length())
+        .sum();
     mean(s, truth.frames())
 }
 
@@ -74,7 +79,9 @@ pub fn gse(pred: Track, truth: Track, joints: &[usize]) -> f64 {
         let mut n = 0;
         for (a, &i) in joints.iter().enumerate() {
             for &j in &joints[a + 1..] {
-                fs += ((pred.at(f, i) - pred.at(f, j)).length() - (truth.at(f, i) - truth.at(f, j)).length()).abs();
+                fs += ((pred.at(f, i) - pred.at(f, j)).length()
+                    - (truth.at(f, i) - truth.at(f, j)).length())
+                .abs();
                 n += 1;
             }
         }
@@ -92,7 +99,8 @@ pub fn jerk(track: Track, joints: &[usize], fps: f64) -> Option<f64> {
     let mut s = 0.0;
     for f in 0..n - 3 {
         for &j in joints {
-            let d = track.at(f + 3, j) - 3.0 * track.at(f + 2, j) + 3.0 * track.at(f + 1, j) - track.at(f, j);
+            let d = track.at(f + 3, j) - 3.0 * track.at(f + 2, j) + 3.0 * track.at(f + 1, j)
+                - track.at(f, j);
             s += d.length();
         }
     }
@@ -111,9 +119,15 @@ fn speed(track: Track, f: usize, j: usize, fps: f64) -> f64 {
 /// Contact state of the left and right foot of an SMPL-24 track at frame `f`.
 pub fn foot_contacts(track: Track, f: usize, fps: f64) -> [bool; 2] {
     let c = |ankle: usize, foot: usize| {
-        speed(track, f, ankle, fps) < 0.2 && speed(track, f, foot, fps) < 0.2 && track.at(f, ankle).y < 0.1 && track.at(f, foot).y < 0.1
+        speed(track, f, ankle, fps) < 0.2
+            && speed(track, f, foot, fps) < 0.2
+            && track.at(f, ankle).y < 0.1
+            && track.at(f, foot).y < 0.1
     };
-    [c(smpl::L_ANKLE, smpl::L_FOOT), c(smpl::R_ANKLE, smpl::R_FOOT)]
+    [
+        c(smpl::L_ANKLE, smpl::L_FOOT),
+        c(smpl::R_ANKLE, smpl::R_FOOT),
+    ]
 }
 
 /// Foot contact accuracy of SMPL-24 tracks (both feet).
@@ -149,9 +163,13 @@ pub fn foot_skate(pred: Track, truth: Track, fps: f64) -> Option<f64> {
 /// CEV(3) of an `n × n` distance matrix: share of the Gram matrix's absolute eigenvalue mass in the top three.
 pub fn cev3(d: &[f64], n: usize) -> f64 {
     let sq: Vec<f64> = d.iter().map(|x| x * x).collect();
-    let row: Vec<f64> = (0..n).map(|i| (0..n).map(|j| sq[i * n + j]).sum::<f64>() / n as f64).collect();
+    let row: Vec<f64> = (0..n)
+        .map(|i| (0..n).map(|j| sq[i * n + j]).sum::<f64>() / n as f64)
+        .collect();
     let all = row.iter().sum::<f64>() / n as f64;
-    let b: Vec<f64> = (0..n * n).map(|k| -0.5 * (sq[k] - row[k / n] - row[k % n] + all)).collect();
+    let b: Vec<f64> = (0..n * n)
+        .map(|k| -0.5 * (sq[k] - row[k / n] - row[k % n] + all))
+        .collect();
     let (vals, _) = symmetric_eigen(&b, n);
     let total: f64 = vals.iter().map(|v| v.abs()).sum();
     if total == 0.0 {
@@ -189,7 +207,10 @@ mod tests {
     #[test]
     fn pe_ignores_root_translation_and_gte_does_not() {
         let truth = track(&[vec![DVec3::ZERO, DVec3::X], vec![DVec3::ZERO, DVec3::Y]]);
-        let shifted: Vec<DVec3> = truth.iter().map(|p| *p + DVec3::new(0.0, 0.0, 2.0)).collect();
+        let shifted: Vec<DVec3> = truth
+            .iter()
+            .map(|p| *p + DVec3::new(0.0, 0.0, 2.0))
+            .collect();
         let (p, t) = (Track::new(&shifted, 2), Track::new(&truth, 2));
         assert!(pe(p, t, &[0, 1], 0).abs() < 1e-12);
         assert!((gte(p, t, 0) - 2.0).abs() < 1e-12);
@@ -199,13 +220,20 @@ mod tests {
         bent[1] += DVec3::new(0.0, 0.3, 0.0);
         assert!((pe(Track::new(&bent, 2), t, &[1], 0) - 0.15).abs() < 1e-12);
         // GSE: the pair's length changes from 1 to √1.09 in frame 0 only.
-        assert!((gse(Track::new(&bent, 2), t, &[0, 1]) - (1.09f64.sqrt() - 1.0) / 2.0).abs() < 1e-12);
+        assert!(
+            (gse(Track::new(&bent, 2), t, &[0, 1]) - (1.09f64.sqrt() - 1.0) / 2.0).abs() < 1e-12
+        );
     }
 
     #[test]
     fn jerk_of_a_cubic_is_six_times_its_leading_coefficient() {
         let fps = 10.0;
-        let pts: Vec<DVec3> = (0..20).map(|f| { let t = f as f64 / fps; DVec3::new(2.0 * t * t * t, 0.0, 0.0) }).collect();
+        let pts: Vec<DVec3> = (0..20)
+            .map(|f| {
+                let t = f as f64 / fps;
+                DVec3::new(2.0 * t * t * t, 0.0, 0.0)
+            })
+            .collect();
         let j = jerk(Track::new(&pts, 1), &[0], fps).unwrap();
         assert!((j - 12.0).abs() < 1e-9, "{j}");
         let still = vec![DVec3::ONE; 20];
@@ -230,7 +258,11 @@ mod tests {
         // Left foot planted; right foot lifted 0.3 m: truth has one contact per frame.
         let truth = feet(10, |_| DVec3::ZERO, |_| DVec3::new(0.2, 0.3, 0.0));
         // Prediction: left foot slides at 0.06 m/s (still "in contact"), right foot on the floor.
-        let pred = feet(10, |f| DVec3::new(0.002 * f as f64, 0.0, 0.0), |_| DVec3::new(0.2, 0.0, 0.0));
+        let pred = feet(
+            10,
+            |f| DVec3::new(0.002 * f as f64, 0.0, 0.0),
+            |_| DVec3::new(0.2, 0.0, 0.0),
+        );
         let (p, t) = (Track::new(&pred, 24), Track::new(&truth, 24));
         assert!((foot_contact_accuracy(p, t, fps) - 0.5).abs() < 1e-12);
         assert!((foot_skate(p, t, fps).unwrap() - 0.06).abs() < 1e-9);
@@ -241,7 +273,9 @@ mod tests {
     fn cev_and_tis_on_euclidean_and_broken_matrices() {
         let pts = [DVec3::ZERO, DVec3::X, DVec3::Y, DVec3::Z, DVec3::ONE];
         let n = pts.len();
-        let d: Vec<f64> = (0..n * n).map(|k| (pts[k / n] - pts[k % n]).length()).collect();
+        let d: Vec<f64> = (0..n * n)
+            .map(|k| (pts[k / n] - pts[k % n]).length())
+            .collect();
         assert!((cev3(&d, n) - 1.0).abs() < 1e-9);
         assert_eq!(tis(&d, n), 1.0);
         let mut bad = d.clone();

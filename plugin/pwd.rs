@@ -25,14 +25,23 @@ impl PwdFrame {
     /// geometry fixes).
     pub fn new(t: f64, sites: usize, anchors: &Anchors) -> Self {
         let n = sites + 3;
-        let mut f = Self { t, sites, distances: vec![0.0; n * n], mask: vec![false; n * n] };
+        let mut f = Self {
+            t,
+            sites,
+            distances: vec![0.0; n * n],
+            mask: vec![false; n * n],
+        };
         for i in 0..n {
             f.mask[i * n + i] = true;
         }
         for a in 0..3 {
             for b in 0..3 {
                 if a != b {
-                    f.set(sites + a, sites + b, (anchors.positions[a] - anchors.positions[b]).length());
+                    f.set(
+                        sites + a,
+                        sites + b,
+                        (anchors.positions[a] - anchors.positions[b]).length(),
+                    );
                 }
             }
         }
@@ -83,13 +92,19 @@ impl PwdFrame {
     /// Number of valid measured pairs (upper triangle, anchor–anchor pairs excluded).
     pub fn measured_pairs(&self) -> usize {
         let n = self.nodes();
-        (0..self.sites).map(|i| (i + 1..n).filter(|&j| self.mask[i * n + j]).count()).sum()
+        (0..self.sites)
+            .map(|i| (i + 1..n).filter(|&j| self.mask[i * n + j]).count())
+            .sum()
     }
 }
 
 /// Node names of a frame: the layout's sites, then the anchors.
 pub fn node_names(sites: &[String], anchors: &Anchors) -> Vec<String> {
-    sites.iter().cloned().chain(anchors.names.iter().cloned()).collect()
+    sites
+        .iter()
+        .cloned()
+        .chain(anchors.names.iter().cloned())
+        .collect()
 }
 
 #[cfg(test)]
@@ -99,7 +114,11 @@ mod tests {
     #[test]
     fn frames_from_positions_are_symmetric_and_fully_valid() {
         let a = Anchors::square(2.0);
-        let f = PwdFrame::from_positions(0.5, &[DVec3::new(1.0, 1.0, 1.0), DVec3::new(1.0, 0.0, 1.0)], &a);
+        let f = PwdFrame::from_positions(
+            0.5,
+            &[DVec3::new(1.0, 1.0, 1.0), DVec3::new(1.0, 0.0, 1.0)],
+            &a,
+        );
         assert_eq!(f.nodes(), 5);
         assert_eq!(f.get(0, 1), Some(1.0));
         assert_eq!(f.get(2, 3), Some(2.0));

@@ -62,13 +62,24 @@ pub struct RecordingWriter<W: Write> {
 
 impl<W: Write> RecordingWriter<W> {
     /// Starts a recording with the given node table (`sites` first), anchors and metadata.
-    pub fn new(mut out: W, nodes: Vec<String>, sites: usize, anchors: Option<&Anchors>, metadata: &[(String, String)]) -> std::io::Result<Self> {
+    pub fn new(
+        mut out: W,
+        nodes: Vec<String>,
+        sites: usize,
+        anchors: Option<&Anchors>,
+        metadata: &[(String, String)],
+    ) -> std::io::Result<Self> {
         writeln!(out, "{MAGIC}")?;
         if sites > 0 {
             writeln!(out, "# sites: {}", nodes[..sites].join(","))?;
         }
         if let Some(a) = anchors {
-            let parts: Vec<String> = a.names.iter().zip(a.positions).map(|(n, p)| format!("{n}={},{},{}", p.x, p.y, p.z)).collect();
+            let parts: Vec<String> = a
+                .names
+                .iter()
+                .zip(a.positions)
+                .map(|(n, p)| format!("{n}={},{},{}", p.x, p.y, p.z))
+                .collect();
             writeln!(out, "# anchors: {}", parts.join(";"))?;
         }
         for (k, v) in metadata {
@@ -80,7 +91,15 @@ impl<W: Write> RecordingWriter<W> {
 
     /// Appends one sample.
     pub fn write(&mut self, s: &RangeSample) -> std::io::Result<()> {
-        writeln!(self.out, "{:.6},{},{},{:.6},{:.3}", s.t, self.nodes[s.node_a as usize], self.nodes[s.node_b as usize], s.distance_m, s.quality)
+        writeln!(
+            self.out,
+            "{:.6},{},{},{:.6},{:.3}",
+            s.t,
+            self.nodes[s.node_a as usize],
+            self.nodes[s.node_b as usize],
+            s.distance_m,
+            s.quality
+        )
     }
 
     /// Flushes and returns the writer.
@@ -93,26 +112,48 @@ impl<W: Write> RecordingWriter<W> {
 fn parse_anchors(v: &str) -> Result<Anchors, String> {
     let parts: Vec<&str> = v.split(';').map(str::trim).collect();
     if parts.len() != 3 {
-        return Err(format!("expected three anchors `name=x,y,z` separated by `;`, found {}", parts.len()));
+        return Err(format!(
+            "expected three anchors `name=x,y,z` separated by `;`, found {}",
+            parts.len()
+        ));
     }
     let mut names: [String; 3] = Default::default();
     let mut pos = [DVec3::ZERO; 3];
     for (k, p) in parts.iter().enumerate() {
-        let (n, xyz) = p.split_once('=').ok_or_else(|| format!("anchor `{p}` lacks `=`"))?;
-        let c: Vec<f64> = xyz.split(',').map(|x| x.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|_| format!("anchor `{n}`: `{xyz}` is not x,y,z"))?;
+        let (n, xyz) = p
+            .split_once('=')
+            .ok_or_else(|| format!("anchor `{p}` lacks `=`"))?;
+        let c: Vec<f64> = xyz
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| format!("anchor `{n}`: `{xyz}` is not x,y,z"))?;
         if c.len() != 3 || c.iter().any(|x| !x.is_finite()) {
             return Err(format!("anchor `{n}`: `{xyz}` is not three finite numbers"));
         }
         names[k] = n.trim().to_string();
         pos[k] = DVec3::new(c[0], c[1], c[2]);
     }
-    Ok(Anchors { names, positions: pos })
+    Ok(Anchors {
+        names,
+        positions: pos,
+    })
 }
 
 /// Reads a recording from any buffered reader; `origin` names it in errors.
 pub fn read_recording(input: impl BufRead, origin: &str) -> Result<Recording, RecordingError> {
-    let err = |line: usize, message: String| RecordingError { path: origin.into(), line, message };
-    let mut rec = Recording { nodes: vec![], sites: 0, anchors: None, metadata: vec![], samples: vec![] };
+    let err = |line: usize, message: String| RecordingError {
+        path: origin.into(),
+        line,
+        message,
+    };
+    let mut rec = Recording {
+        nodes: vec![],
+        sites: 0,
+        anchors: None,
+        metadata: vec![],
+        samples: vec![],
+    };
     let mut declared = false;
     let mut seen_columns = false;
     for (i, line) in input.lines().enumerate() {
@@ -121,7 +162,10 @@ pub fn read_recording(input: impl BufRead, origin: &str) -> Result<Recording, Re
         let line = line.trim_end_matches('\r');
         if n == 1 {
             if line.trim() != MAGIC {
-                return Err(err(1, format!("not a wip_mocap recording: expected `{MAGIC}`")));
+                return Err(err(
+                    1,
+                    format!("not a wip_mocap recording: expected `{MAGIC}`"),
+                ));
             }
             continue;
         }
@@ -132,10 +176,17 @@ pub fn read_recording(input: impl BufRead, origin: &str) -> Result<Recording, Re
             if seen_columns {
                 continue;
             }
-            let (k, v) = h.split_once(':').map(|(k, v)| (k.trim(), v.trim())).unwrap_or((h.trim(), ""));
+            let (k, v) = h
+                .split_once(':')
+                .map(|(k, v)| (k.trim(), v.trim()))
+                .unwrap_or((h.trim(), ""));
             match k {
                 "sites" => {
-                    rec.nodes = v.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect();
+                    rec.nodes = v
+                        .split(',')
+                        .map(|s| s.trim().to_string())
+                        .filter(|s| !s.is_empty())
+                        .collect();
                     rec.sites = rec.nodes.len();
                     declared = true;
                 }
@@ -146,7 +197,10 @@ pub fn read_recording(input: impl BufRead, origin: &str) -> Result<Recording, Re
         }
         if !seen_columns {
             if line.trim() != COLUMNS {
-                return Err(err(n, format!("expected the column header `{COLUMNS}`, found `{line}`")));
+                return Err(err(
+                    n,
+                    format!("expected the column header `{COLUMNS}`, found `{line}`"),
+                ));
             }
             seen_columns = true;
             if let Some(a) = &rec.anchors {
@@ -159,7 +213,9 @@ pub fn read_recording(input: impl BufRead, origin: &str) -> Result<Recording, Re
             return Err(err(n, format!("expected 5 fields, found {}", f.len())));
         }
         let num = |s: &str, what: &str| -> Result<f64, RecordingError> {
-            let v: f64 = s.parse().map_err(|_| err(n, format!("{what} `{s}` is not a number")))?;
+            let v: f64 = s
+                .parse()
+                .map_err(|_| err(n, format!("{what} `{s}` is not a number")))?;
             if !v.is_finite() {
                 return Err(err(n, format!("{what} `{s}` is not finite")));
             }
@@ -176,7 +232,10 @@ pub fn read_recording(input: impl BufRead, origin: &str) -> Result<Recording, Re
                 return Ok(k as u16);
             }
             if declared || rec.anchors.is_some() {
-                return Err(err(n, format!("node `{name}` is not among the header's sites and anchors")));
+                return Err(err(
+                    n,
+                    format!("node `{name}` is not among the header's sites and anchors"),
+                ));
             }
             if rec.nodes.len() >= u16::MAX as usize {
                 return Err(err(n, "too many distinct nodes".into()));
@@ -188,10 +247,19 @@ pub fn read_recording(input: impl BufRead, origin: &str) -> Result<Recording, Re
         if a == b {
             return Err(err(n, format!("node `{}` ranged against itself", f[1])));
         }
-        rec.samples.push(RangeSample { t, node_a: a, node_b: b, distance_m: d, quality: q as f32 });
+        rec.samples.push(RangeSample {
+            t,
+            node_a: a,
+            node_b: b,
+            distance_m: d,
+            quality: q as f32,
+        });
     }
     if !seen_columns {
-        return Err(err(0, format!("no column header `{COLUMNS}`: the file is empty or truncated")));
+        return Err(err(
+            0,
+            format!("no column header `{COLUMNS}`: the file is empty or truncated"),
+        ));
     }
     Ok(rec)
 }
@@ -203,9 +271,26 @@ mod tests {
     #[test]
     fn round_trip_and_errors_with_lines() {
         let anchors = Anchors::square(3.0);
-        let nodes: Vec<String> = ["pelvis", "head"].iter().map(|s| s.to_string()).chain(anchors.names.iter().cloned()).collect();
-        let mut w = RecordingWriter::new(Vec::new(), nodes.clone(), 2, Some(&anchors), &[("source".into(), "test".into())]).unwrap();
-        let s = RangeSample { t: 0.5, node_a: 0, node_b: 3, distance_m: 1.25, quality: 0.5 };
+        let nodes: Vec<String> = ["pelvis", "head"]
+            .iter()
+            .map(|s| s.to_string())
+            .chain(anchors.names.iter().cloned())
+            .collect();
+        let mut w = RecordingWriter::new(
+            Vec::new(),
+            nodes.clone(),
+            2,
+            Some(&anchors),
+            &[("source".into(), "test".into())],
+        )
+        .unwrap();
+        let s = RangeSample {
+            t: 0.5,
+            node_a: 0,
+            node_b: 3,
+            distance_m: 1.25,
+            quality: 0.5,
+        };
         w.write(&s).unwrap();
         let bytes = w.finish().unwrap();
         let rec = read_recording(&bytes[..], "r.csv").unwrap();
@@ -213,15 +298,38 @@ mod tests {
         assert_eq!(rec.sites, 2);
         assert_eq!(rec.anchors, Some(anchors));
         assert_eq!(rec.samples, vec![s]);
-        assert_eq!(rec.metadata, vec![("source".to_string(), "test".to_string())]);
+        assert_eq!(
+            rec.metadata,
+            vec![("source".to_string(), "test".to_string())]
+        );
 
         let text = String::from_utf8(bytes).unwrap();
         let bad = text.replace("1.250000", "-1");
-        assert!(read_recording(bad.as_bytes(), "r.csv").unwrap_err().to_string().starts_with("r.csv:6:"));
+        assert!(
+            read_recording(bad.as_bytes(), "r.csv")
+                .unwrap_err()
+                .to_string()
+                .starts_with("r.csv:6:")
+        );
         let bad = text.replace("anchor_x,", "elbow,");
-        assert!(read_recording(bad.as_bytes(), "r.csv").unwrap_err().to_string().contains("`elbow`"));
-        assert!(read_recording("hello\n".as_bytes(), "r.csv").unwrap_err().to_string().contains("not a wip_mocap recording"));
-        assert!(read_recording(format!("{MAGIC}\n").as_bytes(), "r.csv").unwrap_err().to_string().contains("truncated"));
+        assert!(
+            read_recording(bad.as_bytes(), "r.csv")
+                .unwrap_err()
+                .to_string()
+                .contains("`elbow`")
+        );
+        assert!(
+            read_recording("hello\n".as_bytes(), "r.csv")
+                .unwrap_err()
+                .to_string()
+                .contains("not a wip_mocap recording")
+        );
+        assert!(
+            read_recording(format!("{MAGIC}\n").as_bytes(), "r.csv")
+                .unwrap_err()
+                .to_string()
+                .contains("truncated")
+        );
         // Raw recordings (no rig) take any device ids.
         let raw = format!("{MAGIC}\n{COLUMNS}\n0.1,4E:21:0001,4E:21:0002,2.5,0.9\n");
         let rec = read_recording(raw.as_bytes(), "raw.csv").unwrap();

@@ -12,13 +12,36 @@ use std::collections::BTreeMap;
 
 /// SMPL-24 joint names in SMPL order. Index `i` here is joint `i` everywhere in the project.
 pub const SMPL24_NAMES: [&str; 24] = [
-    "pelvis", "l_hip", "r_hip", "spine1", "l_knee", "r_knee", "spine2", "l_ankle", "r_ankle", "spine3",
-    "l_foot", "r_foot", "neck", "l_collar", "r_collar", "head", "l_shoulder", "r_shoulder", "l_elbow",
-    "r_elbow", "l_wrist", "r_wrist", "l_hand", "r_hand",
+    "pelvis",
+    "l_hip",
+    "r_hip",
+    "spine1",
+    "l_knee",
+    "r_knee",
+    "spine2",
+    "l_ankle",
+    "r_ankle",
+    "spine3",
+    "l_foot",
+    "r_foot",
+    "neck",
+    "l_collar",
+    "r_collar",
+    "head",
+    "l_shoulder",
+    "r_shoulder",
+    "l_elbow",
+    "r_elbow",
+    "l_wrist",
+    "r_wrist",
+    "l_hand",
+    "r_hand",
 ];
 
 /// SMPL-24 parents (`-1` for the root).
-pub const SMPL24_PARENTS: [i32; 24] = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21];
+pub const SMPL24_PARENTS: [i32; 24] = [
+    -1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21,
+];
 
 /// Named SMPL-24 joint indices, so code reads `smpl::L_FOOT` instead of `10`.
 pub mod smpl {
@@ -68,7 +91,10 @@ impl JointSet {
         Self {
             name: "smpl24".into(),
             names: SMPL24_NAMES.iter().map(|s| s.to_string()).collect(),
-            parents: SMPL24_PARENTS.iter().map(|&p| (p >= 0).then_some(p as usize)).collect(),
+            parents: SMPL24_PARENTS
+                .iter()
+                .map(|&p| (p >= 0).then_some(p as usize))
+                .collect(),
         }
     }
 
@@ -83,7 +109,9 @@ impl JointSet {
             if let Some(p) = p
                 && *p >= i
             {
-                return Err(format!("joint set `{name}`: parent {p} of joint `{n}` (index {i}) must come before it"));
+                return Err(format!(
+                    "joint set `{name}`: parent {p} of joint `{n}` (index {i}) must come before it"
+                ));
             }
         }
         Ok(Self {
@@ -110,7 +138,11 @@ impl JointSet {
 
     /// Bones as `(parent, child)` index pairs, in child order.
     pub fn bones(&self) -> Vec<(usize, usize)> {
-        self.parents.iter().enumerate().filter_map(|(c, p)| p.map(|p| (p, c))).collect()
+        self.parents
+            .iter()
+            .enumerate()
+            .filter_map(|(c, p)| p.map(|p| (p, c)))
+            .collect()
     }
 }
 
@@ -137,36 +169,79 @@ pub struct SensorLayout {
 impl SensorLayout {
     /// The paper's placement: pelvis, head, wrists, feet.
     pub fn feet() -> Self {
-        Self::on_smpl("feet", &[smpl::PELVIS, smpl::HEAD, smpl::L_WRIST, smpl::R_WRIST, smpl::L_FOOT, smpl::R_FOOT])
+        Self::on_smpl(
+            "feet",
+            &[
+                smpl::PELVIS,
+                smpl::HEAD,
+                smpl::L_WRIST,
+                smpl::R_WRIST,
+                smpl::L_FOOT,
+                smpl::R_FOOT,
+            ],
+        )
     }
 
     /// Pelvis, head, wrists and knees (the placement of UIP and others).
     pub fn knees() -> Self {
-        Self::on_smpl("knees", &[smpl::PELVIS, smpl::HEAD, smpl::L_WRIST, smpl::R_WRIST, smpl::L_KNEE, smpl::R_KNEE])
+        Self::on_smpl(
+            "knees",
+            &[
+                smpl::PELVIS,
+                smpl::HEAD,
+                smpl::L_WRIST,
+                smpl::R_WRIST,
+                smpl::L_KNEE,
+                smpl::R_KNEE,
+            ],
+        )
     }
 
     fn on_smpl(name: &str, joints: &[usize]) -> Self {
         let set = JointSet::smpl24();
-        let sites = joints.iter().map(|&j| Site { name: set.names[j].clone(), joint: j }).collect();
-        Self { name: name.into(), joints: set, sites }
+        let sites = joints
+            .iter()
+            .map(|&j| Site {
+                name: set.names[j].clone(),
+                joint: j,
+            })
+            .collect();
+        Self {
+            name: name.into(),
+            joints: set,
+            sites,
+        }
     }
 
     /// Declares a layout on any joint set, sites given by joint name; the first site is the root site.
     pub fn new(name: &str, joints: JointSet, site_joints: &[&str]) -> Result<Self, String> {
         if site_joints.len() < 2 {
-            return Err(format!("layout `{name}` needs at least two sites, got {}", site_joints.len()));
+            return Err(format!(
+                "layout `{name}` needs at least two sites, got {}",
+                site_joints.len()
+            ));
         }
         let mut sites = Vec::new();
         for s in site_joints {
-            let joint = joints
-                .index(s)
-                .ok_or_else(|| format!("layout `{name}`: site `{s}` is not a joint of `{}`", joints.name))?;
+            let joint = joints.index(s).ok_or_else(|| {
+                format!(
+                    "layout `{name}`: site `{s}` is not a joint of `{}`",
+                    joints.name
+                )
+            })?;
             if sites.iter().any(|x: &Site| x.joint == joint) {
                 return Err(format!("layout `{name}`: site `{s}` is listed twice"));
             }
-            sites.push(Site { name: s.to_string(), joint });
+            sites.push(Site {
+                name: s.to_string(),
+                joint,
+            });
         }
-        Ok(Self { name: name.into(), joints, sites })
+        Ok(Self {
+            name: name.into(),
+            joints,
+            sites,
+        })
     }
 
     /// Joint indices of the sites, in site order.
@@ -205,7 +280,11 @@ impl Anchors {
     pub fn new(x_spacing: f64, z_anchor: DVec3) -> Self {
         Self {
             names: ["anchor_o".into(), "anchor_x".into(), "anchor_z".into()],
-            positions: [DVec3::ZERO, DVec3::new(x_spacing, 0.0, 0.0), DVec3::new(z_anchor.x, 0.0, z_anchor.z)],
+            positions: [
+                DVec3::ZERO,
+                DVec3::new(x_spacing, 0.0, 0.0),
+                DVec3::new(z_anchor.x, 0.0, z_anchor.z),
+            ],
         }
     }
 
@@ -247,7 +326,10 @@ impl LayoutRegistry {
     /// Looks a layout up by name; the error lists the known names.
     pub fn get(&self, name: &str) -> Result<&SensorLayout, String> {
         self.layouts.get(name).ok_or_else(|| {
-            format!("unknown layout `{name}`; known layouts: {}", self.layouts.keys().cloned().collect::<Vec<_>>().join(", "))
+            format!(
+                "unknown layout `{name}`; known layouts: {}",
+                self.layouts.keys().cloned().collect::<Vec<_>>().join(", ")
+            )
         })
     }
 
@@ -277,26 +359,51 @@ mod tests {
 
     #[test]
     fn layouts_have_the_documented_sites() {
-        assert_eq!(SensorLayout::feet().site_joints(), vec![0, 15, 20, 21, 10, 11]);
-        assert_eq!(SensorLayout::knees().site_joints(), vec![0, 15, 20, 21, 4, 5]);
-        assert_eq!(SensorLayout::feet().end_effectors(), vec![15, 20, 21, 10, 11]);
+        assert_eq!(
+            SensorLayout::feet().site_joints(),
+            vec![0, 15, 20, 21, 10, 11]
+        );
+        assert_eq!(
+            SensorLayout::knees().site_joints(),
+            vec![0, 15, 20, 21, 4, 5]
+        );
+        assert_eq!(
+            SensorLayout::feet().end_effectors(),
+            vec![15, 20, 21, 10, 11]
+        );
     }
 
     #[test]
     fn an_animal_layout_can_be_declared_by_name() {
         let set = JointSet::new(
             "quadruped",
-            &[("pelvis", None), ("withers", Some(0)), ("head", Some(1)), ("lf_foot", Some(1)), ("rf_foot", Some(1)),
-              ("lh_foot", Some(0)), ("rh_foot", Some(0))],
+            &[
+                ("pelvis", None),
+                ("withers", Some(0)),
+                ("head", Some(1)),
+                ("lf_foot", Some(1)),
+                ("rf_foot", Some(1)),
+                ("lh_foot", Some(0)),
+                ("rh_foot", Some(0)),
+            ],
         )
         .unwrap();
-        let layout = SensorLayout::new("quadruped", set, &["pelvis", "head", "lf_foot", "rf_foot", "lh_foot", "rh_foot"]).unwrap();
+        let layout = SensorLayout::new(
+            "quadruped",
+            set,
+            &["pelvis", "head", "lf_foot", "rf_foot", "lh_foot", "rh_foot"],
+        )
+        .unwrap();
         let mut reg = LayoutRegistry::default();
         reg.declare(layout);
         assert_eq!(reg.get("quadruped").unwrap().sites.len(), 6);
         let err = reg.get("camel").unwrap_err();
         assert!(err.contains("feet") && err.contains("quadruped"), "{err}");
-        assert!(SensorLayout::new("bad", JointSet::smpl24(), &["pelvis", "tail"]).unwrap_err().contains("tail"));
+        assert!(
+            SensorLayout::new("bad", JointSet::smpl24(), &["pelvis", "tail"])
+                .unwrap_err()
+                .contains("tail")
+        );
         assert!(JointSet::new("bad", &[("a", Some(0))]).is_err());
     }
 }

@@ -6,7 +6,10 @@ use wip_mocap::motion::demo::demo_bvh;
 use wip_mocap::recording::read_recording;
 
 fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_wip-mocap")).args(args).output().expect("run wip-mocap")
+    Command::new(env!("CARGO_BIN_EXE_wip-mocap"))
+        .args(args)
+        .output()
+        .expect("run wip-mocap")
 }
 
 fn stderr(o: &Output) -> String {
@@ -24,9 +27,26 @@ fn eval_runs_on_the_built_in_demo_and_writes_the_documented_json() {
     let o = run(&["eval", "--json", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let table = String::from_utf8_lossy(&o.stdout);
-    assert!(table.contains("EEE") && table.contains("sensor sites only"), "{table}");
+    assert!(
+        table.contains("EEE") && table.contains("sensor sites only"),
+        "{table}"
+    );
     let r = json(&out);
-    for key in ["frames", "seconds", "joints_evaluated", "pe_cm", "eee_cm", "gte_cm", "gse_cm", "jerk_km_s3", "aje_km_s3", "foot_contact", "solver", "noise", "layout"] {
+    for key in [
+        "frames",
+        "seconds",
+        "joints_evaluated",
+        "pe_cm",
+        "eee_cm",
+        "gte_cm",
+        "gse_cm",
+        "jerk_km_s3",
+        "aje_km_s3",
+        "foot_contact",
+        "solver",
+        "noise",
+        "layout",
+    ] {
         assert!(r.get(key).is_some(), "missing key {key}");
     }
     assert_eq!(r["frames"], 1800);
@@ -42,16 +62,45 @@ fn eval_runs_on_the_built_in_demo_and_writes_the_documented_json() {
 
     // Same seed, same numbers; clean input on the knees layout is exact at the sites.
     let again = dir.path().join("again.json");
-    assert!(run(&["eval", "--json", again.to_str().unwrap()]).status.success());
+    assert!(
+        run(&["eval", "--json", again.to_str().unwrap()])
+            .status
+            .success()
+    );
     assert_eq!(json(&again)["eee_cm"], r["eee_cm"]);
     let clean = dir.path().join("clean.json");
-    assert!(run(&["eval", "--noise", "clean", "--layout", "knees", "--json", clean.to_str().unwrap()]).status.success());
+    assert!(
+        run(&[
+            "eval",
+            "--noise",
+            "clean",
+            "--layout",
+            "knees",
+            "--json",
+            clean.to_str().unwrap()
+        ])
+        .status
+        .success()
+    );
     let c = json(&clean);
     assert_eq!(c["layout"], "knees");
     assert!(c["eee_cm"].as_f64().unwrap() < 0.01);
-    assert!(c["foot_skate_cm_s"].is_null(), "knees layout has no foot sites");
+    assert!(
+        c["foot_skate_cm_s"].is_null(),
+        "knees layout has no foot sites"
+    );
     let realistic = dir.path().join("realistic.json");
-    assert!(run(&["eval", "--noise", "realistic", "--json", realistic.to_str().unwrap()]).status.success());
+    assert!(
+        run(&[
+            "eval",
+            "--noise",
+            "realistic",
+            "--json",
+            realistic.to_str().unwrap()
+        ])
+        .status
+        .success()
+    );
     assert_eq!(json(&realistic)["noise"], "realistic");
 }
 
@@ -59,9 +108,19 @@ fn eval_runs_on_the_built_in_demo_and_writes_the_documented_json() {
 fn simulate_writes_a_readable_recording() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("demo.csv");
-    let o = run(&["simulate", "--out", rec.to_str().unwrap(), "--noise", "clean"]);
+    let o = run(&[
+        "simulate",
+        "--out",
+        rec.to_str().unwrap(),
+        "--noise",
+        "clean",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let r = read_recording(std::io::BufReader::new(std::fs::File::open(&rec).unwrap()), "demo.csv").unwrap();
+    let r = read_recording(
+        std::io::BufReader::new(std::fs::File::open(&rec).unwrap()),
+        "demo.csv",
+    )
+    .unwrap();
     assert_eq!(r.sites, 6);
     assert_eq!(r.nodes.len(), 9);
     assert_eq!(r.samples.len(), 1800 * 33);
@@ -74,23 +133,43 @@ fn a_directory_run_skips_bad_files_says_where_and_counts_them() {
     let good = demo_bvh(4.0);
     good.write(&dir.path().join("good.bvh")).unwrap();
     let text = good.to_text();
-    let truncated: String = text.lines().take(text.lines().count() - 20).map(|l| format!("{l}\n")).collect();
+    let truncated: String = text
+        .lines()
+        .take(text.lines().count() - 20)
+        .map(|l| format!("{l}\n"))
+        .collect();
     std::fs::write(dir.path().join("truncated.bvh"), truncated).unwrap();
     std::fs::write(dir.path().join("garbage.bvh"), b"\x00\x01 not a bvh").unwrap();
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
-    let first_frame = lines.iter().position(|l| l.starts_with("Frame Time")).unwrap() + 1;
+    let first_frame = lines
+        .iter()
+        .position(|l| l.starts_with("Frame Time"))
+        .unwrap()
+        + 1;
     let mut values: Vec<&str> = lines[first_frame].split(' ').collect();
     values[3] = "NaN";
     lines[first_frame] = values.join(" ");
     let nan: String = lines.iter().map(|l| format!("{l}\n")).collect();
     std::fs::write(dir.path().join("sub_nan.bvh"), nan).unwrap();
     let out = dir.path().join("r.json");
-    let o = run(&["eval", "--motion", dir.path().to_str().unwrap(), "--json", out.to_str().unwrap()]);
+    let o = run(&[
+        "eval",
+        "--motion",
+        dir.path().to_str().unwrap(),
+        "--json",
+        out.to_str().unwrap(),
+    ]);
     let err = stderr(&o);
     assert!(o.status.success(), "{err}");
-    assert!(err.contains("truncated.bvh:") && err.contains("truncated: the header declares 240 frames"), "{err}");
+    assert!(
+        err.contains("truncated.bvh:") && err.contains("truncated: the header declares 240 frames"),
+        "{err}"
+    );
     assert!(err.contains("garbage.bvh:1: expected `HIERARCHY`"), "{err}");
-    assert!(err.contains("sub_nan.bvh:") && err.contains("not a finite number"), "{err}");
+    assert!(
+        err.contains("sub_nan.bvh:") && err.contains("not a finite number"),
+        "{err}"
+    );
     assert!(err.contains("skipped 3 of 4 files"), "{err}");
     let r = json(&out);
     assert_eq!(r["skipped_files"], 3);
@@ -104,9 +183,17 @@ fn bad_invocations_fail_with_clear_messages() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("no .bvh files found"), "{}", stderr(&o));
     let o = run(&["eval", "--motion", "/definitely/not/here.bvh"]);
-    assert!(!o.status.success() && stderr(&o).contains("no such file"), "{}", stderr(&o));
+    assert!(
+        !o.status.success() && stderr(&o).contains("no such file"),
+        "{}",
+        stderr(&o)
+    );
     let o = run(&["eval", "--solver", "model.onnx"]);
-    assert!(!o.status.success() && stderr(&o).contains("no WiP runtime"), "{}", stderr(&o));
+    assert!(
+        !o.status.success() && stderr(&o).contains("no WiP runtime"),
+        "{}",
+        stderr(&o)
+    );
     let o = run(&["eval", "--noise", "loud"]);
     assert!(!o.status.success() && stderr(&o).contains("unknown noise model `loud`"));
     let o = run(&["eval", "--layout", "tail"]);
@@ -121,14 +208,27 @@ fn an_unknown_rig_needs_a_map_file_and_then_matches_the_known_rig() {
     let mut bvh = demo_bvh(4.0);
     let original: Vec<String> = bvh.joints.iter().map(|j| j.name.clone()).collect();
     for (k, j) in bvh.joints.iter_mut().enumerate() {
-        j.name = if j.end_site { format!("J{k:02}.end") } else { format!("J{k:02}") };
+        j.name = if j.end_site {
+            format!("J{k:02}.end")
+        } else {
+            format!("J{k:02}")
+        };
     }
     let odd = dir.path().join("odd.bvh");
     bvh.write(&odd).unwrap();
-    let o = run(&["eval", "--motion", odd.to_str().unwrap(), "--noise", "clean"]);
+    let o = run(&[
+        "eval",
+        "--motion",
+        odd.to_str().unwrap(),
+        "--noise",
+        "clean",
+    ]);
     assert!(!o.status.success());
     let err = stderr(&o);
-    assert!(err.contains("odd.bvh") && err.contains("no joint found for") && err.contains("--map"), "{err}");
+    assert!(
+        err.contains("odd.bvh") && err.contains("no joint found for") && err.contains("--map"),
+        "{err}"
+    );
 
     // A map file naming the renamed joints reproduces the known rig's result exactly.
     let smpl_of = |name: &str| -> Option<&'static str> {
@@ -157,7 +257,8 @@ fn an_unknown_rig_needs_a_map_file_and_then_matches_the_known_rig() {
             _ => return None,
         })
     };
-    let mut map = String::from("# map for the renamed demo rig\nunits = \"m\"\nup = \"y\"\n[joints]\n");
+    let mut map =
+        String::from("# map for the renamed demo rig\nunits = \"m\"\nup = \"y\"\n[joints]\n");
     for (k, n) in original.iter().enumerate() {
         if let Some(s) = smpl_of(n) {
             map.push_str(&format!("{s} = \"J{k:02}\"\n"));
@@ -166,20 +267,58 @@ fn an_unknown_rig_needs_a_map_file_and_then_matches_the_known_rig() {
     let map_path = dir.path().join("odd.toml");
     std::fs::write(&map_path, map).unwrap();
     let a = dir.path().join("a.json");
-    let o = run(&["eval", "--motion", odd.to_str().unwrap(), "--map", map_path.to_str().unwrap(), "--json", a.to_str().unwrap()]);
+    let o = run(&[
+        "eval",
+        "--motion",
+        odd.to_str().unwrap(),
+        "--map",
+        map_path.to_str().unwrap(),
+        "--json",
+        a.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let named = dir.path().join("named.bvh");
     demo_bvh(4.0).write(&named).unwrap();
     let b = dir.path().join("b.json");
-    assert!(run(&["eval", "--motion", named.to_str().unwrap(), "--json", b.to_str().unwrap()]).status.success());
+    assert!(
+        run(&[
+            "eval",
+            "--motion",
+            named.to_str().unwrap(),
+            "--json",
+            b.to_str().unwrap()
+        ])
+        .status
+        .success()
+    );
     assert_eq!(json(&a)["eee_cm"], json(&b)["eee_cm"]);
 
     std::fs::write(&map_path, "[joints]\nelbow = \"J01\"\n").unwrap();
-    let o = run(&["eval", "--motion", odd.to_str().unwrap(), "--map", map_path.to_str().unwrap()]);
-    assert!(!o.status.success() && stderr(&o).contains("`elbow` is not an SMPL-24 joint"), "{}", stderr(&o));
+    let o = run(&[
+        "eval",
+        "--motion",
+        odd.to_str().unwrap(),
+        "--map",
+        map_path.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("`elbow` is not an SMPL-24 joint"),
+        "{}",
+        stderr(&o)
+    );
     std::fs::write(&map_path, "[joints\n").unwrap();
-    let o = run(&["eval", "--motion", odd.to_str().unwrap(), "--map", map_path.to_str().unwrap()]);
-    assert!(!o.status.success() && stderr(&o).contains("odd.toml:1:"), "{}", stderr(&o));
+    let o = run(&[
+        "eval",
+        "--motion",
+        odd.to_str().unwrap(),
+        "--map",
+        map_path.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("odd.toml:1:"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 /// Reads the `joints.npy` header out of an uncompressed `.npz` (what numpy would see).
@@ -211,25 +350,67 @@ fn dataset_build_writes_an_npz_with_the_documented_arrays_and_split() {
     let motion = dir.path().join("motion");
     std::fs::create_dir_all(motion.join("nested")).unwrap();
     for k in 0..10 {
-        let sub = if k % 2 == 0 { motion.clone() } else { motion.join("nested") };
-        demo_bvh(1.0 + k as f64 * 0.1).write(&sub.join(format!("clip{k}.bvh"))).unwrap();
+        let sub = if k % 2 == 0 {
+            motion.clone()
+        } else {
+            motion.join("nested")
+        };
+        demo_bvh(1.0 + k as f64 * 0.1)
+            .write(&sub.join(format!("clip{k}.bvh")))
+            .unwrap();
     }
     std::fs::write(motion.join("broken.bvh"), "HIERARCHY\nROOT x\n{\n").unwrap();
     let out = dir.path().join("d.npz");
-    let o = run(&["dataset", "build", "--motion", motion.to_str().unwrap(), "--out", out.to_str().unwrap(), "--split", "val=0.2"]);
+    let o = run(&[
+        "dataset",
+        "build",
+        "--motion",
+        motion.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--split",
+        "val=0.2",
+    ]);
     let err = stderr(&o);
     assert!(o.status.success(), "{err}");
-    assert!(err.contains("broken.bvh") && err.contains("skipped 1 files") && err.contains("10 clips (2 val)"), "{err}");
+    assert!(
+        err.contains("broken.bvh")
+            && err.contains("skipped 1 files")
+            && err.contains("10 clips (2 val)"),
+        "{err}"
+    );
     let bytes = std::fs::read(&out).unwrap();
-    let frames: usize = (0..10).map(|k| ((1.0 + k as f64 * 0.1) * 30.0f64).round() as usize).sum();
+    let frames: usize = (0..10)
+        .map(|k| ((1.0 + k as f64 * 0.1) * 30.0f64).round() as usize)
+        .sum();
     let h = npz_header(&bytes, "joints");
-    assert!(h.contains("'descr': '<f4'") && h.contains(&format!("'shape': ({frames}, 24, 3)")), "{h} vs {frames}");
+    assert!(
+        h.contains("'descr': '<f4'") && h.contains(&format!("'shape': ({frames}, 24, 3)")),
+        "{h} vs {frames}"
+    );
     assert!(npz_header(&bytes, "clip_split").contains("'shape': (10,)"));
     assert!(npz_header(&bytes, "fps").contains("'shape': ()"));
-    for m in ["clip_start", "clip_frames", "clip_name", "clip_source", "clip_family", "joint_names", "parents"] {
+    for m in [
+        "clip_start",
+        "clip_frames",
+        "clip_name",
+        "clip_source",
+        "clip_family",
+        "joint_names",
+        "parents",
+    ] {
         npz_header(&bytes, m);
     }
-    let o = run(&["dataset", "build", "--motion", motion.to_str().unwrap(), "--out", out.to_str().unwrap(), "--split", "val=2"]);
+    let o = run(&[
+        "dataset",
+        "build",
+        "--motion",
+        motion.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--split",
+        "val=2",
+    ]);
     assert!(!o.status.success() && stderr(&o).contains("within 0..1"));
 }
 
@@ -237,7 +418,11 @@ fn dataset_build_writes_an_npz_with_the_documented_arrays_and_split() {
 fn demo_bvh_round_trips_through_the_cli() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("walk.bvh");
-    assert!(run(&["demo", "--out", out.to_str().unwrap(), "--seconds", "2"]).status.success());
+    assert!(
+        run(&["demo", "--out", out.to_str().unwrap(), "--seconds", "2"])
+            .status
+            .success()
+    );
     let back = wip_mocap::motion::Bvh::read(&out).unwrap();
     assert_eq!(back, demo_bvh(2.0));
 }
@@ -252,23 +437,76 @@ fn record_from_the_simulator_and_from_a_replay_with_limits() {
     let o = run(&["record", "--source", &src, "--out", a.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("wrote 1980 samples"), "{}", stderr(&o));
-    let rec = read_recording(std::io::BufReader::new(std::fs::File::open(&a).unwrap()), "a.csv").unwrap();
+    let rec = read_recording(
+        std::io::BufReader::new(std::fs::File::open(&a).unwrap()),
+        "a.csv",
+    )
+    .unwrap();
     assert_eq!((rec.samples.len(), rec.sites), (1980, 6));
     let b = dir.path().join("b.csv");
-    let o = run(&["record", "--source", &format!("replay://{}?speed=max", a.display()), "--out", b.to_str().unwrap(), "--samples", "500"]);
-    assert!(o.status.success() && stderr(&o).contains("wrote 500 samples"), "{}", stderr(&o));
+    let o = run(&[
+        "record",
+        "--source",
+        &format!("replay://{}?speed=max", a.display()),
+        "--out",
+        b.to_str().unwrap(),
+        "--samples",
+        "500",
+    ]);
+    assert!(
+        o.status.success() && stderr(&o).contains("wrote 500 samples"),
+        "{}",
+        stderr(&o)
+    );
     let c = dir.path().join("c.csv");
-    let o = run(&["record", "--source", &format!("replay://{}", a.display()), "--out", c.to_str().unwrap(), "--seconds", "0.5"]);
-    assert!(o.status.success() && stderr(&o).contains("stopped by 0.5 s elapsed"), "{}", stderr(&o));
+    let o = run(&[
+        "record",
+        "--source",
+        &format!("replay://{}", a.display()),
+        "--out",
+        c.to_str().unwrap(),
+        "--seconds",
+        "0.5",
+    ]);
+    assert!(
+        o.status.success() && stderr(&o).contains("stopped by 0.5 s elapsed"),
+        "{}",
+        stderr(&o)
+    );
 
     let rig = dir.path().join("rig.toml");
-    let bad_rig = include_str!("../assets/config/rig.example.toml").replace("position = [0.0, 0.0, 0.0]", "position = [1.0, 0.0, 0.0]");
+    let bad_rig = include_str!("../assets/config/rig.example.toml")
+        .replace("position = [0.0, 0.0, 0.0]", "position = [1.0, 0.0, 0.0]");
     std::fs::write(&rig, bad_rig).unwrap();
-    let o = run(&["record", "--source", &src, "--rig", rig.to_str().unwrap(), "--out", c.to_str().unwrap()]);
-    assert!(!o.status.success() && stderr(&o).contains("rig.toml:10: anchor_o must be at [0, 0, 0]"), "{}", stderr(&o));
-    let o = run(&["record", "--source", "cdp://nowhere", "--out", c.to_str().unwrap()]);
+    let o = run(&[
+        "record",
+        "--source",
+        &src,
+        "--rig",
+        rig.to_str().unwrap(),
+        "--out",
+        c.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("rig.toml:10: anchor_o must be at [0, 0, 0]"),
+        "{}",
+        stderr(&o)
+    );
+    let o = run(&[
+        "record",
+        "--source",
+        "cdp://nowhere",
+        "--out",
+        c.to_str().unwrap(),
+    ]);
     assert!(!o.status.success() && stderr(&o).contains("not IPv4-address:port"));
-    let o = run(&["record", "--source", "replay:///no/such.csv", "--out", c.to_str().unwrap()]);
+    let o = run(&[
+        "record",
+        "--source",
+        "replay:///no/such.csv",
+        "--out",
+        c.to_str().unwrap(),
+    ]);
     assert!(!o.status.success() && stderr(&o).contains("/no/such.csv"));
 }
 
@@ -277,7 +515,13 @@ fn record_flushes_everything_on_sigint() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("live.csv");
     let child = Command::new(env!("CARGO_BIN_EXE_wip-mocap"))
-        .args(["record", "--source", "sim://demo?noise=clean", "--out", out.to_str().unwrap()])
+        .args([
+            "record",
+            "--source",
+            "sim://demo?noise=clean",
+            "--out",
+            out.to_str().unwrap(),
+        ])
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
@@ -285,7 +529,10 @@ fn record_flushes_everything_on_sigint() {
     let start = std::time::Instant::now();
     while start.elapsed() < std::time::Duration::from_secs(20) {
         std::thread::sleep(std::time::Duration::from_millis(200));
-        if std::fs::metadata(&out).map(|m| m.len() > 20_000).unwrap_or(false) {
+        if std::fs::metadata(&out)
+            .map(|m| m.len() > 20_000)
+            .unwrap_or(false)
+        {
             break;
         }
     }
@@ -295,8 +542,21 @@ fn record_flushes_everything_on_sigint() {
     let err = stderr(&o);
     assert!(o.status.success(), "{err}");
     assert!(err.contains("stopped by signal"), "{err}");
-    let n: usize = err.split("wrote ").nth(1).and_then(|r| r.split(' ').next()).and_then(|n| n.parse().ok()).unwrap();
-    let rec = read_recording(std::io::BufReader::new(std::fs::File::open(&out).unwrap()), "live.csv").unwrap();
-    assert_eq!(rec.samples.len(), n, "every sample the recorder counted is in the file");
+    let n: usize = err
+        .split("wrote ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap();
+    let rec = read_recording(
+        std::io::BufReader::new(std::fs::File::open(&out).unwrap()),
+        "live.csv",
+    )
+    .unwrap();
+    assert_eq!(
+        rec.samples.len(),
+        n,
+        "every sample the recorder counted is in the file"
+    );
     assert!(n > 100);
 }

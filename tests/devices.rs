@@ -25,7 +25,11 @@ sites = { pelvis = "00:00:0001", head = "00:00:0002", l_wrist = "00:00:0003", r_
 "#;
 
 /// Collects messages until `until` holds or `timeout` passes.
-fn collect(h: &SourceHandle, timeout: Duration, mut until: impl FnMut(&[SourceMessage]) -> bool) -> Vec<SourceMessage> {
+fn collect(
+    h: &SourceHandle,
+    timeout: Duration,
+    mut until: impl FnMut(&[SourceMessage]) -> bool,
+) -> Vec<SourceMessage> {
     let start = Instant::now();
     let mut v = Vec::new();
     while start.elapsed() < timeout && !until(&v) {
@@ -37,11 +41,23 @@ fn collect(h: &SourceHandle, timeout: Duration, mut until: impl FnMut(&[SourceMe
 }
 
 fn samples(v: &[SourceMessage]) -> Vec<DeviceSample> {
-    v.iter().filter_map(|m| if let SourceMessage::Sample(s) = m { Some(s.clone()) } else { None }).collect()
+    v.iter()
+        .filter_map(|m| {
+            if let SourceMessage::Sample(s) = m {
+                Some(s.clone())
+            } else {
+                None
+            }
+        })
+        .collect()
 }
 
 fn free_udp_port() -> u16 {
-    UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 #[test]
@@ -55,7 +71,9 @@ fn cdp_over_udp_loopback_assembles_the_sent_distances_with_masks() {
     build::distance_v1(&mut p, 0x0001, 1500, -8500);
     build::twr_v1(&mut p, 0x0002, 0x0101, 2250);
     tx.send_to(&p, ("127.0.0.1", port)).unwrap();
-    let got = samples(&collect(&h, Duration::from_secs(5), |v| samples(v).len() >= 3));
+    let got = samples(&collect(&h, Duration::from_secs(5), |v| {
+        samples(v).len() >= 3
+    }));
     assert_eq!(got.len(), 3);
     let rig = Rig::parse(RIG, "rig.toml", &LayoutRegistry::default()).unwrap();
     let mut router = Router::new(&rig);
@@ -68,7 +86,10 @@ fn cdp_over_udp_loopback_assembles_the_sent_distances_with_masks() {
     assert_eq!(f.get(0, 6), Some(1.5));
     assert_eq!(f.get(1, 7), Some(2.25));
     assert_eq!(f.measured_pairs(), 3, "everything else is masked");
-    assert!(asm.frame_at(got[2].t + 1.0).measured_pairs() == 0, "stale after the timeout");
+    assert!(
+        asm.frame_at(got[2].t + 1.0).measured_pairs() == 0,
+        "stale after the timeout"
+    );
     let c = h.counters.snapshot();
     assert_eq!((c.packets, c.samples, c.malformed), (1, 3, 0));
 }
@@ -77,7 +98,10 @@ fn cdp_over_udp_loopback_assembles_the_sent_distances_with_masks() {
 fn cdp_over_multicast_loopback_when_the_kernel_allows_it() {
     let port = free_udp_port();
     let group: Ipv4Addr = "239.255.76.67".parse().unwrap();
-    let cfg = CdpConfig { addr: SocketAddrV4::new(group, port), iface: Ipv4Addr::LOCALHOST };
+    let cfg = CdpConfig {
+        addr: SocketAddrV4::new(group, port),
+        iface: Ipv4Addr::LOCALHOST,
+    };
     let sock = match cdp::bind(&cfg) {
         Ok(s) => s,
         Err(e) => {
@@ -91,13 +115,24 @@ fn cdp_over_multicast_loopback_when_the_kernel_allows_it() {
     // std has no IP_MULTICAST_IF: send the group's packets out of the loopback interface through libc.
     {
         use std::os::fd::AsRawFd;
-        let addr = libc::in_addr { s_addr: u32::from(Ipv4Addr::LOCALHOST).to_be() };
+        let addr = libc::in_addr {
+            s_addr: u32::from(Ipv4Addr::LOCALHOST).to_be(),
+        };
         // SAFETY: a valid socket fd and a correctly sized in_addr.
         let rc = unsafe {
-            libc::setsockopt(tx.as_raw_fd(), libc::IPPROTO_IP, libc::IP_MULTICAST_IF, &addr as *const _ as *const libc::c_void, std::mem::size_of::<libc::in_addr>() as u32)
+            libc::setsockopt(
+                tx.as_raw_fd(),
+                libc::IPPROTO_IP,
+                libc::IP_MULTICAST_IF,
+                &addr as *const _ as *const libc::c_void,
+                std::mem::size_of::<libc::in_addr>() as u32,
+            )
         };
         if rc != 0 {
-            eprintln!("SKIPPED: cannot send multicast out of loopback ({})", std::io::Error::last_os_error());
+            eprintln!(
+                "SKIPPED: cannot send multicast out of loopback ({})",
+                std::io::Error::last_os_error()
+            );
             return;
         }
     }
@@ -106,7 +141,9 @@ fn cdp_over_multicast_loopback_when_the_kernel_allows_it() {
     let mut got = Vec::new();
     for _ in 0..20 {
         let _ = tx.send_to(&p, (group, port));
-        got = samples(&collect(&h, Duration::from_millis(100), |v| !samples(v).is_empty()));
+        got = samples(&collect(&h, Duration::from_millis(100), |v| {
+            !samples(v).is_empty()
+        }));
         if !got.is_empty() {
             break;
         }
@@ -116,7 +153,10 @@ fn cdp_over_multicast_loopback_when_the_kernel_allows_it() {
         return;
     }
     assert_eq!(got[0].distance_m, 1.234);
-    assert_eq!((got[0].a.as_str(), got[0].b.as_str()), ("00:00:0001", "00:00:0002"));
+    assert_eq!(
+        (got[0].a.as_str(), got[0].b.as_str()),
+        ("00:00:0001", "00:00:0002")
+    );
 }
 
 #[test]
@@ -136,7 +176,9 @@ fn garbage_packets_are_counted_exactly_and_never_stop_the_source() {
     for k in 0..400 {
         let pkt: Vec<u8> = match k % (garbage_kinds + 1) {
             0 => valid.clone(),
-            1 => (0..(rng.uniform() * 100.0) as usize).map(|_| rng.next_u64() as u8).collect(),
+            1 => (0..(rng.uniform() * 100.0) as usize)
+                .map(|_| rng.next_u64() as u8)
+                .collect(),
             2 => truncated.clone(),
             3 => wrong_size.clone(),
             _ => b"LC02 definitely not cdp".to_vec(),
@@ -152,9 +194,15 @@ fn garbage_packets_are_counted_exactly_and_never_stop_the_source() {
     }
     let c = h.counters.snapshot();
     assert_eq!(c.packets, 400, "loopback delivered every packet");
-    assert_eq!(c.malformed, 320, "four malformed kinds of every five packets");
+    assert_eq!(
+        c.malformed, 320,
+        "four malformed kinds of every five packets"
+    );
     assert_eq!(c.unknown_items, 80);
-    assert_eq!(c.samples, 160, "valid packets, and the range before the cut in truncated ones");
+    assert_eq!(
+        c.samples, 160,
+        "valid packets, and the range before the cut in truncated ones"
+    );
     assert!(h.is_running());
 }
 
@@ -178,11 +226,21 @@ fn a_flood_of_100k_packets_per_second_keeps_memory_bounded_and_counters_consiste
         std::thread::yield_now();
     }
     std::thread::sleep(Duration::from_millis(200));
-    assert!(h.rx.len() <= capacity, "channel holds at most its capacity: {}", h.rx.len());
+    assert!(
+        h.rx.len() <= capacity,
+        "channel holds at most its capacity: {}",
+        h.rx.len()
+    );
     let kept = h.rx.try_iter().count() as u64;
     let c = h.counters.snapshot();
-    eprintln!("flood: sent {sent}, source read {} packets, kept {kept}, dropped {}", c.packets, c.dropped_overflow);
-    assert!(sent >= 150_000, "the flood ran at 100k/s (at least half that on a loaded machine): {sent}");
+    eprintln!(
+        "flood: sent {sent}, source read {} packets, kept {kept}, dropped {}",
+        c.packets, c.dropped_overflow
+    );
+    assert!(
+        sent >= 150_000,
+        "the flood ran at 100k/s (at least half that on a loaded machine): {sent}"
+    );
     // Every message (the decoded samples plus the one `Connected` status) was either kept or counted as dropped.
     assert_eq!(c.samples + 1, kept + c.dropped_overflow);
     assert!(c.packets <= sent && c.packets > 10_000);
@@ -193,32 +251,76 @@ fn a_flood_of_100k_packets_per_second_keeps_memory_bounded_and_counters_consiste
 fn record_then_replay_loses_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let motion = dir.path().join("walk.bvh");
-    wip_mocap::motion::demo::demo_bvh(3.0).write(&motion).unwrap();
-    let uri = format!("sim://{}?noise=realistic&seed=4&speed=max", motion.display());
+    wip_mocap::motion::demo::demo_bvh(3.0)
+        .write(&motion)
+        .unwrap();
+    let uri = format!(
+        "sim://{}?noise=realistic&seed=4&speed=max",
+        motion.display()
+    );
     let layouts = LayoutRegistry::default();
-    let rig = wip_mocap::device::SourceSpec::parse(&uri).unwrap().implied_rig(&layouts).unwrap();
+    let rig = wip_mocap::device::SourceSpec::parse(&uri)
+        .unwrap()
+        .implied_rig(&layouts)
+        .unwrap();
     let a = dir.path().join("a.csv");
     let mut src = open_source(&uri, 1 << 20).unwrap();
-    let sa = record(&mut src, Some(&rig), std::fs::File::create(&a).unwrap(), &StopWhen::default(), &[]).unwrap();
+    let sa = record(
+        &mut src,
+        Some(&rig),
+        std::fs::File::create(&a).unwrap(),
+        &StopWhen::default(),
+        &[],
+    )
+    .unwrap();
     assert_eq!(sa.stopped_by, "source finished");
     assert_eq!(sa.unmapped, 0);
-    let rec_a = read_recording(std::io::BufReader::new(std::fs::File::open(&a).unwrap()), "a.csv").unwrap();
+    let rec_a = read_recording(
+        std::io::BufReader::new(std::fs::File::open(&a).unwrap()),
+        "a.csv",
+    )
+    .unwrap();
     assert_eq!(rec_a.samples.len() as u64, sa.samples);
     assert!(sa.samples > 2000, "{}", sa.samples);
     // Replaying the recording (as fast as possible keeps the time stamps) and recording it again.
     let b = dir.path().join("b.csv");
     let mut replay = open_source(&format!("replay://{}?speed=max", a.display()), 1 << 20).unwrap();
-    let sb = record(&mut replay, Some(&rig), std::fs::File::create(&b).unwrap(), &StopWhen::default(), &[]).unwrap();
-    let rec_b = read_recording(std::io::BufReader::new(std::fs::File::open(&b).unwrap()), "b.csv").unwrap();
+    let sb = record(
+        &mut replay,
+        Some(&rig),
+        std::fs::File::create(&b).unwrap(),
+        &StopWhen::default(),
+        &[],
+    )
+    .unwrap();
+    let rec_b = read_recording(
+        std::io::BufReader::new(std::fs::File::open(&b).unwrap()),
+        "b.csv",
+    )
+    .unwrap();
     assert_eq!(sb.samples, sa.samples);
     assert_eq!(rec_a.samples, rec_b.samples);
     assert_eq!(rec_a.nodes, rec_b.nodes);
     // A sample limit is exact.
     let c = dir.path().join("c.csv");
     let mut replay = open_source(&format!("replay://{}?speed=max", a.display()), 1 << 20).unwrap();
-    let sc = record(&mut replay, None, std::fs::File::create(&c).unwrap(), &StopWhen { samples: Some(100), ..Default::default() }, &[]).unwrap();
+    let sc = record(
+        &mut replay,
+        None,
+        std::fs::File::create(&c).unwrap(),
+        &StopWhen {
+            samples: Some(100),
+            ..Default::default()
+        },
+        &[],
+    )
+    .unwrap();
     assert_eq!(sc.samples, 100);
-    let rec_c = read_recording(std::io::BufReader::new(std::fs::File::open(&c).unwrap()), "c.csv").unwrap();
+    let rec_c = read_recording(
+        std::io::BufReader::new(std::fs::File::open(&c).unwrap()),
+        "c.csv",
+    )
+    .unwrap();
     assert_eq!(rec_c.samples.len(), 100);
     assert_eq!(rec_c.sites, 0, "without a rig the raw ids are recorded");
 }
@@ -237,7 +339,9 @@ fn a_cdp_packet_log_replays_with_bad_lines_counted() {
     text.push_str("0.5 zz\nnot a line\n");
     std::fs::write(&log, text).unwrap();
     let h = open_source(&format!("replay://{}?speed=max", log.display()), 1024).unwrap();
-    let msgs = collect(&h, Duration::from_secs(5), |v| v.last() == Some(&SourceMessage::Status(SourceStatus::Finished)));
+    let msgs = collect(&h, Duration::from_secs(5), |v| {
+        v.last() == Some(&SourceMessage::Status(SourceStatus::Finished))
+    });
     let got = samples(&msgs);
     assert_eq!(got.len(), 10);
     assert_eq!(got[9].distance_m, 1.009);
@@ -249,15 +353,22 @@ fn a_cdp_packet_log_replays_with_bad_lines_counted() {
 fn the_simulator_source_paces_in_real_time() {
     let dir = tempfile::tempdir().unwrap();
     let motion = dir.path().join("walk.bvh");
-    wip_mocap::motion::demo::demo_bvh(2.0).write(&motion).unwrap();
+    wip_mocap::motion::demo::demo_bvh(2.0)
+        .write(&motion)
+        .unwrap();
     let h = open_source(&format!("sim://{}?noise=clean", motion.display()), 1 << 16).unwrap();
     let start = Instant::now();
-    let msgs = collect(&h, Duration::from_secs(10), |v| v.last() == Some(&SourceMessage::Status(SourceStatus::Finished)));
+    let msgs = collect(&h, Duration::from_secs(10), |v| {
+        v.last() == Some(&SourceMessage::Status(SourceStatus::Finished))
+    });
     let elapsed = start.elapsed().as_secs_f64();
     let got = samples(&msgs);
     assert_eq!(got.len(), 60 * 33 - 33 + 33);
     let span = got.last().unwrap().t - got[0].t;
-    assert!((span - 59.0 / 30.0).abs() < 1e-6, "time stamps keep the clip's spacing: {span}");
+    assert!(
+        (span - 59.0 / 30.0).abs() < 1e-6,
+        "time stamps keep the clip's spacing: {span}"
+    );
     assert!(elapsed > 1.8, "paced, not instant: {elapsed}");
 }
 
@@ -273,10 +384,20 @@ mod serial {
         let (mut master, mut slave) = (0, 0);
         let mut name = [0 as libc::c_char; 128];
         // SAFETY: openpty writes two fds and a NUL-terminated name into the buffers we own.
-        let rc = unsafe { libc::openpty(&mut master, &mut slave, name.as_mut_ptr(), std::ptr::null(), std::ptr::null()) };
+        let rc = unsafe {
+            libc::openpty(
+                &mut master,
+                &mut slave,
+                name.as_mut_ptr(),
+                std::ptr::null(),
+                std::ptr::null(),
+            )
+        };
         assert_eq!(rc, 0, "openpty failed");
         // SAFETY: the name buffer was NUL-terminated by openpty.
-        let path = unsafe { std::ffi::CStr::from_ptr(name.as_ptr()) }.to_string_lossy().to_string();
+        let path = unsafe { std::ffi::CStr::from_ptr(name.as_ptr()) }
+            .to_string_lossy()
+            .to_string();
         // Raw mode on the slave so binary frames pass unchanged before the source configures it.
         unsafe {
             let mut t: libc::termios = std::mem::zeroed();
@@ -289,18 +410,30 @@ mod serial {
         (unsafe { std::fs::File::from_raw_fd(master) }, path)
     }
 
-    fn wait_status(h: &SourceHandle, want: fn(&SourceStatus) -> bool, timeout: Duration) -> Vec<SourceMessage> {
-        collect(h, timeout, |v| v.iter().any(|m| matches!(m, SourceMessage::Status(s) if want(s))))
+    fn wait_status(
+        h: &SourceHandle,
+        want: fn(&SourceStatus) -> bool,
+        timeout: Duration,
+    ) -> Vec<SourceMessage> {
+        collect(h, timeout, |v| {
+            v.iter()
+                .any(|m| matches!(m, SourceMessage::Status(s) if want(s)))
+        })
     }
 
     #[test]
     fn nlink_frames_through_a_pty_at_full_rate() {
         let (mut master, path) = pty();
         let h = open_source(&format!("nlink://{path}"), 1 << 20).unwrap();
-        wait_status(&h, |s| matches!(s, SourceStatus::Connected), Duration::from_secs(5));
+        wait_status(
+            &h,
+            |s| matches!(s, SourceStatus::Connected),
+            Duration::from_secs(5),
+        );
         std::thread::sleep(Duration::from_millis(100));
         let frames = 5000;
-        let nodes: Vec<(u8, u8, i32, u8, u8)> = (0..4).map(|k| (1, k, 1000 + k as i32, 180, 160)).collect();
+        let nodes: Vec<(u8, u8, i32, u8, u8)> =
+            (0..4).map(|k| (1, k, 1000 + k as i32, 180, 160)).collect();
         let mut bytes = Vec::new();
         for k in 0..frames {
             bytes.extend(nl::node_frame3(2, (k % 6) as u8, k, &nodes));
@@ -312,11 +445,16 @@ mod serial {
             master.write_all(&bytes).unwrap();
             master
         });
-        let got = collect(&h, Duration::from_secs(20), |v| samples(v).len() >= frames as usize * 4);
+        let got = collect(&h, Duration::from_secs(20), |v| {
+            samples(v).len() >= frames as usize * 4
+        });
         let _master = writer.join().unwrap();
         let got = samples(&got);
         assert_eq!(got.len(), frames as usize * 4);
-        assert_eq!((got[0].a.as_str(), got[0].b.as_str(), got[0].distance_m), ("T0", "A0", 1.0));
+        assert_eq!(
+            (got[0].a.as_str(), got[0].b.as_str(), got[0].distance_m),
+            ("T0", "A0", 1.0)
+        );
         let c = h.counters.snapshot();
         assert_eq!(c.packets, frames as u64);
         assert_eq!(c.malformed, 50);
@@ -326,14 +464,22 @@ mod serial {
     fn text_lines_through_a_pty_with_corrupted_lines_counted() {
         let (mut master, path) = pty();
         let h = open_source(&format!("serial://{path}?baud=115200&self=B0"), 1 << 20).unwrap();
-        wait_status(&h, |s| matches!(s, SourceStatus::Connected), Duration::from_secs(5));
+        wait_status(
+            &h,
+            |s| matches!(s, SourceStatus::Connected),
+            Duration::from_secs(5),
+        );
         std::thread::sleep(Duration::from_millis(100));
         let mut text = String::new();
         for k in 0..3000 {
             if k % 2 == 0 {
                 text.push_str(&format!("T{},A0,{:.3},0.9\n", k % 5, 1.0 + k as f64 * 1e-3));
             } else {
-                text.push_str(&format!("from: {:X}\t Range: {:.2} m\t RX power: -80.45 dBm\r\n", 0x1700 + k % 4, 2.0));
+                text.push_str(&format!(
+                    "from: {:X}\t Range: {:.2} m\t RX power: -80.45 dBm\r\n",
+                    0x1700 + k % 4,
+                    2.0
+                ));
             }
             if k % 100 == 0 {
                 text.push_str("T1,A0,1.0T2,A1\n");
@@ -359,20 +505,45 @@ mod serial {
         let (mut master, path) = pty();
         std::os::unix::fs::symlink(&path, &link).unwrap();
         let h = open_source(&format!("nlink://{}", link.display()), 1 << 16).unwrap();
-        wait_status(&h, |s| matches!(s, SourceStatus::Connected), Duration::from_secs(5));
+        wait_status(
+            &h,
+            |s| matches!(s, SourceStatus::Connected),
+            Duration::from_secs(5),
+        );
         std::thread::sleep(Duration::from_millis(100));
-        master.write_all(&nl::node_frame3(2, 1, 0, &[(1, 0, 1500, 180, 160)])).unwrap();
-        assert_eq!(samples(&collect(&h, Duration::from_secs(5), |v| !samples(v).is_empty())).len(), 1);
+        master
+            .write_all(&nl::node_frame3(2, 1, 0, &[(1, 0, 1500, 180, 160)]))
+            .unwrap();
+        assert_eq!(
+            samples(&collect(&h, Duration::from_secs(5), |v| !samples(v).is_empty())).len(),
+            1
+        );
         drop(master); // unplug
-        let down = wait_status(&h, |s| matches!(s, SourceStatus::Disconnected(_)), Duration::from_secs(5));
-        assert!(down.iter().any(|m| matches!(m, SourceMessage::Status(SourceStatus::Disconnected(_)))), "{down:?}");
+        let down = wait_status(
+            &h,
+            |s| matches!(s, SourceStatus::Disconnected(_)),
+            Duration::from_secs(5),
+        );
+        assert!(
+            down.iter()
+                .any(|m| matches!(m, SourceMessage::Status(SourceStatus::Disconnected(_)))),
+            "{down:?}"
+        );
         let (mut master, path) = pty(); // plug back in, under the same stable path
         std::fs::remove_file(&link).unwrap();
         std::os::unix::fs::symlink(&path, &link).unwrap();
-        wait_status(&h, |s| matches!(s, SourceStatus::Connected), Duration::from_secs(5));
+        wait_status(
+            &h,
+            |s| matches!(s, SourceStatus::Connected),
+            Duration::from_secs(5),
+        );
         std::thread::sleep(Duration::from_millis(100));
-        master.write_all(&nl::node_frame3(2, 1, 5, &[(1, 0, 2500, 180, 160)])).unwrap();
-        let got = samples(&collect(&h, Duration::from_secs(5), |v| !samples(v).is_empty()));
+        master
+            .write_all(&nl::node_frame3(2, 1, 5, &[(1, 0, 2500, 180, 160)]))
+            .unwrap();
+        let got = samples(&collect(&h, Duration::from_secs(5), |v| {
+            !samples(v).is_empty()
+        }));
         assert_eq!(got[0].distance_m, 2.5);
         assert_eq!(h.counters.snapshot().reconnects, 1);
     }

@@ -65,42 +65,117 @@ fn check_plausible(clip: &Clip, what: &str) {
     let n = clip.frame_count();
     assert!(n > 10, "{what}: {n} frames");
     // Heights above the lowest foot of the frame: the CMU playground clips climb.
-    let low = |f: usize| clip.frame(f)[smpl::L_FOOT].y.min(clip.frame(f)[smpl::R_FOOT].y);
-    let head = median((0..n).map(|f| clip.frame(f)[smpl::HEAD].y - low(f)).collect());
-    assert!((1.0..2.0).contains(&head), "{what}: median head height above the feet {head:.3} m ({:?})", clip.notes);
-    let pelvis = median((0..n).map(|f| clip.frame(f)[smpl::PELVIS].y - low(f)).collect());
-    assert!((0.55..1.2).contains(&pelvis), "{what}: median pelvis height above the feet {pelvis:.3} m");
+    let low = |f: usize| {
+        clip.frame(f)[smpl::L_FOOT]
+            .y
+            .min(clip.frame(f)[smpl::R_FOOT].y)
+    };
+    let head = median(
+        (0..n)
+            .map(|f| clip.frame(f)[smpl::HEAD].y - low(f))
+            .collect(),
+    );
+    assert!(
+        (1.0..2.0).contains(&head),
+        "{what}: median head height above the feet {head:.3} m ({:?})",
+        clip.notes
+    );
+    let pelvis = median(
+        (0..n)
+            .map(|f| clip.frame(f)[smpl::PELVIS].y - low(f))
+            .collect(),
+    );
+    assert!(
+        (0.55..1.2).contains(&pelvis),
+        "{what}: median pelvis height above the feet {pelvis:.3} m"
+    );
     // Forward = (left hip − right hip) × up; the toes must point forward (a left/right swap reverses it).
     let toes: Vec<f64> = (0..n)
         .map(|f| {
             let j = clip.frame(f);
-            let fwd = (j[smpl::L_HIP] - j[smpl::R_HIP]).cross(DVec3::Y).normalize();
-            (j[smpl::L_FOOT] - j[smpl::L_ANKLE]).dot(fwd) + (j[smpl::R_FOOT] - j[smpl::R_ANKLE]).dot(fwd)
+            let fwd = (j[smpl::L_HIP] - j[smpl::R_HIP])
+                .cross(DVec3::Y)
+                .normalize();
+            (j[smpl::L_FOOT] - j[smpl::L_ANKLE]).dot(fwd)
+                + (j[smpl::R_FOOT] - j[smpl::R_ANKLE]).dot(fwd)
         })
         .collect();
-    assert!(median(toes) > 0.05, "{what}: toes do not point forward: left/right or axes are wrong");
+    assert!(
+        median(toes) > 0.05,
+        "{what}: toes do not point forward: left/right or axes are wrong"
+    );
     let len = |f: usize, a: usize, b: usize| (clip.frame(f)[a] - clip.frame(f)[b]).length();
     for (name, l, r, lo, hi) in [
-        ("thigh", (smpl::L_HIP, smpl::L_KNEE), (smpl::R_HIP, smpl::R_KNEE), 0.24, 0.55),
-        ("shin", (smpl::L_KNEE, smpl::L_ANKLE), (smpl::R_KNEE, smpl::R_ANKLE), 0.24, 0.55),
-        ("upper arm", (smpl::L_SHOULDER, smpl::L_ELBOW), (smpl::R_SHOULDER, smpl::R_ELBOW), 0.16, 0.4),
-        ("forearm", (smpl::L_ELBOW, smpl::L_WRIST), (smpl::R_ELBOW, smpl::R_WRIST), 0.14, 0.35),
-        ("foot", (smpl::L_ANKLE, smpl::L_FOOT), (smpl::R_ANKLE, smpl::R_FOOT), 0.06, 0.22),
+        (
+            "thigh",
+            (smpl::L_HIP, smpl::L_KNEE),
+            (smpl::R_HIP, smpl::R_KNEE),
+            0.24,
+            0.55,
+        ),
+        (
+            "shin",
+            (smpl::L_KNEE, smpl::L_ANKLE),
+            (smpl::R_KNEE, smpl::R_ANKLE),
+            0.24,
+            0.55,
+        ),
+        (
+            "upper arm",
+            (smpl::L_SHOULDER, smpl::L_ELBOW),
+            (smpl::R_SHOULDER, smpl::R_ELBOW),
+            0.16,
+            0.4,
+        ),
+        (
+            "forearm",
+            (smpl::L_ELBOW, smpl::L_WRIST),
+            (smpl::R_ELBOW, smpl::R_WRIST),
+            0.14,
+            0.35,
+        ),
+        (
+            "foot",
+            (smpl::L_ANKLE, smpl::L_FOOT),
+            (smpl::R_ANKLE, smpl::R_FOOT),
+            0.06,
+            0.22,
+        ),
     ] {
         let (a, b) = (len(0, l.0, l.1), len(0, r.0, r.1));
         assert!((lo..hi).contains(&a), "{what}: left {name} {a:.3} m");
-        assert!((a - b).abs() < 0.1 * a, "{what}: {name} left {a:.3} vs right {b:.3}");
+        assert!(
+            (a - b).abs() < 0.1 * a,
+            "{what}: {name} left {a:.3} vs right {b:.3}"
+        );
     }
     // The spine fill-in stays between pelvis and neck.
     let f0 = clip.frame(0);
-    let chain = [smpl::PELVIS, smpl::SPINE1, smpl::SPINE2, smpl::SPINE3, smpl::NECK, smpl::HEAD];
-    let up: Vec<f64> = chain.iter().map(|&j| (f0[j] - f0[smpl::PELVIS]).dot((f0[smpl::NECK] - f0[smpl::PELVIS]).normalize())).collect();
-    assert!(up.windows(2).all(|w| w[1] > w[0] - 0.02), "{what}: spine order {up:?}");
+    let chain = [
+        smpl::PELVIS,
+        smpl::SPINE1,
+        smpl::SPINE2,
+        smpl::SPINE3,
+        smpl::NECK,
+        smpl::HEAD,
+    ];
+    let up: Vec<f64> = chain
+        .iter()
+        .map(|&j| (f0[j] - f0[smpl::PELVIS]).dot((f0[smpl::NECK] - f0[smpl::PELVIS]).normalize()))
+        .collect();
+    assert!(
+        up.windows(2).all(|w| w[1] > w[0] - 0.02),
+        "{what}: spine order {up:?}"
+    );
     // Floor: the feet reach y = 0 (by construction) and rarely go below it. (Some CMU conversions have single
     // glitch frames 20 cm under the floor, hence a percentile rather than the minimum.)
     let mut lows: Vec<f64> = (0..n).map(low).collect();
     lows.sort_by(f64::total_cmp);
-    assert!(lows[n / 100] > -0.05, "{what}: in 1 % of frames a foot sinks {:.3} m below the floor", lows[n / 100]);
+    assert!(
+        lows[n / 100] > -0.05,
+        "{what}: in 1 % of frames a foot sinks {:.3} m below the floor",
+        lows[n / 100]
+    );
 }
 
 #[test]
@@ -116,8 +191,21 @@ fn every_skeleton_family_maps_to_plausible_smpl() {
         "cmu-bvh-sampler/beemsoft_webxr-handtracking-playground/public/shared/bvh/60/60_01_scaled.bvh",
         "cmu-bvh-sampler/yuki-koyama_bvh11/resources/131_01.bvh",
     ];
-    let extra = ["cmu-extra/IClone_CMU_subject001/All_BVH/subjects/001/001_08.bvh", "cmu-extra/acLSTM_CMU_daz/train_data_bvh/martial/08.bvh"];
-    let expected_family = ["bandai-namco", "bandai-namco", "cmu-daz", "cmu-raw", "cmu-motionbuilder", "cmu-daz", "cmu-3dsmax", "reallusion-cc", "cmu-daz"];
+    let extra = [
+        "cmu-extra/IClone_CMU_subject001/All_BVH/subjects/001/001_08.bvh",
+        "cmu-extra/acLSTM_CMU_daz/train_data_bvh/martial/08.bvh",
+    ];
+    let expected_family = [
+        "bandai-namco",
+        "bandai-namco",
+        "cmu-daz",
+        "cmu-raw",
+        "cmu-motionbuilder",
+        "cmu-daz",
+        "cmu-3dsmax",
+        "reallusion-cc",
+        "cmu-daz",
+    ];
     let (_a, mut files) = or_skip!(extract("bandai-namco.tar.xz", &bandai));
     let (_b, f2) = or_skip!(extract("cmu-sampler.tar.xz", &cmu));
     let (_c, f3) = or_skip!(extract("cmu-extra.tar.xz", &extra));
@@ -127,7 +215,11 @@ fn every_skeleton_family_maps_to_plausible_smpl() {
         let clip = load_clip(f, &ClipOptions::default()).unwrap_or_else(|e| panic!("{e}"));
         let what = f.file_name().unwrap().to_string_lossy().to_string();
         eprintln!("{what}: {:?}", clip.notes);
-        assert_eq!(clip.notes[0], format!("skeleton family: {family}"), "{what}");
+        assert_eq!(
+            clip.notes[0],
+            format!("skeleton family: {family}"),
+            "{what}"
+        );
         check_plausible(&clip, &what);
     }
 }
@@ -136,34 +228,65 @@ fn every_skeleton_family_maps_to_plausible_smpl() {
 fn raw_cmu_units_and_bandai_centimetres_are_detected() {
     let (_d, files) = or_skip!(extract(
         "cmu-sampler.tar.xz",
-        &["cmu-bvh-sampler/Przestr_motion-capture/data/16/16_01.bvh", "cmu-bvh-sampler/beemsoft_webxr-handtracking-playground/public/shared/bvh/60/60_01_scaled.bvh"]
+        &[
+            "cmu-bvh-sampler/Przestr_motion-capture/data/16/16_01.bvh",
+            "cmu-bvh-sampler/beemsoft_webxr-handtracking-playground/public/shared/bvh/60/60_01_scaled.bvh"
+        ]
     ));
     let raw = load_clip(&files[0], &ClipOptions::default()).unwrap();
-    assert!(raw.notes.iter().any(|n| n.starts_with("units: CMU units (auto")), "{:?}", raw.notes);
+    assert!(
+        raw.notes
+            .iter()
+            .any(|n| n.starts_with("units: CMU units (auto")),
+        "{:?}",
+        raw.notes
+    );
     let scaled = load_clip(&files[1], &ClipOptions::default()).unwrap();
-    assert!(scaled.notes.iter().any(|n| n.starts_with("units: m (auto")), "{:?}", scaled.notes);
+    assert!(
+        scaled.notes.iter().any(|n| n.starts_with("units: m (auto")),
+        "{:?}",
+        scaled.notes
+    );
     let (_e, b) = or_skip!(extract(
         "bandai-namco.tar.xz",
-        &["bandai-namco-motiondataset/dataset/Bandai-Namco-Research-Motiondataset-1/data/dataset-1_bye_feminine_001.bvh"]
+        &[
+            "bandai-namco-motiondataset/dataset/Bandai-Namco-Research-Motiondataset-1/data/dataset-1_bye_feminine_001.bvh"
+        ]
     ));
     let clip = load_clip(&b[0], &ClipOptions::default()).unwrap();
-    assert!(clip.notes.iter().any(|n| n.starts_with("units: cm (auto")), "{:?}", clip.notes);
+    assert!(
+        clip.notes.iter().any(|n| n.starts_with("units: cm (auto")),
+        "{:?}",
+        clip.notes
+    );
     assert_eq!(clip.fps, 30.0);
 }
 
 #[test]
 fn mds_on_real_motion_is_exact_when_clean_and_worse_with_each_noise_model() {
-    let (_d, files) = or_skip!(extract("cmu-sampler.tar.xz", &["cmu-bvh-sampler/TMoCo_InverseKinematics/bvh/02_01.bvh"]));
+    let (_d, files) = or_skip!(extract(
+        "cmu-sampler.tar.xz",
+        &["cmu-bvh-sampler/TMoCo_InverseKinematics/bvh/02_01.bvh"]
+    ));
     let clip = load_clip(&files[0], &ClipOptions::default()).unwrap();
     let run = |noise| {
-        let cfg = EvalConfig { layout: SensorLayout::feet(), anchors: Anchors::square(3.0), noise, seed: 1, pair_timeout_s: 0.2 };
+        let cfg = EvalConfig {
+            layout: SensorLayout::feet(),
+            anchors: Anchors::square(3.0),
+            noise,
+            seed: 1,
+            pair_timeout_s: 0.2,
+        };
         let mut mds = MdsProcrustes::new(cfg.layout.clone(), cfg.anchors.clone());
         evaluate_clip(&clip, &mut mds, 0, &cfg)
     };
     let clean = run(NoiseModel::Clean);
     let paper = run(NoiseModel::paper());
     let realistic = run(NoiseModel::parse("realistic").unwrap());
-    eprintln!("EEE clean {:?} paper {:?} realistic {:?}", clean.eee, paper.eee, realistic.eee);
+    eprintln!(
+        "EEE clean {:?} paper {:?} realistic {:?}",
+        clean.eee, paper.eee, realistic.eee
+    );
     assert!(clean.eee.unwrap() < 0.005);
     assert!(paper.eee.unwrap() > 0.05 && realistic.eee.unwrap() > 0.05);
 }
@@ -172,11 +295,16 @@ fn mds_on_real_motion_is_exact_when_clean_and_worse_with_each_noise_model() {
 fn real_files_round_trip_through_the_bvh_writer() {
     let (_d, files) = or_skip!(extract(
         "cmu-sampler.tar.xz",
-        &["cmu-bvh-sampler/Przestr_motion-capture/data/02/02_01.bvh", "cmu-bvh-sampler/TMoCo_InverseKinematics/bvh/02_01.bvh"]
+        &[
+            "cmu-bvh-sampler/Przestr_motion-capture/data/02/02_01.bvh",
+            "cmu-bvh-sampler/TMoCo_InverseKinematics/bvh/02_01.bvh"
+        ]
     ));
     let (_e, b) = or_skip!(extract(
         "bandai-namco.tar.xz",
-        &["bandai-namco-motiondataset/dataset/Bandai-Namco-Research-Motiondataset-1/data/dataset-1_bye_feminine_001.bvh"]
+        &[
+            "bandai-namco-motiondataset/dataset/Bandai-Namco-Research-Motiondataset-1/data/dataset-1_bye_feminine_001.bvh"
+        ]
     ));
     for f in files.iter().chain(&b) {
         let original = wip_mocap::motion::Bvh::read(f).unwrap();

@@ -15,7 +15,7 @@ use std::process::ExitCode;
 use wip_mocap::eval::{EvalConfig, ReportBuilder, evaluate_clip, joints_evaluated};
 use wip_mocap::motion::dataset::{build_dataset, find_bvh_files, split_files};
 use wip_mocap::motion::demo::demo_bvh;
-use wip_mocap::motion::{Clip, ClipOptions, MapFile, UpAxis, Units, clip_from_bvh, load_clip};
+use wip_mocap::motion::{Clip, ClipOptions, MapFile, Units, UpAxis, clip_from_bvh, load_clip};
 use wip_mocap::pwd::node_names;
 use wip_mocap::recording::RecordingWriter;
 use wip_mocap::sim::{NoiseModel, SimConfig, simulate};
@@ -23,7 +23,11 @@ use wip_mocap::skeleton::{Anchors, LayoutRegistry};
 use wip_mocap::solve::{MdsProcrustes, Solver};
 
 #[derive(Parser)]
-#[command(name = "wip-mocap", version, about = "Motion capture from UWB pairwise distances")]
+#[command(
+    name = "wip-mocap",
+    version,
+    about = "Motion capture from UWB pairwise distances"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -174,14 +178,32 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Eval(a) => run_eval(a),
         Command::Simulate(a) => run_simulate(a),
-        Command::Dataset { command: DatasetCommand::Build { motion, out, conv, split, seed } } => run_dataset(&motion, &out, &conv, &split, seed),
-        Command::Record { source, rig, out, seconds, samples } => run_record(&source, rig.as_deref(), &out, seconds, samples),
+        Command::Dataset {
+            command:
+                DatasetCommand::Build {
+                    motion,
+                    out,
+                    conv,
+                    split,
+                    seed,
+                },
+        } => run_dataset(&motion, &out, &conv, &split, seed),
+        Command::Record {
+            source,
+            rig,
+            out,
+            seconds,
+            samples,
+        } => run_record(&source, rig.as_deref(), &out, seconds, samples),
         Command::Devices { listen } => run_devices(listen),
         Command::Demo { out, seconds } => {
             if !(seconds > 0.0 && seconds.is_finite()) {
                 Err(format!("--seconds must be positive, got {seconds}"))
             } else {
-                demo_bvh(seconds).write(&out).map_err(|e| e.to_string()).map(|_| eprintln!("wrote {} ({seconds} s of demo walk)", out.display()))
+                demo_bvh(seconds)
+                    .write(&out)
+                    .map_err(|e| e.to_string())
+                    .map(|_| eprintln!("wrote {} ({seconds} s of demo walk)", out.display()))
             }
         }
     };
@@ -198,15 +220,31 @@ fn clip_options(c: &ConversionArgs) -> Result<ClipOptions, String> {
     if !(c.fps > 0.0 && c.fps.is_finite()) {
         return Err(format!("--fps must be positive, got {}", c.fps));
     }
-    let map = c.map.as_deref().map(MapFile::read).transpose().map_err(|e| e.to_string())?;
-    Ok(ClipOptions { fps: Some(c.fps), units: Units::parse(&c.units)?, up: UpAxis::parse(&c.up)?, map })
+    let map = c
+        .map
+        .as_deref()
+        .map(MapFile::read)
+        .transpose()
+        .map_err(|e| e.to_string())?;
+    Ok(ClipOptions {
+        fps: Some(c.fps),
+        units: Units::parse(&c.units)?,
+        up: UpAxis::parse(&c.up)?,
+        map,
+    })
 }
 
 fn parse_split(s: &str) -> Result<f64, String> {
-    let v = s.strip_prefix("val=").ok_or_else(|| format!("--split must look like `val=0.1`, got `{s}`"))?;
-    let f: f64 = v.parse().map_err(|_| format!("--split: `{v}` is not a number"))?;
+    let v = s
+        .strip_prefix("val=")
+        .ok_or_else(|| format!("--split must look like `val=0.1`, got `{s}`"))?;
+    let f: f64 = v
+        .parse()
+        .map_err(|_| format!("--split: `{v}` is not a number"))?;
     if !(0.0..=1.0).contains(&f) {
-        return Err(format!("--split: the validation share must be within 0..1, got {f}"));
+        return Err(format!(
+            "--split: the validation share must be within 0..1, got {f}"
+        ));
     }
     Ok(f)
 }
@@ -214,28 +252,48 @@ fn parse_split(s: &str) -> Result<f64, String> {
 fn setup(s: &SetupArgs) -> Result<EvalConfig, String> {
     let layout = LayoutRegistry::default().get(&s.layout)?.clone();
     if !(s.anchor_spacing > 0.2 && s.anchor_spacing.is_finite()) {
-        return Err(format!("--anchor-spacing must be more than 0.2 m, got {}", s.anchor_spacing));
+        return Err(format!(
+            "--anchor-spacing must be more than 0.2 m, got {}",
+            s.anchor_spacing
+        ));
     }
-    Ok(EvalConfig { layout, anchors: Anchors::square(s.anchor_spacing), noise: NoiseModel::parse(&s.noise)?, seed: s.seed, pair_timeout_s: 0.2 })
+    Ok(EvalConfig {
+        layout,
+        anchors: Anchors::square(s.anchor_spacing),
+        noise: NoiseModel::parse(&s.noise)?,
+        seed: s.seed,
+        pair_timeout_s: 0.2,
+    })
 }
 
 fn make_solver(name: &str, cfg: &EvalConfig) -> Result<Box<dyn Solver>, String> {
     match name {
-        "mds" => Ok(Box::new(MdsProcrustes::new(cfg.layout.clone(), cfg.anchors.clone()))),
+        "mds" => Ok(Box::new(MdsProcrustes::new(
+            cfg.layout.clone(),
+            cfg.anchors.clone(),
+        ))),
         other if other.ends_with(".onnx") => Err(format!(
             "--solver {other}: this build has no WiP runtime yet (the ONNX runtime lands with the `onnxruntime` feature); use --solver mds"
         )),
-        other => Err(format!("unknown solver `{other}`: expected `mds` or a WiP model file `PATH.onnx`")),
+        other => Err(format!(
+            "unknown solver `{other}`: expected `mds` or a WiP model file `PATH.onnx`"
+        )),
     }
 }
 
 fn demo_clip(opts: &ClipOptions) -> Clip {
-    clip_from_bvh(&demo_bvh(60.0), "demo-walk", "<demo>", opts).expect("the built-in demo motion converts")
+    clip_from_bvh(&demo_bvh(60.0), "demo-walk", "<demo>", opts)
+        .expect("the built-in demo motion converts")
 }
 
 fn bar(len: usize, what: &str) -> ProgressBar {
     let pb = ProgressBar::new(len as u64);
-    pb.set_style(ProgressStyle::with_template(&format!("{{bar:40}} {{pos}}/{{len}} {what} {{elapsed}} {{msg}}")).unwrap_or_else(|_| ProgressStyle::default_bar()));
+    pb.set_style(
+        ProgressStyle::with_template(&format!(
+            "{{bar:40}} {{pos}}/{{len}} {what} {{elapsed}} {{msg}}"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
     pb
 }
 
@@ -260,20 +318,43 @@ fn run_eval(a: EvalArgs) -> Result<(), String> {
                 let want_val = match which.as_str() {
                     "val" => true,
                     "train" => false,
-                    other => return Err(format!("--only-split must be `val` or `train`, got `{other}`")),
+                    other => {
+                        return Err(format!(
+                            "--only-split must be `val` or `train`, got `{other}`"
+                        ));
+                    }
                 };
-                let base = if path.is_dir() { path.clone() } else { path.parent().map(Path::to_path_buf).unwrap_or_default() };
-                let rel: Vec<String> = files.iter().map(|f| f.strip_prefix(&base).unwrap_or(f).display().to_string()).collect();
+                let base = if path.is_dir() {
+                    path.clone()
+                } else {
+                    path.parent().map(Path::to_path_buf).unwrap_or_default()
+                };
+                let rel: Vec<String> = files
+                    .iter()
+                    .map(|f| f.strip_prefix(&base).unwrap_or(f).display().to_string())
+                    .collect();
                 let val = split_files(&rel, parse_split(&a.split)?, a.split_seed);
-                files = files.into_iter().zip(val).filter(|(_, v)| *v == want_val).map(|(f, _)| f).collect();
+                files = files
+                    .into_iter()
+                    .zip(val)
+                    .filter(|(_, v)| *v == want_val)
+                    .map(|(f, _)| f)
+                    .collect();
                 if files.is_empty() {
-                    return Err(format!("no files in the `{which}` split of {}", path.display()));
+                    return Err(format!(
+                        "no files in the `{which}` split of {}",
+                        path.display()
+                    ));
                 }
             }
             source = format!("{} ({} files)", path.display(), files.len());
             let pb = bar(files.len(), "files");
             for (k, f) in files.iter().enumerate() {
-                pb.set_message(f.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default());
+                pb.set_message(
+                    f.file_name()
+                        .map(|n| n.to_string_lossy().to_string())
+                        .unwrap_or_default(),
+                );
                 match load_clip(f, &opts) {
                     Ok(clip) => {
                         let mut c = cfg.clone();
@@ -292,11 +373,20 @@ fn run_eval(a: EvalArgs) -> Result<(), String> {
                 eprintln!("skipped {skipped} of {} files", files.len());
             }
             if skipped == files.len() {
-                return Err(format!("none of the {} files under {} could be evaluated", files.len(), path.display()));
+                return Err(format!(
+                    "none of the {} files under {} could be evaluated",
+                    files.len(),
+                    path.display()
+                ));
             }
         }
     }
-    let r = report.finish(solver.as_ref(), &cfg, skipped, joints_evaluated(solver.as_ref(), &cfg.layout));
+    let r = report.finish(
+        solver.as_ref(),
+        &cfg,
+        skipped,
+        joints_evaluated(solver.as_ref(), &cfg.layout),
+    );
     print_report(&r, &source);
     if let Some(out) = a.json {
         let text = serde_json::to_string_pretty(&r).map_err(|e| e.to_string())?;
@@ -307,21 +397,41 @@ fn run_eval(a: EvalArgs) -> Result<(), String> {
 }
 
 fn print_report(r: &wip_mocap::eval::Report, source: &str) {
-    let na = if r.solver_output == "sites" { "n/a (solver reconstructs the sensor sites only)" } else { "n/a" };
-    let f = |v: Option<f64>, unit: &str, digits: usize| v.map_or(na.to_string(), |v| format!("{v:.digits$} {unit}"));
+    let na = if r.solver_output == "sites" {
+        "n/a (solver reconstructs the sensor sites only)"
+    } else {
+        "n/a"
+    };
+    let f = |v: Option<f64>, unit: &str, digits: usize| {
+        v.map_or(na.to_string(), |v| format!("{v:.digits$} {unit}"))
+    };
     println!("motion       {source}");
-    println!("solver       {} (output: {})   layout {}   noise {}   seed {}", r.solver, r.solver_output, r.layout, r.noise, r.seed);
-    println!("frames       {} ({:.1} s at {} fps, {} clips, {} skipped files, {} frames without a pose)", r.frames, r.seconds, r.fps, r.clips, r.skipped_files, r.frames_without_pose);
+    println!(
+        "solver       {} (output: {})   layout {}   noise {}   seed {}",
+        r.solver, r.solver_output, r.layout, r.noise, r.seed
+    );
+    println!(
+        "frames       {} ({:.1} s at {} fps, {} clips, {} skipped files, {} frames without a pose)",
+        r.frames, r.seconds, r.fps, r.clips, r.skipped_files, r.frames_without_pose
+    );
     println!("joints       {}", r.joints_evaluated.join(", "));
     println!("PE           {}", f(r.pe_cm, "cm", 2));
     println!("EEE          {}", f(r.eee_cm, "cm", 2));
     println!("GTE          {}", f(r.gte_cm, "cm", 2));
     println!("GSE          {}", f(r.gse_cm, "cm", 2));
-    println!("jerk         {} (truth {})", f(r.jerk_km_s3, "km/s³", 3), f(r.jerk_truth_km_s3, "km/s³", 3));
+    println!(
+        "jerk         {} (truth {})",
+        f(r.jerk_km_s3, "km/s³", 3),
+        f(r.jerk_truth_km_s3, "km/s³", 3)
+    );
     println!("AJE          {}", f(r.aje_km_s3, "km/s³", 3));
     println!("foot contact {}", f(r.foot_contact, "", 3));
     println!("foot skate   {}", f(r.foot_skate_cm_s, "cm/s", 2));
-    println!("input PWD    CEV {}  TIS {}", f(r.input_cev, "", 3), f(r.input_tis, "", 3));
+    println!(
+        "input PWD    CEV {}  TIS {}",
+        f(r.input_cev, "", 3),
+        f(r.input_tis, "", 3)
+    );
 }
 
 fn run_simulate(a: SimulateArgs) -> Result<(), String> {
@@ -333,18 +443,33 @@ fn run_simulate(a: SimulateArgs) -> Result<(), String> {
     };
     let c = cfg.anchors.centroid();
     clip.center_at(c.x, c.z);
-    let sim = SimConfig { layout: cfg.layout.clone(), anchors: cfg.anchors.clone(), noise: cfg.noise.clone(), seed: cfg.seed };
+    let sim = SimConfig {
+        layout: cfg.layout.clone(),
+        anchors: cfg.anchors.clone(),
+        noise: cfg.noise.clone(),
+        seed: cfg.seed,
+    };
     let samples = simulate(&clip, &sim);
     let nodes = node_names(&cfg.layout.site_names(), &cfg.anchors);
     let file = std::fs::File::create(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     let meta = vec![
-        ("source".to_string(), format!("wip-mocap simulate {}", clip.source)),
+        (
+            "source".to_string(),
+            format!("wip-mocap simulate {}", clip.source),
+        ),
         ("noise".to_string(), cfg.noise.name().to_string()),
         ("seed".to_string(), cfg.seed.to_string()),
         ("layout".to_string(), cfg.layout.name.clone()),
     ];
     let io = |e: std::io::Error| format!("{}: {e}", a.out.display());
-    let mut w = RecordingWriter::new(std::io::BufWriter::new(file), nodes, cfg.layout.sites.len(), Some(&cfg.anchors), &meta).map_err(io)?;
+    let mut w = RecordingWriter::new(
+        std::io::BufWriter::new(file),
+        nodes,
+        cfg.layout.sites.len(),
+        Some(&cfg.anchors),
+        &meta,
+    )
+    .map_err(io)?;
     let pb = bar(samples.len(), "samples");
     for (k, s) in samples.iter().enumerate() {
         w.write(s).map_err(io)?;
@@ -354,11 +479,23 @@ fn run_simulate(a: SimulateArgs) -> Result<(), String> {
     }
     w.finish().map_err(io)?;
     pb.finish_and_clear();
-    eprintln!("wrote {} samples ({:.1} s, {} noise) to {}", samples.len(), clip.seconds(), cfg.noise.name(), a.out.display());
+    eprintln!(
+        "wrote {} samples ({:.1} s, {} noise) to {}",
+        samples.len(),
+        clip.seconds(),
+        cfg.noise.name(),
+        a.out.display()
+    );
     Ok(())
 }
 
-fn run_dataset(motion: &Path, out: &Path, conv: &ConversionArgs, split: &str, seed: u64) -> Result<(), String> {
+fn run_dataset(
+    motion: &Path,
+    out: &Path,
+    conv: &ConversionArgs,
+    split: &str,
+    seed: u64,
+) -> Result<(), String> {
     let opts = clip_options(conv)?;
     let val = parse_split(split)?;
     let pb = bar(0, "files");
@@ -386,7 +523,13 @@ fn run_dataset(motion: &Path, out: &Path, conv: &ConversionArgs, split: &str, se
     Ok(())
 }
 
-fn run_record(uri: &str, rig: Option<&Path>, out: &Path, seconds: Option<f64>, samples: Option<u64>) -> Result<(), String> {
+fn run_record(
+    uri: &str,
+    rig: Option<&Path>,
+    out: &Path,
+    seconds: Option<f64>,
+    samples: Option<u64>,
+) -> Result<(), String> {
     use std::sync::Arc;
     use std::sync::atomic::AtomicBool;
     use wip_mocap::device::{self, SourceSpec, recorder, rig::Rig};
@@ -403,23 +546,46 @@ fn run_record(uri: &str, rig: Option<&Path>, out: &Path, seconds: Option<f64>, s
     };
     let flag = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, flag.clone()).map_err(|e| format!("cannot install the signal handler: {e}"))?;
+        signal_hook::flag::register(sig, flag.clone())
+            .map_err(|e| format!("cannot install the signal handler: {e}"))?;
     }
     let mut source = device::open_source(uri, device::DEFAULT_CAPACITY)?;
     let file = std::fs::File::create(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let meta = vec![("source".to_string(), uri.to_string())];
-    let stop = recorder::StopWhen { seconds, samples, flag: Some(flag) };
-    eprintln!("recording {uri} to {} (Ctrl-C stops and flushes)", out.display());
-    let sum = recorder::record(&mut source, rig.as_ref(), file, &stop, &meta).map_err(|e| format!("{}: {e}", out.display()))?;
+    let stop = recorder::StopWhen {
+        seconds,
+        samples,
+        flag: Some(flag),
+    };
+    eprintln!(
+        "recording {uri} to {} (Ctrl-C stops and flushes)",
+        out.display()
+    );
+    let sum = recorder::record(&mut source, rig.as_ref(), file, &stop, &meta)
+        .map_err(|e| format!("{}: {e}", out.display()))?;
     let c = source.counters.snapshot();
     eprintln!(
         "wrote {} samples to {} (stopped by {}); source: {} packets, {} malformed, {} unknown items, {} dropped by overflow, {} reconnects",
-        sum.samples, out.display(), sum.stopped_by, c.packets, c.malformed, c.unknown_items, c.dropped_overflow, c.reconnects
+        sum.samples,
+        out.display(),
+        sum.stopped_by,
+        c.packets,
+        c.malformed,
+        c.unknown_items,
+        c.dropped_overflow,
+        c.reconnects
     );
     if rig.is_some() && sum.unmapped > 0 {
-        eprintln!("warning: {} samples came from devices the rig does not name (written with their raw ids)", sum.unmapped);
+        eprintln!(
+            "warning: {} samples came from devices the rig does not name (written with their raw ids)",
+            sum.unmapped
+        );
     }
-    for e in sum.events.iter().filter(|e| !e.starts_with("Connected") && !e.starts_with("Finished")) {
+    for e in sum
+        .events
+        .iter()
+        .filter(|e| !e.starts_with("Connected") && !e.starts_with("Finished"))
+    {
         eprintln!("event: {e}");
     }
     Ok(())
@@ -460,7 +626,12 @@ fn run_devices(listen: f64) -> Result<(), String> {
             if c.packets == 0 {
                 println!("{uri}: nothing heard");
             } else {
-                println!("{uri}: {} packets ({} malformed) from devices {}", c.packets, c.malformed, ids.into_iter().collect::<Vec<_>>().join(", "));
+                println!(
+                    "{uri}: {} packets ({} malformed) from devices {}",
+                    c.packets,
+                    c.malformed,
+                    ids.into_iter().collect::<Vec<_>>().join(", ")
+                );
             }
         }
     }

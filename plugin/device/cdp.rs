@@ -27,7 +27,12 @@ pub const TWR_V1: u16 = 0x0112;
 
 /// A serial number as Ciholas prints it (`%02X:%02X:%04X`).
 pub fn serial_string(s: u32) -> String {
-    format!("{:02X}:{:02X}:{:04X}", s >> 24, (s >> 16) & 0xFF, s & 0xFFFF)
+    format!(
+        "{:02X}:{:02X}:{:04X}",
+        s >> 24,
+        (s >> 16) & 0xFF,
+        s & 0xFFFF
+    )
 }
 
 /// One range decoded from a packet.
@@ -101,7 +106,11 @@ pub fn parse_packet(b: &[u8]) -> Result<CdpPacket, CdpError> {
     if mark != MARK || &protocol != PROTOCOL {
         return Err(CdpError::NotCdp { mark, protocol });
     }
-    let mut p = CdpPacket { sequence: u32le(b, 4), serial: u32le(b, 16), ..Default::default() };
+    let mut p = CdpPacket {
+        sequence: u32le(b, 4),
+        serial: u32le(b, 16),
+        ..Default::default()
+    };
     let mut o = 20;
     while b.len() - o >= 4 {
         let (ty, size) = (u16le(b, o), u16le(b, o + 2) as usize);
@@ -114,7 +123,13 @@ pub fn parse_packet(b: &[u8]) -> Result<CdpPacket, CdpError> {
         match ty {
             DISTANCE_V2 if size >= 24 => {
                 let q = u16le(d, 22);
-                p.ranges.push(CdpRange { a: u32le(d, 0), b: u32le(d, 4), distance_m: u32le(d, 18) as f64 / 1000.0, quality: q as f32 / u16::MAX as f32, rssi_dbm: None });
+                p.ranges.push(CdpRange {
+                    a: u32le(d, 0),
+                    b: u32le(d, 4),
+                    distance_m: u32le(d, 18) as f64 / 1000.0,
+                    quality: q as f32 / u16::MAX as f32,
+                    rssi_dbm: None,
+                });
             }
             DISTANCE_V1 if size >= 18 => {
                 let mm = u32le(d, 4) as i32;
@@ -122,11 +137,23 @@ pub fn parse_packet(b: &[u8]) -> Result<CdpPacket, CdpError> {
                     p.bad_items += 1;
                 } else {
                     let fp = u16le(d, 8) as i16;
-                    p.ranges.push(CdpRange { a: u32le(d, 0), b: p.serial, distance_m: mm as f64 / 1000.0, quality: 1.0, rssi_dbm: Some(fp as f32 / 100.0) });
+                    p.ranges.push(CdpRange {
+                        a: u32le(d, 0),
+                        b: p.serial,
+                        distance_m: mm as f64 / 1000.0,
+                        quality: 1.0,
+                        rssi_dbm: Some(fp as f32 / 100.0),
+                    });
                 }
             }
             TWR_V1 if size >= 26 => {
-                p.ranges.push(CdpRange { a: u32le(d, 0), b: u32le(d, 4), distance_m: u64le(d, 18) as f64 / 1000.0, quality: 1.0, rssi_dbm: None });
+                p.ranges.push(CdpRange {
+                    a: u32le(d, 0),
+                    b: u32le(d, 4),
+                    distance_m: u64le(d, 18) as f64 / 1000.0,
+                    quality: 1.0,
+                    rssi_dbm: None,
+                });
             }
             DISTANCE_V2 | DISTANCE_V1 | TWR_V1 => p.bad_items += 1,
             _ => p.unknown_items += 1,
@@ -145,9 +172,17 @@ pub fn deliver(out: &Outbox, payload: &[u8], t: f64) -> bool {
             if p.truncated || p.bad_items > 0 {
                 c.malformed.fetch_add(1, Ordering::Relaxed);
             }
-            c.unknown_items.fetch_add(p.unknown_items as u64, Ordering::Relaxed);
+            c.unknown_items
+                .fetch_add(p.unknown_items as u64, Ordering::Relaxed);
             for r in p.ranges {
-                let s = DeviceSample { t, a: serial_string(r.a), b: serial_string(r.b), distance_m: r.distance_m, quality: r.quality, rssi_dbm: r.rssi_dbm };
+                let s = DeviceSample {
+                    t,
+                    a: serial_string(r.a),
+                    b: serial_string(r.b),
+                    distance_m: r.distance_m,
+                    quality: r.quality,
+                    rssi_dbm: r.rssi_dbm,
+                };
                 if !out.sample(s) {
                     return false;
                 }
@@ -195,7 +230,11 @@ pub fn spawn(name: &str, sock: UdpSocket, capacity: usize) -> SourceHandle {
                         break;
                     }
                 }
-                Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) => {}
                 Err(e) => {
                     if !out.status(SourceStatus::Error(format!("udp receive: {e}"))) {
                         break;
@@ -273,10 +312,36 @@ mod tests {
         build::distance_v1(&mut p, 0x4E21_0005, 2500, -9050);
         build::twr_v1(&mut p, 7, 8, 777);
         let d = parse_packet(&p).unwrap();
-        assert_eq!((d.sequence, d.serial, d.unknown_items, d.bad_items, d.truncated), (9, 0x4E21_0002, 1, 0, false));
+        assert_eq!(
+            (
+                d.sequence,
+                d.serial,
+                d.unknown_items,
+                d.bad_items,
+                d.truncated
+            ),
+            (9, 0x4E21_0002, 1, 0, false)
+        );
         assert_eq!(d.ranges.len(), 3);
-        assert_eq!(d.ranges[0], CdpRange { a: 0x4E21_0001, b: 0x4E21_0003, distance_m: 1.234, quality: 1.0, rssi_dbm: None });
-        assert_eq!((d.ranges[1].a, d.ranges[1].b, d.ranges[1].distance_m, d.ranges[1].rssi_dbm), (0x4E21_0005, 0x4E21_0002, 2.5, Some(-90.5)));
+        assert_eq!(
+            d.ranges[0],
+            CdpRange {
+                a: 0x4E21_0001,
+                b: 0x4E21_0003,
+                distance_m: 1.234,
+                quality: 1.0,
+                rssi_dbm: None
+            }
+        );
+        assert_eq!(
+            (
+                d.ranges[1].a,
+                d.ranges[1].b,
+                d.ranges[1].distance_m,
+                d.ranges[1].rssi_dbm
+            ),
+            (0x4E21_0005, 0x4E21_0002, 2.5, Some(-90.5))
+        );
         assert_eq!(d.ranges[2].distance_m, 0.777);
         assert_eq!(serial_string(0x4E21_0001), "4E:21:0001");
     }
@@ -298,7 +363,10 @@ mod tests {
     #[test]
     fn malformed_packets_are_errors_or_flagged_never_panics() {
         assert_eq!(parse_packet(&[0; 5]), Err(CdpError::Short(5)));
-        assert!(matches!(parse_packet(&[0; 40]), Err(CdpError::NotCdp { .. })));
+        assert!(matches!(
+            parse_packet(&[0; 40]),
+            Err(CdpError::NotCdp { .. })
+        ));
         let mut p = build::header(1, 1);
         build::distance_v2(&mut p, 1, 2, 3000, 0);
         let cut = &p[..p.len() - 3];

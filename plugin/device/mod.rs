@@ -164,7 +164,9 @@ impl Outbox {
                 Err(TrySendError::Disconnected(_)) => return false,
                 Err(TrySendError::Full(m)) => {
                     if self.oldest.try_recv().is_ok() {
-                        self.counters.dropped_overflow.fetch_add(1, Ordering::Relaxed);
+                        self.counters
+                            .dropped_overflow
+                            .fetch_add(1, Ordering::Relaxed);
                     }
                     msg = m;
                 }
@@ -211,12 +213,23 @@ impl SourceHandle {
         let (tx, rx) = crossbeam_channel::bounded(capacity.max(1));
         let counters = Arc::new(SourceCounters::default());
         let stop = Arc::new(AtomicBool::new(false));
-        let outbox = Outbox { tx, oldest: rx.clone(), counters: counters.clone(), stop: stop.clone() };
+        let outbox = Outbox {
+            tx,
+            oldest: rx.clone(),
+            counters: counters.clone(),
+            stop: stop.clone(),
+        };
         let thread = std::thread::Builder::new()
             .name(format!("uwb {name}"))
             .spawn(move || run(outbox))
             .expect("spawn a device thread");
-        Self { rx, counters, name: name.to_string(), stop, thread: Some(thread) }
+        Self {
+            rx,
+            counters,
+            name: name.to_string(),
+            stop,
+            thread: Some(thread),
+        }
     }
 
     /// Asks the source to stop and waits for its thread.
@@ -247,13 +260,29 @@ mod tests {
     fn a_full_channel_drops_the_oldest_and_counts_it() {
         let h = SourceHandle::spawn("test", 4, |out| {
             for k in 0..10 {
-                out.sample(DeviceSample { t: k as f64, a: "a".into(), b: "b".into(), distance_m: 1.0, quality: 1.0, rssi_dbm: None });
+                out.sample(DeviceSample {
+                    t: k as f64,
+                    a: "a".into(),
+                    b: "b".into(),
+                    distance_m: 1.0,
+                    quality: 1.0,
+                    rssi_dbm: None,
+                });
             }
         });
         while h.is_running() {
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
-        let got: Vec<f64> = h.rx.try_iter().filter_map(|m| if let SourceMessage::Sample(s) = m { Some(s.t) } else { None }).collect();
+        let got: Vec<f64> =
+            h.rx.try_iter()
+                .filter_map(|m| {
+                    if let SourceMessage::Sample(s) = m {
+                        Some(s.t)
+                    } else {
+                        None
+                    }
+                })
+                .collect();
         assert_eq!(got, vec![6.0, 7.0, 8.0, 9.0], "the newest survive");
         let c = h.counters.snapshot();
         assert_eq!((c.samples, c.dropped_overflow), (10, 6));

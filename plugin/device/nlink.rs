@@ -57,14 +57,17 @@ impl NLinkRow {
     /// The row's ranges as samples (negative distances dropped) at time `t`.
     pub fn samples(&self, t: f64) -> impl Iterator<Item = DeviceSample> + '_ {
         let me = device_id(self.role, self.id);
-        self.nodes.iter().filter(|n| n.distance_m >= 0.0).map(move |n| DeviceSample {
-            t,
-            a: me.clone(),
-            b: device_id(n.role, n.id),
-            distance_m: n.distance_m,
-            quality: 1.0,
-            rssi_dbm: Some(n.rx_rssi_dbm),
-        })
+        self.nodes
+            .iter()
+            .filter(|n| n.distance_m >= 0.0)
+            .map(move |n| DeviceSample {
+                t,
+                a: me.clone(),
+                b: device_id(n.role, n.id),
+                distance_m: n.distance_m,
+                quality: 1.0,
+                rssi_dbm: Some(n.rx_rssi_dbm),
+            })
     }
 }
 
@@ -89,7 +92,11 @@ fn decode(f: &[u8]) -> Option<NLinkRow> {
         return None;
     }
     let (id_at, lt_at) = (5, 5 + id_len);
-    let id = if id_len == 1 { f[id_at] as u32 } else { u32le(&f[id_at..]) };
+    let id = if id_len == 1 {
+        f[id_at] as u32
+    } else {
+        u32le(&f[id_at..])
+    };
     let count = f[head - 1] as usize;
     if f.len() != head + per_node * count + 1 {
         return None;
@@ -98,9 +105,19 @@ fn decode(f: &[u8]) -> Option<NLinkRow> {
     let mut nodes = Vec::with_capacity(count);
     for k in 0..count {
         let n = &f[head + k * per_node..head + (k + 1) * per_node];
-        let nid = if id_len == 1 { n[1] as u32 } else { u32le(&n[1..]) };
+        let nid = if id_len == 1 {
+            n[1] as u32
+        } else {
+            u32le(&n[1..])
+        };
         let d = &n[1 + id_len..];
-        nodes.push(NLinkNode { role: n[0], id: nid, distance_m: i24(d) as f64 / 1000.0, fp_rssi_dbm: d[3] as f32 / -2.0, rx_rssi_dbm: d[4] as f32 / -2.0 });
+        nodes.push(NLinkNode {
+            role: n[0],
+            id: nid,
+            distance_m: i24(d) as f64 / 1000.0,
+            fp_rssi_dbm: d[3] as f32 / -2.0,
+            rx_rssi_dbm: d[4] as f32 / -2.0,
+        });
     }
     Some(NLinkRow {
         role: f[4],
@@ -187,7 +204,12 @@ impl NLinkDecoder {
 /// Test and tooling helper: builds NLink frames byte by byte (independently of the decoder).
 pub mod build {
     /// A NodeFrame3 from `(role, id)` of the reporter and `(role, id, distance_mm, fp, rx)` entries.
-    pub fn node_frame3(role: u8, id: u8, local_ms: u32, nodes: &[(u8, u8, i32, u8, u8)]) -> Vec<u8> {
+    pub fn node_frame3(
+        role: u8,
+        id: u8,
+        local_ms: u32,
+        nodes: &[(u8, u8, i32, u8, u8)],
+    ) -> Vec<u8> {
         let mut f = vec![0x55, 0x05, 0, 0, role, id];
         f.extend_from_slice(&local_ms.to_le_bytes());
         f.extend_from_slice(&(local_ms + 1000).to_le_bytes());
@@ -203,7 +225,12 @@ pub mod build {
     }
 
     /// A NodeFrame5 (32-bit ids).
-    pub fn node_frame5(role: u8, id: u32, local_ms: u32, nodes: &[(u8, u32, i32, u8, u8)]) -> Vec<u8> {
+    pub fn node_frame5(
+        role: u8,
+        id: u32,
+        local_ms: u32,
+        nodes: &[(u8, u32, i32, u8, u8)],
+    ) -> Vec<u8> {
         let mut f = vec![0x55, 0x08, 0, 0, role];
         f.extend_from_slice(&id.to_le_bytes());
         f.extend_from_slice(&local_ms.to_le_bytes());
@@ -236,7 +263,9 @@ mod tests {
     const PUBLISHED: &str = "55 05 32 00 02 01 f8 11 07 00 6f d0 6e 00 00 00 01 02 5a 13 04 01 00 22 0b 00 b5 9f 01 01 a3 17 00 b6 a0 01 02 88 1c 00 aa 9f 01 03 e6 14 00 b8 a0 9a";
 
     fn hex(s: &str) -> Vec<u8> {
-        s.split_whitespace().map(|h| u8::from_str_radix(h, 16).unwrap()).collect()
+        s.split_whitespace()
+            .map(|h| u8::from_str_radix(h, 16).unwrap())
+            .collect()
     }
 
     #[test]
@@ -246,11 +275,17 @@ mod tests {
         d.push(&hex(PUBLISHED), |r| rows.push(r));
         assert_eq!(rows.len(), 1);
         let r = &rows[0];
-        assert_eq!((r.role, r.id, r.local_time_ms, r.system_time_ms), (2, 1, 463_352, 7_262_319));
+        assert_eq!(
+            (r.role, r.id, r.local_time_ms, r.system_time_ms),
+            (2, 1, 463_352, 7_262_319)
+        );
         assert!((r.voltage_v - 4.954).abs() < 1e-6);
         let d: Vec<f64> = r.nodes.iter().map(|n| n.distance_m).collect();
         assert_eq!(d, vec![2.850, 6.051, 7.304, 5.350]);
-        assert_eq!((r.nodes[0].fp_rssi_dbm, r.nodes[0].rx_rssi_dbm), (-90.5, -79.5));
+        assert_eq!(
+            (r.nodes[0].fp_rssi_dbm, r.nodes[0].rx_rssi_dbm),
+            (-90.5, -79.5)
+        );
         let s: Vec<DeviceSample> = r.samples(0.0).collect();
         assert_eq!((s[0].a.as_str(), s[0].b.as_str()), ("T1", "A0"));
     }
@@ -265,7 +300,12 @@ mod tests {
         stream.extend(&bad);
         stream.extend(&good);
         stream.extend([0xde, 0xad, 0xbe, 0xef]);
-        let f5 = build::node_frame5(2, 70_000, 5, &[(1, 1_000_000, 1500, 180, 160), (1, 2, -3, 180, 160)]);
+        let f5 = build::node_frame5(
+            2,
+            70_000,
+            5,
+            &[(1, 1_000_000, 1500, 180, 160), (1, 2, -3, 180, 160)],
+        );
         stream.extend(&f5);
         for chunk in [1usize, 3, 7, 64, 4096] {
             let mut d = NLinkDecoder::new();
@@ -276,8 +316,15 @@ mod tests {
             assert_eq!(rows.len(), 3, "chunk {chunk}");
             assert_eq!(rows[2].id, 70_000);
             assert_eq!(rows[2].nodes[0].id, 1_000_000);
-            assert_eq!(rows[2].samples(0.0).count(), 1, "the negative distance is dropped");
-            assert_eq!(d.malformed, 3, "leading garbage, bad checksum, dead beef: chunk {chunk}");
+            assert_eq!(
+                rows[2].samples(0.0).count(),
+                1,
+                "the negative distance is dropped"
+            );
+            assert_eq!(
+                d.malformed, 3,
+                "leading garbage, bad checksum, dead beef: chunk {chunk}"
+            );
         }
     }
 
@@ -289,13 +336,24 @@ mod tests {
         let mut ok = 0;
         for k in 0..20_000 {
             let n = (rng.uniform() * 64.0) as usize;
-            let mut chunk: Vec<u8> = (0..n).map(|_| if rng.chance(0.1) { 0x55 } else { rng.next_u64() as u8 }).collect();
+            let mut chunk: Vec<u8> = (0..n)
+                .map(|_| {
+                    if rng.chance(0.1) {
+                        0x55
+                    } else {
+                        rng.next_u64() as u8
+                    }
+                })
+                .collect();
             if k % 10 == 0 {
                 chunk.extend(&frame);
             }
             d.push(&chunk, |_| ok += 1);
             assert!(d.buf.len() <= MAX_FRAME + 64);
         }
-        assert!(ok >= 1900, "most embedded frames survive random neighbours: {ok}");
+        assert!(
+            ok >= 1900,
+            "most embedded frames survive random neighbours: {ok}"
+        );
     }
 }

@@ -46,7 +46,14 @@ pub fn rig_names(rig: &Rig) -> HashMap<String, String> {
     let many = rig.subjects.len() > 1;
     for s in &rig.subjects {
         for (site, id) in s.layout.site_names().iter().zip(&s.site_ids) {
-            m.insert(id.clone(), if many { format!("{}.{site}", s.name) } else { site.clone() });
+            m.insert(
+                id.clone(),
+                if many {
+                    format!("{}.{site}", s.name)
+                } else {
+                    site.clone()
+                },
+            );
         }
     }
     for (name, id) in rig.anchors.names.iter().zip(&rig.anchor_ids) {
@@ -56,7 +63,13 @@ pub fn rig_names(rig: &Rig) -> HashMap<String, String> {
 }
 
 /// Writes `source` to `out` until a stop condition holds.
-pub fn record(source: &mut SourceHandle, rig: Option<&Rig>, out: impl Write, stop: &StopWhen, meta: &[(String, String)]) -> std::io::Result<RecordSummary> {
+pub fn record(
+    source: &mut SourceHandle,
+    rig: Option<&Rig>,
+    out: impl Write,
+    stop: &StopWhen,
+    meta: &[(String, String)],
+) -> std::io::Result<RecordSummary> {
     let mut out = std::io::BufWriter::new(out);
     writeln!(out, "{MAGIC}")?;
     let names = rig.map(rig_names).unwrap_or_default();
@@ -65,12 +78,27 @@ pub fn record(source: &mut SourceHandle, rig: Option<&Rig>, out: impl Write, sto
         let sites: Vec<String> = rig
             .subjects
             .iter()
-            .flat_map(|s| s.layout.site_names().into_iter().map(move |n| if many { format!("{}.{n}", s.name) } else { n }))
+            .flat_map(|s| {
+                s.layout
+                    .site_names()
+                    .into_iter()
+                    .map(move |n| if many { format!("{}.{n}", s.name) } else { n })
+            })
             .collect();
         writeln!(out, "# sites: {}", sites.join(","))?;
-        let a: Vec<String> = rig.anchors.names.iter().zip(rig.anchors.positions).map(|(n, p)| format!("{n}={},{},{}", p.x, p.y, p.z)).collect();
+        let a: Vec<String> = rig
+            .anchors
+            .names
+            .iter()
+            .zip(rig.anchors.positions)
+            .map(|(n, p)| format!("{n}={},{},{}", p.x, p.y, p.z))
+            .collect();
         writeln!(out, "# anchors: {}", a.join(";"))?;
-        let subj: Vec<String> = rig.subjects.iter().map(|s| format!("{}:{}", s.name, s.layout.name)).collect();
+        let subj: Vec<String> = rig
+            .subjects
+            .iter()
+            .map(|s| format!("{}:{}", s.name, s.layout.name))
+            .collect();
         writeln!(out, "# subjects: {}", subj.join(","))?;
     }
     for (k, v) in meta {
@@ -106,7 +134,11 @@ pub fn record(source: &mut SourceHandle, rig: Option<&Rig>, out: impl Write, sto
                 if !(ka && kb) {
                     sum.unmapped += 1;
                 }
-                writeln!(out, "{:.6},{a},{b},{:.6},{:.3}", s.t, s.distance_m, s.quality)?;
+                writeln!(
+                    out,
+                    "{:.6},{a},{b},{:.6},{:.3}",
+                    s.t, s.distance_m, s.quality
+                )?;
                 sum.samples += 1;
             }
             Ok(SourceMessage::Status(st)) => {
@@ -126,12 +158,20 @@ pub fn record(source: &mut SourceHandle, rig: Option<&Rig>, out: impl Write, sto
     // Whatever the source still holds is written too: a stop never drops queued samples (a sample-count
     // limit is exact, so it keeps none).
     source.stop();
-    let drain: Vec<SourceMessage> = if stop.samples.is_some_and(|n| sum.samples >= n) { vec![] } else { source.rx.try_iter().collect() };
+    let drain: Vec<SourceMessage> = if stop.samples.is_some_and(|n| sum.samples >= n) {
+        vec![]
+    } else {
+        source.rx.try_iter().collect()
+    };
     for m in drain {
         if let SourceMessage::Sample(s) = m {
             let a = names.get(&s.a).cloned().unwrap_or(s.a.clone());
             let b = names.get(&s.b).cloned().unwrap_or(s.b.clone());
-            writeln!(out, "{:.6},{a},{b},{:.6},{:.3}", s.t, s.distance_m, s.quality)?;
+            writeln!(
+                out,
+                "{:.6},{a},{b},{:.6},{:.3}",
+                s.t, s.distance_m, s.quality
+            )?;
             sum.samples += 1;
         }
     }

@@ -32,10 +32,16 @@ struct Pacer {
 
 impl Pacer {
     fn new(pace: Pace) -> Self {
-        Self { pace, t0: None, start: clock() }
+        Self {
+            pace,
+            t0: None,
+            start: clock(),
+        }
     }
     fn wait(&mut self, t: f64, out: &Outbox) -> Option<f64> {
-        let Pace::Speed(speed) = self.pace else { return Some(t) };
+        let Pace::Speed(speed) = self.pace else {
+            return Some(t);
+        };
         let t0 = *self.t0.get_or_insert(t);
         let due = self.start + (t - t0) / speed;
         loop {
@@ -54,27 +60,34 @@ impl Pacer {
 /// Replays a recording (CSV). Fails up front when the file cannot be read; device ids are the node names.
 pub fn spawn_recording(path: &Path, pace: Pace, capacity: usize) -> Result<SourceHandle, String> {
     let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let rec = read_recording(std::io::BufReader::new(file), &path.display().to_string()).map_err(|e| e.to_string())?;
-    Ok(SourceHandle::spawn(&format!("replay://{}", path.display()), capacity, move |out| {
-        out.status(SourceStatus::Connected);
-        let mut pacer = Pacer::new(pace);
-        for s in &rec.samples {
-            let Some(t) = pacer.wait(s.t, &out) else { return };
-            out.counters().packets.fetch_add(1, Ordering::Relaxed);
-            let d = DeviceSample {
-                t,
-                a: rec.nodes[s.node_a as usize].clone(),
-                b: rec.nodes[s.node_b as usize].clone(),
-                distance_m: s.distance_m,
-                quality: s.quality,
-                rssi_dbm: None,
-            };
-            if !out.sample(d) {
-                return;
+    let rec = read_recording(std::io::BufReader::new(file), &path.display().to_string())
+        .map_err(|e| e.to_string())?;
+    Ok(SourceHandle::spawn(
+        &format!("replay://{}", path.display()),
+        capacity,
+        move |out| {
+            out.status(SourceStatus::Connected);
+            let mut pacer = Pacer::new(pace);
+            for s in &rec.samples {
+                let Some(t) = pacer.wait(s.t, &out) else {
+                    return;
+                };
+                out.counters().packets.fetch_add(1, Ordering::Relaxed);
+                let d = DeviceSample {
+                    t,
+                    a: rec.nodes[s.node_a as usize].clone(),
+                    b: rec.nodes[s.node_b as usize].clone(),
+                    distance_m: s.distance_m,
+                    quality: s.quality,
+                    rssi_dbm: None,
+                };
+                if !out.sample(d) {
+                    return;
+                }
             }
-        }
-        out.status(SourceStatus::Finished);
-    }))
+            out.status(SourceStatus::Finished);
+        },
+    ))
 }
 
 /// Parses one `.cdplog` line into (time, payload).
@@ -85,7 +98,10 @@ pub fn parse_cdplog_line(line: &str) -> Option<(f64, Vec<u8>)> {
     if hex.len() % 2 != 0 {
         return None;
     }
-    let bytes: Option<Vec<u8>> = (0..hex.len()).step_by(2).map(|i| u8::from_str_radix(hex.get(i..i + 2)?, 16).ok()).collect();
+    let bytes: Option<Vec<u8>> = (0..hex.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(hex.get(i..i + 2)?, 16).ok())
+        .collect();
     Some((t, bytes?))
 }
 
@@ -101,26 +117,30 @@ pub fn cdplog_line(t: f64, payload: &[u8]) -> String {
 /// Replays a raw CDP packet log.
 pub fn spawn_cdplog(path: &Path, pace: Pace, capacity: usize) -> Result<SourceHandle, String> {
     let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok(SourceHandle::spawn(&format!("replay://{}", path.display()), capacity, move |out| {
-        out.status(SourceStatus::Connected);
-        let mut pacer = Pacer::new(pace);
-        for line in std::io::BufReader::new(file).lines() {
-            let Ok(line) = line else {
-                out.counters().malformed.fetch_add(1, Ordering::Relaxed);
-                continue;
-            };
-            if line.trim().is_empty() || line.starts_with('#') {
-                continue;
+    Ok(SourceHandle::spawn(
+        &format!("replay://{}", path.display()),
+        capacity,
+        move |out| {
+            out.status(SourceStatus::Connected);
+            let mut pacer = Pacer::new(pace);
+            for line in std::io::BufReader::new(file).lines() {
+                let Ok(line) = line else {
+                    out.counters().malformed.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                };
+                if line.trim().is_empty() || line.starts_with('#') {
+                    continue;
+                }
+                let Some((t, payload)) = parse_cdplog_line(&line) else {
+                    out.counters().malformed.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                };
+                let Some(t) = pacer.wait(t, &out) else { return };
+                if !cdp::deliver(&out, &payload, t) {
+                    return;
+                }
             }
-            let Some((t, payload)) = parse_cdplog_line(&line) else {
-                out.counters().malformed.fetch_add(1, Ordering::Relaxed);
-                continue;
-            };
-            let Some(t) = pacer.wait(t, &out) else { return };
-            if !cdp::deliver(&out, &payload, t) {
-                return;
-            }
-        }
-        out.status(SourceStatus::Finished);
-    }))
+            out.status(SourceStatus::Finished);
+        },
+    ))
 }

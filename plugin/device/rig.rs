@@ -98,50 +98,88 @@ pub struct RigError {
 impl Rig {
     /// Reads and validates a rig file.
     pub fn read(path: &std::path::Path, layouts: &LayoutRegistry) -> Result<Self, RigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| RigError { path: path.display().to_string(), line: 0, message: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| RigError {
+            path: path.display().to_string(),
+            line: 0,
+            message: e.to_string(),
+        })?;
         Self::parse(&text, &path.display().to_string(), layouts)
     }
 
     /// Parses and validates rig TOML; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str, layouts: &LayoutRegistry) -> Result<Self, RigError> {
         // The first non-comment line that mentions `needle` (serde's spans do not reach validation errors).
-        let line_of = |needle: &str| text.lines().position(|l| !l.trim_start().starts_with('#') && l.contains(needle)).map_or(0, |i| i + 1);
-        let err = |line: usize, message: String| RigError { path: origin.into(), line, message };
+        let line_of = |needle: &str| {
+            text.lines()
+                .position(|l| !l.trim_start().starts_with('#') && l.contains(needle))
+                .map_or(0, |i| i + 1)
+        };
+        let err = |line: usize, message: String| RigError {
+            path: origin.into(),
+            line,
+            message,
+        };
         let file: RigFile = toml::from_str(text).map_err(|e| {
-            let line = e.span().map(|s| text[..s.start].lines().count().max(1)).unwrap_or(0);
+            let line = e
+                .span()
+                .map(|s| text[..s.start].lines().count().max(1))
+                .unwrap_or(0);
             err(line, e.message().to_string())
         })?;
         let names = ["anchor_o", "anchor_x", "anchor_z"];
         for k in file.anchors.keys() {
             if !names.contains(&k.as_str()) {
-                return Err(err(line_of(k), format!("unknown anchor `{k}`: the anchors are anchor_o, anchor_x and anchor_z")));
+                return Err(err(
+                    line_of(k),
+                    format!(
+                        "unknown anchor `{k}`: the anchors are anchor_o, anchor_x and anchor_z"
+                    ),
+                ));
             }
         }
         let mut pos = [DVec3::ZERO; 3];
         let mut ids: [String; 3] = Default::default();
         for (k, n) in names.iter().enumerate() {
-            let a = file.anchors.get(*n).ok_or_else(|| err(line_of("[anchors]"), format!("anchor `{n}` is missing")))?;
+            let a = file
+                .anchors
+                .get(*n)
+                .ok_or_else(|| err(line_of("[anchors]"), format!("anchor `{n}` is missing")))?;
             if a.position.iter().any(|v| !v.is_finite()) {
-                return Err(err(line_of(n), format!("anchor `{n}`: position is not finite")));
+                return Err(err(
+                    line_of(n),
+                    format!("anchor `{n}`: position is not finite"),
+                ));
             }
             pos[k] = DVec3::from_array(a.position);
             ids[k] = a.id.clone();
         }
         let tol = 1e-6;
         if pos[0].length() > tol {
-            return Err(err(line_of("anchor_o"), "anchor_o must be at [0, 0, 0]: its position defines the world origin".into()));
+            return Err(err(
+                line_of("anchor_o"),
+                "anchor_o must be at [0, 0, 0]: its position defines the world origin".into(),
+            ));
         }
         if pos[1].x <= 0.2 || pos[1].y.abs() > tol || pos[1].z.abs() > tol {
-            return Err(err(line_of("anchor_x"), "anchor_x must be at [x, 0, 0] with x > 0.2 m: it defines +X".into()));
+            return Err(err(
+                line_of("anchor_x"),
+                "anchor_x must be at [x, 0, 0] with x > 0.2 m: it defines +X".into(),
+            ));
         }
         if pos[2].y.abs() > tol || pos[2].z <= 0.2 {
-            return Err(err(line_of("anchor_z"), "anchor_z must lie on the floor (y = 0) at z > 0.2 m".into()));
+            return Err(err(
+                line_of("anchor_z"),
+                "anchor_z must lie on the floor (y = 0) at z > 0.2 m".into(),
+            ));
         }
         let anchors = Anchors::new(pos[1].x, pos[2]);
         let mut seen: HashMap<String, String> = HashMap::new();
         for (k, id) in ids.iter().enumerate() {
             if let Some(other) = seen.insert(id.clone(), names[k].to_string()) {
-                return Err(err(line_of(id), format!("device `{id}` is used twice ({other} and {})", names[k])));
+                return Err(err(
+                    line_of(id),
+                    format!("device `{id}` is used twice ({other} and {})", names[k]),
+                ));
             }
         }
         if file.subjects.is_empty() {
@@ -150,25 +188,58 @@ impl Rig {
         let mut subjects = Vec::new();
         for s in &file.subjects {
             if subjects.iter().any(|x: &RigSubject| x.name == s.name) {
-                return Err(err(line_of(&s.name), format!("subject `{}` is declared twice", s.name)));
+                return Err(err(
+                    line_of(&s.name),
+                    format!("subject `{}` is declared twice", s.name),
+                ));
             }
-            let layout = layouts.get(&s.layout).map_err(|m| err(line_of(&s.layout), m))?.clone();
+            let layout = layouts
+                .get(&s.layout)
+                .map_err(|m| err(line_of(&s.layout), m))?
+                .clone();
             for k in s.sites.keys() {
                 if !layout.sites.iter().any(|x| &x.name == k) {
-                    return Err(err(line_of(k), format!("subject `{}`: `{k}` is not a site of layout `{}` ({})", s.name, layout.name, layout.site_names().join(", "))));
+                    return Err(err(
+                        line_of(k),
+                        format!(
+                            "subject `{}`: `{k}` is not a site of layout `{}` ({})",
+                            s.name,
+                            layout.name,
+                            layout.site_names().join(", ")
+                        ),
+                    ));
                 }
             }
             let mut site_ids = Vec::new();
             for site in &layout.sites {
-                let id = s.sites.get(&site.name).ok_or_else(|| err(line_of(&s.name), format!("subject `{}`: site `{}` has no device", s.name, site.name)))?;
+                let id = s.sites.get(&site.name).ok_or_else(|| {
+                    err(
+                        line_of(&s.name),
+                        format!("subject `{}`: site `{}` has no device", s.name, site.name),
+                    )
+                })?;
                 if let Some(other) = seen.insert(id.clone(), format!("{}.{}", s.name, site.name)) {
-                    return Err(err(line_of(id), format!("device `{id}` is used twice ({other} and {}.{})", s.name, site.name)));
+                    return Err(err(
+                        line_of(id),
+                        format!(
+                            "device `{id}` is used twice ({other} and {}.{})",
+                            s.name, site.name
+                        ),
+                    ));
                 }
                 site_ids.push(id.clone());
             }
-            subjects.push(RigSubject { name: s.name.clone(), layout, site_ids });
+            subjects.push(RigSubject {
+                name: s.name.clone(),
+                layout,
+                site_ids,
+            });
         }
-        Ok(Self { anchors, anchor_ids: ids, subjects })
+        Ok(Self {
+            anchors,
+            anchor_ids: ids,
+            subjects,
+        })
     }
 
     /// A rig whose device ids are the node names themselves (the simulator and replays of simulated
@@ -176,7 +247,15 @@ impl Rig {
     pub fn by_name(layout: SensorLayout, anchors: Anchors) -> Self {
         let site_ids = layout.site_names();
         let anchor_ids = anchors.names.clone();
-        Self { anchors, anchor_ids, subjects: vec![RigSubject { name: "subject".into(), layout, site_ids }] }
+        Self {
+            anchors,
+            anchor_ids,
+            subjects: vec![RigSubject {
+                name: "subject".into(),
+                layout,
+                site_ids,
+            }],
+        }
     }
 }
 
@@ -198,10 +277,21 @@ impl Router {
                 nodes.entry(id.clone()).or_default().push((si, k as u16));
             }
             for (k, id) in rig.anchor_ids.iter().enumerate() {
-                nodes.entry(id.clone()).or_default().push((si, (s.site_ids.len() + k) as u16));
+                nodes
+                    .entry(id.clone())
+                    .or_default()
+                    .push((si, (s.site_ids.len() + k) as u16));
             }
         }
-        Self { nodes, sites: rig.subjects.iter().map(|s| s.site_ids.len() as u16).collect(), unknown: BTreeMap::new() }
+        Self {
+            nodes,
+            sites: rig
+                .subjects
+                .iter()
+                .map(|s| s.site_ids.len() as u16)
+                .collect(),
+            unknown: BTreeMap::new(),
+        }
     }
 
     /// The subject samples for one device sample: one per subject that has both devices (anchor–anchor
@@ -219,7 +309,16 @@ impl Router {
             for &(sb, nb) in b {
                 // Anchor–anchor distances come from the rig, never from measurements.
                 if sa == sb && na != nb && na.min(nb) < self.sites[sa] {
-                    out(sa, RangeSample { t: s.t, node_a: na, node_b: nb, distance_m: s.distance_m, quality: s.quality });
+                    out(
+                        sa,
+                        RangeSample {
+                            t: s.t,
+                            node_a: na,
+                            node_b: nb,
+                            distance_m: s.distance_m,
+                            quality: s.quality,
+                        },
+                    );
                 }
             }
         }
@@ -252,9 +351,22 @@ sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee
         assert_eq!(rig.subjects.len(), 2);
         assert_eq!(rig.anchors.positions[2], DVec3::new(0.5, 0.0, 3.0));
         let mut r = Router::new(&rig);
-        let s = |a: &str, b: &str| DeviceSample { t: 1.0, a: a.into(), b: b.into(), distance_m: 2.0, quality: 1.0, rssi_dbm: None };
+        let s = |a: &str, b: &str| DeviceSample {
+            t: 1.0,
+            a: a.into(),
+            b: b.into(),
+            distance_m: 2.0,
+            quality: 1.0,
+            rssi_dbm: None,
+        };
         let mut got = Vec::new();
-        for x in [s("T1", "T0"), s("T14", "A1"), s("T0", "T10"), s("A0", "A1"), s("Z9", "T0")] {
+        for x in [
+            s("T1", "T0"),
+            s("T14", "A1"),
+            s("T0", "T10"),
+            s("A0", "A1"),
+            s("Z9", "T0"),
+        ] {
             r.route(&x, |subj, rs| got.push((subj, rs.node_a, rs.node_b)));
         }
         assert_eq!(got, vec![(0, 1, 0), (1, 4, 7)]);
@@ -263,7 +375,12 @@ sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee
 
     #[test]
     fn the_shipped_example_rig_parses() {
-        let rig = Rig::parse(include_str!("../../assets/config/rig.example.toml"), "rig.example.toml", &LayoutRegistry::default()).unwrap();
+        let rig = Rig::parse(
+            include_str!("../../assets/config/rig.example.toml"),
+            "rig.example.toml",
+            &LayoutRegistry::default(),
+        )
+        .unwrap();
         assert_eq!(rig.subjects[0].site_ids[0], "4E:21:0001");
         assert_eq!(rig.anchor_ids[2], "4E:21:0102");
     }
@@ -272,12 +389,21 @@ sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee
     fn rig_errors_name_file_line_and_what() {
         let reg = LayoutRegistry::default();
         let e = |t: &str| Rig::parse(t, "rig.toml", &reg).unwrap_err().to_string();
-        assert!(e(&RIG.replace("[4.0, 0.0, 0.0]", "[4.0, 1.0, 0.0]")).starts_with("rig.toml:4: anchor_x must be"));
+        assert!(
+            e(&RIG.replace("[4.0, 0.0, 0.0]", "[4.0, 1.0, 0.0]"))
+                .starts_with("rig.toml:4: anchor_x must be")
+        );
         assert!(e(&RIG.replace("\"T5\"", "\"T4\"")).contains("device `T4` is used twice"));
         assert!(e(&RIG.replace("l_foot = \"T4\", ", "")).contains("site `l_foot` has no device"));
-        assert!(e(&RIG.replace("l_knee", "l_elbow")).contains("`l_elbow` is not a site of layout `knees`"));
+        assert!(
+            e(&RIG.replace("l_knee", "l_elbow"))
+                .contains("`l_elbow` is not a site of layout `knees`")
+        );
         assert!(e(&RIG.replace("knees", "tripod")).contains("unknown layout `tripod`"));
-        assert!(e(&RIG.replace("position = [0.0, 0.0, 0.0]", "position = [0.0, 0.0]")).starts_with("rig.toml:3:"));
+        assert!(
+            e(&RIG.replace("position = [0.0, 0.0, 0.0]", "position = [0.0, 0.0]"))
+                .starts_with("rig.toml:3:")
+        );
         assert!(e("[anchors]\n").contains("anchor `anchor_o` is missing"));
     }
 }

@@ -44,11 +44,15 @@ fn run(out: Outbox, cfg: SerialConfig) {
     let mut ever_connected = false;
     let mut reported_down = false;
     while !out.stopping() {
-        let port = serialport::new(&cfg.path, cfg.baud).timeout(Duration::from_millis(50)).open();
+        let port = serialport::new(&cfg.path, cfg.baud)
+            .timeout(Duration::from_millis(50))
+            .open();
         let mut port = match port {
             Ok(p) => p,
             Err(e) => {
-                if !reported_down && !out.status(SourceStatus::Disconnected(format!("{}: {e}", cfg.path))) {
+                if !reported_down
+                    && !out.status(SourceStatus::Disconnected(format!("{}: {e}", cfg.path)))
+                {
                     return;
                 }
                 reported_down = true;
@@ -85,7 +89,8 @@ fn run(out: Outbox, cfg: SerialConfig) {
                                 }
                             });
                             c.packets.fetch_add(nlink.frames - f0, Ordering::Relaxed);
-                            c.malformed.fetch_add(nlink.malformed - m0, Ordering::Relaxed);
+                            c.malformed
+                                .fetch_add(nlink.malformed - m0, Ordering::Relaxed);
                         }
                         SerialProtocol::Text { self_id } => {
                             let r0 = lines.rejected;
@@ -98,19 +103,25 @@ fn run(out: Outbox, cfg: SerialConfig) {
                                     }
                                 }
                             });
-                            c.malformed.fetch_add(lines.rejected - r0, Ordering::Relaxed);
+                            c.malformed
+                                .fetch_add(lines.rejected - r0, Ordering::Relaxed);
                         }
                     }
                     if !alive {
                         return;
                     }
                 }
-                Err(e) if e.kind() == std::io::ErrorKind::TimedOut || e.kind() == std::io::ErrorKind::WouldBlock => {}
+                Err(e)
+                    if e.kind() == std::io::ErrorKind::TimedOut
+                        || e.kind() == std::io::ErrorKind::WouldBlock => {}
                 Err(e) => break e.to_string(),
             }
         };
         drop(port);
-        if !out.status(SourceStatus::Disconnected(format!("{}: {reason}", cfg.path))) {
+        if !out.status(SourceStatus::Disconnected(format!(
+            "{}: {reason}",
+            cfg.path
+        ))) {
             return;
         }
         reported_down = true;
@@ -119,14 +130,19 @@ fn run(out: Outbox, cfg: SerialConfig) {
 
 /// The serial ports the system lists.
 pub fn list_ports() -> Vec<String> {
-    serialport::available_ports().map(|v| v.into_iter().map(|p| p.port_name).collect()).unwrap_or_default()
+    serialport::available_ports()
+        .map(|v| v.into_iter().map(|p| p.port_name).collect())
+        .unwrap_or_default()
 }
 
 /// Listens on a port for `listen` at NLink's and at the text boards' usual rates and says what answered.
 pub fn probe(path: &str, listen: Duration) -> String {
     let mut findings = Vec::new();
     for (baud, what) in [(921_600u32, "nlink"), (115_200, "text")] {
-        let mut port = match serialport::new(path, baud).timeout(Duration::from_millis(50)).open() {
+        let mut port = match serialport::new(path, baud)
+            .timeout(Duration::from_millis(50))
+            .open()
+        {
             Ok(p) => p,
             Err(e) => return format!("cannot open: {e}"),
         };
@@ -138,15 +154,28 @@ pub fn probe(path: &str, listen: Duration) -> String {
         while start.elapsed() < listen {
             if let Ok(n) = port.read(&mut buf) {
                 nl.push(&buf[..n], |_| {});
-                sp.push(&buf[..n], |l| good_lines += parse_line(l, 0.0, "self").is_ok() as usize);
+                sp.push(&buf[..n], |l| {
+                    good_lines += parse_line(l, 0.0, "self").is_ok() as usize
+                });
             }
         }
         if what == "nlink" && nl.frames > 0 {
-            findings.push(format!("NLink at {baud} baud ({} frames in {:.1} s)", nl.frames, listen.as_secs_f64()));
+            findings.push(format!(
+                "NLink at {baud} baud ({} frames in {:.1} s)",
+                nl.frames,
+                listen.as_secs_f64()
+            ));
         }
         if what == "text" && good_lines > 0 {
-            findings.push(format!("text ranges at {baud} baud ({good_lines} lines in {:.1} s)", listen.as_secs_f64()));
+            findings.push(format!(
+                "text ranges at {baud} baud ({good_lines} lines in {:.1} s)",
+                listen.as_secs_f64()
+            ));
         }
     }
-    if findings.is_empty() { "no UWB data heard".into() } else { findings.join("; ") }
+    if findings.is_empty() {
+        "no UWB data heard".into()
+    } else {
+        findings.join("; ")
+    }
 }

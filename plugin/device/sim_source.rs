@@ -12,7 +12,13 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 /// Starts a simulator source for `clip` (placed over the anchors' centroid).
-pub fn spawn(name: &str, mut clip: Clip, cfg: SimConfig, pace: Pace, capacity: usize) -> SourceHandle {
+pub fn spawn(
+    name: &str,
+    mut clip: Clip,
+    cfg: SimConfig,
+    pace: Pace,
+    capacity: usize,
+) -> SourceHandle {
     SourceHandle::spawn(name, capacity, move |out| {
         let c = cfg.anchors.centroid();
         clip.center_at(c.x, c.z);
@@ -39,7 +45,14 @@ pub fn spawn(name: &str, mut clip: Clip, cfg: SimConfig, pace: Pace, capacity: u
                 }
             };
             out.counters().packets.fetch_add(1, Ordering::Relaxed);
-            let d = DeviceSample { t, a: names[s.node_a as usize].clone(), b: names[s.node_b as usize].clone(), distance_m: s.distance_m, quality: s.quality, rssi_dbm: None };
+            let d = DeviceSample {
+                t,
+                a: names[s.node_a as usize].clone(),
+                b: names[s.node_b as usize].clone(),
+                distance_m: s.distance_m,
+                quality: s.quality,
+                rssi_dbm: None,
+            };
             if !out.sample(d) {
                 return;
             }

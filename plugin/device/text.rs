@@ -25,7 +25,10 @@ pub struct LineError {
 }
 
 fn reject(line: &str, reason: impl Into<String>) -> LineError {
-    LineError { line: line.chars().take(80).collect(), reason: reason.into() }
+    LineError {
+        line: line.chars().take(80).collect(),
+        reason: reason.into(),
+    }
 }
 
 fn label_ok(s: &str) -> bool {
@@ -43,7 +46,10 @@ pub fn parse_line(line: &str, t: f64, self_id: &str) -> Result<DeviceSample, Lin
         for part in rest.split('\t').map(str::trim) {
             if let Some(r) = part.strip_prefix("Range:") {
                 let v = r.trim().trim_end_matches('m').trim();
-                range = Some(v.parse::<f64>().map_err(|_| reject(l, format!("range `{v}` is not a number")))?);
+                range = Some(
+                    v.parse::<f64>()
+                        .map_err(|_| reject(l, format!("range `{v}` is not a number")))?,
+                );
             } else if let Some(p) = part.strip_prefix("RX power:") {
                 let v = p.trim().trim_end_matches("dBm").trim();
                 power = v.parse::<f32>().ok().filter(|p| p.is_finite());
@@ -51,27 +57,49 @@ pub fn parse_line(line: &str, t: f64, self_id: &str) -> Result<DeviceSample, Lin
                 from = Some(part.to_string());
             }
         }
-        let from = from.filter(|f| label_ok(f)).ok_or_else(|| reject(l, "no valid `from:` device"))?;
+        let from = from
+            .filter(|f| label_ok(f))
+            .ok_or_else(|| reject(l, "no valid `from:` device"))?;
         let d = range.ok_or_else(|| reject(l, "no `Range:`"))?;
         if !d.is_finite() || d < 0.0 {
             return Err(reject(l, format!("range {d} is not a valid distance")));
         }
-        return Ok(DeviceSample { t, a: self_id.to_string(), b: from, distance_m: d, quality: 1.0, rssi_dbm: power });
+        return Ok(DeviceSample {
+            t,
+            a: self_id.to_string(),
+            b: from,
+            distance_m: d,
+            quality: 1.0,
+            rssi_dbm: power,
+        });
     }
     let f: Vec<&str> = l.split(',').map(str::trim).collect();
     if !(3..=4).contains(&f.len()) {
-        return Err(reject(l, format!("expected `a,b,distance_m[,quality]`, found {} fields", f.len())));
+        return Err(reject(
+            l,
+            format!(
+                "expected `a,b,distance_m[,quality]`, found {} fields",
+                f.len()
+            ),
+        ));
     }
     if !label_ok(f[0]) || !label_ok(f[1]) || f[0] == f[1] {
-        return Err(reject(l, "device labels must be distinct, non-empty and without spaces"));
+        return Err(reject(
+            l,
+            "device labels must be distinct, non-empty and without spaces",
+        ));
     }
-    let d: f64 = f[2].parse().map_err(|_| reject(l, format!("distance `{}` is not a number", f[2])))?;
+    let d: f64 = f[2]
+        .parse()
+        .map_err(|_| reject(l, format!("distance `{}` is not a number", f[2])))?;
     if !d.is_finite() || d < 0.0 {
         return Err(reject(l, format!("distance {d} is not a valid distance")));
     }
     let q = match f.get(3) {
         Some(q) => {
-            let v: f32 = q.parse().map_err(|_| reject(l, format!("quality `{q}` is not a number")))?;
+            let v: f32 = q
+                .parse()
+                .map_err(|_| reject(l, format!("quality `{q}` is not a number")))?;
             if !(0.0..=1.0).contains(&v) {
                 return Err(reject(l, format!("quality {v} is outside 0..1")));
             }
@@ -79,7 +107,14 @@ pub fn parse_line(line: &str, t: f64, self_id: &str) -> Result<DeviceSample, Lin
         }
         None => 1.0,
     };
-    Ok(DeviceSample { t, a: f[0].to_string(), b: f[1].to_string(), distance_m: d, quality: q, rssi_dbm: None })
+    Ok(DeviceSample {
+        t,
+        a: f[0].to_string(),
+        b: f[1].to_string(),
+        distance_m: d,
+        quality: q,
+        rssi_dbm: None,
+    })
 }
 
 /// Splits a byte stream into lines, dropping over-long and non-UTF-8 lines (counted in `rejected`).
@@ -124,9 +159,20 @@ mod tests {
     #[test]
     fn both_formats_parse_and_bad_lines_say_why() {
         let s = parse_line("T1,A0,2.345,0.8", 1.0, "x").unwrap();
-        assert_eq!((s.a.as_str(), s.b.as_str(), s.distance_m, s.quality), ("T1", "A0", 2.345, 0.8));
-        let s = parse_line("from: 1786\t Range: 1.23 m\t RX power: -80.45 dBm", 2.0, "anchor1").unwrap();
-        assert_eq!((s.a.as_str(), s.b.as_str(), s.distance_m, s.rssi_dbm), ("anchor1", "1786", 1.23, Some(-80.45)));
+        assert_eq!(
+            (s.a.as_str(), s.b.as_str(), s.distance_m, s.quality),
+            ("T1", "A0", 2.345, 0.8)
+        );
+        let s = parse_line(
+            "from: 1786\t Range: 1.23 m\t RX power: -80.45 dBm",
+            2.0,
+            "anchor1",
+        )
+        .unwrap();
+        assert_eq!(
+            (s.a.as_str(), s.b.as_str(), s.distance_m, s.rssi_dbm),
+            ("anchor1", "1786", 1.23, Some(-80.45))
+        );
         for (bad, why) in [
             ("T1,A0", "fields"),
             ("T1,A0,abc", "not a number"),

@@ -59,9 +59,18 @@ pub enum SourceSpec {
 fn query(uri: &str, q: &str, allowed: &[&str]) -> Result<BTreeMap<String, String>, String> {
     let mut m = BTreeMap::new();
     for kv in q.split('&').filter(|s| !s.is_empty()) {
-        let (k, v) = kv.split_once('=').ok_or_else(|| format!("{uri}: query item `{kv}` is not key=value"))?;
+        let (k, v) = kv
+            .split_once('=')
+            .ok_or_else(|| format!("{uri}: query item `{kv}` is not key=value"))?;
         if !allowed.contains(&k) {
-            return Err(format!("{uri}: unknown option `{k}`; this source takes {}", if allowed.is_empty() { "none".to_string() } else { allowed.join(", ") }));
+            return Err(format!(
+                "{uri}: unknown option `{k}`; this source takes {}",
+                if allowed.is_empty() {
+                    "none".to_string()
+                } else {
+                    allowed.join(", ")
+                }
+            ));
         }
         m.insert(k.to_string(), v.to_string());
     }
@@ -74,7 +83,9 @@ fn pace(uri: &str, q: &BTreeMap<String, String>) -> Result<Pace, String> {
         Some("max") => Ok(Pace::AsFastAsPossible),
         Some(v) => match v.parse::<f64>() {
             Ok(s) if s > 0.0 && s.is_finite() => Ok(Pace::Speed(s)),
-            _ => Err(format!("{uri}: speed must be a positive number or `max`, got `{v}`")),
+            _ => Err(format!(
+                "{uri}: speed must be a positive number or `max`, got `{v}`"
+            )),
         },
     }
 }
@@ -82,57 +93,109 @@ fn pace(uri: &str, q: &BTreeMap<String, String>) -> Result<Pace, String> {
 impl SourceSpec {
     /// Parses a URI; errors name the URI and what is wrong.
     pub fn parse(uri: &str) -> Result<Self, String> {
-        let (scheme, rest) = uri.split_once("://").ok_or_else(|| format!("`{uri}` is not a source URI (expected scheme://…, e.g. cdp://239.255.76.67:7667)"))?;
+        let (scheme, rest) = uri.split_once("://").ok_or_else(|| {
+            format!(
+                "`{uri}` is not a source URI (expected scheme://…, e.g. cdp://239.255.76.67:7667)"
+            )
+        })?;
         let (target, q) = rest.split_once('?').unwrap_or((rest, ""));
         match scheme {
             "cdp" => {
                 let q = query(uri, q, &["iface"])?;
-                let addr: SocketAddrV4 = target.parse().map_err(|_| format!("{uri}: `{target}` is not IPv4-address:port"))?;
+                let addr: SocketAddrV4 = target
+                    .parse()
+                    .map_err(|_| format!("{uri}: `{target}` is not IPv4-address:port"))?;
                 let iface = match q.get("iface") {
-                    Some(i) => i.parse().map_err(|_| format!("{uri}: iface `{i}` is not an IPv4 address"))?,
+                    Some(i) => i
+                        .parse()
+                        .map_err(|_| format!("{uri}: iface `{i}` is not an IPv4 address"))?,
                     None => Ipv4Addr::UNSPECIFIED,
                 };
                 Ok(Self::Cdp(CdpConfig { addr, iface }))
             }
             "nlink" | "serial" => {
                 if target.is_empty() {
-                    return Err(format!("{uri}: no device path (e.g. {scheme}:///dev/ttyUSB0)"));
+                    return Err(format!(
+                        "{uri}: no device path (e.g. {scheme}:///dev/ttyUSB0)"
+                    ));
                 }
-                let q = query(uri, q, if scheme == "nlink" { &["baud"] } else { &["baud", "self"] })?;
+                let q = query(
+                    uri,
+                    q,
+                    if scheme == "nlink" {
+                        &["baud"]
+                    } else {
+                        &["baud", "self"]
+                    },
+                )?;
                 let baud = match q.get("baud") {
-                    Some(b) => b.parse().map_err(|_| format!("{uri}: baud `{b}` is not a number"))?,
+                    Some(b) => b
+                        .parse()
+                        .map_err(|_| format!("{uri}: baud `{b}` is not a number"))?,
                     None if scheme == "nlink" => 921_600,
                     None => 115_200,
                 };
                 Ok(if scheme == "nlink" {
-                    Self::NLink { path: target.into(), baud }
+                    Self::NLink {
+                        path: target.into(),
+                        baud,
+                    }
                 } else {
-                    Self::Text { path: target.into(), baud, self_id: q.get("self").cloned().unwrap_or_else(|| "self".into()) }
+                    Self::Text {
+                        path: target.into(),
+                        baud,
+                        self_id: q.get("self").cloned().unwrap_or_else(|| "self".into()),
+                    }
                 })
             }
             "replay" => {
                 let q = query(uri, q, &["speed"])?;
-                Ok(Self::Replay { path: target.into(), pace: pace(uri, &q)? })
+                Ok(Self::Replay {
+                    path: target.into(),
+                    pace: pace(uri, &q)?,
+                })
             }
             "sim" => {
                 let q = query(uri, q, &["noise", "seed", "layout", "spacing", "speed"])?;
-                let noise = NoiseModel::parse(q.get("noise").map_or("paper", String::as_str)).map_err(|e| format!("{uri}: {e}"))?;
-                let seed = q.get("seed").map_or(Ok(0), |s| s.parse()).map_err(|_| format!("{uri}: seed must be a whole number"))?;
-                let spacing = q.get("spacing").map_or(Ok(3.0), |s| s.parse::<f64>()).map_err(|_| format!("{uri}: spacing must be metres"))?;
+                let noise = NoiseModel::parse(q.get("noise").map_or("paper", String::as_str))
+                    .map_err(|e| format!("{uri}: {e}"))?;
+                let seed = q
+                    .get("seed")
+                    .map_or(Ok(0), |s| s.parse())
+                    .map_err(|_| format!("{uri}: seed must be a whole number"))?;
+                let spacing = q
+                    .get("spacing")
+                    .map_or(Ok(3.0), |s| s.parse::<f64>())
+                    .map_err(|_| format!("{uri}: spacing must be metres"))?;
                 if !(spacing > 0.2 && spacing.is_finite()) {
                     return Err(format!("{uri}: spacing must be more than 0.2 m"));
                 }
-                let motion = (target != "demo" && !target.is_empty()).then(|| PathBuf::from(target));
-                Ok(Self::Sim { motion, noise, seed, layout: q.get("layout").cloned().unwrap_or_else(|| "feet".into()), spacing, pace: pace(uri, &q)? })
+                let motion =
+                    (target != "demo" && !target.is_empty()).then(|| PathBuf::from(target));
+                Ok(Self::Sim {
+                    motion,
+                    noise,
+                    seed,
+                    layout: q.get("layout").cloned().unwrap_or_else(|| "feet".into()),
+                    spacing,
+                    pace: pace(uri, &q)?,
+                })
             }
-            other => Err(format!("{uri}: unknown scheme `{other}`; expected cdp, nlink, serial, replay or sim")),
+            other => Err(format!(
+                "{uri}: unknown scheme `{other}`; expected cdp, nlink, serial, replay or sim"
+            )),
         }
     }
 
     /// The rig a source implies when none is given: the simulator names its nodes itself.
     pub fn implied_rig(&self, layouts: &LayoutRegistry) -> Option<Rig> {
         match self {
-            Self::Sim { layout, spacing, .. } => Some(Rig::by_name(layouts.get(layout).ok()?.clone(), Anchors::square(*spacing))),
+            Self::Sim {
+                layout, spacing, ..
+            } => Some(Rig::by_name(
+                layouts.get(layout).ok()?.clone(),
+                Anchors::square(*spacing),
+            )),
             _ => None,
         }
     }
@@ -143,17 +206,38 @@ pub fn open_source(uri: &str, capacity: usize) -> Result<SourceHandle, String> {
     let spec = SourceSpec::parse(uri)?;
     match spec {
         SourceSpec::Cdp(cfg) => {
-            let sock = cdp::bind(&cfg).map_err(|e| format!("{uri}: cannot listen on {}: {e}", cfg.addr))?;
+            let sock = cdp::bind(&cfg)
+                .map_err(|e| format!("{uri}: cannot listen on {}: {e}", cfg.addr))?;
             Ok(cdp::spawn(uri, sock, capacity))
         }
         #[cfg(feature = "serial")]
-        SourceSpec::NLink { path, baud } => Ok(super::serial::spawn(uri, super::serial::SerialConfig { path, baud, protocol: super::serial::SerialProtocol::NLink }, capacity)),
+        SourceSpec::NLink { path, baud } => Ok(super::serial::spawn(
+            uri,
+            super::serial::SerialConfig {
+                path,
+                baud,
+                protocol: super::serial::SerialProtocol::NLink,
+            },
+            capacity,
+        )),
         #[cfg(feature = "serial")]
-        SourceSpec::Text { path, baud, self_id } => {
-            Ok(super::serial::spawn(uri, super::serial::SerialConfig { path, baud, protocol: super::serial::SerialProtocol::Text { self_id } }, capacity))
-        }
+        SourceSpec::Text {
+            path,
+            baud,
+            self_id,
+        } => Ok(super::serial::spawn(
+            uri,
+            super::serial::SerialConfig {
+                path,
+                baud,
+                protocol: super::serial::SerialProtocol::Text { self_id },
+            },
+            capacity,
+        )),
         #[cfg(not(feature = "serial"))]
-        SourceSpec::NLink { .. } | SourceSpec::Text { .. } => Err(format!("{uri}: this build has no serial support; rebuild with the `serial` feature")),
+        SourceSpec::NLink { .. } | SourceSpec::Text { .. } => Err(format!(
+            "{uri}: this build has no serial support; rebuild with the `serial` feature"
+        )),
         SourceSpec::Replay { path, pace } => {
             if path.extension().is_some_and(|e| e == "cdplog") {
                 replay::spawn_cdplog(&path, pace, capacity)
@@ -161,15 +245,31 @@ pub fn open_source(uri: &str, capacity: usize) -> Result<SourceHandle, String> {
                 replay::spawn_recording(&path, pace, capacity)
             }
         }
-        SourceSpec::Sim { motion, noise, seed, layout, spacing, pace } => {
+        SourceSpec::Sim {
+            motion,
+            noise,
+            seed,
+            layout,
+            spacing,
+            pace,
+        } => {
             let layouts = LayoutRegistry::default();
-            let layout = layouts.get(&layout).map_err(|e| format!("{uri}: {e}"))?.clone();
+            let layout = layouts
+                .get(&layout)
+                .map_err(|e| format!("{uri}: {e}"))?
+                .clone();
             let opts = ClipOptions::default();
             let clip = match &motion {
                 Some(p) => load_clip(p, &opts).map_err(|e| format!("{uri}: {e}"))?,
-                None => clip_from_bvh(&demo_bvh(600.0), "demo-walk", "<demo>", &opts).map_err(|e| e.to_string())?,
+                None => clip_from_bvh(&demo_bvh(600.0), "demo-walk", "<demo>", &opts)
+                    .map_err(|e| e.to_string())?,
             };
-            let cfg = SimConfig { layout, anchors: Anchors::square(spacing), noise, seed };
+            let cfg = SimConfig {
+                layout,
+                anchors: Anchors::square(spacing),
+                noise,
+                seed,
+            };
             Ok(sim_source::spawn(uri, clip, cfg, pace, capacity))
         }
     }
@@ -183,15 +283,41 @@ mod tests {
     fn uris_parse_with_defaults_and_bad_ones_say_why() {
         assert_eq!(
             SourceSpec::parse("cdp://239.255.76.67:7667?iface=10.0.0.2").unwrap(),
-            SourceSpec::Cdp(CdpConfig { addr: "239.255.76.67:7667".parse().unwrap(), iface: "10.0.0.2".parse().unwrap() })
+            SourceSpec::Cdp(CdpConfig {
+                addr: "239.255.76.67:7667".parse().unwrap(),
+                iface: "10.0.0.2".parse().unwrap()
+            })
         );
-        assert_eq!(SourceSpec::parse("nlink:///dev/ttyUSB0").unwrap(), SourceSpec::NLink { path: "/dev/ttyUSB0".into(), baud: 921_600 });
+        assert_eq!(
+            SourceSpec::parse("nlink:///dev/ttyUSB0").unwrap(),
+            SourceSpec::NLink {
+                path: "/dev/ttyUSB0".into(),
+                baud: 921_600
+            }
+        );
         assert_eq!(
             SourceSpec::parse("serial:///dev/ttyACM0?baud=57600&self=A7").unwrap(),
-            SourceSpec::Text { path: "/dev/ttyACM0".into(), baud: 57_600, self_id: "A7".into() }
+            SourceSpec::Text {
+                path: "/dev/ttyACM0".into(),
+                baud: 57_600,
+                self_id: "A7".into()
+            }
         );
-        assert_eq!(SourceSpec::parse("replay://x.csv?speed=max").unwrap(), SourceSpec::Replay { path: "x.csv".into(), pace: Pace::AsFastAsPossible });
-        assert!(matches!(SourceSpec::parse("sim://demo?noise=clean&seed=3").unwrap(), SourceSpec::Sim { motion: None, seed: 3, .. }));
+        assert_eq!(
+            SourceSpec::parse("replay://x.csv?speed=max").unwrap(),
+            SourceSpec::Replay {
+                path: "x.csv".into(),
+                pace: Pace::AsFastAsPossible
+            }
+        );
+        assert!(matches!(
+            SourceSpec::parse("sim://demo?noise=clean&seed=3").unwrap(),
+            SourceSpec::Sim {
+                motion: None,
+                seed: 3,
+                ..
+            }
+        ));
         for (bad, why) in [
             ("ftp://x", "unknown scheme `ftp`"),
             ("cdp://nowhere", "not IPv4-address:port"),

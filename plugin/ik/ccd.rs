@@ -30,7 +30,11 @@ pub fn solve(chain: &mut Chain, target: Vec3, budget: Budget) -> SolveReport {
         }
         error = e;
     }
-    SolveReport { iterations, error, reached: error <= budget.tolerance }
+    SolveReport {
+        iterations,
+        error,
+        reached: error <= budget.tolerance,
+    }
 }
 
 #[cfg(test)]
@@ -43,7 +47,10 @@ mod tests {
     #[test]
     fn reachable_targets_are_met_within_a_millimetre() {
         let mut rng = Rng::new(4);
-        let budget = Budget { max_iterations: 300, tolerance: 1e-4 };
+        let budget = Budget {
+            max_iterations: 300,
+            tolerance: 1e-4,
+        };
         let mut met = 0;
         let trials = 200;
         for _ in 0..trials {
@@ -70,7 +77,9 @@ mod tests {
         for _ in 0..200 {
             let mut c = random_chain(&mut rng, 4);
             for l in c.limits.iter_mut() {
-                *l = JointLimit::Cone { max: rng.range(0.2, 1.0) as f32 };
+                *l = JointLimit::Cone {
+                    max: rng.range(0.2, 1.0) as f32,
+                };
             }
             c.enforce();
             let t = random_target(&mut rng, c.reach());

@@ -13,7 +13,11 @@ pub fn solve(chain: &mut Chain, target: Vec3, budget: Budget) -> SolveReport {
             chain.joints[i] = chain.joints[i - 1] + dir * chain.lengths[i - 1];
         }
         chain.enforce();
-        return SolveReport { iterations: 1, error: (chain.tip() - target).length(), reached: false };
+        return SolveReport {
+            iterations: 1,
+            error: (chain.tip() - target).length(),
+            reached: false,
+        };
     }
     let mut iterations = 0;
     let mut error = (chain.tip() - target).length();
@@ -30,7 +34,11 @@ pub fn solve(chain: &mut Chain, target: Vec3, budget: Budget) -> SolveReport {
         iterations += 1;
         error = (chain.tip() - target).length();
     }
-    SolveReport { iterations, error, reached: error <= budget.tolerance }
+    SolveReport {
+        iterations,
+        error,
+        reached: error <= budget.tolerance,
+    }
 }
 
 #[cfg(test)]
@@ -43,7 +51,10 @@ mod tests {
     #[test]
     fn reachable_targets_are_met_within_a_millimetre() {
         let mut rng = Rng::new(1);
-        let budget = Budget { max_iterations: 100, tolerance: 1e-4 };
+        let budget = Budget {
+            max_iterations: 100,
+            tolerance: 1e-4,
+        };
         let mut worst = 0usize;
         for _ in 0..300 {
             let bones = 2 + (rng.uniform() * 5.0) as usize;
@@ -57,7 +68,12 @@ mod tests {
                 }
             };
             let r = solve(&mut c, target, budget);
-            assert!(r.error < 1e-3, "error {} after {} iterations", r.error, r.iterations);
+            assert!(
+                r.error < 1e-3,
+                "error {} after {} iterations",
+                r.error,
+                r.iterations
+            );
             assert!(c.is_valid(1e-4));
             assert_eq!(c.joints[0], Vec3::ZERO);
             worst = worst.max(r.iterations);
@@ -86,17 +102,31 @@ mod tests {
             let mut c = random_chain(&mut rng, 4);
             for i in 0..c.limits.len() {
                 c.limits[i] = if rng.chance(0.5) {
-                    JointLimit::Cone { max: rng.range(0.2, 1.2) as f32 }
+                    JointLimit::Cone {
+                        max: rng.range(0.2, 1.2) as f32,
+                    }
                 } else {
-                    let axis = Vec3::new(rng.range(-1.0, 1.0) as f32, rng.range(-1.0, 1.0) as f32, rng.range(-1.0, 1.0) as f32).normalize();
-                    JointLimit::Hinge { axis, min: -(rng.range(0.0, 1.0) as f32), max: rng.range(0.0, 1.5) as f32 }
+                    let axis = Vec3::new(
+                        rng.range(-1.0, 1.0) as f32,
+                        rng.range(-1.0, 1.0) as f32,
+                        rng.range(-1.0, 1.0) as f32,
+                    )
+                    .normalize();
+                    JointLimit::Hinge {
+                        axis,
+                        min: -(rng.range(0.0, 1.0) as f32),
+                        max: rng.range(0.0, 1.5) as f32,
+                    }
                 };
             }
             c.enforce();
             assert!(c.is_valid(1e-4), "enforce makes any pose valid");
             let target = random_target(&mut rng, 1.2 * c.reach());
             solve(&mut c, target, Budget::default());
-            assert!(c.is_valid(1e-4), "a solve never returns a pose outside the limits");
+            assert!(
+                c.is_valid(1e-4),
+                "a solve never returns a pose outside the limits"
+            );
         }
     }
 }

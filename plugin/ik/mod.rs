@@ -26,7 +26,10 @@ pub struct Budget {
 
 impl Default for Budget {
     fn default() -> Self {
-        Self { max_iterations: 32, tolerance: 1e-4 }
+        Self {
+            max_iterations: 32,
+            tolerance: 1e-4,
+        }
     }
 }
 
@@ -75,7 +78,11 @@ impl JointLimit {
                     return dir;
                 }
                 let axis = incoming.cross(dir);
-                let axis = if axis.length_squared() < 1e-12 { incoming.any_orthonormal_vector() } else { axis.normalize() };
+                let axis = if axis.length_squared() < 1e-12 {
+                    incoming.any_orthonormal_vector()
+                } else {
+                    axis.normalize()
+                };
                 Quat::from_axis_angle(axis, max) * incoming
             }
             JointLimit::Hinge { axis, min, max } => {
@@ -85,7 +92,11 @@ impl JointLimit {
                     return dir;
                 }
                 let d = dir - axis * dir.dot(axis);
-                let d = if d.length_squared() < 1e-12 { inc } else { d.normalize() };
+                let d = if d.length_squared() < 1e-12 {
+                    inc
+                } else {
+                    d.normalize()
+                };
                 let angle = inc.cross(d).dot(axis).atan2(inc.dot(d)).clamp(min, max);
                 Quat::from_axis_angle(axis, angle) * inc
             }
@@ -130,7 +141,12 @@ impl Chain {
         let lengths = joints.windows(2).map(|w| (w[1] - w[0]).length()).collect();
         let n = joints.len();
         let root_dir = (joints[1] - joints[0]).normalize_or(Vec3::Y);
-        Self { joints, lengths, limits: vec![JointLimit::Free; n], root_dir }
+        Self {
+            joints,
+            lengths,
+            limits: vec![JointLimit::Free; n],
+            root_dir,
+        }
     }
 
     /// Total length.
@@ -145,7 +161,11 @@ impl Chain {
 
     /// Incoming direction at joint `i`.
     fn incoming(&self, i: usize) -> Vec3 {
-        if i == 0 { self.root_dir } else { (self.joints[i] - self.joints[i - 1]).normalize_or(self.root_dir) }
+        if i == 0 {
+            self.root_dir
+        } else {
+            (self.joints[i] - self.joints[i - 1]).normalize_or(self.root_dir)
+        }
     }
 
     /// Re-places joints from the root outwards with exact lengths and every limit applied.
@@ -162,7 +182,8 @@ impl Chain {
     pub fn is_valid(&self, eps: f32) -> bool {
         (0..self.lengths.len()).all(|i| {
             let d = self.joints[i + 1] - self.joints[i];
-            (d.length() - self.lengths[i]).abs() <= eps && self.limits[i].allows(self.incoming(i), d.normalize_or_zero(), 1e-3)
+            (d.length() - self.lengths[i]).abs() <= eps
+                && self.limits[i].allows(self.incoming(i), d.normalize_or_zero(), 1e-3)
         })
     }
 }
@@ -176,7 +197,11 @@ pub(crate) mod test_util {
         let mut p = vec![Vec3::ZERO];
         let mut dir = Vec3::Y;
         for _ in 0..bones {
-            let jitter = Vec3::new(rng.range(-0.5, 0.5) as f32, rng.range(-0.5, 0.5) as f32, rng.range(-0.5, 0.5) as f32);
+            let jitter = Vec3::new(
+                rng.range(-0.5, 0.5) as f32,
+                rng.range(-0.5, 0.5) as f32,
+                rng.range(-0.5, 0.5) as f32,
+            );
             dir = (dir + jitter).normalize();
             let len = rng.range(0.1, 0.5) as f32;
             p.push(*p.last().unwrap() + dir * len);
@@ -186,7 +211,11 @@ pub(crate) mod test_util {
 
     pub fn random_target(rng: &mut Rng, radius: f32) -> Vec3 {
         loop {
-            let v = Vec3::new(rng.range(-1.0, 1.0) as f32, rng.range(-1.0, 1.0) as f32, rng.range(-1.0, 1.0) as f32);
+            let v = Vec3::new(
+                rng.range(-1.0, 1.0) as f32,
+                rng.range(-1.0, 1.0) as f32,
+                rng.range(-1.0, 1.0) as f32,
+            );
             if v.length() <= 1.0 && v.length() > 0.05 {
                 return v * radius;
             }
@@ -204,7 +233,11 @@ mod tests {
         let c = cone.constrain(Vec3::Y, Vec3::X);
         assert!((c.angle_between(Vec3::Y) - 0.5).abs() < 1e-5 && cone.allows(Vec3::Y, c, 1e-4));
         assert_eq!(cone.constrain(Vec3::Y, Vec3::Y), Vec3::Y);
-        let hinge = JointLimit::Hinge { axis: Vec3::X, min: 0.0, max: 1.0 };
+        let hinge = JointLimit::Hinge {
+            axis: Vec3::X,
+            min: 0.0,
+            max: 1.0,
+        };
         // Bending "backwards" (negative angle) clamps to the straight direction; off-plane components vanish.
         let h = hinge.constrain(Vec3::Y, Vec3::new(0.3, 0.5, -0.5).normalize());
         assert!(hinge.allows(Vec3::Y, h, 1e-4), "{h:?}");

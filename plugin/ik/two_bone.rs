@@ -87,7 +87,10 @@ mod tests {
             let reached = limb.tip.length();
             assert!(reached <= l1 + l2 + 1e-6);
             if let Some(p) = prev {
-                assert!(reached >= p - 1e-6 && reached - p <= 0.005 + 1e-6, "monotone and continuous");
+                assert!(
+                    reached >= p - 1e-6 && reached - p <= 0.005 + 1e-6,
+                    "monotone and continuous"
+                );
             }
             prev = Some(reached);
         }

@@ -108,7 +108,11 @@ struct Lines<'a> {
 
 impl<'a> Lines<'a> {
     fn err(&self, line: usize, msg: impl Into<String>) -> MotionError {
-        MotionError::Parse { path: self.path.into(), line, message: msg.into() }
+        MotionError::Parse {
+            path: self.path.into(),
+            line,
+            message: msg.into(),
+        }
     }
     fn next(&mut self) -> Option<(usize, &'a str)> {
         let l = self.lines.get(self.pos).copied();
@@ -120,12 +124,15 @@ impl<'a> Lines<'a> {
     }
     fn expect(&mut self, what: &str) -> Result<(usize, &'a str), MotionError> {
         let last = self.last_line();
-        self.next().ok_or_else(|| self.err(last, format!("file ends early: expected {what}")))
+        self.next()
+            .ok_or_else(|| self.err(last, format!("file ends early: expected {what}")))
     }
 }
 
 fn parse_f64(lines: &Lines, line: usize, tok: &str, what: &str) -> Result<f64, MotionError> {
-    let v: f64 = tok.parse().map_err(|_| lines.err(line, format!("{what}: `{tok}` is not a number")))?;
+    let v: f64 = tok
+        .parse()
+        .map_err(|_| lines.err(line, format!("{what}: `{tok}` is not a number")))?;
     if !v.is_finite() {
         return Err(lines.err(line, format!("{what}: `{tok}` is not a finite number")));
     }
@@ -135,7 +142,10 @@ fn parse_f64(lines: &Lines, line: usize, tok: &str, what: &str) -> Result<f64, M
 fn parse_offset(lines: &Lines, line: usize, text: &str) -> Result<DVec3, MotionError> {
     let toks: Vec<&str> = text.split_whitespace().collect();
     if toks.len() != 4 || !toks[0].eq_ignore_ascii_case("OFFSET") {
-        return Err(lines.err(line, format!("expected `OFFSET x y z`, found `{}`", text.trim())));
+        return Err(lines.err(
+            line,
+            format!("expected `OFFSET x y z`, found `{}`", text.trim()),
+        ));
     }
     Ok(DVec3::new(
         parse_f64(lines, line, toks[1], "OFFSET")?,
@@ -147,7 +157,10 @@ fn parse_offset(lines: &Lines, line: usize, text: &str) -> Result<DVec3, MotionE
 impl Bvh {
     /// Reads a BVH file; errors name the file and line.
     pub fn read(path: &Path) -> Result<Self, MotionError> {
-        let bytes = std::fs::read(path).map_err(|e| MotionError::Io { path: path.display().to_string(), message: e.to_string() })?;
+        let bytes = std::fs::read(path).map_err(|e| MotionError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
         let text = String::from_utf8_lossy(&bytes);
         Self::parse(&text, &path.display().to_string())
     }
@@ -160,10 +173,20 @@ impl Bvh {
             .map(|(i, l)| (i + 1, l.trim_end_matches('\r').trim()))
             .filter(|(_, l)| !l.is_empty())
             .collect();
-        let mut ls = Lines { lines, pos: 0, path: origin };
+        let mut ls = Lines {
+            lines,
+            pos: 0,
+            path: origin,
+        };
         let (n, first) = ls.expect("HIERARCHY")?;
-        if !first.trim_start_matches('\u{feff}').eq_ignore_ascii_case("HIERARCHY") {
-            return Err(ls.err(n, format!("expected `HIERARCHY`, found `{first}`: not a BVH file")));
+        if !first
+            .trim_start_matches('\u{feff}')
+            .eq_ignore_ascii_case("HIERARCHY")
+        {
+            return Err(ls.err(
+                n,
+                format!("expected `HIERARCHY`, found `{first}`: not a BVH file"),
+            ));
         }
         let mut joints: Vec<BvhJoint> = Vec::new();
         let mut channel_count = 0usize;
@@ -190,45 +213,80 @@ impl Bvh {
                     }
                     let (bn, b) = ls.expect("`{`")?;
                     if b != "{" {
-                        return Err(ls.err(bn, format!("expected `{{` after {kw} {name}, found `{b}`")));
+                        return Err(
+                            ls.err(bn, format!("expected `{{` after {kw} {name}, found `{b}`"))
+                        );
                     }
                     let (on, o) = ls.expect("OFFSET")?;
                     let offset = parse_offset(&ls, on, o)?;
                     let (cn, c) = ls.expect("CHANNELS")?;
                     let toks: Vec<&str> = c.split_whitespace().collect();
                     if toks.is_empty() || !toks[0].eq_ignore_ascii_case("CHANNELS") {
-                        return Err(ls.err(cn, format!("expected `CHANNELS n ...` for joint `{name}`, found `{c}`")));
+                        return Err(ls.err(
+                            cn,
+                            format!("expected `CHANNELS n ...` for joint `{name}`, found `{c}`"),
+                        ));
                     }
-                    let count: usize = toks
-                        .get(1)
-                        .and_then(|t| t.parse().ok())
-                        .ok_or_else(|| ls.err(cn, format!("CHANNELS of `{name}` lacks a channel count")))?;
+                    let count: usize =
+                        toks.get(1).and_then(|t| t.parse().ok()).ok_or_else(|| {
+                            ls.err(cn, format!("CHANNELS of `{name}` lacks a channel count"))
+                        })?;
                     if count > 6 || toks.len() - 2 != count {
-                        return Err(ls.err(cn, format!("joint `{name}` declares {count} channels but lists {}", toks.len() - 2)));
+                        return Err(ls.err(
+                            cn,
+                            format!(
+                                "joint `{name}` declares {count} channels but lists {}",
+                                toks.len() - 2
+                            ),
+                        ));
                     }
                     let mut channels = Vec::with_capacity(count);
                     for t in &toks[2..] {
-                        let ch = Channel::parse(t).ok_or_else(|| ls.err(cn, format!("unknown channel `{t}` on joint `{name}`")))?;
+                        let ch = Channel::parse(t).ok_or_else(|| {
+                            ls.err(cn, format!("unknown channel `{t}` on joint `{name}`"))
+                        })?;
                         if channels.contains(&ch) {
-                            return Err(ls.err(cn, format!("channel `{t}` repeated on joint `{name}`")));
+                            return Err(
+                                ls.err(cn, format!("channel `{t}` repeated on joint `{name}`"))
+                            );
                         }
                         channels.push(ch);
                     }
                     let parent = stack.last().copied().flatten();
-                    joints.push(BvhJoint { name, parent, offset, channels, first_channel: channel_count, end_site: false });
+                    joints.push(BvhJoint {
+                        name,
+                        parent,
+                        offset,
+                        channels,
+                        first_channel: channel_count,
+                        end_site: false,
+                    });
                     channel_count += count;
                     stack.push(Some(joints.len() - 1));
                 }
                 "END" => {
-                    let parent = stack.last().copied().flatten().ok_or_else(|| ls.err(n, "End Site outside of a joint"))?;
+                    let parent = stack
+                        .last()
+                        .copied()
+                        .flatten()
+                        .ok_or_else(|| ls.err(n, "End Site outside of a joint"))?;
                     let (bn, b) = ls.expect("`{`")?;
                     if b != "{" {
-                        return Err(ls.err(bn, format!("expected `{{` after End Site, found `{b}`")));
+                        return Err(
+                            ls.err(bn, format!("expected `{{` after End Site, found `{b}`"))
+                        );
                     }
                     let (on, o) = ls.expect("OFFSET")?;
                     let offset = parse_offset(&ls, on, o)?;
                     let name = format!("{}.end", joints[parent].name);
-                    joints.push(BvhJoint { name, parent: Some(parent), offset, channels: vec![], first_channel: channel_count, end_site: true });
+                    joints.push(BvhJoint {
+                        name,
+                        parent: Some(parent),
+                        offset,
+                        channels: vec![],
+                        first_channel: channel_count,
+                        end_site: true,
+                    });
                     stack.push(None);
                 }
                 "}" => {
@@ -260,12 +318,18 @@ impl Bvh {
             .ok_or_else(|| ls.err(tl, format!("expected `Frame Time: s`, found `{t}`")))?;
         let frame_time = parse_f64(&ls, tl, ft.trim(), "Frame Time")?;
         if frame_time <= 0.0 {
-            return Err(ls.err(tl, format!("Frame Time must be positive, found {frame_time}")));
+            return Err(ls.err(
+                tl,
+                format!("Frame Time must be positive, found {frame_time}"),
+            ));
         }
         let mut values = Vec::with_capacity(frames * channel_count);
         for k in 0..frames {
             let (ln, l) = ls.next().ok_or_else(|| {
-                ls.err(ls.last_line(), format!("truncated: the header declares {frames} frames but only {k} follow"))
+                ls.err(
+                    ls.last_line(),
+                    format!("truncated: the header declares {frames} frames but only {k} follow"),
+                )
             })?;
             let before = values.len();
             for tok in l.split_whitespace() {
@@ -273,34 +337,70 @@ impl Bvh {
             }
             let got = values.len() - before;
             if got != channel_count {
-                return Err(ls.err(ln, format!("frame {k} has {got} values, the hierarchy has {channel_count} channels")));
+                return Err(ls.err(
+                    ln,
+                    format!(
+                        "frame {k} has {got} values, the hierarchy has {channel_count} channels"
+                    ),
+                ));
             }
         }
         if let Some((ln, _)) = ls.next() {
-            return Err(ls.err(ln, format!("more frame lines than the {frames} the header declares")));
+            return Err(ls.err(
+                ln,
+                format!("more frame lines than the {frames} the header declares"),
+            ));
         }
-        Ok(Self { joints, frame_time, values, channel_count })
+        Ok(Self {
+            joints,
+            frame_time,
+            values,
+            channel_count,
+        })
     }
 
     /// Number of frames.
     pub fn frame_count(&self) -> usize {
-        self.values.len().checked_div(self.channel_count).unwrap_or(0)
+        self.values
+            .len()
+            .checked_div(self.channel_count)
+            .unwrap_or(0)
     }
 
     /// Writes the file as BVH text (round-trips through [`Bvh::parse`]).
     pub fn to_text(&self) -> String {
         let mut s = String::from("HIERARCHY\n");
-        let children = |p: usize| self.joints.iter().enumerate().filter(move |(_, j)| j.parent == Some(p)).map(|(i, _)| i);
-        fn write_joint(b: &Bvh, s: &mut String, i: usize, depth: usize, children: &dyn Fn(usize) -> Vec<usize>) {
+        let children = |p: usize| {
+            self.joints
+                .iter()
+                .enumerate()
+                .filter(move |(_, j)| j.parent == Some(p))
+                .map(|(i, _)| i)
+        };
+        fn write_joint(
+            b: &Bvh,
+            s: &mut String,
+            i: usize,
+            depth: usize,
+            children: &dyn Fn(usize) -> Vec<usize>,
+        ) {
             let ind = "  ".repeat(depth);
             let j = &b.joints[i];
             let o = j.offset;
             if j.end_site {
-                let _ = writeln!(s, "{ind}End Site\n{ind}{{\n{ind}  OFFSET {} {} {}\n{ind}}}", o.x, o.y, o.z);
+                let _ = writeln!(
+                    s,
+                    "{ind}End Site\n{ind}{{\n{ind}  OFFSET {} {} {}\n{ind}}}",
+                    o.x, o.y, o.z
+                );
                 return;
             }
             let kw = if j.parent.is_none() { "ROOT" } else { "JOINT" };
-            let _ = writeln!(s, "{ind}{kw} {}\n{ind}{{\n{ind}  OFFSET {} {} {}", j.name, o.x, o.y, o.z);
+            let _ = writeln!(
+                s,
+                "{ind}{kw} {}\n{ind}{{\n{ind}  OFFSET {} {} {}",
+                j.name, o.x, o.y, o.z
+            );
             let chans: Vec<&str> = j.channels.iter().map(|c| c.name()).collect();
             let _ = writeln!(s, "{ind}  CHANNELS {} {}", chans.len(), chans.join(" "));
             for c in children(i) {
@@ -314,7 +414,12 @@ impl Bvh {
                 write_joint(self, &mut s, i, 0, &ch);
             }
         }
-        let _ = writeln!(s, "MOTION\nFrames: {}\nFrame Time: {}", self.frame_count(), self.frame_time);
+        let _ = writeln!(
+            s,
+            "MOTION\nFrames: {}\nFrame Time: {}",
+            self.frame_count(),
+            self.frame_time
+        );
         for f in 0..self.frame_count() {
             let row = &self.values[f * self.channel_count..(f + 1) * self.channel_count];
             let mut first = true;
@@ -333,7 +438,10 @@ impl Bvh {
 
     /// Writes the file to disk.
     pub fn write(&self, path: &Path) -> Result<(), MotionError> {
-        std::fs::write(path, self.to_text()).map_err(|e| MotionError::Io { path: path.display().to_string(), message: e.to_string() })
+        std::fs::write(path, self.to_text()).map_err(|e| MotionError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })
     }
 
     /// Local rotation and translation of every joint at every frame (file units, radians inside quaternions).
@@ -345,11 +453,20 @@ impl Bvh {
             .joints
             .iter()
             .map(|j| {
-                let pos: Vec<usize> = j.channels.iter().enumerate().filter(|(_, c)| c.is_position()).map(|(k, _)| j.first_channel + k).collect();
+                let pos: Vec<usize> = j
+                    .channels
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, c)| c.is_position())
+                    .map(|(k, _)| j.first_channel + k)
+                    .collect();
                 if pos.is_empty() || j.offset.length() == 0.0 {
                     return false;
                 }
-                (0..frames).all(|f| pos.iter().all(|&c| self.values[f * self.channel_count + c].abs() < 1e-9))
+                (0..frames).all(|f| {
+                    pos.iter()
+                        .all(|&c| self.values[f * self.channel_count + c].abs() < 1e-9)
+                })
             })
             .collect();
         (0..frames)
@@ -365,9 +482,18 @@ impl Bvh {
                     for (k, ch) in j.channels.iter().enumerate() {
                         let v = row[j.first_channel + k];
                         match ch {
-                            Channel::Xposition => { pos.x = v; has_pos = true; }
-                            Channel::Yposition => { pos.y = v; has_pos = true; }
-                            Channel::Zposition => { pos.z = v; has_pos = true; }
+                            Channel::Xposition => {
+                                pos.x = v;
+                                has_pos = true;
+                            }
+                            Channel::Yposition => {
+                                pos.y = v;
+                                has_pos = true;
+                            }
+                            Channel::Zposition => {
+                                pos.z = v;
+                                has_pos = true;
+                            }
                             Channel::Xrotation => q *= DQuat::from_rotation_x(v.to_radians()),
                             Channel::Yrotation => q *= DQuat::from_rotation_y(v.to_radians()),
                             Channel::Zrotation => q *= DQuat::from_rotation_z(v.to_radians()),
@@ -389,7 +515,10 @@ impl Bvh {
                     rotations.push(q);
                     translations.push(t);
                 }
-                LocalPose { rotations, translations }
+                LocalPose {
+                    rotations,
+                    translations,
+                }
             })
             .collect()
     }
@@ -402,7 +531,10 @@ pub fn forward_kinematics(joints: &[BvhJoint], pose: &LocalPose, out: &mut Vec<D
     for (i, j) in joints.iter().enumerate() {
         let (r, p) = match j.parent {
             None => (pose.rotations[i], pose.translations[i]),
-            Some(p) => (world_rot[p] * pose.rotations[i], out[p] + world_rot[p] * pose.translations[i]),
+            Some(p) => (
+                world_rot[p] * pose.rotations[i],
+                out[p] + world_rot[p] * pose.translations[i],
+            ),
         };
         world_rot.push(r.normalize());
         out.push(p);
@@ -432,12 +564,24 @@ mod tests {
         let poses = b.local_poses();
         let mut out = Vec::new();
         forward_kinematics(&b.joints, &poses[0], &mut out);
-        assert!((out[2] - DVec3::new(11.0, 50.0, 0.0)).length() < 1e-9, "{:?}", out[2]);
+        assert!(
+            (out[2] - DVec3::new(11.0, 50.0, 0.0)).length() < 1e-9,
+            "{:?}",
+            out[2]
+        );
         // Frame 1: root yaw 90° about Y turns the +X leg offset to -Z; leg X-rotation 90° turns (0,-40,0) to (0,0,-40)
         // in the leg frame, which the root's yaw maps to (-40,0,0).
         forward_kinematics(&b.joints, &poses[1], &mut out);
-        assert!((out[1] - DVec3::new(1.0, 90.0, -10.0)).length() < 1e-9, "{:?}", out[1]);
-        assert!((out[2] - DVec3::new(-39.0, 90.0, -10.0)).length() < 1e-9, "{:?}", out[2]);
+        assert!(
+            (out[1] - DVec3::new(1.0, 90.0, -10.0)).length() < 1e-9,
+            "{:?}",
+            out[1]
+        );
+        assert!(
+            (out[2] - DVec3::new(-39.0, 90.0, -10.0)).length() < 1e-9,
+            "{:?}",
+            out[2]
+        );
     }
 
     #[test]
@@ -454,12 +598,23 @@ mod tests {
     #[test]
     fn malformed_files_name_file_and_line() {
         let truncated = SAMPLE.replace("1 90 0 0 0 90 90 0 0\r\n", "");
-        assert!(err_of(&truncated).contains("truncated"), "{}", err_of(&truncated));
+        assert!(
+            err_of(&truncated).contains("truncated"),
+            "{}",
+            err_of(&truncated)
+        );
         let wrong = SAMPLE.replace("1 90 0 0 0 90 90 0 0", "1 90 0 0 0 90 90 0");
         let e = err_of(&wrong);
-        assert!(e.starts_with("bad.bvh:20:") && e.contains("8 values"), "{e}");
+        assert!(
+            e.starts_with("bad.bvh:20:") && e.contains("8 values"),
+            "{e}"
+        );
         let nan = SAMPLE.replace("1 90 0 0 0 90 90 0 0", "1 90 NaN 0 0 90 90 0 0");
-        assert!(err_of(&nan).contains("bad.bvh:20:") && err_of(&nan).contains("finite"), "{}", err_of(&nan));
+        assert!(
+            err_of(&nan).contains("bad.bvh:20:") && err_of(&nan).contains("finite"),
+            "{}",
+            err_of(&nan)
+        );
         let word = SAMPLE.replace("1 90 0 0 0 90 90 0 0", "1 90 abc 0 0 90 90 0 0");
         assert!(err_of(&word).contains("`abc` is not a number"));
         let zero = SAMPLE.replace("Frame Time: 0.0333333", "Frame Time: 0");
@@ -468,7 +623,10 @@ mod tests {
         assert!(err_of(&no_motion).contains("file ends early"));
         assert!(err_of("hello").contains("not a BVH file"));
         assert!(err_of("").contains("file ends early"));
-        let chans = SAMPLE.replace("CHANNELS 3 Xrotation Yrotation Zrotation", "CHANNELS 4 Xrotation Yrotation Zrotation");
+        let chans = SAMPLE.replace(
+            "CHANNELS 3 Xrotation Yrotation Zrotation",
+            "CHANNELS 4 Xrotation Yrotation Zrotation",
+        );
         assert!(err_of(&chans).contains("declares 4 channels but lists 3"));
     }
 }

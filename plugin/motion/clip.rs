@@ -12,9 +12,9 @@
 //! (ankle or toe-base centre) sits at y = 0 in the 5th percentile of frames, which ignores a few glitches
 //! below ground and stays right through jumps.
 
+use super::MotionError;
 use super::bvh::{Bvh, LocalPose, forward_kinematics};
 use super::map::{MapFile, SmplMap, build_map};
-use super::MotionError;
 use crate::skeleton::smpl;
 use glam::{DQuat, DVec3};
 use std::path::Path;
@@ -50,7 +50,11 @@ impl Units {
             "cmu" => Self::Cmu,
             other => match other.parse::<f64>() {
                 Ok(v) if v > 0.0 && v.is_finite() => Self::Scale(v),
-                _ => return Err(format!("unknown units `{s}`: expected auto, m, cm, in, cmu or metres per unit")),
+                _ => {
+                    return Err(format!(
+                        "unknown units `{s}`: expected auto, m, cm, in, cmu or metres per unit"
+                    ));
+                }
             },
         })
     }
@@ -99,7 +103,11 @@ impl UpAxis {
             "-y" => -DVec3::Y,
             "-z" => -DVec3::Z,
             "-x" => -DVec3::X,
-            _ => return Err(format!("unknown up axis `{s}`: expected auto, x, y, z, -x, -y or -z")),
+            _ => {
+                return Err(format!(
+                    "unknown up axis `{s}`: expected auto, x, y, z, -x, -y or -z"
+                ));
+            }
         };
         Ok(Self::Axis(v))
     }
@@ -120,7 +128,12 @@ pub struct ClipOptions {
 
 impl Default for ClipOptions {
     fn default() -> Self {
-        Self { fps: Some(30.0), units: Units::Auto, up: UpAxis::Auto, map: None }
+        Self {
+            fps: Some(30.0),
+            units: Units::Auto,
+            up: UpAxis::Auto,
+            map: None,
+        }
     }
 }
 
@@ -161,7 +174,11 @@ impl Clip {
         let x = (t * self.fps).clamp(0.0, (n - 1) as f64);
         let i = (x.floor() as usize).min(n.saturating_sub(2));
         let a = x - i as f64;
-        let (f0, f1) = if n == 1 { (self.frame(0), self.frame(0)) } else { (self.frame(i), self.frame(i + 1)) };
+        let (f0, f1) = if n == 1 {
+            (self.frame(0), self.frame(0))
+        } else {
+            (self.frame(i), self.frame(i + 1))
+        };
         for ((o, p), q) in out.iter_mut().zip(f0).zip(f1) {
             *o = p.lerp(*q, a);
         }
@@ -170,7 +187,10 @@ impl Clip {
     /// Shifts the whole clip horizontally so its mean pelvis position sits at `(x, z)`.
     pub fn center_at(&mut self, x: f64, z: f64) {
         let n = self.frame_count();
-        let mean = (0..n).map(|f| self.frame(f)[smpl::PELVIS]).fold(DVec3::ZERO, |a, b| a + b) / n as f64;
+        let mean = (0..n)
+            .map(|f| self.frame(f)[smpl::PELVIS])
+            .fold(DVec3::ZERO, |a, b| a + b)
+            / n as f64;
         let shift = DVec3::new(x - mean.x, 0.0, z - mean.z);
         for p in &mut self.joints {
             *p += shift;
@@ -181,13 +201,18 @@ impl Clip {
 /// Reads a BVH file and converts it into a clip.
 pub fn load_clip(path: &Path, opts: &ClipOptions) -> Result<Clip, MotionError> {
     let bvh = Bvh::read(path)?;
-    let name = path.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+    let name = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default();
     clip_from_bvh(&bvh, &name, &path.display().to_string(), opts)
 }
 
 fn resample(bvh: &Bvh, poses: Vec<LocalPose>, fps: Option<f64>) -> (Vec<LocalPose>, f64) {
     let src_fps = 1.0 / bvh.frame_time;
-    let Some(fps) = fps else { return (poses, src_fps) };
+    let Some(fps) = fps else {
+        return (poses, src_fps);
+    };
     // Files round their frame time (0.0333333 s); within 0.1 % the file is taken to be at the target rate.
     if (fps - src_fps).abs() < 1e-3 * fps {
         return (poses, fps);
@@ -205,8 +230,18 @@ fn resample(bvh: &Bvh, poses: Vec<LocalPose>, fps: Option<f64>) -> (Vec<LocalPos
             }
             let (p, q) = (&poses[i], &poses[i + 1]);
             LocalPose {
-                rotations: p.rotations.iter().zip(&q.rotations).map(|(r0, r1)| slerp_short(*r0, *r1, a)).collect(),
-                translations: p.translations.iter().zip(&q.translations).map(|(t0, t1)| t0.lerp(*t1, a)).collect(),
+                rotations: p
+                    .rotations
+                    .iter()
+                    .zip(&q.rotations)
+                    .map(|(r0, r1)| slerp_short(*r0, *r1, a))
+                    .collect(),
+                translations: p
+                    .translations
+                    .iter()
+                    .zip(&q.translations)
+                    .map(|(t0, t1)| t0.lerp(*t1, a))
+                    .collect(),
             }
         })
         .collect();
@@ -227,9 +262,16 @@ fn up_to_y(up: DVec3) -> DQuat {
 }
 
 /// Converts a parsed BVH into a clip (see the module docs for the order of steps).
-pub fn clip_from_bvh(bvh: &Bvh, name: &str, source: &str, opts: &ClipOptions) -> Result<Clip, MotionError> {
+pub fn clip_from_bvh(
+    bvh: &Bvh,
+    name: &str,
+    source: &str,
+    opts: &ClipOptions,
+) -> Result<Clip, MotionError> {
     if bvh.frame_count() == 0 {
-        return Err(MotionError::Invalid(format!("{source}: the file has no frames")));
+        return Err(MotionError::Invalid(format!(
+            "{source}: the file has no frames"
+        )));
     }
     let map: SmplMap = build_map(&bvh.joints, opts.map.as_ref(), source)?;
     let mut notes = vec![format!("skeleton family: {}", map.family)];
@@ -247,8 +289,19 @@ pub fn clip_from_bvh(bvh: &Bvh, name: &str, source: &str, opts: &ClipOptions) ->
     }
     let n = poses.len();
 
-    let file_units = opts.map.as_ref().and_then(|m| m.units.as_deref()).map(Units::parse).transpose().map_err(|e| MotionError::Map { path: source.into(), message: e })?;
-    let units = file_units.filter(|_| opts.units == Units::Auto).unwrap_or(opts.units);
+    let file_units = opts
+        .map
+        .as_ref()
+        .and_then(|m| m.units.as_deref())
+        .map(Units::parse)
+        .transpose()
+        .map_err(|e| MotionError::Map {
+            path: source.into(),
+            message: e,
+        })?;
+    let units = file_units
+        .filter(|_| opts.units == Units::Auto)
+        .unwrap_or(opts.units);
     let scale = match units.metres_per_unit() {
         Some(s) => {
             notes.push(format!("units: {} (given)", units.label()));
@@ -257,10 +310,16 @@ pub fn clip_from_bvh(bvh: &Bvh, name: &str, source: &str, opts: &ClipOptions) ->
         None => {
             let f = &joints[0..smpl::COUNT];
             let stature = (f[smpl::HEAD] - f[smpl::PELVIS]).length()
-                + 0.5 * ((f[smpl::L_HIP] - f[smpl::L_KNEE]).length() + (f[smpl::R_HIP] - f[smpl::R_KNEE]).length())
-                + 0.5 * ((f[smpl::L_KNEE] - f[smpl::L_ANKLE]).length() + (f[smpl::R_KNEE] - f[smpl::R_ANKLE]).length());
+                + 0.5
+                    * ((f[smpl::L_HIP] - f[smpl::L_KNEE]).length()
+                        + (f[smpl::R_HIP] - f[smpl::R_KNEE]).length())
+                + 0.5
+                    * ((f[smpl::L_KNEE] - f[smpl::L_ANKLE]).length()
+                        + (f[smpl::R_KNEE] - f[smpl::R_ANKLE]).length());
             if stature <= 0.0 || !stature.is_finite() {
-                return Err(MotionError::Invalid(format!("{source}: degenerate skeleton (zero size); pass --units")));
+                return Err(MotionError::Invalid(format!(
+                    "{source}: degenerate skeleton (zero size); pass --units"
+                )));
             }
             let candidates = [Units::Metres, Units::Centimetres, Units::Inches, Units::Cmu];
             let best = candidates
@@ -273,7 +332,11 @@ pub fn clip_from_bvh(bvh: &Bvh, name: &str, source: &str, opts: &ClipOptions) ->
                 .copied()
                 .unwrap();
             let s = best.metres_per_unit().unwrap();
-            notes.push(format!("units: {} (auto: stature proxy {:.2} m)", best.label(), stature * s));
+            notes.push(format!(
+                "units: {} (auto: stature proxy {:.2} m)",
+                best.label(),
+                stature * s
+            ));
             s
         }
     };
@@ -281,8 +344,19 @@ pub fn clip_from_bvh(bvh: &Bvh, name: &str, source: &str, opts: &ClipOptions) ->
         *p *= scale;
     }
 
-    let file_up = opts.map.as_ref().and_then(|m| m.up.as_deref()).map(UpAxis::parse).transpose().map_err(|e| MotionError::Map { path: source.into(), message: e })?;
-    let up = file_up.filter(|_| opts.up == UpAxis::Auto).unwrap_or(opts.up);
+    let file_up = opts
+        .map
+        .as_ref()
+        .and_then(|m| m.up.as_deref())
+        .map(UpAxis::parse)
+        .transpose()
+        .map_err(|e| MotionError::Map {
+            path: source.into(),
+            message: e,
+        })?;
+    let up = file_up
+        .filter(|_| opts.up == UpAxis::Auto)
+        .unwrap_or(opts.up);
     let up_vec = match up {
         UpAxis::Axis(v) => {
             notes.push(format!("up axis: {v:?} (given)"));
@@ -294,8 +368,19 @@ pub fn clip_from_bvh(bvh: &Bvh, name: &str, source: &str, opts: &ClipOptions) ->
                 let fr = &joints[f * smpl::COUNT..(f + 1) * smpl::COUNT];
                 mean += fr[smpl::NECK] - 0.5 * (fr[smpl::L_ANKLE] + fr[smpl::R_ANKLE]);
             }
-            let axes = [DVec3::X, DVec3::Y, DVec3::Z, -DVec3::X, -DVec3::Y, -DVec3::Z];
-            let best = axes.iter().copied().max_by(|a, b| a.dot(mean).total_cmp(&b.dot(mean))).unwrap();
+            let axes = [
+                DVec3::X,
+                DVec3::Y,
+                DVec3::Z,
+                -DVec3::X,
+                -DVec3::Y,
+                -DVec3::Z,
+            ];
+            let best = axes
+                .iter()
+                .copied()
+                .max_by(|a, b| a.dot(mean).total_cmp(&b.dot(mean)))
+                .unwrap();
             notes.push(format!("up axis: {} (auto)", axis_name(best)));
             best
         }
@@ -311,7 +396,10 @@ pub fn clip_from_bvh(bvh: &Bvh, name: &str, source: &str, opts: &ClipOptions) ->
     let mut lows: Vec<f64> = (0..n)
         .map(|f| {
             let fr = &joints[f * smpl::COUNT..(f + 1) * smpl::COUNT];
-            [smpl::L_ANKLE, smpl::R_ANKLE, smpl::L_FOOT, smpl::R_FOOT].iter().map(|&j| fr[j].y).fold(f64::INFINITY, f64::min)
+            [smpl::L_ANKLE, smpl::R_ANKLE, smpl::L_FOOT, smpl::R_FOOT]
+                .iter()
+                .map(|&j| fr[j].y)
+                .fold(f64::INFINITY, f64::min)
         })
         .collect();
     lows.sort_by(f64::total_cmp);
@@ -322,9 +410,17 @@ pub fn clip_from_bvh(bvh: &Bvh, name: &str, source: &str, opts: &ClipOptions) ->
     notes.push(format!("floor: shifted by {:.3} m", -floor));
 
     if joints.iter().any(|p| !p.is_finite()) {
-        return Err(MotionError::Invalid(format!("{source}: the motion produces non-finite joint positions")));
+        return Err(MotionError::Invalid(format!(
+            "{source}: the motion produces non-finite joint positions"
+        )));
     }
-    Ok(Clip { name: name.into(), source: source.into(), fps, joints, notes })
+    Ok(Clip {
+        name: name.into(),
+        source: source.into(),
+        fps,
+        joints,
+        notes,
+    })
 }
 
 fn axis_name(v: DVec3) -> &'static str {

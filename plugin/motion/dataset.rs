@@ -18,8 +18,8 @@
 //! The split is by file: files are ordered by a hash of (seed, relative path) and the first
 //! `round(val × files)` go to `val`. A file's split therefore depends only on its path and the seed.
 
-use super::clip::{ClipOptions, load_clip};
 use super::MotionError;
+use super::clip::{ClipOptions, load_clip};
 use crate::skeleton::{SMPL24_NAMES, SMPL24_PARENTS};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -30,12 +30,18 @@ pub fn find_bvh_files(path: &Path) -> Result<Vec<PathBuf>, MotionError> {
         return Ok(vec![path.to_path_buf()]);
     }
     if !path.is_dir() {
-        return Err(MotionError::Io { path: path.display().to_string(), message: "no such file or directory".into() });
+        return Err(MotionError::Io {
+            path: path.display().to_string(),
+            message: "no such file or directory".into(),
+        });
     }
     let mut out = Vec::new();
     let mut stack = vec![path.to_path_buf()];
     while let Some(d) = stack.pop() {
-        let entries = std::fs::read_dir(&d).map_err(|e| MotionError::Io { path: d.display().to_string(), message: e.to_string() })?;
+        let entries = std::fs::read_dir(&d).map_err(|e| MotionError::Io {
+            path: d.display().to_string(),
+            message: e.to_string(),
+        })?;
         for e in entries.flatten() {
             let p = e.path();
             if p.is_dir() {
@@ -47,7 +53,10 @@ pub fn find_bvh_files(path: &Path) -> Result<Vec<PathBuf>, MotionError> {
     }
     out.sort();
     if out.is_empty() {
-        return Err(MotionError::Invalid(format!("{}: no .bvh files found", path.display())));
+        return Err(MotionError::Invalid(format!(
+            "{}: no .bvh files found",
+            path.display()
+        )));
     }
     Ok(out)
 }
@@ -97,23 +106,41 @@ pub fn build_dataset(
     mut progress: impl FnMut(usize, usize),
 ) -> Result<DatasetSummary, MotionError> {
     let files = find_bvh_files(motion)?;
-    let base = if motion.is_dir() { motion.to_path_buf() } else { motion.parent().map(Path::to_path_buf).unwrap_or_default() };
-    let rel: Vec<String> = files.iter().map(|f| f.strip_prefix(&base).unwrap_or(f).display().to_string()).collect();
+    let base = if motion.is_dir() {
+        motion.to_path_buf()
+    } else {
+        motion.parent().map(Path::to_path_buf).unwrap_or_default()
+    };
+    let rel: Vec<String> = files
+        .iter()
+        .map(|f| f.strip_prefix(&base).unwrap_or(f).display().to_string())
+        .collect();
     let val = split_files(&rel, val_fraction, seed);
     let mut summary = DatasetSummary::default();
     let mut joints: Vec<f32> = Vec::new();
-    let (mut starts, mut counts, mut names, mut sources, mut splits, mut families) = (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let (mut starts, mut counts, mut names, mut sources, mut splits, mut families) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
     for (k, f) in files.iter().enumerate() {
         progress(k, files.len());
         match load_clip(f, opts) {
             Ok(clip) => {
                 starts.push((joints.len() / 72) as i64);
                 counts.push(clip.frame_count() as i64);
-                joints.extend(clip.joints.iter().flat_map(|p| [p.x as f32, p.y as f32, p.z as f32]));
+                joints.extend(
+                    clip.joints
+                        .iter()
+                        .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32]),
+                );
                 names.push(clip.name.clone());
                 sources.push(rel[k].clone());
                 splits.push(if val[k] { "val" } else { "train" }.to_string());
-                families.push(clip.notes.first().and_then(|n| n.strip_prefix("skeleton family: ")).unwrap_or("").to_string());
+                families.push(
+                    clip.notes
+                        .first()
+                        .and_then(|n| n.strip_prefix("skeleton family: "))
+                        .unwrap_or("")
+                        .to_string(),
+                );
                 summary.clips += 1;
                 summary.frames += clip.frame_count();
                 summary.val_clips += val[k] as usize;
@@ -123,23 +150,73 @@ pub fn build_dataset(
     }
     progress(files.len(), files.len());
     if summary.clips == 0 {
-        return Err(MotionError::Invalid(format!("{}: none of the {} BVH files could be converted", motion.display(), files.len())));
+        return Err(MotionError::Invalid(format!(
+            "{}: none of the {} BVH files could be converted",
+            motion.display(),
+            files.len()
+        )));
     }
     let fps = opts.fps.unwrap_or(f64::NAN);
     let mut npz = NpzWriter::default();
-    npz.add("joints", "<f4", &[summary.frames, 24, 3], &joints.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<_>>());
-    npz.add("clip_start", "<i8", &[starts.len()], &starts.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<_>>());
-    npz.add("clip_frames", "<i8", &[counts.len()], &counts.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<_>>());
+    npz.add(
+        "joints",
+        "<f4",
+        &[summary.frames, 24, 3],
+        &joints
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect::<Vec<_>>(),
+    );
+    npz.add(
+        "clip_start",
+        "<i8",
+        &[starts.len()],
+        &starts
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect::<Vec<_>>(),
+    );
+    npz.add(
+        "clip_frames",
+        "<i8",
+        &[counts.len()],
+        &counts
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect::<Vec<_>>(),
+    );
     npz.add_strings("clip_name", &names);
     npz.add_strings("clip_source", &sources);
     npz.add_strings("clip_split", &splits);
     npz.add_strings("clip_family", &families);
-    npz.add_strings("joint_names", &SMPL24_NAMES.iter().map(|s| s.to_string()).collect::<Vec<_>>());
-    npz.add("parents", "<i8", &[24], &SMPL24_PARENTS.iter().flat_map(|&p| (p as i64).to_le_bytes()).collect::<Vec<_>>());
+    npz.add_strings(
+        "joint_names",
+        &SMPL24_NAMES
+            .iter()
+            .map(|s| s.to_string())
+            .collect::<Vec<_>>(),
+    );
+    npz.add(
+        "parents",
+        "<i8",
+        &[24],
+        &SMPL24_PARENTS
+            .iter()
+            .flat_map(|&p| (p as i64).to_le_bytes())
+            .collect::<Vec<_>>(),
+    );
     npz.add("fps", "<f8", &[], &fps.to_le_bytes());
-    let bytes = npz.finish().map_err(|m| MotionError::Invalid(format!("{}: {m}", out.display())))?;
-    let mut file = std::fs::File::create(out).map_err(|e| MotionError::Io { path: out.display().to_string(), message: e.to_string() })?;
-    file.write_all(&bytes).map_err(|e| MotionError::Io { path: out.display().to_string(), message: e.to_string() })?;
+    let bytes = npz
+        .finish()
+        .map_err(|m| MotionError::Invalid(format!("{}: {m}", out.display())))?;
+    let mut file = std::fs::File::create(out).map_err(|e| MotionError::Io {
+        path: out.display().to_string(),
+        message: e.to_string(),
+    })?;
+    file.write_all(&bytes).map_err(|e| MotionError::Io {
+        path: out.display().to_string(),
+        message: e.to_string(),
+    })?;
     Ok(summary)
 }
 
@@ -155,9 +232,17 @@ impl NpzWriter {
         let shape_s = match shape.len() {
             0 => "()".to_string(),
             1 => format!("({},)", shape[0]),
-            _ => format!("({})", shape.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ")),
+            _ => format!(
+                "({})",
+                shape
+                    .iter()
+                    .map(|s| s.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
         };
-        let mut header = format!("{{'descr': '{dtype}', 'fortran_order': False, 'shape': {shape_s}, }}");
+        let mut header =
+            format!("{{'descr': '{dtype}', 'fortran_order': False, 'shape': {shape_s}, }}");
         // Magic (6) + version (2) + length (2) + header, padded with spaces to a multiple of 64, ending in \n.
         let total = 10 + header.len() + 1;
         header.push_str(&" ".repeat((64 - total % 64) % 64));
@@ -172,7 +257,12 @@ impl NpzWriter {
 
     /// Adds a 1-D array of fixed-width unicode strings (`<U n`, UTF-32 LE).
     pub fn add_strings(&mut self, name: &str, values: &[String]) {
-        let width = values.iter().map(|s| s.chars().count()).max().unwrap_or(0).max(1);
+        let width = values
+            .iter()
+            .map(|s| s.chars().count())
+            .max()
+            .unwrap_or(0)
+            .max(1);
         let mut data = Vec::with_capacity(values.len() * width * 4);
         for v in values {
             let mut n = 0;
@@ -248,7 +338,11 @@ pub fn crc32(data: &[u8]) -> u32 {
         for (i, e) in t.iter_mut().enumerate() {
             let mut c = i as u32;
             for _ in 0..8 {
-                c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
+                c = if c & 1 != 0 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
             }
             *e = c;
         }

@@ -64,7 +64,9 @@ impl SmplMap {
     /// Evaluates the map on one frame of source world positions.
     pub fn apply(&self, source: &[DVec3], out: &mut [DVec3]) {
         for (o, c) in out.iter_mut().zip(&self.joints) {
-            *o = c.iter().fold(DVec3::ZERO, |acc, &(i, w)| acc + source[i] * w);
+            *o = c
+                .iter()
+                .fold(DVec3::ZERO, |acc, &(i, w)| acc + source[i] * w);
         }
     }
 }
@@ -108,16 +110,29 @@ pub enum MapEntry {
 impl MapFile {
     /// Reads and validates a map file; errors name the file and the offending entry.
     pub fn read(path: &std::path::Path) -> Result<Self, MotionError> {
-        let text = std::fs::read_to_string(path).map_err(|e| MotionError::Io { path: path.display().to_string(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| MotionError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
         let file: MapFile = toml::from_str(&text).map_err(|e| {
-            let line = e.span().map(|s| text[..s.start].lines().count().max(1)).unwrap_or(0);
-            MotionError::Parse { path: path.display().to_string(), line, message: e.message().to_string() }
+            let line = e
+                .span()
+                .map(|s| text[..s.start].lines().count().max(1))
+                .unwrap_or(0);
+            MotionError::Parse {
+                path: path.display().to_string(),
+                line,
+                message: e.message().to_string(),
+            }
         })?;
         for k in file.joints.keys() {
             if !SMPL24_NAMES.contains(&k.as_str()) {
                 return Err(MotionError::Map {
                     path: path.display().to_string(),
-                    message: format!("`{k}` is not an SMPL-24 joint; expected one of {}", SMPL24_NAMES.join(", ")),
+                    message: format!(
+                        "`{k}` is not an SMPL-24 joint; expected one of {}",
+                        SMPL24_NAMES.join(", ")
+                    ),
                 });
             }
         }
@@ -132,21 +147,68 @@ enum Side {
 }
 
 const PART_WORDS: &[&str] = &[
-    "upleg", "upperleg", "thigh", "femur", "hip", "leg", "lowerleg", "shin", "calf", "tibia", "knee", "ankle", "foot",
-    "toebase", "toes", "toe", "ball", "collar", "clavicle", "shoulder", "upperarm", "arm", "shldr", "humerus", "forearm",
-    "lowerarm", "elbow", "radius", "wrist", "hand", "mid1", "middle1", "handmiddle1", "fingerbase", "fingers", "buttock",
-    "hipjoint", "thumb", "thumb1", "index1", "eye",
+    "upleg",
+    "upperleg",
+    "thigh",
+    "femur",
+    "hip",
+    "leg",
+    "lowerleg",
+    "shin",
+    "calf",
+    "tibia",
+    "knee",
+    "ankle",
+    "foot",
+    "toebase",
+    "toes",
+    "toe",
+    "ball",
+    "collar",
+    "clavicle",
+    "shoulder",
+    "upperarm",
+    "arm",
+    "shldr",
+    "humerus",
+    "forearm",
+    "lowerarm",
+    "elbow",
+    "radius",
+    "wrist",
+    "hand",
+    "mid1",
+    "middle1",
+    "handmiddle1",
+    "fingerbase",
+    "fingers",
+    "buttock",
+    "hipjoint",
+    "thumb",
+    "thumb1",
+    "index1",
+    "eye",
 ];
 
 fn squash(s: &str) -> String {
-    s.chars().filter(|c| c.is_ascii_alphanumeric()).collect::<String>().to_ascii_lowercase()
+    s.chars()
+        .filter(|c| c.is_ascii_alphanumeric())
+        .collect::<String>()
+        .to_ascii_lowercase()
 }
 
 /// Splits a joint name into (side, normalised part).
 fn split_name(raw: &str) -> (Option<Side>, String) {
     let mut name = raw.rsplit(':').next().unwrap_or(raw).to_string();
     let lower = name.to_ascii_lowercase();
-    for prefix in ["mixamorig", "cc_base_", "def-", "bip01 ", "bip01_", "bip001 "] {
+    for prefix in [
+        "mixamorig",
+        "cc_base_",
+        "def-",
+        "bip01 ",
+        "bip01_",
+        "bip001 ",
+    ] {
         if lower.starts_with(prefix) {
             name = name[prefix.len()..].to_string();
             break;
@@ -163,12 +225,26 @@ fn split_name(raw: &str) -> (Option<Side>, String) {
             return (Some(side), squash(rest));
         }
     }
-    for (sfx, side) in [("_l", Side::L), (".l", Side::L), (" l", Side::L), ("-l", Side::L), ("_r", Side::R), (".r", Side::R), (" r", Side::R), ("-r", Side::R)] {
+    for (sfx, side) in [
+        ("_l", Side::L),
+        (".l", Side::L),
+        (" l", Side::L),
+        ("-l", Side::L),
+        ("_r", Side::R),
+        (".r", Side::R),
+        (" r", Side::R),
+        ("-r", Side::R),
+    ] {
         if let Some(rest) = lower.strip_suffix(sfx) {
             return (Some(side), squash(rest));
         }
     }
-    for (pfx, side) in [("l_", Side::L), ("l.", Side::L), ("r_", Side::R), ("r.", Side::R)] {
+    for (pfx, side) in [
+        ("l_", Side::L),
+        ("l.", Side::L),
+        ("r_", Side::R),
+        ("r.", Side::R),
+    ] {
         if let Some(rest) = lower.strip_prefix(pfx) {
             return (Some(side), squash(rest));
         }
@@ -222,13 +298,30 @@ fn ancestors(joints: &[BvhJoint], mut i: usize) -> Vec<usize> {
 }
 
 /// Builds the SMPL-24 map for a hierarchy: automatic matching, then `file`'s explicit entries, then fill-in rules.
-pub fn build_map(joints: &[BvhJoint], file: Option<&MapFile>, origin: &str) -> Result<SmplMap, MotionError> {
+pub fn build_map(
+    joints: &[BvhJoint],
+    file: Option<&MapFile>,
+    origin: &str,
+) -> Result<SmplMap, MotionError> {
     let names: Vec<&str> = joints.iter().map(|j| j.name.as_str()).collect();
     let family = detect_family(&names).to_string();
-    let parsed: Vec<(Option<Side>, String)> = joints.iter().map(|j| if j.end_site { (None, String::new()) } else { split_name(&j.name) }).collect();
+    let parsed: Vec<(Option<Side>, String)> = joints
+        .iter()
+        .map(|j| {
+            if j.end_site {
+                (None, String::new())
+            } else {
+                split_name(&j.name)
+            }
+        })
+        .collect();
     let find = |side: Option<Side>, words: &[&str], exclude: &[Option<usize>]| -> Option<usize> {
         for w in words {
-            if let Some(i) = parsed.iter().enumerate().position(|(i, (s, p))| *s == side && p == w && !exclude.contains(&Some(i))) {
+            if let Some(i) = parsed
+                .iter()
+                .enumerate()
+                .position(|(i, (s, p))| *s == side && p == w && !exclude.contains(&Some(i)))
+            {
                 return Some(i);
             }
         }
@@ -236,24 +329,69 @@ pub fn build_map(joints: &[BvhJoint], file: Option<&MapFile>, origin: &str) -> R
     };
     let mut found: [Option<usize>; 24] = [None; 24];
     for (side, hip, knee, ankle, foot, collar, shoulder, elbow, wrist, hand) in [
-        (Side::L, smpl::L_HIP, smpl::L_KNEE, smpl::L_ANKLE, smpl::L_FOOT, smpl::L_COLLAR, smpl::L_SHOULDER, smpl::L_ELBOW, smpl::L_WRIST, smpl::L_HAND),
-        (Side::R, smpl::R_HIP, smpl::R_KNEE, smpl::R_ANKLE, smpl::R_FOOT, smpl::R_COLLAR, smpl::R_SHOULDER, smpl::R_ELBOW, smpl::R_WRIST, smpl::R_HAND),
+        (
+            Side::L,
+            smpl::L_HIP,
+            smpl::L_KNEE,
+            smpl::L_ANKLE,
+            smpl::L_FOOT,
+            smpl::L_COLLAR,
+            smpl::L_SHOULDER,
+            smpl::L_ELBOW,
+            smpl::L_WRIST,
+            smpl::L_HAND,
+        ),
+        (
+            Side::R,
+            smpl::R_HIP,
+            smpl::R_KNEE,
+            smpl::R_ANKLE,
+            smpl::R_FOOT,
+            smpl::R_COLLAR,
+            smpl::R_SHOULDER,
+            smpl::R_ELBOW,
+            smpl::R_WRIST,
+            smpl::R_HAND,
+        ),
     ] {
         let s = Some(side);
         found[hip] = find(s, &["upleg", "upperleg", "thigh", "femur", "hip"], &[]);
-        found[knee] = find(s, &["leg", "lowerleg", "shin", "calf", "tibia", "knee"], &[]);
+        found[knee] = find(
+            s,
+            &["leg", "lowerleg", "shin", "calf", "tibia", "knee"],
+            &[],
+        );
         found[ankle] = find(s, &["ankle", "foot"], &[]);
         found[foot] = find(s, &["toebase", "toes", "toe", "ball"], &[]);
         found[collar] = find(s, &["collar", "clavicle", "shoulder"], &[]);
-        found[shoulder] = find(s, &["upperarm", "arm", "shldr", "humerus", "shoulder"], &[found[collar]]);
+        found[shoulder] = find(
+            s,
+            &["upperarm", "arm", "shldr", "humerus", "shoulder"],
+            &[found[collar]],
+        );
         found[elbow] = find(s, &["forearm", "lowerarm", "elbow", "radius"], &[]);
         let w = find(s, &["wrist"], &[]);
         if w.is_some() {
             found[wrist] = w;
-            found[hand] = find(s, &["hand", "mid1", "middle1", "handmiddle1", "fingerbase", "fingers"], &[]);
+            found[hand] = find(
+                s,
+                &[
+                    "hand",
+                    "mid1",
+                    "middle1",
+                    "handmiddle1",
+                    "fingerbase",
+                    "fingers",
+                ],
+                &[],
+            );
         } else {
             found[wrist] = find(s, &["hand"], &[]);
-            found[hand] = find(s, &["mid1", "middle1", "handmiddle1", "fingerbase", "fingers"], &[]);
+            found[hand] = find(
+                s,
+                &["mid1", "middle1", "handmiddle1", "fingerbase", "fingers"],
+                &[],
+            );
         }
         // A collar only counts when it sits above the upper arm in the hierarchy.
         if let (Some(c), Some(sh)) = (found[collar], found[shoulder])
@@ -268,40 +406,81 @@ pub fn build_map(joints: &[BvhJoint], file: Option<&MapFile>, origin: &str) -> R
         && let (Some(l), Some(r)) = (found[smpl::L_HIP], found[smpl::R_HIP])
     {
         let la = ancestors(joints, l);
-        found[smpl::PELVIS] = ancestors(joints, r).into_iter().skip(1).find(|a| la.contains(a));
+        found[smpl::PELVIS] = ancestors(joints, r)
+            .into_iter()
+            .skip(1)
+            .find(|a| la.contains(a));
     }
     if let Some(h) = found[smpl::HEAD] {
         let path = ancestors(joints, h);
-        found[smpl::NECK] = path.iter().rev().copied().find(|&i| parsed[i].0.is_none() && parsed[i].1.contains("neck"));
+        found[smpl::NECK] = path
+            .iter()
+            .rev()
+            .copied()
+            .find(|&i| parsed[i].0.is_none() && parsed[i].1.contains("neck"));
     }
 
     // Explicit entries override the automatic ones.
     let mut explicit: [Option<Combination>; 24] = Default::default();
     if let Some(file) = file {
         let idx = |n: &str| {
-            names.iter().position(|x| *x == n).ok_or_else(|| MotionError::Map {
-                path: origin.into(),
-                message: format!("the map file names source joint `{n}`, which `{origin}` does not have"),
-            })
+            names
+                .iter()
+                .position(|x| *x == n)
+                .ok_or_else(|| MotionError::Map {
+                    path: origin.into(),
+                    message: format!(
+                        "the map file names source joint `{n}`, which `{origin}` does not have"
+                    ),
+                })
         };
         for (k, e) in &file.joints {
-            let j = SMPL24_NAMES.iter().position(|n| n == k).expect("validated when the map file was read");
+            let j = SMPL24_NAMES
+                .iter()
+                .position(|n| n == k)
+                .expect("validated when the map file was read");
             explicit[j] = Some(match e {
                 MapEntry::Joint(n) => vec![(idx(n)?, 1.0)],
                 MapEntry::Between { between: [a, b], t } => vec![(idx(a)?, 1.0 - t), (idx(b)?, *t)],
             });
         }
     }
-    let mut combo: Vec<Option<Combination>> = (0..24).map(|j| explicit[j].clone().or_else(|| found[j].map(|i| vec![(i, 1.0)]))).collect();
+    let mut combo: Vec<Option<Combination>> = (0..24)
+        .map(|j| {
+            explicit[j]
+                .clone()
+                .or_else(|| found[j].map(|i| vec![(i, 1.0)]))
+        })
+        .collect();
     let mut notes = Vec::new();
 
     let required = [
-        smpl::PELVIS, smpl::L_HIP, smpl::R_HIP, smpl::L_KNEE, smpl::R_KNEE, smpl::L_ANKLE, smpl::R_ANKLE, smpl::HEAD,
-        smpl::L_SHOULDER, smpl::R_SHOULDER, smpl::L_ELBOW, smpl::R_ELBOW, smpl::L_WRIST, smpl::R_WRIST,
+        smpl::PELVIS,
+        smpl::L_HIP,
+        smpl::R_HIP,
+        smpl::L_KNEE,
+        smpl::R_KNEE,
+        smpl::L_ANKLE,
+        smpl::R_ANKLE,
+        smpl::HEAD,
+        smpl::L_SHOULDER,
+        smpl::R_SHOULDER,
+        smpl::L_ELBOW,
+        smpl::R_ELBOW,
+        smpl::L_WRIST,
+        smpl::R_WRIST,
     ];
-    let missing: Vec<&str> = required.iter().filter(|&&j| combo[j].is_none()).map(|&j| SMPL24_NAMES[j]).collect();
+    let missing: Vec<&str> = required
+        .iter()
+        .filter(|&&j| combo[j].is_none())
+        .map(|&j| SMPL24_NAMES[j])
+        .collect();
     if !missing.is_empty() {
-        let mut shown: Vec<&str> = names.iter().copied().filter(|n| !n.ends_with(".end")).collect();
+        let mut shown: Vec<&str> = names
+            .iter()
+            .copied()
+            .filter(|n| !n.ends_with(".end"))
+            .collect();
         shown.truncate(40);
         return Err(MotionError::Map {
             path: origin.into(),
@@ -316,17 +495,30 @@ pub fn build_map(joints: &[BvhJoint], file: Option<&MapFile>, origin: &str) -> R
     // Feet: the ankle's End Site when there is no toe joint.
     for (ankle, foot) in [(smpl::L_ANKLE, smpl::L_FOOT), (smpl::R_ANKLE, smpl::R_FOOT)] {
         if combo[foot].is_none() {
-            let a = combo[ankle].as_ref().and_then(|c| (c.len() == 1).then_some(c[0].0));
-            let end = a.and_then(|a| joints.iter().position(|j| j.end_site && j.parent == Some(a) && j.offset.length() > 0.0));
+            let a = combo[ankle]
+                .as_ref()
+                .and_then(|c| (c.len() == 1).then_some(c[0].0));
+            let end = a.and_then(|a| {
+                joints
+                    .iter()
+                    .position(|j| j.end_site && j.parent == Some(a) && j.offset.length() > 0.0)
+            });
             match end {
                 Some(e) => {
-                    notes.push(format!("{} = End Site of {}", SMPL24_NAMES[foot], names[a.unwrap()]));
+                    notes.push(format!(
+                        "{} = End Site of {}",
+                        SMPL24_NAMES[foot],
+                        names[a.unwrap()]
+                    ));
                     combo[foot] = Some(vec![(e, 1.0)]);
                 }
                 None => {
                     return Err(MotionError::Map {
                         path: origin.into(),
-                        message: format!("no toe joint or End Site below the ankle for {}; pass a map file with --map", SMPL24_NAMES[foot]),
+                        message: format!(
+                            "no toe joint or End Site below the ankle for {}; pass a map file with --map",
+                            SMPL24_NAMES[foot]
+                        ),
                     });
                 }
             }
@@ -343,7 +535,10 @@ pub fn build_map(joints: &[BvhJoint], file: Option<&MapFile>, origin: &str) -> R
         ancestors(joints, p).into_iter().find(|a| up.contains(a))
     });
     if let (Some(p), Some(top)) = (start, top) {
-        let mut chain: Vec<usize> = ancestors(joints, top).into_iter().take_while(|&i| i != p).collect();
+        let mut chain: Vec<usize> = ancestors(joints, top)
+            .into_iter()
+            .take_while(|&i| i != p)
+            .collect();
         chain.push(p);
         chain.reverse();
         if chain.first() == Some(&p) && chain.len() >= 2 {
@@ -353,43 +548,87 @@ pub fn build_map(joints: &[BvhJoint], file: Option<&MapFile>, origin: &str) -> R
                 cum.push(cum.last().unwrap() + len);
             }
             let total = *cum.last().unwrap();
-            for (j, f) in [(smpl::SPINE1, 0.21), (smpl::SPINE2, 0.47), (smpl::SPINE3, 0.58)] {
+            for (j, f) in [
+                (smpl::SPINE1, 0.21),
+                (smpl::SPINE2, 0.47),
+                (smpl::SPINE3, 0.58),
+            ] {
                 if explicit[j].is_some() {
                     continue;
                 }
                 let s = f * total;
-                let k = (0..chain.len() - 1).find(|&k| cum[k + 1] >= s).unwrap_or(chain.len() - 2);
+                let k = (0..chain.len() - 1)
+                    .find(|&k| cum[k + 1] >= s)
+                    .unwrap_or(chain.len() - 2);
                 let seg = cum[k + 1] - cum[k];
                 let t = if seg > 0.0 { (s - cum[k]) / seg } else { 0.0 };
                 combo[j] = Some(vec![(chain[k], 1.0 - t), (chain[k + 1], t)]);
             }
-            notes.push(format!("spine1/2/3 at 21/47/58 % of the {}-joint pelvis→{} chain", chain.len(), names[top]));
+            notes.push(format!(
+                "spine1/2/3 at 21/47/58 % of the {}-joint pelvis→{} chain",
+                chain.len(),
+                names[top]
+            ));
         }
     }
-    if [smpl::SPINE1, smpl::SPINE2, smpl::SPINE3].iter().any(|&j| combo[j].is_none()) {
+    if [smpl::SPINE1, smpl::SPINE2, smpl::SPINE3]
+        .iter()
+        .any(|&j| combo[j].is_none())
+    {
         return Err(MotionError::Map {
             path: origin.into(),
             message: "cannot place the spine: no joint chain links the pelvis to the neck or head; name spine1, spine2 and spine3 in the map file".into(),
         });
     }
     if combo[smpl::NECK].is_none() {
-        combo[smpl::NECK] = Some(mix(&[(combo[smpl::SPINE3].clone().unwrap(), 0.5), (combo[smpl::HEAD].clone().unwrap(), 0.5)]));
+        combo[smpl::NECK] = Some(mix(&[
+            (combo[smpl::SPINE3].clone().unwrap(), 0.5),
+            (combo[smpl::HEAD].clone().unwrap(), 0.5),
+        ]));
         notes.push("neck halfway between spine3 and head".into());
     }
-    for (collar, shoulder) in [(smpl::L_COLLAR, smpl::L_SHOULDER), (smpl::R_COLLAR, smpl::R_SHOULDER)] {
+    for (collar, shoulder) in [
+        (smpl::L_COLLAR, smpl::L_SHOULDER),
+        (smpl::R_COLLAR, smpl::R_SHOULDER),
+    ] {
         if combo[collar].is_none() {
-            let base = mix(&[(combo[smpl::SPINE3].clone().unwrap(), 0.5), (combo[smpl::NECK].clone().unwrap(), 0.5)]);
-            combo[collar] = Some(mix(&[(base, 0.55), (combo[shoulder].clone().unwrap(), 0.45)]));
-            notes.push(format!("{} 45 % of the way from the spine3/neck midpoint to the shoulder", SMPL24_NAMES[collar]));
+            let base = mix(&[
+                (combo[smpl::SPINE3].clone().unwrap(), 0.5),
+                (combo[smpl::NECK].clone().unwrap(), 0.5),
+            ]);
+            combo[collar] = Some(mix(&[
+                (base, 0.55),
+                (combo[shoulder].clone().unwrap(), 0.45),
+            ]));
+            notes.push(format!(
+                "{} 45 % of the way from the spine3/neck midpoint to the shoulder",
+                SMPL24_NAMES[collar]
+            ));
         }
     }
-    for (hand, wrist, elbow) in [(smpl::L_HAND, smpl::L_WRIST, smpl::L_ELBOW), (smpl::R_HAND, smpl::R_WRIST, smpl::R_ELBOW)] {
+    for (hand, wrist, elbow) in [
+        (smpl::L_HAND, smpl::L_WRIST, smpl::L_ELBOW),
+        (smpl::R_HAND, smpl::R_WRIST, smpl::R_ELBOW),
+    ] {
         if combo[hand].is_none() {
-            combo[hand] = Some(mix(&[(combo[wrist].clone().unwrap(), 1.32), (combo[elbow].clone().unwrap(), -0.32)]));
-            notes.push(format!("{} = forearm extended 32 % beyond the wrist", SMPL24_NAMES[hand]));
+            combo[hand] = Some(mix(&[
+                (combo[wrist].clone().unwrap(), 1.32),
+                (combo[elbow].clone().unwrap(), -0.32),
+            ]));
+            notes.push(format!(
+                "{} = forearm extended 32 % beyond the wrist",
+                SMPL24_NAMES[hand]
+            ));
         }
     }
-    Ok(SmplMap { family, joints: combo.into_iter().map(|c| c.expect("every joint resolved above")).collect(), notes })
+    Ok(SmplMap {
+        family,
+        joints: combo
+            .into_iter()
+            .map(|c| c.expect("every joint resolved above"))
+            .collect(),
+        notes,
+    })
 }
 
 fn single(c: &Option<Combination>) -> Option<usize> {
@@ -417,20 +656,36 @@ mod tests {
     #[test]
     fn names_split_into_side_and_part() {
         assert_eq!(split_name("LeftUpLeg"), (Some(Side::L), "upleg".into()));
-        assert_eq!(split_name("mixamorig:RightForeArm"), (Some(Side::R), "forearm".into()));
+        assert_eq!(
+            split_name("mixamorig:RightForeArm"),
+            (Some(Side::R), "forearm".into())
+        );
         assert_eq!(split_name("UpperArm_L"), (Some(Side::L), "upperarm".into()));
         assert_eq!(split_name("lShldr"), (Some(Side::L), "shldr".into()));
         assert_eq!(split_name("rfemur"), (Some(Side::R), "femur".into()));
-        assert_eq!(split_name("CC_Base_L_Thigh"), (Some(Side::L), "thigh".into()));
+        assert_eq!(
+            split_name("CC_Base_L_Thigh"),
+            (Some(Side::L), "thigh".into())
+        );
         assert_eq!(split_name("thigh.R"), (Some(Side::R), "thigh".into()));
-        assert_eq!(split_name("upper_arm.L"), (Some(Side::L), "upperarm".into()));
+        assert_eq!(
+            split_name("upper_arm.L"),
+            (Some(Side::L), "upperarm".into())
+        );
         assert_eq!(split_name("lowerback"), (None, "lowerback".into()));
         assert_eq!(split_name("LHipJoint"), (Some(Side::L), "hipjoint".into()));
         assert_eq!(split_name("Hips"), (None, "hips".into()));
     }
 
     fn joint(name: &str, parent: Option<usize>, offset: [f64; 3]) -> BvhJoint {
-        BvhJoint { name: name.into(), parent, offset: DVec3::from_array(offset), channels: vec![], first_channel: 0, end_site: name.ends_with(".end") }
+        BvhJoint {
+            name: name.into(),
+            parent,
+            offset: DVec3::from_array(offset),
+            channels: vec![],
+            first_channel: 0,
+            end_site: name.ends_with(".end"),
+        }
     }
 
     fn mixamo() -> Vec<BvhJoint> {
@@ -469,7 +724,11 @@ mod tests {
         assert_eq!(m.joints[smpl::L_COLLAR], vec![(5, 1.0)]);
         assert_eq!(m.joints[smpl::L_SHOULDER], vec![(6, 1.0)]);
         assert_eq!(m.joints[smpl::L_WRIST], vec![(8, 1.0)]);
-        assert_eq!(m.joints[smpl::L_FOOT], vec![(16, 1.0)], "End Site stands in for the missing toe");
+        assert_eq!(
+            m.joints[smpl::L_FOOT],
+            vec![(16, 1.0)],
+            "End Site stands in for the missing toe"
+        );
         assert_eq!(m.joints[smpl::R_FOOT], vec![(20, 1.0)]);
         assert_eq!(m.joints[smpl::NECK], vec![(3, 1.0)]);
         // pelvis→neck chain 10 + 15 + 25 = 50: spine1 at 10.5 lies just past Spine (10), in Spine→Spine1.
@@ -482,7 +741,10 @@ mod tests {
         assert!((h - 1.0).abs() < 1e-12);
         for c in &m.joints {
             let s: f64 = c.iter().map(|x| x.1).sum();
-            assert!((s - 1.0).abs() < 1e-9, "weights of a combination sum to one: {c:?}");
+            assert!(
+                (s - 1.0).abs() < 1e-9,
+                "weights of a combination sum to one: {c:?}"
+            );
         }
     }
 
@@ -530,15 +792,26 @@ mod tests {
     fn the_shipped_example_map_file_parses() {
         let f: MapFile = toml::from_str(include_str!("../../assets/maps/example.toml")).unwrap();
         assert_eq!(f.units.as_deref(), Some("cm"));
-        assert!(matches!(f.joints["l_foot"], MapEntry::Between { t, .. } if (t - 0.7).abs() < 1e-12));
+        assert!(
+            matches!(f.joints["l_foot"], MapEntry::Between { t, .. } if (t - 0.7).abs() < 1e-12)
+        );
         assert_eq!(f.joints.len(), 17);
     }
 
     #[test]
     fn unknown_rig_names_what_is_missing() {
-        let j = vec![joint("Root", None, [0., 0., 0.]), joint("Bone1", Some(0), [0., 1., 0.])];
+        let j = vec![
+            joint("Root", None, [0., 0., 0.]),
+            joint("Bone1", Some(0), [0., 1., 0.]),
+        ];
         let e = build_map(&j, None, "weird.bvh").unwrap_err().to_string();
-        assert!(e.contains("weird.bvh") && e.contains("l_knee") && e.contains("Bone1") && e.contains("--map"), "{e}");
+        assert!(
+            e.contains("weird.bvh")
+                && e.contains("l_knee")
+                && e.contains("Bone1")
+                && e.contains("--map"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -549,7 +822,9 @@ mod tests {
         assert_eq!(m.joints[smpl::L_FOOT], vec![(15, 0.5), (16, 0.5)]);
         assert_eq!(m.joints[smpl::HEAD], vec![(3, 1.0)]);
         let bad: MapFile = toml::from_str("[joints]\nhead = \"Skull\"\n").unwrap();
-        let e = build_map(&j, Some(&bad), "test.bvh").unwrap_err().to_string();
+        let e = build_map(&j, Some(&bad), "test.bvh")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("Skull"), "{e}");
     }
 }

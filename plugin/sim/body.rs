@@ -13,14 +13,18 @@ pub const TAG_CLEARANCE_M: f64 = 0.10;
 
 /// Capsule radius of the bone ending at each SMPL joint (index = child joint; the pelvis has none).
 pub const BONE_RADIUS_M: [f64; 24] = [
-    0.0, 0.10, 0.10, 0.13, 0.075, 0.075, 0.13, 0.05, 0.05, 0.13, 0.04, 0.04, 0.12, 0.06, 0.06, 0.07, 0.05, 0.05, 0.045,
-    0.045, 0.035, 0.035, 0.03, 0.03,
+    0.0, 0.10, 0.10, 0.13, 0.075, 0.075, 0.13, 0.05, 0.05, 0.13, 0.04, 0.04, 0.12, 0.06, 0.06,
+    0.07, 0.05, 0.05, 0.045, 0.045, 0.035, 0.035, 0.03, 0.03,
 ];
 
 fn point_segment_distance_sq(p: DVec3, a: DVec3, b: DVec3) -> f64 {
     let ab = b - a;
     let len2 = ab.length_squared();
-    let t = if len2 > 0.0 { ((p - a).dot(ab) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    let t = if len2 > 0.0 {
+        ((p - a).dot(ab) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     (a + ab * t - p).length_squared()
 }
 
@@ -82,7 +86,10 @@ mod tests {
     fn a_path_through_the_torso_is_blocked_and_one_beside_it_is_not() {
         let j = standing();
         let through = blocked_length(DVec3::new(0.0, 1.2, -1.0), DVec3::new(0.0, 1.2, 1.0), &j);
-        assert!((0.2..0.3).contains(&through), "torso is about 26 cm deep: {through}");
+        assert!(
+            (0.2..0.3).contains(&through),
+            "torso is about 26 cm deep: {through}"
+        );
         let beside = blocked_length(DVec3::new(1.0, 1.2, -1.0), DVec3::new(1.0, 1.2, 1.0), &j);
         assert_eq!(beside, 0.0);
     }

@@ -110,13 +110,18 @@ impl NoiseModel {
             "clean" => Ok(Self::Clean),
             "paper" => Ok(Self::paper()),
             "realistic" => Ok(Self::Realistic(RealisticNoise::default())),
-            _ => Err(format!("unknown noise model `{s}`: expected clean, paper or realistic")),
+            _ => Err(format!(
+                "unknown noise model `{s}`: expected clean, paper or realistic"
+            )),
         }
     }
 
     /// The paper's setting: σ = 0.15 m, w = 5.
     pub fn paper() -> Self {
-        Self::Paper { sigma: 0.15, window: 5 }
+        Self::Paper {
+            sigma: 0.15,
+            window: 5,
+        }
     }
 
     /// Short name for reports.
@@ -164,7 +169,11 @@ pub fn simulate(clip: &Clip, cfg: &SimConfig) -> Vec<RangeSample> {
     let pairs = measured_pairs(sites.len());
     let node_pos = |frame: &[DVec3], k: u16| -> DVec3 {
         let k = k as usize;
-        if k < sites.len() { frame[sites[k]] } else { cfg.anchors.positions[k - sites.len()] }
+        if k < sites.len() {
+            frame[sites[k]]
+        } else {
+            cfg.anchors.positions[k - sites.len()]
+        }
     };
     let frames = clip.frame_count();
     let mut out = Vec::new();
@@ -204,7 +213,13 @@ pub fn simulate(clip: &Clip, cfg: &SimConfig) -> Vec<RangeSample> {
                 let t = f as f64 / clip.fps;
                 for (&(a, b), pair_noise) in pairs.iter().zip(&noise) {
                     let d = (node_pos(fr, a) - node_pos(fr, b)).length();
-                    out.push(RangeSample { t, node_a: a, node_b: b, distance_m: (d + pair_noise[f]).max(0.0), quality: 1.0 });
+                    out.push(RangeSample {
+                        t,
+                        node_a: a,
+                        node_b: b,
+                        distance_m: (d + pair_noise[f]).max(0.0),
+                        quality: 1.0,
+                    });
                 }
             }
         }
@@ -213,26 +228,43 @@ pub fn simulate(clip: &Clip, cfg: &SimConfig) -> Vec<RangeSample> {
             let cycle = 1.0 / p.rate_hz;
             let slot = cycle / pairs.len() as f64;
             let mut joints = vec![DVec3::ZERO; smpl::COUNT];
-            let mut rngs: Vec<Rng> = (0..pairs.len()).map(|k| Rng::stream(cfg.seed, 1000 + k as u64)).collect();
-            let offsets: Vec<f64> = rngs.iter_mut().map(|r| (r.normal() * p.offset_sigma).clamp(-2.0 * p.offset_sigma, 2.0 * p.offset_sigma)).collect();
+            let mut rngs: Vec<Rng> = (0..pairs.len())
+                .map(|k| Rng::stream(cfg.seed, 1000 + k as u64))
+                .collect();
+            let offsets: Vec<f64> = rngs
+                .iter_mut()
+                .map(|r| {
+                    (r.normal() * p.offset_sigma).clamp(-2.0 * p.offset_sigma, 2.0 * p.offset_sigma)
+                })
+                .collect();
             let mut in_burst = vec![false; pairs.len()];
             let cycles = (duration / cycle).floor() as usize + 1;
             for c in 0..cycles {
                 for (k, &(a, b)) in pairs.iter().enumerate() {
                     let rng = &mut rngs[k];
-                    let t_meas = (c as f64 * cycle + k as f64 * slot + rng.normal() * p.slot_jitter_s).max(0.0);
+                    let t_meas =
+                        (c as f64 * cycle + k as f64 * slot + rng.normal() * p.slot_jitter_s)
+                            .max(0.0);
                     if t_meas > duration {
                         continue;
                     }
                     // Dropouts: a two-state burst process plus independent losses.
-                    in_burst[k] = if in_burst[k] { !rng.chance(p.burst_leave_prob) } else { rng.chance(p.burst_enter_prob) };
+                    in_burst[k] = if in_burst[k] {
+                        !rng.chance(p.burst_leave_prob)
+                    } else {
+                        rng.chance(p.burst_enter_prob)
+                    };
                     let lost = in_burst[k] | rng.chance(p.dropout_prob);
                     clip.sample(t_meas, &mut joints);
                     let (pa, pb) = (node_pos(&joints, a), node_pos(&joints, b));
                     let d = (pa - pb).length();
                     let blocked = body::blocked_length(pa, pb, &joints);
                     let clear = if d > 0.0 { 1.0 - blocked / d } else { 1.0 };
-                    let sigma = if clear >= 0.9 { p.sigma_clear } else { p.sigma_clear + (p.sigma_blocked - p.sigma_clear) * (0.9 - clear) / 0.9 };
+                    let sigma = if clear >= 0.9 {
+                        p.sigma_clear
+                    } else {
+                        p.sigma_clear + (p.sigma_blocked - p.sigma_clear) * (0.9 - clear) / 0.9
+                    };
                     let mut err = offsets[k] + rng.normal() * sigma;
                     if blocked > 0.0 {
                         err += p.nlos_bias_per_m * blocked + rng.exponential(p.nlos_tail_mean);
@@ -240,10 +272,17 @@ pub fn simulate(clip: &Clip, cfg: &SimConfig) -> Vec<RangeSample> {
                     if rng.chance(p.outlier_prob) {
                         err += rng.range(0.3, 3.0);
                     }
-                    let quality = (1.0 - 0.8 * (1.0 - clear) + rng.normal() * 0.05).clamp(0.0, 1.0) as f32;
+                    let quality =
+                        (1.0 - 0.8 * (1.0 - clear) + rng.normal() * 0.05).clamp(0.0, 1.0) as f32;
                     let t = t_meas + p.latency_s + rng.uniform() * p.latency_jitter_s;
                     if !lost {
-                        out.push(RangeSample { t, node_a: a, node_b: b, distance_m: (d + err).max(0.0), quality });
+                        out.push(RangeSample {
+                            t,
+                            node_a: a,
+                            node_b: b,
+                            distance_m: (d + err).max(0.0),
+                            quality,
+                        });
                     }
                 }
             }
@@ -259,13 +298,19 @@ mod tests {
     use crate::motion::{ClipOptions, clip_from_bvh, demo::demo_bvh};
 
     fn demo_clip() -> Clip {
-        let mut c = clip_from_bvh(&demo_bvh(12.0), "demo", "<demo>", &ClipOptions::default()).unwrap();
+        let mut c =
+            clip_from_bvh(&demo_bvh(12.0), "demo", "<demo>", &ClipOptions::default()).unwrap();
         c.center_at(1.5, 1.5);
         c
     }
 
     fn cfg(noise: NoiseModel, seed: u64) -> SimConfig {
-        SimConfig { layout: SensorLayout::feet(), anchors: Anchors::square(3.0), noise, seed }
+        SimConfig {
+            layout: SensorLayout::feet(),
+            anchors: Anchors::square(3.0),
+            noise,
+            seed,
+        }
     }
 
     #[test]
@@ -274,7 +319,10 @@ mod tests {
         let s = simulate(&clip, &cfg(NoiseModel::Clean, 0));
         assert_eq!(s.len(), clip.frame_count() * 33);
         let f = clip.frame(10);
-        let x = s.iter().find(|r| r.t == 10.0 / 30.0 && r.node_a == 0 && r.node_b == 1).unwrap();
+        let x = s
+            .iter()
+            .find(|r| r.t == 10.0 / 30.0 && r.node_a == 0 && r.node_b == 1)
+            .unwrap();
         assert!((x.distance_m - (f[0] - f[15]).length()).abs() < 1e-12);
     }
 
@@ -287,22 +335,34 @@ mod tests {
         let c = simulate(&clip, &cfg(NoiseModel::paper(), 4));
         assert_eq!(a, b);
         assert_ne!(a, c);
-        let errs: Vec<f64> = a.iter().zip(&clean).map(|(x, y)| x.distance_m - y.distance_m).collect();
+        let errs: Vec<f64> = a
+            .iter()
+            .zip(&clean)
+            .map(|(x, y)| x.distance_m - y.distance_m)
+            .collect();
         let sd = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
         // Averaging five N(0, 0.15²) gives σ = 0.15 / √5 ≈ 0.067 m.
         assert!((0.06..0.075).contains(&sd), "sd {sd}");
         // Neighbouring frames are correlated by the window (lag-1 autocorrelation 4/5 in theory).
         let pair0: Vec<f64> = errs.iter().step_by(33).copied().collect();
-        let r1 = pair0.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / pair0.iter().map(|e| e * e).sum::<f64>();
+        let r1 = pair0.windows(2).map(|w| w[0] * w[1]).sum::<f64>()
+            / pair0.iter().map(|e| e * e).sum::<f64>();
         assert!(r1 > 0.65, "lag-1 autocorrelation {r1}");
     }
 
     #[test]
     fn realistic_noise_is_biased_positive_through_the_body_and_drops_samples() {
         let clip = demo_clip();
-        let s = simulate(&clip, &cfg(NoiseModel::Realistic(RealisticNoise::default()), 1));
+        let s = simulate(
+            &clip,
+            &cfg(NoiseModel::Realistic(RealisticNoise::default()), 1),
+        );
         let expected = (clip.seconds() * 25.0) as usize * 33;
-        assert!(s.len() < expected && s.len() > expected * 9 / 10, "{} of {expected}", s.len());
+        assert!(
+            s.len() < expected && s.len() > expected * 9 / 10,
+            "{} of {expected}",
+            s.len()
+        );
         assert!(s.windows(2).all(|w| w[0].t <= w[1].t));
         // Pelvis–head (through the torso) errors are positive on average; wrist–wrist errors less so.
         let mut joints = vec![DVec3::ZERO; 24];
@@ -317,7 +377,13 @@ mod tests {
         };
         let foot_foot = mean_err(4, 5, smpl::L_FOOT, smpl::R_FOOT);
         let pelvis_head = mean_err(0, 1, smpl::PELVIS, smpl::HEAD);
-        assert!(pelvis_head > foot_foot, "pelvis–head median error {pelvis_head} vs feet {foot_foot}");
-        assert!(s.iter().all(|r| r.distance_m >= 0.0 && (0.0..=1.0).contains(&r.quality)));
+        assert!(
+            pelvis_head > foot_foot,
+            "pelvis–head median error {pelvis_head} vs feet {foot_foot}"
+        );
+        assert!(
+            s.iter()
+                .all(|r| r.distance_m >= 0.0 && (0.0..=1.0).contains(&r.quality))
+        );
     }
 }

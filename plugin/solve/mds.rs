@@ -16,8 +16,8 @@
 //!
 //! It reconstructs the sensor sites only ([`Reconstructs::SitesOnly`]).
 
-use super::{Pose, Reconstructs, SolveError, Solver, SubjectId};
 use super::trilateration::trilaterate;
+use super::{Pose, Reconstructs, SolveError, Solver, SubjectId};
 use crate::linalg::{RigidFit, fit_proper, symmetric_eigen};
 use crate::pwd::PwdFrame;
 use crate::skeleton::{Anchors, SensorLayout};
@@ -41,7 +41,11 @@ pub struct MdsProcrustes {
 impl MdsProcrustes {
     /// A solver for subjects wearing `layout`, in the frame of `anchors`.
     pub fn new(layout: SensorLayout, anchors: Anchors) -> Self {
-        Self { layout, anchors, states: HashMap::new() }
+        Self {
+            layout,
+            anchors,
+            states: HashMap::new(),
+        }
     }
 }
 
@@ -49,7 +53,9 @@ impl MdsProcrustes {
 pub fn classical_mds(d: &[f64], n: usize) -> Vec<DVec3> {
     let mut b = vec![0.0; n * n];
     let sq: Vec<f64> = d.iter().map(|x| x * x).collect();
-    let row_mean: Vec<f64> = (0..n).map(|i| (0..n).map(|j| sq[i * n + j]).sum::<f64>() / n as f64).collect();
+    let row_mean: Vec<f64> = (0..n)
+        .map(|i| (0..n).map(|j| sq[i * n + j]).sum::<f64>() / n as f64)
+        .collect();
     let total = row_mean.iter().sum::<f64>() / n as f64;
     for i in 0..n {
         for j in 0..n {
@@ -59,14 +65,25 @@ pub fn classical_mds(d: &[f64], n: usize) -> Vec<DVec3> {
     let (vals, vecs) = symmetric_eigen(&b, n);
     (0..n)
         .map(|i| {
-            let c = |k: usize| if k < vals.len() { vecs[k][i] * vals[k].max(0.0).sqrt() } else { 0.0 };
+            let c = |k: usize| {
+                if k < vals.len() {
+                    vecs[k][i] * vals[k].max(0.0).sqrt()
+                } else {
+                    0.0
+                }
+            };
             DVec3::new(c(0), c(1), c(2))
         })
         .collect()
 }
 
 fn rms(a: &[DVec3], b: &[DVec3]) -> f64 {
-    (a.iter().zip(b).map(|(p, q)| (*p - *q).length_squared()).sum::<f64>() / a.len() as f64).sqrt()
+    (a.iter()
+        .zip(b)
+        .map(|(p, q)| (*p - *q).length_squared())
+        .sum::<f64>()
+        / a.len() as f64)
+        .sqrt()
 }
 
 impl Solver for MdsProcrustes {
@@ -85,7 +102,10 @@ impl Solver for MdsProcrustes {
     fn step(&mut self, subject: SubjectId, frame: &PwdFrame) -> Result<Pose, SolveError> {
         let ns = self.layout.sites.len();
         if frame.sites != ns {
-            return Err(SolveError::WrongShape { expected: ns, got: frame.sites });
+            return Err(SolveError::WrongShape {
+                expected: ns,
+                got: frame.sites,
+            });
         }
         let state = self.states.entry(subject).or_default();
         let site_joints = self.layout.site_joints();
@@ -96,20 +116,34 @@ impl Solver for MdsProcrustes {
                 joints[j] = sites[k];
                 valid[j] = true;
             }
-            Pose { t: frame.t, joints, valid, confidence, world_anchored: anchored }
+            Pose {
+                t: frame.t,
+                joints,
+                valid,
+                confidence,
+                world_anchored: anchored,
+            }
         };
         let measured = frame.measured_pairs();
         if measured == 0 {
             return match &state.prev {
                 Some(prev) => Ok(make_pose(prev, 0.0, state.anchored)),
-                None => Err(SolveError::NotEnoughData { subject, measured, t: frame.t }),
+                None => Err(SolveError::NotEnoughData {
+                    subject,
+                    measured,
+                    t: frame.t,
+                }),
             };
         }
 
         // 3. Trilateration (done first: it also helps fill missing site–site pairs).
         let tri: Vec<Option<DVec3>> = (0..ns)
             .map(|i| {
-                let (o, x, z) = (frame.get(i, ns)?, frame.get(i, ns + 1)?, frame.get(i, ns + 2)?);
+                let (o, x, z) = (
+                    frame.get(i, ns)?,
+                    frame.get(i, ns + 1)?,
+                    frame.get(i, ns + 2)?,
+                );
                 trilaterate(&self.anchors, o, x, z)
             })
             .collect();
@@ -164,9 +198,15 @@ impl Solver for MdsProcrustes {
             let w = vec![1.0; src.len()];
             let mut best: Option<(f64, Vec<DVec3>, f64)> = None;
             for reflected in [false, true] {
-                let Some(fit) = fit_proper(&src, &dst, &w, reflected) else { continue };
+                let Some(fit) = fit_proper(&src, &dst, &w, reflected) else {
+                    continue;
+                };
                 let placed: Vec<DVec3> = shape.iter().map(|p| fit.apply(*p)).collect();
-                let cost = fit.rms + state.prev.as_ref().map_or(0.0, |prev| 0.5 * rms(&placed, prev));
+                let cost = fit.rms
+                    + state
+                        .prev
+                        .as_ref()
+                        .map_or(0.0, |prev| 0.5 * rms(&placed, prev));
                 if best.as_ref().is_none_or(|b| cost < b.0) {
                     best = Some((cost, placed, fit.rms));
                 }
@@ -175,9 +215,19 @@ impl Solver for MdsProcrustes {
             (placed, true, r)
         } else if let Some(prev) = &state.prev {
             let w = vec![1.0; ns];
-            let fits: Vec<RigidFit> = [false, true].iter().filter_map(|&r| fit_proper(&shape, prev, &w, r)).collect();
-            let fit = fits.into_iter().min_by(|a, b| a.rms.total_cmp(&b.rms)).expect("fit to previous pose");
-            (shape.iter().map(|p| fit.apply(*p)).collect(), state.anchored, fit.rms)
+            let fits: Vec<RigidFit> = [false, true]
+                .iter()
+                .filter_map(|&r| fit_proper(&shape, prev, &w, r))
+                .collect();
+            let fit = fits
+                .into_iter()
+                .min_by(|a, b| a.rms.total_cmp(&b.rms))
+                .expect("fit to previous pose");
+            (
+                shape.iter().map(|p| fit.apply(*p)).collect(),
+                state.anchored,
+                fit.rms,
+            )
         } else {
             let lift = self.anchors.centroid() + DVec3::new(0.0, 1.0, 0.0);
             (shape.iter().map(|p| *p + lift).collect(), false, 0.0)
@@ -186,12 +236,17 @@ impl Solver for MdsProcrustes {
             // Never hand out NaN: hold the last good pose instead.
             return match &state.prev {
                 Some(prev) => Ok(make_pose(prev, 0.0, state.anchored)),
-                None => Err(SolveError::NotEnoughData { subject, measured, t: frame.t }),
+                None => Err(SolveError::NotEnoughData {
+                    subject,
+                    measured,
+                    t: frame.t,
+                }),
             };
         }
         let expected = ns * (ns - 1) / 2 + 3 * ns;
         let coverage = measured as f64 / expected as f64;
-        let confidence = (coverage / (1.0 + residual / 0.05) * if filled > 0 { 0.8 } else { 1.0 }) as f32;
+        let confidence =
+            (coverage / (1.0 + residual / 0.05) * if filled > 0 { 0.8 } else { 1.0 }) as f32;
         state.prev = Some(sites.clone());
         state.anchored = anchored;
         Ok(make_pose(&sites, confidence, anchored))
@@ -231,10 +286,17 @@ mod tests {
         let anchors = Anchors::square(3.0);
         let mut s = MdsProcrustes::new(SensorLayout::feet(), anchors.clone());
         let b = body();
-        let pose = s.step(0, &PwdFrame::from_positions(0.0, &b, &anchors)).unwrap();
+        let pose = s
+            .step(0, &PwdFrame::from_positions(0.0, &b, &anchors))
+            .unwrap();
         assert!(pose.world_anchored);
         for (k, &j) in SensorLayout::feet().site_joints().iter().enumerate() {
-            assert!((pose.joints[j] - b[k]).length() < 1e-6, "site {k}: {:?} vs {:?}", pose.joints[j], b[k]);
+            assert!(
+                (pose.joints[j] - b[k]).length() < 1e-6,
+                "site {k}: {:?} vs {:?}",
+                pose.joints[j],
+                b[k]
+            );
             assert!(pose.valid[j]);
         }
         assert_eq!(pose.valid.iter().filter(|v| **v).count(), 6);
@@ -247,7 +309,10 @@ mod tests {
         let mut s = MdsProcrustes::new(SensorLayout::feet(), anchors.clone());
         let b = body();
         let empty = PwdFrame::new(0.0, 6, &anchors);
-        assert!(matches!(s.step(0, &empty), Err(SolveError::NotEnoughData { .. })));
+        assert!(matches!(
+            s.step(0, &empty),
+            Err(SolveError::NotEnoughData { .. })
+        ));
         let mut f = PwdFrame::from_positions(0.0, &b, &anchors);
         f.clear(0, 1);
         f.clear(4, 5);
@@ -260,6 +325,9 @@ mod tests {
         let held = s.step(0, &PwdFrame::new(0.1, 6, &anchors)).unwrap();
         assert_eq!(held.confidence, 0.0);
         assert_eq!(held.joints, pose.joints);
-        assert!(matches!(s.step(0, &PwdFrame::new(0.1, 5, &anchors)), Err(SolveError::WrongShape { .. })));
+        assert!(matches!(
+            s.step(0, &PwdFrame::new(0.1, 5, &anchors)),
+            Err(SolveError::WrongShape { .. })
+        ));
     }
 }

@@ -30,12 +30,20 @@ mod tests {
     fn recovers_a_point_above_the_floor_for_skewed_anchors() {
         let anchors = Anchors::new(4.0, DVec3::new(0.5, 0.0, 2.5));
         let p = DVec3::new(1.3, 1.1, 0.7);
-        let d: Vec<f64> = anchors.positions.iter().map(|a| (p - *a).length()).collect();
+        let d: Vec<f64> = anchors
+            .positions
+            .iter()
+            .map(|a| (p - *a).length())
+            .collect();
         let q = trilaterate(&anchors, d[0], d[1], d[2]).unwrap();
         assert!((p - q).length() < 1e-9, "{q:?}");
         // The mirror image below the floor has the same ranges; gravity keeps the upper one.
         let below = DVec3::new(1.3, -1.1, 0.7);
-        let d: Vec<f64> = anchors.positions.iter().map(|a| (below - *a).length()).collect();
+        let d: Vec<f64> = anchors
+            .positions
+            .iter()
+            .map(|a| (below - *a).length())
+            .collect();
         assert!(trilaterate(&anchors, d[0], d[1], d[2]).unwrap().y > 0.0);
         assert!(trilaterate(&anchors, f64::NAN, 1.0, 1.0).is_none());
     }
