@@ -91,14 +91,13 @@ impl<W: Write> RecordingWriter<W> {
 
     /// Appends one sample.
     pub fn write(&mut self, s: &RangeSample) -> std::io::Result<()> {
-        writeln!(
-            self.out,
-            "{:.6},{},{},{:.6},{:.3}",
+        write_row(
+            &mut self.out,
             s.t,
-            self.nodes[s.node_a as usize],
-            self.nodes[s.node_b as usize],
+            &self.nodes[s.node_a as usize],
+            &self.nodes[s.node_b as usize],
             s.distance_m,
-            s.quality
+            s.quality,
         )
     }
 
@@ -107,6 +106,18 @@ impl<W: Write> RecordingWriter<W> {
         self.out.flush()?;
         Ok(self.out)
     }
+}
+
+/// Writes one data row of the format (the one place that decides its precision).
+pub fn write_row(
+    out: &mut impl Write,
+    t: f64,
+    a: &str,
+    b: &str,
+    distance_m: f64,
+    quality: f32,
+) -> std::io::Result<()> {
+    writeln!(out, "{t:.6},{a},{b},{distance_m:.6},{quality:.3}")
 }
 
 fn parse_anchors(v: &str) -> Result<Anchors, String> {

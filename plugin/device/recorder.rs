@@ -8,8 +8,8 @@
 //! flag is raised (the CLI raises it on SIGINT/SIGTERM).
 
 use super::rig::Rig;
-use super::{SourceHandle, SourceMessage, SourceStatus};
-use crate::recording::{COLUMNS, MAGIC};
+use super::{DeviceSample, SourceHandle, SourceMessage, SourceStatus};
+use crate::recording::{COLUMNS, MAGIC, write_row};
 use std::collections::HashMap;
 use std::io::Write;
 use std::sync::Arc;
@@ -60,6 +60,30 @@ pub fn rig_names(rig: &Rig) -> HashMap<String, String> {
         m.insert(id.clone(), name.clone());
     }
     m
+}
+
+/// Writes one sample under its node names (raw ids where the rig has none) and counts it.
+fn write_sample(
+    out: &mut impl Write,
+    names: &HashMap<String, String>,
+    with_rig: bool,
+    s: &DeviceSample,
+    sum: &mut RecordSummary,
+) -> std::io::Result<()> {
+    let (a, b) = (names.get(&s.a), names.get(&s.b));
+    if with_rig && (a.is_none() || b.is_none()) {
+        sum.unmapped += 1;
+    }
+    write_row(
+        out,
+        s.t,
+        a.unwrap_or(&s.a),
+        b.unwrap_or(&s.b),
+        s.distance_m,
+        s.quality,
+    )?;
+    sum.samples += 1;
+    Ok(())
 }
 
 /// Writes `source` to `out` until a stop condition holds.
@@ -126,20 +150,7 @@ pub fn record(
         }
         match source.rx.recv_timeout(Duration::from_millis(20)) {
             Ok(SourceMessage::Sample(s)) => {
-                let name = |id: &String| match names.get(id) {
-                    Some(n) => (n.clone(), true),
-                    None => (id.clone(), rig.is_none()),
-                };
-                let ((a, ka), (b, kb)) = (name(&s.a), name(&s.b));
-                if !(ka && kb) {
-                    sum.unmapped += 1;
-                }
-                writeln!(
-                    out,
-                    "{:.6},{a},{b},{:.6},{:.3}",
-                    s.t, s.distance_m, s.quality
-                )?;
-                sum.samples += 1;
+                write_sample(&mut out, &names, rig.is_some(), &s, &mut sum)?
             }
             Ok(SourceMessage::Status(st)) => {
                 sum.events.push(format!("{st:?}"));
@@ -165,14 +176,7 @@ pub fn record(
     };
     for m in drain {
         if let SourceMessage::Sample(s) = m {
-            let a = names.get(&s.a).cloned().unwrap_or(s.a.clone());
-            let b = names.get(&s.b).cloned().unwrap_or(s.b.clone());
-            writeln!(
-                out,
-                "{:.6},{a},{b},{:.6},{:.3}",
-                s.t, s.distance_m, s.quality
-            )?;
-            sum.samples += 1;
+            write_sample(&mut out, &names, rig.is_some(), &s, &mut sum)?;
         }
     }
     out.flush()?;

@@ -23,22 +23,23 @@ pub enum Pace {
     AsFastAsPossible,
 }
 
-/// Waits until the sample recorded at `t` is due and returns the time stamp to give it.
-struct Pacer {
+/// Waits until the sample recorded at `t` is due and returns the time stamp to give it (shared by every
+/// source that releases pre-recorded or pre-computed samples).
+pub(super) struct Pacer {
     pace: Pace,
     t0: Option<f64>,
     start: f64,
 }
 
 impl Pacer {
-    fn new(pace: Pace) -> Self {
+    pub(super) fn new(pace: Pace) -> Self {
         Self {
             pace,
             t0: None,
             start: clock(),
         }
     }
-    fn wait(&mut self, t: f64, out: &Outbox) -> Option<f64> {
+    pub(super) fn wait(&mut self, t: f64, out: &Outbox) -> Option<f64> {
         let Pace::Speed(speed) = self.pace else {
             return Some(t);
         };

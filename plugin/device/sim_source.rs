@@ -3,13 +3,12 @@
 //! Device ids are the node names (site names and `anchor_o/x/z`), so [`super::rig::Rig::by_name`] routes
 //! them. The whole clip is simulated when the source starts; samples are then released at their times.
 
-use super::replay::Pace;
-use super::{DeviceSample, SourceHandle, SourceStatus, clock};
+use super::replay::{Pace, Pacer};
+use super::{DeviceSample, SourceHandle, SourceStatus};
 use crate::motion::Clip;
 use crate::pwd::node_names;
 use crate::sim::{SimConfig, simulate};
 use std::sync::atomic::Ordering;
-use std::time::Duration;
 
 /// Starts a simulator source for `clip` (placed over the anchors' centroid).
 pub fn spawn(
@@ -25,24 +24,10 @@ pub fn spawn(
         let samples = simulate(&clip, &cfg);
         let names = node_names(&cfg.layout.site_names(), &cfg.anchors);
         out.status(SourceStatus::Connected);
-        let start = clock();
+        let mut pacer = Pacer::new(pace);
         for s in samples {
-            let t = match pace {
-                Pace::AsFastAsPossible => s.t,
-                Pace::Speed(speed) => {
-                    let due = start + s.t / speed;
-                    loop {
-                        if out.stopping() {
-                            return;
-                        }
-                        let now = clock();
-                        if now >= due {
-                            break;
-                        }
-                        std::thread::sleep(Duration::from_secs_f64((due - now).min(0.05)));
-                    }
-                    due
-                }
+            let Some(t) = pacer.wait(s.t, &out) else {
+                return;
             };
             out.counters().packets.fetch_add(1, Ordering::Relaxed);
             let d = DeviceSample {

@@ -41,7 +41,7 @@ pub fn solve(chain: &mut Chain, target: Vec3, budget: Budget) -> SolveReport {
 mod tests {
     use super::*;
     use crate::ik::JointLimit;
-    use crate::ik::test_util::{random_chain, random_target};
+    use crate::ik::test_util::{random_chain, random_target, reachable_target};
     use crate::sim::rng::Rng;
 
     #[test]
@@ -55,14 +55,7 @@ mod tests {
         let trials = 200;
         for _ in 0..trials {
             let mut c = random_chain(&mut rng, 3);
-            let max_len = c.lengths.iter().copied().fold(0.0, f32::max);
-            let min_reach = (2.0 * max_len - c.reach()).max(0.0);
-            let target = loop {
-                let t = random_target(&mut rng, 0.85 * c.reach());
-                if t.length() > min_reach + 0.05 {
-                    break t;
-                }
-            };
+            let target = reachable_target(&mut rng, &c, 0.85);
             let r = solve(&mut c, target, budget);
             assert!(c.is_valid(1e-4));
             met += (r.error < 1e-3) as usize;

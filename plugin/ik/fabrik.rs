@@ -45,7 +45,7 @@ pub fn solve(chain: &mut Chain, target: Vec3, budget: Budget) -> SolveReport {
 mod tests {
     use super::*;
     use crate::ik::JointLimit;
-    use crate::ik::test_util::{random_chain, random_target};
+    use crate::ik::test_util::{random_chain, random_target, reachable_target};
     use crate::sim::rng::Rng;
 
     #[test]
@@ -59,14 +59,7 @@ mod tests {
         for _ in 0..300 {
             let bones = 2 + (rng.uniform() * 5.0) as usize;
             let mut c = random_chain(&mut rng, bones);
-            let max_len = c.lengths.iter().copied().fold(0.0, f32::max);
-            let min_reach = (2.0 * max_len - c.reach()).max(0.0);
-            let target = loop {
-                let t = random_target(&mut rng, 0.9 * c.reach());
-                if t.length() > min_reach + 0.05 {
-                    break t;
-                }
-            };
+            let target = reachable_target(&mut rng, &c, 0.9);
             let r = solve(&mut c, target, budget);
             assert!(
                 r.error < 1e-3,

@@ -209,6 +209,19 @@ pub(crate) mod test_util {
         Chain::new(p)
     }
 
+    /// A target the chain can reach: within `frac` of its reach and outside the hole around the root that a
+    /// bone longer than all the others together leaves.
+    pub fn reachable_target(rng: &mut Rng, c: &Chain, frac: f32) -> Vec3 {
+        let max_len = c.lengths.iter().copied().fold(0.0, f32::max);
+        let min_reach = (2.0 * max_len - c.reach()).max(0.0);
+        loop {
+            let t = random_target(rng, frac * c.reach());
+            if t.length() > min_reach + 0.05 {
+                return t;
+            }
+        }
+    }
+
     pub fn random_target(rng: &mut Rng, radius: f32) -> Vec3 {
         loop {
             let v = Vec3::new(

@@ -39,7 +39,7 @@ def segments_of(data: MotionData, length: int, count: int | None, seed: int):
     return segs
 
 
-def seed_history(model, meas, scale, anchors_n, variant, sites):
+def seed_history(model, meas, anchors_n, variant):
     """The start-up PWD [B,N,N] (normalised) from the first measurement [B,M,M] (normalised)."""
     b, m = meas.shape[0], meas.shape[1]
     ns = m - 3
@@ -59,7 +59,8 @@ def seed_history(model, meas, scale, anchors_n, variant, sites):
 
 @torch.no_grad()
 def run_autoregressive(model, cfg, segs, noise: bool, seed: int, spacing: float = 3.0):
-    """Runs segments [S,F,24,3] (metres) through the model; returns predicted [S,F,N,3] and truth nodes (metres)."""
+    """Runs segments [S,F,24,3] (metres) through the model; returns predicted [S,F,N,3], truth nodes (metres)
+    and the noisy measurements [S,F,M,M] it was given (metres)."""
     rng = np.random.default_rng(seed)
     sites = LAYOUTS[cfg["layout"]]
     w = cfg["window"]
@@ -91,7 +92,7 @@ def run_autoregressive(model, cfg, segs, noise: bool, seed: int, spacing: float 
         scale = (scale_sum / (f + 1)).astype(np.float32)[:, None, None]
         cur = meas_all[:, f] / scale
         if hist_pwd is None:
-            seed_pwd = seed_history(model, cur, scale, anchors[None] / scale, variant, sites)
+            seed_pwd = seed_history(model, cur, anchors[None] / scale, variant)
             hist_pwd = np.repeat(seed_pwd[:, None], w, axis=1)
             meas_hist = np.repeat(cur[:, None], w, axis=1)
         else:
@@ -101,8 +102,7 @@ def run_autoregressive(model, cfg, segs, noise: bool, seed: int, spacing: float 
         pwd = pwd[:, -1].numpy()
         preds[:, f] = pose * scale
         hist_pwd = np.concatenate([hist_pwd[:, 1:], pwd[:, None]], axis=1)
-    run_autoregressive.last_measurements = meas_all
-    return preds, truth
+    return preds, truth, meas_all
 
 
 def metrics(pred, truth, fps: float, variant: str, layout: str):
@@ -182,7 +182,7 @@ def mds_baseline_eee(meas, truth, layout: str, spacing: float = 3.0):
 def evaluate_segments(model, cfg, data, segments=48, length=150, noise=True, seed=0):
     model.eval()
     segs = np.stack(segments_of(data, length, segments, seed))
-    pred, truth = run_autoregressive(model, cfg, segs, noise, seed)
+    pred, truth, _ = run_autoregressive(model, cfg, segs, noise, seed)
     return metrics(pred, truth, data.fps, cfg["variant"], cfg["layout"])
 
 
@@ -210,10 +210,10 @@ def main(argv=None):
     segs = segments_of(data, args.length, None, 0)
     results = []
     for k in range(0, len(segs), 64):
-        pred, truth = run_autoregressive(model, cfg, np.stack(segs[k : k + 64]), args.noise == "paper", seed=k)
+        pred, truth, meas = run_autoregressive(model, cfg, np.stack(segs[k : k + 64]), args.noise == "paper", seed=k)
         r = metrics(pred, truth, data.fps, cfg["variant"], cfg["layout"])
         if cfg["variant"] == "h":
-            r["mds_eee_cm"] = mds_baseline_eee(run_autoregressive.last_measurements, truth, cfg["layout"])
+            r["mds_eee_cm"] = mds_baseline_eee(meas, truth, cfg["layout"])
         results.append((r, pred.shape[0]))
     total = sum(n for _, n in results)
     out = {key: sum(r[key] * n for r, n in results) / total for key in results[0][0] if key != "frames"}

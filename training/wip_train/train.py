@@ -106,8 +106,7 @@ def main(argv=None):
     train = MotionData(cfg["data"], "train")
     sampler = WindowSampler(train, cfg["window"], cfg["layout"], cfg["variant"], cfg["noise_sigma"], cfg["noise_window"], seed=cfg["seed"] + 1000 * rank)
     ckpt_path = os.path.join(args.out, "ckpt.pt")
-    step, best = 0, float("inf")
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
+    step, best, ck = 0, float("inf"), None
     if os.path.exists(ckpt_path):
         ck = torch.load(ckpt_path, map_location=device, weights_only=False)
         model.load_state_dict(ck["model"])
@@ -127,10 +126,8 @@ def main(argv=None):
 
     stage = 1 if step < cfg["steps_stage1"] else 2
     opt = configure_stage(stage)
-    if os.path.exists(ckpt_path):
-        ck = torch.load(ckpt_path, map_location=device, weights_only=False)
-        if ck.get("stage") == stage and "opt" in ck:
-            opt.load_state_dict(ck["opt"])
+    if ck is not None and ck.get("stage") == stage and "opt" in ck:
+        opt.load_state_dict(ck["opt"])
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     frac = sum(p.numel() for p in model.parameters() if p.requires_grad) / sum(p.numel() for p in model.parameters())
     if rank == 0:
