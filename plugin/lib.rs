@@ -4,18 +4,22 @@
 //! other and three ground anchors; solvers turn the noisy distance matrices into joint positions in the
 //! anchors' world frame.
 //!
-//! This crate's engine-agnostic core (everything here; no Bevy) covers the data flow of one frame:
+//! This crate's engine-agnostic core (everything but [`crate::bevy`]) covers the data flow of one frame:
 //!
 //! ```text
-//! motion (BVH → SMPL-24 clip) ─▶ sim (UWB ranges + noise) ─▶ assemble (PwdFrame + mask)
-//!        ─▶ solve (Solver: MDS+Procrustes, later WiP) ─▶ Pose ─▶ metrics / eval
+//! device (UWB sources) or motion (BVH → SMPL-24 clip) ─▶ sim (UWB ranges + noise)
+//!        ─▶ assemble (PwdFrame + mask) ─▶ solve (Solver: WiP model, MDS+Procrustes) ─▶ Pose ─▶ metrics / eval
 //! ```
+//!
+//! The Bevy layer ([`crate::bevy`], feature `bevy`) wraps it as `WipMocapPlugin`: sources as a resource,
+//! subjects as entities, inference on worker threads, poses as components.
 //!
 //! - [`skeleton`]: SMPL-24, sensor layouts (`feet`, `knees`, declared ones), anchors.
 //! - [`motion`]: BVH read/write, forward kinematics, skeleton maps, units and axes, resampling, datasets.
 //! - [`sim`]: the UWB simulator and its noise models (`clean`, `paper`, `realistic`).
 //! - [`assemble`]: asynchronous range samples → fixed-rate [`pwd::PwdFrame`]s.
-//! - [`solve`]: the [`solve::Solver`] trait and the geometric baseline [`solve::MdsProcrustes`].
+//! - [`solve`]: the [`solve::Solver`] trait, the WiP runtime ([`solve::wip`]: ONNX Runtime or tract), the
+//!   geometric baseline [`solve::MdsProcrustes`], and [`solve::SolverWorker`] to run any solver off-thread.
 //! - [`metrics`] and [`eval`]: the project's metrics and the end-to-end evaluation behind `wip-mocap eval`.
 //! - [`recording`]: the CSV recording format.
 //! - [`ik`]: FABRIK, CCD and two-bone IK on joint positions, with hinge and cone limits.
@@ -39,6 +43,8 @@
 #![warn(missing_docs)]
 
 pub mod assemble;
+#[cfg(feature = "bevy")]
+pub mod bevy;
 pub mod device;
 pub mod eval;
 pub mod ik;

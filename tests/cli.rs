@@ -24,7 +24,25 @@ fn json(path: &Path) -> serde_json::Value {
 fn eval_runs_on_the_built_in_demo_and_writes_the_documented_json() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("r.json");
+    // The default solver is the built-in WiP-H model: the full body.
     let o = run(&["eval", "--json", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let w = json(&out);
+    assert!(
+        w["solver"]
+            .as_str()
+            .unwrap()
+            .starts_with("wip:wip_h_feet.onnx"),
+        "{}",
+        w["solver"]
+    );
+    assert_eq!(w["solver_output"], "full_body");
+    assert_eq!(w["joints_evaluated"].as_array().unwrap().len(), 24);
+    let (pe, eee) = (w["pe_cm"].as_f64().unwrap(), w["eee_cm"].as_f64().unwrap());
+    assert!(pe > 0.5 && pe < 20.0 && eee < 25.0, "PE {pe} EEE {eee}");
+    assert!(w["foot_contact"].as_f64().is_some());
+
+    let o = run(&["eval", "--solver", "mds", "--json", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let table = String::from_utf8_lossy(&o.stdout);
     assert!(
@@ -63,7 +81,7 @@ fn eval_runs_on_the_built_in_demo_and_writes_the_documented_json() {
     // Same seed, same numbers; clean input on the knees layout is exact at the sites.
     let again = dir.path().join("again.json");
     assert!(
-        run(&["eval", "--json", again.to_str().unwrap()])
+        run(&["eval", "--solver", "mds", "--json", again.to_str().unwrap()])
             .status
             .success()
     );
@@ -72,6 +90,8 @@ fn eval_runs_on_the_built_in_demo_and_writes_the_documented_json() {
     assert!(
         run(&[
             "eval",
+            "--solver",
+            "mds",
             "--noise",
             "clean",
             "--layout",
@@ -93,6 +113,8 @@ fn eval_runs_on_the_built_in_demo_and_writes_the_documented_json() {
     assert!(
         run(&[
             "eval",
+            "--solver",
+            "mds",
             "--noise",
             "realistic",
             "--json",
@@ -190,7 +212,13 @@ fn bad_invocations_fail_with_clear_messages() {
     );
     let o = run(&["eval", "--solver", "model.onnx"]);
     assert!(
-        !o.status.success() && stderr(&o).contains("no WiP runtime"),
+        !o.status.success() && stderr(&o).contains("model.onnx: No such file"),
+        "{}",
+        stderr(&o)
+    );
+    let o = run(&["eval", "--solver", "wip", "--backend", "cuda"]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("unknown backend `cuda`"),
         "{}",
         stderr(&o)
     );
@@ -488,7 +516,7 @@ fn record_from_the_simulator_and_from_a_replay_with_limits() {
         c.to_str().unwrap(),
     ]);
     assert!(
-        !o.status.success() && stderr(&o).contains("rig.toml:10: anchor_o must be at [0, 0, 0]"),
+        !o.status.success() && stderr(&o).contains("rig.toml:13: anchor_o must be at [0, 0, 0]"),
         "{}",
         stderr(&o)
     );
@@ -559,4 +587,72 @@ fn record_flushes_everything_on_sigint() {
         "every sample the recorder counted is in the file"
     );
     assert!(n > 100);
+}
+
+#[test]
+fn bench_writes_the_documented_json_and_eval_takes_a_model_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("bench.json");
+    let o = run(&[
+        "bench",
+        "--backend",
+        "tract",
+        "--subjects",
+        "3",
+        "--steps",
+        "12",
+        "--json",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v = json(&out);
+    let r = &v.as_array().expect("an array")[0];
+    for key in [
+        "backend",
+        "model",
+        "step_ms_p50",
+        "step_ms_p99",
+        "subjects",
+        "subject_frames_per_s",
+        "session_run_ms_p50",
+        "runtime_overhead_pct",
+    ] {
+        assert!(r.get(key).is_some(), "missing {key}");
+    }
+    assert_eq!(r["backend"], "tract");
+    assert_eq!(r["subjects"], 3);
+    assert!(r["step_ms_p50"].as_f64().unwrap() > 0.0);
+    assert!(r["step_ms_p99"].as_f64().unwrap() >= r["step_ms_p50"].as_f64().unwrap());
+
+    let model = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/wip/tiny_h.onnx"
+    );
+    let o = run(&[
+        "eval",
+        "--solver",
+        model,
+        "--backend",
+        "tract",
+        "--noise",
+        "clean",
+        "--json",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("WiP model tiny_h.onnx on tract"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(json(&out)["solver"], "wip:tiny_h.onnx (tract)");
+
+    let o = run(&[
+        "bench",
+        "--solver",
+        "/nonexistent.onnx",
+        "--backend",
+        "tract",
+    ]);
+    assert!(!o.status.success() && stderr(&o).contains("/nonexistent.onnx"));
 }

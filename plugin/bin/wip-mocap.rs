@@ -5,6 +5,7 @@
 //! - `dataset build`: a BVH tree → one `.npz` for training.
 //! - `demo`: writes the built-in demo motion as BVH.
 //! - `record`: any source URI to a recording; `devices`: what UWB hardware answers.
+//! - `bench`: WiP runtime latency and throughput per backend (median, p99, batched subject-frames/s).
 //!
 //! Without `--motion`, `eval` and `simulate` use the built-in demo walk, so the tool works with no set-up.
 
@@ -68,6 +69,8 @@ enum Command {
         #[arg(long, default_value_t = 0.5)]
         listen: f64,
     },
+    /// Benchmark the WiP runtime: step latency (median, p99) for one subject and batched throughput.
+    Bench(BenchArgs),
     /// Write the built-in demo motion (a procedural walk) as a BVH file.
     Demo {
         /// Output BVH file.
@@ -137,9 +140,12 @@ struct EvalArgs {
     /// A BVH file or a directory of them; the built-in demo walk when absent.
     #[arg(long)]
     motion: Option<PathBuf>,
-    /// Solver: `mds`, or a WiP model (`PATH.onnx`).
-    #[arg(long, default_value = "mds")]
+    /// Solver: `wip` (the built-in WiP-H model), `wip-si` (built-in WiP-SI), `mds`, or a WiP model
+    /// file `PATH.onnx`.
+    #[arg(long, default_value = "wip")]
     solver: String,
+    #[command(flatten)]
+    runtime: RuntimeArgs,
     #[command(flatten)]
     conv: ConversionArgs,
     #[command(flatten)]
@@ -155,6 +161,38 @@ struct EvalArgs {
     #[arg(long, default_value_t = 0)]
     split_seed: u64,
     /// Write the report as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Args, Clone)]
+struct RuntimeArgs {
+    /// WiP inference backend: auto (ONNX Runtime when found, else tract), onnxruntime, tract.
+    #[arg(long, default_value = "auto")]
+    backend: String,
+    /// WiP de-jitter strength (σ of the half-normal weights, frames); 0 = off.
+    #[arg(long, default_value_t = 1.0)]
+    dejitter: f64,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// Model: `wip` (built-in WiP-H), `wip-si`, or `PATH.onnx`.
+    #[arg(long, default_value = "wip")]
+    solver: String,
+    /// Backend: all (each available backend, one process each), auto, onnxruntime, tract.
+    #[arg(long, default_value = "all")]
+    backend: String,
+    /// Subjects batched in the throughput measurement.
+    #[arg(long, default_value_t = 16)]
+    subjects: usize,
+    /// Timed steps per measurement.
+    #[arg(long, default_value_t = 300)]
+    steps: usize,
+    /// Intra-op threads per inference.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Write the results as a JSON array here.
     #[arg(long)]
     json: Option<PathBuf>,
 }
@@ -196,6 +234,7 @@ fn main() -> ExitCode {
             samples,
         } => run_record(&source, rig.as_deref(), &out, seconds, samples),
         Command::Devices { listen } => run_devices(listen),
+        Command::Bench(a) => run_bench(a),
         Command::Demo { out, seconds } => {
             if !(seconds > 0.0 && seconds.is_finite()) {
                 Err(format!("--seconds must be positive, got {seconds}"))
@@ -266,19 +305,127 @@ fn setup(s: &SetupArgs) -> Result<EvalConfig, String> {
     })
 }
 
-fn make_solver(name: &str, cfg: &EvalConfig) -> Result<Box<dyn Solver>, String> {
+fn make_solver(name: &str, cfg: &EvalConfig, rt: &RuntimeArgs) -> Result<Box<dyn Solver>, String> {
     match name {
         "mds" => Ok(Box::new(MdsProcrustes::new(
             cfg.layout.clone(),
             cfg.anchors.clone(),
         ))),
-        other if other.ends_with(".onnx") => Err(format!(
-            "--solver {other}: this build has no WiP runtime yet (the ONNX runtime lands with the `onnxruntime` feature); use --solver mds"
-        )),
+        "wip" | "wip-h" | "wip-si" => make_wip(name, cfg, rt),
+        other if other.ends_with(".onnx") => make_wip(name, cfg, rt),
         other => Err(format!(
-            "unknown solver `{other}`: expected `mds` or a WiP model file `PATH.onnx`"
+            "unknown solver `{other}`: expected `wip`, `wip-si`, `mds` or a WiP model file `PATH.onnx`"
         )),
     }
+}
+
+#[cfg(feature = "wip-runtime")]
+fn make_wip(name: &str, cfg: &EvalConfig, rt: &RuntimeArgs) -> Result<Box<dyn Solver>, String> {
+    use wip_mocap::solve::wip::{Backend, WipModel, WipOptions, WipSolver};
+    let model = WipModel::open(name).map_err(|e| e.to_string())?;
+    let mut opts = WipOptions::new(cfg.anchors.clone());
+    opts.backend = Backend::parse(&rt.backend)?;
+    opts.dejitter = rt.dejitter;
+    let solver = WipSolver::new(&model, cfg.layout.clone(), opts).map_err(|e| e.to_string())?;
+    eprintln!(
+        "WiP model {} on {}",
+        model.name(),
+        solver.backend().describe()
+    );
+    Ok(Box::new(solver))
+}
+
+#[cfg(not(feature = "wip-runtime"))]
+fn make_wip(name: &str, _: &EvalConfig, _: &RuntimeArgs) -> Result<Box<dyn Solver>, String> {
+    Err(format!(
+        "--solver {name}: this build has no WiP runtime (build with the `wip-runtime` feature); use --solver mds"
+    ))
+}
+
+#[cfg(feature = "wip-runtime")]
+fn run_bench(a: BenchArgs) -> Result<(), String> {
+    use wip_mocap::solve::wip::{Backend, WipModel, WipOptions, bench};
+    let backends: Vec<&str> = match a.backend.as_str() {
+        "all" => vec!["onnxruntime", "tract"],
+        one => {
+            Backend::parse(one)?;
+            vec![one]
+        }
+    };
+    let mut results: Vec<serde_json::Value> = Vec::new();
+    if backends.len() > 1 {
+        // ort's backend is process-global: each backend runs in a child process of its own.
+        let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+        for b in backends {
+            let dir = tempfile_path(&format!("bench-{b}.json"));
+            let status = std::process::Command::new(&exe)
+                .args(["bench", "--solver", &a.solver, "--backend", b])
+                .args([
+                    "--subjects",
+                    &a.subjects.to_string(),
+                    "--steps",
+                    &a.steps.to_string(),
+                ])
+                .args(["--threads", &a.threads.to_string(), "--json"])
+                .arg(&dir)
+                .status()
+                .map_err(|e| e.to_string())?;
+            if !status.success() {
+                eprintln!("({b} unavailable: see above)");
+                continue;
+            }
+            let text = std::fs::read_to_string(&dir).map_err(|e| e.to_string())?;
+            let _ = std::fs::remove_file(&dir);
+            let v: Vec<serde_json::Value> =
+                serde_json::from_str(&text).map_err(|e| e.to_string())?;
+            results.extend(v);
+        }
+        if results.is_empty() {
+            return Err("no backend could run".into());
+        }
+    } else {
+        let model = WipModel::open(&a.solver).map_err(|e| e.to_string())?;
+        let layout = wip_mocap::skeleton::LayoutRegistry::default()
+            .get(&model.contract.layout)
+            .map(|l| l.clone())
+            .unwrap_or_else(|_| wip_mocap::skeleton::SensorLayout::feet());
+        let mut opts = WipOptions::new(Anchors::square(3.0));
+        opts.backend = Backend::parse(backends[0])?;
+        opts.threads = a.threads;
+        let r = bench::run(&model, layout, opts, a.subjects, a.steps)?;
+        println!(
+            "{:<12} {}: step p50 {:.3} ms  p99 {:.3} ms  (bare Session::run {:.3} ms, runtime +{:.1} %)  {} subjects batched: {:.3} ms/step = {:.0} subject-frames/s",
+            r.backend,
+            r.model,
+            r.step_ms_p50,
+            r.step_ms_p99,
+            r.session_run_ms_p50,
+            r.runtime_overhead_pct,
+            r.subjects,
+            r.batch_step_ms_p50,
+            r.subject_frames_per_s
+        );
+        eprintln!(
+            "  ({}; {} thread(s), {} steps)",
+            r.backend_detail, r.threads, r.steps
+        );
+        results.push(serde_json::to_value(&r).map_err(|e| e.to_string())?);
+    }
+    if let Some(out) = a.json {
+        let text = serde_json::to_string_pretty(&results).map_err(|e| e.to_string())?;
+        std::fs::write(&out, text + "\n").map_err(|e| format!("{}: {e}", out.display()))?;
+    }
+    Ok(())
+}
+
+#[cfg(feature = "wip-runtime")]
+fn tempfile_path(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("wip-mocap-{}-{name}", std::process::id()))
+}
+
+#[cfg(not(feature = "wip-runtime"))]
+fn run_bench(_: BenchArgs) -> Result<(), String> {
+    Err("bench measures the WiP runtime: build with the `wip-runtime` feature".into())
 }
 
 fn demo_clip(opts: &ClipOptions) -> Clip {
@@ -300,7 +447,7 @@ fn bar(len: usize, what: &str) -> ProgressBar {
 fn run_eval(a: EvalArgs) -> Result<(), String> {
     let opts = clip_options(&a.conv)?;
     let cfg = setup(&a.setup)?;
-    let mut solver = make_solver(&a.solver, &cfg)?;
+    let mut solver = make_solver(&a.solver, &cfg, &a.runtime)?;
     let mut report = ReportBuilder::default();
     let mut skipped = 0usize;
     let mut source = "built-in demo walk (60 s)".to_string();

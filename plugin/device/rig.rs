@@ -14,6 +14,10 @@
 //!           r_wrist = "4E:21:0004", l_foot = "4E:21:0005", r_foot = "4E:21:0006" }
 //! ```
 //!
+//! Optional: `sources = ["cdp://239.255.76.67:7667"]` at the top lists the sources to open (the Bevy plugin
+//! opens them at start-up), and `solver = "wip" | "wip-si" | "mds" | "PATH.onnx"` on a subject picks its
+//! solver.
+//!
 //! Device ids are strings: a CDP serial as printed (`4E:21:0001`), an NLink id with its role (`T1`, `A0`),
 //! or a text board's label. Several subjects share the anchors. Every error names the file and line.
 
@@ -29,6 +33,8 @@ use super::DeviceSample;
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RigFile {
+    #[serde(default)]
+    sources: Vec<String>,
     anchors: BTreeMap<String, AnchorEntry>,
     #[serde(default, rename = "subject")]
     subjects: Vec<SubjectEntry>,
@@ -47,6 +53,8 @@ struct SubjectEntry {
     name: String,
     #[serde(default = "default_layout")]
     layout: String,
+    #[serde(default)]
+    solver: Option<String>,
     sites: BTreeMap<String, String>,
 }
 
@@ -63,6 +71,8 @@ pub struct RigSubject {
     pub layout: SensorLayout,
     /// Device id of each site, in layout order.
     pub site_ids: Vec<String>,
+    /// The solver the file asks for (`wip`, `wip-si`, `mds` or a model path), if any.
+    pub solver: Option<String>,
 }
 
 impl RigSubject {
@@ -81,6 +91,8 @@ pub struct Rig {
     pub anchor_ids: [String; 3],
     /// The subjects.
     pub subjects: Vec<RigSubject>,
+    /// Source URIs the file lists (`sources = ["cdp://…"]`), opened by the Bevy plugin at start-up.
+    pub sources: Vec<String>,
 }
 
 /// A rig error with its location.
@@ -233,12 +245,14 @@ impl Rig {
                 name: s.name.clone(),
                 layout,
                 site_ids,
+                solver: s.solver.clone(),
             });
         }
         Ok(Self {
             anchors,
             anchor_ids: ids,
             subjects,
+            sources: file.sources,
         })
     }
 
@@ -254,7 +268,9 @@ impl Rig {
                 name: "subject".into(),
                 layout,
                 site_ids,
+                solver: None,
             }],
+            sources: Vec::new(),
         }
     }
 }

@@ -6,8 +6,11 @@
 
 pub mod mds;
 pub mod trilateration;
+pub mod wip;
+pub mod worker;
 
 pub use mds::MdsProcrustes;
+pub use worker::{SolverWorker, WorkerOutput, WorkerStats};
 
 use crate::pwd::PwdFrame;
 use glam::DVec3;
@@ -61,6 +64,9 @@ pub enum SolveError {
         /// Frame time.
         t: f64,
     },
+    /// The solver's engine failed (a learned model's inference, a worker that stopped).
+    #[error("solver runtime: {0}")]
+    Runtime(String),
 }
 
 /// A reconstruction algorithm with per-subject state.

@@ -1,0 +1,382 @@
+//! [`UwbDevices`]: the UWB sources as an ECS resource, and the system that drains them.
+
+use super::MocapSystems;
+use crate::device::rig::{Rig, Router};
+use crate::device::{
+    CounterSnapshot, DEFAULT_CAPACITY, DeviceSample, SourceHandle, SourceMessage, SourceStatus,
+};
+use crate::motion::Clip;
+use crate::pwd::node_names;
+use crate::sim::{RangeSample, SimConfig, simulate};
+use crate::skeleton::LayoutRegistry;
+use bevy::prelude::*;
+use std::collections::{BTreeMap, HashMap};
+
+/// Identifies a source within [`UwbDevices`] (never reused).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct SourceId(pub u64);
+
+/// A source's state as the app sees it.
+#[derive(Clone, Debug, PartialEq)]
+pub enum DeviceStatus {
+    /// Opened, nothing heard yet.
+    Starting,
+    /// Reading.
+    Connected,
+    /// The transport went away; the source keeps trying to reopen it.
+    Disconnected(String),
+    /// The last recoverable error.
+    Error(String),
+    /// A replay or simulation ended.
+    Finished,
+}
+
+/// One device-to-device link of a source.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LinkStats {
+    /// Samples received.
+    pub samples: u64,
+    /// Sample rate (exponential moving average), Hz.
+    pub rate_hz: f64,
+    /// Time of the newest sample (the source's clock), seconds.
+    pub last_t: f64,
+    /// Quality of the newest sample, 0–1.
+    pub quality: f32,
+    /// Newest distance, metres.
+    pub distance_m: f64,
+}
+
+/// Where a source's samples come from.
+enum Feed {
+    /// A device thread (CDP, NLink, serial text, replay, real-time simulator).
+    Thread(SourceHandle),
+    /// A simulated motion released in step with the app's `Time` (samples stamped with motion time).
+    Lockstep {
+        samples: Vec<DeviceSample>,
+        next: usize,
+        started_at: Option<f64>,
+    },
+}
+
+/// One source in [`UwbDevices`].
+pub struct DeviceSource {
+    /// The URI (or description) it was opened with.
+    pub uri: String,
+    /// The rig that maps its device ids onto subjects.
+    pub rig: Rig,
+    /// Its current status.
+    pub status: DeviceStatus,
+    /// Per link (device ids, sorted), its statistics.
+    pub links: BTreeMap<(String, String), LinkStats>,
+    /// Newest sample time on the source's clock, seconds.
+    pub newest_t: Option<f64>,
+    /// App time (`Time::elapsed_secs_f64`) of the newest sample.
+    pub last_heard_app_s: Option<f64>,
+    /// Transport counters (packets, malformed, dropped on overflow, reconnects).
+    pub counters: CounterSnapshot,
+    /// Samples whose device ids the rig does not know, by id.
+    pub unknown_ids: BTreeMap<String, u64>,
+    feed: Feed,
+    router: Router,
+}
+
+impl DeviceSource {
+    /// The age of a link's newest sample relative to the source's newest sample, seconds.
+    pub fn link_age_s(&self, link: &LinkStats) -> f64 {
+        self.newest_t.map_or(0.0, |n| (n - link.last_t).max(0.0))
+    }
+
+    /// Index of the rig subject called `name`.
+    pub fn rig_subject(&self, name: &str) -> Option<usize> {
+        self.rig.subjects.iter().position(|s| s.name == name)
+    }
+}
+
+/// The UWB sources of the app. Add and remove them at any time; [`super::MocapSubject`]s name them.
+#[derive(Resource, Default)]
+pub struct UwbDevices {
+    sources: BTreeMap<SourceId, DeviceSource>,
+    next_id: u64,
+    /// Routed samples of this frame, per (source, rig subject), for the reconstruction to take.
+    pub(crate) inbox: HashMap<(SourceId, usize), Vec<RangeSample>>,
+    removed: Vec<SourceId>,
+}
+
+impl UwbDevices {
+    /// Opens a source URI (see [`crate::device`] for the schemes). The simulator implies its rig; other
+    /// sources need [`UwbDevices::add_with_rig`].
+    pub fn add(&mut self, uri: &str) -> Result<SourceId, String> {
+        let spec = crate::device::SourceSpec::parse(uri)?;
+        let rig = spec.implied_rig(&LayoutRegistry::default()).ok_or_else(|| {
+            format!("{uri}: this source needs a rig (which device sits where): use add_with_rig or a rig file")
+        })?;
+        self.add_with_rig(uri, rig)
+    }
+
+    /// Opens a source URI with a rig.
+    pub fn add_with_rig(&mut self, uri: &str, rig: Rig) -> Result<SourceId, String> {
+        let handle = crate::device::open_source(uri, DEFAULT_CAPACITY)?;
+        Ok(self.add_handle(handle, rig))
+    }
+
+    /// Adds an already running source.
+    pub fn add_handle(&mut self, handle: SourceHandle, rig: Rig) -> SourceId {
+        let uri = handle.name.clone();
+        self.insert(uri, rig, Feed::Thread(handle))
+    }
+
+    /// Adds a simulated subject whose samples are released as the app's `Time` advances (deterministic
+    /// under `TimeUpdateStrategy::ManualDuration`); sample times are the motion's own time. Device ids are
+    /// the node names, routed by [`Rig::by_name`].
+    pub fn add_simulated(&mut self, clip: &Clip, cfg: &SimConfig) -> SourceId {
+        let mut clip = clip.clone();
+        let c = cfg.anchors.centroid();
+        clip.center_at(c.x, c.z);
+        let names = node_names(&cfg.layout.site_names(), &cfg.anchors);
+        let samples = simulate(&clip, cfg)
+            .into_iter()
+            .map(|s| DeviceSample {
+                t: s.t,
+                a: names[s.node_a as usize].clone(),
+                b: names[s.node_b as usize].clone(),
+                distance_m: s.distance_m,
+                quality: s.quality,
+                rssi_dbm: None,
+            })
+            .collect();
+        let rig = Rig::by_name(cfg.layout.clone(), cfg.anchors.clone());
+        self.insert(
+            format!("simulated:{}", clip.name),
+            rig,
+            Feed::Lockstep {
+                samples,
+                next: 0,
+                started_at: None,
+            },
+        )
+    }
+
+    fn insert(&mut self, uri: String, rig: Rig, feed: Feed) -> SourceId {
+        let id = SourceId(self.next_id);
+        self.next_id += 1;
+        let router = Router::new(&rig);
+        self.sources.insert(
+            id,
+            DeviceSource {
+                uri,
+                rig,
+                status: DeviceStatus::Starting,
+                links: BTreeMap::new(),
+                newest_t: None,
+                last_heard_app_s: None,
+                counters: CounterSnapshot::default(),
+                unknown_ids: BTreeMap::new(),
+                feed,
+                router,
+            },
+        );
+        id
+    }
+
+    /// Stops and removes a source (its thread is joined); subjects that used it are reported lost.
+    pub fn remove(&mut self, id: SourceId) -> bool {
+        let gone = self.sources.remove(&id).is_some();
+        if gone {
+            self.removed.push(id);
+        }
+        gone
+    }
+
+    /// A source.
+    pub fn get(&self, id: SourceId) -> Option<&DeviceSource> {
+        self.sources.get(&id)
+    }
+
+    /// Every source, by id.
+    pub fn iter(&self) -> impl Iterator<Item = (SourceId, &DeviceSource)> {
+        self.sources.iter().map(|(k, v)| (*k, v))
+    }
+
+    /// Number of sources.
+    pub fn len(&self) -> usize {
+        self.sources.len()
+    }
+
+    /// True when there are no sources.
+    pub fn is_empty(&self) -> bool {
+        self.sources.is_empty()
+    }
+}
+
+/// A source opened and was heard from.
+#[derive(Message, Debug, Clone, PartialEq)]
+pub struct DeviceConnected {
+    /// The source.
+    pub source: SourceId,
+    /// Its URI.
+    pub uri: String,
+}
+
+/// A source lost its transport (unplugged, closed) or was removed.
+#[derive(Message, Debug, Clone, PartialEq)]
+pub struct DeviceDisconnected {
+    /// The source.
+    pub source: SourceId,
+    /// Why.
+    pub reason: String,
+}
+
+/// A source reported an error.
+#[derive(Message, Debug, Clone, PartialEq)]
+pub struct DeviceError {
+    /// The source.
+    pub source: SourceId,
+    /// The message.
+    pub message: String,
+}
+
+/// Adds [`UwbDevices`], the device messages and `read_devices`.
+pub struct MocapDevicesPlugin;
+
+impl Plugin for MocapDevicesPlugin {
+    fn build(&self, app: &mut App) {
+        super::ensure_sets(app);
+        app.init_resource::<UwbDevices>()
+            .add_message::<DeviceConnected>()
+            .add_message::<DeviceDisconnected>()
+            .add_message::<DeviceError>()
+            .add_systems(PreUpdate, read_devices.in_set(MocapSystems::ReadDevices));
+    }
+}
+
+/// Messages one source produced this frame, applied after the borrow of the source ends.
+enum Note {
+    Connected,
+    Disconnected(String),
+    Error(String),
+}
+
+fn read_devices(
+    time: Res<Time>,
+    mut devices: ResMut<UwbDevices>,
+    mut connected: MessageWriter<DeviceConnected>,
+    mut disconnected: MessageWriter<DeviceDisconnected>,
+    mut errors: MessageWriter<DeviceError>,
+) {
+    let now = time.elapsed_secs_f64();
+    let devices = &mut *devices;
+    devices.inbox.clear();
+    for id in devices.removed.drain(..) {
+        disconnected.write(DeviceDisconnected {
+            source: id,
+            reason: "removed".into(),
+        });
+    }
+    for (&id, src) in devices.sources.iter_mut() {
+        let mut notes = Vec::new();
+        let mut batch: Vec<DeviceSample> = Vec::new();
+        match &mut src.feed {
+            Feed::Thread(h) => {
+                // A bounded drain per frame: a flooding source cannot stall the frame; the rest waits in
+                // its bounded channel, where the oldest is dropped and counted.
+                for msg in h.rx.try_iter().take(200_000) {
+                    match msg {
+                        SourceMessage::Sample(s) => batch.push(s),
+                        SourceMessage::Status(SourceStatus::Connected) => {
+                            notes.push(Note::Connected)
+                        }
+                        SourceMessage::Status(SourceStatus::Disconnected(why)) => {
+                            notes.push(Note::Disconnected(why))
+                        }
+                        SourceMessage::Status(SourceStatus::Error(e)) => notes.push(Note::Error(e)),
+                        SourceMessage::Status(SourceStatus::Finished) => {
+                            src.status = DeviceStatus::Finished
+                        }
+                    }
+                }
+                src.counters = h.counters.snapshot();
+            }
+            Feed::Lockstep {
+                samples,
+                next,
+                started_at,
+            } => {
+                let t0 = *started_at.get_or_insert_with(|| {
+                    notes.push(Note::Connected);
+                    now
+                });
+                let clip_t = now - t0;
+                while *next < samples.len() && samples[*next].t <= clip_t + 1e-9 {
+                    batch.push(samples[*next].clone());
+                    *next += 1;
+                }
+                if *next == samples.len() {
+                    src.status = DeviceStatus::Finished;
+                }
+                src.counters.samples = *next as u64;
+            }
+        }
+        for n in notes {
+            match n {
+                Note::Connected => {
+                    src.status = DeviceStatus::Connected;
+                    connected.write(DeviceConnected {
+                        source: id,
+                        uri: src.uri.clone(),
+                    });
+                }
+                Note::Disconnected(why) => {
+                    src.status = DeviceStatus::Disconnected(why.clone());
+                    disconnected.write(DeviceDisconnected {
+                        source: id,
+                        reason: why,
+                    });
+                }
+                Note::Error(e) => {
+                    src.status = DeviceStatus::Error(e.clone());
+                    errors.write(DeviceError {
+                        source: id,
+                        message: e,
+                    });
+                }
+            }
+        }
+        if batch.is_empty() {
+            continue;
+        }
+        src.last_heard_app_s = Some(now);
+        for s in &batch {
+            src.newest_t = Some(src.newest_t.map_or(s.t, |t: f64| t.max(s.t)));
+            let key = if s.a <= s.b {
+                (s.a.clone(), s.b.clone())
+            } else {
+                (s.b.clone(), s.a.clone())
+            };
+            let link = src.links.entry(key).or_insert(LinkStats {
+                samples: 0,
+                rate_hz: 0.0,
+                last_t: s.t,
+                quality: s.quality,
+                distance_m: s.distance_m,
+            });
+            let dt = s.t - link.last_t;
+            if link.samples > 0 && dt > 1e-6 {
+                let inst = 1.0 / dt;
+                link.rate_hz = if link.rate_hz == 0.0 {
+                    inst
+                } else {
+                    0.9 * link.rate_hz + 0.1 * inst
+                };
+            }
+            link.samples += 1;
+            link.last_t = link.last_t.max(s.t);
+            link.quality = s.quality;
+            link.distance_m = s.distance_m;
+            let inbox = &mut devices.inbox;
+            src.router.route(s, |subject, r| {
+                inbox.entry((id, subject)).or_default().push(r)
+            });
+        }
+        src.unknown_ids = src.router.unknown.clone();
+    }
+}

@@ -1,0 +1,90 @@
+//! Debug gizmos: each subject's bones and sensor sites, the anchors, and the measured links coloured by
+//! quality (green good, red poor) and fading with age.
+
+use super::MocapSystems;
+use super::devices::UwbDevices;
+use super::reconstruction::{MocapPose, MocapSubject};
+use bevy::prelude::*;
+
+/// The plugin's gizmo group: toggle or restyle it through `GizmoConfigStore`.
+#[derive(Default, Reflect, GizmoConfigGroup)]
+pub struct MocapGizmos;
+
+/// Adds the gizmo group and `draw_mocap_gizmos` (needs Bevy's `GizmoPlugin`, part of `DefaultPlugins`).
+pub struct MocapGizmosPlugin;
+
+impl Plugin for MocapGizmosPlugin {
+    fn build(&self, app: &mut App) {
+        super::ensure_sets(app);
+        app.init_gizmo_group::<MocapGizmos>()
+            .add_systems(PostUpdate, draw_mocap_gizmos.in_set(MocapSystems::Gizmos));
+    }
+}
+
+/// Link colour: hue from quality, alpha fading to 0.15 over half a second of age.
+pub(crate) fn link_color(quality: f32, age_s: f64) -> Color {
+    let q = quality.clamp(0.0, 1.0);
+    let alpha = (1.0 - (age_s / 0.5) as f32).clamp(0.15, 1.0);
+    Color::srgba(1.0 - q, q, 0.1, alpha)
+}
+
+fn draw_mocap_gizmos(
+    mut gizmos: Gizmos<MocapGizmos>,
+    devices: Option<Res<UwbDevices>>,
+    subjects: Query<(&MocapSubject, &MocapPose)>,
+) {
+    let bone = Color::srgb(0.9, 0.9, 0.95);
+    let site = Color::srgb(1.0, 0.6, 0.1);
+    let anchor = Color::srgb(0.2, 0.6, 1.0);
+    for (subject, pose) in &subjects {
+        for (c, p) in pose.parents.iter().enumerate() {
+            if let Some(p) = *p
+                && pose.valid.get(c) == Some(&true)
+                && pose.valid.get(p) == Some(&true)
+            {
+                gizmos.line(pose.joints[p], pose.joints[c], bone);
+            }
+        }
+        for &j in &pose.site_joints {
+            if let Some(x) = pose.joints.get(j) {
+                gizmos.sphere(Isometry3d::from_translation(*x), 0.04, site);
+            }
+        }
+        let Some(devices) = devices.as_ref() else {
+            continue;
+        };
+        for sid in &subject.sources {
+            let Some(src) = devices.get(*sid) else {
+                continue;
+            };
+            let Some(k) = src.rig_subject(&subject.rig_subject) else {
+                continue;
+            };
+            let rig_subject = &src.rig.subjects[k];
+            let anchors: Vec<Vec3> = src
+                .rig
+                .anchors
+                .positions
+                .iter()
+                .map(|a| a.as_vec3())
+                .collect();
+            for a in &anchors {
+                gizmos.sphere(Isometry3d::from_translation(*a), 0.08, anchor);
+            }
+            // A node's position: a site's reconstructed joint, or an anchor.
+            let node_pos = |id: &str| -> Option<Vec3> {
+                if let Some(i) = rig_subject.site_ids.iter().position(|s| s == id) {
+                    let j = *pose.site_joints.get(i)?;
+                    return pose.joints.get(j).copied();
+                }
+                let a = src.rig.anchor_ids.iter().position(|s| s == id)?;
+                Some(anchors[a])
+            };
+            for ((a, b), link) in &src.links {
+                if let (Some(pa), Some(pb)) = (node_pos(a), node_pos(b)) {
+                    gizmos.line(pa, pb, link_color(link.quality, src.link_age_s(link)));
+                }
+            }
+        }
+    }
+}

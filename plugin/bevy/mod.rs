@@ -1,0 +1,208 @@
+//! The Bevy layer: [`WipMocapPlugin`], a [`PluginGroup`] over the engine-agnostic core.
+//!
+//! ```no_run
+//! use bevy::prelude::*;
+//! use wip_mocap::bevy::{MocapPose, WipMocapPlugin};
+//!
+//! fn main() {
+//!     App::new()
+//!         .add_plugins(DefaultPlugins)
+//!         // The built-in simulator walking the built-in motion, reconstructed by the built-in WiP-H model.
+//!         .add_plugins(WipMocapPlugin::new().with_source("sim://demo"))
+//!         .add_systems(Update, |poses: Query<&MocapPose>| {
+//!             for p in &poses {
+//!                 if let Some(head) = p.joints.get(15) {
+//!                     info!("head at {head} (t = {:.2} s, latency {:.1} ms)", p.t, p.latency_s * 1e3);
+//!                 }
+//!             }
+//!         })
+//!         .run();
+//! }
+//! ```
+//!
+//! # Sub-plugins (each can be replaced or disabled through the group's builder)
+//!
+//! | plugin | what it adds |
+//! |---|---|
+//! | [`MocapDevicesPlugin`] | the [`UwbDevices`] resource and the device messages |
+//! | [`MocapReconstructionPlugin`] | [`MocapSubject`] → [`MocapPose`], solvers on worker threads, the `.onnx` asset loader |
+//! | [`MocapJointsPlugin`] | the IK hook: [`MocapJoint`] entities follow their subject's joints |
+//! | [`MocapGizmosPlugin`] | debug gizmos: bones, sites, anchors, links coloured by quality and age |
+//!
+//! # Systems, schedules and sets
+//!
+//! | system | schedule | set | does |
+//! |---|---|---|---|
+//! | `open_startup_sources` | `Startup` | — | opens the sources and spawns the subjects the plugin was configured with |
+//! | `read_devices` | `PreUpdate` | [`MocapSystems::ReadDevices`] | drains every source, routes samples to subjects, updates link stats, writes [`DeviceConnected`] / [`DeviceDisconnected`] / [`DeviceError`] |
+//! | `collect_poses` | `PreUpdate` | [`MocapSystems::Reconstruct`] | applies the newest finished reconstruction to [`MocapPose`], writes [`SubjectFound`] |
+//! | `submit_frames` | `PreUpdate` | [`MocapSystems::Reconstruct`] (after `collect_poses`) | assembles due frames and hands them to the solver workers without waiting; writes [`SubjectLost`] |
+//! | `drive_joints` | `PostUpdate` | [`MocapSystems::SolveIk`] | writes the `Transform` of every [`MocapJoint`] |
+//! | `draw_mocap_gizmos` | `PostUpdate` | [`MocapSystems::Gizmos`] | draws the debug gizmos |
+//!
+//! Set order: `ReadDevices` → `Reconstruct` in `PreUpdate` (so `Update` systems see this frame's pose);
+//! `Gait` → `SolveIk` → `Gizmos` in `PostUpdate`, all before `TransformSystems::Propagate`. `Gait` holds no
+//! system of ours yet: it is the ordering point for foot-contact and gait systems, which run before IK.
+//!
+//! # Time
+//!
+//! Frames are assembled on the data's own clock: a subject's frame clock (30 Hz by default) advances with
+//! the newest sample time of its sources, never with the game's frame rate. Live sources stamp samples on
+//! the device layer's monotonic clock; [`UwbDevices::add_simulated`] releases a simulated motion in step
+//! with the app's `Time` and stamps samples with the motion's own time, which makes headless tests under
+//! `TimeUpdateStrategy::ManualDuration` deterministic.
+
+mod asset;
+mod devices;
+mod gizmos;
+mod joints;
+mod reconstruction;
+
+pub use asset::{WipModelAsset, WipModelLoader};
+pub use devices::{
+    DeviceConnected, DeviceDisconnected, DeviceError, DeviceSource, DeviceStatus, LinkStats,
+    MocapDevicesPlugin, SourceId, UwbDevices,
+};
+pub use gizmos::{MocapGizmos, MocapGizmosPlugin};
+pub use joints::{MocapJoint, MocapJointsPlugin, spawn_joint_proxies};
+pub use reconstruction::{
+    MocapPose, MocapReconstructionPlugin, MocapSettings, MocapSubject, MocapSubjectStatus,
+    SolverFactory, SubjectFound, SubjectLost, SubjectSolver,
+};
+
+use bevy::app::PluginGroupBuilder;
+use bevy::prelude::*;
+use bevy::transform::TransformSystems;
+use std::path::Path;
+
+/// The plugin's system sets, in the order they run (see the module docs for the schedules).
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum MocapSystems {
+    /// `PreUpdate`: drain the UWB sources and route their samples to subjects.
+    ReadDevices,
+    /// `PreUpdate`, after `ReadDevices`: apply finished poses, submit new frames to the solvers.
+    Reconstruct,
+    /// `PostUpdate`, before `SolveIk`: foot contacts and gait (an ordering point for such systems).
+    Gait,
+    /// `PostUpdate`, before `TransformSystems::Propagate`: write joint `Transform`s from poses.
+    SolveIk,
+    /// `PostUpdate`, after `SolveIk`: debug drawing.
+    Gizmos,
+}
+
+/// Marks that the set order is configured.
+#[derive(Resource)]
+struct MocapSetsConfigured;
+
+/// Configures the set order once, whichever sub-plugins are enabled.
+pub(crate) fn ensure_sets(app: &mut App) {
+    if app.world().contains_resource::<MocapSetsConfigured>() {
+        return;
+    }
+    app.insert_resource(MocapSetsConfigured);
+    app.configure_sets(
+        PreUpdate,
+        (MocapSystems::ReadDevices, MocapSystems::Reconstruct).chain(),
+    );
+    app.configure_sets(
+        PostUpdate,
+        (
+            MocapSystems::Gait,
+            MocapSystems::SolveIk,
+            MocapSystems::Gizmos,
+        )
+            .chain()
+            .before(TransformSystems::Propagate),
+    );
+}
+
+/// A source the plugin opens at start-up, with the subjects it spawns for it.
+#[derive(Clone, Debug)]
+pub(crate) struct StartupSource {
+    pub(crate) uri: String,
+    pub(crate) rig: Option<crate::device::rig::Rig>,
+    /// Sources of one group (one rig file) feed the same subjects.
+    pub(crate) group: usize,
+}
+
+/// Everything the plugin needs: add it to an app that has Bevy's `DefaultPlugins` (or `MinimalPlugins`
+/// plus `AssetPlugin` and `TransformPlugin` for headless use).
+#[derive(Clone, Debug, Default)]
+pub struct WipMocapPlugin {
+    settings: MocapSettings,
+    startup: Vec<StartupSource>,
+}
+
+impl WipMocapPlugin {
+    /// No sources yet; add them here or at run time through [`UwbDevices`].
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Opens `uri` at start-up and spawns a subject for each subject of its rig (the simulator implies
+    /// its rig; other sources need [`WipMocapPlugin::with_rig`] or a rig file).
+    pub fn with_source(mut self, uri: &str) -> Self {
+        let group = self.startup.len();
+        self.startup.push(StartupSource {
+            uri: uri.into(),
+            rig: None,
+            group,
+        });
+        self
+    }
+
+    /// Opens `uri` at start-up with an explicit rig, spawning its subjects.
+    pub fn with_rig(mut self, uri: &str, rig: crate::device::rig::Rig) -> Self {
+        let group = self.startup.len();
+        self.startup.push(StartupSource {
+            uri: uri.into(),
+            rig: Some(rig),
+            group,
+        });
+        self
+    }
+
+    /// Reads a rig file (see `assets/config/rig.example.toml`): its `sources` are opened at start-up and
+    /// its subjects spawned with the solvers it names.
+    pub fn from_rig_file(path: impl AsRef<Path>) -> Result<Self, String> {
+        let rig = crate::device::rig::Rig::read(
+            path.as_ref(),
+            &crate::skeleton::LayoutRegistry::default(),
+        )
+        .map_err(|e| e.to_string())?;
+        if rig.sources.is_empty() {
+            return Err(format!(
+                "{}: the rig lists no `sources = [...]` to open",
+                path.as_ref().display()
+            ));
+        }
+        let mut plugin = Self::new();
+        for uri in &rig.sources {
+            plugin.startup.push(StartupSource {
+                uri: uri.clone(),
+                rig: Some(rig.clone()),
+                group: 0,
+            });
+        }
+        Ok(plugin)
+    }
+
+    /// Replaces the reconstruction settings.
+    pub fn with_settings(mut self, settings: MocapSettings) -> Self {
+        self.settings = settings;
+        self
+    }
+}
+
+impl PluginGroup for WipMocapPlugin {
+    fn build(self) -> PluginGroupBuilder {
+        PluginGroupBuilder::start::<Self>()
+            .add(MocapDevicesPlugin)
+            .add(MocapReconstructionPlugin {
+                settings: self.settings,
+                startup: self.startup,
+            })
+            .add(MocapJointsPlugin)
+            .add(MocapGizmosPlugin)
+    }
+}

@@ -1,0 +1,612 @@
+//! Subjects, their poses, and the solvers behind them (on worker threads).
+
+use super::asset::{WipModelAsset, WipModelLoader};
+use super::devices::{SourceId, UwbDevices};
+use super::{MocapSystems, StartupSource};
+use crate::assemble::{FrameAssembler, FrameClock};
+use crate::pwd::PwdFrame;
+use crate::skeleton::{Anchors, SensorLayout};
+use crate::solve::{MdsProcrustes, Reconstructs, Solver, SolverWorker, SubjectId};
+use bevy::prelude::*;
+use std::collections::HashMap;
+use std::sync::Arc;
+
+/// Builds a solver for a layout and anchors (for custom solvers; runs on the worker thread).
+pub type SolverFactory =
+    Arc<dyn Fn(&SensorLayout, &Anchors) -> Result<Box<dyn Solver>, String> + Send + Sync>;
+
+/// Which solver reconstructs a subject.
+#[derive(Clone)]
+pub enum SubjectSolver {
+    /// The built-in WiP-H model (feet layout; full body).
+    BuiltinWip,
+    /// The built-in WiP-SI model (sites only, any morphology with six sites).
+    BuiltinWipSi,
+    /// A WiP model loaded as an asset (`asset_server.load("models/x.onnx")`).
+    Wip(Handle<WipModelAsset>),
+    /// Classical MDS + Procrustes on the anchors (sites only; no model).
+    Mds,
+    /// Anything implementing [`Solver`]; `name` tells workers apart.
+    Custom {
+        /// A stable name: subjects with the same name share one worker (and batch).
+        name: String,
+        /// Builds the solver.
+        make: SolverFactory,
+    },
+}
+
+impl std::fmt::Debug for SubjectSolver {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::BuiltinWip => f.write_str("BuiltinWip"),
+            Self::BuiltinWipSi => f.write_str("BuiltinWipSi"),
+            Self::Wip(h) => write!(f, "Wip({h:?})"),
+            Self::Mds => f.write_str("Mds"),
+            Self::Custom { name, .. } => write!(f, "Custom({name})"),
+        }
+    }
+}
+
+impl SubjectSolver {
+    /// `wip` / `wip-h`, `wip-si`, `mds`, or a model path loaded through the asset server.
+    pub fn parse(name: &str, assets: &AssetServer) -> Self {
+        match name {
+            "wip" | "wip-h" => Self::BuiltinWip,
+            "wip-si" => Self::BuiltinWipSi,
+            "mds" => Self::Mds,
+            path => Self::Wip(assets.load(path.to_string())),
+        }
+    }
+}
+
+/// A person or animal wearing UWB tags: which sources feed it and which solver reconstructs it.
+#[derive(Component, Clone, Debug)]
+#[require(MocapPose, MocapSubjectStatus)]
+pub struct MocapSubject {
+    /// The subject's name in its sources' rig (`subject` for the simulator).
+    pub rig_subject: String,
+    /// The sources whose samples it takes.
+    pub sources: Vec<SourceId>,
+    /// The solver.
+    pub solver: SubjectSolver,
+}
+
+impl MocapSubject {
+    /// A subject fed by one source, reconstructed by the built-in WiP-H model.
+    pub fn new(source: SourceId, rig_subject: &str) -> Self {
+        Self {
+            rig_subject: rig_subject.into(),
+            sources: vec![source],
+            solver: SubjectSolver::BuiltinWip,
+        }
+    }
+
+    /// The same subject with another solver.
+    pub fn with_solver(mut self, solver: SubjectSolver) -> Self {
+        self.solver = solver;
+        self
+    }
+}
+
+/// The newest reconstructed pose of a subject (world frame, metres, Y up).
+#[derive(Component, Clone, Debug, Default)]
+pub struct MocapPose {
+    /// One position per joint of the subject's layout's joint set (SMPL-24 for humans).
+    pub joints: Vec<Vec3>,
+    /// Which joints were reconstructed (a sites-only solver leaves the others false).
+    pub valid: Vec<bool>,
+    /// Joint names, in order.
+    pub joint_names: Vec<String>,
+    /// Parent of each joint (`None` for the root).
+    pub parents: Vec<Option<usize>>,
+    /// Joint index of each sensor site.
+    pub site_joints: Vec<usize>,
+    /// Frame time on the data's clock, seconds.
+    pub t: f64,
+    /// From frame submission to the pose being available, seconds.
+    pub latency_s: f32,
+    /// 0 (held or guessed) to 1 (every pair measured).
+    pub confidence: f32,
+    /// Poses applied so far.
+    pub updates: u64,
+}
+
+/// Bookkeeping of a subject's reconstruction.
+#[derive(Component, Clone, Debug, Default)]
+pub struct MocapSubjectStatus {
+    /// No samples within [`MocapSettings::lost_after_s`], or a source is gone.
+    pub lost: bool,
+    /// Frames handed to the solver.
+    pub frames_submitted: u64,
+    /// Frames dropped because the solver fell behind (or more frames came due than one update takes).
+    pub frames_dropped: u64,
+    /// Frames that gave no pose (not enough data yet, solver errors).
+    pub frames_failed: u64,
+    /// The newest solver error.
+    pub last_error: Option<String>,
+    /// The solver's name, once it answered.
+    pub solver: String,
+}
+
+/// The subject was lost: its sources went silent or away.
+#[derive(Message, Debug, Clone, PartialEq)]
+pub struct SubjectLost {
+    /// The subject entity.
+    pub subject: Entity,
+    /// Why.
+    pub reason: String,
+}
+
+/// A lost (or new) subject has a pose again.
+#[derive(Message, Debug, Clone, PartialEq)]
+pub struct SubjectFound {
+    /// The subject entity.
+    pub subject: Entity,
+}
+
+/// Reconstruction settings.
+#[derive(Resource, Clone, Debug)]
+pub struct MocapSettings {
+    /// Frame rate of assembly and reconstruction (the models are trained at 30 Hz).
+    pub frame_rate_hz: f64,
+    /// A pair older than this is masked, seconds.
+    pub pair_timeout_s: f64,
+    /// A subject with no samples for this long (app time) is lost, seconds.
+    pub lost_after_s: f64,
+    /// At most this many due frames are submitted per update; older ones are dropped and counted.
+    pub max_frames_per_update: usize,
+    /// WiP backend.
+    pub backend: crate::solve::wip::Backend,
+    /// WiP de-jitter strength (σ, frames; 0 = off).
+    pub dejitter: f64,
+}
+
+impl Default for MocapSettings {
+    fn default() -> Self {
+        Self {
+            frame_rate_hz: 30.0,
+            pair_timeout_s: 0.2,
+            lost_after_s: 1.0,
+            max_frames_per_update: 4,
+            backend: crate::solve::wip::Backend::Auto,
+            dejitter: 1.0,
+        }
+    }
+}
+
+/// Per-subject reconstruction state (inserted by the plugin).
+#[derive(Component)]
+struct SubjectRuntime {
+    id: SubjectId,
+    /// The sources it was set up with: a change restarts its assembly and solver state.
+    sources: Vec<SourceId>,
+    layout: SensorLayout,
+    anchors: Anchors,
+    assembler: FrameAssembler,
+    clock: FrameClock,
+    newest_t: Option<f64>,
+    last_heard_app_s: f64,
+    worker: WorkerKey,
+    seen_first_pose: bool,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+struct WorkerKey {
+    solver: String,
+    layout: String,
+    anchors: [u64; 9],
+}
+
+/// The solver workers, one per (solver, layout, anchors); subjects sharing one are batched.
+#[derive(Resource, Default)]
+struct Workers {
+    workers: HashMap<WorkerKey, SolverWorker>,
+    subject_entities: HashMap<SubjectId, Entity>,
+    next_subject: SubjectId,
+    /// The subjects of each worker's most recent batch: if the next submission replaces that batch in
+    /// the queue, these are the subjects whose frames were dropped.
+    last_batch: HashMap<WorkerKey, Vec<SubjectId>>,
+}
+
+/// Adds [`MocapSubject`] reconstruction, the `.onnx` asset, the subject messages and the startup sources.
+pub struct MocapReconstructionPlugin {
+    /// Settings (inserted as a resource unless the app has one).
+    pub settings: MocapSettings,
+    pub(crate) startup: Vec<StartupSource>,
+}
+
+impl Default for MocapReconstructionPlugin {
+    fn default() -> Self {
+        Self {
+            settings: MocapSettings::default(),
+            startup: Vec::new(),
+        }
+    }
+}
+
+#[derive(Resource, Clone)]
+struct PendingStartup(Vec<StartupSource>);
+
+impl Plugin for MocapReconstructionPlugin {
+    fn build(&self, app: &mut App) {
+        super::ensure_sets(app);
+        if !app.world().contains_resource::<MocapSettings>() {
+            app.insert_resource(self.settings.clone());
+        }
+        app.init_asset::<WipModelAsset>()
+            .init_asset_loader::<WipModelLoader>()
+            .init_resource::<Workers>()
+            .add_message::<SubjectLost>()
+            .add_message::<SubjectFound>()
+            .insert_resource(PendingStartup(self.startup.clone()))
+            .add_systems(Startup, open_startup_sources)
+            .add_systems(
+                PreUpdate,
+                (collect_poses, submit_frames)
+                    .chain()
+                    .in_set(MocapSystems::Reconstruct),
+            );
+    }
+}
+
+fn open_startup_sources(
+    mut commands: Commands,
+    pending: Res<PendingStartup>,
+    mut devices: ResMut<UwbDevices>,
+    assets: Res<AssetServer>,
+) {
+    // Sources of one group (one rig file) feed the same subjects.
+    let mut groups: Vec<(usize, Vec<SourceId>)> = Vec::new();
+    for s in &pending.0 {
+        let result = match &s.rig {
+            Some(rig) => devices.add_with_rig(&s.uri, rig.clone()),
+            None => devices.add(&s.uri),
+        };
+        match result {
+            Ok(id) => match groups.iter_mut().find(|(g, _)| *g == s.group) {
+                Some((_, ids)) => ids.push(id),
+                None => groups.push((s.group, vec![id])),
+            },
+            Err(e) => error!("wip_mocap: cannot open {}: {e}", s.uri),
+        }
+    }
+    for (_, ids) in groups {
+        let Some(rig) = devices.get(ids[0]).map(|d| d.rig.clone()) else {
+            continue;
+        };
+        for subject in &rig.subjects {
+            let solver = subject
+                .solver
+                .as_deref()
+                .map_or(SubjectSolver::BuiltinWip, |n| {
+                    SubjectSolver::parse(n, &assets)
+                });
+            commands.spawn((
+                Name::new(subject.name.clone()),
+                MocapSubject {
+                    rig_subject: subject.name.clone(),
+                    sources: ids.clone(),
+                    solver,
+                },
+            ));
+        }
+    }
+}
+
+fn anchors_key(a: &Anchors) -> [u64; 9] {
+    let mut k = [0u64; 9];
+    for (i, p) in a.positions.iter().enumerate() {
+        k[i * 3] = p.x.to_bits();
+        k[i * 3 + 1] = p.y.to_bits();
+        k[i * 3 + 2] = p.z.to_bits();
+    }
+    k
+}
+
+/// Starts a worker for a solver choice; the solver is built on the worker thread.
+fn spawn_worker(
+    solver: &SubjectSolver,
+    layout: &SensorLayout,
+    anchors: &Anchors,
+    settings: &MocapSettings,
+    models: &Assets<WipModelAsset>,
+) -> Option<SolverWorker> {
+    let (layout, anchors) = (layout.clone(), anchors.clone());
+    let wip_opts = {
+        let mut o = crate::solve::wip::WipOptions::new(anchors.clone());
+        o.backend = settings.backend;
+        o.dejitter = settings.dejitter;
+        o
+    };
+    let wip = |model: Option<crate::solve::wip::WipModel>, name: &str| -> SolverWorker {
+        let name = name.to_string();
+        let (layout, wip_opts) = (layout.clone(), wip_opts.clone());
+        SolverWorker::spawn_with(&name.clone(), Reconstructs::FullBody, move || {
+            #[cfg(feature = "wip-runtime")]
+            {
+                let model = model.ok_or_else(|| format!("{name}: no model"))?;
+                crate::solve::wip::WipSolver::new(&model, layout, wip_opts)
+                    .map(|s| Box::new(s) as Box<dyn Solver>)
+                    .map_err(|e| e.to_string())
+            }
+            #[cfg(not(feature = "wip-runtime"))]
+            {
+                let _ = (model, layout, wip_opts);
+                Err(format!(
+                    "{name}: this build has no WiP runtime (feature `wip-runtime`)"
+                ))
+            }
+        })
+    };
+    Some(match solver {
+        SubjectSolver::Mds => SolverWorker::spawn(Box::new(MdsProcrustes::new(layout, anchors))),
+        SubjectSolver::BuiltinWip => wip(
+            Some(crate::solve::wip::WipModel::builtin_human()),
+            "wip_h_feet.onnx",
+        ),
+        SubjectSolver::BuiltinWipSi => wip(
+            Some(crate::solve::wip::WipModel::builtin_shape_invariant()),
+            "wip_si.onnx",
+        ),
+        SubjectSolver::Wip(handle) => {
+            // Not loaded yet: try again next frame.
+            let model = models.get(handle)?;
+            wip(Some(model.0.clone()), &model.0.name())
+        }
+        SubjectSolver::Custom { name, make } => {
+            let make = make.clone();
+            SolverWorker::spawn_with(name, Reconstructs::SitesOnly, move || {
+                make(&layout, &anchors)
+            })
+        }
+    })
+}
+
+fn solver_name(solver: &SubjectSolver) -> String {
+    match solver {
+        SubjectSolver::BuiltinWip => "builtin:wip-h".into(),
+        SubjectSolver::BuiltinWipSi => "builtin:wip-si".into(),
+        SubjectSolver::Wip(h) => format!("asset:{:?}", h.id()),
+        SubjectSolver::Mds => "mds".into(),
+        SubjectSolver::Custom { name, .. } => format!("custom:{name}"),
+    }
+}
+
+/// Applies finished reconstructions: the newest pose per subject wins.
+fn collect_poses(
+    mut workers: ResMut<Workers>,
+    mut subjects: Query<(&mut MocapPose, &mut MocapSubjectStatus, &mut SubjectRuntime)>,
+    mut found: MessageWriter<SubjectFound>,
+) {
+    let workers = &mut *workers;
+    let mut outputs = Vec::new();
+    for w in workers.workers.values_mut() {
+        let name = w.solver_name().to_string();
+        outputs.extend(w.drain().into_iter().map(|o| (name.clone(), o)));
+    }
+    for (name, out) in outputs {
+        for (sid, result) in out.results {
+            let Some(&entity) = workers.subject_entities.get(&sid) else {
+                continue;
+            };
+            let Ok((mut pose, mut status, mut rt)) = subjects.get_mut(entity) else {
+                continue;
+            };
+            status.solver = name.clone();
+            match result {
+                Ok(p) => {
+                    if p.t < pose.t && pose.updates > 0 {
+                        continue; // an older frame finishing late never overwrites a newer pose
+                    }
+                    pose.joints = p.joints.iter().map(|j| j.as_vec3()).collect();
+                    pose.valid = p.valid;
+                    pose.t = p.t;
+                    pose.latency_s = out.latency.as_secs_f32();
+                    pose.confidence = p.confidence;
+                    pose.updates += 1;
+                    if pose.joint_names.is_empty() {
+                        pose.joint_names = rt.layout.joints.names.clone();
+                        pose.parents = rt.layout.joints.parents.clone();
+                        pose.site_joints = rt.layout.site_joints();
+                    }
+                    if status.lost || !rt.seen_first_pose {
+                        if !status.lost || p.confidence > 0.0 {
+                            status.lost = false;
+                            rt.seen_first_pose = true;
+                            found.write(SubjectFound { subject: entity });
+                        }
+                    }
+                }
+                Err(e) => {
+                    status.frames_failed += 1;
+                    status.last_error = Some(e.to_string());
+                }
+            }
+        }
+    }
+}
+
+/// Assembles due frames and submits them, one batch per worker, without waiting.
+#[allow(clippy::too_many_arguments)]
+fn submit_frames(
+    mut commands: Commands,
+    time: Res<Time>,
+    settings: Res<MocapSettings>,
+    mut devices: ResMut<UwbDevices>,
+    mut workers: ResMut<Workers>,
+    models: Res<Assets<WipModelAsset>>,
+    new_subjects: Query<(Entity, &MocapSubject), Without<SubjectRuntime>>,
+    mut subjects: Query<(
+        Entity,
+        &MocapSubject,
+        &mut SubjectRuntime,
+        &mut MocapSubjectStatus,
+    )>,
+    mut lost: MessageWriter<SubjectLost>,
+) {
+    let now = time.elapsed_secs_f64();
+    let workers = &mut *workers;
+    // Register new subjects once their sources' rig is known.
+    for (entity, subject) in &new_subjects {
+        let Some(src) = subject.sources.first().and_then(|id| devices.get(*id)) else {
+            continue;
+        };
+        let Some(k) = src.rig_subject(&subject.rig_subject) else {
+            error!(
+                "wip_mocap: subject `{}` is not in the rig of {}",
+                subject.rig_subject, src.uri
+            );
+            continue;
+        };
+        let layout = src.rig.subjects[k].layout.clone();
+        let anchors = src.rig.anchors.clone();
+        let id = workers.next_subject;
+        workers.next_subject += 1;
+        workers.subject_entities.insert(id, entity);
+        commands.entity(entity).insert(SubjectRuntime {
+            id,
+            sources: subject.sources.clone(),
+            assembler: FrameAssembler::new(
+                layout.sites.len(),
+                anchors.clone(),
+                settings.pair_timeout_s,
+            ),
+            clock: FrameClock::new(settings.frame_rate_hz),
+            worker: WorkerKey {
+                solver: solver_name(&subject.solver),
+                layout: layout.name.clone(),
+                anchors: anchors_key(&anchors),
+            },
+            layout,
+            anchors,
+            newest_t: None,
+            last_heard_app_s: now,
+            seen_first_pose: false,
+        });
+    }
+
+    let mut batches: HashMap<WorkerKey, Vec<(SubjectId, PwdFrame)>> = HashMap::new();
+    for (entity, subject, mut rt, mut status) in &mut subjects {
+        if subject.sources != rt.sources {
+            // Other sources (one re-added, a replay restarted): their clock is not the old one.
+            rt.sources = subject.sources.clone();
+            restart(&mut rt, &settings, workers);
+        }
+        let mut heard = false;
+        let mut missing = Vec::new();
+        for &sid in &subject.sources {
+            let Some(src) = devices.get(sid) else {
+                missing.push(sid);
+                continue;
+            };
+            let Some(k) = src.rig_subject(&subject.rig_subject) else {
+                continue;
+            };
+            if let Some(samples) = devices.inbox.remove(&(sid, k)) {
+                for s in samples {
+                    if rt.newest_t.is_some_and(|t| s.t < t - 1.0) {
+                        restart(&mut rt, &settings, workers); // the data clock jumped back
+                    }
+                    rt.newest_t = Some(rt.newest_t.map_or(s.t, |t: f64| t.max(s.t)));
+                    // Out-of-range samples are counted by the assembler and skipped.
+                    let _ = rt.assembler.push(&s);
+                    heard = true;
+                }
+            }
+        }
+        if heard {
+            rt.last_heard_app_s = now;
+        }
+        let silent = now - rt.last_heard_app_s > settings.lost_after_s;
+        if (silent || !missing.is_empty()) && !status.lost && rt.seen_first_pose {
+            status.lost = true;
+            lost.write(SubjectLost {
+                subject: entity,
+                reason: if missing.is_empty() {
+                    format!("no samples for {:.1} s", now - rt.last_heard_app_s)
+                } else {
+                    format!("source {:?} was removed", missing)
+                },
+            });
+        }
+        let Some(data_now) = rt.newest_t else {
+            continue;
+        };
+        let (due, skipped) = rt
+            .clock
+            .due(data_now, settings.max_frames_per_update.max(1));
+        status.frames_dropped += skipped;
+        if !heard {
+            continue; // nothing new: do not resubmit frames of stale data
+        }
+        for t in due {
+            let frame = rt.assembler.frame_at(t + 1e-9);
+            batches
+                .entry(rt.worker.clone())
+                .or_default()
+                .push((rt.id, frame));
+            status.frames_submitted += 1;
+        }
+        if !workers.workers.contains_key(&rt.worker)
+            && let Some(w) =
+                spawn_worker(&subject.solver, &rt.layout, &rt.anchors, &settings, &models)
+        {
+            workers.workers.insert(rt.worker.clone(), w);
+        }
+    }
+    for (key, frames) in batches {
+        let ids: Vec<SubjectId> = frames.iter().map(|f| f.0).collect();
+        let dropped: Vec<SubjectId> = match workers.workers.get_mut(&key) {
+            // The model asset is still loading: these frames are dropped and counted.
+            None => ids.clone(),
+            Some(worker) => {
+                if worker.submit(frames) {
+                    Vec::new()
+                } else {
+                    workers.last_batch.get(&key).cloned().unwrap_or_default()
+                }
+            }
+        };
+        workers.last_batch.insert(key, ids);
+        for sid in dropped {
+            count_drop(
+                workers_status_entity(&workers.subject_entities, sid),
+                &mut subjects,
+            );
+        }
+    }
+}
+
+/// Starts a subject's assembly, frame clock and solver state afresh.
+fn restart(rt: &mut SubjectRuntime, settings: &MocapSettings, workers: &Workers) {
+    rt.assembler = FrameAssembler::new(
+        rt.layout.sites.len(),
+        rt.anchors.clone(),
+        settings.pair_timeout_s,
+    );
+    rt.clock = FrameClock::new(settings.frame_rate_hz);
+    rt.newest_t = None;
+    if let Some(w) = workers.workers.get(&rt.worker) {
+        w.reset(rt.id);
+    }
+}
+
+fn workers_status_entity(map: &HashMap<SubjectId, Entity>, sid: SubjectId) -> Option<Entity> {
+    map.get(&sid).copied()
+}
+
+fn count_drop(
+    entity: Option<Entity>,
+    subjects: &mut Query<(
+        Entity,
+        &MocapSubject,
+        &mut SubjectRuntime,
+        &mut MocapSubjectStatus,
+    )>,
+) {
+    if let Some(e) = entity
+        && let Ok((_, _, _, mut status)) = subjects.get_mut(e)
+    {
+        status.frames_dropped += 1;
+    }
+}

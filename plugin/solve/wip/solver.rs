@@ -1,0 +1,589 @@
+//! [`WipSolver`]: the autoregressive loop of the module docs on an `ort` session.
+
+use super::backend::{self, ActiveBackend};
+use super::contract::{Contract, Variant};
+use super::{WipError, WipModel, WipOptions, dejitter_weights};
+use crate::pwd::PwdFrame;
+use crate::skeleton::{SMPL24_NAMES, SensorLayout};
+use crate::solve::{Pose, Reconstructs, SolveError, Solver, SubjectId};
+use glam::{DMat3, DVec3};
+use ort::session::Session;
+use ort::session::builder::GraphOptimizationLevel;
+use ort::value::TensorRef;
+use std::collections::{HashMap, VecDeque};
+use std::time::{Duration, Instant};
+
+/// Timing of the last batched step.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepTiming {
+    /// Subjects in the batch that ran the model.
+    pub batch: usize,
+    /// The whole `step_many` call: preparation, inference, post-processing.
+    pub total: Duration,
+    /// The `Session::run` call alone.
+    pub inference: Duration,
+}
+
+/// One subject's live state.
+struct SubjectState {
+    scale_sum: f64,
+    scale_count: u64,
+    /// W × N × N predicted PWDs (normalised), oldest first; empty before start-up.
+    prev: Vec<f32>,
+    /// W × M × M measurements (normalised, masked entries 0), oldest first.
+    meas: Vec<f32>,
+    /// W × M × M masks (1 valid, 0 masked).
+    mask: Vec<f32>,
+    /// Recent raw poses (anchor frame, metres), newest last, at most the de-jitter length.
+    raw: VecDeque<Vec<DVec3>>,
+    last: Option<Pose>,
+    last_t: Option<f64>,
+}
+
+impl SubjectState {
+    fn new() -> Self {
+        Self {
+            scale_sum: 0.0,
+            scale_count: 0,
+            prev: Vec::new(),
+            meas: Vec::new(),
+            mask: Vec::new(),
+            raw: VecDeque::new(),
+            last: None,
+            last_t: None,
+        }
+    }
+
+    fn scale(&self) -> f64 {
+        self.scale_sum / self.scale_count as f64
+    }
+}
+
+/// A prepared frame waiting for the batched run.
+struct Prepared {
+    slot: usize,
+    subject: SubjectId,
+    t: f64,
+    confidence: f32,
+}
+
+/// The WiP model as a [`Solver`] for any number of subjects.
+pub struct WipSolver {
+    contract: Contract,
+    model_name: String,
+    session: Session,
+    backend: ActiveBackend,
+    layout: SensorLayout,
+    opts: WipOptions,
+    /// Anchor-frame → world rotation (columns: the anchors' x, up, z axes) and origin.
+    to_world: (DMat3, DVec3),
+    /// Rig anchor–anchor distances, metres (3 × 3).
+    anchor_pwd: [[f64; 3]; 3],
+    weights: Vec<f64>,
+    subjects: HashMap<SubjectId, SubjectState>,
+    rejected: u64,
+    timing: StepTiming,
+    // Reused batch buffers.
+    in_prev: Vec<f32>,
+    in_meas: Vec<f32>,
+    in_mask: Vec<f32>,
+}
+
+impl WipSolver {
+    /// Starts (or joins) the process's backend and loads the model for `layout`.
+    pub fn new(model: &WipModel, layout: SensorLayout, opts: WipOptions) -> Result<Self, WipError> {
+        let c = &model.contract;
+        let source = model.source.clone();
+        let layout_err = |message: String| WipError::Layout {
+            model: source.clone(),
+            message,
+        };
+        if layout.sites.len() != c.sites() {
+            return Err(layout_err(format!(
+                "the model measures {} sites, layout `{}` has {}",
+                c.sites(),
+                layout.name,
+                layout.sites.len()
+            )));
+        }
+        if c.variant == Variant::Human {
+            if c.node_names[..c.body_nodes()] != SMPL24_NAMES.map(String::from)[..] {
+                return Err(layout_err(
+                    "a WiP-H model must output the 24 SMPL joints in SMPL order".into(),
+                ));
+            }
+            if layout.joints.len() != c.body_nodes()
+                || layout.site_names() != c.measured_nodes[..c.sites()]
+            {
+                return Err(layout_err(format!(
+                    "the model was trained on sites {:?}; layout `{}` has {:?}",
+                    &c.measured_nodes[..c.sites()],
+                    layout.name,
+                    layout.site_names()
+                )));
+            }
+        }
+        if !(opts.dejitter.is_finite() && opts.dejitter >= 0.0) {
+            return Err(WipError::Options(format!(
+                "dejitter must be 0 or more, got {}",
+                opts.dejitter
+            )));
+        }
+        if !(opts.reset_after_s > 0.0) {
+            return Err(WipError::Options(format!(
+                "reset_after_s must be more than 0, got {}",
+                opts.reset_after_s
+            )));
+        }
+        let rt = backend::runtime(opts.backend)?;
+        let session_err = |message: String| WipError::Session {
+            model: source.clone(),
+            backend: rt.backend.describe(),
+            message,
+        };
+        let session = Session::builder(&rt.env)
+            .map_err(|e| session_err(e.to_string()))?
+            .with_optimization_level(GraphOptimizationLevel::All)
+            .map_err(|e| session_err(e.to_string()))?
+            .with_intra_threads(opts.threads.max(1))
+            .map_err(|e| session_err(e.to_string()))?
+            .commit_from_memory(model.bytes())
+            .map_err(|e| session_err(e.to_string()))?;
+
+        let a = &opts.anchors.positions;
+        let ex = (a[1] - a[0]).normalize_or(DVec3::X);
+        let toward_z = a[2] - a[0];
+        let ez = (toward_z - ex * toward_z.dot(ex)).normalize_or(DVec3::Z);
+        let ey = ez.cross(ex);
+        let mut anchor_pwd = [[0.0; 3]; 3];
+        for (i, row) in anchor_pwd.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = (a[i] - a[j]).length();
+            }
+        }
+        if anchor_pwd[0][1] < 0.2 || anchor_pwd[0][2] < 0.2 || anchor_pwd[1][2] < 0.2 {
+            return Err(WipError::Options(
+                "the three anchors must be at least 0.2 m apart".into(),
+            ));
+        }
+        Ok(Self {
+            weights: dejitter_weights(opts.dejitter, c.window),
+            contract: c.clone(),
+            model_name: model.name(),
+            session,
+            backend: rt.backend.clone(),
+            layout,
+            to_world: (DMat3::from_cols(ex, ey, ez), a[0]),
+            anchor_pwd,
+            opts,
+            subjects: HashMap::new(),
+            rejected: 0,
+            timing: StepTiming::default(),
+            in_prev: Vec::new(),
+            in_meas: Vec::new(),
+            in_mask: Vec::new(),
+        })
+    }
+
+    /// The backend running the model.
+    pub fn backend(&self) -> &ActiveBackend {
+        &self.backend
+    }
+
+    /// The model's contract.
+    pub fn contract(&self) -> &Contract {
+        &self.contract
+    }
+
+    /// Timing of the last `step`/`step_many`.
+    pub fn last_timing(&self) -> StepTiming {
+        self.timing
+    }
+
+    /// Distances rejected so far (NaN, infinite or negative), each counted once per frame.
+    pub fn rejected_distances(&self) -> u64 {
+        self.rejected
+    }
+
+    /// The underlying session, for benchmarks that time the bare `Session::run`.
+    pub fn session_mut(&mut self) -> &mut Session {
+        &mut self.session
+    }
+
+    fn measured_pairs_total(&self) -> usize {
+        let ns = self.contract.sites();
+        ns * (ns - 1) / 2 + ns * 3
+    }
+
+    /// Steps 1–4 of the loop for one subject; `Ok(None)` means "hold the last pose".
+    fn prepare(&mut self, subject: SubjectId, frame: &PwdFrame) -> Result<Option<f32>, SolveError> {
+        let (m, ns, w) = (
+            self.contract.measured(),
+            self.contract.sites(),
+            self.contract.window,
+        );
+        if frame.sites != ns || frame.distances.len() != m * m || frame.mask.len() != m * m {
+            return Err(SolveError::WrongShape {
+                expected: ns,
+                got: frame.sites,
+            });
+        }
+        let reset_after = self.opts.reset_after_s;
+        let state = self
+            .subjects
+            .entry(subject)
+            .or_insert_with(SubjectState::new);
+        if let Some(t0) = state.last_t {
+            let gap = frame.t - t0;
+            if !(0.0..=reset_after).contains(&gap) {
+                *state = SubjectState::new();
+            }
+        }
+        state.last_t = Some(frame.t);
+
+        // 1. Sanitise.
+        let mut d = vec![0.0f64; m * m];
+        let mut ok = vec![false; m * m];
+        let mut rejected = 0;
+        for i in 0..m {
+            for j in 0..m {
+                let k = i * m + j;
+                let (v, valid) = (frame.distances[k], frame.mask[k] && frame.mask[j * m + i]);
+                if i == j {
+                    ok[k] = true;
+                } else if i >= ns && j >= ns {
+                    d[k] = self.anchor_pwd[i - ns][j - ns];
+                    ok[k] = true;
+                } else if valid && v.is_finite() && v >= 0.0 {
+                    let other = frame.distances[j * m + i];
+                    if other.is_finite() && other >= 0.0 {
+                        d[k] = v;
+                        ok[k] = true;
+                    } else if i < j {
+                        rejected += 1;
+                    }
+                } else if valid && i < j {
+                    rejected += 1;
+                }
+            }
+        }
+        self.rejected += rejected;
+        let measured = (0..ns)
+            .map(|i| (i + 1..m).filter(|&j| ok[i * m + j]).count())
+            .sum::<usize>();
+
+        // 2. Scale.
+        if ok[1] && d[1] > 0.0 {
+            state.scale_sum += d[1];
+            state.scale_count += 1;
+        }
+        if state.scale_count == 0 {
+            return Err(SolveError::NotEnoughData {
+                subject,
+                measured,
+                t: frame.t,
+            });
+        }
+        // 3. Nothing measured: hold.
+        if measured == 0 {
+            return match state.last {
+                Some(_) => Ok(None),
+                None => Err(SolveError::NotEnoughData {
+                    subject,
+                    measured,
+                    t: frame.t,
+                }),
+            };
+        }
+        let s = state.scale();
+        let cur: Vec<f32> = d.iter().map(|v| (v / s) as f32).collect();
+        let cur_mask: Vec<f32> = ok.iter().map(|&v| f32::from(u8::from(v))).collect();
+
+        // 4. Start-up or shift.
+        let needs_seed = state.prev.is_empty();
+        let seed = needs_seed.then(|| self.seed(&cur, &ok, s));
+        let state = self.subjects.get_mut(&subject).expect("inserted above");
+        if let Some(seed) = seed {
+            state.prev = seed.repeat(w);
+            state.meas = cur.repeat(w);
+            state.mask = cur_mask.repeat(w);
+        } else {
+            shift_in(&mut state.meas, &cur);
+            shift_in(&mut state.mask, &cur_mask);
+        }
+        Ok(Some(
+            (measured as f32 / self.measured_pairs_total() as f32).min(1.0),
+        ))
+    }
+
+    /// The start-up PWD (N × N, normalised) from the first measurement.
+    fn seed(&self, cur: &[f32], ok: &[bool], s: f64) -> Vec<f32> {
+        let c = &self.contract;
+        if c.variant == Variant::ShapeInvariant {
+            return cur.to_vec();
+        }
+        let (n, m, ns, nb) = (c.nodes(), c.measured(), c.sites(), c.body_nodes());
+        let mut d = vec![0.0f32; n * n];
+        for i in 0..nb {
+            d[i * n..i * n + nb].copy_from_slice(&c.seed_body_pwd[i * nb..(i + 1) * nb]);
+        }
+        let centroid = self.opts.anchors.centroid();
+        for a in 0..3 {
+            let col = |site: usize| (ok[site * m + ns + a]).then(|| cur[site * m + ns + a]);
+            let valid: Vec<f64> = (0..ns).filter_map(col).map(f64::from).collect();
+            let fallback = if valid.is_empty() {
+                ((self.opts.anchors.positions[a] - centroid).length() / s) as f32
+            } else {
+                (valid.iter().sum::<f64>() / valid.len() as f64) as f32
+            };
+            for j in 0..nb {
+                let v = col(c.nearest_site[j]).unwrap_or(fallback);
+                d[j * n + nb + a] = v;
+                d[(nb + a) * n + j] = v;
+            }
+        }
+        for a in 0..3 {
+            for b in 0..3 {
+                d[(nb + a) * n + nb + b] = cur[(ns + a) * m + ns + b];
+            }
+        }
+        d
+    }
+
+    /// Builds a pose from anchor-frame node positions (metres).
+    fn make_pose(&self, nodes: &[DVec3], t: f64, confidence: f32) -> Pose {
+        let (rot, origin) = self.to_world;
+        let world = |p: DVec3| origin + rot * p;
+        let nj = self.layout.joints.len();
+        match self.contract.variant {
+            Variant::Human => Pose {
+                t,
+                joints: nodes[..nj].iter().map(|&p| world(p)).collect(),
+                valid: vec![true; nj],
+                confidence,
+                world_anchored: true,
+            },
+            Variant::ShapeInvariant => {
+                let site_joints = self.layout.site_joints();
+                let root = world(nodes[0]);
+                let mut joints = vec![root; nj];
+                let mut valid = vec![false; nj];
+                for (k, &j) in site_joints.iter().enumerate() {
+                    joints[j] = world(nodes[self.contract.measured_to_node[k]]);
+                    valid[j] = true;
+                }
+                Pose {
+                    t,
+                    joints,
+                    valid,
+                    confidence,
+                    world_anchored: true,
+                }
+            }
+        }
+    }
+}
+
+/// Drops the oldest slot of a window and appends `newest` (one slot's worth).
+fn shift_in(window: &mut [f32], newest: &[f32]) {
+    let k = newest.len();
+    window.copy_within(k.., 0);
+    let len = window.len();
+    window[len - k..].copy_from_slice(newest);
+}
+
+impl Solver for WipSolver {
+    fn name(&self) -> String {
+        format!("wip:{} ({})", self.model_name, self.backend.name())
+    }
+
+    fn reconstructs(&self) -> Reconstructs {
+        match self.contract.variant {
+            Variant::Human => Reconstructs::FullBody,
+            Variant::ShapeInvariant => Reconstructs::SitesOnly,
+        }
+    }
+
+    fn reset(&mut self, subject: SubjectId) {
+        self.subjects.remove(&subject);
+    }
+
+    fn step(&mut self, subject: SubjectId, frame: &PwdFrame) -> Result<Pose, SolveError> {
+        self.step_many(&[(subject, frame)])
+            .pop()
+            .unwrap_or(Err(SolveError::Runtime("no result".into())))
+    }
+
+    fn step_many(&mut self, frames: &[(SubjectId, &PwdFrame)]) -> Vec<Result<Pose, SolveError>> {
+        let started = Instant::now();
+        let (w, n, m) = (
+            self.contract.window,
+            self.contract.nodes(),
+            self.contract.measured(),
+        );
+        let mut results: Vec<Option<Result<Pose, SolveError>>> = vec![None; frames.len()];
+        let mut batch: Vec<Prepared> = Vec::new();
+        self.in_prev.clear();
+        self.in_meas.clear();
+        self.in_mask.clear();
+        for (slot, (subject, frame)) in frames.iter().enumerate() {
+            if batch.iter().any(|p| p.subject == *subject) {
+                results[slot] = Some(Err(SolveError::Runtime(format!(
+                    "subject {subject} appears twice in one batch"
+                ))));
+                continue;
+            }
+            match self.prepare(*subject, frame) {
+                Err(e) => results[slot] = Some(Err(e)),
+                Ok(None) => {
+                    let held = self.subjects[subject].last.clone().map(|mut p| {
+                        p.t = frame.t;
+                        p.confidence = 0.0;
+                        p
+                    });
+                    results[slot] = Some(held.ok_or(SolveError::NotEnoughData {
+                        subject: *subject,
+                        measured: 0,
+                        t: frame.t,
+                    }));
+                }
+                Ok(Some(confidence)) => {
+                    let st = &self.subjects[subject];
+                    self.in_prev.extend_from_slice(&st.prev);
+                    self.in_meas.extend_from_slice(&st.meas);
+                    self.in_mask.extend_from_slice(&st.mask);
+                    batch.push(Prepared {
+                        slot,
+                        subject: *subject,
+                        t: frame.t,
+                        confidence,
+                    });
+                }
+            }
+        }
+        let mut inference = Duration::ZERO;
+        if !batch.is_empty() {
+            let b = batch.len();
+            let t0 = Instant::now();
+            let out = run_session(
+                &mut self.session,
+                b,
+                [w, n, m],
+                &self.in_prev,
+                &self.in_meas,
+                &self.in_mask,
+            );
+            inference = t0.elapsed();
+            match out {
+                Err(message) => {
+                    for p in &batch {
+                        self.subjects.remove(&p.subject);
+                        results[p.slot] = Some(Err(SolveError::Runtime(message.clone())));
+                    }
+                }
+                Ok((poses, pwds)) => {
+                    for (k, p) in batch.iter().enumerate() {
+                        let pose = &poses[k * n * 3..(k + 1) * n * 3];
+                        let pwd = &pwds[k * n * n..(k + 1) * n * n];
+                        results[p.slot] = Some(self.finish(p, pose, pwd));
+                    }
+                }
+            }
+        }
+        self.timing = StepTiming {
+            batch: batch.len(),
+            total: started.elapsed(),
+            inference,
+        };
+        results
+            .into_iter()
+            .map(|r| r.unwrap_or(Err(SolveError::Runtime("internal: no result".into()))))
+            .collect()
+    }
+}
+
+impl WipSolver {
+    /// Step 5 for one subject of the batch.
+    fn finish(&mut self, p: &Prepared, pose: &[f32], pwd: &[f32]) -> Result<Pose, SolveError> {
+        let n = self.contract.nodes();
+        let state = self.subjects.get_mut(&p.subject).expect("prepared subject");
+        if pose.iter().chain(pwd).any(|v| !v.is_finite()) {
+            // Never feed a NaN back: start this subject afresh and hold its last pose.
+            let last = state.last.take();
+            *state = SubjectState::new();
+            return last
+                .map(|mut l| {
+                    l.t = p.t;
+                    l.confidence = 0.0;
+                    l
+                })
+                .ok_or_else(|| {
+                    SolveError::Runtime("the model returned a non-finite output".into())
+                });
+        }
+        shift_in(&mut state.prev, pwd);
+        let s = state.scale();
+        let raw: Vec<DVec3> = (0..n)
+            .map(|i| {
+                DVec3::new(
+                    f64::from(pose[i * 3]),
+                    f64::from(pose[i * 3 + 1]),
+                    f64::from(pose[i * 3 + 2]),
+                ) * s
+            })
+            .collect();
+        state.raw.push_back(raw);
+        while state.raw.len() > self.weights.len() {
+            state.raw.pop_front();
+        }
+        let mut smoothed = vec![DVec3::ZERO; n];
+        let mut total = 0.0;
+        for (wk, past) in self.weights.iter().zip(state.raw.iter().rev()) {
+            total += wk;
+            for (acc, q) in smoothed.iter_mut().zip(past) {
+                *acc += *q * *wk;
+            }
+        }
+        for v in &mut smoothed {
+            *v /= total;
+        }
+        let out = self.make_pose(&smoothed, p.t, p.confidence);
+        self.subjects
+            .get_mut(&p.subject)
+            .expect("prepared subject")
+            .last = Some(out.clone());
+        Ok(out)
+    }
+}
+
+/// One batched `Session::run`; returns pose [B·N·3] and pwd [B·N·N].
+fn run_session(
+    session: &mut Session,
+    b: usize,
+    [w, n, m]: [usize; 3],
+    prev: &[f32],
+    meas: &[f32],
+    mask: &[f32],
+) -> Result<(Vec<f32>, Vec<f32>), String> {
+    let e = |x: ort::Error| format!("inference failed: {x}");
+    let inputs = ort::inputs![
+        "prev_pwd" => TensorRef::from_array_view(([b, w, n, n], prev)).map_err(e)?,
+        "meas_pwd" => TensorRef::from_array_view(([b, w, m, m], meas)).map_err(e)?,
+        "meas_mask" => TensorRef::from_array_view(([b, w, m, m], mask)).map_err(e)?,
+    ];
+    let outputs = session.run(inputs).map_err(e)?;
+    let take = |name: &str, len: usize| -> Result<Vec<f32>, String> {
+        let v = outputs
+            .get(name)
+            .ok_or_else(|| format!("the model returned no `{name}`"))?;
+        let (_, data) = v.try_extract_tensor::<f32>().map_err(e)?;
+        if data.len() != len {
+            return Err(format!(
+                "`{name}` has {} values, expected {len}",
+                data.len()
+            ));
+        }
+        Ok(data.to_vec())
+    };
+    Ok((take("pose", b * n * 3)?, take("pwd", b * n * n)?))
+}

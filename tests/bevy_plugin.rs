@@ -1,0 +1,408 @@
+//! Headless tests of `WipMocapPlugin`: `MinimalPlugins`, `TimeUpdateStrategy::ManualDuration`, no window,
+//! no GPU. Simulated subjects are released in step with the app's time ([`UwbDevices::add_simulated`]), so
+//! frame times are the motion's own; solvers run on worker threads, so each test waits (in real time) for
+//! their answers and compares every pose against the ground truth at the pose's own time.
+#![cfg(feature = "bevy")]
+
+use bevy::prelude::*;
+use bevy::time::TimeUpdateStrategy;
+use std::time::{Duration, Instant};
+use wip_mocap::bevy::*;
+use wip_mocap::motion::demo::demo_bvh;
+use wip_mocap::motion::{Clip, ClipOptions, clip_from_bvh};
+use wip_mocap::pwd::PwdFrame;
+use wip_mocap::sim::{NoiseModel, SimConfig};
+use wip_mocap::skeleton::{Anchors, SensorLayout};
+use wip_mocap::solve::{MdsProcrustes, Pose, Reconstructs, SolveError, Solver, SubjectId};
+
+const STEP: f64 = 1.0 / 60.0;
+
+fn app() -> App {
+    let mut app = App::new();
+    app.add_plugins((MinimalPlugins, AssetPlugin::default(), TransformPlugin))
+        .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
+            STEP,
+        )))
+        .add_plugins(WipMocapPlugin::new().build().disable::<MocapGizmosPlugin>());
+    app
+}
+
+fn demo(seconds: f64) -> Clip {
+    clip_from_bvh(
+        &demo_bvh(seconds),
+        "demo",
+        "<demo>",
+        &ClipOptions {
+            fps: Some(30.0),
+            ..ClipOptions::default()
+        },
+    )
+    .unwrap()
+}
+
+fn sim(seed: u64) -> SimConfig {
+    SimConfig {
+        layout: SensorLayout::feet(),
+        anchors: Anchors::square(3.0),
+        noise: NoiseModel::parse("clean").unwrap(),
+        seed,
+    }
+}
+
+/// The clip as `add_simulated` places it (over the anchors' centroid).
+fn placed(clip: &Clip, cfg: &SimConfig) -> Clip {
+    let mut c = clip.clone();
+    let a = cfg.anchors.centroid();
+    c.center_at(a.x, a.z);
+    c
+}
+
+/// Mean distance (m) between a pose's valid joints and the truth at the pose's time.
+fn error_vs_truth(pose: &MocapPose, truth: &Clip) -> f64 {
+    let f = ((pose.t * truth.fps).round() as usize).min(truth.frame_count() - 1);
+    let want = truth.frame(f);
+    let (mut sum, mut n) = (0.0, 0);
+    for (j, p) in pose.joints.iter().enumerate() {
+        if pose.valid[j] {
+            sum += (p.as_dvec3() - want[j]).length();
+            n += 1;
+        }
+    }
+    sum / n as f64
+}
+
+/// Steps the app `frames` times, pausing briefly so worker threads can answer, and records every new pose
+/// of `subject` with its error.
+fn run(app: &mut App, subject: Entity, frames: usize, truth: &Clip) -> Vec<f64> {
+    run_paced(app, subject, frames, truth, 3)
+}
+
+/// As [`run`], pausing `pause_ms` after each update (a learned model on a debug build is slower).
+fn run_paced(
+    app: &mut App,
+    subject: Entity,
+    frames: usize,
+    truth: &Clip,
+    pause_ms: u64,
+) -> Vec<f64> {
+    let mut errors = Vec::new();
+    let mut last = 0;
+    for _ in 0..frames {
+        app.update();
+        std::thread::sleep(Duration::from_millis(pause_ms));
+        let pose = app.world().get::<MocapPose>(subject).unwrap();
+        if pose.updates > last {
+            last = pose.updates;
+            errors.push(error_vs_truth(pose, truth));
+        }
+    }
+    errors
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+#[test]
+fn a_simulated_subject_follows_the_truth_with_mds_and_with_the_wip_model() {
+    let clip = demo(6.0);
+    for (solver, tolerance_cm, pause_ms) in [
+        (SubjectSolver::Mds, 4.0, 3),
+        (SubjectSolver::BuiltinWip, 15.0, 15),
+    ] {
+        let mut app = app();
+        let cfg = sim(1);
+        let source = app
+            .world_mut()
+            .resource_mut::<UwbDevices>()
+            .add_simulated(&clip, &cfg);
+        let subject = app
+            .world_mut()
+            .spawn(MocapSubject::new(source, "subject").with_solver(solver.clone()))
+            .id();
+        let errors = run_paced(&mut app, subject, 240, &placed(&clip, &cfg), pause_ms);
+        let status = app
+            .world()
+            .get::<MocapSubjectStatus>(subject)
+            .unwrap()
+            .clone();
+        assert!(
+            errors.len() > 60,
+            "{solver:?}: only {} poses ({status:?})",
+            errors.len()
+        );
+        // The first frames have partial data (pairs still arriving); judge the settled run.
+        let settled = mean(&errors[10..]) * 100.0;
+        eprintln!(
+            "{solver:?}: {} poses, mean error {settled:.2} cm ({status:?})",
+            errors.len()
+        );
+        assert!(settled < tolerance_cm, "{solver:?}: {settled:.2} cm");
+        let pose = app.world().get::<MocapPose>(subject).unwrap();
+        assert!(pose.latency_s >= 0.0 && pose.latency_s < 1.0);
+        match solver {
+            SubjectSolver::Mds => assert_eq!(pose.valid.iter().filter(|v| **v).count(), 6),
+            _ => assert!(pose.valid.iter().all(|v| *v)),
+        }
+    }
+}
+
+#[derive(Resource, Default)]
+struct Seen {
+    lost: Vec<Entity>,
+    found: Vec<Entity>,
+    disconnected: usize,
+    connected: usize,
+}
+
+fn watch(
+    mut seen: ResMut<Seen>,
+    mut lost: MessageReader<SubjectLost>,
+    mut found: MessageReader<SubjectFound>,
+    mut dis: MessageReader<DeviceDisconnected>,
+    mut con: MessageReader<DeviceConnected>,
+) {
+    seen.lost.extend(lost.read().map(|m| m.subject));
+    seen.found.extend(found.read().map(|m| m.subject));
+    seen.disconnected += dis.read().count();
+    seen.connected += con.read().count();
+}
+
+#[test]
+fn two_subjects_and_a_source_removed_mid_run_and_added_back() {
+    let clip = demo(8.0);
+    let mut app = app();
+    app.init_resource::<Seen>().add_systems(Update, watch);
+    let (ca, cb) = (sim(2), sim(3));
+    let (sa, sb) = {
+        let mut d = app.world_mut().resource_mut::<UwbDevices>();
+        (d.add_simulated(&clip, &ca), d.add_simulated(&clip, &cb))
+    };
+    let a = app
+        .world_mut()
+        .spawn(MocapSubject::new(sa, "subject").with_solver(SubjectSolver::Mds))
+        .id();
+    let b = app
+        .world_mut()
+        .spawn(MocapSubject::new(sb, "subject").with_solver(SubjectSolver::Mds))
+        .id();
+    let truth = placed(&clip, &ca);
+    let ea = run(&mut app, a, 60, &truth);
+    assert!(!ea.is_empty() && mean(&ea[5..]) < 0.05);
+    assert!(app.world().get::<MocapPose>(b).unwrap().updates > 0);
+    let found = &app.world().resource::<Seen>().found;
+    assert!(
+        found.contains(&a) && found.contains(&b) && found.len() == 2,
+        "{found:?} (a {a}, b {b})"
+    );
+
+    // Remove a's source: a is reported lost, b keeps going, nothing panics.
+    assert!(app.world_mut().resource_mut::<UwbDevices>().remove(sa));
+    let b_before = app.world().get::<MocapPose>(b).unwrap().updates;
+    run(&mut app, a, 30, &truth);
+    let seen = app.world().resource::<Seen>();
+    assert_eq!(seen.lost, vec![a]);
+    assert!(seen.disconnected >= 1);
+    assert!(app.world().get::<MocapSubjectStatus>(a).unwrap().lost);
+    assert!(app.world().get::<MocapPose>(b).unwrap().updates > b_before);
+
+    // Add it back (a new source id): the subject takes it and is found again.
+    let again = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_simulated(&clip, &ca);
+    app.world_mut().get_mut::<MocapSubject>(a).unwrap().sources = vec![again];
+    let updates_before = app.world().get::<MocapPose>(a).unwrap().updates;
+    run(&mut app, a, 60, &truth);
+    assert!(app.world().get::<MocapPose>(a).unwrap().updates > updates_before);
+    assert!(!app.world().get::<MocapSubjectStatus>(a).unwrap().lost);
+    assert_eq!(
+        app.world()
+            .resource::<Seen>()
+            .found
+            .iter()
+            .filter(|e| **e == a)
+            .count(),
+        2
+    );
+}
+
+/// MDS that sleeps: slower than the 30 Hz frames on purpose.
+struct Slow(MdsProcrustes);
+
+impl Solver for Slow {
+    fn name(&self) -> String {
+        "slow-mds".into()
+    }
+    fn reconstructs(&self) -> Reconstructs {
+        Reconstructs::SitesOnly
+    }
+    fn step(&mut self, s: SubjectId, f: &PwdFrame) -> Result<Pose, SolveError> {
+        std::thread::sleep(Duration::from_millis(120));
+        self.0.step(s, f)
+    }
+    fn reset(&mut self, s: SubjectId) {
+        self.0.reset(s)
+    }
+}
+
+#[test]
+fn a_slow_solver_never_stalls_the_frame_loop_and_drops_are_counted() {
+    let clip = demo(6.0);
+    let mut app = app();
+    let cfg = sim(4);
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_simulated(&clip, &cfg);
+    let solver = SubjectSolver::Custom {
+        name: "slow".into(),
+        make: std::sync::Arc::new(|layout: &SensorLayout, anchors: &Anchors| {
+            Ok(
+                Box::new(Slow(MdsProcrustes::new(layout.clone(), anchors.clone())))
+                    as Box<dyn Solver>,
+            )
+        }),
+    };
+    let subject = app
+        .world_mut()
+        .spawn(MocapSubject::new(source, "subject").with_solver(solver))
+        .id();
+    let mut worst = Duration::ZERO;
+    for _ in 0..120 {
+        let t0 = Instant::now();
+        app.update();
+        worst = worst.max(t0.elapsed());
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let status = app
+        .world()
+        .get::<MocapSubjectStatus>(subject)
+        .unwrap()
+        .clone();
+    let pose = app.world().get::<MocapPose>(subject).unwrap();
+    eprintln!(
+        "slowest update {worst:?}; {status:?}; {} poses",
+        pose.updates
+    );
+    // Updates never wait for the 120 ms solver (generous bound for a loaded CI machine).
+    assert!(
+        worst < Duration::from_millis(100),
+        "an update took {worst:?}"
+    );
+    assert!(status.frames_submitted >= 50, "{status:?}");
+    assert!(status.frames_dropped >= 20, "{status:?}");
+    assert!(pose.updates >= 1 && pose.updates < status.frames_submitted);
+}
+
+#[test]
+fn joint_entities_follow_the_pose_before_transform_propagation() {
+    let clip = demo(4.0);
+    let mut app = app();
+    let cfg = sim(5);
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_simulated(&clip, &cfg);
+    let subject = app
+        .world_mut()
+        .spawn(MocapSubject::new(source, "subject").with_solver(SubjectSolver::Mds))
+        .id();
+    let head = app
+        .world_mut()
+        .spawn((MocapJoint { subject, joint: 15 }, Transform::default()))
+        .id();
+    let truth = placed(&clip, &cfg);
+    let errors = run(&mut app, subject, 60, &truth);
+    assert!(!errors.is_empty());
+    let pose = app.world().get::<MocapPose>(subject).unwrap().joints[15];
+    let global = app
+        .world()
+        .get::<GlobalTransform>(head)
+        .unwrap()
+        .translation();
+    assert!((global - pose).length() < 1e-5, "{global} vs {pose}");
+}
+
+#[test]
+fn the_onnx_asset_loader_validates_the_contract() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/fixtures/wip/tiny_h.onnx"
+        ),
+        dir.path().join("good.onnx"),
+    )
+    .unwrap();
+    std::fs::write(dir.path().join("bad.onnx"), b"this is not a model\n").unwrap();
+    let mut app = App::new();
+    app.add_plugins((
+        MinimalPlugins,
+        AssetPlugin {
+            file_path: dir.path().display().to_string(),
+            ..AssetPlugin::default()
+        },
+        TransformPlugin,
+    ))
+    .add_plugins(WipMocapPlugin::new().build().disable::<MocapGizmosPlugin>());
+    let server = app.world().resource::<AssetServer>().clone();
+    let good: Handle<WipModelAsset> = server.load("good.onnx");
+    let bad: Handle<WipModelAsset> = server.load("bad.onnx");
+    let t0 = Instant::now();
+    while !(server.is_loaded(&good) && server.load_state(&bad).is_failed()) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "assets did not settle"
+        );
+        app.update();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let assets = app.world().resource::<Assets<WipModelAsset>>();
+    assert_eq!(assets.get(&good).unwrap().0.contract.window, 4);
+    let why = match server.load_state(&bad) {
+        bevy::asset::LoadState::Failed(e) => e.to_string(),
+        other => format!("{other:?}"),
+    };
+    assert!(why.contains("not a readable ONNX model"), "{why}");
+}
+
+#[test]
+fn the_gizmo_plugin_draws_without_a_renderer() {
+    let clip = demo(3.0);
+    let mut app = App::new();
+    app.add_plugins((
+        MinimalPlugins,
+        AssetPlugin::default(),
+        TransformPlugin,
+        bevy::mesh::MeshPlugin,
+        bevy::gizmos::GizmoPlugin,
+    ))
+    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
+        STEP,
+    )))
+    .add_plugins(WipMocapPlugin::new());
+    let cfg = sim(6);
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_simulated(&clip, &cfg);
+    let subject = app
+        .world_mut()
+        .spawn(MocapSubject::new(source, "subject").with_solver(SubjectSolver::Mds))
+        .id();
+    let errors = run(&mut app, subject, 40, &placed(&clip, &cfg));
+    assert!(!errors.is_empty());
+    let links = app
+        .world()
+        .resource::<UwbDevices>()
+        .get(source)
+        .unwrap()
+        .links
+        .len();
+    assert_eq!(
+        links,
+        6 * 5 / 2 + 6 * 3,
+        "every site-site and site-anchor link is tracked"
+    );
+}

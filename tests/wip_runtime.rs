@@ -1,0 +1,410 @@
+//! The WiP runtime against the Python reference loop (fixtures in tests/fixtures/wip, written by
+//! `python -m wip_train.fixture`), on both backends, and on bad input.
+//!
+//! `ort`'s backend is process-global, so each backend's parity run happens in a child process (this test
+//! binary re-run with `WIP_PARITY_CHILD=<backend>`). ONNX Runtime is looked for as the runtime does
+//! (`ORT_DYLIB_PATH`, then Python's `onnxruntime`); when it is absent its half is SKIPPED and says so,
+//! unless `WIP_REQUIRE_ONNXRUNTIME=1` (CI sets it) turns that into a failure.
+#![cfg(feature = "wip-runtime")]
+
+use glam::DVec3;
+use std::path::{Path, PathBuf};
+use wip_mocap::pwd::PwdFrame;
+use wip_mocap::skeleton::{Anchors, SensorLayout};
+use wip_mocap::solve::wip::{Backend, WipModel, WipOptions, WipSolver};
+use wip_mocap::solve::{SolveError, Solver};
+
+const TOLERANCE: f64 = 1e-4;
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/wip")
+}
+
+struct Stream {
+    model: String,
+    anchors: Anchors,
+    dejitter: f64,
+    frames: Vec<PwdFrame>,
+    raw: Vec<Option<Vec<f64>>>,
+    smoothed: Vec<Option<Vec<f64>>>,
+}
+
+fn read_stream(name: &str) -> Stream {
+    let text = std::fs::read_to_string(fixtures().join(name)).expect("fixture");
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let a: Vec<Vec<f64>> = serde_json::from_value(v["anchors"].clone()).unwrap();
+    let anchors = Anchors::new(a[1][0], DVec3::new(a[2][0], a[2][1], a[2][2]));
+    let m = v["nodes"].as_u64().unwrap() as usize;
+    let fps = v["fps"].as_f64().unwrap();
+    let frames = v["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .enumerate()
+        .map(|(k, f)| {
+            let distances: Vec<f64> = f["distances"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap_or(f64::NAN))
+                .collect();
+            let mask: Vec<bool> = f["mask"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_i64() == Some(1))
+                .collect();
+            PwdFrame {
+                t: k as f64 / fps,
+                sites: m - 3,
+                distances,
+                mask,
+            }
+        })
+        .collect();
+    let poses =
+        |key: &str| -> Vec<Option<Vec<f64>>> { serde_json::from_value(v[key].clone()).unwrap() };
+    Stream {
+        model: v["model"].as_str().unwrap().into(),
+        anchors,
+        dejitter: v["dejitter"].as_f64().unwrap(),
+        frames,
+        raw: poses("poses_raw"),
+        smoothed: poses("poses_dejitter"),
+    }
+}
+
+fn model_path(stream: &Stream) -> PathBuf {
+    let local = fixtures().join(&stream.model);
+    if local.exists() {
+        local
+    } else {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("assets/models")
+            .join(&stream.model)
+    }
+}
+
+const STREAMS: [&str; 3] = [
+    "stream_tiny_h.json",
+    "stream_wip_h_feet.json",
+    "stream_wip_si.json",
+];
+
+/// Runs every fixture stream on `backend`; returns, per stream and de-jitter setting, the flat node
+/// positions (anchor frame = world frame for these anchors) or None where no pose came.
+fn run_streams(backend: Backend) -> Vec<Vec<Option<Vec<f64>>>> {
+    let mut out = Vec::new();
+    for name in STREAMS {
+        let s = read_stream(name);
+        let model = WipModel::from_file(model_path(&s)).unwrap();
+        let nodes = model.contract.nodes();
+        let body = model.contract.body_nodes();
+        for dejitter in [0.0, s.dejitter] {
+            let mut opts = WipOptions::new(s.anchors.clone());
+            opts.backend = backend;
+            opts.dejitter = dejitter;
+            let mut solver = WipSolver::new(&model, SensorLayout::feet(), opts).unwrap();
+            let site_joints = SensorLayout::feet().site_joints();
+            let mut poses = Vec::new();
+            for f in &s.frames {
+                poses.push(match solver.step(0, f) {
+                    Ok(p) => {
+                        // Compare the body nodes the model outputs (anchors are not part of a Pose).
+                        let pts: Vec<DVec3> = if nodes == body + 3 && body == 24 {
+                            p.joints.clone()
+                        } else {
+                            site_joints.iter().map(|&j| p.joints[j]).collect()
+                        };
+                        Some(pts.iter().flat_map(|q| [q.x, q.y, q.z]).collect())
+                    }
+                    Err(SolveError::NotEnoughData { .. }) => None,
+                    Err(e) => panic!("{name}: {e}"),
+                });
+            }
+            out.push(poses);
+        }
+    }
+    out
+}
+
+fn max_diff(a: &[Option<Vec<f64>>], b: &[Option<Vec<f64>>], what: &str) -> f64 {
+    assert_eq!(a.len(), b.len(), "{what}: frame counts");
+    let mut worst: f64 = 0.0;
+    for (k, (x, y)) in a.iter().zip(b).enumerate() {
+        match (x, y) {
+            (None, None) => {}
+            (Some(x), Some(y)) => {
+                // Rust poses hold the body nodes; the reference also lists the anchors after them.
+                assert!(x.len() <= y.len(), "{what}: frame {k}: node counts");
+                for (p, q) in x.iter().zip(y) {
+                    worst = worst.max((p - q).abs());
+                }
+            }
+            _ => panic!("{what}: frame {k}: one side has a pose, the other none"),
+        }
+    }
+    worst
+}
+
+/// Child mode: run the streams on the backend named in the environment and write them out.
+#[test]
+fn parity_child() {
+    let Ok(backend) = std::env::var("WIP_PARITY_CHILD") else {
+        return; // Only meaningful when spawned by `both_backends_match_the_python_reference`.
+    };
+    let out = std::env::var("WIP_PARITY_OUT").unwrap();
+    let runs = run_streams(Backend::parse(&backend).unwrap());
+    std::fs::write(out, serde_json::to_string(&runs).unwrap()).unwrap();
+}
+
+fn run_child(backend: &str) -> Result<Vec<Vec<Option<Vec<f64>>>>, String> {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("poses.json");
+    let o = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "parity_child", "--nocapture", "--test-threads=1"])
+        .env("WIP_PARITY_CHILD", backend)
+        .env("WIP_PARITY_OUT", &out)
+        .output()
+        .unwrap();
+    if !o.status.success() {
+        return Err(format!(
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        ));
+    }
+    Ok(serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap())
+}
+
+#[test]
+fn both_backends_match_the_python_reference() {
+    let mut expected = Vec::new();
+    for name in STREAMS {
+        let s = read_stream(name);
+        expected.push(s.raw);
+        expected.push(s.smoothed);
+    }
+    let tract = run_child("tract").expect("tract always runs");
+    for (k, (got, want)) in tract.iter().zip(&expected).enumerate() {
+        let d = max_diff(got, want, &format!("tract, run {k}"));
+        eprintln!(
+            "tract vs Python, {} (de-jitter {}): max |Δ| = {d:.2e} m",
+            STREAMS[k / 2],
+            k % 2
+        );
+        assert!(
+            d < TOLERANCE,
+            "tract vs Python, run {k} ({}): {d}",
+            STREAMS[k / 2]
+        );
+    }
+    match run_child("onnxruntime") {
+        Ok(ort) => {
+            for (k, want) in expected.iter().enumerate() {
+                let d = max_diff(&ort[k], want, &format!("onnxruntime, run {k}"));
+                assert!(d < TOLERANCE, "onnxruntime vs Python, run {k}: {d}");
+                let e = max_diff(&ort[k], &tract[k], &format!("backends, run {k}"));
+                eprintln!(
+                    "onnxruntime vs Python {d:.2e} m, vs tract {e:.2e} m ({}, de-jitter {})",
+                    STREAMS[k / 2],
+                    k % 2
+                );
+                let d = e;
+                assert!(d < TOLERANCE, "onnxruntime vs tract, run {k}: {d}");
+            }
+        }
+        Err(why) => {
+            assert!(
+                std::env::var("WIP_REQUIRE_ONNXRUNTIME").as_deref() != Ok("1"),
+                "ONNX Runtime is required here but did not run:\n{why}"
+            );
+            eprintln!(
+                "SKIPPED (onnxruntime half): ONNX Runtime was not found or failed; tract was checked. Reason:\n{why}"
+            );
+        }
+    }
+}
+
+// ---- bad input (in this process, on whichever backend `Auto` finds) ----
+
+fn tiny() -> WipModel {
+    WipModel::from_file(fixtures().join("tiny_h.onnx")).unwrap()
+}
+
+fn solver(dejitter: f64) -> WipSolver {
+    let mut opts = WipOptions::new(Anchors::square(3.0));
+    opts.dejitter = dejitter;
+    WipSolver::new(&tiny(), SensorLayout::feet(), opts).unwrap()
+}
+
+fn walk(count: usize) -> Vec<PwdFrame> {
+    wip_mocap::solve::wip::bench::demo_frames(
+        &SensorLayout::feet(),
+        &Anchors::square(3.0),
+        count,
+        3,
+    )
+}
+
+fn finite(p: &wip_mocap::solve::Pose) -> bool {
+    p.joints.iter().all(|j| j.is_finite()) && p.confidence.is_finite()
+}
+
+#[test]
+fn nan_infinite_and_negative_distances_are_masked_never_nan() {
+    let mut s = solver(1.0);
+    let frames = walk(40);
+    let mut rejected = 0;
+    for (k, f) in frames.iter().enumerate() {
+        let mut f = f.clone();
+        let n = f.nodes();
+        let bad = [f64::NAN, f64::INFINITY, -0.3, f64::NEG_INFINITY][k % 4];
+        f.distances[2 * n + 4] = bad;
+        f.distances[4 * n + 2] = bad;
+        rejected += 1;
+        let p = s.step(0, &f).unwrap();
+        assert!(finite(&p), "frame {k}");
+        assert!(p.confidence < 1.0);
+    }
+    assert_eq!(s.rejected_distances(), rejected);
+}
+
+#[test]
+fn all_pairs_masked_holds_the_last_pose_or_says_not_enough_data() {
+    let mut s = solver(0.0);
+    let frames = walk(10);
+    let anchors = Anchors::square(3.0);
+    let empty = PwdFrame::new(0.0, 6, &anchors);
+    assert!(matches!(
+        s.step(0, &empty),
+        Err(SolveError::NotEnoughData { .. })
+    ));
+    let p = s.step(0, &frames[1]).unwrap();
+    let mut held = PwdFrame::new(frames[2].t, 6, &anchors);
+    held.t = frames[2].t;
+    let q = s.step(0, &held).unwrap();
+    assert_eq!(q.joints, p.joints);
+    assert_eq!(q.confidence, 0.0);
+    assert!(s.step(0, &frames[3]).is_ok());
+}
+
+#[test]
+fn no_pose_before_the_first_pelvis_head_distance() {
+    let mut s = solver(0.0);
+    let mut f = walk(2)[1].clone();
+    f.clear(0, 1);
+    assert!(matches!(
+        s.step(0, &f),
+        Err(SolveError::NotEnoughData { .. })
+    ));
+}
+
+#[test]
+fn wrong_frame_shapes_are_errors() {
+    let mut s = solver(0.0);
+    let f = PwdFrame::new(0.0, 4, &Anchors::square(3.0));
+    assert!(matches!(
+        s.step(0, &f),
+        Err(SolveError::WrongShape {
+            expected: 6,
+            got: 4
+        })
+    ));
+    let mut g = walk(2)[1].clone();
+    g.distances.pop();
+    assert!(matches!(s.step(0, &g), Err(SolveError::WrongShape { .. })));
+}
+
+#[test]
+fn batched_subjects_match_one_at_a_time() {
+    let frames = walk(30);
+    let mut one = solver(1.0);
+    let mut many = solver(1.0);
+    for k in 0..10 {
+        let batch: Vec<(u32, &PwdFrame)> =
+            (0..3).map(|s| (s, &frames[k + 5 * s as usize])).collect();
+        let got = many.step_many(&batch);
+        assert_eq!(many.last_timing().batch, 3);
+        for (s, f) in &batch {
+            let want = one.step(*s, f).unwrap();
+            let got = got[*s as usize].as_ref().unwrap();
+            for (a, b) in got.joints.iter().zip(&want.joints) {
+                assert!((*a - *b).length() < 1e-5, "subject {s}, step {k}");
+            }
+        }
+    }
+    let dup = many.step_many(&[(0, &frames[20]), (0, &frames[21])]);
+    assert!(dup[0].is_ok() && matches!(dup[1], Err(SolveError::Runtime(_))));
+}
+
+#[test]
+fn a_gap_longer_than_the_reset_time_starts_afresh() {
+    let frames = walk(40);
+    let mut s = solver(0.0);
+    for f in &frames[..20] {
+        s.step(0, f).unwrap();
+    }
+    let mut late = frames[30].clone();
+    late.t += 2.0;
+    let after_gap = s.step(0, &late).unwrap();
+    let mut fresh = solver(0.0);
+    // A fresh subject's scale starts from this frame too.
+    let cold = fresh.step(0, &late).unwrap();
+    for (a, b) in after_gap.joints.iter().zip(&cold.joints) {
+        assert!((*a - *b).length() < 1e-6);
+    }
+}
+
+#[test]
+fn a_model_for_another_layout_is_refused_by_name() {
+    let e = WipSolver::new(
+        &tiny(),
+        SensorLayout::knees(),
+        WipOptions::new(Anchors::square(3.0)),
+    )
+    .err()
+    .expect("refused");
+    assert!(
+        e.to_string().contains("knees") && e.to_string().contains("trained on"),
+        "{e}"
+    );
+    let mut opts = WipOptions::new(Anchors::square(3.0));
+    opts.dejitter = f64::NAN;
+    assert!(WipSolver::new(&tiny(), SensorLayout::feet(), opts).is_err());
+}
+
+#[test]
+fn the_shipped_model_reconstructs_the_demo_walk() {
+    use wip_mocap::eval::{EvalConfig, evaluate_clip};
+    use wip_mocap::motion::{ClipOptions, clip_from_bvh};
+    use wip_mocap::sim::NoiseModel;
+    let clip = clip_from_bvh(
+        &wip_mocap::motion::demo::demo_bvh(10.0),
+        "demo",
+        "<demo>",
+        &ClipOptions {
+            fps: Some(30.0),
+            ..ClipOptions::default()
+        },
+    )
+    .unwrap();
+    let cfg = EvalConfig {
+        layout: SensorLayout::feet(),
+        anchors: Anchors::square(3.0),
+        noise: NoiseModel::parse("clean").unwrap(),
+        seed: 0,
+        pair_timeout_s: 0.2,
+    };
+    let mut wip = WipSolver::new(
+        &WipModel::builtin_human(),
+        SensorLayout::feet(),
+        WipOptions::new(cfg.anchors.clone()),
+    )
+    .unwrap();
+    let m = evaluate_clip(&clip, &mut wip, 0, &cfg);
+    let (pe, eee) = (m.pe.unwrap() * 100.0, m.eee.unwrap() * 100.0);
+    eprintln!("built-in WiP-H on the clean demo walk: PE {pe:.2} cm, EEE {eee:.2} cm");
+    assert_eq!(m.frames_without_pose, 0);
+    assert!(pe < 12.0 && eee < 12.0, "PE {pe} EEE {eee}");
+}

@@ -1,0 +1,49 @@
+"""The reference live loop (wip_train.stream) and the committed runtime fixtures it wrote."""
+
+import json
+import os
+
+import numpy as np
+
+from wip_train.fixture import ANCHORS, DEJITTER, TINY, recorded_sequence, tiny_model
+from wip_train.stream import StreamRunner, dejitter_weights, onnx_runner
+
+FIXTURES = os.path.join(os.path.dirname(__file__), "..", "..", "tests", "fixtures", "wip")
+
+
+def test_dejitter_weights_are_half_normal():
+    assert dejitter_weights(0.0, 16).tolist() == [1.0]
+    w = dejitter_weights(1.0, 16)
+    assert len(w) == 8 and abs(w[1] - np.exp(-0.5)) < 1e-12
+
+
+def test_the_committed_tiny_stream_is_what_the_reference_loop_gives_now():
+    run, meta = onnx_runner(os.path.join(FIXTURES, "tiny_h.onnx"))
+    with open(os.path.join(FIXTURES, "stream_tiny_h.json")) as fh:
+        doc = json.load(fh)
+    d, mask, _ = recorded_sequence(len(doc["frames"]), "feet", 0)
+    r = StreamRunner(run, meta, ANCHORS, dejitter=DEJITTER)
+    for f, want in enumerate(doc["poses_dejitter"]):
+        got = r.step(d[f], mask[f])
+        if want is None:
+            assert got is None
+        else:
+            assert np.abs(got.reshape(-1) - np.array(want)).max() < 1e-5, f
+
+
+def test_bad_distances_are_masked_and_an_empty_frame_holds():
+    model = tiny_model()
+
+    def run_fn(prev, meas, mask):
+        import torch
+        with torch.no_grad():
+            pose, pwd = model(torch.from_numpy(prev), torch.from_numpy(meas), torch.from_numpy(mask))
+        return pose[:, -1].numpy(), pwd[:, -1].numpy()
+
+    from wip_train.export import metadata
+    meta = metadata(model, dict(TINY))
+    d, mask, m = recorded_sequence(25, "feet", 3)
+    r = StreamRunner(run_fn, meta, ANCHORS)
+    outs = [r.step(d[f], mask[f]) for f in range(25)]
+    assert all(o is not None and np.isfinite(o).all() for o in outs)
+    assert np.array_equal(outs[20], outs[19])  # frame 20 measures nothing: held

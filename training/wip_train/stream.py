@@ -1,0 +1,127 @@
+"""The reference live loop of the ONNX contract (docs/wip-contract.md), one frame at a time, in numpy.
+
+This is the behaviour the Rust runtime (`plugin/solve/wip/`) must reproduce, step for step: sanitising a
+measurement (non-finite or negative distances are masked), the running head-pelvis scale, the start-up
+seed, the history windows, and the de-jitter filter. `fixture` records its outputs for the Rust parity test.
+
+`StreamRunner(run_fn, meta, anchors)`: `run_fn(prev_pwd, meas_pwd, meas_mask) -> (pose, pwd)` runs the
+graph (an onnxruntime session or the PyTorch module); `meta` is the model's metadata dict.
+"""
+
+import json
+
+import numpy as np
+
+
+def dejitter_weights(strength: float, window: int) -> np.ndarray:
+    """Half-normal weights over the last floor(W/2) poses, newest first; strength (sigma, frames) 0 = off."""
+    k = max(window // 2, 1)
+    if strength <= 0:
+        return np.array([1.0])
+    i = np.arange(k, dtype=np.float64)
+    return np.exp(-(i * i) / (2 * strength * strength))
+
+
+def anchor_pwd(anchors: np.ndarray) -> np.ndarray:
+    diff = anchors[:, None] - anchors[None]
+    return np.sqrt((diff * diff).sum(-1))
+
+
+class StreamRunner:
+    """One subject's live state over a model: feed `step(distances, mask)` one frame at a time."""
+
+    def __init__(self, run_fn, meta: dict, anchors, dejitter: float = 0.0):
+        self.run_fn = run_fn
+        self.variant = meta["variant"]
+        self.window = int(meta["window"])
+        self.nodes = len(json.loads(meta["node_names"]))
+        self.meas_nodes = len(json.loads(meta["measured_nodes"]))
+        self.seed_body = np.array(json.loads(meta["seed_body_pwd"]), dtype=np.float64) if self.variant == "wip-h" else None
+        self.nearest = json.loads(meta["nearest_site"]) if self.variant == "wip-h" else None
+        self.anchors = np.asarray(anchors, dtype=np.float64)
+        self.weights = dejitter_weights(dejitter, self.window)
+        self.scale_sum, self.scale_count = 0.0, 0
+        self.prev = self.meas = self.mask = None
+        self.raw = []  # recent raw poses (metres), newest last
+        self.last = None
+
+    def _seed(self, cur, cur_mask):
+        m = self.meas_nodes
+        ns = m - 3
+        if self.variant == "wip-si":
+            return cur.copy()
+        n = self.nodes
+        d = np.zeros((n, n))
+        nb = n - 3
+        d[:nb, :nb] = self.seed_body
+        for a in range(3):
+            col = cur[:ns, ns + a]
+            valid = cur_mask[:ns, ns + a]
+            fallback = col[valid].mean() if valid.any() else float(np.linalg.norm(self.anchors[a] - self.anchors.mean(0))) / self.scale()
+            for j in range(nb):
+                s = self.nearest[j]
+                d[j, nb + a] = col[s] if valid[s] else fallback
+                d[nb + a, j] = d[j, nb + a]
+        d[nb:, nb:] = cur[ns:, ns:]
+        return d
+
+    def scale(self):
+        return self.scale_sum / self.scale_count
+
+    def step(self, distances, mask):
+        """distances [M,M] metres, mask [M,M] bool -> pose [N,3] in metres (anchor frame), or None before the
+        first valid pelvis-head distance. A frame without any valid measured pair holds the last pose."""
+        m = self.meas_nodes
+        ns = m - 3
+        d = np.array(distances, dtype=np.float64)
+        ok = np.array(mask, dtype=bool) & np.isfinite(d) & (d >= 0)
+        ok = ok & ok.T
+        d = np.where(ok, d, 0.0)
+        rig = anchor_pwd(self.anchors)
+        d[ns:, ns:] = rig
+        ok[ns:, ns:] = True
+        np.fill_diagonal(d, 0.0)
+        np.fill_diagonal(ok, True)
+        if not ok[:ns].sum() > ns:  # no measured pair at all: hold the last pose, history untouched
+            return self.last
+        if ok[0, 1] and d[0, 1] > 0:
+            self.scale_sum += d[0, 1]
+            self.scale_count += 1
+        if self.scale_count == 0:
+            return None
+        s = self.scale()
+        cur = (d / s).astype(np.float32)
+        cur_mask = ok.astype(np.float32)
+        if self.prev is None:
+            seed = self._seed(cur.astype(np.float64), ok).astype(np.float32)
+            self.prev = np.repeat(seed[None], self.window, 0)
+            self.meas = np.repeat(cur[None], self.window, 0)
+            self.mask = np.repeat(cur_mask[None], self.window, 0)
+        else:
+            self.meas = np.concatenate([self.meas[1:], cur[None]], 0)
+            self.mask = np.concatenate([self.mask[1:], cur_mask[None]], 0)
+        pose, pwd = self.run_fn(self.prev[None], self.meas[None], self.mask[None])
+        pose, pwd = np.asarray(pose)[0], np.asarray(pwd)[0]
+        self.prev = np.concatenate([self.prev[1:], pwd[None].astype(np.float32)], 0)
+        self.raw.append(pose.astype(np.float64) * s)
+        self.raw = self.raw[-len(self.weights):]
+        recent = self.raw[::-1]
+        w = self.weights[: len(recent)]
+        self.last = sum(wk * p for wk, p in zip(w, recent)) / w.sum()
+        return self.last
+
+
+def onnx_runner(path: str):
+    """`run_fn` and metadata of an ONNX file through onnxruntime (one thread)."""
+    import onnx
+    import onnxruntime as ort
+
+    meta = {p.key: p.value for p in onnx.load(path).metadata_props}
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    sess = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
+
+    def run(prev, meas, mask):
+        return sess.run(["pose", "pwd"], {"prev_pwd": prev, "meas_pwd": meas, "meas_mask": mask})
+
+    return run, meta
