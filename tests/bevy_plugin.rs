@@ -406,3 +406,59 @@ fn the_gizmo_plugin_draws_without_a_renderer() {
         "every site-site and site-anchor link is tracked"
     );
 }
+
+#[test]
+fn a_rig_file_opens_its_sources_and_spawns_its_subjects_with_their_solvers() {
+    let dir = tempfile::tempdir().unwrap();
+    let rig = dir.path().join("rig.toml");
+    // The simulator names its devices after the nodes, so the rig maps names to themselves.
+    std::fs::write(
+        &rig,
+        r#"
+sources = ["sim://demo?noise=clean"]
+[anchors]
+anchor_o = { id = "anchor_o", position = [0.0, 0.0, 0.0] }
+anchor_x = { id = "anchor_x", position = [3.0, 0.0, 0.0] }
+anchor_z = { id = "anchor_z", position = [0.0, 0.0, 3.0] }
+[[subject]]
+name = "walker"
+solver = "mds"
+sites = { pelvis = "pelvis", head = "head", l_wrist = "l_wrist", r_wrist = "r_wrist", l_foot = "l_foot", r_foot = "r_foot" }
+"#,
+    )
+    .unwrap();
+    let mut app = App::new();
+    app.add_plugins((MinimalPlugins, AssetPlugin::default(), TransformPlugin))
+        .add_plugins(
+            WipMocapPlugin::from_rig_file(&rig)
+                .unwrap()
+                .build()
+                .disable::<MocapGizmosPlugin>(),
+        );
+    let t0 = Instant::now();
+    let subject = loop {
+        app.update();
+        let mut q = app
+            .world_mut()
+            .query::<(Entity, &Name, &MocapSubject, &MocapPose)>();
+        let found = q
+            .iter(app.world())
+            .find(|(_, _, _, p)| p.updates >= 5)
+            .map(|(e, n, s, _)| (e, n.as_str().to_string(), format!("{:?}", s.solver)));
+        if let Some(f) = found {
+            break f;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no poses from the rig's source"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    assert_eq!(subject.1, "walker");
+    assert_eq!(subject.2, "Mds");
+    assert_eq!(app.world().resource::<UwbDevices>().len(), 1);
+
+    std::fs::write(&rig, "[anchors]\n").unwrap();
+    let e = WipMocapPlugin::from_rig_file(&rig).unwrap_err();
+    assert!(e.contains("rig.toml"), "{e}");
+}

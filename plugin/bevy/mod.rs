@@ -28,6 +28,7 @@
 //! | [`MocapReconstructionPlugin`] | [`MocapSubject`] → [`MocapPose`], solvers on worker threads, the `.onnx` asset loader |
 //! | [`MocapJointsPlugin`] | the IK hook: [`MocapJoint`] entities follow their subject's joints |
 //! | [`MocapGizmosPlugin`] | debug gizmos: bones, sites, anchors, links coloured by quality and age |
+//! | `MocapUiPlugin` (feature `egui`) | egui panels: devices (status, per-link rate, age, quality) and subjects (solver, latency, dropped frames) |
 //!
 //! # Systems, schedules and sets
 //!
@@ -39,6 +40,7 @@
 //! | `submit_frames` | `PreUpdate` | [`MocapSystems::Reconstruct`] (after `collect_poses`) | assembles due frames and hands them to the solver workers without waiting; writes [`SubjectLost`] |
 //! | `drive_joints` | `PostUpdate` | [`MocapSystems::SolveIk`] | writes the `Transform` of every [`MocapJoint`] |
 //! | `draw_mocap_gizmos` | `PostUpdate` | [`MocapSystems::Gizmos`] | draws the debug gizmos |
+//! | `mocap_panels` (feature `egui`) | `EguiPrimaryContextPass` | — | draws the egui panels |
 //!
 //! Set order: `ReadDevices` → `Reconstruct` in `PreUpdate` (so `Update` systems see this frame's pose);
 //! `Gait` → `SolveIk` → `Gizmos` in `PostUpdate`, all before `TransformSystems::Propagate`. `Gait` holds no
@@ -57,6 +59,8 @@ mod devices;
 mod gizmos;
 mod joints;
 mod reconstruction;
+#[cfg(feature = "egui")]
+mod ui;
 
 pub use asset::{WipModelAsset, WipModelLoader};
 pub use devices::{
@@ -69,6 +73,8 @@ pub use reconstruction::{
     MocapPose, MocapReconstructionPlugin, MocapSettings, MocapSubject, MocapSubjectStatus,
     SolverFactory, SubjectFound, SubjectLost, SubjectSolver,
 };
+#[cfg(feature = "egui")]
+pub use ui::MocapUiPlugin;
 
 use bevy::app::PluginGroupBuilder;
 use bevy::prelude::*;
@@ -196,13 +202,16 @@ impl WipMocapPlugin {
 
 impl PluginGroup for WipMocapPlugin {
     fn build(self) -> PluginGroupBuilder {
-        PluginGroupBuilder::start::<Self>()
+        let group = PluginGroupBuilder::start::<Self>()
             .add(MocapDevicesPlugin)
             .add(MocapReconstructionPlugin {
                 settings: self.settings,
                 startup: self.startup,
             })
             .add(MocapJointsPlugin)
-            .add(MocapGizmosPlugin)
+            .add(MocapGizmosPlugin);
+        #[cfg(feature = "egui")]
+        let group = group.add(MocapUiPlugin);
+        group
     }
 }

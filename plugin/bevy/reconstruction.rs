@@ -209,19 +209,11 @@ struct Workers {
 }
 
 /// Adds [`MocapSubject`] reconstruction, the `.onnx` asset, the subject messages and the startup sources.
+#[derive(Default)]
 pub struct MocapReconstructionPlugin {
     /// Settings (inserted as a resource unless the app has one).
     pub settings: MocapSettings,
     pub(crate) startup: Vec<StartupSource>,
-}
-
-impl Default for MocapReconstructionPlugin {
-    fn default() -> Self {
-        Self {
-            settings: MocapSettings::default(),
-            startup: Vec::new(),
-        }
-    }
 }
 
 #[derive(Resource, Clone)]
@@ -409,12 +401,13 @@ fn collect_poses(
                         pose.parents = rt.layout.joints.parents.clone();
                         pose.site_joints = rt.layout.site_joints();
                     }
-                    if status.lost || !rt.seen_first_pose {
-                        if !status.lost || p.confidence > 0.0 {
-                            status.lost = false;
-                            rt.seen_first_pose = true;
-                            found.write(SubjectFound { subject: entity });
-                        }
+                    // Found: the first pose, or a measured (not held) pose after being lost.
+                    let first = !rt.seen_first_pose && !status.lost;
+                    let back = status.lost && p.confidence > 0.0;
+                    if first || back {
+                        status.lost = false;
+                        rt.seen_first_pose = true;
+                        found.write(SubjectFound { subject: entity });
                     }
                 }
                 Err(e) => {

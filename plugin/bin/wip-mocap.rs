@@ -387,7 +387,7 @@ fn run_bench(a: BenchArgs) -> Result<(), String> {
         let model = WipModel::open(&a.solver).map_err(|e| e.to_string())?;
         let layout = wip_mocap::skeleton::LayoutRegistry::default()
             .get(&model.contract.layout)
-            .map(|l| l.clone())
+            .cloned()
             .unwrap_or_else(|_| wip_mocap::skeleton::SensorLayout::feet());
         let mut opts = WipOptions::new(Anchors::square(3.0));
         opts.backend = Backend::parse(backends[0])?;

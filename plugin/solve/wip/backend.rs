@@ -137,14 +137,15 @@ pub(crate) fn runtime(requested: Backend) -> Result<&'static Runtime, BackendErr
         };
     }
     let backend = match requested {
-        Backend::Tract => install_tract(),
+        Backend::Tract => install_tract()?,
         Backend::OnnxRuntime => install_onnxruntime()?,
         Backend::Auto => match install_onnxruntime() {
             Ok(b) => b,
-            Err(e) => {
-                log::info!("{e}; using tract");
-                install_tract()
+            Err(BackendError::OnnxRuntimeUnavailable(why)) => {
+                log::info!("ONNX Runtime is not available ({why}); using tract");
+                install_tract()?
             }
+            Err(e) => return Err(e),
         },
     };
     log::info!("WiP inference backend: {}", backend.describe());
@@ -168,9 +169,22 @@ pub fn active_backend() -> Option<ActiveBackend> {
 }
 
 #[cfg(feature = "wip-runtime")]
-fn install_tract() -> ActiveBackend {
-    ort::set_api(ort_tract::api());
-    ActiveBackend::Tract
+fn install_tract() -> Result<ActiveBackend, BackendError> {
+    if !ort::set_api(ort_tract::api()) {
+        return Err(already_set());
+    }
+    Ok(ActiveBackend::Tract)
+}
+
+/// Other code in this process installed an `ort` API before us: we cannot know which backend it is.
+#[cfg(feature = "wip-runtime")]
+fn already_set() -> BackendError {
+    BackendError::Environment {
+        backend: "ort".into(),
+        message: "another part of this process already installed an ort backend (ort::set_api); \
+                  wip_mocap must start the backend itself"
+            .into(),
+    }
 }
 
 #[cfg(feature = "wip-runtime")]
@@ -180,7 +194,8 @@ fn install_onnxruntime() -> Result<ActiveBackend, BackendError> {
     for path in &candidates {
         match load_onnxruntime(path) {
             Ok(b) => return Ok(b),
-            Err(e) => tried.push(format!("{}: {e}", path.display())),
+            Err(LoadFailure::AlreadySet) => return Err(already_set()),
+            Err(LoadFailure::Unusable(e)) => tried.push(format!("{}: {e}", path.display())),
         }
     }
     Err(BackendError::OnnxRuntimeUnavailable(if tried.is_empty() {
@@ -245,8 +260,24 @@ fn file_name_starts(p: &Path, prefix: &str) -> bool {
         .is_some_and(|n| n.starts_with(prefix) && !n.contains("providers"))
 }
 
+/// Why one candidate library was not taken.
 #[cfg(feature = "wip-runtime")]
-fn load_onnxruntime(path: &Path) -> Result<ActiveBackend, String> {
+enum LoadFailure {
+    /// Not loadable, not ONNX Runtime, or too old.
+    Unusable(String),
+    /// It loaded, but an `ort` API was installed already.
+    AlreadySet,
+}
+
+#[cfg(feature = "wip-runtime")]
+impl From<String> for LoadFailure {
+    fn from(s: String) -> Self {
+        Self::Unusable(s)
+    }
+}
+
+#[cfg(feature = "wip-runtime")]
+fn load_onnxruntime(path: &Path) -> Result<ActiveBackend, LoadFailure> {
     // SAFETY: loading a shared library runs its initialisers; ONNX Runtime's are sound, and a path that is
     // not ONNX Runtime fails the symbol lookup below before anything from it is called.
     let lib = unsafe { libloading::Library::new(path) }.map_err(|e| e.to_string())?;
@@ -258,7 +289,9 @@ fn load_onnxruntime(path: &Path) -> Result<ActiveBackend, String> {
     // SAFETY: the function takes no arguments and returns a static table or null.
     let base = unsafe { get_base() };
     if base.is_null() {
-        return Err("`OrtGetApiBase` returned null".into());
+        return Err(LoadFailure::Unusable(
+            "`OrtGetApiBase` returned null".into(),
+        ));
     }
     // SAFETY: `base` points at ONNX Runtime's static `OrtApiBase`.
     let (version, api) = unsafe {
@@ -273,16 +306,19 @@ fn load_onnxruntime(path: &Path) -> Result<ActiveBackend, String> {
         (version, ((*base).GetApi)(ort::sys::ORT_API_VERSION))
     };
     if api.is_null() {
-        return Err(format!(
+        return Err(LoadFailure::Unusable(format!(
             "ONNX Runtime {version} does not offer C API version {} (too old)",
             ort::sys::ORT_API_VERSION
-        ));
+        )));
     }
     // SAFETY: `api` points at ONNX Runtime's static function table, at least as long as the struct of this
     // API version; copying it is what `ort` itself does with its own loader.
-    ort::set_api(unsafe { std::ptr::read(api) });
+    let installed = ort::set_api(unsafe { std::ptr::read(api) });
     // The table's function pointers live in the library: it must never be unloaded.
     std::mem::forget(lib);
+    if !installed {
+        return Err(LoadFailure::AlreadySet);
+    }
     Ok(ActiveBackend::OnnxRuntime {
         library: path.to_path_buf(),
         version,
@@ -307,7 +343,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("libonnxruntime.so");
         std::fs::write(&p, b"garbage").unwrap();
-        let e = load_onnxruntime(&p).unwrap_err();
-        assert!(!e.is_empty());
+        match load_onnxruntime(&p) {
+            Err(LoadFailure::Unusable(e)) => assert!(!e.is_empty()),
+            _ => panic!("garbage was accepted as ONNX Runtime"),
+        }
     }
 }

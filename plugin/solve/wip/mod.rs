@@ -24,6 +24,7 @@
 //! 5. Run, push the predicted PWD into the history, multiply the pose by `s`, de-jitter (a half-normal
 //!    weighted average over the last ⌊W/2⌋ raw poses, σ = [`WipOptions::dejitter`] frames; 0 = off) and
 //!    place it in the world through the anchors' frame.
+//!
 //! A non-finite model output resets that subject and holds its last pose: no NaN ever reaches a [`Pose`].
 
 pub mod backend;

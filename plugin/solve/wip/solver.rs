@@ -129,7 +129,7 @@ impl WipSolver {
                 opts.dejitter
             )));
         }
-        if !(opts.reset_after_s > 0.0) {
+        if opts.reset_after_s.is_nan() || opts.reset_after_s <= 0.0 {
             return Err(WipError::Options(format!(
                 "reset_after_s must be more than 0, got {}",
                 opts.reset_after_s
