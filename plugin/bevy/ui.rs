@@ -39,70 +39,72 @@ fn mocap_panels(
     )>,
 ) -> Result {
     let ctx = contexts.ctx_mut()?;
-    egui::SidePanel::left("wip_mocap_panel").show(ctx, |ui| {
-        ui.heading("Devices");
-        match devices.as_ref() {
-            None => {
-                ui.label("(no device plugin)");
-            }
-            Some(d) if d.is_empty() => {
-                ui.label("no sources");
-            }
-            Some(d) => {
-                for (id, src) in d.iter() {
-                    ui.collapsing(format!("#{} {}", id.0, src.uri), |ui| {
-                        ui.label(status_text(&src.status));
-                        ui.label(format!(
-                            "samples {}  malformed {}  dropped {}  reconnects {}",
-                            src.counters.samples,
-                            src.counters.malformed,
-                            src.counters.dropped_overflow,
-                            src.counters.reconnects
-                        ));
-                        egui::Grid::new(("links", id.0))
-                            .striped(true)
-                            .show(ui, |ui| {
-                                ui.label("link");
-                                ui.label("Hz");
-                                ui.label("age ms");
-                                ui.label("quality");
-                                ui.end_row();
-                                for ((a, b), link) in &src.links {
-                                    ui.label(format!("{a}–{b}"));
-                                    ui.label(format!("{:.0}", link.rate_hz));
-                                    ui.label(format!("{:.0}", src.link_age_s(link) * 1e3));
-                                    ui.label(format!("{:.2}", link.quality));
+    egui::Window::new("wip_mocap")
+        .default_pos([8.0, 8.0])
+        .show(ctx, |ui| {
+            ui.heading("Devices");
+            match devices.as_ref() {
+                None => {
+                    ui.label("(no device plugin)");
+                }
+                Some(d) if d.is_empty() => {
+                    ui.label("no sources");
+                }
+                Some(d) => {
+                    for (id, src) in d.iter() {
+                        ui.collapsing(format!("#{} {}", id.0, src.uri), |ui| {
+                            ui.label(status_text(&src.status));
+                            ui.label(format!(
+                                "samples {}  malformed {}  dropped {}  reconnects {}",
+                                src.counters.samples,
+                                src.counters.malformed,
+                                src.counters.dropped_overflow,
+                                src.counters.reconnects
+                            ));
+                            egui::Grid::new(("links", id.0))
+                                .striped(true)
+                                .show(ui, |ui| {
+                                    ui.label("link");
+                                    ui.label("Hz");
+                                    ui.label("age ms");
+                                    ui.label("quality");
                                     ui.end_row();
-                                }
-                            });
-                    });
+                                    for ((a, b), link) in &src.links {
+                                        ui.label(format!("{a}–{b}"));
+                                        ui.label(format!("{:.0}", link.rate_hz));
+                                        ui.label(format!("{:.0}", src.link_age_s(link) * 1e3));
+                                        ui.label(format!("{:.2}", link.quality));
+                                        ui.end_row();
+                                    }
+                                });
+                        });
+                    }
                 }
             }
-        }
-        ui.separator();
-        ui.heading("Subjects");
-        for (name, subject, pose, status) in &subjects {
-            let title = name.map_or(subject.rig_subject.clone(), |n| n.as_str().to_string());
-            ui.collapsing(title, |ui| {
-                ui.label(format!("solver {}", status.solver));
-                ui.label(format!(
-                    "latency {:.1} ms   confidence {:.2}   poses {}",
-                    pose.latency_s * 1e3,
-                    pose.confidence,
-                    pose.updates
-                ));
-                ui.label(format!(
-                    "frames submitted {}   dropped {}   failed {}",
-                    status.frames_submitted, status.frames_dropped, status.frames_failed
-                ));
-                if status.lost {
-                    ui.colored_label(egui::Color32::RED, "lost");
-                }
-                if let Some(e) = &status.last_error {
-                    ui.label(format!("last error: {e}"));
-                }
-            });
-        }
-    });
+            ui.separator();
+            ui.heading("Subjects");
+            for (name, subject, pose, status) in &subjects {
+                let title = name.map_or(subject.rig_subject.clone(), |n| n.as_str().to_string());
+                ui.collapsing(title, |ui| {
+                    ui.label(format!("solver {}", status.solver));
+                    ui.label(format!(
+                        "latency {:.1} ms   confidence {:.2}   poses {}",
+                        pose.latency_s * 1e3,
+                        pose.confidence,
+                        pose.updates
+                    ));
+                    ui.label(format!(
+                        "frames submitted {}   dropped {}   failed {}",
+                        status.frames_submitted, status.frames_dropped, status.frames_failed
+                    ));
+                    if status.lost {
+                        ui.colored_label(egui::Color32::RED, "lost");
+                    }
+                    if let Some(e) = &status.last_error {
+                        ui.label(format!("last error: {e}"));
+                    }
+                });
+            }
+        });
     Ok(())
 }

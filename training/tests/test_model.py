@@ -103,3 +103,17 @@ def test_onnx_export_matches_pytorch(tmp_path):
         meta = {p.key: p.value for p in __import__("onnx").load(out).metadata_props}
         for key in ("wip_contract_version", "variant", "node_names", "measured_nodes", "window", "fps", "normalisation", "seed_body_pwd", "nearest_site", "training_data_licence"):
             assert key in meta, key
+
+
+def test_last_only_equals_the_last_position_of_the_full_pass():
+    for variant, n in (("h", 27), ("si", 9)):
+        for use_stj in (True, False):
+            cfg = dict(cfg_for(variant), use_stj=use_stj)
+            m = build_model(cfg).eval()
+            x = geometric_inputs(2, 4, n, 9, seed=5)
+            with torch.no_grad():
+                full = m(*x)
+                last = m(*x, last_only=True)
+            assert last[0].shape[1] == 1
+            assert torch.allclose(full[0][:, -1], last[0][:, -1], atol=1e-5)
+            assert torch.allclose(full[1][:, -1], last[1][:, -1], atol=1e-5)

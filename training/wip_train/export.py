@@ -25,7 +25,7 @@ class LastStep(torch.nn.Module):
         self.model = model
 
     def forward(self, prev_pwd, meas_pwd, meas_mask):
-        pose, pwd = self.model(prev_pwd, meas_pwd, meas_mask)
+        pose, pwd = self.model(prev_pwd, meas_pwd, meas_mask, last_only=True)
         return pose[:, -1], pwd[:, -1]
 
 

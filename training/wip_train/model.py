@@ -78,6 +78,23 @@ class Attention(nn.Module):
         a = self.drop(torch.softmax(logits, dim=-1))
         return self.o((a @ v).transpose(1, 2).reshape(b, lq, d))
 
+    def forward_frame_causal(self, x, frames: int):
+        """Self-attention of x [B, frames*N, d] in which the tokens of frame k see frames 0..k: the same
+        numbers as `forward(x, x, block-causal bias)`, computed frame block by frame block, so no masked
+        logits are formed (about 40 % less softmax and matmul work for 6 frames)."""
+        b, l, d = x.shape
+        n = l // frames
+        q = self.q(x).reshape(b, l, self.h, self.dk).transpose(1, 2)
+        kv = self.kv(x).reshape(b, l, 2, self.h, self.dk).permute(2, 0, 3, 1, 4)
+        k, v = kv[0], kv[1]
+        outs = []
+        for f in range(frames):
+            qf = q[:, :, f * n : (f + 1) * n]
+            kf, vf = k[:, :, : (f + 1) * n], v[:, :, : (f + 1) * n]
+            a = self.drop(torch.softmax(qf @ kf.transpose(-1, -2) * (self.dk ** -0.5), dim=-1))
+            outs.append(a @ vf)
+        return self.o(torch.cat(outs, dim=2).transpose(1, 2).reshape(b, l, d))
+
 
 NEG = -1e4
 
@@ -96,7 +113,10 @@ class Block(nn.Module):
         self.ff = nn.Sequential(nn.Linear(d, ff), nn.GELU(), nn.Linear(ff, d))
         self.norm_f = nn.LayerNorm(d)
 
-    def forward(self, h, meas, meas_bias, time_bias, stj_bias):
+    def forward(self, h, meas, meas_bias, time_bias, stj_bias, last_only: bool = False):
+        """`last_only`: return only the last position (what the live graph needs). The temporal and cross
+        attentions still run over the whole window, because the last position's STJ-SA reads every token.
+        `stj_bias` None: the block-causal STJ-SA is computed frame block by frame block (same numbers)."""
         b, t, n, d = h.shape
         # Temporal causal self-attention, per node.
         x = h.permute(0, 2, 1, 3).reshape(b * n, t, d)
@@ -113,7 +133,16 @@ class Block(nn.Module):
         # STJ-SA over all T x N tokens (post-norm), block-causal in time.
         if self.stj is not None:
             x = h.reshape(b, t * n, d)
-            h = self.norm_s(x + self.drop(self.stj(x, x, stj_bias))).reshape(b, t, n, d)
+            if last_only:
+                # The last frame's tokens see every token of the window: no causal bias needed.
+                q = x[:, -n:]
+                h = self.norm_s(q + self.drop(self.stj(q, x))).reshape(b, 1, n, d)
+            elif stj_bias is None:
+                h = self.norm_s(x + self.drop(self.stj.forward_frame_causal(x, t))).reshape(b, t, n, d)
+            else:
+                h = self.norm_s(x + self.drop(self.stj(x, x, stj_bias))).reshape(b, t, n, d)
+        elif last_only:
+            h = h[:, -1:]
         return h + self.drop(self.ff(self.norm_f(h)))
 
 
@@ -170,8 +199,13 @@ class WiP(nn.Module):
         sm = torch.gather(mask[..., :-3], -1, idx)
         return torch.cat([sv * sm, v[..., -3:], sm, mask[..., -3:]], dim=-1)
 
-    def forward(self, prev_pwd, meas_pwd, meas_mask):
-        """prev_pwd [B,T,N,N], meas_pwd [B,T,M,M], meas_mask [B,T,M,M] -> pose [B,T,N,3], pwd [B,T,N,N]."""
+    def forward(self, prev_pwd, meas_pwd, meas_mask, last_only: bool = False):
+        """prev_pwd [B,T,N,N], meas_pwd [B,T,M,M], meas_mask [B,T,M,M] -> pose [B,T,N,3], pwd [B,T,N,N].
+
+        `last_only` computes only the last position (T = 1 in the outputs): the same numbers as the last
+        position of the full pass, with the final block's STJ-SA queries, feed-forward and heads run for one
+        frame instead of T, and the other blocks' STJ-SA by causal frame blocks instead of a masked dense
+        matrix (the exported live graph uses it)."""
         b, t, n, _ = prev_pwd.shape
         ids = self.node_ids(n, prev_pwd.device)
         h = self.row_embed(self.rows(prev_pwd)) + self.node_embed(ids) + self.time_embed[:t, None, :]
@@ -195,10 +229,13 @@ class WiP(nn.Module):
         visible = torch.maximum(valid, anchor)
         meas_bias = ((1.0 - visible) * NEG).reshape(b * t, 1, 1, -1)
         time_bias = self.time_bias[:t, :t]
-        stj_bias = self.stj_bias[: t * n, : t * n]
-        for blk in self.blocks:
-            h = blk(h, m, meas_bias, time_bias, stj_bias)
+        stj_bias = None if last_only else self.stj_bias[: t * n, : t * n]
+        for k, blk in enumerate(self.blocks):
+            h = blk(h, m, meas_bias, time_bias, stj_bias, last_only=last_only and k == len(self.blocks) - 1)
         h = self.norm(h)
+        if last_only:
+            t = 1
+            pos, avail, base = pos[:, -1:], avail[:, -1:], base[:, -1:]
         # Sites start from their own trilaterated position (where available), every other node from the base.
         prior = base.unsqueeze(-2).expand(b, t, n, 3)
         site_prior = torch.where(avail.unsqueeze(-1) > 0, pos, base.unsqueeze(-2).expand_as(pos))

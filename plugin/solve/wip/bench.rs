@@ -113,39 +113,34 @@ pub fn run(
     let frames = demo_frames(&layout, &opts.anchors, steps + warmup + 3 * subjects, 7);
     let frame = |k: usize| &frames[k % frames.len()];
 
-    // One subject.
-    let mut step_ms = Vec::with_capacity(steps);
-    for k in 0..steps + warmup {
-        let t0 = Instant::now();
-        solver.step(0, frame(k)).map_err(|e| e.to_string())?;
-        if k >= warmup {
-            step_ms.push(t0.elapsed().as_secs_f64() * 1e3);
-        }
-    }
-    let step_ms = sorted(step_ms);
-
-    // Bare Session::run on a fixed input of one subject's shape.
+    // One subject, and the bare `Session::run` on a fixed input of the same shape, interleaved step by
+    // step so that both see the same machine load.
     let c = model.contract.clone();
     let (w, n, m) = (c.window, c.nodes(), c.measured());
     let prev = vec![0.5f32; w * n * n];
     let meas = vec![0.5f32; w * m * m];
     let mask = vec![1.0f32; w * m * m];
-    let session = solver.session_mut();
+    let mut step_ms = Vec::with_capacity(steps);
     let mut bare_ms = Vec::with_capacity(steps);
     for k in 0..steps + warmup {
+        let t0 = Instant::now();
+        solver.step(0, frame(k)).map_err(|e| e.to_string())?;
+        let step = t0.elapsed().as_secs_f64() * 1e3;
+        let session = solver.session_mut();
         let t0 = Instant::now();
         let inputs = ort::inputs![
             "prev_pwd" => TensorRef::from_array_view(([1, w, n, n], &prev[..])).map_err(|e| e.to_string())?,
             "meas_pwd" => TensorRef::from_array_view(([1, w, m, m], &meas[..])).map_err(|e| e.to_string())?,
             "meas_mask" => TensorRef::from_array_view(([1, w, m, m], &mask[..])).map_err(|e| e.to_string())?,
         ];
-        let out = session.run(inputs).map_err(|e| e.to_string())?;
-        drop(out);
+        drop(session.run(inputs).map_err(|e| e.to_string())?);
+        let bare = t0.elapsed().as_secs_f64() * 1e3;
         if k >= warmup {
-            bare_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            step_ms.push(step);
+            bare_ms.push(bare);
         }
     }
-    let bare_ms = sorted(bare_ms);
+    let (step_ms, bare_ms) = (sorted(step_ms), sorted(bare_ms));
 
     // Many subjects in one batched run.
     for s in 0..subjects {
