@@ -12,7 +12,25 @@
 //! ```
 //!
 //! The Bevy layer ([`crate::bevy`], feature `bevy`) wraps it as `WipMocapPlugin`: sources as a resource,
-//! subjects as entities, inference on worker threads, poses as components.
+//! subjects as entities, inference on worker threads, poses as components. The smallest app that moves:
+//!
+//! ```no_run
+//! # #[cfg(feature = "bevy")] {
+//! use bevy::prelude::*;
+//! use wip_mocap::bevy::{MocapPose, WipMocapPlugin};
+//!
+//! App::new()
+//!     .add_plugins(DefaultPlugins)
+//!     // The built-in simulator and walk, reconstructed by the built-in WiP-H model.
+//!     .add_plugins(WipMocapPlugin::new().with_source("sim://demo"))
+//!     .add_systems(Update, |poses: Query<&MocapPose>| {
+//!         for pose in &poses {
+//!             info!("pelvis at {:?}", pose.joints.first());
+//!         }
+//!     })
+//!     .run();
+//! # }
+//! ```
 //!
 //! - [`skeleton`]: SMPL-24, sensor layouts (`feet`, `knees`, declared ones), anchors.
 //! - [`motion`]: BVH read/write, forward kinematics, skeleton maps, units and axes, resampling, datasets.
