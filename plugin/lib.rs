@@ -40,7 +40,9 @@
 //!   geometric baseline [`solve::MdsProcrustes`], and [`solve::SolverWorker`] to run any solver off-thread.
 //! - [`metrics`] and [`eval`]: the project's metrics and the end-to-end evaluation behind `wip-mocap eval`.
 //! - [`recording`]: the CSV recording format.
-//! - [`ik`]: FABRIK, CCD and two-bone IK on joint positions, with hinge and cone limits.
+//! - [`ik`]: FABRIK (chains with poles, and trees with several end-effectors), CCD and two-bone IK on
+//!   joint positions, with hinge and cone limits.
+//! - [`rig`]: glTF rig skeletons, and the generator of the project's own rigs.
 //! - [`device`]: UWB sources (CDP over UDP, NLink and text over serial, replays, the simulator), the rig
 //!   config, and the recorder.
 //!
@@ -71,6 +73,7 @@ pub mod metrics;
 pub mod motion;
 pub mod pwd;
 pub mod recording;
+pub mod rig;
 pub mod sim;
 pub mod skeleton;
 pub mod solve;

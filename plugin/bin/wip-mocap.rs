@@ -5,6 +5,7 @@
 //! - `dataset build`: a BVH tree → one `.npz` for training.
 //! - `demo`: writes the built-in demo motion as BVH.
 //! - `record`: any source URI to a recording; `devices`: what UWB hardware answers.
+//! - `rigs`: writes the project's own glTF rigs (humanoid, camel, donkey).
 //! - `bench`: WiP runtime latency and throughput per backend (median, p99, batched subject-frames/s).
 //!
 //! Without `--motion`, `eval` and `simulate` use the built-in demo walk, so the tool works with no set-up.
@@ -71,6 +72,12 @@ enum Command {
     },
     /// Benchmark the WiP runtime: step latency (median, p99) for one subject and batched throughput.
     Bench(BenchArgs),
+    /// Write the project's own skinned glTF rigs (humanoid, camel, donkey) as .glb files.
+    Rigs {
+        /// Output directory.
+        #[arg(long, default_value = "assets/rigs")]
+        out: PathBuf,
+    },
     /// Write the built-in demo motion (a procedural walk) as a BVH file.
     Demo {
         /// Output BVH file.
@@ -235,6 +242,7 @@ fn main() -> ExitCode {
         } => run_record(&source, rig.as_deref(), &out, seconds, samples),
         Command::Devices { listen } => run_devices(listen),
         Command::Bench(a) => run_bench(a),
+        Command::Rigs { out } => run_rigs(&out),
         Command::Demo { out, seconds } => {
             if !(seconds > 0.0 && seconds.is_finite()) {
                 Err(format!("--seconds must be positive, got {seconds}"))
@@ -426,6 +434,22 @@ fn tempfile_path(name: &str) -> PathBuf {
 #[cfg(not(feature = "wip-runtime"))]
 fn run_bench(_: BenchArgs) -> Result<(), String> {
     Err("bench measures the WiP runtime: build with the `wip-runtime` feature".into())
+}
+
+fn run_rigs(out: &Path) -> Result<(), String> {
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    for spec in wip_mocap::rig::generate::all() {
+        let path = out.join(format!("{}.glb", spec.name));
+        let bytes = spec.to_glb()?;
+        std::fs::write(&path, &bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+        eprintln!(
+            "wrote {} ({} joints, {} bytes)",
+            path.display(),
+            spec.bones.len(),
+            bytes.len()
+        );
+    }
+    Ok(())
 }
 
 fn demo_clip(opts: &ClipOptions) -> Clip {

@@ -8,6 +8,7 @@ pub fn solve(chain: &mut Chain, target: Vec3, budget: Budget) -> SolveReport {
     let n = chain.joints.len();
     let mut iterations = 0;
     let mut error = (chain.tip() - target).length();
+    let mut stalled = 0;
     while iterations < budget.max_iterations && error > budget.tolerance {
         for i in (0..n - 1).rev() {
             let pivot = chain.joints[i];
@@ -16,7 +17,14 @@ pub fn solve(chain: &mut Chain, target: Vec3, budget: Budget) -> SolveReport {
             if to_tip.length_squared() < 1e-12 || to_target.length_squared() < 1e-12 {
                 continue;
             }
-            let q = Quat::from_rotation_arc(to_tip.normalize(), to_target.normalize());
+            // Axis and angle by atan2: `from_rotation_arc` loses the small angles of the last millimetres
+            // in f32 and CCD then stalls about a millimetre short.
+            let axis = to_tip.cross(to_target);
+            if axis.length_squared() < 1e-20 {
+                continue;
+            }
+            let angle = axis.length().atan2(to_tip.dot(to_target));
+            let q = Quat::from_axis_angle(axis.normalize(), angle);
             for j in i + 1..n {
                 chain.joints[j] = pivot + q * (chain.joints[j] - pivot);
             }
@@ -24,11 +32,17 @@ pub fn solve(chain: &mut Chain, target: Vec3, budget: Budget) -> SolveReport {
         }
         iterations += 1;
         let e = (chain.tip() - target).length();
-        if (error - e).abs() < 1e-7 && e > budget.tolerance && iterations > 4 {
-            error = e;
-            break; // stalled: unreachable or blocked by limits
-        }
+        // Stalled (unreachable, or blocked by limits): three sweeps without any progress. Slow progress
+        // near full extension still counts, so reachable targets are not given up early.
+        stalled = if e > budget.tolerance && e >= error - 1e-9 {
+            stalled + 1
+        } else {
+            0
+        };
         error = e;
+        if stalled >= 3 {
+            break;
+        }
     }
     SolveReport {
         iterations,

@@ -5,6 +5,38 @@ use glam::Vec3;
 
 /// Solves `chain` towards `target` in place. Unreachable targets straighten the chain towards them.
 pub fn solve(chain: &mut Chain, target: Vec3, budget: Budget) -> SolveReport {
+    solve_with_pole(chain, target, None, budget)
+}
+
+/// Turns each interior joint about the line through its neighbours towards `pole` (an elbow or knee
+/// hint). Rotating about that line keeps both bone lengths, so only the bend plane changes.
+pub fn apply_pole(chain: &mut Chain, pole: Vec3) {
+    for i in 1..chain.joints.len() - 1 {
+        let (a, b) = (chain.joints[i - 1], chain.joints[i + 1]);
+        let Some(axis) = (b - a).try_normalize() else {
+            continue;
+        };
+        let flat = |p: Vec3| {
+            let v = p - a;
+            v - axis * v.dot(axis)
+        };
+        let (from, to) = (flat(chain.joints[i]), flat(pole));
+        if from.length_squared() < 1e-12 || to.length_squared() < 1e-12 {
+            continue;
+        }
+        let angle = from.cross(to).dot(axis).atan2(from.dot(to));
+        chain.joints[i] = a + glam::Quat::from_axis_angle(axis, angle) * (chain.joints[i] - a);
+    }
+}
+
+/// [`solve`] with an optional pole: after every pass the bend planes turn towards it, then the limits
+/// are applied (limits win over the pole).
+pub fn solve_with_pole(
+    chain: &mut Chain,
+    target: Vec3,
+    pole: Option<Vec3>,
+    budget: Budget,
+) -> SolveReport {
     let root = chain.joints[0];
     let n = chain.joints.len();
     if (target - root).length() >= chain.reach() {
@@ -22,15 +54,24 @@ pub fn solve(chain: &mut Chain, target: Vec3, budget: Budget) -> SolveReport {
     let mut iterations = 0;
     let mut error = (chain.tip() - target).length();
     while iterations < budget.max_iterations && error > budget.tolerance {
-        // Backward: pin the tip on the target and walk to the root.
+        // Backward: pin the tip on the target and walk to the root, keeping each bend inside its limit
+        // as seen from the child's side (so a one-sided hinge never flips to its forbidden side).
         chain.joints[n - 1] = target;
         for i in (0..n - 1).rev() {
-            let dir = (chain.joints[i] - chain.joints[i + 1]).normalize_or(-chain.root_dir);
+            let mut dir = (chain.joints[i] - chain.joints[i + 1]).normalize_or(-chain.root_dir);
+            if i + 2 < n {
+                let out = (chain.joints[i + 2] - chain.joints[i + 1]).normalize_or(-dir);
+                dir = -chain.limits[i + 1].constrain_incoming(out, -dir);
+            }
             chain.joints[i] = chain.joints[i + 1] + dir * chain.lengths[i];
         }
         // Forward: pin the root and walk out, applying each joint's limit.
         chain.joints[0] = root;
         chain.enforce();
+        if let Some(p) = pole {
+            apply_pole(chain, p);
+            chain.enforce();
+        }
         iterations += 1;
         error = (chain.tip() - target).length();
     }
@@ -72,6 +113,35 @@ mod tests {
             worst = worst.max(r.iterations);
         }
         assert!(worst <= 100);
+    }
+
+    #[test]
+    fn a_pole_picks_the_bend_side_and_the_target_is_still_met() {
+        for side in [1.0f32, -1.0] {
+            let mut c = Chain::new(vec![
+                Vec3::ZERO,
+                Vec3::new(0.0, -0.4, 0.01),
+                Vec3::new(0.0, -0.8, 0.0),
+            ]);
+            let target = Vec3::new(0.2, -0.6, 0.0);
+            let pole = Vec3::new(0.0, -0.4, side);
+            let r = solve_with_pole(
+                &mut c,
+                target,
+                Some(pole),
+                Budget {
+                    max_iterations: 100,
+                    tolerance: 1e-4,
+                },
+            );
+            assert!(r.error < 1e-3, "{r:?}");
+            assert!(c.is_valid(1e-4));
+            assert!(
+                c.joints[1].z * side > 0.05,
+                "knee at {} for pole side {side}",
+                c.joints[1]
+            );
+        }
     }
 
     #[test]

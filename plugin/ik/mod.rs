@@ -6,11 +6,13 @@
 //! never returns a pose that violates them. Every solver is deterministic and starts from the chain's
 //! current pose (warm start); [`Budget`] bounds iterations and sets the tolerance.
 //!
-//! Twist limits and multi-effector trees (sub-bases meeting at the centroid) need bone frames and are not
-//! here yet; neither is the humanoid retargeting that will drive glTF rigs.
+//! [`tree`] runs FABRIK on a joint tree with several end-effectors (sub-bases meet at the centroid of what
+//! their branches propose); [`fabrik::solve_with_pole`] turns bend planes towards a pole. Twist limits need
+//! bone frames: they belong to the rotation stage of retargeting, which is not here yet.
 
 pub mod ccd;
 pub mod fabrik;
+pub mod tree;
 pub mod two_bone;
 
 use glam::{Quat, Vec3};
@@ -99,6 +101,34 @@ impl JointLimit {
                 };
                 let angle = inc.cross(d).dot(axis).atan2(inc.dot(d)).clamp(min, max);
                 Quat::from_axis_angle(axis, angle) * inc
+            }
+        }
+    }
+
+    /// The allowed incoming direction closest to `incoming`, given the outgoing direction `out` (both unit):
+    /// the same limit seen from the child's side, for passes that walk from the tip to the root.
+    pub fn constrain_incoming(&self, out: Vec3, incoming: Vec3) -> Vec3 {
+        match *self {
+            JointLimit::Free => incoming,
+            JointLimit::Cone { max } => {
+                // Symmetric: the angle between the two bones is what is limited.
+                JointLimit::Cone { max }.constrain(out, incoming)
+            }
+            JointLimit::Hinge { axis, min, max } => {
+                let axis = axis.normalize();
+                let o = (out - axis * out.dot(axis)).normalize_or_zero();
+                if o == Vec3::ZERO {
+                    return incoming;
+                }
+                let c = incoming - axis * incoming.dot(axis);
+                let c = if c.length_squared() < 1e-12 {
+                    o
+                } else {
+                    c.normalize()
+                };
+                // The bend is the angle from the incoming bone to the outgoing one about `axis`.
+                let bend = c.cross(o).dot(axis).atan2(c.dot(o)).clamp(min, max);
+                Quat::from_axis_angle(axis, -bend) * o
             }
         }
     }

@@ -1,0 +1,170 @@
+//! Skinned rigs (glTF): their skeletons, and the project's own rigs.
+//!
+//! - [`RigSkeleton`]: a skin's joints with their hierarchy and rest transforms, read from any glTF/GLB
+//!   ([`RigSkeleton::from_gltf`]).
+//! - [`generate`]: the generator of `assets/rigs/` — a humanoid and two quadrupeds (camel-like,
+//!   donkey-like), low-poly, coloured, skinned — written with the `gltf` crate's JSON types.
+//! - [`glb`]: a small GLB writer (buffers, accessors) shared by the generator and animation export.
+
+pub mod generate;
+pub mod glb;
+
+use glam::{Mat4, Quat, Vec3};
+
+/// A rest transform relative to the parent joint.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LocalTransform {
+    /// Translation.
+    pub translation: Vec3,
+    /// Rotation.
+    pub rotation: Quat,
+    /// Scale.
+    pub scale: Vec3,
+}
+
+impl LocalTransform {
+    /// As a matrix.
+    pub fn matrix(&self) -> Mat4 {
+        Mat4::from_scale_rotation_translation(self.scale, self.rotation, self.translation)
+    }
+}
+
+/// The joints of a skin: names, parents (within the skin), rest transforms relative to the parent joint
+/// (or, for a root joint, to the scene).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RigSkeleton {
+    /// Joint names (the glTF node names; `joint<N>` where a node has none).
+    pub names: Vec<String>,
+    /// Parent joint of each joint (`None` for roots); parents may come after children in glTF order.
+    pub parents: Vec<Option<usize>>,
+    /// Rest transform of each joint relative to its parent joint (non-joint nodes in between folded in).
+    pub rest: Vec<LocalTransform>,
+    /// glTF node index of each joint.
+    pub nodes: Vec<usize>,
+}
+
+/// Why a rig could not be read.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{source_name}: {message}")]
+pub struct RigError {
+    /// The file.
+    pub source_name: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl RigSkeleton {
+    /// Reads the first skin of a glTF (`.gltf` JSON or `.glb`); `source_name` names it in errors.
+    pub fn from_gltf(bytes: &[u8], source_name: &str) -> Result<Self, RigError> {
+        let err = |message: String| RigError {
+            source_name: source_name.into(),
+            message,
+        };
+        let doc =
+            gltf::Gltf::from_slice(bytes).map_err(|e| err(format!("not a readable glTF: {e}")))?;
+        let skin = doc
+            .skins()
+            .next()
+            .ok_or_else(|| err("the file has no skin (a rig needs a skinned mesh)".into()))?;
+        let joints: Vec<usize> = skin.joints().map(|n| n.index()).collect();
+        if joints.is_empty() {
+            return Err(err("the skin has no joints".into()));
+        }
+        let node_count = doc.nodes().len();
+        let mut node_parent = vec![None; node_count];
+        for n in doc.nodes() {
+            for c in n.children() {
+                node_parent[c.index()] = Some(n.index());
+            }
+        }
+        let local: Vec<Mat4> = doc
+            .nodes()
+            .map(|n| Mat4::from_cols_array_2d(&n.transform().matrix()))
+            .collect();
+        let joint_of = |node: usize| joints.iter().position(|&j| j == node);
+        let mut names = Vec::new();
+        let mut parents = Vec::new();
+        let mut rest = Vec::new();
+        for (k, &node) in joints.iter().enumerate() {
+            let n = doc.nodes().nth(node).expect("joint nodes exist");
+            names.push(n.name().map_or_else(|| format!("joint{k}"), str::to_string));
+            // Walk up to the nearest joint ancestor, folding in the transforms of nodes in between.
+            let mut m = local[node];
+            let mut up = node_parent[node];
+            let mut parent = None;
+            let mut guard = 0;
+            while let Some(p) = up {
+                guard += 1;
+                if guard > node_count {
+                    return Err(err("the node hierarchy has a cycle".into()));
+                }
+                if let Some(pj) = joint_of(p) {
+                    parent = Some(pj);
+                    break;
+                }
+                m = local[p] * m;
+                up = node_parent[p];
+            }
+            let (scale, rotation, translation) = m.to_scale_rotation_translation();
+            parents.push(parent);
+            rest.push(LocalTransform {
+                translation,
+                rotation,
+                scale,
+            });
+        }
+        Ok(Self {
+            names,
+            parents,
+            rest,
+            nodes: joints,
+        })
+    }
+
+    /// Number of joints.
+    pub fn len(&self) -> usize {
+        self.names.len()
+    }
+
+    /// True when there are no joints.
+    pub fn is_empty(&self) -> bool {
+        self.names.is_empty()
+    }
+
+    /// Index of the joint called `name`.
+    pub fn index(&self, name: &str) -> Option<usize> {
+        self.names.iter().position(|n| n == name)
+    }
+
+    /// World matrices for given local transforms (one per joint, in this skeleton's order).
+    pub fn world(&self, local: &[LocalTransform]) -> Vec<Mat4> {
+        let mut out: Vec<Option<Mat4>> = vec![None; self.len()];
+        fn resolve(
+            k: usize,
+            sk: &RigSkeleton,
+            local: &[LocalTransform],
+            out: &mut Vec<Option<Mat4>>,
+        ) -> Mat4 {
+            if let Some(m) = out[k] {
+                return m;
+            }
+            let m = match sk.parents[k] {
+                Some(p) => resolve(p, sk, local, out) * local[k].matrix(),
+                None => local[k].matrix(),
+            };
+            out[k] = Some(m);
+            m
+        }
+        (0..self.len())
+            .map(|k| resolve(k, self, local, &mut out))
+            .collect()
+    }
+
+    /// World positions of the joints at rest.
+    pub fn rest_positions(&self) -> Vec<Vec3> {
+        self.world(&self.rest)
+            .iter()
+            .map(|m| m.w_axis.truncate())
+            .collect()
+    }
+}
