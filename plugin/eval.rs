@@ -56,13 +56,18 @@ pub struct ClipMetrics {
     pub input_tis: Option<f64>,
 }
 
-/// Runs one clip through the simulator and `solver` and measures it against the clip.
-pub fn evaluate_clip(
+/// Runs one clip through the simulator, frame assembly and `solver`: the clip as placed over the anchors'
+/// centroid, and one result per clip frame. `on_frame` sees every assembled frame (for input statistics).
+pub fn reconstruct_clip(
     clip: &Clip,
     solver: &mut dyn Solver,
     subject: SubjectId,
     cfg: &EvalConfig,
-) -> ClipMetrics {
+    mut on_frame: impl FnMut(usize, &crate::pwd::PwdFrame),
+) -> (
+    Clip,
+    Vec<Result<crate::solve::Pose, crate::solve::SolveError>>,
+) {
     let mut clip = clip.clone();
     let c = cfg.anchors.centroid();
     clip.center_at(c.x, c.z);
@@ -76,13 +81,8 @@ pub fn evaluate_clip(
     let ns = cfg.layout.sites.len();
     let mut asm = FrameAssembler::new(ns, cfg.anchors.clone(), cfg.pair_timeout_s);
     solver.reset(subject);
-    let nj = smpl::COUNT;
-    let mut truth = Vec::with_capacity(clip.joints.len());
-    let mut pred = Vec::with_capacity(clip.joints.len());
-    let mut valid: Option<Vec<bool>> = None;
     let mut next = 0;
-    let mut out = ClipMetrics::default();
-    let (mut cev_sum, mut tis_sum, mut q_n) = (0.0, 0.0, 0usize);
+    let mut out = Vec::with_capacity(clip.frame_count());
     for f in 0..clip.frame_count() {
         let t = f as f64 / clip.fps;
         while next < samples.len() && samples[next].t <= t + 1e-9 {
@@ -92,12 +92,34 @@ pub fn evaluate_clip(
             next += 1;
         }
         let frame = asm.frame_at(t + 1e-9);
+        on_frame(f, &frame);
+        out.push(solver.step(subject, &frame));
+    }
+    (clip, out)
+}
+
+/// Runs one clip through the simulator and `solver` and measures it against the clip.
+pub fn evaluate_clip(
+    clip: &Clip,
+    solver: &mut dyn Solver,
+    subject: SubjectId,
+    cfg: &EvalConfig,
+) -> ClipMetrics {
+    let nj = smpl::COUNT;
+    let (mut cev_sum, mut tis_sum, mut q_n) = (0.0, 0.0, 0usize);
+    let (clip, results) = reconstruct_clip(clip, solver, subject, cfg, |f, frame| {
         if f % 10 == 0 && frame.mask.iter().all(|m| *m) {
             cev_sum += metrics::cev3(&frame.distances, frame.nodes());
             tis_sum += metrics::tis(&frame.distances, frame.nodes());
             q_n += 1;
         }
-        match solver.step(subject, &frame) {
+    });
+    let mut truth = Vec::with_capacity(clip.joints.len());
+    let mut pred = Vec::with_capacity(clip.joints.len());
+    let mut valid: Option<Vec<bool>> = None;
+    let mut out = ClipMetrics::default();
+    for (f, r) in results.into_iter().enumerate() {
+        match r {
             Ok(pose) => {
                 valid.get_or_insert_with(|| pose.valid.clone());
                 truth.extend_from_slice(clip.frame(f));

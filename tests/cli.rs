@@ -656,3 +656,75 @@ fn bench_writes_the_documented_json_and_eval_takes_a_model_file() {
     ]);
     assert!(!o.status.success() && stderr(&o).contains("/nonexistent.onnx"));
 }
+
+#[test]
+fn drive_writes_an_animated_rig_a_bvh_and_the_documented_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let walk = dir.path().join("walk.bvh");
+    assert!(
+        run(&["demo", "--out", walk.to_str().unwrap(), "--seconds", "4"])
+            .status
+            .success()
+    );
+    let rig = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/rigs/humanoid.glb");
+    let (out, rep, bvh) = (
+        dir.path().join("out.glb"),
+        dir.path().join("r.json"),
+        dir.path().join("out.bvh"),
+    );
+    let o = run(&[
+        "drive",
+        "--rig",
+        rig,
+        "--motion",
+        walk.to_str().unwrap(),
+        "--solver",
+        "truth",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+        rep.to_str().unwrap(),
+        "--bvh",
+        bvh.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = json(&rep);
+    for key in [
+        "frames",
+        "effector_error_cm",
+        "bone_length_change_pct",
+        "foot_skate_cm_s",
+        "ik_ms_per_frame",
+    ] {
+        assert!(r.get(key).is_some(), "missing {key}");
+    }
+    assert_eq!(r["frames"], 120);
+    assert!(r["effector_error_cm"].as_f64().unwrap() < 2.0, "{r}");
+    assert!(r["bone_length_change_pct"].as_f64().unwrap() < 0.1, "{r}");
+    // The glTF re-imports with one animation of the right length.
+    let bytes = std::fs::read(&out).unwrap();
+    let doc = gltf::Gltf::from_slice(&bytes).unwrap();
+    assert_eq!(doc.animations().count(), 1);
+    let anim = doc.animations().next().unwrap();
+    let input = anim.samplers().next().unwrap().input();
+    assert_eq!(input.count(), 120);
+    assert!(anim.channels().count() >= 22);
+    // The BVH reads back with the same frame count.
+    let b = wip_mocap::motion::bvh::Bvh::read(&bvh).unwrap();
+    assert_eq!(b.frame_count(), 120);
+    // Sites-only solvers cannot drive a humanoid, and say so.
+    let o = run(&[
+        "drive",
+        "--rig",
+        rig,
+        "--solver",
+        "mds",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("needs all 24 joints"),
+        "{}",
+        stderr(&o)
+    );
+}

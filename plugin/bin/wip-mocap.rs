@@ -6,6 +6,7 @@
 //! - `demo`: writes the built-in demo motion as BVH.
 //! - `record`: any source URI to a recording; `devices`: what UWB hardware answers.
 //! - `rigs`: writes the project's own glTF rigs (humanoid, camel, donkey).
+//! - `drive`: motion → simulated UWB → solver → retargeting + IK on a glTF rig → an animated `.glb`.
 //! - `bench`: WiP runtime latency and throughput per backend (median, p99, batched subject-frames/s).
 //!
 //! Without `--motion`, `eval` and `simulate` use the built-in demo walk, so the tool works with no set-up.
@@ -72,6 +73,9 @@ enum Command {
     },
     /// Benchmark the WiP runtime: step latency (median, p99) for one subject and batched throughput.
     Bench(BenchArgs),
+    /// Drive a humanoid glTF rig with a motion: simulated UWB → solver → retargeting with limb IK; writes
+    /// the rig with the result as a glTF animation and a report.
+    Drive(DriveArgs),
     /// Write the project's own skinned glTF rigs (humanoid, camel, donkey) as .glb files.
     Rigs {
         /// Output directory.
@@ -183,6 +187,38 @@ struct RuntimeArgs {
 }
 
 #[derive(Args)]
+struct DriveArgs {
+    /// The rig (.glb with its buffer embedded).
+    #[arg(long)]
+    rig: PathBuf,
+    /// A BVH file; the built-in demo walk when absent.
+    #[arg(long)]
+    motion: Option<PathBuf>,
+    /// Explicit bone map for the rig (TOML, the skeleton map format) where names are not recognised.
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// `truth` (the motion's own joints straight to IK), `wip`, or a WiP-H model `PATH.onnx`.
+    #[arg(long, default_value = "truth")]
+    solver: String,
+    #[command(flatten)]
+    runtime: RuntimeArgs,
+    #[command(flatten)]
+    setup: SetupArgs,
+    /// Frame rate of the motion and the animation.
+    #[arg(long, default_value_t = 30.0)]
+    fps: f64,
+    /// Output .glb (the rig with one animation).
+    #[arg(long)]
+    out: PathBuf,
+    /// Write the report as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Also write the motion as BVH here.
+    #[arg(long)]
+    bvh: Option<PathBuf>,
+}
+
+#[derive(Args)]
 struct BenchArgs {
     /// Model: `wip` (built-in WiP-H), `wip-si`, or `PATH.onnx`.
     #[arg(long, default_value = "wip")]
@@ -243,6 +279,7 @@ fn main() -> ExitCode {
         Command::Devices { listen } => run_devices(listen),
         Command::Bench(a) => run_bench(a),
         Command::Rigs { out } => run_rigs(&out),
+        Command::Drive(a) => run_drive(a),
         Command::Demo { out, seconds } => {
             if !(seconds > 0.0 && seconds.is_finite()) {
                 Err(format!("--seconds must be positive, got {seconds}"))
@@ -434,6 +471,66 @@ fn tempfile_path(name: &str) -> PathBuf {
 #[cfg(not(feature = "wip-runtime"))]
 fn run_bench(_: BenchArgs) -> Result<(), String> {
     Err("bench measures the WiP runtime: build with the `wip-runtime` feature".into())
+}
+
+fn run_drive(a: DriveArgs) -> Result<(), String> {
+    let conv = ConversionArgs {
+        fps: a.fps,
+        map: None,
+        units: "auto".into(),
+        up: "auto".into(),
+    };
+    let opts = clip_options(&conv)?;
+    let clip = match &a.motion {
+        None => demo_clip(&opts),
+        Some(p) => load_clip(p, &opts).map_err(|e| e.to_string())?,
+    };
+    let rig = std::fs::read(&a.rig).map_err(|e| format!("{}: {e}", a.rig.display()))?;
+    let map = a
+        .map
+        .as_deref()
+        .map(MapFile::read)
+        .transpose()
+        .map_err(|e| e.to_string())?;
+    let rig_name = a.rig.display().to_string();
+    let driven = if a.solver == "truth" {
+        wip_mocap::rig::drive::drive(&rig, &rig_name, map.as_ref(), &clip, None)?
+    } else {
+        let cfg = setup(&a.setup)?;
+        let mut solver = make_solver(&a.solver, &cfg, &a.runtime)?;
+        wip_mocap::rig::drive::drive(
+            &rig,
+            &rig_name,
+            map.as_ref(),
+            &clip,
+            Some((solver.as_mut(), &cfg)),
+        )?
+    };
+    let report = driven.report;
+    std::fs::write(&a.out, &driven.glb).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    if let Some(p) = &a.bvh {
+        driven.bvh?.write(p).map_err(|e| e.to_string())?;
+    }
+    println!(
+        "{}: {} frames on {} ({}), solver {}: effector error {:.2} cm (max {:.2}), bone length change {:.4} %, foot skate {}, IK {:.4} ms/frame",
+        a.out.display(),
+        report.frames,
+        report.rig,
+        report.rig_family,
+        report.solver,
+        report.effector_error_cm,
+        report.effector_error_max_cm,
+        report.bone_length_change_pct,
+        report
+            .foot_skate_cm_s
+            .map_or("n/a".to_string(), |v| format!("{v:.1} cm/s")),
+        report.ik_ms_per_frame
+    );
+    if let Some(out) = a.json {
+        let text = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+        std::fs::write(&out, text + "\n").map_err(|e| format!("{}: {e}", out.display()))?;
+    }
+    Ok(())
 }
 
 fn run_rigs(out: &Path) -> Result<(), String> {

@@ -8,7 +8,8 @@
 //!
 //! [`tree`] runs FABRIK on a joint tree with several end-effectors (sub-bases meet at the centroid of what
 //! their branches propose); [`fabrik::solve_with_pole`] turns bend planes towards a pole. Twist limits need
-//! bone frames: they belong to the rotation stage of retargeting, which is not here yet.
+//! bone frames: they belong to the rotation stage of retargeting ([`crate::rig::retarget`]), which keeps
+//! each bone's rest twist but does not limit twist yet.
 
 pub mod ccd;
 pub mod fabrik;

@@ -32,6 +32,8 @@
 //!   conversions; arc length gives every source the same definition.
 //! - `neck` missing: halfway between the top spine joint and the head.
 //! - `l/r_collar` missing: 45 % of the way from the midpoint of `spine3` and `neck` to the shoulder.
+//! - `l/r_wrist` missing: the forearm's first child joint (rigs that go from the forearm straight to the
+//!   palm or the fingers).
 //! - `l/r_hand` missing: the forearm extended beyond the wrist by 32 % of its length.
 //! - `l/r_foot` missing and no End Site below the ankle: an error (the feet carry sensors).
 //!
@@ -250,6 +252,14 @@ fn split_name(raw: &str) -> (Option<Side>, String) {
         }
     }
     let sq = squash(&lower);
+    // A bare side letter after a known part (`UpperArmL`, `FootR`, as in RobotExpressive).
+    for (sfx, side) in [('l', Side::L), ('r', Side::R)] {
+        if let Some(rest) = sq.strip_suffix(sfx)
+            && PART_WORDS.contains(&rest)
+        {
+            return (Some(side), rest.to_string());
+        }
+    }
     if sq.len() > 1 {
         let side = match sq.as_bytes()[0] {
             b'l' => Some(Side::L),
@@ -470,6 +480,27 @@ pub fn build_map(
         smpl::L_WRIST,
         smpl::R_WRIST,
     ];
+    // Wrists missing (rigs that go straight from the forearm to the palm or fingers): the forearm's first
+    // child joint.
+    for (elbow, wrist) in [
+        (smpl::L_ELBOW, smpl::L_WRIST),
+        (smpl::R_ELBOW, smpl::R_WRIST),
+    ] {
+        if combo[wrist].is_none()
+            && let Some(e) = combo[elbow]
+                .as_ref()
+                .and_then(|c| (c.len() == 1).then_some(c[0].0))
+            && let Some(child) = joints
+                .iter()
+                .position(|j| j.parent == Some(e) && !j.end_site)
+        {
+            notes.push(format!(
+                "{} = {} (the first child of {})",
+                SMPL24_NAMES[wrist], names[child], names[e]
+            ));
+            combo[wrist] = Some(vec![(child, 1.0)]);
+        }
+    }
     let missing: Vec<&str> = required
         .iter()
         .filter(|&&j| combo[j].is_none())
@@ -629,6 +660,11 @@ pub fn build_map(
             .collect(),
         notes,
     })
+}
+
+/// The one source joint a combination is, if it is a single joint with weight 1.
+pub fn single_joint(c: &Combination) -> Option<usize> {
+    (c.len() == 1 && (c[0].1 - 1.0).abs() < 1e-12).then_some(c[0].0)
 }
 
 fn single(c: &Option<Combination>) -> Option<usize> {

@@ -179,18 +179,34 @@ pub fn humanoid() -> RigSpec {
     }
 }
 
-/// Shared quadruped topology: pelvis, spine, withers, neck, head, tail, four 4-joint legs. `p` gives the
-/// proportions: (withers height, body length, neck length, leg radius, colours).
-fn quadruped(
+/// Proportions and colours of a generated quadruped.
+struct Quadruped {
     name: &'static str,
+    /// Height of the withers, metres.
     withers_h: f32,
+    /// Pelvis-to-withers length, metres.
     body: f32,
+    /// Neck length, metres.
     neck: f32,
+    /// Hump height, metres (0 for none).
     hump: f32,
     coat: [f32; 3],
     belly: [f32; 3],
     ears: bool,
-) -> RigSpec {
+}
+
+/// Shared quadruped topology: pelvis, spine, withers, neck, head, tail, four 4-joint legs.
+fn quadruped(q: Quadruped) -> RigSpec {
+    let Quadruped {
+        name,
+        withers_h,
+        body,
+        neck,
+        hump,
+        coat,
+        belly,
+        ears,
+    } = q;
     let back = withers_h - 0.05;
     let rear_z = -body / 2.0;
     let front_z = body / 2.0;
@@ -356,12 +372,30 @@ fn quadruped(
 
 /// A camel-like rig: tall (withers 1.85 m), long-legged, long curved neck, a hump.
 pub fn camel() -> RigSpec {
-    quadruped("camel", 1.85, 1.5, 0.95, 0.3, CAMEL, CAMEL_DARK, false)
+    quadruped(Quadruped {
+        name: "camel",
+        withers_h: 1.85,
+        body: 1.5,
+        neck: 0.95,
+        hump: 0.3,
+        coat: CAMEL,
+        belly: CAMEL_DARK,
+        ears: false,
+    })
 }
 
 /// A donkey-like rig: withers 1.1 m, short neck, long ears.
 pub fn donkey() -> RigSpec {
-    quadruped("donkey", 1.1, 1.0, 0.5, 0.0, DONKEY, DONKEY_LIGHT, true)
+    quadruped(Quadruped {
+        name: "donkey",
+        withers_h: 1.1,
+        body: 1.0,
+        neck: 0.5,
+        hump: 0.0,
+        coat: DONKEY,
+        belly: DONKEY_LIGHT,
+        ears: true,
+    })
 }
 
 /// Every generated rig.

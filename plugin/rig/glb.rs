@@ -32,12 +32,17 @@ impl GlbBuilder {
         }
     }
 
+    /// Continues an existing document whose buffer 0 is `bin` (new data is appended after it).
+    pub fn from_parts(root: json::Root, bin: Vec<u8>) -> Self {
+        Self { root, bin }
+    }
+
     fn view(
         &mut self,
         bytes: &[u8],
         target: Option<json::buffer::Target>,
     ) -> json::Index<json::buffer::View> {
-        while self.bin.len() % 4 != 0 {
+        while !self.bin.len().is_multiple_of(4) {
             self.bin.push(0);
         }
         let offset = self.bin.len();
@@ -127,7 +132,7 @@ impl GlbBuilder {
 
     /// The finished `.glb` bytes.
     pub fn finish(mut self) -> Result<Vec<u8>, String> {
-        while self.bin.len() % 4 != 0 {
+        while !self.bin.len().is_multiple_of(4) {
             self.bin.push(0);
         }
         self.root.buffers = vec![json::Buffer {
@@ -138,7 +143,7 @@ impl GlbBuilder {
             extras: Default::default(),
         }];
         let mut text = json::serialize::to_vec(&self.root).map_err(|e| e.to_string())?;
-        while text.len() % 4 != 0 {
+        while !text.len().is_multiple_of(4) {
             text.push(b' ');
         }
         let glb = gltf::binary::Glb {

@@ -5,9 +5,17 @@
 //! - [`generate`]: the generator of `assets/rigs/` — a humanoid and two quadrupeds (camel-like,
 //!   donkey-like), low-poly, coloured, skinned — written with the `gltf` crate's JSON types.
 //! - [`glb`]: a small GLB writer (buffers, accessors) shared by the generator and animation export.
+//! - [`animate`]: a rig plus a retargeted motion → a `.glb` with one glTF animation.
+//! - [`bvh_export`]: the same motion as BVH.
+//! - [`drive`]: the whole offline pipeline behind `wip-mocap drive`, with its report.
+//! - [`retarget`]: SMPL-24 joint positions → bone rotations of a humanoid rig, with limb IK.
 
+pub mod animate;
+pub mod bvh_export;
+pub mod drive;
 pub mod generate;
 pub mod glb;
+pub mod retarget;
 
 use glam::{Mat4, Quat, Vec3};
 

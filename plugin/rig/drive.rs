@@ -1,0 +1,180 @@
+//! The offline pipeline behind `wip-mocap drive`: motion → (simulated UWB → solver, or the truth) →
+//! retargeting with limb IK on a rig → the rig with a glTF animation, and a report.
+
+use super::RigSkeleton;
+use super::animate::animated_glb;
+use super::retarget::{HumanoidMap, Retargeter};
+use crate::eval::{EvalConfig, reconstruct_clip};
+use crate::metrics::{self, Track};
+use crate::motion::{Clip, MapFile};
+use crate::skeleton::smpl;
+use crate::solve::{Reconstructs, Solver};
+use glam::DVec3;
+use serde::Serialize;
+use std::time::Instant;
+
+/// What `drive` measured (the JSON of `--json`).
+#[derive(Clone, Debug, Serialize)]
+pub struct DriveReport {
+    /// The rig file.
+    pub rig: String,
+    /// The naming family the bone matcher recognised.
+    pub rig_family: String,
+    /// The solver (`truth` feeds the ground-truth joints straight to IK).
+    pub solver: String,
+    /// Frames written.
+    pub frames: usize,
+    /// Frames the solver gave no pose for (the previous pose is held in the animation).
+    pub frames_without_pose: usize,
+    /// Mean distance between the rig's driven hands and feet and their (scaled) targets, cm.
+    pub effector_error_cm: f64,
+    /// The largest such distance, cm.
+    pub effector_error_max_cm: f64,
+    /// Largest relative change of a bone's length (bones whose translation is driven excluded), %.
+    pub bone_length_change_pct: f64,
+    /// Horizontal speed of the rig's feet while the (scaled) truth's feet are planted, cm/s.
+    pub foot_skate_cm_s: Option<f64>,
+    /// Median retargeting + IK time per frame, ms.
+    pub ik_ms_per_frame: f64,
+    /// Scale applied to the motion (rig leg length / subject leg length).
+    pub scale: f64,
+}
+
+/// What `drive` produces.
+pub struct Driven {
+    /// The rig with the motion as one glTF animation.
+    pub glb: Vec<u8>,
+    /// The same motion as BVH.
+    pub bvh: Result<crate::motion::bvh::Bvh, String>,
+    /// The report.
+    pub report: DriveReport,
+}
+
+/// Drives `rig` (GLB bytes) with `clip`. `solver` None uses the ground-truth joints.
+pub fn drive(
+    rig: &[u8],
+    rig_name: &str,
+    map_file: Option<&MapFile>,
+    clip: &Clip,
+    solver: Option<(&mut dyn Solver, &EvalConfig)>,
+) -> Result<Driven, String> {
+    let sk = RigSkeleton::from_gltf(rig, rig_name).map_err(|e| e.to_string())?;
+    let map = HumanoidMap::for_rig(&sk, map_file, rig_name)?;
+    let rt = Retargeter::new(sk.clone(), map.clone());
+    // The joints to retarget, per frame, and the truth they are compared with (both placed alike).
+    let (truth_clip, joints, missing, solver_name) = match solver {
+        None => (
+            clip.clone(),
+            (0..clip.frame_count())
+                .map(|f| clip.frame(f).to_vec())
+                .collect::<Vec<_>>(),
+            0,
+            "truth".to_string(),
+        ),
+        Some((solver, cfg)) => {
+            if solver.reconstructs() != Reconstructs::FullBody {
+                return Err(format!(
+                    "{} reconstructs the sensor sites only; driving a humanoid needs all 24 joints (use --solver truth or a WiP-H model)",
+                    solver.name()
+                ));
+            }
+            let name = solver.name();
+            let (placed, results) = reconstruct_clip(clip, solver, 0, cfg, |_, _| {});
+            let mut held: Option<Vec<DVec3>> = None;
+            let mut missing = 0;
+            let mut out = Vec::with_capacity(results.len());
+            for (f, r) in results.into_iter().enumerate() {
+                let j = match r {
+                    Ok(p) => p.joints,
+                    Err(_) => {
+                        missing += 1;
+                        held.clone().unwrap_or_else(|| placed.frame(f).to_vec())
+                    }
+                };
+                held = Some(j.clone());
+                out.push(j);
+            }
+            (placed, out, missing, name)
+        }
+    };
+    let scale = rt.scale_for(&joints[0]);
+    let rest = sk.rest_positions();
+    let effectors = [smpl::L_WRIST, smpl::R_WRIST, smpl::L_ANKLE, smpl::R_ANKLE];
+    let (mut frames, mut times) = (Vec::new(), Vec::new());
+    let (mut sum_e, mut n_e, mut max_e, mut max_l) = (0.0f64, 0usize, 0.0f64, 0.0f64);
+    let (mut rig_track, mut truth_track) = (Vec::new(), Vec::new());
+    let truth_pose = |f: usize| -> Vec<DVec3> { truth_clip.frame(f).to_vec() };
+    for (f, j) in joints.iter().enumerate() {
+        let t0 = Instant::now();
+        let p = rt.retarget(j, scale);
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+        // Effector error against the retargeting's own targets (the scaled reconstruction).
+        for &e in &effectors {
+            let b = map.bone[e].expect("required");
+            let d = f64::from((p.world[b] - p.targets[e]).length()) * 100.0;
+            sum_e += d;
+            n_e += 1;
+            max_e = max_e.max(d);
+        }
+        for k in 0..sk.len() {
+            if rt.moves_translation(k) {
+                continue;
+            }
+            if let Some(par) = sk.parents[k] {
+                let r = (rest[k] - rest[par]).length();
+                if r > 1e-4 {
+                    let d = (p.world[k] - p.world[par]).length();
+                    max_l = max_l.max(f64::from(((d - r) / r).abs()) * 100.0);
+                }
+            }
+        }
+        // Foot skate: the rig's feet (mapped toe, else ankle) against the scaled truth's contacts.
+        let scaled = |q: DVec3| q * f64::from(scale);
+        let tp = truth_pose(f);
+        let mut rig24: Vec<DVec3> = tp.iter().map(|q| scaled(*q)).collect();
+        for (jj, b) in map.bone.iter().enumerate() {
+            if let Some(b) = b {
+                rig24[jj] = p.world[*b].as_dvec3();
+            }
+        }
+        for (foot, ankle) in [(smpl::L_FOOT, smpl::L_ANKLE), (smpl::R_FOOT, smpl::R_ANKLE)] {
+            if map.bone[foot].is_none() {
+                rig24[foot] = p.world[map.bone[ankle].expect("required")].as_dvec3();
+            }
+        }
+        rig_track.extend(rig24);
+        truth_track.extend(tp.iter().map(|q| scaled(*q)));
+        frames.push(p.local);
+    }
+    let translated: Vec<bool> = (0..sk.len()).map(|k| rt.moves_translation(k)).collect();
+    let glb = animated_glb(
+        rig,
+        rig_name,
+        &sk,
+        &frames,
+        &translated,
+        clip.fps,
+        &format!("{} ({solver_name})", clip.name),
+    )?;
+    times.sort_by(f64::total_cmp);
+    let report = DriveReport {
+        rig: rig_name.into(),
+        rig_family: map.family.clone(),
+        solver: solver_name,
+        frames: frames.len(),
+        frames_without_pose: missing,
+        effector_error_cm: sum_e / n_e.max(1) as f64,
+        effector_error_max_cm: max_e,
+        bone_length_change_pct: max_l,
+        foot_skate_cm_s: metrics::foot_skate(
+            Track::new(&rig_track, smpl::COUNT),
+            Track::new(&truth_track, smpl::COUNT),
+            clip.fps,
+        )
+        .map(|v| v * 100.0),
+        ik_ms_per_frame: times[times.len() / 2],
+        scale: f64::from(scale),
+    };
+    let bvh = super::bvh_export::to_bvh(&sk, &frames, &translated, clip.fps);
+    Ok(Driven { glb, bvh, report })
+}

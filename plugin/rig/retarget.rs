@@ -1,0 +1,539 @@
+//! Humanoid retargeting: SMPL-24 joint positions → bone rotations of a humanoid glTF rig.
+//!
+//! 1. **Bone map** ([`HumanoidMap`]): the rig's joint names go through the same automatic matcher as BVH
+//!    sources ([`crate::motion::build_map`]: Mixamo, Rigify/VRM-like, `…L/R`, `Left…/Right…`, and the
+//!    RobotExpressive names), with an explicit map file as the fallback. Only joints that map to exactly
+//!    one bone are driven; the rest (fingers, extra spine bones) keep their rest rotation relative to
+//!    their parent.
+//! 2. **Scale**: the targets are scaled about the pelvis by rig leg length / subject leg length, so the
+//!    proportions are the rig's and the motion keeps its shape; the root follows the scaled pelvis.
+//! 3. **Rotations**: root orientation from the hips and spine; every other driven bone is swung (the
+//!    shortest rotation) from its rest direction onto the target direction towards its driven child, which
+//!    keeps each bone's rest twist. The spine between the pelvis and the neck turns as one piece.
+//! 4. **Limb IK**: arms and legs are then solved with the analytic two-bone solver (pole: the target
+//!    elbow or knee), so hands and feet land on the targets although the rig's limb proportions differ.
+
+use super::{LocalTransform, RigSkeleton};
+use crate::ik::two_bone;
+use crate::motion::bvh::BvhJoint;
+use crate::motion::map::single_joint;
+use crate::motion::{MapFile, build_map};
+use crate::skeleton::smpl;
+use glam::{DVec3, Quat, Vec3};
+
+/// Which rig joint carries each SMPL joint (where exactly one does).
+#[derive(Clone, Debug, PartialEq)]
+pub struct HumanoidMap {
+    /// Rig joint index per SMPL joint.
+    pub bone: [Option<usize>; 24],
+    /// The naming family the matcher recognised.
+    pub family: String,
+}
+
+/// The SMPL joints the retargeting needs on a rig.
+const REQUIRED: [usize; 14] = [
+    smpl::PELVIS,
+    smpl::HEAD,
+    smpl::L_HIP,
+    smpl::R_HIP,
+    smpl::L_KNEE,
+    smpl::R_KNEE,
+    smpl::L_ANKLE,
+    smpl::R_ANKLE,
+    smpl::L_SHOULDER,
+    smpl::R_SHOULDER,
+    smpl::L_ELBOW,
+    smpl::R_ELBOW,
+    smpl::L_WRIST,
+    smpl::R_WRIST,
+];
+
+/// Limbs: (root, middle, end) SMPL joints.
+const LIMBS: [[usize; 3]; 4] = [
+    [smpl::L_SHOULDER, smpl::L_ELBOW, smpl::L_WRIST],
+    [smpl::R_SHOULDER, smpl::R_ELBOW, smpl::R_WRIST],
+    [smpl::L_HIP, smpl::L_KNEE, smpl::L_ANKLE],
+    [smpl::R_HIP, smpl::R_KNEE, smpl::R_ANKLE],
+];
+
+impl HumanoidMap {
+    /// Maps a rig automatically, or with `file` where names are not recognised.
+    pub fn for_rig(sk: &RigSkeleton, file: Option<&MapFile>, source: &str) -> Result<Self, String> {
+        // The matcher wants parents before children (BVH order); glTF skins need not be.
+        let order = topological(sk);
+        let mut pos_in_order = vec![0; sk.len()];
+        for (i, &k) in order.iter().enumerate() {
+            pos_in_order[k] = i;
+        }
+        let rest = sk.rest_positions();
+        let joints: Vec<BvhJoint> = order
+            .iter()
+            .map(|&k| BvhJoint {
+                name: sk.names[k].clone(),
+                parent: sk.parents[k].map(|p| pos_in_order[p]),
+                offset: (rest[k] - sk.parents[k].map_or(Vec3::ZERO, |p| rest[p])).as_dvec3(),
+                channels: Vec::new(),
+                first_channel: 0,
+                end_site: false,
+            })
+            .collect();
+        // Leaf joints get an End Site (as in BVH) a few centimetres forward, which gives the matcher its
+        // toe for feet without a toe bone; End Sites are never driven.
+        let mut joints = joints;
+        let real = joints.len();
+        for i in 0..real {
+            if !joints.iter().any(|j| j.parent == Some(i)) {
+                joints.push(BvhJoint {
+                    name: format!("{}.end", joints[i].name),
+                    parent: Some(i),
+                    offset: DVec3::new(0.0, -0.02, 0.08),
+                    channels: Vec::new(),
+                    first_channel: 0,
+                    end_site: true,
+                });
+            }
+        }
+        let map = build_map(&joints, file, source).map_err(|e| e.to_string())?;
+        let mut bone = [None; 24];
+        for (j, c) in map.joints.iter().enumerate() {
+            bone[j] = single_joint(c).and_then(|i| order.get(i).copied());
+        }
+        let missing: Vec<&str> = REQUIRED
+            .iter()
+            .filter(|&&j| bone[j].is_none())
+            .map(|&j| crate::skeleton::SMPL24_NAMES[j])
+            .collect();
+        if !missing.is_empty() {
+            return Err(format!(
+                "{source}: no rig bone for {} (give them in a map file)",
+                missing.join(", ")
+            ));
+        }
+        Ok(Self {
+            bone,
+            family: map.family,
+        })
+    }
+}
+
+fn topological(sk: &RigSkeleton) -> Vec<usize> {
+    let mut order = Vec::with_capacity(sk.len());
+    let mut placed = vec![false; sk.len()];
+    while order.len() < sk.len() {
+        let before = order.len();
+        for k in 0..sk.len() {
+            if !placed[k] && sk.parents[k].is_none_or(|p| placed[p]) {
+                placed[k] = true;
+                order.push(k);
+            }
+        }
+        if order.len() == before {
+            break; // a cycle: leave the rest out rather than loop
+        }
+    }
+    order
+}
+
+/// A retargeter for one rig.
+#[derive(Clone, Debug)]
+pub struct Retargeter {
+    skeleton: RigSkeleton,
+    map: HumanoidMap,
+    order: Vec<usize>,
+    rest_world: Vec<Vec3>,
+    /// Rig leg length (hip → knee → ankle, mean of both legs) at rest.
+    rig_leg: f32,
+    /// The joint that carries root motion and orientation: the lowest common ancestor of the pelvis and
+    /// both hips (the pelvis itself in most rigs; RobotExpressive hangs pelvis and legs off `Body`).
+    root_bone: usize,
+}
+
+/// One retargeted frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RetargetedPose {
+    /// Local transforms of every rig joint (rest translation and scale kept; the root also translates).
+    pub local: Vec<LocalTransform>,
+    /// World positions of the rig joints.
+    pub world: Vec<Vec3>,
+    /// The scaled targets of the SMPL joints the rig drives (world).
+    pub targets: [Vec3; 24],
+}
+
+impl Retargeter {
+    /// A retargeter for a skeleton and its map.
+    pub fn new(skeleton: RigSkeleton, map: HumanoidMap) -> Self {
+        let order = topological(&skeleton);
+        let rest_world = skeleton.rest_positions();
+        let b = |j: usize| map.bone[j].expect("required bones are mapped");
+        let leg = |h, k, a| {
+            (rest_world[b(k)] - rest_world[b(h)]).length()
+                + (rest_world[b(a)] - rest_world[b(k)]).length()
+        };
+        let rig_leg = 0.5
+            * (leg(smpl::L_HIP, smpl::L_KNEE, smpl::L_ANKLE)
+                + leg(smpl::R_HIP, smpl::R_KNEE, smpl::R_ANKLE));
+        let chain = |k: usize| {
+            let mut v = vec![k];
+            let mut j = k;
+            while let Some(p) = skeleton.parents[j] {
+                v.push(p);
+                j = p;
+            }
+            v
+        };
+        let (pelvis, lh, rh) = (
+            b(smpl::PELVIS),
+            chain(b(smpl::L_HIP)),
+            chain(b(smpl::R_HIP)),
+        );
+        let root_bone = chain(pelvis)
+            .into_iter()
+            .find(|a| lh.contains(a) && rh.contains(a))
+            .unwrap_or(pelvis);
+        Self {
+            skeleton,
+            map,
+            order,
+            rest_world,
+            rig_leg,
+            root_bone,
+        }
+    }
+
+    /// The rig's skeleton.
+    pub fn skeleton(&self) -> &RigSkeleton {
+        &self.skeleton
+    }
+
+    /// The bone map.
+    pub fn map(&self) -> &HumanoidMap {
+        &self.map
+    }
+
+    /// The scale from a subject's SMPL joints to this rig (leg length ratio).
+    pub fn scale_for(&self, joints: &[DVec3]) -> f32 {
+        let j = |k: usize| joints[k].as_vec3();
+        let leg = |h, k, a| (j(k) - j(h)).length() + (j(a) - j(k)).length();
+        let subject = 0.5
+            * (leg(smpl::L_HIP, smpl::L_KNEE, smpl::L_ANKLE)
+                + leg(smpl::R_HIP, smpl::R_KNEE, smpl::R_ANKLE));
+        if subject > 1e-3 {
+            self.rig_leg / subject
+        } else {
+            1.0
+        }
+    }
+
+    /// Retargets one frame of SMPL joints (world, metres) with a fixed `scale` (see [`Self::scale_for`]).
+    pub fn retarget(&self, joints: &[DVec3], scale: f32) -> RetargetedPose {
+        let sk = &self.skeleton;
+        let n = sk.len();
+        let bone = |j: usize| self.map.bone[j];
+        // Scaled targets: about the pelvis, then placed so the pelvis is the scaled pelvis (root motion).
+        let pelvis = joints[smpl::PELVIS].as_vec3();
+        let mut targets = [Vec3::ZERO; 24];
+        for (k, t) in targets.iter_mut().enumerate() {
+            *t = pelvis * scale + (joints[k].as_vec3() - pelvis) * scale;
+        }
+        let mut world_m = vec![glam::Mat4::IDENTITY; n];
+        let mut local = sk.rest.clone();
+        let rest_rot_world = {
+            let w = sk.world(&sk.rest);
+            w.iter()
+                .map(|m| m.to_scale_rotation_translation().1)
+                .collect::<Vec<_>>()
+        };
+        // Driven child of each driven bone, by SMPL topology (the spine goes pelvis → neck → head).
+        let neck_or_head = bone(smpl::NECK).unwrap_or(bone(smpl::HEAD).expect("head is required"));
+        let mut aim: Vec<Option<(usize, Vec3)>> = vec![None; n];
+        let mut set_aim = |from: Option<usize>, to_bone: Option<usize>, to_target: Vec3| {
+            if let (Some(f), Some(t)) = (from, to_bone)
+                && f != t
+            {
+                aim[f] = Some((t, to_target));
+            }
+        };
+        // The spine's first bone above the pelvis aims at the neck; the neck at the head.
+        let spine_first = self.first_child_towards(self.root_bone, neck_or_head);
+        set_aim(
+            spine_first,
+            Some(neck_or_head),
+            targets[if bone(smpl::NECK).is_some() {
+                smpl::NECK
+            } else {
+                smpl::HEAD
+            }],
+        );
+        set_aim(bone(smpl::NECK), bone(smpl::HEAD), targets[smpl::HEAD]);
+        for [a, b, c] in LIMBS {
+            set_aim(bone(a), bone(b), targets[b]);
+            set_aim(bone(b), bone(c), targets[c]);
+        }
+        for (side_collar, side_shoulder) in [
+            (smpl::L_COLLAR, smpl::L_SHOULDER),
+            (smpl::R_COLLAR, smpl::R_SHOULDER),
+        ] {
+            set_aim(
+                bone(side_collar),
+                bone(side_shoulder),
+                targets[side_shoulder],
+            );
+        }
+        for (ankle, foot) in [(smpl::L_ANKLE, smpl::L_FOOT), (smpl::R_ANKLE, smpl::R_FOOT)] {
+            set_aim(bone(ankle), bone(foot), targets[foot]);
+        }
+        let root_bone = self.root_bone;
+        let pelvis_bone = bone(smpl::PELVIS).unwrap();
+        let root_rot = self.root_rotation(&targets);
+        // Forward kinematics with matrices (rigs often scale their armature), rotations set from the
+        // desired world rotation through the parent's (uniform scales assumed, as in every glTF rig here).
+        for &k in &self.order {
+            let parent_m = sk.parents[k].map_or(glam::Mat4::IDENTITY, |p| world_m[p]);
+            let parent_rot = parent_m.to_scale_rotation_translation().1;
+            let mut l = local[k];
+            if k == root_bone {
+                // Orient the root, then place it so the pelvis lands on its target.
+                let world_rot = root_rot * rest_rot_world[k];
+                let pelvis_offset = root_rot * (self.rest_world[pelvis_bone] - self.rest_world[k]);
+                l.translation = parent_m
+                    .inverse()
+                    .transform_point3(targets[smpl::PELVIS] - pelvis_offset);
+                l.rotation = (parent_rot.inverse() * world_rot).normalize();
+            } else if let Some((child, goal)) = aim[k] {
+                let m0 = parent_m * l.matrix();
+                let (pos, rot0) = (m0.w_axis.truncate(), m0.to_scale_rotation_translation().1);
+                // The rest direction to the driven child, carried by the current rotation.
+                let rest_dir = self.rest_world[child] - self.rest_world[k];
+                let cur = rot0 * (rest_rot_world[k].inverse() * rest_dir);
+                let want = goal - pos;
+                if cur.length_squared() > 1e-12 && want.length_squared() > 1e-12 {
+                    let desired = Quat::from_rotation_arc(cur.normalize(), want.normalize()) * rot0;
+                    l.rotation = (parent_rot.inverse() * desired).normalize();
+                }
+            }
+            local[k] = l;
+            world_m[k] = parent_m * l.matrix();
+        }
+        // Limb IK: land the hands and feet on their targets, the bend towards the target elbow/knee.
+        for [a, b, c] in LIMBS {
+            let (ra, rb, rc) = (bone(a).unwrap(), bone(b).unwrap(), bone(c).unwrap());
+            let world = self.world_positions(&local);
+            let (l1, l2) = (
+                (self.rest_world[rb] - self.rest_world[ra]).length(),
+                (self.rest_world[rc] - self.rest_world[rb]).length(),
+            );
+            let limb = two_bone::solve(world[ra], l1, l2, targets[c], targets[b], 0.0);
+            for (bone_k, child_k, goal) in [(ra, rb, limb.mid), (rb, rc, limb.tip)] {
+                let rots = self.world_rotations(&local);
+                let origin = self.world_positions(&local)[bone_k];
+                // The bone's rest direction to its limb child, carried by its current rotation (the child
+                // need not hang below it: some rigs parent the feet to the root).
+                let rest_dir = self.rest_world[child_k] - self.rest_world[bone_k];
+                let cur = rots[bone_k] * (rest_rot_world[bone_k].inverse() * rest_dir);
+                let want = goal - origin;
+                if cur.length_squared() < 1e-12 || want.length_squared() < 1e-12 {
+                    continue;
+                }
+                let new_world = (Quat::from_rotation_arc(cur.normalize(), want.normalize())
+                    * rots[bone_k])
+                    .normalize();
+                let parent_rot = sk.parents[bone_k].map_or(Quat::IDENTITY, |p| rots[p]);
+                local[bone_k].rotation = (parent_rot.inverse() * new_world).normalize();
+            }
+            if !self.is_descendant(rc, rb) {
+                // An end bone outside the limb's hierarchy (an IK-style foot): place it on the limb's tip.
+                let m = sk.parents[rc].map(|p| sk.world(&local)[p]);
+                local[rc].translation = match m {
+                    Some(m) => m.inverse().transform_point3(limb.tip),
+                    None => limb.tip,
+                };
+            }
+        }
+        let world = self.world_positions(&local);
+        RetargetedPose {
+            local,
+            world,
+            targets,
+        }
+    }
+
+    /// The rig's root orientation: the rest frame (lateral from hip to hip, up along the spine) turned
+    /// onto the target's.
+    fn root_rotation(&self, targets: &[Vec3; 24]) -> Quat {
+        let b = |j: usize| self.map.bone[j].expect("required bones are mapped");
+        let top = self.map.bone[smpl::NECK].unwrap_or(b(smpl::HEAD));
+        let frame = |lateral: Vec3, up: Vec3| {
+            let x = lateral.normalize_or(Vec3::X);
+            let z = x.cross(up).normalize_or(Vec3::Z);
+            let y = z.cross(x);
+            glam::Mat3::from_cols(x, y, z)
+        };
+        let rest = frame(
+            self.rest_world[b(smpl::L_HIP)] - self.rest_world[b(smpl::R_HIP)],
+            self.rest_world[top] - self.rest_world[b(smpl::PELVIS)],
+        );
+        let neck_target = if self.map.bone[smpl::NECK].is_some() {
+            targets[smpl::NECK]
+        } else {
+            targets[smpl::HEAD]
+        };
+        let want = frame(
+            targets[smpl::L_HIP] - targets[smpl::R_HIP],
+            neck_target - targets[smpl::PELVIS],
+        );
+        Quat::from_mat3(&(want * rest.transpose())).normalize()
+    }
+
+    /// True for joints whose translation the retargeter sets (the root, and limb ends that hang outside
+    /// their limb, like RobotExpressive's IK-style feet); every other joint keeps its bone length.
+    pub fn moves_translation(&self, k: usize) -> bool {
+        k == self.root_bone
+            || LIMBS.iter().any(|[_, b, c]| {
+                let (b, c) = (self.map.bone[*b], self.map.bone[*c]);
+                c == Some(k) && b.is_some_and(|b| !self.is_descendant(k, b))
+            })
+    }
+
+    /// True when `k` lies below `ancestor` in the hierarchy.
+    fn is_descendant(&self, k: usize, ancestor: usize) -> bool {
+        let mut j = k;
+        while let Some(p) = self.skeleton.parents[j] {
+            if p == ancestor {
+                return true;
+            }
+            j = p;
+        }
+        false
+    }
+
+    /// The child of `from` on the path down to `to` (or None if `to` is not below `from`).
+    fn first_child_towards(&self, from: usize, to: usize) -> Option<usize> {
+        let mut k = to;
+        while let Some(p) = self.skeleton.parents[k] {
+            if p == from {
+                return Some(k);
+            }
+            k = p;
+        }
+        None
+    }
+
+    /// World positions for local transforms.
+    pub fn world_positions(&self, local: &[LocalTransform]) -> Vec<Vec3> {
+        self.skeleton
+            .world(local)
+            .iter()
+            .map(|m| m.w_axis.truncate())
+            .collect()
+    }
+
+    fn world_rotations(&self, local: &[LocalTransform]) -> Vec<Quat> {
+        self.skeleton
+            .world(local)
+            .iter()
+            .map(|m| m.to_scale_rotation_translation().1)
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::demo::demo_bvh;
+    use crate::motion::{ClipOptions, clip_from_bvh};
+    use crate::rig::generate;
+
+    fn demo() -> crate::motion::Clip {
+        clip_from_bvh(&demo_bvh(4.0), "demo", "<demo>", &ClipOptions::default()).unwrap()
+    }
+
+    /// Effector error (cm: mean and max over frames and hands/feet) and bone length change (%, max).
+    fn drive(sk: RigSkeleton, name: &str) -> (f32, f32, f32) {
+        let map = HumanoidMap::for_rig(&sk, None, name).unwrap();
+        let rt = Retargeter::new(sk.clone(), map.clone());
+        let clip = demo();
+        let scale = rt.scale_for(clip.frame(0));
+        let rest = sk.rest_positions();
+        let (mut worst_e, mut worst_l, mut sum_e, mut n_e) = (0.0f32, 0.0f32, 0.0f32, 0);
+        for f in 0..clip.frame_count() {
+            let p = rt.retarget(clip.frame(f), scale);
+            for j in [smpl::L_WRIST, smpl::R_WRIST, smpl::L_ANKLE, smpl::R_ANKLE] {
+                let b = map.bone[j].unwrap();
+                let e = (p.world[b] - p.targets[j]).length() * 100.0;
+                worst_e = worst_e.max(e);
+                sum_e += e;
+                n_e += 1;
+            }
+            for k in 0..sk.len() {
+                if rt.moves_translation(k) {
+                    continue;
+                }
+                if let Some(par) = sk.parents[k] {
+                    let r = (rest[k] - rest[par]).length();
+                    if r > 1e-4 {
+                        let d = (p.world[k] - p.world[par]).length();
+                        worst_l = worst_l.max(((d - r) / r).abs() * 100.0);
+                    }
+                }
+            }
+        }
+        (sum_e / n_e as f32, worst_e, worst_l)
+    }
+
+    #[test]
+    fn our_humanoid_maps_and_its_hands_and_feet_land_on_the_targets() {
+        let bytes = generate::humanoid().to_glb().unwrap();
+        let sk = RigSkeleton::from_gltf(&bytes, "humanoid.glb").unwrap();
+        let (e, worst, l) = drive(sk, "humanoid.glb");
+        eprintln!(
+            "humanoid: effector error mean {e:.3} cm, max {worst:.3} cm; bone length change {l:.4} %"
+        );
+        assert!(
+            e < 2.0 && worst < 4.0,
+            "effector error mean {e} cm, max {worst} cm"
+        );
+        assert!(l < 0.1, "bone length change {l} %");
+    }
+
+    #[test]
+    fn robot_expressive_maps_and_follows() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../shared/rigs/RobotExpressive.glb"
+        );
+        let Ok(bytes) = std::fs::read(path) else {
+            eprintln!("SKIPPED: {path} is absent");
+            return;
+        };
+        let sk = RigSkeleton::from_gltf(&bytes, "RobotExpressive.glb").unwrap();
+        let map = HumanoidMap::for_rig(&sk, None, "RobotExpressive.glb").unwrap();
+        let name = |j: usize| sk.names[map.bone[j].unwrap()].as_str();
+        assert_eq!(
+            [
+                name(smpl::PELVIS),
+                name(smpl::L_SHOULDER),
+                name(smpl::L_ELBOW),
+                name(smpl::R_KNEE),
+                name(smpl::L_ANKLE),
+                name(smpl::HEAD)
+            ],
+            [
+                "Hips",
+                "UpperArmL",
+                "LowerArmL",
+                "LowerLegR",
+                "FootL",
+                "Head"
+            ]
+        );
+        let (e, worst, l) = drive(sk, "RobotExpressive.glb");
+        eprintln!(
+            "RobotExpressive: effector error mean {e:.3} cm, max {worst:.3} cm; bone length change {l:.4} %"
+        );
+        // Not the 2 cm the humanoid meets: this rig's hips are far wider for its legs than a person's, so
+        // scaled human feet are often out of its legs' reach; the retargeter does not yet lower the pelvis
+        // or widen the stance to make them reachable. A regression bound, not the target.
+        assert!(e < 20.0, "effector error mean {e} cm, max {worst} cm");
+        assert!(l < 0.1, "bone length change {l} %");
+    }
+}
