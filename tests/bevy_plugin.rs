@@ -462,3 +462,97 @@ sites = { pelvis = "pelvis", head = "head", l_wrist = "l_wrist", r_wrist = "r_wr
     let e = WipMocapPlugin::from_rig_file(&rig).unwrap_err();
     assert!(e.contains("rig.toml"), "{e}");
 }
+
+#[test]
+fn a_spawned_rig_follows_a_scripted_pose_and_its_animation_player_is_paused() {
+    use wip_mocap::rig::RigSkeleton;
+    use wip_mocap::rig::generate::humanoid;
+    use wip_mocap::rig::retarget::{HumanoidMap, Retargeter};
+    let bytes = humanoid().to_glb().unwrap();
+    let sk = RigSkeleton::from_gltf(&bytes, "humanoid.glb").unwrap();
+    let reference = Retargeter::new(sk.clone(), HumanoidMap::for_rig(&sk, None, "h").unwrap());
+    let mut app = App::new();
+    app.add_plugins((MinimalPlugins, AssetPlugin::default(), TransformPlugin))
+        .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
+            STEP,
+        )))
+        .add_plugins(WipMocapPlugin::new().build().disable::<MocapGizmosPlugin>());
+    let clip = demo(2.0);
+    let frame = clip.frame(17).to_vec();
+    let subject = app
+        .world_mut()
+        .spawn(MocapPose {
+            joints: frame.iter().map(|j| j.as_vec3()).collect(),
+            valid: vec![true; 24],
+            ..Default::default()
+        })
+        .id();
+    // A scene as the glTF loader would spawn it: a root, then named joint entities in the rig's hierarchy.
+    let root = app
+        .world_mut()
+        .spawn((
+            Transform::default(),
+            bevy::animation::AnimationPlayer::default(),
+        ))
+        .id();
+    let mut ids = Vec::new();
+    for k in 0..sk.len() {
+        let parent = sk.parents[k].map_or(root, |p| ids[p]);
+        let r = sk.rest[k];
+        let e = app
+            .world_mut()
+            .spawn((
+                Name::new(sk.names[k].clone()),
+                Transform {
+                    translation: r.translation,
+                    rotation: r.rotation,
+                    scale: r.scale,
+                },
+                ChildOf(parent),
+            ))
+            .id();
+        ids.push(e);
+    }
+    app.world_mut()
+        .entity_mut(root)
+        .insert(MocapRig::from_gltf(subject, &bytes, "humanoid.glb").unwrap());
+    app.update();
+    app.update();
+    assert!(app.world().get::<MocapRig>(root).unwrap().is_bound());
+    assert!(
+        app.world()
+            .get::<bevy::animation::AnimationPlayer>(root)
+            .unwrap()
+            .all_paused()
+    );
+    let joints: Vec<glam::DVec3> = frame.clone();
+    let want = reference
+        .retarget(&joints, reference.scale_for(&joints))
+        .world;
+    for (k, e) in ids.iter().enumerate() {
+        let got = app
+            .world()
+            .get::<GlobalTransform>(*e)
+            .unwrap()
+            .translation();
+        assert!(
+            (got - want[k]).length() < 1e-4,
+            "{}: {got} vs {}",
+            sk.names[k],
+            want[k]
+        );
+    }
+    // The hands sit on the pose's wrists (scaled to the rig).
+    let lw = ids[sk.index("LeftHand").unwrap()];
+    let s = reference.scale_for(&joints);
+    let target = frame[15 + 5].as_vec3() * s; // l_wrist = SMPL 20
+    assert!(
+        (app.world()
+            .get::<GlobalTransform>(lw)
+            .unwrap()
+            .translation()
+            - target)
+            .length()
+            < 0.02
+    );
+}

@@ -27,6 +27,7 @@
 //! | [`MocapDevicesPlugin`] | the [`UwbDevices`] resource and the device messages |
 //! | [`MocapReconstructionPlugin`] | [`MocapSubject`] → [`MocapPose`], solvers on worker threads, the `.onnx` asset loader |
 //! | [`MocapJointsPlugin`] | the IK hook: [`MocapJoint`] entities follow their subject's joints |
+//! | [`MocapRigPlugin`] | [`MocapRig`]: a spawned humanoid glTF rig follows its subject (retargeting + limb IK) |
 //! | [`MocapGizmosPlugin`] | debug gizmos: bones, sites, anchors, links coloured by quality and age |
 //! | `MocapUiPlugin` (feature `egui`) | egui panels: devices (status, per-link rate, age, quality) and subjects (solver, latency, dropped frames) |
 //!
@@ -39,6 +40,7 @@
 //! | `collect_poses` | `PreUpdate` | [`MocapSystems::Reconstruct`] | applies the newest finished reconstruction to [`MocapPose`], writes [`SubjectFound`] |
 //! | `submit_frames` | `PreUpdate` | [`MocapSystems::Reconstruct`] (after `collect_poses`) | assembles due frames and hands them to the solver workers without waiting; writes [`SubjectLost`] |
 //! | `drive_joints` | `PostUpdate` | [`MocapSystems::SolveIk`] | writes the `Transform` of every [`MocapJoint`] |
+//! | `drive_rigs` | `PostUpdate` | [`MocapSystems::SolveIk`] (after `AnimationSystems`) | binds each [`MocapRig`]'s joints by `Name`, pauses its `AnimationPlayer`s, writes its joints' `Transform`s |
 //! | `draw_mocap_gizmos` | `PostUpdate` | [`MocapSystems::Gizmos`] | draws the debug gizmos |
 //! | `mocap_panels` (feature `egui`) | `EguiPrimaryContextPass` | — | draws the egui panels |
 //!
@@ -59,6 +61,7 @@ mod devices;
 mod gizmos;
 mod joints;
 mod reconstruction;
+mod rig;
 #[cfg(feature = "egui")]
 mod ui;
 
@@ -73,6 +76,7 @@ pub use reconstruction::{
     MocapPose, MocapReconstructionPlugin, MocapSettings, MocapSubject, MocapSubjectStatus,
     SolverFactory, SubjectFound, SubjectLost, SubjectSolver,
 };
+pub use rig::{MocapRig, MocapRigPlugin};
 #[cfg(feature = "egui")]
 pub use ui::MocapUiPlugin;
 
@@ -209,6 +213,7 @@ impl PluginGroup for WipMocapPlugin {
                 startup: self.startup,
             })
             .add(MocapJointsPlugin)
+            .add(MocapRigPlugin)
             .add(MocapGizmosPlugin);
         #[cfg(feature = "egui")]
         let group = group.add(MocapUiPlugin);

@@ -49,6 +49,9 @@ pub struct RigSkeleton {
     pub rest: Vec<LocalTransform>,
     /// glTF node index of each joint.
     pub nodes: Vec<usize>,
+    /// The transforms of the non-joint nodes between each joint and its parent joint (identity when the
+    /// joint hangs directly below its parent joint): `rest = prefix × the node's own transform`.
+    pub prefix: Vec<Mat4>,
 }
 
 /// Why a rig could not be read.
@@ -93,6 +96,7 @@ impl RigSkeleton {
         let mut names = Vec::new();
         let mut parents = Vec::new();
         let mut rest = Vec::new();
+        let mut prefix = Vec::new();
         for (k, &node) in joints.iter().enumerate() {
             let n = doc.nodes().nth(node).expect("joint nodes exist");
             names.push(n.name().map_or_else(|| format!("joint{k}"), str::to_string));
@@ -114,6 +118,7 @@ impl RigSkeleton {
                 up = node_parent[p];
             }
             let (scale, rotation, translation) = m.to_scale_rotation_translation();
+            prefix.push(m * local[node].inverse());
             parents.push(parent);
             rest.push(LocalTransform {
                 translation,
@@ -126,6 +131,7 @@ impl RigSkeleton {
             parents,
             rest,
             nodes: joints,
+            prefix,
         })
     }
 

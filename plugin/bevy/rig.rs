@@ -1,0 +1,127 @@
+//! Humanoid glTF rigs driven by a subject's pose, in [`MocapSystems::SolveIk`].
+//!
+//! Put [`MocapRig`] on the root entity of a spawned rig (for a glTF, the entity with its `WorldAssetRoot`
+//! scene). Once the scene's joint entities exist, `drive_rigs` finds them by `Name` (the rig skeleton's
+//! joint names), pauses any `AnimationPlayer` below the root so the glTF's own clips do not fight the
+//! capture, and from then on writes every joint's `Transform` from the subject's [`MocapPose`] through the
+//! core's retargeting with limb IK ([`crate::rig::retarget`]). It runs after Bevy's animation systems and
+//! before transform propagation, so `GlobalTransform`s are current in the same frame.
+
+use super::MocapSystems;
+use super::reconstruction::MocapPose;
+use crate::rig::RigSkeleton;
+use crate::rig::retarget::{HumanoidMap, Retargeter};
+use bevy::animation::AnimationPlayer;
+use bevy::prelude::*;
+use std::sync::Arc;
+
+/// Drives the rig below this entity from `subject`'s [`MocapPose`] (all 24 joints needed).
+#[derive(Component, Clone)]
+pub struct MocapRig {
+    /// The subject entity.
+    pub subject: Entity,
+    retargeter: Arc<Retargeter>,
+    joints: Option<Vec<Entity>>,
+    scale: Option<f32>,
+}
+
+impl MocapRig {
+    /// A rig from its `.glb`/`.gltf` bytes (automatic bone map; see [`HumanoidMap`]).
+    pub fn from_gltf(subject: Entity, bytes: &[u8], name: &str) -> Result<Self, String> {
+        let sk = RigSkeleton::from_gltf(bytes, name).map_err(|e| e.to_string())?;
+        let map = HumanoidMap::for_rig(&sk, None, name)?;
+        Ok(Self::new(subject, Retargeter::new(sk, map)))
+    }
+
+    /// A rig from a retargeter.
+    pub fn new(subject: Entity, retargeter: Retargeter) -> Self {
+        Self {
+            subject,
+            retargeter: Arc::new(retargeter),
+            joints: None,
+            scale: None,
+        }
+    }
+
+    /// True once the joint entities were found.
+    pub fn is_bound(&self) -> bool {
+        self.joints.is_some()
+    }
+}
+
+/// Adds `drive_rigs`.
+pub struct MocapRigPlugin;
+
+impl Plugin for MocapRigPlugin {
+    fn build(&self, app: &mut App) {
+        super::ensure_sets(app);
+        app.configure_sets(
+            PostUpdate,
+            MocapSystems::SolveIk.after(bevy::app::AnimationSystems),
+        )
+        .add_systems(PostUpdate, drive_rigs.in_set(MocapSystems::SolveIk));
+    }
+}
+
+fn drive_rigs(
+    mut rigs: Query<(Entity, &mut MocapRig)>,
+    poses: Query<&MocapPose>,
+    children: Query<&Children>,
+    names: Query<&Name>,
+    mut transforms: Query<&mut Transform>,
+    mut players: Query<&mut AnimationPlayer>,
+) {
+    for (root, mut rig) in &mut rigs {
+        if rig.joints.is_none() {
+            // Bind: every skeleton joint must be a named descendant (the scene may not be spawned yet).
+            let below: Vec<Entity> = children.iter_descendants(root).chain([root]).collect();
+            let sk = rig.retargeter.skeleton();
+            let found: Option<Vec<Entity>> = sk
+                .names
+                .iter()
+                .map(|n| {
+                    below
+                        .iter()
+                        .copied()
+                        .find(|e| names.get(*e).is_ok_and(|x| x.as_str() == n))
+                })
+                .collect();
+            let Some(found) = found else { continue };
+            for e in &below {
+                if let Ok(mut p) = players.get_mut(*e) {
+                    p.pause_all();
+                }
+            }
+            rig.joints = Some(found);
+        }
+        let Ok(pose) = poses.get(rig.subject) else {
+            continue;
+        };
+        if pose.joints.len() != 24 || pose.valid.iter().any(|v| !v) {
+            continue; // a sites-only pose cannot drive a humanoid
+        }
+        let joints: Vec<glam::DVec3> = pose.joints.iter().map(|j| j.as_dvec3()).collect();
+        let retargeter = rig.retargeter.clone();
+        let scale = *rig
+            .scale
+            .get_or_insert_with(|| retargeter.scale_for(&joints));
+        let out = rig.retargeter.retarget(&joints, scale);
+        let sk = rig.retargeter.skeleton();
+        let Some(bound) = rig.joints.as_ref() else {
+            continue;
+        };
+        for (k, e) in bound.iter().enumerate() {
+            let Ok(mut tf) = transforms.get_mut(*e) else {
+                continue;
+            };
+            // The entity's own transform: the joint's local transform without the non-joint nodes above it.
+            let m = sk.prefix[k].inverse() * out.local[k].matrix();
+            let (scale, rotation, translation) = m.to_scale_rotation_translation();
+            *tf = Transform {
+                translation,
+                rotation,
+                scale,
+            };
+        }
+    }
+}
