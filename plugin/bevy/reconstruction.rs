@@ -387,9 +387,8 @@ fn collect_poses(
             status.solver = name.clone();
             match result {
                 Ok(p) => {
-                    if p.t < pose.t && pose.updates > 0 {
-                        continue; // an older frame finishing late never overwrites a newer pose
-                    }
+                    // A worker answers in submission order, so this is the newest pose (its time may go
+                    // back after the subject restarted on other sources).
                     pose.joints = p.joints.iter().map(|j| j.as_vec3()).collect();
                     pose.valid = p.valid;
                     pose.t = p.t;
