@@ -7,9 +7,10 @@
 //! current pose (warm start); [`Budget`] bounds iterations and sets the tolerance.
 //!
 //! [`tree`] runs FABRIK on a joint tree with several end-effectors (sub-bases meet at the centroid of what
-//! their branches propose); [`fabrik::solve_with_pole`] turns bend planes towards a pole. Twist limits need
-//! bone frames: they belong to the rotation stage of retargeting ([`crate::rig::retarget`]), which keeps
-//! each bone's rest twist but does not limit twist yet.
+//! their branches propose); [`fabrik::solve_with_pole`] turns bend planes towards a pole. Limits: hinges,
+//! circular and elliptical swing cones (on directions, inside every pass), and twist ranges
+//! ([`clamp_twist`], on rotations: positions carry no twist, so it applies where bone rotations are made,
+//! as in [`crate::rig::retarget`]).
 
 pub mod ccd;
 pub mod fabrik;
@@ -68,6 +69,32 @@ pub enum JointLimit {
         /// Half-angle of the cone, radians.
         max: f32,
     },
+    /// An elliptical swing cone (a shoulder or a hip swings further forward than sideways): the deviation
+    /// from the incoming direction, split into its angle towards `reference` (projected perpendicular to the
+    /// incoming bone) and the angle across it, must lie inside the ellipse with half-axes `max_along`,
+    /// `max_across`.
+    EllipticalCone {
+        /// World direction the `max_along` half-axis points to (normalised internally).
+        reference: Vec3,
+        /// Half-angle towards `reference`, radians.
+        max_along: f32,
+        /// Half-angle across it, radians.
+        max_across: f32,
+    },
+}
+
+/// The deviation of `dir` from `incoming` as angles along and across `reference` (an azimuthal
+/// equidistant projection: the total is the angle between the two directions).
+fn ellipse_coords(incoming: Vec3, reference: Vec3, dir: Vec3) -> Option<(Vec3, Vec3, f32, f32)> {
+    let a = (reference - incoming * reference.dot(incoming)).try_normalize()?;
+    let b = incoming.cross(a);
+    let total = incoming.angle_between(dir);
+    let (x, y) = (dir.dot(a), dir.dot(b));
+    let r = (x * x + y * y).sqrt();
+    if r < 1e-9 {
+        return Some((a, b, 0.0, 0.0));
+    }
+    Some((a, b, total * x / r, total * y / r))
 }
 
 impl JointLimit {
@@ -87,6 +114,31 @@ impl JointLimit {
                     axis.normalize()
                 };
                 Quat::from_axis_angle(axis, max) * incoming
+            }
+            JointLimit::EllipticalCone {
+                reference,
+                max_along,
+                max_across,
+            } => {
+                let Some((a, b, u, v)) = ellipse_coords(incoming, reference, dir) else {
+                    return JointLimit::Cone {
+                        max: max_along.min(max_across),
+                    }
+                    .constrain(incoming, dir);
+                };
+                let k = (u / max_along).powi(2) + (v / max_across).powi(2);
+                if k <= 1.0 {
+                    return dir;
+                }
+                // Radially onto the ellipse (in angle space), then back to a direction.
+                let (u, v) = (u / k.sqrt(), v / k.sqrt());
+                let angle = (u * u + v * v).sqrt();
+                // Rotating `incoming` by `angle` about `incoming × (a u + b v)` points it at (u, v).
+                let towards = (a * u + b * v).normalize_or(a);
+                let axis = incoming
+                    .cross(towards)
+                    .normalize_or(incoming.any_orthonormal_vector());
+                Quat::from_axis_angle(axis, angle) * incoming
             }
             JointLimit::Hinge { axis, min, max } => {
                 let axis = axis.normalize();
@@ -115,6 +167,14 @@ impl JointLimit {
                 // Symmetric: the angle between the two bones is what is limited.
                 JointLimit::Cone { max }.constrain(out, incoming)
             }
+            // Seen from the child, the ellipse is the same about the reversed bone: solve for the
+            // incoming direction by constraining the outgoing one against it and mirroring.
+            JointLimit::EllipticalCone { .. } => {
+                let allowed = self.constrain(incoming, out);
+                // The incoming bone turned by the rotation that took `out` to `allowed`, inverted.
+                let q = Quat::from_rotation_arc(out, allowed);
+                (q.inverse() * incoming).normalize_or(incoming)
+            }
             JointLimit::Hinge { axis, min, max } => {
                 let axis = axis.normalize();
                 let o = (out - axis * out.dot(axis)).normalize_or_zero();
@@ -139,6 +199,16 @@ impl JointLimit {
         match *self {
             JointLimit::Free => true,
             JointLimit::Cone { max } => incoming.angle_between(dir) <= max + eps,
+            JointLimit::EllipticalCone {
+                reference,
+                max_along,
+                max_across,
+            } => match ellipse_coords(incoming, reference, dir) {
+                None => incoming.angle_between(dir) <= max_along.min(max_across) + eps,
+                Some((_, _, u, v)) => {
+                    (u / (max_along + eps)).powi(2) + (v / (max_across + eps)).powi(2) <= 1.0 + 1e-4
+                }
+            },
             JointLimit::Hinge { axis, min, max } => {
                 let axis = axis.normalize();
                 let inc = (incoming - axis * incoming.dot(axis)).normalize_or_zero();
@@ -150,6 +220,33 @@ impl JointLimit {
             }
         }
     }
+}
+
+/// Limits the twist of `rotation` about `axis` (both in the same frame; `axis` the bone's direction) to
+/// `[min, max]` radians, keeping its swing: the swing–twist decomposition `rotation = swing × twist`.
+pub fn clamp_twist(rotation: Quat, axis: Vec3, min: f32, max: f32) -> Quat {
+    let axis = axis.normalize_or(Vec3::Y);
+    let r = Vec3::new(rotation.x, rotation.y, rotation.z);
+    let p = axis * r.dot(axis);
+    let twist = Quat::from_xyzw(p.x, p.y, p.z, rotation.w);
+    if twist.length_squared() < 1e-12 {
+        return rotation; // a 180° swing: the twist is undefined
+    }
+    let twist = twist.normalize();
+    let swing = rotation * twist.inverse();
+    let (t_axis, angle) = twist.to_axis_angle();
+    let signed = if t_axis.dot(axis) < 0.0 {
+        -angle
+    } else {
+        angle
+    };
+    let signed = if signed > std::f32::consts::PI {
+        signed - std::f32::consts::TAU
+    } else {
+        signed
+    };
+    let clamped = signed.clamp(min, max);
+    swing * Quat::from_axis_angle(axis, clamped)
 }
 
 /// A serial chain: joint positions root first, fixed bone lengths, a limit per joint.
@@ -270,6 +367,52 @@ pub(crate) mod test_util {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn elliptical_cones_hold_every_direction_inside_and_leave_inside_ones_alone() {
+        let e = JointLimit::EllipticalCone {
+            reference: Vec3::Z,
+            max_along: 1.0,
+            max_across: 0.3,
+        };
+        let mut rng = crate::sim::rng::Rng::new(3);
+        for _ in 0..500 {
+            let d = Vec3::new(
+                rng.uniform() as f32 - 0.5,
+                rng.uniform() as f32 - 0.5,
+                rng.uniform() as f32 - 0.5,
+            )
+            .normalize_or(Vec3::X);
+            let c = e.constrain(Vec3::Y, d);
+            assert!(e.allows(Vec3::Y, c, 1e-3), "{d} -> {c}");
+            if e.allows(Vec3::Y, d, 0.0) {
+                assert!((c - d).length() < 1e-5);
+            }
+        }
+        // Forward (along the reference) it reaches 1 rad, sideways only 0.3.
+        let fwd = e.constrain(Vec3::Y, Vec3::Z);
+        let side = e.constrain(Vec3::Y, Vec3::X);
+        assert!((fwd.angle_between(Vec3::Y) - 1.0).abs() < 1e-3);
+        assert!((side.angle_between(Vec3::Y) - 0.3).abs() < 1e-3);
+    }
+
+    #[test]
+    fn twist_is_clamped_and_swing_kept() {
+        let axis = Vec3::Y;
+        let swing = Quat::from_rotation_x(0.4);
+        let q = swing * Quat::from_axis_angle(axis, 1.2);
+        let c = clamp_twist(q, axis, -0.5, 0.5);
+        // The same swing (where the bone points), the twist cut to 0.5.
+        assert!((c * axis - q * axis).length() < 1e-5);
+        let t = swing.inverse() * c;
+        let (ax, ang) = t.to_axis_angle();
+        assert!(
+            (ang - 0.5).abs() < 1e-4 && ax.dot(axis) > 0.99,
+            "{ax} {ang}"
+        );
+        let inside = swing * Quat::from_axis_angle(axis, 0.2);
+        assert!(clamp_twist(inside, axis, -0.5, 0.5).abs_diff_eq(inside, 1e-5));
+    }
 
     #[test]
     fn limits_project_onto_the_allowed_set() {

@@ -10,7 +10,9 @@
 //! 3. **Rotations**: root orientation from the hips and spine; every other driven bone is swung (the
 //!    shortest rotation) from its rest direction onto the target direction towards its driven child, which
 //!    keeps each bone's rest twist. The spine between the pelvis and the neck turns as one piece.
-//! 4. **Limb IK**: arms and legs are then solved with the analytic two-bone solver (pole: the target
+//! 4. Each driven bone's twist about its own axis is kept within [`Retargeter::twist_limit`] of its rest
+//!    twist (100° by default).
+//! 5. **Limb IK**: arms and legs are then solved with the analytic two-bone solver (pole: the target
 //!    elbow or knee), so hands and feet land on the targets although the rig's limb proportions differ.
 
 use super::{LocalTransform, RigSkeleton};
@@ -143,6 +145,8 @@ pub struct Retargeter {
     rest_world: Vec<Vec3>,
     /// Rig leg length (hip → knee → ankle, mean of both legs) at rest.
     rig_leg: f32,
+    /// Largest twist of a driven bone about its own axis relative to its rest rotation, radians.
+    pub twist_limit: f32,
     /// The joint that carries root motion and orientation: the lowest common ancestor of the pelvis and
     /// both hips (the pelvis itself in most rigs; RobotExpressive hangs pelvis and legs off `Body`).
     root_bone: usize,
@@ -196,8 +200,25 @@ impl Retargeter {
             order,
             rest_world,
             rig_leg,
+            twist_limit: 100f32.to_radians(),
             root_bone,
         }
+    }
+
+    /// Clamps the twist of joint `k`'s local rotation about its bone axis (towards `child`, a direct
+    /// child), relative to its rest rotation.
+    fn limit_twist(&self, k: usize, child: usize, rotation: Quat) -> Quat {
+        let sk = &self.skeleton;
+        if sk.parents[child] != Some(k) {
+            return rotation;
+        }
+        let rest = sk.rest[k].rotation;
+        let rel = rest.inverse() * rotation;
+        let axis = sk.rest[child].translation;
+        if axis.length_squared() < 1e-12 {
+            return rotation;
+        }
+        (rest * crate::ik::clamp_twist(rel, axis, -self.twist_limit, self.twist_limit)).normalize()
     }
 
     /// The rig's skeleton.
@@ -308,7 +329,8 @@ impl Retargeter {
                 let want = goal - pos;
                 if cur.length_squared() > 1e-12 && want.length_squared() > 1e-12 {
                     let desired = Quat::from_rotation_arc(cur.normalize(), want.normalize()) * rot0;
-                    l.rotation = (parent_rot.inverse() * desired).normalize();
+                    l.rotation =
+                        self.limit_twist(k, child, (parent_rot.inverse() * desired).normalize());
                 }
             }
             local[k] = l;
@@ -338,7 +360,11 @@ impl Retargeter {
                     * rots[bone_k])
                     .normalize();
                 let parent_rot = sk.parents[bone_k].map_or(Quat::IDENTITY, |p| rots[p]);
-                local[bone_k].rotation = (parent_rot.inverse() * new_world).normalize();
+                local[bone_k].rotation = self.limit_twist(
+                    bone_k,
+                    child_k,
+                    (parent_rot.inverse() * new_world).normalize(),
+                );
             }
             if !self.is_descendant(rc, rb) {
                 // An end bone outside the limb's hierarchy (an IK-style foot): place it on the limb's tip.
@@ -493,6 +519,52 @@ mod tests {
             "effector error mean {e} cm, max {worst} cm"
         );
         assert!(l < 0.1, "bone length change {l} %");
+    }
+
+    #[test]
+    fn a_tight_twist_limit_holds_and_leaves_where_the_bones_point() {
+        let bytes = generate::humanoid().to_glb().unwrap();
+        let sk = RigSkeleton::from_gltf(&bytes, "humanoid.glb").unwrap();
+        let map = HumanoidMap::for_rig(&sk, None, "h").unwrap();
+        let free = Retargeter::new(sk.clone(), map.clone());
+        let mut tight = Retargeter::new(sk.clone(), map);
+        tight.twist_limit = 0.05;
+        let clip = demo();
+        let s = free.scale_for(clip.frame(0));
+        for f in (0..clip.frame_count()).step_by(7) {
+            let (a, b) = (
+                free.retarget(clip.frame(f), s),
+                tight.retarget(clip.frame(f), s),
+            );
+            for k in 0..sk.len() {
+                assert!(
+                    (a.world[k] - b.world[k]).length() < 1e-4,
+                    "joint {} moved",
+                    sk.names[k]
+                );
+            }
+            // The driven limb and neck bones, each about its axis towards its driven child (the root's
+            // turn is the subject's heading, never limited).
+            for (bone, child) in [
+                ("LeftArm", "LeftForeArm"),
+                ("LeftForeArm", "LeftHand"),
+                ("RightUpLeg", "RightLeg"),
+                ("RightLeg", "RightFoot"),
+                ("Neck", "Head"),
+            ] {
+                let (k, c) = (sk.index(bone).unwrap(), sk.index(child).unwrap());
+                {
+                    let rel = sk.rest[k].rotation.inverse() * b.local[k].rotation;
+                    let axis = sk.rest[c].translation.normalize();
+                    let again = crate::ik::clamp_twist(rel, axis, -0.05, 0.05);
+                    assert!(
+                        again.abs_diff_eq(rel, 1e-4) || again.abs_diff_eq(-rel, 1e-4),
+                        "{}",
+                        sk.names[k]
+                    );
+                }
+            }
+        }
     }
 
     #[test]
