@@ -512,7 +512,7 @@ fn run_drive(a: DriveArgs) -> Result<(), String> {
         driven.bvh?.write(p).map_err(|e| e.to_string())?;
     }
     println!(
-        "{}: {} frames on {} ({}), solver {}: effector error {:.2} cm (max {:.2}), bone length change {:.4} %, foot skate {}, IK {:.4} ms/frame",
+        "{}: {} frames on {} ({}), solver {}: effector error {:.2} cm (max {:.2}; targets moved {:.2} cm for the rig's proportions), bone length change {:.4} %, foot skate {}, IK {:.4} ms/frame",
         a.out.display(),
         report.frames,
         report.rig,
@@ -520,6 +520,7 @@ fn run_drive(a: DriveArgs) -> Result<(), String> {
         report.solver,
         report.effector_error_cm,
         report.effector_error_max_cm,
+        report.effector_shift_cm,
         report.bone_length_change_pct,
         report
             .foot_skate_cm_s

@@ -30,6 +30,9 @@ pub struct DriveReport {
     pub effector_error_cm: f64,
     /// The largest such distance, cm.
     pub effector_error_max_cm: f64,
+    /// Mean distance the rig's proportions moved the hand and foot targets from the scaled motion (limb
+    /// targets follow the rig's shoulders and hips), cm.
+    pub effector_shift_cm: f64,
     /// Largest relative change of a bone's length (bones whose translation is driven excluded), %.
     pub bone_length_change_pct: f64,
     /// Horizontal speed of the rig's feet while the (scaled) truth's feet are planted, cm/s.
@@ -102,6 +105,7 @@ pub fn drive(
     let effectors = [smpl::L_WRIST, smpl::R_WRIST, smpl::L_ANKLE, smpl::R_ANKLE];
     let (mut frames, mut times) = (Vec::new(), Vec::new());
     let (mut sum_e, mut n_e, mut max_e, mut max_l) = (0.0f64, 0usize, 0.0f64, 0.0f64);
+    let mut sum_shift = 0.0f64;
     let (mut rig_track, mut truth_track) = (Vec::new(), Vec::new());
     let truth_pose = |f: usize| -> Vec<DVec3> { truth_clip.frame(f).to_vec() };
     for (f, j) in joints.iter().enumerate() {
@@ -114,6 +118,7 @@ pub fn drive(
             let d = f64::from((p.world[b] - p.targets[e]).length()) * 100.0;
             sum_e += d;
             n_e += 1;
+            sum_shift += f64::from((p.targets[e] - p.scaled[e]).length()) * 100.0;
             max_e = max_e.max(d);
         }
         for k in 0..sk.len() {
@@ -165,6 +170,7 @@ pub fn drive(
         frames_without_pose: missing,
         effector_error_cm: sum_e / n_e.max(1) as f64,
         effector_error_max_cm: max_e,
+        effector_shift_cm: sum_shift / n_e.max(1) as f64,
         bone_length_change_pct: max_l,
         foot_skate_cm_s: metrics::foot_skate(
             Track::new(&rig_track, smpl::COUNT),

@@ -5,15 +5,17 @@
 //!    RobotExpressive names), with an explicit map file as the fallback. Only joints that map to exactly
 //!    one bone are driven; the rest (fingers, extra spine bones) keep their rest rotation relative to
 //!    their parent.
-//! 2. **Scale**: the targets are scaled about the pelvis by rig leg length / subject leg length, so the
-//!    proportions are the rig's and the motion keeps its shape; the root follows the scaled pelvis.
+//! 2. **Scale**: the targets are scaled by rig leg length / subject leg length, so the motion keeps its
+//!    shape at the rig's size; the root follows the scaled pelvis — lowered where the rig's hips sit
+//!    higher above its pelvis than the subject's do, so the legs can reach the feet.
 //! 3. **Rotations**: root orientation from the hips and spine; every other driven bone is swung (the
 //!    shortest rotation) from its rest direction onto the target direction towards its driven child, which
 //!    keeps each bone's rest twist. The spine between the pelvis and the neck turns as one piece.
 //! 4. Each driven bone's twist about its own axis is kept within [`Retargeter::twist_limit`] of its rest
 //!    twist (100° by default).
-//! 5. **Limb IK**: arms and legs are then solved with the analytic two-bone solver (pole: the target
-//!    elbow or knee), so hands and feet land on the targets although the rig's limb proportions differ.
+//! 5. **Limb IK**: each limb's targets move with its root (shoulders in full; hips horizontally, so feet stay
+//!    on the floor), then arms and legs are solved with the analytic two-bone solver (pole: the target
+//!    elbow or knee), so hands and feet land on them although the rig's proportions differ.
 
 use super::{LocalTransform, RigSkeleton};
 use crate::ik::two_bone;
@@ -159,8 +161,11 @@ pub struct RetargetedPose {
     pub local: Vec<LocalTransform>,
     /// World positions of the rig joints.
     pub world: Vec<Vec3>,
-    /// The scaled targets of the SMPL joints the rig drives (world).
+    /// The targets the rig's joints were driven to (world): the scaled joints, with each limb's
+    /// targets moved with the rig's limb root.
     pub targets: [Vec3; 24],
+    /// The scaled joints before that move (world), to see how much the rig's proportions changed the motion.
+    pub scaled: [Vec3; 24],
 }
 
 impl Retargeter {
@@ -256,6 +261,7 @@ impl Retargeter {
         for (k, t) in targets.iter_mut().enumerate() {
             *t = pelvis * scale + (joints[k].as_vec3() - pelvis) * scale;
         }
+        let scaled = targets;
         let mut world_m = vec![glam::Mat4::IDENTITY; n];
         let mut local = sk.rest.clone();
         let rest_rot_world = {
@@ -308,33 +314,74 @@ impl Retargeter {
         let root_rot = self.root_rotation(&targets);
         // Forward kinematics with matrices (rigs often scale their armature), rotations set from the
         // desired world rotation through the parent's (uniform scales assumed, as in every glTF rig here).
-        for &k in &self.order {
-            let parent_m = sk.parents[k].map_or(glam::Mat4::IDENTITY, |p| world_m[p]);
-            let parent_rot = parent_m.to_scale_rotation_translation().1;
-            let mut l = local[k];
-            if k == root_bone {
-                // Orient the root, then place it so the pelvis lands on its target.
-                let world_rot = root_rot * rest_rot_world[k];
-                let pelvis_offset = root_rot * (self.rest_world[pelvis_bone] - self.rest_world[k]);
-                l.translation = parent_m
-                    .inverse()
-                    .transform_point3(targets[smpl::PELVIS] - pelvis_offset);
-                l.rotation = (parent_rot.inverse() * world_rot).normalize();
-            } else if let Some((child, goal)) = aim[k] {
-                let m0 = parent_m * l.matrix();
-                let (pos, rot0) = (m0.w_axis.truncate(), m0.to_scale_rotation_translation().1);
-                // The rest direction to the driven child, carried by the current rotation.
-                let rest_dir = self.rest_world[child] - self.rest_world[k];
-                let cur = rot0 * (rest_rot_world[k].inverse() * rest_dir);
-                let want = goal - pos;
-                if cur.length_squared() > 1e-12 && want.length_squared() > 1e-12 {
-                    let desired = Quat::from_rotation_arc(cur.normalize(), want.normalize()) * rot0;
-                    l.rotation =
-                        self.limit_twist(k, child, (parent_rot.inverse() * desired).normalize());
+        // Two passes: if the rig's hips sit higher above the pelvis than the subject's (scaled) do, the
+        // legs could not reach the feet; the second pass lowers the whole rig by that difference.
+        let mut pelvis_goal = targets[smpl::PELVIS];
+        for pass in 0..2 {
+            local = sk.rest.clone();
+            for &k in &self.order {
+                let parent_m = sk.parents[k].map_or(glam::Mat4::IDENTITY, |p| world_m[p]);
+                let parent_rot = parent_m.to_scale_rotation_translation().1;
+                let mut l = local[k];
+                if k == root_bone {
+                    // Orient the root, then place it so the pelvis lands on its target.
+                    let world_rot = root_rot * rest_rot_world[k];
+                    let pelvis_offset =
+                        root_rot * (self.rest_world[pelvis_bone] - self.rest_world[k]);
+                    l.translation = parent_m
+                        .inverse()
+                        .transform_point3(pelvis_goal - pelvis_offset);
+                    l.rotation = (parent_rot.inverse() * world_rot).normalize();
+                } else if let Some((child, goal)) = aim[k] {
+                    let m0 = parent_m * l.matrix();
+                    let (pos, rot0) = (m0.w_axis.truncate(), m0.to_scale_rotation_translation().1);
+                    // The rest direction to the driven child, carried by the current rotation.
+                    let rest_dir = self.rest_world[child] - self.rest_world[k];
+                    let cur = rot0 * (rest_rot_world[k].inverse() * rest_dir);
+                    let want = goal - pos;
+                    if cur.length_squared() > 1e-12 && want.length_squared() > 1e-12 {
+                        let desired =
+                            Quat::from_rotation_arc(cur.normalize(), want.normalize()) * rot0;
+                        l.rotation = self.limit_twist(
+                            k,
+                            child,
+                            (parent_rot.inverse() * desired).normalize(),
+                        );
+                    }
                 }
+                local[k] = l;
+                world_m[k] = parent_m * l.matrix();
             }
-            local[k] = l;
-            world_m[k] = parent_m * l.matrix();
+            if pass == 1 {
+                break;
+            }
+            let hip_y = |j: usize| world_m[bone(j).unwrap()].w_axis.y;
+            let dy = 0.5
+                * ((targets[smpl::L_HIP].y - hip_y(smpl::L_HIP))
+                    + (targets[smpl::R_HIP].y - hip_y(smpl::R_HIP)));
+            if dy > -1e-4 {
+                break;
+            }
+            pelvis_goal.y += dy;
+        }
+        // Limb-relative targets: a rig whose shoulders or hips sit elsewhere than the subject's (scaled)
+        // ones moves each limb's targets with its root — in full for arms, horizontally for legs so the
+        // feet stay on the floor. For human proportions the shift is a few millimetres.
+        for (limb, [a, b, c]) in LIMBS.iter().enumerate() {
+            let leg = limb >= 2;
+            let root_world = world_m[bone(*a).unwrap()].w_axis.truncate();
+            let mut shift = root_world - targets[*a];
+            if leg {
+                shift.y = 0.0;
+            }
+            let extra = if leg {
+                [smpl::L_FOOT, smpl::R_FOOT][limb - 2]
+            } else {
+                [smpl::L_HAND, smpl::R_HAND][limb]
+            };
+            for j in [*a, *b, *c, extra] {
+                targets[j] += shift;
+            }
         }
         // Limb IK: land the hands and feet on their targets, the bend towards the target elbow/knee.
         for [a, b, c] in LIMBS {
@@ -380,6 +427,7 @@ impl Retargeter {
             local,
             world,
             targets,
+            scaled,
         }
     }
 
@@ -602,10 +650,12 @@ mod tests {
         eprintln!(
             "RobotExpressive: effector error mean {e:.3} cm, max {worst:.3} cm; bone length change {l:.4} %"
         );
-        // Not the 2 cm the humanoid meets: this rig's hips are far wider for its legs than a person's, so
-        // scaled human feet are often out of its legs' reach; the retargeter does not yet lower the pelvis
-        // or widen the stance to make them reachable. A regression bound, not the target.
-        assert!(e < 20.0, "effector error mean {e} cm, max {worst} cm");
+        // This rig's hips sit wide and high for its legs; limb-relative targets and the lowered pelvis make
+        // the feet reachable on almost every frame (the worst frames are deep knee bends at the limit).
+        assert!(
+            e < 2.0 && worst < 8.0,
+            "effector error mean {e} cm, max {worst} cm"
+        );
         assert!(l < 0.1, "bone length change {l} %");
     }
 }
