@@ -556,3 +556,134 @@ fn a_spawned_rig_follows_a_scripted_pose_and_its_animation_player_is_paused() {
             < 0.02
     );
 }
+
+#[test]
+fn the_projects_humanoid_glb_spawns_through_the_gltf_loader_and_follows_a_pose() {
+    use bevy::gltf::GltfAssetLabel;
+    use bevy::world_serialization::WorldAssetRoot;
+    let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
+    let mut app = App::new();
+    app.add_plugins((
+        MinimalPlugins,
+        AssetPlugin {
+            file_path: assets.into(),
+            ..AssetPlugin::default()
+        },
+        TransformPlugin,
+        bevy::mesh::MeshPlugin,
+        bevy::image::ImagePlugin::default(),
+        bevy::world_serialization::WorldSerializationPlugin,
+        bevy::animation::AnimationPlugin,
+        bevy::gltf::GltfPlugin::default(),
+    ))
+    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
+        STEP,
+    )))
+    .add_plugins(WipMocapPlugin::new().build().disable::<MocapGizmosPlugin>());
+    // `App::run` would call these; GltfPlugin registers its loader in `finish`.
+    app.finish();
+    app.cleanup();
+    let clip = demo(2.0);
+    let frame = clip.frame(9).to_vec();
+    let subject = app
+        .world_mut()
+        .spawn(MocapPose {
+            joints: frame.iter().map(|j| j.as_vec3()).collect(),
+            valid: vec![true; 24],
+            ..Default::default()
+        })
+        .id();
+    let bytes = std::fs::read(format!("{assets}/rigs/humanoid.glb")).unwrap();
+    let scene = app
+        .world()
+        .resource::<AssetServer>()
+        .load(GltfAssetLabel::Scene(0).from_asset("rigs/humanoid.glb"));
+    let root = app
+        .world_mut()
+        .spawn((
+            WorldAssetRoot(scene.clone()),
+            MocapRig::from_gltf(subject, &bytes, "humanoid.glb").unwrap(),
+        ))
+        .id();
+    let t0 = Instant::now();
+    while !app.world().get::<MocapRig>(root).unwrap().is_bound() {
+        if t0.elapsed() > Duration::from_secs(20) {
+            let state = app.world().resource::<AssetServer>().load_state(&scene);
+            panic!("the glTF scene never spawned its joints: {state:?}");
+        }
+        app.update();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    app.update();
+    let mut q = app.world_mut().query::<(&Name, &GlobalTransform)>();
+    let hand = q
+        .iter(app.world())
+        .find(|(n, _)| n.as_str() == "LeftHand")
+        .map(|(_, g)| g.translation())
+        .expect("the scene has the rig's LeftHand");
+    let sk = wip_mocap::rig::RigSkeleton::from_gltf(&bytes, "humanoid.glb").unwrap();
+    let rt = wip_mocap::rig::retarget::Retargeter::new(
+        sk.clone(),
+        wip_mocap::rig::retarget::HumanoidMap::for_rig(&sk, None, "h").unwrap(),
+    );
+    let want = rt.retarget(&frame, rt.scale_for(&frame)).world[sk.index("LeftHand").unwrap()];
+    assert!((hand - want).length() < 1e-3, "{hand} vs {want}");
+}
+
+#[test]
+fn a_driven_rig_reimports_in_bevy_with_one_animation_of_the_right_length() {
+    use bevy::animation::AnimationClip;
+    use bevy::gltf::Gltf;
+    let dir = tempfile::tempdir().unwrap();
+    let rig = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/assets/rigs/humanoid.glb"
+    ))
+    .unwrap();
+    let clip = demo(3.0);
+    let driven = wip_mocap::rig::drive::drive(&rig, "humanoid.glb", None, &clip, None).unwrap();
+    std::fs::write(dir.path().join("driven.glb"), &driven.glb).unwrap();
+    let mut app = App::new();
+    app.add_plugins((
+        MinimalPlugins,
+        AssetPlugin {
+            file_path: dir.path().display().to_string(),
+            ..AssetPlugin::default()
+        },
+        TransformPlugin,
+        bevy::mesh::MeshPlugin,
+        bevy::image::ImagePlugin::default(),
+        bevy::world_serialization::WorldSerializationPlugin,
+        bevy::animation::AnimationPlugin,
+        bevy::gltf::GltfPlugin::default(),
+    ));
+    app.finish();
+    app.cleanup();
+    let handle: Handle<Gltf> = app.world().resource::<AssetServer>().load("driven.glb");
+    let t0 = Instant::now();
+    while !app
+        .world()
+        .resource::<AssetServer>()
+        .is_loaded_with_dependencies(&handle)
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the driven rig did not load"
+        );
+        app.update();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let gltf = app.world().resource::<Assets<Gltf>>().get(&handle).unwrap();
+    assert_eq!(gltf.animations.len(), 1);
+    let anim = app
+        .world()
+        .resource::<Assets<AnimationClip>>()
+        .get(&gltf.animations[0])
+        .unwrap();
+    let want = (clip.frame_count() - 1) as f32 / clip.fps as f32;
+    assert!(
+        (anim.duration() - want).abs() < 1e-3,
+        "{} vs {want}",
+        anim.duration()
+    );
+}

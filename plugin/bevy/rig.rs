@@ -1,8 +1,8 @@
 //! Humanoid glTF rigs driven by a subject's pose, in [`MocapSystems::SolveIk`].
 //!
 //! Put [`MocapRig`] on the root entity of a spawned rig (for a glTF, the entity with its `WorldAssetRoot`
-//! scene). Once the scene's joint entities exist, `drive_rigs` finds them by `Name` (the rig skeleton's
-//! joint names), pauses any `AnimationPlayer` below the root so the glTF's own clips do not fight the
+//! scene). Once the scene's joint entities exist, `drive_rigs` finds them — through the `SkinnedMesh`
+//! below the root when its joint list matches the skin (glTF skin order), else by `Name` — pauses any `AnimationPlayer` below the root so the glTF's own clips do not fight the
 //! capture, and from then on writes every joint's `Transform` from the subject's [`MocapPose`] through the
 //! core's retargeting with limb IK ([`crate::rig::retarget`]). It runs after Bevy's animation systems and
 //! before transform propagation, so `GlobalTransform`s are current in the same frame.
@@ -12,6 +12,7 @@ use super::reconstruction::MocapPose;
 use crate::rig::RigSkeleton;
 use crate::rig::retarget::{HumanoidMap, Retargeter};
 use bevy::animation::AnimationPlayer;
+use bevy::mesh::skinning::SkinnedMesh;
 use bevy::prelude::*;
 use std::sync::Arc;
 
@@ -68,24 +69,37 @@ fn drive_rigs(
     poses: Query<&MocapPose>,
     children: Query<&Children>,
     names: Query<&Name>,
+    skins: Query<&SkinnedMesh>,
     mut transforms: Query<&mut Transform>,
     mut players: Query<&mut AnimationPlayer>,
 ) {
     for (root, mut rig) in &mut rigs {
         if rig.joints.is_none() {
-            // Bind: every skeleton joint must be a named descendant (the scene may not be spawned yet).
+            // Bind (the scene may not be spawned yet). The skin's own joint list is exact (glTF skin order =
+            // the skeleton's order); names are the fallback for hierarchies built without a skinned mesh.
             let below: Vec<Entity> = children.iter_descendants(root).chain([root]).collect();
             let sk = rig.retargeter.skeleton();
-            let found: Option<Vec<Entity>> = sk
-                .names
-                .iter()
-                .map(|n| {
-                    below
+            let from_skin = below.iter().find_map(|e| {
+                let skin = skins.get(*e).ok()?;
+                let matches = skin.joints.len() == sk.len()
+                    && skin
+                        .joints
                         .iter()
-                        .copied()
-                        .find(|e| names.get(*e).is_ok_and(|x| x.as_str() == n))
-                })
-                .collect();
+                        .zip(&sk.names)
+                        .all(|(j, n)| names.get(*j).is_ok_and(|x| x.as_str() == n));
+                matches.then(|| skin.joints.clone())
+            });
+            let found: Option<Vec<Entity>> = from_skin.or_else(|| {
+                sk.names
+                    .iter()
+                    .map(|n| {
+                        below
+                            .iter()
+                            .copied()
+                            .find(|e| names.get(*e).is_ok_and(|x| x.as_str() == n))
+                    })
+                    .collect()
+            });
             let Some(found) = found else { continue };
             for e in &below {
                 if let Ok(mut p) = players.get_mut(*e) {
