@@ -557,11 +557,9 @@ fn a_spawned_rig_follows_a_scripted_pose_and_its_animation_player_is_paused() {
     );
 }
 
-#[test]
-fn the_projects_humanoid_glb_spawns_through_the_gltf_loader_and_follows_a_pose() {
-    use bevy::gltf::GltfAssetLabel;
-    use bevy::world_serialization::WorldAssetRoot;
-    let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
+/// A headless app that loads glTF files from `assets` (no renderer). Call `finish` and `cleanup` after
+/// adding plugins: `App::run` would, and `GltfPlugin` registers its loader in `finish`.
+fn gltf_app(assets: &str) -> App {
     let mut app = App::new();
     app.add_plugins((
         MinimalPlugins,
@@ -575,12 +573,20 @@ fn the_projects_humanoid_glb_spawns_through_the_gltf_loader_and_follows_a_pose()
         bevy::world_serialization::WorldSerializationPlugin,
         bevy::animation::AnimationPlugin,
         bevy::gltf::GltfPlugin::default(),
-    ))
-    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
+    ));
+    app
+}
+
+#[test]
+fn the_projects_humanoid_glb_spawns_through_the_gltf_loader_and_follows_a_pose() {
+    use bevy::gltf::GltfAssetLabel;
+    use bevy::world_serialization::WorldAssetRoot;
+    let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
+    let mut app = gltf_app(assets);
+    app.insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
         STEP,
     )))
     .add_plugins(WipMocapPlugin::new().build().disable::<MocapGizmosPlugin>());
-    // `App::run` would call these; GltfPlugin registers its loader in `finish`.
     app.finish();
     app.cleanup();
     let clip = demo(2.0);
@@ -643,20 +649,7 @@ fn a_driven_rig_reimports_in_bevy_with_one_animation_of_the_right_length() {
     let clip = demo(3.0);
     let driven = wip_mocap::rig::drive::drive(&rig, "humanoid.glb", None, &clip, None).unwrap();
     std::fs::write(dir.path().join("driven.glb"), &driven.glb).unwrap();
-    let mut app = App::new();
-    app.add_plugins((
-        MinimalPlugins,
-        AssetPlugin {
-            file_path: dir.path().display().to_string(),
-            ..AssetPlugin::default()
-        },
-        TransformPlugin,
-        bevy::mesh::MeshPlugin,
-        bevy::image::ImagePlugin::default(),
-        bevy::world_serialization::WorldSerializationPlugin,
-        bevy::animation::AnimationPlugin,
-        bevy::gltf::GltfPlugin::default(),
-    ));
+    let mut app = gltf_app(&dir.path().display().to_string());
     app.finish();
     app.cleanup();
     let handle: Handle<Gltf> = app.world().resource::<AssetServer>().load("driven.glb");

@@ -561,10 +561,7 @@ fn submit_frames(
         };
         workers.last_batch.insert(key, ids);
         for sid in dropped {
-            count_drop(
-                workers_status_entity(&workers.subject_entities, sid),
-                &mut subjects,
-            );
+            count_drop(workers.subject_entities.get(&sid).copied(), &mut subjects);
         }
     }
 }
@@ -581,10 +578,6 @@ fn restart(rt: &mut SubjectRuntime, settings: &MocapSettings, workers: &Workers)
     if let Some(w) = workers.workers.get(&rt.worker) {
         w.reset(rt.id);
     }
-}
-
-fn workers_status_entity(map: &HashMap<SubjectId, Entity>, sid: SubjectId) -> Option<Entity> {
-    map.get(&sid).copied()
 }
 
 fn count_drop(

@@ -464,22 +464,6 @@ pub fn build_map(
         .collect();
     let mut notes = Vec::new();
 
-    let required = [
-        smpl::PELVIS,
-        smpl::L_HIP,
-        smpl::R_HIP,
-        smpl::L_KNEE,
-        smpl::R_KNEE,
-        smpl::L_ANKLE,
-        smpl::R_ANKLE,
-        smpl::HEAD,
-        smpl::L_SHOULDER,
-        smpl::R_SHOULDER,
-        smpl::L_ELBOW,
-        smpl::R_ELBOW,
-        smpl::L_WRIST,
-        smpl::R_WRIST,
-    ];
     // Wrists missing (rigs that go straight from the forearm to the palm or fingers): the forearm's first
     // child joint.
     for (elbow, wrist) in [
@@ -501,7 +485,7 @@ pub fn build_map(
             combo[wrist] = Some(vec![(child, 1.0)]);
         }
     }
-    let missing: Vec<&str> = required
+    let missing: Vec<&str> = REQUIRED_JOINTS
         .iter()
         .filter(|&&j| combo[j].is_none())
         .map(|&j| SMPL24_NAMES[j])
@@ -661,6 +645,25 @@ pub fn build_map(
         notes,
     })
 }
+
+/// The SMPL joints every skeleton must provide (the rest have fill-in rules); a rig driven by
+/// retargeting needs each of them on a bone of its own.
+pub const REQUIRED_JOINTS: [usize; 14] = [
+    smpl::PELVIS,
+    smpl::L_HIP,
+    smpl::R_HIP,
+    smpl::L_KNEE,
+    smpl::R_KNEE,
+    smpl::L_ANKLE,
+    smpl::R_ANKLE,
+    smpl::HEAD,
+    smpl::L_SHOULDER,
+    smpl::R_SHOULDER,
+    smpl::L_ELBOW,
+    smpl::R_ELBOW,
+    smpl::L_WRIST,
+    smpl::R_WRIST,
+];
 
 /// The one source joint a combination is, if it is a single joint with weight 1.
 pub fn single_joint(c: &Combination) -> Option<usize> {

@@ -101,7 +101,6 @@ pub fn drive(
         }
     };
     let scale = rt.scale_for(&joints[0]);
-    let rest = sk.rest_positions();
     let effectors = [smpl::L_WRIST, smpl::R_WRIST, smpl::L_ANKLE, smpl::R_ANKLE];
     let (mut frames, mut times) = (Vec::new(), Vec::new());
     let (mut sum_e, mut n_e, mut max_e, mut max_l) = (0.0f64, 0usize, 0.0f64, 0.0f64);
@@ -121,18 +120,7 @@ pub fn drive(
             sum_shift += f64::from((p.targets[e] - p.scaled[e]).length()) * 100.0;
             max_e = max_e.max(d);
         }
-        for k in 0..sk.len() {
-            if rt.moves_translation(k) {
-                continue;
-            }
-            if let Some(par) = sk.parents[k] {
-                let r = (rest[k] - rest[par]).length();
-                if r > 1e-4 {
-                    let d = (p.world[k] - p.world[par]).length();
-                    max_l = max_l.max(f64::from(((d - r) / r).abs()) * 100.0);
-                }
-            }
-        }
+        max_l = max_l.max(f64::from(rt.bone_length_change_pct(&p.world)));
         // Foot skate: the rig's feet (mapped toe, else ankle) against the scaled truth's contacts.
         let scaled = |q: DVec3| q * f64::from(scale);
         let tp = truth_pose(f);

@@ -145,6 +145,25 @@ impl RigSkeleton {
         self.names.is_empty()
     }
 
+    /// Joint indices with every parent before its children (joints caught in a cycle are left out).
+    pub fn parents_first(&self) -> Vec<usize> {
+        let mut order = Vec::with_capacity(self.len());
+        let mut placed = vec![false; self.len()];
+        while order.len() < self.len() {
+            let before = order.len();
+            for k in 0..self.len() {
+                if !placed[k] && self.parents[k].is_none_or(|p| placed[p]) {
+                    placed[k] = true;
+                    order.push(k);
+                }
+            }
+            if order.len() == before {
+                break;
+            }
+        }
+        order
+    }
+
     /// Index of the joint called `name`.
     pub fn index(&self, name: &str) -> Option<usize> {
         self.names.iter().position(|n| n == name)

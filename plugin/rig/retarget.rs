@@ -20,7 +20,7 @@
 use super::{LocalTransform, RigSkeleton};
 use crate::ik::two_bone;
 use crate::motion::bvh::BvhJoint;
-use crate::motion::map::single_joint;
+use crate::motion::map::{REQUIRED_JOINTS, single_joint};
 use crate::motion::{MapFile, build_map};
 use crate::skeleton::smpl;
 use glam::{DVec3, Quat, Vec3};
@@ -34,24 +34,6 @@ pub struct HumanoidMap {
     pub family: String,
 }
 
-/// The SMPL joints the retargeting needs on a rig.
-const REQUIRED: [usize; 14] = [
-    smpl::PELVIS,
-    smpl::HEAD,
-    smpl::L_HIP,
-    smpl::R_HIP,
-    smpl::L_KNEE,
-    smpl::R_KNEE,
-    smpl::L_ANKLE,
-    smpl::R_ANKLE,
-    smpl::L_SHOULDER,
-    smpl::R_SHOULDER,
-    smpl::L_ELBOW,
-    smpl::R_ELBOW,
-    smpl::L_WRIST,
-    smpl::R_WRIST,
-];
-
 /// Limbs: (root, middle, end) SMPL joints.
 const LIMBS: [[usize; 3]; 4] = [
     [smpl::L_SHOULDER, smpl::L_ELBOW, smpl::L_WRIST],
@@ -64,7 +46,7 @@ impl HumanoidMap {
     /// Maps a rig automatically, or with `file` where names are not recognised.
     pub fn for_rig(sk: &RigSkeleton, file: Option<&MapFile>, source: &str) -> Result<Self, String> {
         // The matcher wants parents before children (BVH order); glTF skins need not be.
-        let order = topological(sk);
+        let order = sk.parents_first();
         let mut pos_in_order = vec![0; sk.len()];
         for (i, &k) in order.iter().enumerate() {
             pos_in_order[k] = i;
@@ -102,7 +84,7 @@ impl HumanoidMap {
         for (j, c) in map.joints.iter().enumerate() {
             bone[j] = single_joint(c).and_then(|i| order.get(i).copied());
         }
-        let missing: Vec<&str> = REQUIRED
+        let missing: Vec<&str> = REQUIRED_JOINTS
             .iter()
             .filter(|&&j| bone[j].is_none())
             .map(|&j| crate::skeleton::SMPL24_NAMES[j])
@@ -118,24 +100,6 @@ impl HumanoidMap {
             family: map.family,
         })
     }
-}
-
-fn topological(sk: &RigSkeleton) -> Vec<usize> {
-    let mut order = Vec::with_capacity(sk.len());
-    let mut placed = vec![false; sk.len()];
-    while order.len() < sk.len() {
-        let before = order.len();
-        for k in 0..sk.len() {
-            if !placed[k] && sk.parents[k].is_none_or(|p| placed[p]) {
-                placed[k] = true;
-                order.push(k);
-            }
-        }
-        if order.len() == before {
-            break; // a cycle: leave the rest out rather than loop
-        }
-    }
-    order
 }
 
 /// A retargeter for one rig.
@@ -171,7 +135,7 @@ pub struct RetargetedPose {
 impl Retargeter {
     /// A retargeter for a skeleton and its map.
     pub fn new(skeleton: RigSkeleton, map: HumanoidMap) -> Self {
-        let order = topological(&skeleton);
+        let order = skeleton.parents_first();
         let rest_world = skeleton.rest_positions();
         let b = |j: usize| map.bone[j].expect("required bones are mapped");
         let leg = |h, k, a| {
@@ -458,6 +422,26 @@ impl Retargeter {
         Quat::from_mat3(&(want * rest.transpose())).normalize()
     }
 
+    /// The largest relative change of a bone's length (%) in a pose's world positions against the rest
+    /// pose, over the bones whose translation the retargeter leaves alone.
+    pub fn bone_length_change_pct(&self, world: &[Vec3]) -> f32 {
+        let sk = &self.skeleton;
+        let mut worst = 0.0f32;
+        for k in 0..sk.len() {
+            if self.moves_translation(k) {
+                continue;
+            }
+            if let Some(par) = sk.parents[k] {
+                let r = (self.rest_world[k] - self.rest_world[par]).length();
+                if r > 1e-4 {
+                    let d = (world[k] - world[par]).length();
+                    worst = worst.max(((d - r) / r).abs() * 100.0);
+                }
+            }
+        }
+        worst
+    }
+
     /// True for joints whose translation the retargeter sets (the root, and limb ends that hang outside
     /// their limb, like RobotExpressive's IK-style feet); every other joint keeps its bone length.
     pub fn moves_translation(&self, k: usize) -> bool {
@@ -527,7 +511,6 @@ mod tests {
         let rt = Retargeter::new(sk.clone(), map.clone());
         let clip = demo();
         let scale = rt.scale_for(clip.frame(0));
-        let rest = sk.rest_positions();
         let (mut worst_e, mut worst_l, mut sum_e, mut n_e) = (0.0f32, 0.0f32, 0.0f32, 0);
         for f in 0..clip.frame_count() {
             let p = rt.retarget(clip.frame(f), scale);
@@ -538,18 +521,7 @@ mod tests {
                 sum_e += e;
                 n_e += 1;
             }
-            for k in 0..sk.len() {
-                if rt.moves_translation(k) {
-                    continue;
-                }
-                if let Some(par) = sk.parents[k] {
-                    let r = (rest[k] - rest[par]).length();
-                    if r > 1e-4 {
-                        let d = (p.world[k] - p.world[par]).length();
-                        worst_l = worst_l.max(((d - r) / r).abs() * 100.0);
-                    }
-                }
-            }
+            worst_l = worst_l.max(rt.bone_length_change_pct(&p.world));
         }
         (sum_e / n_e as f32, worst_e, worst_l)
     }
