@@ -42,7 +42,10 @@
 //! - [`recording`]: the CSV recording format.
 //! - [`ik`]: FABRIK (chains with poles, and trees with several end-effectors), CCD and two-bone IK on
 //!   joint positions, with hinge and cone limits.
-//! - [`rig`]: glTF rig skeletons, and the generator of the project's own rigs.
+//! - [`rig`]: glTF rig skeletons, and the generator of the project's own rigs; humanoid retargeting and
+//!   quadruped IK ([`rig::quadruped`]).
+//! - [`animal`]: quadruped layouts, foot contacts and locking, gait cycles, procedural gaits, and the
+//!   quadruped evaluation.
 //! - [`device`]: UWB sources (CDP over UDP, NLink and text over serial, replays, the simulator), the rig
 //!   config, and the recorder.
 //!
@@ -62,6 +65,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod animal;
 pub mod assemble;
 #[cfg(feature = "bevy")]
 pub mod bevy;

@@ -18,11 +18,13 @@ use std::process::ExitCode;
 use wip_mocap::eval::{EvalConfig, ReportBuilder, evaluate_clip, joints_evaluated};
 use wip_mocap::motion::dataset::{build_dataset, find_bvh_files, split_files};
 use wip_mocap::motion::demo::demo_bvh;
-use wip_mocap::motion::{Clip, ClipOptions, MapFile, Units, UpAxis, clip_from_bvh, load_clip};
+use wip_mocap::motion::{
+    Clip, ClipOptions, MapFile, Units, UpAxis, clip_from_bvh, load_clip, load_skeleton_clip,
+};
 use wip_mocap::pwd::node_names;
 use wip_mocap::recording::RecordingWriter;
 use wip_mocap::sim::{NoiseModel, SimConfig, simulate};
-use wip_mocap::skeleton::{Anchors, LayoutRegistry};
+use wip_mocap::skeleton::{Anchors, LayoutRegistry, SensorLayout};
 use wip_mocap::solve::{MdsProcrustes, Solver};
 
 #[derive(Parser)]
@@ -132,7 +134,8 @@ struct ConversionArgs {
 
 #[derive(Args, Clone)]
 struct SetupArgs {
-    /// Sensor layout: feet or knees.
+    /// Sensor layout: feet or knees (humans), or `quadruped` with optional `+pelvis`, `+tail`, `+knees`
+    /// (animals: found on the motion's own skeleton; WiP-SI measures the six sites of plain `quadruped`).
     #[arg(long, default_value = "feet")]
     layout: String,
     /// Noise model: clean, paper or realistic.
@@ -152,7 +155,8 @@ struct EvalArgs {
     #[arg(long)]
     motion: Option<PathBuf>,
     /// Solver: `wip` (the built-in WiP-H model), `wip-si` (built-in WiP-SI), `mds`, or a WiP model
-    /// file `PATH.onnx`.
+    /// file `PATH.onnx`; with a quadruped layout also `truth` (the true sites, to measure the pipeline
+    /// after the solver alone).
     #[arg(long, default_value = "wip")]
     solver: String,
     #[command(flatten)]
@@ -197,7 +201,8 @@ struct DriveArgs {
     /// Explicit bone map for the rig (TOML, the skeleton map format) where names are not recognised.
     #[arg(long)]
     map: Option<PathBuf>,
-    /// `truth` (the motion's own joints straight to IK), `wip`, or a WiP-H model `PATH.onnx`.
+    /// `truth` (the motion's own joints straight to IK), `wip`, or a WiP-H model `PATH.onnx`; for a
+    /// quadruped layout also `mds` or `wip-si`.
     #[arg(long, default_value = "truth")]
     solver: String,
     #[command(flatten)]
@@ -480,19 +485,53 @@ fn run_drive(a: DriveArgs) -> Result<(), String> {
         units: "auto".into(),
         up: "auto".into(),
     };
+    let rig = std::fs::read(&a.rig).map_err(|e| format!("{}: {e}", a.rig.display()))?;
+    let rig_name = a.rig.display().to_string();
+    if a.setup.layout.starts_with("quadruped") {
+        use wip_mocap::animal::QuadrupedSetup;
+        use wip_mocap::animal::eval::AnimalOptions;
+        use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
+        if a.map.is_some() {
+            return Err("--map applies to humanoid rigs; quadruped parts are found by shape".into());
+        }
+        let clip = match &a.motion {
+            Some(p) => animal_clip(p, &conv)?,
+            None => {
+                // The project's own procedural trot, on the rig itself.
+                let sk = wip_mocap::rig::RigSkeleton::from_gltf(&rig, &rig_name).map_err(|e| e.to_string())?;
+                let rt = wip_mocap::rig::quadruped::QuadrupedRetargeter::new(sk)?;
+                procedural_clip(&rt, ProceduralGait::Trot, 10.0, a.fps)
+            }
+        };
+        let opts = AnimalOptions::default();
+        let driven = if a.solver == "truth" {
+            wip_mocap::rig::drive::drive_quadruped(&rig, &rig_name, &clip, &a.setup.layout, None, &opts)?
+        } else {
+            let setup = QuadrupedSetup::for_clip(&clip, &a.setup.layout)?;
+            let cfg = setup_for_layout(&a.setup, setup.layout.clone())?;
+            let mut solver = make_solver(&a.solver, &cfg, &a.runtime)?;
+            wip_mocap::rig::drive::drive_quadruped(
+                &rig,
+                &rig_name,
+                &clip,
+                &a.setup.layout,
+                Some((solver.as_mut(), &cfg)),
+                &opts,
+            )?
+        };
+        return write_driven(&a, driven);
+    }
     let opts = clip_options(&conv)?;
     let clip = match &a.motion {
         None => demo_clip(&opts),
         Some(p) => load_clip(p, &opts).map_err(|e| e.to_string())?,
     };
-    let rig = std::fs::read(&a.rig).map_err(|e| format!("{}: {e}", a.rig.display()))?;
     let map = a
         .map
         .as_deref()
         .map(MapFile::read)
         .transpose()
         .map_err(|e| e.to_string())?;
-    let rig_name = a.rig.display().to_string();
     let driven = if a.solver == "truth" {
         wip_mocap::rig::drive::drive(&rig, &rig_name, map.as_ref(), &clip, None)?
     } else {
@@ -506,6 +545,10 @@ fn run_drive(a: DriveArgs) -> Result<(), String> {
             Some((solver.as_mut(), &cfg)),
         )?
     };
+    write_driven(&a, driven)
+}
+
+fn write_driven(a: &DriveArgs, driven: wip_mocap::rig::drive::Driven) -> Result<(), String> {
     let report = driven.report;
     std::fs::write(&a.out, &driven.glb).map_err(|e| format!("{}: {e}", a.out.display()))?;
     if let Some(p) = &a.bvh {
@@ -527,9 +570,9 @@ fn run_drive(a: DriveArgs) -> Result<(), String> {
             .map_or("n/a".to_string(), |v| format!("{v:.1} cm/s")),
         report.ik_ms_per_frame
     );
-    if let Some(out) = a.json {
+    if let Some(out) = &a.json {
         let text = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
-        std::fs::write(&out, text + "\n").map_err(|e| format!("{}: {e}", out.display()))?;
+        std::fs::write(out, text + "\n").map_err(|e| format!("{}: {e}", out.display()))?;
     }
     Ok(())
 }
@@ -567,6 +610,9 @@ fn bar(len: usize, what: &str) -> ProgressBar {
 }
 
 fn run_eval(a: EvalArgs) -> Result<(), String> {
+    if a.setup.layout.starts_with("quadruped") {
+        return run_eval_quadruped(a);
+    }
     let opts = clip_options(&a.conv)?;
     let cfg = setup(&a.setup)?;
     let mut solver = make_solver(&a.solver, &cfg, &a.runtime)?;
@@ -659,6 +705,89 @@ fn run_eval(a: EvalArgs) -> Result<(), String> {
     print_report(&r, &source);
     if let Some(out) = a.json {
         let text = serde_json::to_string_pretty(&r).map_err(|e| e.to_string())?;
+        std::fs::write(&out, text + "\n").map_err(|e| format!("{}: {e}", out.display()))?;
+        eprintln!("wrote {}", out.display());
+    }
+    Ok(())
+}
+
+/// The capture setup for a layout found on a clip (quadrupeds): anchors, noise and seed from the flags.
+fn setup_for_layout(s: &SetupArgs, layout: SensorLayout) -> Result<EvalConfig, String> {
+    let mut cfg = setup(&SetupArgs {
+        layout: "feet".into(),
+        ..s.clone()
+    })?;
+    cfg.layout = layout;
+    Ok(cfg)
+}
+
+/// Loads an animal clip (its own skeleton) with the conversion flags (`--map` does not apply).
+fn animal_clip(path: &Path, c: &ConversionArgs) -> Result<Clip, String> {
+    if c.map.is_some() {
+        return Err("--map maps human skeletons onto SMPL-24; animal clips keep their own skeleton".into());
+    }
+    let up = match UpAxis::parse(&c.up)? {
+        UpAxis::Auto => UpAxis::Axis(glam::DVec3::Y),
+        up => up,
+    };
+    load_skeleton_clip(path, Units::parse(&c.units)?, up, Some(c.fps)).map_err(|e| e.to_string())
+}
+
+/// `eval --layout quadruped…`: the animal pipeline on each clip (sites, contacts, gait, locking).
+fn run_eval_quadruped(a: EvalArgs) -> Result<(), String> {
+    use wip_mocap::animal::QuadrupedSetup;
+    use wip_mocap::animal::eval::{AnimalOptions, AnimalReport, track};
+    let path = a
+        .motion
+        .as_ref()
+        .ok_or("--layout quadruped needs --motion (a quadruped BVH file or a directory of them)")?;
+    let files = find_bvh_files(path).map_err(|e| e.to_string())?;
+    let opts = AnimalOptions::default();
+    let mut reports = Vec::new();
+    let pb = bar(files.len(), "files");
+    for (k, f) in files.iter().enumerate() {
+        let clip = match animal_clip(f, &a.conv) {
+            Ok(c) => c,
+            Err(e) => {
+                pb.suspend(|| eprintln!("warning: skipping {e}"));
+                continue;
+            }
+        };
+        let setup = QuadrupedSetup::for_clip(&clip, &a.setup.layout)?;
+        let mut cfg = setup_for_layout(&a.setup, setup.layout.clone())?;
+        cfg.seed = cfg.seed.wrapping_add(k as u64);
+        let t = if a.solver == "truth" {
+            track(&clip, &setup, None, &opts)?
+        } else {
+            let mut solver = make_solver(&a.solver, &cfg, &a.runtime)?;
+            track(&clip, &setup, Some((solver.as_mut(), &cfg)), &opts)?
+        };
+        let r = AnimalReport::measure(&clip.name, &t);
+        pb.suspend(|| {
+            println!(
+                "{:<24} {:>6} frames  sites {:6.2} → {:6.2} cm  skate raw {:6.1} avg {:6.1} locked {:6.1} (truth {:4.1}) cm/s  contact {:.3}  {}",
+                r.clip, r.frames, r.sensor_error_cm, r.sensor_error_averaged_cm, r.foot_skate_raw_cm_s,
+                r.foot_skate_averaged_cm_s, r.foot_skate_locked_cm_s, r.foot_skate_truth_cm_s,
+                r.contact_accuracy, r.pattern
+            )
+        });
+        reports.push(r);
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    if reports.is_empty() {
+        return Err(format!("none of the files under {} could be evaluated", path.display()));
+    }
+    let all = AnimalReport::combine(&reports);
+    println!("motion       {} ({} clips)", path.display(), reports.len());
+    println!("solver       {}   layout {}   noise {}   seed {}", a.solver, a.setup.layout, a.setup.noise, a.setup.seed);
+    println!("frames       {} ({} without a pose, {} with a gait phase; {} of {} cycles accepted)", all.frames, all.frames_without_pose, all.frames_with_phase, all.cycles_accepted, all.cycles);
+    println!("site error   {:.2} cm raw, {:.2} cm after gait averaging", all.sensor_error_cm, all.sensor_error_averaged_cm);
+    println!("foot skate   raw {:.2}, averaged {:.2}, locked {:.2} cm/s (truth {:.2})", all.foot_skate_raw_cm_s, all.foot_skate_averaged_cm_s, all.foot_skate_locked_cm_s, all.foot_skate_truth_cm_s);
+    println!("contacts     accuracy {:.3}, precision {:.3}, recall {:.3}", all.contact_accuracy, all.contact_precision, all.contact_recall);
+    if let Some(out) = a.json {
+        let text = serde_json::to_string_pretty(&serde_json::json!({ "all": all, "clips": reports }))
+            .map_err(|e| e.to_string())?;
         std::fs::write(&out, text + "\n").map_err(|e| format!("{}: {e}", out.display()))?;
         eprintln!("wrote {}", out.display());
     }

@@ -1,4 +1,5 @@
-//! SMPL-24 clips: a BVH's motion as 24 joint positions per frame in the project's conventions.
+//! Clips: a BVH's motion as joint positions per frame in the project's conventions — SMPL-24 for humans
+//! ([`load_clip`]), the file's own skeleton for animals ([`load_skeleton_clip`]).
 //!
 //! Conversion order: local channel values → resampling to the target rate (slerp of local rotations, lerp
 //! of translations, so bone lengths stay exact) → forward kinematics → SMPL-24 map → units to metres →
@@ -15,7 +16,7 @@
 use super::MotionError;
 use super::bvh::{Bvh, LocalPose, forward_kinematics};
 use super::map::{MapFile, SmplMap, build_map};
-use crate::skeleton::smpl;
+use crate::skeleton::{JointSet, smpl};
 use glam::{DQuat, DVec3};
 use std::path::Path;
 
@@ -137,7 +138,8 @@ impl Default for ClipOptions {
     }
 }
 
-/// A motion clip as SMPL-24 joint positions: metres, world frame Y up, floor at y = 0.
+/// A motion clip as joint positions: metres, world frame Y up, floor at y = 0. Human clips use the SMPL-24
+/// skeleton ([`load_clip`]); animal clips keep their file's own skeleton ([`load_skeleton_clip`]).
 #[derive(Clone, Debug)]
 pub struct Clip {
     /// Clip name (file stem).
@@ -146,7 +148,9 @@ pub struct Clip {
     pub source: String,
     /// Frame rate.
     pub fps: f64,
-    /// Joint positions, frame-major: `joints[f * 24 + j]`.
+    /// The skeleton the positions belong to (joint 0 is the root).
+    pub skeleton: JointSet,
+    /// Joint positions, frame-major: `joints[f * skeleton.len() + j]`.
     pub joints: Vec<DVec3>,
     /// What the conversion assumed (units, up axis, fill-in rules, rates), for reports.
     pub notes: Vec<String>,
@@ -155,12 +159,13 @@ pub struct Clip {
 impl Clip {
     /// Number of frames.
     pub fn frame_count(&self) -> usize {
-        self.joints.len() / smpl::COUNT
+        self.joints.len() / self.skeleton.len().max(1)
     }
 
-    /// The 24 joints of frame `f`.
+    /// The joints of frame `f`.
     pub fn frame(&self, f: usize) -> &[DVec3] {
-        &self.joints[f * smpl::COUNT..(f + 1) * smpl::COUNT]
+        let n = self.skeleton.len();
+        &self.joints[f * n..(f + 1) * n]
     }
 
     /// Duration in seconds.
@@ -184,11 +189,11 @@ impl Clip {
         }
     }
 
-    /// Shifts the whole clip horizontally so its mean pelvis position sits at `(x, z)`.
+    /// Shifts the whole clip horizontally so its mean root (pelvis) position sits at `(x, z)`.
     pub fn center_at(&mut self, x: f64, z: f64) {
         let n = self.frame_count();
         let mean = (0..n)
-            .map(|f| self.frame(f)[smpl::PELVIS])
+            .map(|f| self.frame(f)[0])
             .fold(DVec3::ZERO, |a, b| a + b)
             / n as f64;
         let shift = DVec3::new(x - mean.x, 0.0, z - mean.z);
@@ -418,6 +423,105 @@ pub fn clip_from_bvh(
         name: name.into(),
         source: source.into(),
         fps,
+        skeleton: JointSet::smpl24(),
+        joints,
+        notes,
+    })
+}
+
+/// Reads a BVH file as a clip on its own skeleton (every joint and End Site, End Sites named
+/// `<parent>.end`): for animals and other non-human subjects. Units: given, or guessed from the root's mean
+/// height above the lowest joint (more than 5 file units means centimetres, else metres). `up`: given, or +Y.
+/// The floor is placed like [`load_clip`]'s, on the lowest leaf joint in the 5th percentile of frames.
+pub fn load_skeleton_clip(
+    path: &Path,
+    units: Units,
+    up: UpAxis,
+    fps: Option<f64>,
+) -> Result<Clip, MotionError> {
+    let bvh = Bvh::read(path)?;
+    let source = path.display().to_string();
+    let name = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default();
+    if bvh.frame_count() == 0 {
+        return Err(MotionError::Invalid(format!(
+            "{source}: the file has no frames"
+        )));
+    }
+    let names: Vec<(&str, Option<usize>)> = bvh
+        .joints
+        .iter()
+        .map(|j| (j.name.as_str(), j.parent))
+        .collect();
+    let skeleton = JointSet::new(&name, &names).map_err(|e| MotionError::Invalid(format!("{source}: {e}")))?;
+    let nj = skeleton.len();
+    let src_fps = 1.0 / bvh.frame_time;
+    let (poses, fps) = resample(&bvh, bvh.local_poses(), fps);
+    let mut notes = Vec::new();
+    if (fps - src_fps).abs() >= 1e-3 * fps {
+        notes.push(format!("resampled {src_fps:.3} fps → {fps:.3} fps"));
+    }
+    let mut world = Vec::with_capacity(nj);
+    let mut joints = Vec::with_capacity(poses.len() * nj);
+    for pose in &poses {
+        forward_kinematics(&bvh.joints, pose, &mut world);
+        joints.extend_from_slice(&world);
+    }
+    let rot = match up {
+        UpAxis::Axis(v) => up_to_y(v),
+        UpAxis::Auto => DQuat::IDENTITY,
+    };
+    for p in &mut joints {
+        *p = rot * *p;
+    }
+    let n = poses.len();
+    let leaves: Vec<usize> = (0..nj)
+        .filter(|&j| !skeleton.parents.contains(&Some(j)))
+        .collect();
+    let lowest = |joints: &[DVec3], f: usize| {
+        leaves
+            .iter()
+            .map(|&j| joints[f * nj + j].y)
+            .fold(f64::INFINITY, f64::min)
+    };
+    let scale = match units.metres_per_unit() {
+        Some(s) => {
+            notes.push(format!("units: {} (given)", units.label()));
+            s
+        }
+        None => {
+            let h = (0..n).map(|f| joints[f * nj].y - lowest(&joints, f)).sum::<f64>() / n as f64;
+            let (u, s) = if h > 5.0 {
+                (Units::Centimetres, 0.01)
+            } else {
+                (Units::Metres, 1.0)
+            };
+            notes.push(format!("units: {} (auto: root {h:.1} units above the lowest joint)", u.label()));
+            s
+        }
+    };
+    for p in &mut joints {
+        *p *= scale;
+    }
+    let mut lows: Vec<f64> = (0..n).map(|f| lowest(&joints, f)).collect();
+    lows.sort_by(f64::total_cmp);
+    let floor = lows[((n - 1) as f64 * 0.05).round() as usize];
+    for p in &mut joints {
+        p.y -= floor;
+    }
+    notes.push(format!("floor: shifted by {:.3} m", -floor));
+    if joints.iter().any(|p| !p.is_finite()) {
+        return Err(MotionError::Invalid(format!(
+            "{source}: the motion produces non-finite joint positions"
+        )));
+    }
+    Ok(Clip {
+        name,
+        source,
+        fps,
+        skeleton,
         joints,
         notes,
     })

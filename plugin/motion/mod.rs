@@ -10,7 +10,7 @@ pub mod demo;
 pub mod map;
 
 pub use bvh::Bvh;
-pub use clip::{Clip, ClipOptions, Units, UpAxis, clip_from_bvh, load_clip};
+pub use clip::{Clip, ClipOptions, Units, UpAxis, clip_from_bvh, load_clip, load_skeleton_clip};
 pub use map::{MapFile, SmplMap, build_map};
 
 /// Errors from reading or converting motion. Every variant names where the problem is.

@@ -1,9 +1,14 @@
 //! The offline pipeline behind `wip-mocap drive`: motion → (simulated UWB → solver, or the truth) →
-//! retargeting with limb IK on a rig → the rig with a glTF animation, and a report.
+//! retargeting with limb IK on a rig → the rig with a glTF animation, and a report. Humanoids go through
+//! [`drive`]; quadrupeds through [`drive_quadruped`] (effectors: the four feet and the head).
 
 use super::RigSkeleton;
 use super::animate::animated_glb;
+use super::quadruped::{QuadrupedRetargeter, SiteMapping};
 use super::retarget::{HumanoidMap, Retargeter};
+use crate::animal::contact::{foot_skate, true_contacts};
+use crate::animal::eval::{self as animal_eval, AnimalOptions};
+use crate::animal::{QuadrupedExtras, QuadrupedSetup};
 use crate::eval::{EvalConfig, reconstruct_clip};
 use crate::metrics::{self, Track};
 use crate::motion::{Clip, MapFile};
@@ -30,8 +35,9 @@ pub struct DriveReport {
     pub effector_error_cm: f64,
     /// The largest such distance, cm.
     pub effector_error_max_cm: f64,
-    /// Mean distance the rig's proportions moved the hand and foot targets from the scaled motion (limb
-    /// targets follow the rig's shoulders and hips), cm.
+    /// Humanoids: mean distance the rig's proportions moved the hand and foot targets from the scaled
+    /// motion (limb targets follow the rig's shoulders and hips). Quadrupeds: mean distance the body was
+    /// moved so the (locked) feet stay reachable. cm.
     pub effector_shift_cm: f64,
     /// Largest relative change of a bone's length (bones whose translation is driven excluded), %.
     pub bone_length_change_pct: f64,
@@ -168,6 +174,104 @@ pub fn drive(
         .map(|v| v * 100.0),
         ik_ms_per_frame: times[times.len() / 2],
         scale: f64::from(scale),
+    };
+    let bvh = super::bvh_export::to_bvh(&sk, &frames, &translated, clip.fps);
+    Ok(Driven { glb, bvh, report })
+}
+
+/// Drives a quadruped `rig` (GLB bytes) with an animal `clip` through the quadruped pipeline
+/// ([`crate::animal::eval::track`]: sites, contacts, gait averaging, foot locking) and
+/// [`QuadrupedRetargeter`]. `layout` is a quadruped layout name (`quadruped`, `quadruped+tail`, …);
+/// `solver` None uses the true sites.
+pub fn drive_quadruped(
+    rig: &[u8],
+    rig_name: &str,
+    clip: &Clip,
+    layout: &str,
+    solver: Option<(&mut dyn Solver, &EvalConfig)>,
+    opts: &AnimalOptions,
+) -> Result<Driven, String> {
+    let sk = RigSkeleton::from_gltf(rig, rig_name).map_err(|e| e.to_string())?;
+    let rt = QuadrupedRetargeter::new(sk.clone()).map_err(|e| format!("{rig_name}: {e}"))?;
+    let setup = QuadrupedSetup::for_clip(clip, layout)?;
+    let track = animal_eval::track(clip, &setup, solver, opts)?;
+    let names = setup.layout.site_names();
+    let site = |j: Option<usize>| j.and_then(|j| names.iter().position(|n| *n == clip.skeleton.names[j]));
+    let pelvis_site = site(
+        QuadrupedExtras::parse(layout)?
+            .pelvis
+            .then(|| setup.parts.pelvis()),
+    );
+    let tail_site = site(
+        QuadrupedExtras::parse(layout)?
+            .tail
+            .then(|| setup.parts.tail.last().copied())
+            .flatten(),
+    );
+    let mapping = SiteMapping::new(&rt, &track.output, pelvis_site, tail_site);
+    let truth_mapping = SiteMapping::new(&rt, &track.truth, pelvis_site, tail_site);
+    let feet = rt.parts().feet();
+    let (mut frames, mut times) = (Vec::new(), Vec::new());
+    let (mut sum_e, mut n_e, mut max_e, mut max_l, mut sum_shift) = (0.0f64, 0usize, 0.0f64, 0.0f64, 0.0f64);
+    let mut rig_feet: [Vec<DVec3>; 4] = Default::default();
+    let mut truth_feet: [Vec<DVec3>; 4] = Default::default();
+    for (sites, truth) in track.output.iter().zip(&track.truth) {
+        let targets = mapping.targets(sites);
+        let t0 = Instant::now();
+        let pose = rt.solve(&targets);
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+        let mut effectors: Vec<(usize, glam::Vec3)> =
+            feet.iter().copied().zip(targets.feet).collect();
+        effectors.push((rt.parts().head(), targets.head));
+        for (j, goal) in effectors {
+            let d = f64::from((pose.world[j] - goal).length()) * 100.0;
+            sum_e += d;
+            n_e += 1;
+            max_e = max_e.max(d);
+        }
+        sum_shift += f64::from(pose.root_shift) * 100.0;
+        max_l = max_l.max(f64::from(rt.bone_length_change_pct(&pose.world)));
+        let truth_targets = truth_mapping.targets(truth);
+        for k in 0..4 {
+            rig_feet[k].push(pose.world[feet[k]].as_dvec3());
+            truth_feet[k].push(truth_targets.feet[k].as_dvec3());
+        }
+        frames.push(pose.local);
+    }
+    // Foot skate of the rig's feet over the frames where the (mapped) true feet are planted.
+    let h = f64::from(rt.withers_height);
+    let skate: Vec<f64> = (0..4)
+        .filter_map(|k| {
+            let planted = true_contacts(&truth_feet[k], clip.fps, h);
+            foot_skate(&rig_feet[k], &planted, clip.fps)
+        })
+        .collect();
+    let translated: Vec<bool> = (0..sk.len()).map(|k| rt.moves_translation(k)).collect();
+    let solver_name = track.solver.clone();
+    let glb = animated_glb(
+        rig,
+        rig_name,
+        &sk,
+        &frames,
+        &translated,
+        clip.fps,
+        &format!("{} ({solver_name})", clip.name),
+    )?;
+    times.sort_by(f64::total_cmp);
+    let report = DriveReport {
+        rig: rig_name.into(),
+        rig_family: format!("quadruped, layout {layout}"),
+        solver: solver_name,
+        frames: frames.len(),
+        frames_without_pose: track.frames_without_pose,
+        effector_error_cm: sum_e / n_e.max(1) as f64,
+        effector_error_max_cm: max_e,
+        effector_shift_cm: sum_shift / frames.len().max(1) as f64,
+        bone_length_change_pct: max_l,
+        foot_skate_cm_s: (!skate.is_empty())
+            .then(|| 100.0 * skate.iter().sum::<f64>() / skate.len() as f64),
+        ik_ms_per_frame: times.get(times.len() / 2).copied().unwrap_or(0.0),
+        scale: mapping.scale,
     };
     let bvh = super::bvh_export::to_bvh(&sk, &frames, &translated, clip.fps);
     Ok(Driven { glb, bvh, report })

@@ -15,6 +15,7 @@ pub mod bvh_export;
 pub mod drive;
 pub mod generate;
 pub mod glb;
+pub mod quadruped;
 pub mod retarget;
 
 use glam::{Mat4, Quat, Vec3};

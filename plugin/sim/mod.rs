@@ -16,7 +16,7 @@ pub mod body;
 pub mod rng;
 
 use crate::motion::Clip;
-use crate::skeleton::{Anchors, SensorLayout, smpl};
+use crate::skeleton::{Anchors, SensorLayout};
 use glam::DVec3;
 use rng::Rng;
 
@@ -163,7 +163,8 @@ pub fn measured_pairs(sites: usize) -> Vec<(u16, u16)> {
     v
 }
 
-/// Simulates a whole clip. Samples come back sorted by time stamp.
+/// Simulates a whole clip. Samples come back sorted by time stamp. The clip's skeleton must be the layout's joint
+/// set (site joint indices address the clip's joints).
 pub fn simulate(clip: &Clip, cfg: &SimConfig) -> Vec<RangeSample> {
     let sites = cfg.layout.site_joints();
     let pairs = measured_pairs(sites.len());
@@ -227,7 +228,8 @@ pub fn simulate(clip: &Clip, cfg: &SimConfig) -> Vec<RangeSample> {
             let duration = (frames - 1) as f64 / clip.fps;
             let cycle = 1.0 / p.rate_hz;
             let slot = cycle / pairs.len() as f64;
-            let mut joints = vec![DVec3::ZERO; smpl::COUNT];
+            let mut joints = vec![DVec3::ZERO; clip.skeleton.len()];
+            let body = body::Body::new(&clip.skeleton, clip.frame(0));
             let mut rngs: Vec<Rng> = (0..pairs.len())
                 .map(|k| Rng::stream(cfg.seed, 1000 + k as u64))
                 .collect();
@@ -258,7 +260,7 @@ pub fn simulate(clip: &Clip, cfg: &SimConfig) -> Vec<RangeSample> {
                     clip.sample(t_meas, &mut joints);
                     let (pa, pb) = (node_pos(&joints, a), node_pos(&joints, b));
                     let d = (pa - pb).length();
-                    let blocked = body::blocked_length(pa, pb, &joints);
+                    let blocked = body.blocked_length(pa, pb, &joints);
                     let clear = if d > 0.0 { 1.0 - blocked / d } else { 1.0 };
                     let sigma = if clear >= 0.9 {
                         p.sigma_clear
@@ -295,6 +297,7 @@ pub fn simulate(clip: &Clip, cfg: &SimConfig) -> Vec<RangeSample> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::skeleton::smpl;
     use crate::motion::{ClipOptions, clip_from_bvh, demo::demo_bvh};
 
     fn demo_clip() -> Clip {

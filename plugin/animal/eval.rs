@@ -1,0 +1,392 @@
+//! The quadruped pipeline on a clip, and its evaluation (`wip-mocap eval --layout quadruped`).
+//!
+//! sites (the truth, or simulated UWB → solver) → contacts → gait cycles and their average (a blend towards
+//! the template at each frame's phase, filling unmeasured sites) → foot locking. Each stage's sites are kept
+//! so the report can say what each one changed.
+
+use super::contact::{ContactDetector, ContactParams, FootLock, foot_skate, true_contacts};
+use super::gait::{GaitAnalysis, GaitParams, GaitTemplate};
+use super::{BodyFrame, QuadrupedSetup};
+use crate::eval::{EvalConfig, reconstruct_clip};
+use crate::motion::Clip;
+use crate::solve::Solver;
+use glam::DVec3;
+use serde::Serialize;
+
+/// Settings of the pipeline after the solver.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AnimalOptions {
+    /// Lock planted feet.
+    pub lock: bool,
+    /// Frames over which a lock blends in and out.
+    pub blend_frames: usize,
+    /// How far each frame moves towards the averaged cycle (0: no averaging, 1: the template).
+    pub gait_weight: f64,
+    /// Cycle analysis settings.
+    pub gait: GaitParams,
+}
+
+impl Default for AnimalOptions {
+    fn default() -> Self {
+        Self {
+            lock: true,
+            blend_frames: 3,
+            gait_weight: 0.5,
+            gait: GaitParams::default(),
+        }
+    }
+}
+
+/// Every stage of the pipeline for one clip (sites per frame, in layout order, world frame).
+#[derive(Clone, Debug)]
+pub struct AnimalTrack {
+    /// Frame rate.
+    pub fps: f64,
+    /// The solver's name (`truth` without one).
+    pub solver: String,
+    /// True sites (the clip as placed over the anchors).
+    pub truth: Vec<Vec<DVec3>>,
+    /// Reconstructed sites.
+    pub raw: Vec<Vec<DVec3>>,
+    /// Which sites were reconstructed.
+    pub valid: Vec<Vec<bool>>,
+    /// After gait averaging (the raw sites where a frame has no phase).
+    pub averaged: Vec<Vec<DVec3>>,
+    /// After foot locking: the pipeline's output.
+    pub output: Vec<Vec<DVec3>>,
+    /// Detected contacts per frame.
+    pub contacts: Vec<[bool; 4]>,
+    /// Phase per frame.
+    pub phase: Vec<Option<f64>>,
+    /// Strikes, cycles and pattern.
+    pub gait: GaitAnalysis,
+    /// The averaged cycle, when enough cycles were accepted.
+    pub template: Option<GaitTemplate>,
+    /// Frames the solver gave no pose for (the last one held).
+    pub frames_without_pose: usize,
+    /// The subject's withers height (median over the reconstruction), metres.
+    pub withers_height: f64,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(0.0)
+}
+
+/// Withers height above the feet, median over frames of sites.
+pub fn withers_height(frames: &[Vec<DVec3>]) -> f64 {
+    median(
+        frames
+            .iter()
+            .map(|s| s[0].y - (s[2].y + s[3].y + s[4].y + s[5].y) / 4.0)
+            .collect(),
+    )
+}
+
+/// Runs the pipeline on `clip`. `solver` None takes the true sites.
+pub fn track(
+    clip: &Clip,
+    setup: &QuadrupedSetup,
+    solver: Option<(&mut dyn Solver, &EvalConfig)>,
+    opts: &AnimalOptions,
+) -> Result<AnimalTrack, String> {
+    if clip.skeleton != setup.layout.joints {
+        return Err(format!(
+            "{}: the layout `{}` belongs to another skeleton",
+            clip.source, setup.layout.name
+        ));
+    }
+    let sites = setup.layout.site_joints();
+    let (placed, raw, valid, missing, solver_name) = match solver {
+        None => {
+            let raw: Vec<Vec<DVec3>> = (0..clip.frame_count())
+                .map(|f| sites.iter().map(|&j| clip.frame(f)[j]).collect())
+                .collect();
+            let valid = vec![vec![true; sites.len()]; raw.len()];
+            (clip.clone(), raw, valid, 0, "truth".to_string())
+        }
+        Some((solver, cfg)) => {
+            if cfg.layout != setup.layout {
+                return Err("the evaluation's layout is not the setup's".into());
+            }
+            let name = solver.name();
+            let (placed, results) = reconstruct_clip(clip, solver, 0, cfg, |_, _| {});
+            let (mut raw, mut valid) = (Vec::new(), Vec::new());
+            let mut missing = 0;
+            for (f, r) in results.into_iter().enumerate() {
+                match r {
+                    Ok(p) => {
+                        raw.push(sites.iter().map(|&j| p.joints[j]).collect());
+                        valid.push(sites.iter().map(|&j| p.valid[j]).collect());
+                    }
+                    Err(_) => {
+                        missing += 1;
+                        let held = raw.last().cloned().unwrap_or_else(|| {
+                            sites.iter().map(|&j| placed.frame(f)[j]).collect()
+                        });
+                        raw.push(held);
+                        valid.push(vec![false; sites.len()]);
+                    }
+                }
+            }
+            (placed, raw, valid, missing, name)
+        }
+    };
+    let truth: Vec<Vec<DVec3>> = (0..placed.frame_count())
+        .map(|f| sites.iter().map(|&j| placed.frame(f)[j]).collect())
+        .collect();
+    let fps = clip.fps;
+    let h = withers_height(&raw).max(0.05);
+    let mut det = ContactDetector::new(ContactParams::for_height(h), 4);
+    let contacts: Vec<[bool; 4]> = raw
+        .iter()
+        .zip(&valid)
+        .enumerate()
+        .map(|(f, (s, v))| {
+            let feet: Vec<Option<DVec3>> = (0..4).map(|k| v[2 + k].then_some(s[2 + k])).collect();
+            let c = det.update(f as f64 / fps, &feet);
+            [c[0], c[1], c[2], c[3]]
+        })
+        .collect();
+    let mut gait = GaitAnalysis::new(&contacts, fps, opts.gait);
+    let frames_bf: Vec<BodyFrame> = raw.iter().map(|s| BodyFrame::from_sites(s)).collect();
+    let body: Vec<Vec<DVec3>> = raw
+        .iter()
+        .zip(&frames_bf)
+        .map(|(s, bf)| s.iter().map(|p| bf.to_body(*p)).collect())
+        .collect();
+    let template = if opts.gait_weight > 0.0 {
+        gait.average(&body, &[])
+    } else {
+        None
+    };
+    let phase: Vec<Option<f64>> = (0..raw.len()).map(|f| gait.phase(f)).collect();
+    let averaged: Vec<Vec<DVec3>> = (0..raw.len())
+        .map(|f| match (&template, phase[f]) {
+            (Some(t), Some(ph)) => t
+                .apply(&body[f], &valid[f], ph, opts.gait_weight)
+                .into_iter()
+                .map(|b| frames_bf[f].to_world(b))
+                .collect(),
+            _ => raw[f].clone(),
+        })
+        .collect();
+    let mut lock = FootLock::new(4, opts.blend_frames);
+    let output = averaged
+        .iter()
+        .zip(&contacts)
+        .map(|(s, c)| {
+            let mut out = s.clone();
+            if opts.lock {
+                let feet: Vec<DVec3> = s[2..6].to_vec();
+                for (k, p) in lock.update(&feet, c).into_iter().enumerate() {
+                    out[2 + k] = p;
+                }
+            }
+            out
+        })
+        .collect();
+    Ok(AnimalTrack {
+        fps,
+        solver: solver_name,
+        truth,
+        raw,
+        valid,
+        averaged,
+        output,
+        contacts,
+        phase,
+        gait,
+        template,
+        frames_without_pose: missing,
+        withers_height: h,
+    })
+}
+
+/// What the evaluation measured on one clip, or on several (frame-weighted means).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct AnimalReport {
+    /// Clip name (or `all`).
+    pub clip: String,
+    /// Frames evaluated.
+    pub frames: usize,
+    /// Frames without a pose.
+    pub frames_without_pose: usize,
+    /// Mean site position error, reconstruction, cm.
+    pub sensor_error_cm: f64,
+    /// Mean site position error after gait averaging, cm.
+    pub sensor_error_averaged_cm: f64,
+    /// Foot skate of the true feet (the floor of what is reachable), cm/s.
+    pub foot_skate_truth_cm_s: f64,
+    /// Foot skate of the reconstructed feet, cm/s.
+    pub foot_skate_raw_cm_s: f64,
+    /// Foot skate after gait averaging, cm/s.
+    pub foot_skate_averaged_cm_s: f64,
+    /// Foot skate after averaging and locking (the output), cm/s.
+    pub foot_skate_locked_cm_s: f64,
+    /// Share of foot-frames whose detected contact equals the true one.
+    pub contact_accuracy: f64,
+    /// Detected contacts that are true.
+    pub contact_precision: f64,
+    /// True contacts that are detected.
+    pub contact_recall: f64,
+    /// Frames with a gait phase (in an accepted cycle).
+    pub frames_with_phase: usize,
+    /// Cycles accepted for the average / found.
+    pub cycles_accepted: usize,
+    /// Cycles found.
+    pub cycles: usize,
+    /// The gait pattern of the detected contacts.
+    pub pattern: String,
+    /// The gait pattern of the true contacts.
+    pub pattern_truth: String,
+}
+
+fn site_error(a: &[Vec<DVec3>], b: &[Vec<DVec3>]) -> f64 {
+    let (mut s, mut n) = (0.0, 0);
+    for (x, y) in a.iter().zip(b) {
+        for (p, q) in x.iter().zip(y) {
+            s += (*p - *q).length();
+            n += 1;
+        }
+    }
+    s / n.max(1) as f64
+}
+
+impl AnimalReport {
+    /// Measures a track against its truth.
+    pub fn measure(name: &str, t: &AnimalTrack) -> Self {
+        let n = t.truth.len();
+        let h_truth = withers_height(&t.truth).max(0.05);
+        let truth_feet: Vec<Vec<bool>> = (0..4)
+            .map(|k| {
+                let p: Vec<DVec3> = t.truth.iter().map(|s| s[2 + k]).collect();
+                true_contacts(&p, t.fps, h_truth)
+            })
+            .collect();
+        let skate = |frames: &[Vec<DVec3>]| {
+            let mut v = Vec::new();
+            for (k, planted) in truth_feet.iter().enumerate() {
+                let p: Vec<DVec3> = frames.iter().map(|s| s[2 + k]).collect();
+                if let Some(s) = foot_skate(&p, planted, t.fps) {
+                    v.push(s);
+                }
+            }
+            100.0 * v.iter().sum::<f64>() / v.len().max(1) as f64
+        };
+        let (mut agree, mut tp, mut det, mut pos) = (0usize, 0usize, 0usize, 0usize);
+        for f in 0..n {
+            for (k, tf) in truth_feet.iter().enumerate() {
+                let (d, tr) = (t.contacts[f][k], tf[f]);
+                agree += (d == tr) as usize;
+                tp += (d && tr) as usize;
+                det += d as usize;
+                pos += tr as usize;
+            }
+        }
+        let truth_contacts: Vec<[bool; 4]> = (0..n)
+            .map(|f| [0, 1, 2, 3].map(|k| truth_feet[k][f]))
+            .collect();
+        let truth_gait = GaitAnalysis::new(&truth_contacts, t.fps, GaitParams::default());
+        Self {
+            clip: name.into(),
+            frames: n,
+            frames_without_pose: t.frames_without_pose,
+            sensor_error_cm: 100.0 * site_error(&t.raw, &t.truth),
+            sensor_error_averaged_cm: 100.0 * site_error(&t.averaged, &t.truth),
+            foot_skate_truth_cm_s: skate(&t.truth),
+            foot_skate_raw_cm_s: skate(&t.raw),
+            foot_skate_averaged_cm_s: skate(&t.averaged),
+            foot_skate_locked_cm_s: skate(&t.output),
+            contact_accuracy: agree as f64 / (4 * n).max(1) as f64,
+            contact_precision: tp as f64 / det.max(1) as f64,
+            contact_recall: tp as f64 / pos.max(1) as f64,
+            frames_with_phase: t.phase.iter().filter(|p| p.is_some()).count(),
+            cycles_accepted: t.gait.accepted(),
+            cycles: t.gait.cycles.len(),
+            pattern: t.gait.pattern.describe().into(),
+            pattern_truth: truth_gait.pattern.describe().into(),
+        }
+    }
+
+    /// Frame-weighted means of several clips' reports (counts summed; patterns not combined).
+    pub fn combine(reports: &[AnimalReport]) -> Self {
+        let n: usize = reports.iter().map(|r| r.frames).sum();
+        let w = |f: fn(&AnimalReport) -> f64| {
+            reports.iter().map(|r| f(r) * r.frames as f64).sum::<f64>() / n.max(1) as f64
+        };
+        Self {
+            clip: "all".into(),
+            frames: n,
+            frames_without_pose: reports.iter().map(|r| r.frames_without_pose).sum(),
+            sensor_error_cm: w(|r| r.sensor_error_cm),
+            sensor_error_averaged_cm: w(|r| r.sensor_error_averaged_cm),
+            foot_skate_truth_cm_s: w(|r| r.foot_skate_truth_cm_s),
+            foot_skate_raw_cm_s: w(|r| r.foot_skate_raw_cm_s),
+            foot_skate_averaged_cm_s: w(|r| r.foot_skate_averaged_cm_s),
+            foot_skate_locked_cm_s: w(|r| r.foot_skate_locked_cm_s),
+            contact_accuracy: w(|r| r.contact_accuracy),
+            contact_precision: w(|r| r.contact_precision),
+            contact_recall: w(|r| r.contact_recall),
+            frames_with_phase: reports.iter().map(|r| r.frames_with_phase).sum(),
+            cycles_accepted: reports.iter().map(|r| r.cycles_accepted).sum(),
+            cycles: reports.iter().map(|r| r.cycles).sum(),
+            pattern: String::new(),
+            pattern_truth: String::new(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::animal::procedural::{ProceduralGait, procedural_clip};
+    use crate::rig::{RigSkeleton, generate, quadruped::QuadrupedRetargeter};
+    use crate::sim::NoiseModel;
+    use crate::skeleton::Anchors;
+    use crate::solve::MdsProcrustes;
+
+    fn camel_walk(seconds: f64) -> Clip {
+        let spec = generate::camel();
+        let rig = QuadrupedRetargeter::new(
+            RigSkeleton::from_gltf(&spec.to_glb().unwrap(), "camel").unwrap(),
+        )
+        .unwrap();
+        procedural_clip(&rig, ProceduralGait::Trot, seconds, 30.0)
+    }
+
+    #[test]
+    fn the_truth_pipeline_finds_the_trot_and_locking_removes_skate() {
+        let clip = camel_walk(20.0);
+        let setup = QuadrupedSetup::for_clip(&clip, "quadruped").unwrap();
+        let t = track(&clip, &setup, None, &AnimalOptions::default()).unwrap();
+        let r = AnimalReport::measure("trot", &t);
+        assert!(r.contact_accuracy > 0.85, "{r:?}");
+        assert!(r.pattern.starts_with("trot"), "{r:?}");
+        assert!(r.cycles_accepted >= 15, "{r:?}");
+        // Averaging moves true sites a little (phase is known to a frame); locking takes the skate out.
+        assert!(r.sensor_error_averaged_cm < 1.5, "{r:?}");
+        assert!(r.foot_skate_locked_cm_s < 0.5 * r.foot_skate_averaged_cm_s, "{r:?}");
+    }
+
+    #[test]
+    fn noisy_sites_come_back_and_the_stages_help() {
+        let clip = camel_walk(30.0);
+        let setup = QuadrupedSetup::for_clip(&clip, "quadruped").unwrap();
+        let cfg = EvalConfig {
+            layout: setup.layout.clone(),
+            anchors: Anchors::square(5.0),
+            noise: NoiseModel::paper(),
+            seed: 1,
+            pair_timeout_s: 0.2,
+        };
+        let mut mds = MdsProcrustes::new(cfg.layout.clone(), cfg.anchors.clone());
+        let t = track(&clip, &setup, Some((&mut mds, &cfg)), &AnimalOptions::default()).unwrap();
+        let r = AnimalReport::measure("trot", &t);
+        assert!(r.sensor_error_cm < 40.0, "{r:?}");
+        assert!(r.sensor_error_averaged_cm < r.sensor_error_cm, "{r:?}");
+        assert!(r.foot_skate_locked_cm_s < 0.5 * r.foot_skate_raw_cm_s, "{r:?}");
+        assert!(r.contact_accuracy > 0.65, "{r:?}");
+        assert!(r.pattern.starts_with("trot"), "{r:?}");
+    }
+}

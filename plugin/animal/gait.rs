@@ -1,0 +1,457 @@
+//! Gait cycles: strikes, phase, cycle averaging, and the gait pattern.
+//!
+//! A *strike* is the frame a foot plants. One cycle runs from a strike of the reference foot to its next
+//! strike; a frame's phase is its position in the cycle (0 to 1). Cycles whose length is far from the median
+//! are rejected, and so are cycles whose shape (after resampling to a fixed number of phase bins) lies far
+//! from the others (median + k·MAD of the distance to the per-bin mean). The accepted cycles are averaged bin
+//! by bin: positions by their mean, rotations by a sign-aligned quaternion mean. The average cycle then
+//! denoises each frame (a blend towards the template at its phase) and fills what was not measured.
+//!
+//! The pattern — which feet move together — comes from each foot's mean strike phase relative to the
+//! reference foot (circular means).
+
+use super::FEET;
+use glam::{DQuat, DVec3};
+use std::f64::consts::TAU;
+
+/// Settings of the cycle analysis.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GaitParams {
+    /// Phase bins of the averaged cycle.
+    pub bins: usize,
+    /// The foot whose strikes delimit cycles (index into [`FEET`]).
+    pub reference_foot: usize,
+    /// Cycles shorter or longer than the median by more than this fraction are rejected.
+    pub duration_tolerance: f64,
+    /// Cycles whose distance to the mean shape exceeds median + `outlier_k` · MAD are rejected.
+    pub outlier_k: f64,
+    /// Fewer accepted cycles than this give no template.
+    pub min_cycles: usize,
+}
+
+impl Default for GaitParams {
+    fn default() -> Self {
+        Self {
+            bins: 32,
+            reference_foot: 0,
+            duration_tolerance: 0.4,
+            outlier_k: 3.0,
+            min_cycles: 3,
+        }
+    }
+}
+
+/// One cycle of the reference foot: frames `start..end` (`end` is the next strike).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Cycle {
+    /// First frame (a strike).
+    pub start: usize,
+    /// One past the last frame (the next strike).
+    pub end: usize,
+    /// Kept for the average.
+    pub accepted: bool,
+}
+
+/// Which feet move together.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GaitPattern {
+    /// Every foot strikes at a different time (walk).
+    FourBeat,
+    /// Diagonal pairs together.
+    Trot,
+    /// Lateral pairs together.
+    Pace,
+    /// Front pair and rear pair together.
+    Bound,
+    /// All four together.
+    Pronk,
+    /// Some feet together, in no pattern above (canter, gallop, transitions).
+    Irregular,
+    /// Not enough strikes to tell.
+    Unknown,
+}
+
+impl GaitPattern {
+    /// A short description naming the feet that move together.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::FourBeat => "four-beat (walk): each foot on its own",
+            Self::Trot => "trot: front left + rear right, front right + rear left",
+            Self::Pace => "pace: front left + rear left, front right + rear right",
+            Self::Bound => "bound: front pair, rear pair",
+            Self::Pronk => "pronk: all four together",
+            Self::Irregular => "irregular: some feet together, no symmetric pattern",
+            Self::Unknown => "unknown: too few strikes",
+        }
+    }
+}
+
+/// Strikes, cycles and the pattern of a run of contacts.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GaitAnalysis {
+    /// Strike frames of each foot.
+    pub strikes: [Vec<usize>; 4],
+    /// Cycles of the reference foot.
+    pub cycles: Vec<Cycle>,
+    /// Mean strike phase of each foot relative to the reference foot (0 for it; `None` without strikes).
+    pub offsets: [Option<f64>; 4],
+    /// The pattern the offsets show.
+    pub pattern: GaitPattern,
+    /// Median cycle length, seconds.
+    pub period_s: Option<f64>,
+    params: GaitParams,
+}
+
+fn circ_dist(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(1.0);
+    d.min(1.0 - d)
+}
+
+impl GaitAnalysis {
+    /// Analyses per-frame contacts (four feet in [`FEET`] order) at `fps`.
+    pub fn new(contacts: &[[bool; 4]], fps: f64, params: GaitParams) -> Self {
+        let mut strikes: [Vec<usize>; 4] = Default::default();
+        for f in 1..contacts.len() {
+            for k in 0..4 {
+                if contacts[f][k] && !contacts[f - 1][k] {
+                    strikes[k].push(f);
+                }
+            }
+        }
+        let r = params.reference_foot.min(3);
+        let mut cycles: Vec<Cycle> = strikes[r]
+            .windows(2)
+            .map(|w| Cycle {
+                start: w[0],
+                end: w[1],
+                accepted: true,
+            })
+            .collect();
+        let mut lens: Vec<usize> = cycles.iter().map(|c| c.end - c.start).collect();
+        lens.sort();
+        let median = lens.get(lens.len() / 2).copied();
+        if let Some(m) = median {
+            for c in &mut cycles {
+                let l = (c.end - c.start) as f64;
+                c.accepted = (l - m as f64).abs() <= params.duration_tolerance * m as f64;
+            }
+        }
+        let mut offsets = [None; 4];
+        for (k, off) in offsets.iter_mut().enumerate() {
+            let (mut s, mut c, mut n) = (0.0, 0.0, 0);
+            for cy in cycles.iter().filter(|c| c.accepted) {
+                for &t in strikes[k].iter().filter(|&&t| t >= cy.start && t < cy.end) {
+                    let ph = (t - cy.start) as f64 / (cy.end - cy.start) as f64;
+                    s += (TAU * ph).sin();
+                    c += (TAU * ph).cos();
+                    n += 1;
+                }
+            }
+            if n > 0 {
+                *off = Some((s.atan2(c) / TAU).rem_euclid(1.0));
+            }
+        }
+        let pattern = Self::classify(&offsets);
+        Self {
+            strikes,
+            cycles,
+            offsets,
+            pattern,
+            period_s: median.map(|m| m as f64 / fps),
+            params,
+        }
+    }
+
+    fn classify(offsets: &[Option<f64>; 4]) -> GaitPattern {
+        let Some(o) = offsets.iter().copied().collect::<Option<Vec<f64>>>() else {
+            return GaitPattern::Unknown;
+        };
+        let together = |a: usize, b: usize| circ_dist(o[a], o[b]) < 0.125;
+        let (fl, fr, rl, rr) = (0, 1, 2, 3);
+        if together(fl, fr) && together(rl, rr) && together(fl, rl) {
+            GaitPattern::Pronk
+        } else if together(fl, rr) && together(fr, rl) && !together(fl, fr) {
+            GaitPattern::Trot
+        } else if together(fl, rl) && together(fr, rr) && !together(fl, fr) {
+            GaitPattern::Pace
+        } else if together(fl, fr) && together(rl, rr) {
+            GaitPattern::Bound
+        } else if (0..4).all(|a| (a + 1..4).all(|b| !together(a, b))) {
+            GaitPattern::FourBeat
+        } else {
+            GaitPattern::Irregular
+        }
+    }
+
+    /// The phase of frame `f` (0 to 1) when it lies in an accepted cycle.
+    pub fn phase(&self, f: usize) -> Option<f64> {
+        self.cycles
+            .iter()
+            .find(|c| c.accepted && f >= c.start && f < c.end)
+            .map(|c| (f - c.start) as f64 / (c.end - c.start) as f64)
+    }
+
+    /// Accepted cycles.
+    pub fn accepted(&self) -> usize {
+        self.cycles.iter().filter(|c| c.accepted).count()
+    }
+
+    /// Averages the accepted cycles of per-frame `positions` (channels per frame, in a body frame) and
+    /// `rotations` (per frame; may be empty). Rejects shape outliers first (and marks them). `None` when
+    /// fewer than `min_cycles` cycles remain.
+    pub fn average(
+        &mut self,
+        positions: &[Vec<DVec3>],
+        rotations: &[Vec<DQuat>],
+    ) -> Option<GaitTemplate> {
+        let bins = self.params.bins.max(2);
+        let sample = |c: &Cycle, b: usize| -> (Vec<DVec3>, Vec<DQuat>) {
+            let x = c.start as f64 + (b as f64 + 0.5) / bins as f64 * (c.end - c.start) as f64;
+            let i = (x.floor() as usize).min(c.end - 1);
+            let j = (i + 1).min(positions.len() - 1);
+            let a = x - i as f64;
+            let p = positions[i]
+                .iter()
+                .zip(&positions[j])
+                .map(|(p, q)| p.lerp(*q, a))
+                .collect();
+            let r = if rotations.is_empty() {
+                Vec::new()
+            } else {
+                rotations[i]
+                    .iter()
+                    .zip(&rotations[j])
+                    .map(|(p, q)| {
+                        let q = if p.dot(*q) < 0.0 { -*q } else { *q };
+                        p.slerp(q, a)
+                    })
+                    .collect()
+            };
+            (p, r)
+        };
+        let resampled: Vec<(usize, Vec<(Vec<DVec3>, Vec<DQuat>)>)> = self
+            .cycles
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c.accepted && c.end <= positions.len())
+            .map(|(k, c)| (k, (0..bins).map(|b| sample(c, b)).collect()))
+            .collect();
+        if resampled.len() < self.params.min_cycles {
+            return None;
+        }
+        let mean_of = |set: &[&Vec<(Vec<DVec3>, Vec<DQuat>)>]| -> Vec<Vec<DVec3>> {
+            (0..bins)
+                .map(|b| {
+                    let ch = set[0][b].0.len();
+                    (0..ch)
+                        .map(|c| set.iter().map(|cy| cy[b].0[c]).sum::<DVec3>() / set.len() as f64)
+                        .collect()
+                })
+                .collect()
+        };
+        let all: Vec<&Vec<_>> = resampled.iter().map(|r| &r.1).collect();
+        let mean = mean_of(&all);
+        let dist: Vec<f64> = all
+            .iter()
+            .map(|cy| {
+                let mut s = 0.0;
+                let mut n = 0;
+                for b in 0..bins {
+                    for (p, m) in cy[b].0.iter().zip(&mean[b]) {
+                        s += (*p - *m).length_squared();
+                        n += 1;
+                    }
+                }
+                (s / n.max(1) as f64).sqrt()
+            })
+            .collect();
+        let mut sorted = dist.clone();
+        sorted.sort_by(f64::total_cmp);
+        let med = sorted[sorted.len() / 2];
+        let mut dev: Vec<f64> = dist.iter().map(|d| (d - med).abs()).collect();
+        dev.sort_by(f64::total_cmp);
+        let mad = 1.4826 * dev[dev.len() / 2];
+        let limit = med + self.params.outlier_k * mad.max(1e-6);
+        let mut kept = Vec::new();
+        for ((k, cy), d) in resampled.iter().zip(&dist) {
+            if *d > limit {
+                self.cycles[*k].accepted = false;
+            } else {
+                kept.push(cy);
+            }
+        }
+        if kept.len() < self.params.min_cycles {
+            return None;
+        }
+        let positions = mean_of(&kept);
+        let rotations = (0..bins)
+            .map(|b| {
+                let ch = kept[0][b].1.len();
+                (0..ch)
+                    .map(|c| mean_rotation(kept.iter().map(|cy| cy[b].1[c])))
+                    .collect()
+            })
+            .collect();
+        Some(GaitTemplate {
+            positions,
+            rotations,
+            cycles: kept.len(),
+        })
+    }
+}
+
+/// The mean of unit quaternions that lie close together: each is flipped into the first one's hemisphere
+/// (q and −q are the same rotation), summed, and normalised.
+pub fn mean_rotation(qs: impl IntoIterator<Item = DQuat>) -> DQuat {
+    let mut it = qs.into_iter();
+    let Some(first) = it.next() else {
+        return DQuat::IDENTITY;
+    };
+    let mut sum = glam::DVec4::from(first);
+    for q in it {
+        let v = glam::DVec4::from(q);
+        sum += if v.dot(glam::DVec4::from(first)) < 0.0 {
+            -v
+        } else {
+            v
+        };
+    }
+    DQuat::from_vec4(sum).normalize()
+}
+
+/// An averaged gait cycle: per phase bin, the mean of each position and rotation channel.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GaitTemplate {
+    /// `positions[bin][channel]`, in the body frame the cycles were given in.
+    pub positions: Vec<Vec<DVec3>>,
+    /// `rotations[bin][channel]` (empty channels when none were given).
+    pub rotations: Vec<Vec<DQuat>>,
+    /// Cycles averaged.
+    pub cycles: usize,
+}
+
+impl GaitTemplate {
+    /// Positions at `phase` (0 to 1), interpolated between bins (the cycle wraps around).
+    pub fn positions_at(&self, phase: f64) -> Vec<DVec3> {
+        let bins = self.positions.len();
+        let x = phase.rem_euclid(1.0) * bins as f64 - 0.5;
+        let i = x.floor().rem_euclid(bins as f64) as usize;
+        let j = (i + 1) % bins;
+        let a = x - x.floor();
+        self.positions[i]
+            .iter()
+            .zip(&self.positions[j])
+            .map(|(p, q)| p.lerp(*q, a))
+            .collect()
+    }
+
+    /// Rotations at `phase`, interpolated between bins.
+    pub fn rotations_at(&self, phase: f64) -> Vec<DQuat> {
+        let bins = self.rotations.len();
+        let x = phase.rem_euclid(1.0) * bins as f64 - 0.5;
+        let i = x.floor().rem_euclid(bins as f64) as usize;
+        let j = (i + 1) % bins;
+        let a = x - x.floor();
+        self.rotations[i]
+            .iter()
+            .zip(&self.rotations[j])
+            .map(|(p, q)| {
+                let q = if p.dot(*q) < 0.0 { -*q } else { *q };
+                p.slerp(q, a)
+            })
+            .collect()
+    }
+
+    /// Denoises one frame's body-frame positions: each moves `weight` of the way to the template at `phase`;
+    /// a channel not measured (`valid[c]` false) takes the template's value.
+    pub fn apply(&self, observed: &[DVec3], valid: &[bool], phase: f64, weight: f64) -> Vec<DVec3> {
+        self.positions_at(phase)
+            .into_iter()
+            .zip(observed.iter().zip(valid))
+            .map(|(t, (o, v))| if *v { o.lerp(t, weight) } else { t })
+            .collect()
+    }
+}
+
+/// Names the feet of a pattern's pairs for reports: `front_left+rear_right` …
+pub fn foot_name(k: usize) -> &'static str {
+    FEET[k]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Contacts of a regular gait: each foot planted for `duty` of a `period`-frame cycle, starting at its
+    /// phase offset.
+    fn gait(offsets: [f64; 4], period: usize, duty: f64, cycles: usize) -> Vec<[bool; 4]> {
+        (0..period * cycles)
+            .map(|f| {
+                offsets.map(|o| ((f as f64 / period as f64 - o).rem_euclid(1.0)) < duty)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn patterns_are_named_by_the_feet_that_move_together() {
+        let cases = [
+            ([0.0, 0.5, 0.5, 0.0], GaitPattern::Trot),
+            ([0.0, 0.5, 0.0, 0.5], GaitPattern::Pace),
+            ([0.0, 0.0, 0.5, 0.5], GaitPattern::Bound),
+            ([0.0, 0.5, 0.75, 0.25], GaitPattern::FourBeat),
+            ([0.0, 0.0, 0.0, 0.0], GaitPattern::Pronk),
+        ];
+        for (off, want) in cases {
+            let c = gait(off, 30, 0.4, 8);
+            let g = GaitAnalysis::new(&c, 30.0, GaitParams::default());
+            assert_eq!(g.pattern, want, "{off:?}: offsets {:?}", g.offsets);
+            assert!((g.period_s.unwrap() - 1.0).abs() < 1e-9);
+        }
+        let g = GaitAnalysis::new(&[[false; 4]; 10], 30.0, GaitParams::default());
+        assert_eq!(g.pattern, GaitPattern::Unknown);
+    }
+
+    #[test]
+    fn averaging_removes_noise_rejects_an_odd_cycle_and_fills_gaps() {
+        let period = 30;
+        let c = gait([0.0, 0.5, 0.5, 0.0], period, 0.5, 12);
+        let clean = |f: usize| {
+            let ph = (f % period) as f64 / period as f64;
+            vec![DVec3::new(0.0, (TAU * ph).sin(), (TAU * ph).cos())]
+        };
+        let mut rng = crate::sim::rng::Rng::stream(7, 0);
+        let mut noisy: Vec<Vec<DVec3>> = (0..c.len())
+            .map(|f| {
+                let n = DVec3::new(rng.normal(), rng.normal(), rng.normal()) * 0.1;
+                vec![clean(f)[0] + n]
+            })
+            .collect();
+        // Cycle 5 is something else entirely (a stumble).
+        for p in noisy.iter_mut().skip(5 * period).take(period) {
+            p[0] += DVec3::new(0.0, 3.0, 0.0);
+        }
+        let rots: Vec<Vec<DQuat>> = (0..c.len())
+            .map(|f| vec![DQuat::from_rotation_y(0.1 * (f % period) as f64 / period as f64) * if f % 2 == 0 { 1.0 } else { -1.0 }])
+            .collect();
+        let mut g = GaitAnalysis::new(&c, 30.0, GaitParams::default());
+        let t = g.average(&noisy, &rots).unwrap();
+        assert!(!g.cycles[4].accepted, "the stumble starts at the 5th strike: {:?}", g.cycles);
+        assert_eq!(t.cycles, g.accepted());
+        let (mut before, mut after, mut n) = (0.0, 0.0, 0);
+        for f in period..c.len() {
+            if let Some(ph) = g.phase(f) {
+                let out = t.apply(&noisy[f], &[true], ph, 1.0);
+                before += (noisy[f][0] - clean(f)[0]).length();
+                after += (out[0] - clean(f)[0]).length();
+                n += 1;
+            }
+        }
+        assert!(after / n as f64 <= 0.5 * before / n as f64, "{} vs {}", after / n as f64, before / n as f64);
+        // A channel not measured comes from the template.
+        let filled = t.apply(&[DVec3::splat(9.0)], &[false], 0.25, 0.0);
+        assert!((filled[0] - clean(period / 4)[0]).length() < 0.15);
+        // Sign-aligned rotation mean: q and −q alternate but the mean is the rotation (0.05 rad at mid-cycle).
+        let r = t.rotations_at(0.5)[0];
+        assert!(r.angle_between(DQuat::from_rotation_y(0.05)) < 0.005, "{r:?}");
+    }
+}
