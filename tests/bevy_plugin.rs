@@ -680,3 +680,87 @@ fn a_driven_rig_reimports_in_bevy_with_one_animation_of_the_right_length() {
         anim.duration()
     );
 }
+
+#[test]
+fn a_quadruped_rig_follows_simulated_sites_with_contacts_and_the_gait_pattern() {
+    use bevy::gltf::GltfAssetLabel;
+    use bevy::world_serialization::WorldAssetRoot;
+    use wip_mocap::animal::QuadrupedSetup;
+    use wip_mocap::animal::gait::GaitPattern;
+    use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
+    let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
+    let bytes = std::fs::read(format!("{assets}/rigs/camel.glb")).unwrap();
+    let rt = wip_mocap::rig::quadruped::QuadrupedRetargeter::new(
+        wip_mocap::rig::RigSkeleton::from_gltf(&bytes, "camel.glb").unwrap(),
+    )
+    .unwrap();
+    let clip = procedural_clip(&rt, ProceduralGait::Trot, 14.0, 30.0);
+    let setup = QuadrupedSetup::for_clip(&clip, "quadruped").unwrap();
+    let mut app = gltf_app(assets);
+    app.insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
+        STEP,
+    )))
+    .add_plugins(WipMocapPlugin::new().build().disable::<MocapGizmosPlugin>());
+    app.finish();
+    app.cleanup();
+    let cfg = SimConfig {
+        layout: setup.layout.clone(),
+        anchors: Anchors::square(10.0),
+        noise: NoiseModel::Clean,
+        seed: 0,
+    };
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_simulated(&clip, &cfg);
+    let subject = app
+        .world_mut()
+        .spawn(MocapSubject::new(source, "subject").with_solver(SubjectSolver::Mds))
+        .id();
+    let scene = app
+        .world()
+        .resource::<AssetServer>()
+        .load(GltfAssetLabel::Scene(0).from_asset("rigs/camel.glb"));
+    let root = app
+        .world_mut()
+        .spawn((
+            WorldAssetRoot(scene),
+            MocapQuadruped::from_gltf(subject, &bytes, "camel.glb").unwrap(),
+        ))
+        .id();
+    let steps = (13.0 / STEP) as usize;
+    for _ in 0..steps {
+        app.update();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    assert!(app.world().get::<MocapQuadruped>(root).unwrap().is_bound());
+    let gait = app.world().get::<MocapGait>(root).unwrap().clone();
+    assert_eq!(gait.pattern, GaitPattern::Trot, "{gait:?}");
+    assert!(gait.strikes.iter().all(|&s| s >= 6), "{gait:?}");
+    let period = gait.period_s.unwrap();
+    let want = 0.75 * 1.85f64.sqrt(); // the procedural trot's period for a 1.85 m withers height
+    assert!((period - want).abs() < 0.1, "period {period} vs {want}");
+    // The rig's hooves are on their (locked) targets.
+    let targets = gait.targets.unwrap();
+    let mut q = app.world_mut().query::<(&Name, &GlobalTransform)>();
+    for (k, name) in [
+        "FrontLeftHoof",
+        "FrontRightHoof",
+        "RearLeftHoof",
+        "RearRightHoof",
+    ]
+    .iter()
+    .enumerate()
+    {
+        let p = q
+            .iter(app.world())
+            .find(|(n, _)| n.as_str() == *name)
+            .map(|(_, g)| g.translation())
+            .unwrap();
+        assert!(
+            (p - targets.feet[k]).length() < 0.02,
+            "{name}: {p} vs {}",
+            targets.feet[k]
+        );
+    }
+}

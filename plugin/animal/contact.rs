@@ -130,7 +130,11 @@ impl ContactDetector {
             s.smoothed = Some(smoothed);
             s.last_t = t;
             s.history.push_back((t, smoothed.y, s.speed));
-            while s.history.front().is_some_and(|&(t0, _, _)| t - t0 > p.floor_window_s) {
+            while s
+                .history
+                .front()
+                .is_some_and(|&(t0, _, _)| t - t0 > p.floor_window_s)
+            {
                 s.history.pop_front();
             }
             let pct = |mut v: Vec<f64>, q: f64| {
@@ -265,7 +269,11 @@ mod tests {
                 (k * 0.5, 0.02, true)
             } else {
                 let s = (ph - 0.6) / 0.4;
-                (k * 0.5 + 0.5 * s, 0.02 + 0.12 * (std::f64::consts::PI * s).sin(), false)
+                (
+                    k * 0.5 + 0.5 * s,
+                    0.02 + 0.12 * (std::f64::consts::PI * s).sin(),
+                    false,
+                )
             };
             p.push(DVec3::new(x, y, 0.0));
             c.push(down);

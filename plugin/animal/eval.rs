@@ -121,9 +121,10 @@ pub fn track(
                     }
                     Err(_) => {
                         missing += 1;
-                        let held = raw.last().cloned().unwrap_or_else(|| {
-                            sites.iter().map(|&j| placed.frame(f)[j]).collect()
-                        });
+                        let held = raw
+                            .last()
+                            .cloned()
+                            .unwrap_or_else(|| sites.iter().map(|&j| placed.frame(f)[j]).collect());
                         raw.push(held);
                         valid.push(vec![false; sites.len()]);
                     }
@@ -366,7 +367,10 @@ mod tests {
         assert!(r.cycles_accepted >= 15, "{r:?}");
         // Averaging moves true sites a little (phase is known to a frame); locking takes the skate out.
         assert!(r.sensor_error_averaged_cm < 1.5, "{r:?}");
-        assert!(r.foot_skate_locked_cm_s < 0.5 * r.foot_skate_averaged_cm_s, "{r:?}");
+        assert!(
+            r.foot_skate_locked_cm_s < 0.5 * r.foot_skate_averaged_cm_s,
+            "{r:?}"
+        );
     }
 
     #[test]
@@ -381,11 +385,20 @@ mod tests {
             pair_timeout_s: 0.2,
         };
         let mut mds = MdsProcrustes::new(cfg.layout.clone(), cfg.anchors.clone());
-        let t = track(&clip, &setup, Some((&mut mds, &cfg)), &AnimalOptions::default()).unwrap();
+        let t = track(
+            &clip,
+            &setup,
+            Some((&mut mds, &cfg)),
+            &AnimalOptions::default(),
+        )
+        .unwrap();
         let r = AnimalReport::measure("trot", &t);
         assert!(r.sensor_error_cm < 40.0, "{r:?}");
         assert!(r.sensor_error_averaged_cm < r.sensor_error_cm, "{r:?}");
-        assert!(r.foot_skate_locked_cm_s < 0.5 * r.foot_skate_raw_cm_s, "{r:?}");
+        assert!(
+            r.foot_skate_locked_cm_s < 0.5 * r.foot_skate_raw_cm_s,
+            "{r:?}"
+        );
         assert!(r.contact_accuracy > 0.65, "{r:?}");
         assert!(r.pattern.starts_with("trot"), "{r:?}");
     }

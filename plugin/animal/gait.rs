@@ -386,9 +386,7 @@ mod tests {
     /// phase offset.
     fn gait(offsets: [f64; 4], period: usize, duty: f64, cycles: usize) -> Vec<[bool; 4]> {
         (0..period * cycles)
-            .map(|f| {
-                offsets.map(|o| ((f as f64 / period as f64 - o).rem_euclid(1.0)) < duty)
-            })
+            .map(|f| offsets.map(|o| ((f as f64 / period as f64 - o).rem_euclid(1.0)) < duty))
             .collect()
     }
 
@@ -431,11 +429,20 @@ mod tests {
             p[0] += DVec3::new(0.0, 3.0, 0.0);
         }
         let rots: Vec<Vec<DQuat>> = (0..c.len())
-            .map(|f| vec![DQuat::from_rotation_y(0.1 * (f % period) as f64 / period as f64) * if f % 2 == 0 { 1.0 } else { -1.0 }])
+            .map(|f| {
+                vec![
+                    DQuat::from_rotation_y(0.1 * (f % period) as f64 / period as f64)
+                        * if f % 2 == 0 { 1.0 } else { -1.0 },
+                ]
+            })
             .collect();
         let mut g = GaitAnalysis::new(&c, 30.0, GaitParams::default());
         let t = g.average(&noisy, &rots).unwrap();
-        assert!(!g.cycles[4].accepted, "the stumble starts at the 5th strike: {:?}", g.cycles);
+        assert!(
+            !g.cycles[4].accepted,
+            "the stumble starts at the 5th strike: {:?}",
+            g.cycles
+        );
         assert_eq!(t.cycles, g.accepted());
         let (mut before, mut after, mut n) = (0.0, 0.0, 0);
         for f in period..c.len() {
@@ -446,12 +453,20 @@ mod tests {
                 n += 1;
             }
         }
-        assert!(after / n as f64 <= 0.5 * before / n as f64, "{} vs {}", after / n as f64, before / n as f64);
+        assert!(
+            after / n as f64 <= 0.5 * before / n as f64,
+            "{} vs {}",
+            after / n as f64,
+            before / n as f64
+        );
         // A channel not measured comes from the template.
         let filled = t.apply(&[DVec3::splat(9.0)], &[false], 0.25, 0.0);
         assert!((filled[0] - clean(period / 4)[0]).length() < 0.15);
         // Sign-aligned rotation mean: q and −q alternate but the mean is the rotation (0.05 rad at mid-cycle).
         let r = t.rotations_at(0.5)[0];
-        assert!(r.angle_between(DQuat::from_rotation_y(0.05)) < 0.005, "{r:?}");
+        assert!(
+            r.angle_between(DQuat::from_rotation_y(0.05)) < 0.005,
+            "{r:?}"
+        );
     }
 }

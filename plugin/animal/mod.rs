@@ -90,9 +90,8 @@ impl QuadrupedParts {
                 chain.push(p);
                 j = p;
             }
-            let attach = parents[j].ok_or_else(|| {
-                format!("the leg of `{}` reaches the skeleton's root", names[f])
-            })?;
+            let attach = parents[j]
+                .ok_or_else(|| format!("the leg of `{}` reaches the skeleton's root", names[f]))?;
             chain.reverse();
             chains.push((attach, chain));
         }
@@ -102,8 +101,15 @@ impl QuadrupedParts {
         if attaches.len() != 2 || chains.iter().filter(|c| c.0 == attaches[0]).count() != 2 {
             return Err(format!(
                 "the four feet ({}) must branch off the body in two pairs; they branch off at {}",
-                feet.iter().map(|&f| names[f].as_str()).collect::<Vec<_>>().join(", "),
-                attaches.iter().map(|&a| names[a].as_str()).collect::<Vec<_>>().join(", ")
+                feet.iter()
+                    .map(|&f| names[f].as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                attaches
+                    .iter()
+                    .map(|&a| names[a].as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ));
         }
         // The withers is the attachment nearer the head, the pelvis the other.
@@ -131,8 +137,7 @@ impl QuadrupedParts {
                     None
                 }
             });
-            let is_left =
-                named.unwrap_or_else(|| (rest[chain[0]] - rest[attach]).dot(left) > 0.0);
+            let is_left = named.unwrap_or_else(|| (rest[chain[0]] - rest[attach]).dot(left) > 0.0);
             let slot = match (front, is_left) {
                 (true, true) => 0,
                 (true, false) => 1,
@@ -292,9 +297,23 @@ impl QuadrupedSetup {
     /// (see [`QuadrupedExtras::parse`]).
     pub fn for_clip(clip: &crate::motion::Clip, layout: &str) -> Result<Self, String> {
         let extras = QuadrupedExtras::parse(layout)?;
-        let parts = QuadrupedParts::detect(&clip.skeleton.names, &clip.skeleton.parents, clip.frame(0))
-            .map_err(|e| format!("{}: {e}", clip.source))?;
+        let parts =
+            QuadrupedParts::detect(&clip.skeleton.names, &clip.skeleton.parents, clip.frame(0))
+                .map_err(|e| format!("{}: {e}", clip.source))?;
         let layout = quadruped_layout(layout, &clip.skeleton, &parts, extras)?;
+        Ok(Self { parts, layout })
+    }
+
+    /// The layout named `layout` on a quadruped rig's own skeleton (for captures and recordings whose
+    /// tags are named after the rig's joints).
+    pub fn for_rig(
+        rig: &crate::rig::quadruped::QuadrupedRetargeter,
+        layout: &str,
+    ) -> Result<Self, String> {
+        let extras = QuadrupedExtras::parse(layout)?;
+        let set = rig.skeleton().joint_set("rig");
+        let parts = rig.parts().clone();
+        let layout = quadruped_layout(layout, &set, &parts, extras)?;
         Ok(Self { parts, layout })
     }
 }
@@ -360,10 +379,18 @@ mod tests {
             assert_eq!(name(p.head()), "Head");
             assert_eq!(
                 p.feet().map(name),
-                ["FrontLeftHoof", "FrontRightHoof", "RearLeftHoof", "RearRightHoof"]
+                [
+                    "FrontLeftHoof",
+                    "FrontRightHoof",
+                    "RearLeftHoof",
+                    "RearRightHoof"
+                ]
             );
             assert_eq!(p.legs[0].len(), 4);
-            assert_eq!(p.tail.iter().map(|&j| name(j)).collect::<Vec<_>>(), ["Tail1", "Tail2"]);
+            assert_eq!(
+                p.tail.iter().map(|&j| name(j)).collect::<Vec<_>>(),
+                ["Tail1", "Tail2"]
+            );
         }
     }
 

@@ -7,7 +7,6 @@
 
 use crate::motion::Clip;
 use crate::rig::quadruped::{QuadrupedRetargeter, QuadrupedTargets};
-use crate::skeleton::JointSet;
 use glam::{DVec3, Quat, Vec3};
 use std::f32::consts::PI;
 
@@ -92,13 +91,7 @@ pub fn procedural_clip(
         let pose = rig.solve(&targets);
         joints.extend(pose.world.iter().map(|p| p.as_dvec3()));
     }
-    let joint_list: Vec<(&str, Option<usize>)> = sk
-        .names
-        .iter()
-        .zip(&sk.parents)
-        .map(|(n, p)| (n.as_str(), *p))
-        .collect();
-    let skeleton = JointSet::new("rig", &joint_list).expect("a rig's joints form a tree");
+    let skeleton = sk.joint_set("rig");
     Clip {
         name: format!("{gait:?}").to_lowercase(),
         source: "<procedural>".into(),

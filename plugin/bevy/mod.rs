@@ -28,6 +28,7 @@
 //! | [`MocapReconstructionPlugin`] | [`MocapSubject`] → [`MocapPose`], solvers on worker threads, the `.onnx` asset loader |
 //! | [`MocapJointsPlugin`] | the IK hook: [`MocapJoint`] entities follow their subject's joints |
 //! | [`MocapRigPlugin`] | [`MocapRig`]: a spawned humanoid glTF rig follows its subject (retargeting + limb IK) |
+//! | [`MocapQuadrupedPlugin`] | [`MocapQuadruped`]: a spawned quadruped glTF rig follows its subject's sites (contacts, foot locking, gait phase in [`MocapGait`], quadruped IK) |
 //! | [`MocapGizmosPlugin`] | debug gizmos: bones, sites, anchors, links coloured by quality and age |
 //! | `MocapUiPlugin` (feature `egui`) | egui panels: devices (status, per-link rate, age, quality) and subjects (solver, latency, dropped frames) |
 //!
@@ -41,12 +42,14 @@
 //! | `submit_frames` | `PreUpdate` | [`MocapSystems::Reconstruct`] (after `collect_poses`) | assembles due frames and hands them to the solver workers without waiting; writes [`SubjectLost`] |
 //! | `drive_joints` | `PostUpdate` | [`MocapSystems::SolveIk`] | writes the `Transform` of every [`MocapJoint`] |
 //! | `drive_rigs` | `PostUpdate` | [`MocapSystems::SolveIk`] (after `AnimationSystems`) | binds each [`MocapRig`]'s joints by `Name`, pauses its `AnimationPlayer`s, writes its joints' `Transform`s |
+//! | `quadruped_gait` | `PostUpdate` | [`MocapSystems::Gait`] | foot contacts, locking, strikes, phase and pattern of each [`MocapQuadruped`] into its [`MocapGait`] |
+//! | `drive_quadrupeds` | `PostUpdate` | [`MocapSystems::SolveIk`] | binds each [`MocapQuadruped`]'s joints, writes them from quadruped IK |
 //! | `draw_mocap_gizmos` | `PostUpdate` | [`MocapSystems::Gizmos`] | draws the debug gizmos |
 //! | `mocap_panels` (feature `egui`) | `EguiPrimaryContextPass` | — | draws the egui panels |
 //!
 //! Set order: `ReadDevices` → `Reconstruct` in `PreUpdate` (so `Update` systems see this frame's pose);
-//! `Gait` → `SolveIk` → `Gizmos` in `PostUpdate`, all before `TransformSystems::Propagate`. `Gait` holds no
-//! system of ours yet: it is the ordering point for foot-contact and gait systems, which run before IK.
+//! `Gait` → `SolveIk` → `Gizmos` in `PostUpdate`, all before `TransformSystems::Propagate`. `Gait` is where
+//! foot contacts and gait phase are computed, before IK uses them.
 //!
 //! # Time
 //!
@@ -60,6 +63,7 @@ mod asset;
 mod devices;
 mod gizmos;
 mod joints;
+mod quadruped;
 mod reconstruction;
 mod rig;
 #[cfg(feature = "egui")]
@@ -72,6 +76,7 @@ pub use devices::{
 };
 pub use gizmos::{MocapGizmos, MocapGizmosPlugin};
 pub use joints::{MocapJoint, MocapJointsPlugin, spawn_joint_proxies};
+pub use quadruped::{MocapGait, MocapQuadruped, MocapQuadrupedPlugin};
 pub use reconstruction::{
     MocapPose, MocapReconstructionPlugin, MocapSettings, MocapSubject, MocapSubjectStatus,
     SolverFactory, SubjectFound, SubjectLost, SubjectSolver,
@@ -214,6 +219,7 @@ impl PluginGroup for WipMocapPlugin {
             })
             .add(MocapJointsPlugin)
             .add(MocapRigPlugin)
+            .add(MocapQuadrupedPlugin)
             .add(MocapGizmosPlugin);
         #[cfg(feature = "egui")]
         let group = group.add(MocapUiPlugin);

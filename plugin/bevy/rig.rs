@@ -75,37 +75,10 @@ fn drive_rigs(
 ) {
     for (root, mut rig) in &mut rigs {
         if rig.joints.is_none() {
-            // Bind (the scene may not be spawned yet). The skin's own joint list is exact (glTF skin order =
-            // the skeleton's order); names are the fallback for hierarchies built without a skinned mesh.
-            let below: Vec<Entity> = children.iter_descendants(root).chain([root]).collect();
             let sk = rig.retargeter.skeleton();
-            let from_skin = below.iter().find_map(|e| {
-                let skin = skins.get(*e).ok()?;
-                let matches = skin.joints.len() == sk.len()
-                    && skin
-                        .joints
-                        .iter()
-                        .zip(&sk.names)
-                        .all(|(j, n)| names.get(*j).is_ok_and(|x| x.as_str() == n));
-                matches.then(|| skin.joints.clone())
-            });
-            let found: Option<Vec<Entity>> = from_skin.or_else(|| {
-                sk.names
-                    .iter()
-                    .map(|n| {
-                        below
-                            .iter()
-                            .copied()
-                            .find(|e| names.get(*e).is_ok_and(|x| x.as_str() == n))
-                    })
-                    .collect()
-            });
-            let Some(found) = found else { continue };
-            for e in &below {
-                if let Ok(mut p) = players.get_mut(*e) {
-                    p.pause_all();
-                }
-            }
+            let Some(found) = bind_joints(root, sk, &children, &names, &skins, &mut players) else {
+                continue;
+            };
             rig.joints = Some(found);
         }
         let Ok(pose) = poses.get(rig.subject) else {
@@ -124,18 +97,69 @@ fn drive_rigs(
         let Some(bound) = rig.joints.as_ref() else {
             continue;
         };
-        for (k, e) in bound.iter().enumerate() {
-            let Ok(mut tf) = transforms.get_mut(*e) else {
-                continue;
-            };
-            // The entity's own transform: the joint's local transform without the non-joint nodes above it.
-            let m = sk.prefix[k].inverse() * out.local[k].matrix();
-            let (scale, rotation, translation) = m.to_scale_rotation_translation();
-            *tf = Transform {
-                translation,
-                rotation,
-                scale,
-            };
+        write_joints(bound, sk, &out.local, &mut transforms);
+    }
+}
+
+/// Finds the joint entities of `sk` below `root` — the skin's own joint list when it matches (glTF skin
+/// order is the skeleton's order), else by `Name` — and pauses the `AnimationPlayer`s below `root`. `None`
+/// until the scene has spawned them.
+pub(crate) fn bind_joints(
+    root: Entity,
+    sk: &RigSkeleton,
+    children: &Query<&Children>,
+    names: &Query<&Name>,
+    skins: &Query<&SkinnedMesh>,
+    players: &mut Query<&mut AnimationPlayer>,
+) -> Option<Vec<Entity>> {
+    let below: Vec<Entity> = children.iter_descendants(root).chain([root]).collect();
+    let from_skin = below.iter().find_map(|e| {
+        let skin = skins.get(*e).ok()?;
+        let matches = skin.joints.len() == sk.len()
+            && skin
+                .joints
+                .iter()
+                .zip(&sk.names)
+                .all(|(j, n)| names.get(*j).is_ok_and(|x| x.as_str() == n));
+        matches.then(|| skin.joints.clone())
+    });
+    let found: Vec<Entity> = from_skin.or_else(|| {
+        sk.names
+            .iter()
+            .map(|n| {
+                below
+                    .iter()
+                    .copied()
+                    .find(|e| names.get(*e).is_ok_and(|x| x.as_str() == n))
+            })
+            .collect()
+    })?;
+    for e in &below {
+        if let Ok(mut p) = players.get_mut(*e) {
+            p.pause_all();
         }
+    }
+    Some(found)
+}
+
+/// Writes each bound joint's `Transform` from the skeleton's local transforms (without the non-joint nodes
+/// above the first joint, which the scene already has).
+pub(crate) fn write_joints(
+    bound: &[Entity],
+    sk: &RigSkeleton,
+    local: &[crate::rig::LocalTransform],
+    transforms: &mut Query<&mut Transform>,
+) {
+    for (k, e) in bound.iter().enumerate() {
+        let Ok(mut tf) = transforms.get_mut(*e) else {
+            continue;
+        };
+        let m = sk.prefix[k].inverse() * local[k].matrix();
+        let (scale, rotation, translation) = m.to_scale_rotation_translation();
+        *tf = Transform {
+            translation,
+            rotation,
+            scale,
+        };
     }
 }

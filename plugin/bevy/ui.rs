@@ -6,11 +6,17 @@ use super::reconstruction::{MocapPose, MocapSubject, MocapSubjectStatus};
 use bevy::prelude::*;
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
 
-/// Adds the panels (and `EguiPlugin` if the app has none yet).
+/// Adds the panels (and `EguiPlugin` if the app has none yet). In an app without Bevy's `RenderPlugin`
+/// (headless: `MinimalPlugins`) it adds nothing and says so, so the same plugin group runs in tests and CI
+/// without a GPU. Add it after `DefaultPlugins`.
 pub struct MocapUiPlugin;
 
 impl Plugin for MocapUiPlugin {
     fn build(&self, app: &mut App) {
+        if !app.is_plugin_added::<bevy::render::RenderPlugin>() {
+            info!("MocapUiPlugin: no RenderPlugin in this app (headless); the egui panels are off");
+            return;
+        }
         if !app.is_plugin_added::<EguiPlugin>() {
             app.add_plugins(EguiPlugin::default());
         }

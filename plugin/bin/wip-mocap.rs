@@ -492,20 +492,30 @@ fn run_drive(a: DriveArgs) -> Result<(), String> {
         use wip_mocap::animal::eval::AnimalOptions;
         use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
         if a.map.is_some() {
-            return Err("--map applies to humanoid rigs; quadruped parts are found by shape".into());
+            return Err(
+                "--map applies to humanoid rigs; quadruped parts are found by shape".into(),
+            );
         }
         let clip = match &a.motion {
             Some(p) => animal_clip(p, &conv)?,
             None => {
                 // The project's own procedural trot, on the rig itself.
-                let sk = wip_mocap::rig::RigSkeleton::from_gltf(&rig, &rig_name).map_err(|e| e.to_string())?;
+                let sk = wip_mocap::rig::RigSkeleton::from_gltf(&rig, &rig_name)
+                    .map_err(|e| e.to_string())?;
                 let rt = wip_mocap::rig::quadruped::QuadrupedRetargeter::new(sk)?;
                 procedural_clip(&rt, ProceduralGait::Trot, 10.0, a.fps)
             }
         };
         let opts = AnimalOptions::default();
         let driven = if a.solver == "truth" {
-            wip_mocap::rig::drive::drive_quadruped(&rig, &rig_name, &clip, &a.setup.layout, None, &opts)?
+            wip_mocap::rig::drive::drive_quadruped(
+                &rig,
+                &rig_name,
+                &clip,
+                &a.setup.layout,
+                None,
+                &opts,
+            )?
         } else {
             let setup = QuadrupedSetup::for_clip(&clip, &a.setup.layout)?;
             let cfg = setup_for_layout(&a.setup, setup.layout.clone())?;
@@ -724,7 +734,9 @@ fn setup_for_layout(s: &SetupArgs, layout: SensorLayout) -> Result<EvalConfig, S
 /// Loads an animal clip (its own skeleton) with the conversion flags (`--map` does not apply).
 fn animal_clip(path: &Path, c: &ConversionArgs) -> Result<Clip, String> {
     if c.map.is_some() {
-        return Err("--map maps human skeletons onto SMPL-24; animal clips keep their own skeleton".into());
+        return Err(
+            "--map maps human skeletons onto SMPL-24; animal clips keep their own skeleton".into(),
+        );
     }
     let up = match UpAxis::parse(&c.up)? {
         UpAxis::Auto => UpAxis::Axis(glam::DVec3::Y),
@@ -776,18 +788,40 @@ fn run_eval_quadruped(a: EvalArgs) -> Result<(), String> {
     }
     pb.finish_and_clear();
     if reports.is_empty() {
-        return Err(format!("none of the files under {} could be evaluated", path.display()));
+        return Err(format!(
+            "none of the files under {} could be evaluated",
+            path.display()
+        ));
     }
     let all = AnimalReport::combine(&reports);
     println!("motion       {} ({} clips)", path.display(), reports.len());
-    println!("solver       {}   layout {}   noise {}   seed {}", a.solver, a.setup.layout, a.setup.noise, a.setup.seed);
-    println!("frames       {} ({} without a pose, {} with a gait phase; {} of {} cycles accepted)", all.frames, all.frames_without_pose, all.frames_with_phase, all.cycles_accepted, all.cycles);
-    println!("site error   {:.2} cm raw, {:.2} cm after gait averaging", all.sensor_error_cm, all.sensor_error_averaged_cm);
-    println!("foot skate   raw {:.2}, averaged {:.2}, locked {:.2} cm/s (truth {:.2})", all.foot_skate_raw_cm_s, all.foot_skate_averaged_cm_s, all.foot_skate_locked_cm_s, all.foot_skate_truth_cm_s);
-    println!("contacts     accuracy {:.3}, precision {:.3}, recall {:.3}", all.contact_accuracy, all.contact_precision, all.contact_recall);
+    println!(
+        "solver       {}   layout {}   noise {}   seed {}",
+        a.solver, a.setup.layout, a.setup.noise, a.setup.seed
+    );
+    println!(
+        "frames       {} ({} without a pose, {} with a gait phase; {} of {} cycles accepted)",
+        all.frames, all.frames_without_pose, all.frames_with_phase, all.cycles_accepted, all.cycles
+    );
+    println!(
+        "site error   {:.2} cm raw, {:.2} cm after gait averaging",
+        all.sensor_error_cm, all.sensor_error_averaged_cm
+    );
+    println!(
+        "foot skate   raw {:.2}, averaged {:.2}, locked {:.2} cm/s (truth {:.2})",
+        all.foot_skate_raw_cm_s,
+        all.foot_skate_averaged_cm_s,
+        all.foot_skate_locked_cm_s,
+        all.foot_skate_truth_cm_s
+    );
+    println!(
+        "contacts     accuracy {:.3}, precision {:.3}, recall {:.3}",
+        all.contact_accuracy, all.contact_precision, all.contact_recall
+    );
     if let Some(out) = a.json {
-        let text = serde_json::to_string_pretty(&serde_json::json!({ "all": all, "clips": reports }))
-            .map_err(|e| e.to_string())?;
+        let text =
+            serde_json::to_string_pretty(&serde_json::json!({ "all": all, "clips": reports }))
+                .map_err(|e| e.to_string())?;
         std::fs::write(&out, text + "\n").map_err(|e| format!("{}: {e}", out.display()))?;
         eprintln!("wrote {}", out.display());
     }

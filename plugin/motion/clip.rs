@@ -455,7 +455,8 @@ pub fn load_skeleton_clip(
         .iter()
         .map(|j| (j.name.as_str(), j.parent))
         .collect();
-    let skeleton = JointSet::new(&name, &names).map_err(|e| MotionError::Invalid(format!("{source}: {e}")))?;
+    let skeleton =
+        JointSet::new(&name, &names).map_err(|e| MotionError::Invalid(format!("{source}: {e}")))?;
     let nj = skeleton.len();
     let src_fps = 1.0 / bvh.frame_time;
     let (poses, fps) = resample(&bvh, bvh.local_poses(), fps);
@@ -492,13 +493,19 @@ pub fn load_skeleton_clip(
             s
         }
         None => {
-            let h = (0..n).map(|f| joints[f * nj].y - lowest(&joints, f)).sum::<f64>() / n as f64;
+            let h = (0..n)
+                .map(|f| joints[f * nj].y - lowest(&joints, f))
+                .sum::<f64>()
+                / n as f64;
             let (u, s) = if h > 5.0 {
                 (Units::Centimetres, 0.01)
             } else {
                 (Units::Metres, 1.0)
             };
-            notes.push(format!("units: {} (auto: root {h:.1} units above the lowest joint)", u.label()));
+            notes.push(format!(
+                "units: {} (auto: root {h:.1} units above the lowest joint)",
+                u.label()
+            ));
             s
         }
     };

@@ -196,7 +196,8 @@ pub fn drive_quadruped(
     let setup = QuadrupedSetup::for_clip(clip, layout)?;
     let track = animal_eval::track(clip, &setup, solver, opts)?;
     let names = setup.layout.site_names();
-    let site = |j: Option<usize>| j.and_then(|j| names.iter().position(|n| *n == clip.skeleton.names[j]));
+    let site =
+        |j: Option<usize>| j.and_then(|j| names.iter().position(|n| *n == clip.skeleton.names[j]));
     let pelvis_site = site(
         QuadrupedExtras::parse(layout)?
             .pelvis
@@ -212,7 +213,8 @@ pub fn drive_quadruped(
     let truth_mapping = SiteMapping::new(&rt, &track.truth, pelvis_site, tail_site);
     let feet = rt.parts().feet();
     let (mut frames, mut times) = (Vec::new(), Vec::new());
-    let (mut sum_e, mut n_e, mut max_e, mut max_l, mut sum_shift) = (0.0f64, 0usize, 0.0f64, 0.0f64, 0.0f64);
+    let (mut sum_e, mut n_e, mut max_e, mut max_l, mut sum_shift) =
+        (0.0f64, 0usize, 0.0f64, 0.0f64, 0.0f64);
     let mut rig_feet: [Vec<DVec3>; 4] = Default::default();
     let mut truth_feet: [Vec<DVec3>; 4] = Default::default();
     for (sites, truth) in track.output.iter().zip(&track.truth) {

@@ -165,6 +165,15 @@ impl RigSkeleton {
         order
     }
 
+    /// The skeleton as a joint set (joint names and parents), e.g. to declare a sensor layout on it.
+    pub fn joint_set(&self, name: &str) -> crate::skeleton::JointSet {
+        crate::skeleton::JointSet {
+            name: name.into(),
+            names: self.names.clone(),
+            parents: self.parents.clone(),
+        }
+    }
+
     /// Index of the joint called `name`.
     pub fn index(&self, name: &str) -> Option<usize> {
         self.names.iter().position(|n| n == name)

@@ -320,7 +320,12 @@ pub struct SiteMapping {
 
 impl SiteMapping {
     /// Measures the subject from its site frames (median withers height above the feet and body length).
-    pub fn new(rig: &QuadrupedRetargeter, frames: &[Vec<DVec3>], pelvis_site: Option<usize>, tail_site: Option<usize>) -> Self {
+    pub fn new(
+        rig: &QuadrupedRetargeter,
+        frames: &[Vec<DVec3>],
+        pelvis_site: Option<usize>,
+        tail_site: Option<usize>,
+    ) -> Self {
         let median = |mut v: Vec<f64>| {
             v.sort_by(f64::total_cmp);
             v.get(v.len() / 2).copied().unwrap_or(1.0)
@@ -371,7 +376,9 @@ impl SiteMapping {
             withers: w.as_vec3(),
             head: place(s[1], front_anchor, front_rig),
             feet,
-            pelvis: self.pelvis_site.map(|i| place(s[i], rear_subject, rear_rig)),
+            pelvis: self
+                .pelvis_site
+                .map(|i| place(s[i], rear_subject, rear_rig)),
             tail: self.tail_site.map(|i| place(s[i], rear_subject, rear_rig)),
         }
     }
@@ -405,7 +412,12 @@ mod tests {
             let r = rig(spec);
             let pose = r.solve(&rest_targets(&r));
             for (k, (a, b)) in pose.world.iter().zip(&r.rest_world).enumerate() {
-                assert!((*a - *b).length() < 2e-3, "joint {} moved {}", r.skeleton.names[k], (*a - *b).length());
+                assert!(
+                    (*a - *b).length() < 2e-3,
+                    "joint {} moved {}",
+                    r.skeleton.names[k],
+                    (*a - *b).length()
+                );
             }
         }
     }

@@ -60,7 +60,12 @@ impl Body {
     }
 }
 
-fn blocked_length_in(capsules: &[(usize, usize, f64)], a: DVec3, b: DVec3, joints: &[DVec3]) -> f64 {
+fn blocked_length_in(
+    capsules: &[(usize, usize, f64)],
+    a: DVec3,
+    b: DVec3,
+    joints: &[DVec3],
+) -> f64 {
     const SAMPLES: usize = 16;
     let len = (b - a).length();
     let interior = len - 2.0 * TAG_CLEARANCE_M;

@@ -297,8 +297,8 @@ pub fn simulate(clip: &Clip, cfg: &SimConfig) -> Vec<RangeSample> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::skeleton::smpl;
     use crate::motion::{ClipOptions, clip_from_bvh, demo::demo_bvh};
+    use crate::skeleton::smpl;
 
     fn demo_clip() -> Clip {
         let mut c =

@@ -1,0 +1,250 @@
+//! Quadruped glTF rigs driven by a subject's sparse sites: foot contacts, locking and gait phase in
+//! [`MocapSystems::Gait`], quadruped IK in [`MocapSystems::SolveIk`].
+//!
+//! Put [`MocapQuadruped`] on the root entity of a spawned quadruped rig. The subject's pose must carry the
+//! quadruped layout's sites (withers, head, four feet first: [`crate::animal::quadruped_layout`]), from
+//! WiP-SI or the geometric solver. Each new pose goes through the core's [`ContactDetector`] and
+//! [`FootLock`]; the reference foot's strikes give the phase and period, and the last ten seconds of
+//! contacts the gait pattern, all in the [`MocapGait`] component. The subject's proportions (withers height,
+//! body length) are measured over its first three seconds and mapped onto the rig
+//! ([`crate::rig::quadruped::SiteMapping`]).
+
+use super::MocapSystems;
+use super::reconstruction::MocapPose;
+use super::rig::{bind_joints, write_joints};
+use crate::animal::contact::{ContactDetector, ContactParams, FootLock};
+use crate::animal::gait::{GaitAnalysis, GaitParams, GaitPattern};
+use crate::rig::RigSkeleton;
+use crate::rig::quadruped::{QuadrupedRetargeter, QuadrupedTargets, SiteMapping};
+use bevy::animation::AnimationPlayer;
+use bevy::mesh::skinning::SkinnedMesh;
+use bevy::prelude::*;
+use glam::DVec3;
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+/// Frames of sites the subject's proportions are measured over (3 s at 30 Hz).
+const MEASURE_FRAMES: usize = 90;
+/// Contact frames kept for the gait pattern (10 s at 30 Hz).
+const HISTORY_FRAMES: usize = 300;
+
+/// Drives the quadruped rig below this entity from `subject`'s sites.
+#[derive(Component, Clone)]
+#[require(MocapGait)]
+pub struct MocapQuadruped {
+    /// The subject entity.
+    pub subject: Entity,
+    /// Keep planted feet where they landed.
+    pub lock_feet: bool,
+    retargeter: Arc<QuadrupedRetargeter>,
+    joints: Option<Vec<Entity>>,
+    state: Option<Box<GaitState>>,
+}
+
+/// Per-subject pipeline state.
+#[derive(Clone)]
+struct GaitState {
+    detector: ContactDetector,
+    lock: FootLock,
+    measured: Vec<Vec<DVec3>>,
+    mapping: Option<SiteMapping>,
+    history: VecDeque<[bool; 4]>,
+    times: VecDeque<f64>,
+    strikes: VecDeque<f64>,
+    last_update: u64,
+}
+
+impl MocapQuadruped {
+    /// A rig from its `.glb`/`.gltf` bytes (parts found by shape and names; see
+    /// [`crate::animal::QuadrupedParts::detect`]).
+    pub fn from_gltf(subject: Entity, bytes: &[u8], name: &str) -> Result<Self, String> {
+        let sk = RigSkeleton::from_gltf(bytes, name).map_err(|e| e.to_string())?;
+        let rt = QuadrupedRetargeter::new(sk).map_err(|e| format!("{name}: {e}"))?;
+        Ok(Self {
+            subject,
+            lock_feet: true,
+            retargeter: Arc::new(rt),
+            joints: None,
+            state: None,
+        })
+    }
+
+    /// True once the joint entities were found.
+    pub fn is_bound(&self) -> bool {
+        self.joints.is_some()
+    }
+
+    /// The retargeter (rig parts and proportions).
+    pub fn retargeter(&self) -> &QuadrupedRetargeter {
+        &self.retargeter
+    }
+}
+
+/// What the gait systems know about a quadruped subject (on the [`MocapQuadruped`] entity).
+#[derive(Component, Clone, Debug)]
+pub struct MocapGait {
+    /// Contact state of each foot, front left, front right, rear left, rear right.
+    pub contacts: [bool; 4],
+    /// Strikes counted per foot.
+    pub strikes: [u64; 4],
+    /// Phase of the newest pose in the reference foot's (front left) cycle, 0 to 1.
+    pub phase: Option<f64>,
+    /// Median of the last cycle lengths, seconds.
+    pub period_s: Option<f64>,
+    /// The pattern of the last ten seconds.
+    pub pattern: GaitPattern,
+    /// Each foot's mean strike phase relative to the reference foot, over the last ten seconds.
+    pub offsets: [Option<f64>; 4],
+    /// The targets the rig is driven to this frame (rig frame; locked feet included).
+    pub targets: Option<QuadrupedTargets>,
+}
+
+impl Default for MocapGait {
+    fn default() -> Self {
+        Self {
+            contacts: [false; 4],
+            strikes: [0; 4],
+            phase: None,
+            period_s: None,
+            pattern: GaitPattern::Unknown,
+            offsets: [None; 4],
+            targets: None,
+        }
+    }
+}
+
+/// Adds `quadruped_gait` (in [`MocapSystems::Gait`]) and `drive_quadrupeds` (in [`MocapSystems::SolveIk`]).
+pub struct MocapQuadrupedPlugin;
+
+impl Plugin for MocapQuadrupedPlugin {
+    fn build(&self, app: &mut App) {
+        super::ensure_sets(app);
+        app.add_systems(PostUpdate, quadruped_gait.in_set(MocapSystems::Gait))
+            .add_systems(PostUpdate, drive_quadrupeds.in_set(MocapSystems::SolveIk));
+    }
+}
+
+fn median(v: impl Iterator<Item = f64>) -> Option<f64> {
+    let mut s: Vec<f64> = v.collect();
+    s.sort_by(f64::total_cmp);
+    s.get(s.len() / 2).copied()
+}
+
+fn quadruped_gait(
+    mut rigs: Query<(&mut MocapQuadruped, &mut MocapGait)>,
+    poses: Query<&MocapPose>,
+) {
+    for (mut q, mut gait) in &mut rigs {
+        let Ok(pose) = poses.get(q.subject) else {
+            continue;
+        };
+        if pose.site_joints.len() < 6 || pose.joints.is_empty() {
+            continue;
+        }
+        let sites: Vec<DVec3> = pose
+            .site_joints
+            .iter()
+            .map(|&j| pose.joints[j].as_dvec3())
+            .collect();
+        let valid: Vec<bool> = pose.site_joints.iter().map(|&j| pose.valid[j]).collect();
+        let lock_feet = q.lock_feet;
+        let rt = q.retargeter.clone();
+        let st = q.state.get_or_insert_with(|| {
+            // Thresholds scale with the subject's height, taken from its first pose.
+            let h = crate::animal::eval::withers_height(std::slice::from_ref(&sites));
+            Box::new(GaitState {
+                detector: ContactDetector::new(ContactParams::for_height(h), 4),
+                lock: FootLock::new(4, 3),
+                measured: Vec::new(),
+                mapping: None,
+                history: VecDeque::new(),
+                times: VecDeque::new(),
+                strikes: VecDeque::new(),
+                last_update: u64::MAX,
+            })
+        });
+        if st.last_update == pose.updates {
+            continue;
+        }
+        st.last_update = pose.updates;
+        if st.measured.len() < MEASURE_FRAMES {
+            st.measured.push(sites.clone());
+            st.mapping = Some(SiteMapping::new(&rt, &st.measured, None, None));
+        }
+        let feet: Vec<Option<DVec3>> = (0..4)
+            .map(|k| valid[2 + k].then_some(sites[2 + k]))
+            .collect();
+        let c = st.detector.update(pose.t, &feet);
+        let contacts = [c[0], c[1], c[2], c[3]];
+        let prev = st.history.back().copied().unwrap_or([false; 4]);
+        for k in 0..4 {
+            if contacts[k] && !prev[k] {
+                gait.strikes[k] += 1;
+                if k == 0 {
+                    st.strikes.push_back(pose.t);
+                    if st.strikes.len() > 6 {
+                        st.strikes.pop_front();
+                    }
+                }
+            }
+        }
+        st.history.push_back(contacts);
+        st.times.push_back(pose.t);
+        if st.history.len() > HISTORY_FRAMES {
+            st.history.pop_front();
+            st.times.pop_front();
+        }
+        gait.contacts = contacts;
+        gait.period_s = median(
+            st.strikes
+                .iter()
+                .zip(st.strikes.iter().skip(1))
+                .map(|(a, b)| b - a),
+        );
+        gait.phase = match (gait.period_s, st.strikes.back()) {
+            (Some(p), Some(&s)) if p > 0.0 && pose.t - s < 2.0 * p => {
+                Some(((pose.t - s) / p).min(0.999))
+            }
+            _ => None,
+        };
+        if pose.updates % 30 == 0 && st.history.len() > 60 {
+            let span = st.times.back().unwrap() - st.times.front().unwrap();
+            let fps = (st.times.len() - 1) as f64 / span.max(1e-3);
+            let h: Vec<[bool; 4]> = st.history.iter().copied().collect();
+            let g = GaitAnalysis::new(&h, fps, GaitParams::default());
+            gait.pattern = g.pattern;
+            gait.offsets = g.offsets;
+        }
+        let mut out = sites.clone();
+        if lock_feet {
+            for (k, p) in st.lock.update(&sites[2..6], &c).into_iter().enumerate() {
+                out[2 + k] = p;
+            }
+        }
+        gait.targets = st.mapping.map(|m| m.targets(&out));
+    }
+}
+
+fn drive_quadrupeds(
+    mut rigs: Query<(Entity, &mut MocapQuadruped, &MocapGait)>,
+    children: Query<&Children>,
+    names: Query<&Name>,
+    skins: Query<&SkinnedMesh>,
+    mut transforms: Query<&mut Transform>,
+    mut players: Query<&mut AnimationPlayer>,
+) {
+    for (root, mut q, gait) in &mut rigs {
+        if q.joints.is_none() {
+            let sk = q.retargeter.skeleton();
+            let Some(found) = bind_joints(root, sk, &children, &names, &skins, &mut players) else {
+                continue;
+            };
+            q.joints = Some(found);
+        }
+        let (Some(targets), Some(bound)) = (gait.targets, q.joints.as_ref()) else {
+            continue;
+        };
+        let pose = q.retargeter.solve(&targets);
+        write_joints(bound, q.retargeter.skeleton(), &pose.local, &mut transforms);
+    }
+}
