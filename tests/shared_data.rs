@@ -312,3 +312,92 @@ fn real_files_round_trip_through_the_bvh_writer() {
         assert_eq!(original, again, "{}", f.display());
     }
 }
+
+/// A walking dog clip (MANN D1_047z_KAN01_004: walk and pace) from the dog archive.
+fn dog_clip() -> Result<(tempfile::TempDir, Clip), String> {
+    let member = "dog-mann/MotionCapture/D1_047z_KAN01_004.bvh";
+    let (dir, paths) = extract("dog-mann-train.tar.xz", &[member])?;
+    let clip = wip_mocap::motion::load_skeleton_clip(
+        &paths[0],
+        wip_mocap::motion::Units::Auto,
+        wip_mocap::motion::UpAxis::Auto,
+        Some(30.0),
+    )
+    .map_err(|e| e.to_string())?;
+    Ok((dir, clip))
+}
+
+#[test]
+fn the_dog_is_a_quadruped_and_its_true_contacts_and_gait_are_found() {
+    use wip_mocap::animal::QuadrupedSetup;
+    use wip_mocap::animal::eval::{AnimalOptions, AnimalReport, track};
+    let (_dir, clip) = or_skip!(dog_clip());
+    let setup = QuadrupedSetup::for_clip(&clip, "quadruped+tail").unwrap();
+    assert_eq!(
+        setup.layout.site_names(),
+        [
+            "Spine1",
+            "Head",
+            "LeftHand.end",
+            "RightHand.end",
+            "LeftFoot.end",
+            "RightFoot.end",
+            "Tail1.end"
+        ]
+    );
+    let t = track(&clip, &setup, None, &AnimalOptions::default()).unwrap();
+    let r = AnimalReport::measure(&clip.name, &t);
+    // The dog is about 0.4 m at the withers (cm file units detected).
+    assert!(
+        (0.3..0.6).contains(&t.withers_height),
+        "{}",
+        t.withers_height
+    );
+    assert!(r.contact_accuracy > 0.8, "{r:?}");
+    assert!(r.cycles_accepted >= 5, "{r:?}");
+    // Locking takes out the skate that averaging adds and some of the capture's own.
+    assert!(r.foot_skate_locked_cm_s < 0.6 * r.foot_skate_raw_cm_s, "{r:?}");
+    assert!(r.foot_skate_locked_cm_s < 0.3 * r.foot_skate_averaged_cm_s, "{r:?}");
+}
+
+#[test]
+fn the_dog_drives_the_camel_and_the_fox() {
+    use wip_mocap::animal::eval::AnimalOptions;
+    let (_dir, clip) = or_skip!(dog_clip());
+    let mut rigs = vec![(
+        "camel.glb".to_string(),
+        std::fs::read(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/assets/rigs/camel.glb"
+        ))
+        .unwrap(),
+    )];
+    let fox = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/rigs/Fox.glb");
+    match std::fs::read(&fox) {
+        Ok(b) => rigs.push(("Fox.glb".into(), b)),
+        Err(e) => eprintln!("SKIPPED the Fox half: {}: {e}", fox.display()),
+    }
+    for (name, bytes) in rigs {
+        let d = wip_mocap::rig::drive::drive_quadruped(
+            &bytes,
+            &name,
+            &clip,
+            "quadruped",
+            None,
+            &AnimalOptions::default(),
+        )
+        .unwrap();
+        let r = &d.report;
+        eprintln!("{name}: {r:?}");
+        assert_eq!(r.frames, clip.frame_count());
+        // Dog proportions on other bodies: the feet and head land within 3 % of the rig's height on
+        // average (the rest is out of the rig's reach, e.g. where a dog's neck bends further).
+        assert!(
+            r.effector_error_cm / 100.0 < 0.03 * r.rig_height_m,
+            "{name}: {r:?}"
+        );
+        assert!(r.bone_length_change_pct < 0.5, "{name}: {r:?}");
+        let g = gltf::Gltf::from_slice(&d.glb).unwrap();
+        assert_eq!(g.animations().count(), 1);
+    }
+}

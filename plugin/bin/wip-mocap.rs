@@ -132,6 +132,34 @@ struct ConversionArgs {
     up: String,
 }
 
+/// The quadruped pipeline's options (with `--layout quadruped…`).
+#[derive(Args, Clone)]
+struct AnimalArgs {
+    /// Quadrupeds: do not lock planted feet.
+    #[arg(long)]
+    no_foot_lock: bool,
+    /// Quadrupeds: how far each frame moves towards the averaged gait cycle (0 = no averaging, 1 = the
+    /// average).
+    #[arg(long, default_value_t = 0.5)]
+    gait_weight: f64,
+}
+
+impl AnimalArgs {
+    fn options(&self) -> Result<wip_mocap::animal::eval::AnimalOptions, String> {
+        if !(0.0..=1.0).contains(&self.gait_weight) {
+            return Err(format!(
+                "--gait-weight must be within 0..1, got {}",
+                self.gait_weight
+            ));
+        }
+        Ok(wip_mocap::animal::eval::AnimalOptions {
+            lock: !self.no_foot_lock,
+            gait_weight: self.gait_weight,
+            ..Default::default()
+        })
+    }
+}
+
 #[derive(Args, Clone)]
 struct SetupArgs {
     /// Sensor layout: feet or knees (humans), or `quadruped` with optional `+pelvis`, `+tail`, `+knees`
@@ -165,6 +193,8 @@ struct EvalArgs {
     conv: ConversionArgs,
     #[command(flatten)]
     setup: SetupArgs,
+    #[command(flatten)]
+    animal: AnimalArgs,
     /// Evaluate only one side of the dataset split (`val` or `train`), chosen by the same rule as
     /// `dataset build --split val=F --seed S`.
     #[arg(long)]
@@ -209,6 +239,8 @@ struct DriveArgs {
     runtime: RuntimeArgs,
     #[command(flatten)]
     setup: SetupArgs,
+    #[command(flatten)]
+    animal: AnimalArgs,
     /// Frame rate of the motion and the animation.
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
@@ -489,7 +521,6 @@ fn run_drive(a: DriveArgs) -> Result<(), String> {
     let rig_name = a.rig.display().to_string();
     if a.setup.layout.starts_with("quadruped") {
         use wip_mocap::animal::QuadrupedSetup;
-        use wip_mocap::animal::eval::AnimalOptions;
         use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
         if a.map.is_some() {
             return Err(
@@ -506,7 +537,7 @@ fn run_drive(a: DriveArgs) -> Result<(), String> {
                 procedural_clip(&rt, ProceduralGait::Trot, 10.0, a.fps)
             }
         };
-        let opts = AnimalOptions::default();
+        let opts = a.animal.options()?;
         let driven = if a.solver == "truth" {
             wip_mocap::rig::drive::drive_quadruped(
                 &rig,
@@ -565,11 +596,12 @@ fn write_driven(a: &DriveArgs, driven: wip_mocap::rig::drive::Driven) -> Result<
         driven.bvh?.write(p).map_err(|e| e.to_string())?;
     }
     println!(
-        "{}: {} frames on {} ({}), solver {}: effector error {:.2} cm (max {:.2}; targets moved {:.2} cm for the rig's proportions), bone length change {:.4} %, foot skate {}, IK {:.4} ms/frame",
+        "{}: {} frames on {} ({}, height {:.2}), solver {}: effector error {:.2} cm (max {:.2}; shift {:.2} cm), bone length change {:.4} %, foot skate {}, IK {:.4} ms/frame",
         a.out.display(),
         report.frames,
         report.rig,
         report.rig_family,
+        report.rig_height_m,
         report.solver,
         report.effector_error_cm,
         report.effector_error_max_cm,
@@ -748,13 +780,13 @@ fn animal_clip(path: &Path, c: &ConversionArgs) -> Result<Clip, String> {
 /// `eval --layout quadruped…`: the animal pipeline on each clip (sites, contacts, gait, locking).
 fn run_eval_quadruped(a: EvalArgs) -> Result<(), String> {
     use wip_mocap::animal::QuadrupedSetup;
-    use wip_mocap::animal::eval::{AnimalOptions, AnimalReport, track};
+    use wip_mocap::animal::eval::{AnimalReport, track};
     let path = a
         .motion
         .as_ref()
         .ok_or("--layout quadruped needs --motion (a quadruped BVH file or a directory of them)")?;
     let files = find_bvh_files(path).map_err(|e| e.to_string())?;
-    let opts = AnimalOptions::default();
+    let opts = a.animal.options()?;
     let mut reports = Vec::new();
     let pb = bar(files.len(), "files");
     for (k, f) in files.iter().enumerate() {

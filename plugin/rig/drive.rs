@@ -45,8 +45,11 @@ pub struct DriveReport {
     pub foot_skate_cm_s: Option<f64>,
     /// Median retargeting + IK time per frame, ms.
     pub ik_ms_per_frame: f64,
-    /// Scale applied to the motion (rig leg length / subject leg length).
+    /// Scale applied to the motion (rig leg length / subject leg length; quadrupeds: withers heights).
     pub scale: f64,
+    /// The rig's size, to read the errors against: its rest height (humanoids) or withers height above the
+    /// feet (quadrupeds), in the file's units (glTF says metres; some files use centimetres).
+    pub rig_height_m: f64,
 }
 
 /// What `drive` produces.
@@ -174,6 +177,15 @@ pub fn drive(
         .map(|v| v * 100.0),
         ik_ms_per_frame: times[times.len() / 2],
         scale: f64::from(scale),
+        rig_height_m: {
+            let rest = sk.rest_positions();
+            let (lo, hi) = rest
+                .iter()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), p| {
+                    (l.min(p.y), h.max(p.y))
+                });
+            f64::from(hi - lo)
+        },
     };
     let bvh = super::bvh_export::to_bvh(&sk, &frames, &translated, clip.fps);
     Ok(Driven { glb, bvh, report })
@@ -274,6 +286,7 @@ pub fn drive_quadruped(
             .then(|| 100.0 * skate.iter().sum::<f64>() / skate.len() as f64),
         ik_ms_per_frame: times.get(times.len() / 2).copied().unwrap_or(0.0),
         scale: mapping.scale,
+        rig_height_m: f64::from(rt.withers_height),
     };
     let bvh = super::bvh_export::to_bvh(&sk, &frames, &translated, clip.fps);
     Ok(Driven { glb, bvh, report })

@@ -104,14 +104,24 @@ pub enum NoiseModel {
 }
 
 impl NoiseModel {
-    /// `clean`, `paper` (σ = 0.15 m, w = 5) or `realistic` (defaults).
+    /// `clean`, `paper` (σ = 0.15 m, w = 5), `paper:SIGMA` (the paper's model with another σ in metres,
+    /// for noise sweeps) or `realistic` (defaults).
     pub fn parse(s: &str) -> Result<Self, String> {
+        if let Some(v) = s.strip_prefix("paper:") {
+            let sigma: f64 = v
+                .parse()
+                .map_err(|_| format!("noise `{s}`: `{v}` is not a σ in metres"))?;
+            if !(sigma.is_finite() && sigma >= 0.0) {
+                return Err(format!("noise `{s}`: σ must be 0 or more"));
+            }
+            return Ok(Self::Paper { sigma, window: 5 });
+        }
         match s {
             "clean" => Ok(Self::Clean),
             "paper" => Ok(Self::paper()),
             "realistic" => Ok(Self::Realistic(RealisticNoise::default())),
             _ => Err(format!(
-                "unknown noise model `{s}`: expected clean, paper or realistic"
+                "unknown noise model `{s}`: expected clean, paper, paper:SIGMA or realistic"
             )),
         }
     }
