@@ -356,8 +356,14 @@ fn the_dog_is_a_quadruped_and_its_true_contacts_and_gait_are_found() {
     assert!(r.contact_accuracy > 0.8, "{r:?}");
     assert!(r.cycles_accepted >= 5, "{r:?}");
     // Locking takes out the skate that averaging adds and some of the capture's own.
-    assert!(r.foot_skate_locked_cm_s < 0.6 * r.foot_skate_raw_cm_s, "{r:?}");
-    assert!(r.foot_skate_locked_cm_s < 0.3 * r.foot_skate_averaged_cm_s, "{r:?}");
+    assert!(
+        r.foot_skate_locked_cm_s < 0.6 * r.foot_skate_raw_cm_s,
+        "{r:?}"
+    );
+    assert!(
+        r.foot_skate_locked_cm_s < 0.3 * r.foot_skate_averaged_cm_s,
+        "{r:?}"
+    );
 }
 
 #[test]

@@ -342,7 +342,7 @@ mod tests {
         // After lift-off it returns to the live position over 4 frames.
         assert!(out[13].x > 0.0 && out[13].x < 0.13);
         assert!((out[16].x - 0.16).abs() < 1e-12);
-        let planted = vec![true; 20];
+        let planted = [true; 20];
         assert!(foot_skate(&out[3..12], &planted[3..12], 30.0).unwrap() < 1e-9);
     }
 

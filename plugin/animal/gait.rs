@@ -102,6 +102,9 @@ pub struct GaitAnalysis {
     params: GaitParams,
 }
 
+/// One cycle's channels at one phase bin: positions and rotations.
+type BinSample = (Vec<DVec3>, Vec<DQuat>);
+
 fn circ_dist(a: f64, b: f64) -> f64 {
     let d = (a - b).rem_euclid(1.0);
     d.min(1.0 - d)
@@ -229,7 +232,7 @@ impl GaitAnalysis {
             };
             (p, r)
         };
-        let resampled: Vec<(usize, Vec<(Vec<DVec3>, Vec<DQuat>)>)> = self
+        let resampled: Vec<(usize, Vec<BinSample>)> = self
             .cycles
             .iter()
             .enumerate()
@@ -239,7 +242,7 @@ impl GaitAnalysis {
         if resampled.len() < self.params.min_cycles {
             return None;
         }
-        let mean_of = |set: &[&Vec<(Vec<DVec3>, Vec<DQuat>)>]| -> Vec<Vec<DVec3>> {
+        let mean_of = |set: &[&Vec<BinSample>]| -> Vec<Vec<DVec3>> {
             (0..bins)
                 .map(|b| {
                     let ch = set[0][b].0.len();
@@ -445,10 +448,10 @@ mod tests {
         );
         assert_eq!(t.cycles, g.accepted());
         let (mut before, mut after, mut n) = (0.0, 0.0, 0);
-        for f in period..c.len() {
+        for (f, obs) in noisy.iter().enumerate().skip(period) {
             if let Some(ph) = g.phase(f) {
-                let out = t.apply(&noisy[f], &[true], ph, 1.0);
-                before += (noisy[f][0] - clean(f)[0]).length();
+                let out = t.apply(obs, &[true], ph, 1.0);
+                before += (obs[0] - clean(f)[0]).length();
                 after += (out[0] - clean(f)[0]).length();
                 n += 1;
             }

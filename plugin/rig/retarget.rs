@@ -505,40 +505,83 @@ mod tests {
         clip_from_bvh(&demo_bvh(4.0), "demo", "<demo>", &ClipOptions::default()).unwrap()
     }
 
-    /// Effector error (cm: mean and max over frames and hands/feet) and bone length change (%, max).
-    fn drive(sk: RigSkeleton, name: &str) -> (f32, f32, f32) {
+    /// What driving a rig with the demo walk gives.
+    struct Driven {
+        /// Effector error over frames and hands/feet, cm: mean.
+        mean: f32,
+        /// The largest error of a target within its limb's reach, cm.
+        worst_reachable: f32,
+        /// Targets beyond reach, and the largest amount by which one misses more than its distance beyond
+        /// reach (0 when the limb points straight at it), cm.
+        unreachable: (usize, f32),
+        /// Largest bone length change, %.
+        bone_change: f32,
+    }
+
+    fn drive(sk: RigSkeleton, name: &str) -> Driven {
         let map = HumanoidMap::for_rig(&sk, None, name).unwrap();
         let rt = Retargeter::new(sk.clone(), map.clone());
         let clip = demo();
         let scale = rt.scale_for(clip.frame(0));
-        let (mut worst_e, mut worst_l, mut sum_e, mut n_e) = (0.0f32, 0.0f32, 0.0f32, 0);
+        let mut d = Driven {
+            mean: 0.0,
+            worst_reachable: 0.0,
+            unreachable: (0, 0.0),
+            bone_change: 0.0,
+        };
+        let mut n = 0;
         for f in 0..clip.frame_count() {
             let p = rt.retarget(clip.frame(f), scale);
-            for j in [smpl::L_WRIST, smpl::R_WRIST, smpl::L_ANKLE, smpl::R_ANKLE] {
-                let b = map.bone[j].unwrap();
-                let e = (p.world[b] - p.targets[j]).length() * 100.0;
-                worst_e = worst_e.max(e);
-                sum_e += e;
-                n_e += 1;
+            for [a, m, c] in LIMBS {
+                let (ra, rm, rc) = (
+                    map.bone[a].unwrap(),
+                    map.bone[m].unwrap(),
+                    map.bone[c].unwrap(),
+                );
+                let e = (p.world[rc] - p.targets[c]).length() * 100.0;
+                let reach = (rt.rest_world[rm] - rt.rest_world[ra]).length()
+                    + (rt.rest_world[rc] - rt.rest_world[rm]).length();
+                let beyond = ((p.targets[c] - p.world[ra]).length() - reach) * 100.0;
+                if beyond <= 0.0 {
+                    d.worst_reachable = d.worst_reachable.max(e);
+                } else {
+                    d.unreachable.0 += 1;
+                    d.unreachable.1 = d.unreachable.1.max(e - beyond);
+                }
+                d.mean += e;
+                n += 1;
             }
-            worst_l = worst_l.max(rt.bone_length_change_pct(&p.world));
+            d.bone_change = d.bone_change.max(rt.bone_length_change_pct(&p.world));
         }
-        (sum_e / n_e as f32, worst_e, worst_l)
+        d.mean /= n as f32;
+        d
     }
 
     #[test]
     fn our_humanoid_maps_and_its_hands_and_feet_land_on_the_targets() {
         let bytes = generate::humanoid().to_glb().unwrap();
         let sk = RigSkeleton::from_gltf(&bytes, "humanoid.glb").unwrap();
-        let (e, worst, l) = drive(sk, "humanoid.glb");
+        let d = drive(sk, "humanoid.glb");
         eprintln!(
-            "humanoid: effector error mean {e:.3} cm, max {worst:.3} cm; bone length change {l:.4} %"
+            "humanoid: effector error mean {:.3} cm, reachable max {:.3} cm, {} unreachable; bone length change {:.4} %",
+            d.mean, d.worst_reachable, d.unreachable.0, d.bone_change
         );
         assert!(
-            e < 2.0 && worst < 4.0,
-            "effector error mean {e} cm, max {worst} cm"
+            d.mean < 2.0 && d.worst_reachable < 2.0,
+            "effector error mean {} cm, max {} cm",
+            d.mean,
+            d.worst_reachable
         );
-        assert!(l < 0.1, "bone length change {l} %");
+        assert!(
+            d.unreachable.1 < 1.0,
+            "an unreachable target missed by {} cm more than its distance",
+            d.unreachable.1
+        );
+        assert!(
+            d.bone_change < 0.1,
+            "bone length change {} %",
+            d.bone_change
+        );
     }
 
     #[test]
@@ -618,16 +661,29 @@ mod tests {
                 "Head"
             ]
         );
-        let (e, worst, l) = drive(sk, "RobotExpressive.glb");
+        let d = drive(sk, "RobotExpressive.glb");
         eprintln!(
-            "RobotExpressive: effector error mean {e:.3} cm, max {worst:.3} cm; bone length change {l:.4} %"
+            "RobotExpressive: effector error mean {:.3} cm, reachable max {:.3} cm, {} unreachable (worst straightening miss {:.3} cm); bone length change {:.4} %",
+            d.mean, d.worst_reachable, d.unreachable.0, d.unreachable.1, d.bone_change
         );
-        // This rig's hips sit wide and high for its legs; limb-relative targets and the lowered pelvis make
-        // the feet reachable on almost every frame (the worst frames are deep knee bends at the limit).
+        // This rig's legs are short for its high, wide hips: at the end of some strides a foot target lies
+        // beyond the straightened leg. Reachable targets are met within 2 cm; unreachable ones miss by no more
+        // than their distance beyond reach (the leg points straight at them).
         assert!(
-            e < 2.0 && worst < 8.0,
-            "effector error mean {e} cm, max {worst} cm"
+            d.mean < 2.0 && d.worst_reachable < 2.0,
+            "effector error mean {} cm, reachable max {} cm",
+            d.mean,
+            d.worst_reachable
         );
-        assert!(l < 0.1, "bone length change {l} %");
+        assert!(
+            d.unreachable.1 < 1.0,
+            "an unreachable target missed by {} cm more than its distance",
+            d.unreachable.1
+        );
+        assert!(
+            d.bone_change < 0.1,
+            "bone length change {} %",
+            d.bone_change
+        );
     }
 }
