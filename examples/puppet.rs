@@ -72,7 +72,6 @@ struct Simulated {
     clip: Clip,
     noise: String,
     source: SourceId,
-    started_frame: u64,
     /// Recording written by the last "Record" press.
     recorded: Option<PathBuf>,
 }
@@ -225,7 +224,6 @@ fn setup(
             clip: placed,
             noise,
             source,
-            started_frame: 0,
             recorded: None,
         });
         commands
@@ -273,15 +271,13 @@ fn loop_simulation(
     mut devices: ResMut<UwbDevices>,
     puppet: Res<Puppet>,
     mut subjects: Query<&mut MocapSubject>,
-    mut frames: Local<u64>,
 ) {
-    *frames += 1;
     let Some(mut sim) = sim else { return };
     let finished = devices
         .get(sim.source)
         .is_none_or(|s| matches!(s.status, wip_mocap::bevy::DeviceStatus::Finished));
     if finished {
-        restart(&mut sim, &mut devices, &puppet, &mut subjects, *frames);
+        restart(&mut sim, &mut devices, &puppet, &mut subjects);
     }
 }
 
@@ -290,12 +286,10 @@ fn restart(
     devices: &mut UwbDevices,
     puppet: &Puppet,
     subjects: &mut Query<&mut MocapSubject>,
-    frame: u64,
 ) {
     devices.remove(sim.source);
     // add_simulated centres the clip again; it is already centred, so this is a no-op shift.
     sim.source = devices.add_simulated(&sim.clip, &sim_config(&sim.noise));
-    sim.started_frame = frame;
     if let Ok(mut s) = subjects.get_mut(puppet.subject) {
         s.sources = vec![sim.source];
     }
@@ -366,9 +360,7 @@ fn puppet_panel(
     mut rigs: Query<&mut MocapRig>,
     statuses: Query<(&MocapPose, &MocapSubjectStatus)>,
     timing: Res<Timing>,
-    mut frames: Local<u64>,
 ) -> Result {
-    *frames += 1;
     let ctx = contexts.ctx_mut()?;
     let mut sim = sim;
     egui::Window::new("Puppet")
@@ -424,7 +416,7 @@ fn puppet_panel(
                             && sim.noise != noise
                         {
                             sim.noise = noise.into();
-                            restart(sim, &mut devices, &puppet, &mut subjects, *frames);
+                            restart(sim, &mut devices, &puppet, &mut subjects);
                         }
                     }
                 });

@@ -21,6 +21,10 @@ fn json(path: &Path) -> serde_json::Value {
 }
 
 #[test]
+#[cfg_attr(
+    not(feature = "wip-runtime"),
+    ignore = "runs the CLI's default WiP solver: needs the `wip-runtime` feature"
+)]
 fn eval_runs_on_the_built_in_demo_and_writes_the_documented_json() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("r.json");
@@ -150,6 +154,10 @@ fn simulate_writes_a_readable_recording() {
 }
 
 #[test]
+#[cfg_attr(
+    not(feature = "wip-runtime"),
+    ignore = "runs the CLI's default WiP solver: needs the `wip-runtime` feature"
+)]
 fn a_directory_run_skips_bad_files_says_where_and_counts_them() {
     let dir = tempfile::tempdir().unwrap();
     let good = demo_bvh(4.0);
@@ -199,6 +207,10 @@ fn a_directory_run_skips_bad_files_says_where_and_counts_them() {
 }
 
 #[test]
+#[cfg_attr(
+    not(feature = "wip-runtime"),
+    ignore = "runs the CLI's default WiP solver: needs the `wip-runtime` feature"
+)]
 fn bad_invocations_fail_with_clear_messages() {
     let dir = tempfile::tempdir().unwrap();
     let o = run(&["eval", "--motion", dir.path().to_str().unwrap()]);
@@ -231,6 +243,10 @@ fn bad_invocations_fail_with_clear_messages() {
 }
 
 #[test]
+#[cfg_attr(
+    not(feature = "wip-runtime"),
+    ignore = "runs the CLI's default WiP solver: needs the `wip-runtime` feature"
+)]
 fn an_unknown_rig_needs_a_map_file_and_then_matches_the_known_rig() {
     let dir = tempfile::tempdir().unwrap();
     let mut bvh = demo_bvh(4.0);
@@ -590,6 +606,10 @@ fn record_flushes_everything_on_sigint() {
 }
 
 #[test]
+#[cfg_attr(
+    not(feature = "wip-runtime"),
+    ignore = "runs the CLI's default WiP solver: needs the `wip-runtime` feature"
+)]
 fn bench_writes_the_documented_json_and_eval_takes_a_model_file() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("bench.json");
