@@ -232,3 +232,13 @@ mod tests {
         assert!(no_mirror.rms > 0.1);
     }
 }
+
+/// Slerp along the shorter arc: `b` and `-b` are the same rotation, so `b` is flipped into `a`'s hemisphere
+/// first (keyframes and averaged cycles may store either sign).
+pub fn slerp_short(a: glam::DQuat, b: glam::DQuat, t: f64) -> glam::DQuat {
+    if t == 0.0 {
+        return a;
+    }
+    let b = if a.dot(b) < 0.0 { -b } else { b };
+    a.slerp(b, t)
+}

@@ -137,14 +137,16 @@ impl ContactDetector {
             {
                 s.history.pop_front();
             }
-            let pct = |mut v: Vec<f64>, q: f64| {
+            let sorted = |f: fn(&(f64, f64, f64)) -> f64| {
+                let mut v: Vec<f64> = s.history.iter().map(f).collect();
                 v.sort_by(f64::total_cmp);
-                v[((v.len() - 1) as f64 * q) as usize]
+                v
             };
-            let hs: Vec<f64> = s.history.iter().map(|h| h.1).collect();
-            let floor = pct(hs.clone(), 0.1);
-            let spread = pct(hs, 0.3) - floor;
-            let still = pct(s.history.iter().map(|h| h.2).collect(), 0.2);
+            let pct = |v: &[f64], q: f64| v[((v.len() - 1) as f64 * q) as usize];
+            let hs = sorted(|h| h.1);
+            let floor = pct(&hs, 0.1);
+            let spread = pct(&hs, 0.3) - floor;
+            let still = pct(&sorted(|h| h.2), 0.2);
             let height = smoothed.y - floor;
             let (h_on, h_off) = (p.height_on + spread, p.height_off + 1.5 * spread);
             let (v_on, v_off) = (p.speed_on + 1.5 * still, p.speed_off + 2.0 * still);
@@ -231,11 +233,6 @@ impl FootLock {
                 }
             })
             .collect()
-    }
-
-    /// Releases a foot at once (for example when the body can no longer reach it).
-    pub fn release(&mut self, foot: usize) {
-        self.locks[foot] = (None, 0.0);
     }
 }
 

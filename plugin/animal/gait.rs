@@ -10,7 +10,7 @@
 //! The pattern — which feet move together — comes from each foot's mean strike phase relative to the
 //! reference foot (circular means).
 
-use super::FEET;
+use crate::linalg::slerp_short;
 use glam::{DQuat, DVec3};
 use std::f64::consts::TAU;
 
@@ -19,7 +19,7 @@ use std::f64::consts::TAU;
 pub struct GaitParams {
     /// Phase bins of the averaged cycle.
     pub bins: usize,
-    /// The foot whose strikes delimit cycles (index into [`FEET`]).
+    /// The foot whose strikes delimit cycles (index into [`super::FEET`]).
     pub reference_foot: usize,
     /// Cycles shorter or longer than the median by more than this fraction are rejected.
     pub duration_tolerance: f64,
@@ -111,7 +111,7 @@ fn circ_dist(a: f64, b: f64) -> f64 {
 }
 
 impl GaitAnalysis {
-    /// Analyses per-frame contacts (four feet in [`FEET`] order) at `fps`.
+    /// Analyses per-frame contacts (four feet in [`super::FEET`] order) at `fps`.
     pub fn new(contacts: &[[bool; 4]], fps: f64, params: GaitParams) -> Self {
         let mut strikes: [Vec<usize>; 4] = Default::default();
         for f in 1..contacts.len() {
@@ -224,10 +224,7 @@ impl GaitAnalysis {
                 rotations[i]
                     .iter()
                     .zip(&rotations[j])
-                    .map(|(p, q)| {
-                        let q = if p.dot(*q) < 0.0 { -*q } else { *q };
-                        p.slerp(q, a)
-                    })
+                    .map(|(p, q)| slerp_short(*p, *q, a))
                     .collect()
             };
             (p, r)
@@ -322,6 +319,14 @@ pub fn mean_rotation(qs: impl IntoIterator<Item = DQuat>) -> DQuat {
     DQuat::from_vec4(sum).normalize()
 }
 
+/// The two bins around `phase` and the weight of the second (bin `b` is centred on phase `(b + 0.5) / bins`;
+/// the cycle wraps around).
+fn bin_pair(bins: usize, phase: f64) -> (usize, usize, f64) {
+    let x = phase.rem_euclid(1.0) * bins as f64 - 0.5;
+    let i = x.floor().rem_euclid(bins as f64) as usize;
+    (i, (i + 1) % bins, x - x.floor())
+}
+
 /// An averaged gait cycle: per phase bin, the mean of each position and rotation channel.
 #[derive(Clone, Debug, PartialEq)]
 pub struct GaitTemplate {
@@ -336,11 +341,7 @@ pub struct GaitTemplate {
 impl GaitTemplate {
     /// Positions at `phase` (0 to 1), interpolated between bins (the cycle wraps around).
     pub fn positions_at(&self, phase: f64) -> Vec<DVec3> {
-        let bins = self.positions.len();
-        let x = phase.rem_euclid(1.0) * bins as f64 - 0.5;
-        let i = x.floor().rem_euclid(bins as f64) as usize;
-        let j = (i + 1) % bins;
-        let a = x - x.floor();
+        let (i, j, a) = bin_pair(self.positions.len(), phase);
         self.positions[i]
             .iter()
             .zip(&self.positions[j])
@@ -350,18 +351,11 @@ impl GaitTemplate {
 
     /// Rotations at `phase`, interpolated between bins.
     pub fn rotations_at(&self, phase: f64) -> Vec<DQuat> {
-        let bins = self.rotations.len();
-        let x = phase.rem_euclid(1.0) * bins as f64 - 0.5;
-        let i = x.floor().rem_euclid(bins as f64) as usize;
-        let j = (i + 1) % bins;
-        let a = x - x.floor();
+        let (i, j, a) = bin_pair(self.rotations.len(), phase);
         self.rotations[i]
             .iter()
             .zip(&self.rotations[j])
-            .map(|(p, q)| {
-                let q = if p.dot(*q) < 0.0 { -*q } else { *q };
-                p.slerp(q, a)
-            })
+            .map(|(p, q)| slerp_short(*p, *q, a))
             .collect()
     }
 
@@ -374,11 +368,6 @@ impl GaitTemplate {
             .map(|(t, (o, v))| if *v { o.lerp(t, weight) } else { t })
             .collect()
     }
-}
-
-/// Names the feet of a pattern's pairs for reports: `front_left+rear_right` …
-pub fn foot_name(k: usize) -> &'static str {
-    FEET[k]
 }
 
 #[cfg(test)]

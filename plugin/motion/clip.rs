@@ -16,6 +16,7 @@
 use super::MotionError;
 use super::bvh::{Bvh, LocalPose, forward_kinematics};
 use super::map::{MapFile, SmplMap, build_map};
+use crate::linalg::slerp_short;
 use crate::skeleton::{JointSet, smpl};
 use glam::{DQuat, DVec3};
 use std::path::Path;
@@ -251,14 +252,6 @@ fn resample(bvh: &Bvh, poses: Vec<LocalPose>, fps: Option<f64>) -> (Vec<LocalPos
         })
         .collect();
     (out, fps)
-}
-
-fn slerp_short(a: DQuat, b: DQuat, t: f64) -> DQuat {
-    if t == 0.0 {
-        return a;
-    }
-    let b = if a.dot(b) < 0.0 { -b } else { b };
-    a.slerp(b, t)
 }
 
 /// The rotation that takes the file's `up` axis to +Y.
