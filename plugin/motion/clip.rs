@@ -391,7 +391,7 @@ pub fn clip_from_bvh(
     }
 
     // Floor: lowest foot joint at y = 0 in the 5th percentile of frames.
-    let mut lows: Vec<f64> = (0..n)
+    let lows: Vec<f64> = (0..n)
         .map(|f| {
             let fr = &joints[f * smpl::COUNT..(f + 1) * smpl::COUNT];
             [smpl::L_ANKLE, smpl::R_ANKLE, smpl::L_FOOT, smpl::R_FOOT]
@@ -400,26 +400,36 @@ pub fn clip_from_bvh(
                 .fold(f64::INFINITY, f64::min)
         })
         .collect();
+    on_floor(
+        Clip {
+            name: name.into(),
+            source: source.into(),
+            fps,
+            skeleton: JointSet::smpl24(),
+            joints,
+            notes,
+        },
+        lows,
+    )
+}
+
+/// Shifts a clip so the 5th percentile of `lows` (each frame's lowest foot or leaf height) sits at y = 0,
+/// and refuses non-finite positions.
+fn on_floor(mut clip: Clip, mut lows: Vec<f64>) -> Result<Clip, MotionError> {
     lows.sort_by(f64::total_cmp);
-    let floor = lows[((n - 1) as f64 * 0.05).round() as usize];
-    for p in &mut joints {
+    let floor = lows[((lows.len() - 1) as f64 * 0.05).round() as usize];
+    for p in &mut clip.joints {
         p.y -= floor;
     }
-    notes.push(format!("floor: shifted by {:.3} m", -floor));
-
-    if joints.iter().any(|p| !p.is_finite()) {
+    clip.notes
+        .push(format!("floor: shifted by {:.3} m", -floor));
+    if clip.joints.iter().any(|p| !p.is_finite()) {
         return Err(MotionError::Invalid(format!(
-            "{source}: the motion produces non-finite joint positions"
+            "{}: the motion produces non-finite joint positions",
+            clip.source
         )));
     }
-    Ok(Clip {
-        name: name.into(),
-        source: source.into(),
-        fps,
-        skeleton: JointSet::smpl24(),
-        joints,
-        notes,
-    })
+    Ok(clip)
 }
 
 /// Reads a BVH file as a clip on its own skeleton (every joint and End Site, End Sites named
@@ -505,26 +515,18 @@ pub fn load_skeleton_clip(
     for p in &mut joints {
         *p *= scale;
     }
-    let mut lows: Vec<f64> = (0..n).map(|f| lowest(&joints, f)).collect();
-    lows.sort_by(f64::total_cmp);
-    let floor = lows[((n - 1) as f64 * 0.05).round() as usize];
-    for p in &mut joints {
-        p.y -= floor;
-    }
-    notes.push(format!("floor: shifted by {:.3} m", -floor));
-    if joints.iter().any(|p| !p.is_finite()) {
-        return Err(MotionError::Invalid(format!(
-            "{source}: the motion produces non-finite joint positions"
-        )));
-    }
-    Ok(Clip {
-        name,
-        source,
-        fps,
-        skeleton,
-        joints,
-        notes,
-    })
+    let lows: Vec<f64> = (0..n).map(|f| lowest(&joints, f)).collect();
+    on_floor(
+        Clip {
+            name,
+            source,
+            fps,
+            skeleton,
+            joints,
+            notes,
+        },
+        lows,
+    )
 }
 
 fn axis_name(v: DVec3) -> &'static str {

@@ -6,9 +6,9 @@ use super::RigSkeleton;
 use super::animate::animated_glb;
 use super::quadruped::{QuadrupedRetargeter, SiteMapping};
 use super::retarget::{HumanoidMap, Retargeter};
+use crate::animal::QuadrupedSetup;
 use crate::animal::contact::{foot_skate, true_contacts};
 use crate::animal::eval::{self as animal_eval, AnimalOptions};
-use crate::animal::{QuadrupedExtras, QuadrupedSetup};
 use crate::eval::{EvalConfig, reconstruct_clip};
 use crate::metrics::{self, Track};
 use crate::motion::{Clip, MapFile};
@@ -149,16 +149,7 @@ pub fn drive(
         frames.push(p.local);
     }
     let translated: Vec<bool> = (0..sk.len()).map(|k| rt.moves_translation(k)).collect();
-    let glb = animated_glb(
-        rig,
-        rig_name,
-        &sk,
-        &frames,
-        &translated,
-        clip.fps,
-        &format!("{} ({solver_name})", clip.name),
-    )?;
-    times.sort_by(f64::total_cmp);
+    let (glb, bvh) = export(rig, rig_name, &sk, &frames, &translated, clip, &solver_name)?;
     let report = DriveReport {
         rig: rig_name.into(),
         rig_family: map.family.clone(),
@@ -175,7 +166,7 @@ pub fn drive(
             clip.fps,
         )
         .map(|v| v * 100.0),
-        ik_ms_per_frame: times[times.len() / 2],
+        ik_ms_per_frame: median(times),
         scale: f64::from(scale),
         rig_height_m: {
             let rest = sk.rest_positions();
@@ -187,7 +178,6 @@ pub fn drive(
             f64::from(hi - lo)
         },
     };
-    let bvh = super::bvh_export::to_bvh(&sk, &frames, &translated, clip.fps);
     Ok(Driven { glb, bvh, report })
 }
 
@@ -207,20 +197,10 @@ pub fn drive_quadruped(
     let rt = QuadrupedRetargeter::new(sk.clone()).map_err(|e| format!("{rig_name}: {e}"))?;
     let setup = QuadrupedSetup::for_clip(clip, layout)?;
     let track = animal_eval::track(clip, &setup, solver, opts)?;
-    let names = setup.layout.site_names();
-    let site =
-        |j: Option<usize>| j.and_then(|j| names.iter().position(|n| *n == clip.skeleton.names[j]));
-    let pelvis_site = site(
-        QuadrupedExtras::parse(layout)?
-            .pelvis
-            .then(|| setup.parts.pelvis()),
-    );
-    let tail_site = site(
-        QuadrupedExtras::parse(layout)?
-            .tail
-            .then(|| setup.parts.tail.last().copied())
-            .flatten(),
-    );
+    // The layout's pelvis and tail-tip tags, when it has them (`+pelvis`, `+tail`).
+    let site_of = |joint: usize| setup.layout.sites.iter().position(|s| s.joint == joint);
+    let pelvis_site = site_of(setup.parts.pelvis());
+    let tail_site = setup.parts.tail.last().and_then(|&t| site_of(t));
     let mapping = SiteMapping::new(&rt, &track.output, pelvis_site, tail_site);
     let truth_mapping = SiteMapping::new(&rt, &track.truth, pelvis_site, tail_site);
     let feet = rt.parts().feet();
@@ -262,16 +242,7 @@ pub fn drive_quadruped(
         .collect();
     let translated: Vec<bool> = (0..sk.len()).map(|k| rt.moves_translation(k)).collect();
     let solver_name = track.solver.clone();
-    let glb = animated_glb(
-        rig,
-        rig_name,
-        &sk,
-        &frames,
-        &translated,
-        clip.fps,
-        &format!("{} ({solver_name})", clip.name),
-    )?;
-    times.sort_by(f64::total_cmp);
+    let (glb, bvh) = export(rig, rig_name, &sk, &frames, &translated, clip, &solver_name)?;
     let report = DriveReport {
         rig: rig_name.into(),
         rig_family: format!("quadruped, layout {layout}"),
@@ -284,10 +255,32 @@ pub fn drive_quadruped(
         bone_length_change_pct: max_l,
         foot_skate_cm_s: (!skate.is_empty())
             .then(|| 100.0 * skate.iter().sum::<f64>() / skate.len() as f64),
-        ik_ms_per_frame: times.get(times.len() / 2).copied().unwrap_or(0.0),
+        ik_ms_per_frame: median(times),
         scale: mapping.scale,
         rig_height_m: f64::from(rt.withers_height),
     };
-    let bvh = super::bvh_export::to_bvh(&sk, &frames, &translated, clip.fps);
     Ok(Driven { glb, bvh, report })
+}
+
+/// The driven frames as the rig with one glTF animation, and as BVH.
+#[allow(clippy::type_complexity)]
+fn export(
+    rig: &[u8],
+    rig_name: &str,
+    sk: &RigSkeleton,
+    frames: &[Vec<super::LocalTransform>],
+    translated: &[bool],
+    clip: &Clip,
+    solver_name: &str,
+) -> Result<(Vec<u8>, Result<crate::motion::bvh::Bvh, String>), String> {
+    let title = format!("{} ({solver_name})", clip.name);
+    let glb = animated_glb(rig, rig_name, sk, frames, translated, clip.fps, &title)?;
+    let bvh = super::bvh_export::to_bvh(sk, frames, translated, clip.fps);
+    Ok((glb, bvh))
+}
+
+/// Median of per-frame times, ms (0 without frames).
+fn median(mut times: Vec<f64>) -> f64 {
+    times.sort_by(f64::total_cmp);
+    times.get(times.len() / 2).copied().unwrap_or(0.0)
 }
