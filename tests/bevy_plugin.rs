@@ -577,11 +577,8 @@ fn gltf_app(assets: &str) -> App {
     app
 }
 
-#[test]
-fn the_projects_humanoid_glb_spawns_through_the_gltf_loader_and_follows_a_pose() {
-    use bevy::gltf::GltfAssetLabel;
-    use bevy::world_serialization::WorldAssetRoot;
-    let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
+/// [`gltf_app`] with the mocap plugins (no gizmos) on manual time, finished and ready to update.
+fn mocap_gltf_app(assets: &str) -> App {
     let mut app = gltf_app(assets);
     app.insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
         STEP,
@@ -589,6 +586,15 @@ fn the_projects_humanoid_glb_spawns_through_the_gltf_loader_and_follows_a_pose()
     .add_plugins(WipMocapPlugin::new().build().disable::<MocapGizmosPlugin>());
     app.finish();
     app.cleanup();
+    app
+}
+
+#[test]
+fn the_projects_humanoid_glb_spawns_through_the_gltf_loader_and_follows_a_pose() {
+    use bevy::gltf::GltfAssetLabel;
+    use bevy::world_serialization::WorldAssetRoot;
+    let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
+    let mut app = mocap_gltf_app(assets);
     let clip = demo(2.0);
     let frame = clip.frame(9).to_vec();
     let subject = app
@@ -696,13 +702,7 @@ fn a_quadruped_rig_follows_simulated_sites_with_contacts_and_the_gait_pattern() 
     .unwrap();
     let clip = procedural_clip(&rt, ProceduralGait::Trot, 14.0, 30.0);
     let setup = QuadrupedSetup::for_clip(&clip, "quadruped").unwrap();
-    let mut app = gltf_app(assets);
-    app.insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
-        STEP,
-    )))
-    .add_plugins(WipMocapPlugin::new().build().disable::<MocapGizmosPlugin>());
-    app.finish();
-    app.cleanup();
+    let mut app = mocap_gltf_app(assets);
     let cfg = SimConfig {
         layout: setup.layout.clone(),
         anchors: Anchors::square(10.0),

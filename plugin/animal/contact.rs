@@ -40,8 +40,8 @@ pub struct ContactParams {
 impl ContactParams {
     /// Thresholds for a body whose withers (or hips) stand `height` metres high: heights scale with the
     /// body, speeds with the square root of it (dynamic similarity: walking speeds go as √(g·h)).
-    /// Measured on the dog motion capture in `../shared/data` with the `paper` and `realistic` noise models
-    /// (`wip-mocap eval --layout quadruped`, see the README).
+    /// What they give on the dog motion capture in `../shared/data`, clean and noisy, is measured by
+    /// `wip-mocap eval --layout quadruped` (figures in the README).
     pub fn for_height(height: f64) -> Self {
         let h = height.max(0.05);
         let v = (h / 0.5).sqrt();
