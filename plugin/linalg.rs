@@ -195,6 +195,16 @@ pub fn fit_proper(
     Some(fit)
 }
 
+/// Slerp along the shorter arc: `b` and `-b` are the same rotation, so `b` is flipped into `a`'s hemisphere
+/// first (keyframes and averaged cycles may store either sign).
+pub fn slerp_short(a: glam::DQuat, b: glam::DQuat, t: f64) -> glam::DQuat {
+    if t == 0.0 {
+        return a;
+    }
+    let b = if a.dot(b) < 0.0 { -b } else { b };
+    a.slerp(b, t)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -231,14 +241,4 @@ mod tests {
         let no_mirror = fit_rigid(&pts, &mirrored, &w, false).unwrap();
         assert!(no_mirror.rms > 0.1);
     }
-}
-
-/// Slerp along the shorter arc: `b` and `-b` are the same rotation, so `b` is flipped into `a`'s hemisphere
-/// first (keyframes and averaged cycles may store either sign).
-pub fn slerp_short(a: glam::DQuat, b: glam::DQuat, t: f64) -> glam::DQuat {
-    if t == 0.0 {
-        return a;
-    }
-    let b = if a.dot(b) < 0.0 { -b } else { b };
-    a.slerp(b, t)
 }
