@@ -501,12 +501,12 @@ fn automation(
 ) {
     let Some(n) = opts.frames else { return };
     *frame += 1;
-    if *frame == n {
-        if let Some(path) = &opts.screenshot {
-            commands
-                .spawn(Screenshot::primary_window())
-                .observe(save_to_disk(path.clone()));
-        }
+    if *frame == n
+        && let Some(path) = &opts.screenshot
+    {
+        commands
+            .spawn(Screenshot::primary_window())
+            .observe(save_to_disk(path.clone()));
     }
     let done = match &opts.screenshot {
         Some(p) => *frame > n && p.exists(),

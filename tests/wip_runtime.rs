@@ -11,6 +11,7 @@ use glam::DVec3;
 use std::path::{Path, PathBuf};
 use wip_mocap::pwd::PwdFrame;
 use wip_mocap::skeleton::{Anchors, SensorLayout};
+use wip_mocap::solve::smoothing::OneEuro;
 use wip_mocap::solve::wip::{Backend, WipModel, WipOptions, WipSolver};
 use wip_mocap::solve::{SolveError, Solver};
 
@@ -23,7 +24,7 @@ fn fixtures() -> PathBuf {
 struct Stream {
     model: String,
     anchors: Anchors,
-    dejitter: f64,
+    smoothing: OneEuro,
     frames: Vec<PwdFrame>,
     raw: Vec<Option<Vec<f64>>>,
     smoothed: Vec<Option<Vec<f64>>>,
@@ -67,10 +68,17 @@ fn read_stream(name: &str) -> Stream {
     Stream {
         model: v["model"].as_str().unwrap().into(),
         anchors,
-        dejitter: v["dejitter"].as_f64().unwrap(),
+        smoothing: {
+            let s: [f64; 3] = serde_json::from_value(v["smoothing"].clone()).unwrap();
+            OneEuro {
+                min_cutoff_hz: s[0],
+                beta: s[1],
+                derivative_cutoff_hz: s[2],
+            }
+        },
         frames,
         raw: poses("poses_raw"),
-        smoothed: poses("poses_dejitter"),
+        smoothed: poses("poses_smoothed"),
     }
 }
 
@@ -91,7 +99,7 @@ const STREAMS: [&str; 3] = [
     "stream_wip_si.json",
 ];
 
-/// Runs every fixture stream on `backend`; returns, per stream and de-jitter setting, the flat node
+/// Runs every fixture stream on `backend`; returns, per stream and smoothing setting (off, then on), the flat node
 /// positions (anchor frame = world frame for these anchors) or None where no pose came.
 fn run_streams(backend: Backend) -> Vec<Vec<Option<Vec<f64>>>> {
     let mut out = Vec::new();
@@ -100,10 +108,10 @@ fn run_streams(backend: Backend) -> Vec<Vec<Option<Vec<f64>>>> {
         let model = WipModel::from_file(model_path(&s)).unwrap();
         let nodes = model.contract.nodes();
         let body = model.contract.body_nodes();
-        for dejitter in [0.0, s.dejitter] {
+        for smoothing in [None, Some(s.smoothing)] {
             let mut opts = WipOptions::new(s.anchors.clone());
             opts.backend = backend;
-            opts.dejitter = dejitter;
+            opts.smoothing = smoothing;
             let mut solver = WipSolver::new(&model, SensorLayout::feet(), opts).unwrap();
             let site_joints = SensorLayout::feet().site_joints();
             let mut poses = Vec::new();
@@ -189,9 +197,9 @@ fn both_backends_match_the_python_reference() {
     for (k, (got, want)) in tract.iter().zip(&expected).enumerate() {
         let d = max_diff(got, want, &format!("tract, run {k}"));
         eprintln!(
-            "tract vs Python, {} (de-jitter {}): max |Δ| = {d:.2e} m",
+            "tract vs Python, {} (smoothing {}): max |Δ| = {d:.2e} m",
             STREAMS[k / 2],
-            k % 2
+            if k % 2 == 1 { "on" } else { "off" }
         );
         assert!(
             d < TOLERANCE,
@@ -206,9 +214,9 @@ fn both_backends_match_the_python_reference() {
                 assert!(d < TOLERANCE, "onnxruntime vs Python, run {k}: {d}");
                 let e = max_diff(&ort[k], &tract[k], &format!("backends, run {k}"));
                 eprintln!(
-                    "onnxruntime vs Python {d:.2e} m, vs tract {e:.2e} m ({}, de-jitter {})",
+                    "onnxruntime vs Python {d:.2e} m, vs tract {e:.2e} m ({}, smoothing {})",
                     STREAMS[k / 2],
-                    k % 2
+                    if k % 2 == 1 { "on" } else { "off" }
                 );
                 let d = e;
                 assert!(d < TOLERANCE, "onnxruntime vs tract, run {k}: {d}");
@@ -232,9 +240,9 @@ fn tiny() -> WipModel {
     WipModel::from_file(fixtures().join("tiny_h.onnx")).unwrap()
 }
 
-fn solver(dejitter: f64) -> WipSolver {
+fn solver(smoothing: Option<OneEuro>) -> WipSolver {
     let mut opts = WipOptions::new(Anchors::square(3.0));
-    opts.dejitter = dejitter;
+    opts.smoothing = smoothing;
     WipSolver::new(&tiny(), SensorLayout::feet(), opts).unwrap()
 }
 
@@ -253,7 +261,7 @@ fn finite(p: &wip_mocap::solve::Pose) -> bool {
 
 #[test]
 fn nan_infinite_and_negative_distances_are_masked_never_nan() {
-    let mut s = solver(1.0);
+    let mut s = solver(Some(OneEuro::default()));
     let frames = walk(40);
     let mut rejected = 0;
     for (k, f) in frames.iter().enumerate() {
@@ -272,7 +280,7 @@ fn nan_infinite_and_negative_distances_are_masked_never_nan() {
 
 #[test]
 fn all_pairs_masked_holds_the_last_pose_or_says_not_enough_data() {
-    let mut s = solver(0.0);
+    let mut s = solver(None);
     let frames = walk(10);
     let anchors = Anchors::square(3.0);
     let empty = PwdFrame::new(0.0, 6, &anchors);
@@ -291,7 +299,7 @@ fn all_pairs_masked_holds_the_last_pose_or_says_not_enough_data() {
 
 #[test]
 fn no_pose_before_the_first_pelvis_head_distance() {
-    let mut s = solver(0.0);
+    let mut s = solver(None);
     let mut f = walk(2)[1].clone();
     f.clear(0, 1);
     assert!(matches!(
@@ -302,7 +310,7 @@ fn no_pose_before_the_first_pelvis_head_distance() {
 
 #[test]
 fn wrong_frame_shapes_are_errors() {
-    let mut s = solver(0.0);
+    let mut s = solver(None);
     let f = PwdFrame::new(0.0, 4, &Anchors::square(3.0));
     assert!(matches!(
         s.step(0, &f),
@@ -319,8 +327,8 @@ fn wrong_frame_shapes_are_errors() {
 #[test]
 fn batched_subjects_match_one_at_a_time() {
     let frames = walk(30);
-    let mut one = solver(1.0);
-    let mut many = solver(1.0);
+    let mut one = solver(Some(OneEuro::default()));
+    let mut many = solver(Some(OneEuro::default()));
     for k in 0..10 {
         let batch: Vec<(u32, &PwdFrame)> =
             (0..3).map(|s| (s, &frames[k + 5 * s as usize])).collect();
@@ -341,14 +349,14 @@ fn batched_subjects_match_one_at_a_time() {
 #[test]
 fn a_gap_longer_than_the_reset_time_starts_afresh() {
     let frames = walk(40);
-    let mut s = solver(0.0);
+    let mut s = solver(None);
     for f in &frames[..20] {
         s.step(0, f).unwrap();
     }
     let mut late = frames[30].clone();
     late.t += 2.0;
     let after_gap = s.step(0, &late).unwrap();
-    let mut fresh = solver(0.0);
+    let mut fresh = solver(None);
     // A fresh subject's scale starts from this frame too.
     let cold = fresh.step(0, &late).unwrap();
     for (a, b) in after_gap.joints.iter().zip(&cold.joints) {
@@ -370,7 +378,10 @@ fn a_model_for_another_layout_is_refused_by_name() {
         "{e}"
     );
     let mut opts = WipOptions::new(Anchors::square(3.0));
-    opts.dejitter = f64::NAN;
+    opts.smoothing = Some(OneEuro {
+        beta: f64::NAN,
+        ..OneEuro::default()
+    });
     assert!(WipSolver::new(&tiny(), SensorLayout::feet(), opts).is_err());
 }
 

@@ -157,8 +157,8 @@ pub struct MocapSettings {
     pub max_frames_per_update: usize,
     /// WiP backend.
     pub backend: crate::solve::wip::Backend,
-    /// WiP de-jitter strength (σ, frames; 0 = off).
-    pub dejitter: f64,
+    /// WiP pose smoothing (a One-Euro filter per joint); `None` = off.
+    pub smoothing: Option<crate::solve::smoothing::OneEuro>,
 }
 
 impl Default for MocapSettings {
@@ -169,7 +169,7 @@ impl Default for MocapSettings {
             lost_after_s: 1.0,
             max_frames_per_update: 4,
             backend: crate::solve::wip::Backend::Auto,
-            dejitter: 1.0,
+            smoothing: Some(crate::solve::smoothing::OneEuro::default()),
         }
     }
 }
@@ -307,7 +307,7 @@ fn spawn_worker(
     let wip_opts = {
         let mut o = crate::solve::wip::WipOptions::new(anchors.clone());
         o.backend = settings.backend;
-        o.dejitter = settings.dejitter;
+        o.smoothing = settings.smoothing;
         o
     };
     let wip = |model: Option<crate::solve::wip::WipModel>, name: &str| -> SolverWorker {

@@ -215,9 +215,10 @@ struct RuntimeArgs {
     /// WiP inference backend: auto (ONNX Runtime when found, else tract), onnxruntime, tract.
     #[arg(long, default_value = "auto")]
     backend: String,
-    /// WiP de-jitter strength (σ of the half-normal weights, frames); 0 = off.
-    #[arg(long, default_value_t = 1.0)]
-    dejitter: f64,
+    /// WiP pose smoothing, a One-Euro filter per joint: off, or MIN_CUTOFF_HZ,BETA[,DERIVATIVE_CUTOFF_HZ]
+    /// (beta in Hz per m/s).
+    #[arg(long, default_value = "1,3")]
+    smoothing: String,
 }
 
 #[derive(Args)]
@@ -407,7 +408,7 @@ fn make_wip(name: &str, cfg: &EvalConfig, rt: &RuntimeArgs) -> Result<Box<dyn So
     let model = WipModel::open(name).map_err(|e| e.to_string())?;
     let mut opts = WipOptions::new(cfg.anchors.clone());
     opts.backend = Backend::parse(&rt.backend)?;
-    opts.dejitter = rt.dejitter;
+    opts.smoothing = wip_mocap::solve::smoothing::OneEuro::parse(&rt.smoothing)?;
     let solver = WipSolver::new(&model, cfg.layout.clone(), opts).map_err(|e| e.to_string())?;
     eprintln!(
         "WiP model {} on {}",

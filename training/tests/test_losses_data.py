@@ -4,7 +4,7 @@ import torch
 from wip_train.data import MotionData, WindowSampler, paper_noise, pwd_np
 from wip_train.evaluate import evaluate_segments
 from wip_train.losses import losses
-from wip_train.train import build_model, fill_startup_stats, load_config, main
+from wip_train.train import build_model, fill_startup_stats, load_config, main, warm_start
 
 
 def target(b=2, t=3):
@@ -93,3 +93,16 @@ def test_mds_baseline_is_exact_on_clean_ranges(tiny_npz):
     nodes = np.concatenate([j[:, LAYOUTS["feet"]], np.broadcast_to(anchors, (50, 3, 3))], axis=1)
     truth = np.concatenate([j, np.broadcast_to(anchors, (50, 3, 3))], axis=1)
     assert mds_baseline_eee(pwd_np(nodes)[None], truth[None], "feet") < 0.5
+
+
+def test_warm_start_keeps_the_current_frames_time_embedding():
+    cfg = load_config(None)
+    short = build_model(dict(cfg, window=4))
+    long = build_model(dict(cfg, window=6))
+    assert warm_start(long, short.state_dict(), "short") == []
+    te_s, te_l = short.time_embed.detach(), long.time_embed.detach()
+    assert torch.equal(te_l[2:], te_s) and torch.equal(te_l[0], te_s[0]) and torch.equal(te_l[1], te_s[0])
+    assert torch.equal(long.pose_head.weight, short.pose_head.weight)
+    back = build_model(dict(cfg, window=4))
+    warm_start(back, long.state_dict(), "long")
+    assert torch.equal(back.time_embed.detach(), te_l[2:])

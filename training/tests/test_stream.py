@@ -5,16 +5,18 @@ import os
 
 import numpy as np
 
-from wip_train.fixture import ANCHORS, DEJITTER, TINY, recorded_sequence, tiny_model
-from wip_train.stream import StreamRunner, dejitter_weights, onnx_runner
+from wip_train.fixture import ANCHORS, SMOOTHING, TINY, recorded_sequence, tiny_model
+from wip_train.stream import OneEuro, StreamRunner, onnx_runner
 
 FIXTURES = os.path.join(os.path.dirname(__file__), "..", "..", "tests", "fixtures", "wip")
 
 
-def test_dejitter_weights_are_half_normal():
-    assert dejitter_weights(0.0, 16).tolist() == [1.0]
-    w = dejitter_weights(1.0, 16)
-    assert len(w) == 8 and abs(w[1] - np.exp(-0.5)) < 1e-12
+def test_one_euro_passes_the_first_pose_and_cuts_jitter_at_rest():
+    f = OneEuro(*SMOOTHING)
+    first = np.array([[0.01, 0.0, 0.0]])
+    assert np.array_equal(f(0.0, first), first)
+    out = [f(k / 30.0, first * (1 if k % 2 == 0 else -1))[0, 0] for k in range(1, 120)]
+    assert max(out[60:]) - min(out[60:]) < 0.15 * 0.02
 
 
 def test_the_committed_tiny_stream_is_what_the_reference_loop_gives_now():
@@ -22,9 +24,9 @@ def test_the_committed_tiny_stream_is_what_the_reference_loop_gives_now():
     with open(os.path.join(FIXTURES, "stream_tiny_h.json")) as fh:
         doc = json.load(fh)
     d, mask, _ = recorded_sequence(len(doc["frames"]), "feet", 0)
-    r = StreamRunner(run, meta, ANCHORS, dejitter=DEJITTER)
-    for f, want in enumerate(doc["poses_dejitter"]):
-        got = r.step(d[f], mask[f])
+    r = StreamRunner(run, meta, ANCHORS, smoothing=SMOOTHING)
+    for f, want in enumerate(doc["poses_smoothed"]):
+        got = r.step(d[f], mask[f], f / 30.0)
         if want is None:
             assert got is None
         else:
@@ -44,6 +46,6 @@ def test_bad_distances_are_masked_and_an_empty_frame_holds():
     meta = metadata(model, dict(TINY))
     d, mask, m = recorded_sequence(25, "feet", 3)
     r = StreamRunner(run_fn, meta, ANCHORS)
-    outs = [r.step(d[f], mask[f]) for f in range(25)]
+    outs = [r.step(d[f], mask[f], f / 30.0) for f in range(25)]
     assert all(o is not None and np.isfinite(o).all() for o in outs)
     assert np.array_equal(outs[20], outs[19])  # frame 20 measures nothing: held

@@ -187,13 +187,14 @@ def evaluate_segments(model, cfg, data, segments=48, length=150, noise=True, see
 
 
 def load(ckpt):
-    from .train import build_model
+    from .train import DEFAULTS, build_model
 
     ck = torch.load(ckpt, map_location="cpu", weights_only=False)
-    model = build_model(ck["cfg"])
+    cfg = dict(DEFAULTS, **ck["cfg"])  # checkpoints from before a key existed get its default
+    model = build_model(cfg)
     model.load_state_dict(ck["model"])
     model.eval()
-    return model, ck["cfg"]
+    return model, cfg
 
 
 def main(argv=None):

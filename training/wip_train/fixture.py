@@ -6,7 +6,7 @@
 - `stream_<model>.json` for the tiny model and for each shipped model in `../assets/models`: a recorded
   measurement sequence (paper noise, dropped pairs, a NaN, a negative distance, a frame with the pelvis-head
   pair missing, a frame with nothing measured) and the poses `stream.StreamRunner` returns for it through
-  onnxruntime, raw and de-jittered.
+  onnxruntime, raw and smoothed.
 """
 
 import argparse
@@ -26,7 +26,7 @@ from .train import build_model, fill_startup_stats
 TINY = {"variant": "h", "layout": "feet", "window": 4, "d": 16, "heads": 2, "layers": 1, "ff": 32, "dropout": 0.0,
         "use_stj": True, "use_gate": True, "use_pwd_head": True}
 ANCHORS = [[0.0, 0.0, 0.0], [3.2, 0.0, 0.0], [0.3, 0.0, 2.9]]
-DEJITTER = 1.5
+SMOOTHING = (1.0, 3.0, 1.0)  # the runtime's default One-Euro settings
 
 
 class _Clips:
@@ -70,23 +70,23 @@ def recorded_sequence(frames: int, layout: str, seed: int):
 def write_stream(onnx_path: str, out_json: str, frames: int, seed: int):
     run, meta = onnx_runner(onnx_path)
     d, mask, m = recorded_sequence(frames, meta["layout"], seed)
-    runners = [StreamRunner(run, meta, ANCHORS, dejitter=s) for s in (0.0, DEJITTER)]
+    runners = [StreamRunner(run, meta, ANCHORS, smoothing=s) for s in (None, SMOOTHING)]
     poses = [[], []]
     for f in range(frames):
         for k, r in enumerate(runners):
-            p = r.step(d[f], mask[f])
+            p = r.step(d[f], mask[f], f / 30.0)
             poses[k].append(None if p is None else p.reshape(-1).tolist())
     doc = {
         "about": "Recorded input and the Python reference loop's poses (training/wip_train/stream.py), for the Rust parity test",
         "model": os.path.basename(onnx_path),
         "anchors": ANCHORS,
         "fps": 30.0,
-        "dejitter": DEJITTER,
+        "smoothing": list(SMOOTHING),
         "nodes": m,
         "frames": [{"distances": [None if not np.isfinite(x) else float(x) for x in d[f].reshape(-1)],
                     "mask": mask[f].reshape(-1).astype(int).tolist()} for f in range(frames)],
         "poses_raw": poses[0],
-        "poses_dejitter": poses[1],
+        "poses_smoothed": poses[1],
     }
     with open(out_json, "w") as fh:
         json.dump(doc, fh)

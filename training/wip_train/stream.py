@@ -2,7 +2,8 @@
 
 This is the behaviour the Rust runtime (`plugin/solve/wip/`) must reproduce, step for step: sanitising a
 measurement (non-finite or negative distances are masked), the running head-pelvis scale, the start-up
-seed, the history windows, and the de-jitter filter. `fixture` records its outputs for the Rust parity test.
+seed, the history windows, and the pose smoothing (a One-Euro filter per joint). `fixture` records its
+outputs for the Rust parity test.
 
 `StreamRunner(run_fn, meta, anchors)`: `run_fn(prev_pwd, meas_pwd, meas_mask) -> (pose, pwd)` runs the
 graph (an onnxruntime session or the PyTorch module); `meta` is the model's metadata dict.
@@ -13,13 +14,32 @@ import json
 import numpy as np
 
 
-def dejitter_weights(strength: float, window: int) -> np.ndarray:
-    """Half-normal weights over the last floor(W/2) poses, newest first; strength (sigma, frames) 0 = off."""
-    k = max(window // 2, 1)
-    if strength <= 0:
-        return np.array([1.0])
-    i = np.arange(k, dtype=np.float64)
-    return np.exp(-(i * i) / (2 * strength * strength))
+class OneEuro:
+    """A One-Euro filter over every joint of a pose (plugin/solve/smoothing.rs does the same arithmetic):
+    the cut-off is `min_cutoff` Hz at rest and rises by `beta` Hz per m/s of the joint's filtered speed,
+    which is itself low-passed at `dcut` Hz. The first pose passes through."""
+
+    MIN_STEP_S = 1e-4
+
+    def __init__(self, min_cutoff: float, beta: float, dcut: float = 1.0):
+        self.min_cutoff, self.beta, self.dcut = min_cutoff, beta, dcut
+        self.x = self.v = self.t = None
+
+    @staticmethod
+    def alpha(cutoff, dt):
+        return 1.0 / (1.0 + 1.0 / (2 * np.pi * cutoff * dt))
+
+    def __call__(self, t: float, raw: np.ndarray) -> np.ndarray:
+        """raw [N,3] metres at time t (seconds) -> smoothed [N,3]."""
+        if self.x is None or self.x.shape != raw.shape:
+            self.x, self.v, self.t = raw.astype(np.float64).copy(), np.zeros_like(raw, dtype=np.float64), t
+            return self.x.copy()
+        dt = max(t - self.t, self.MIN_STEP_S)
+        self.t = t
+        self.v = self.v + self.alpha(self.dcut, dt) * ((raw - self.x) / dt - self.v)
+        cutoff = self.min_cutoff + self.beta * np.linalg.norm(self.v, axis=-1, keepdims=True)
+        self.x = self.x + self.alpha(cutoff, dt) * (raw - self.x)
+        return self.x.copy()
 
 
 def anchor_pwd(anchors: np.ndarray) -> np.ndarray:
@@ -30,7 +50,8 @@ def anchor_pwd(anchors: np.ndarray) -> np.ndarray:
 class StreamRunner:
     """One subject's live state over a model: feed `step(distances, mask)` one frame at a time."""
 
-    def __init__(self, run_fn, meta: dict, anchors, dejitter: float = 0.0):
+    def __init__(self, run_fn, meta: dict, anchors, smoothing=None):
+        """`smoothing`: None (off) or (min_cutoff_hz, beta, derivative_cutoff_hz) of a One-Euro filter."""
         self.run_fn = run_fn
         self.variant = meta["variant"]
         self.window = int(meta["window"])
@@ -39,10 +60,9 @@ class StreamRunner:
         self.seed_body = np.array(json.loads(meta["seed_body_pwd"]), dtype=np.float64) if self.variant == "wip-h" else None
         self.nearest = json.loads(meta["nearest_site"]) if self.variant == "wip-h" else None
         self.anchors = np.asarray(anchors, dtype=np.float64)
-        self.weights = dejitter_weights(dejitter, self.window)
+        self.smoother = OneEuro(*smoothing) if smoothing else None
         self.scale_sum, self.scale_count = 0.0, 0
         self.prev = self.meas = self.mask = None
-        self.raw = []  # recent raw poses (metres), newest last
         self.last = None
 
     def _seed(self, cur, cur_mask):
@@ -68,9 +88,10 @@ class StreamRunner:
     def scale(self):
         return self.scale_sum / self.scale_count
 
-    def step(self, distances, mask):
-        """distances [M,M] metres, mask [M,M] bool -> pose [N,3] in metres (anchor frame), or None before the
-        first valid pelvis-head distance. A frame without any valid measured pair holds the last pose."""
+    def step(self, distances, mask, t: float):
+        """distances [M,M] metres, mask [M,M] bool at time t (seconds) -> pose [N,3] in metres (anchor frame),
+        or None before the first valid pelvis-head distance. A frame without any valid measured pair holds the
+        last pose."""
         m = self.meas_nodes
         ns = m - 3
         d = np.array(distances, dtype=np.float64)
@@ -103,11 +124,8 @@ class StreamRunner:
         pose, pwd = self.run_fn(self.prev[None], self.meas[None], self.mask[None])
         pose, pwd = np.asarray(pose)[0], np.asarray(pwd)[0]
         self.prev = np.concatenate([self.prev[1:], pwd[None].astype(np.float32)], 0)
-        self.raw.append(pose.astype(np.float64) * s)
-        self.raw = self.raw[-len(self.weights):]
-        recent = self.raw[::-1]
-        w = self.weights[: len(recent)]
-        self.last = sum(wk * p for wk, p in zip(w, recent)) / w.sum()
+        raw = pose.astype(np.float64) * s
+        self.last = self.smoother(t, raw) if self.smoother else raw
         return self.last
 
 

@@ -34,6 +34,7 @@ DEFAULTS = {
     "data": "../data/bandai.npz", "val_same_lab": "../data/bandai.npz", "val_other_lab": "../data/cmu.npz",
     "log_every": 50, "eval_every": 500, "eval_segments": 48, "seed": 0, "threads": 0,
     "self_feed_after": 500, "self_feed_prob": 0.75, "self_feed_passes": 2,
+    "loss_weights": {},
 }
 
 
@@ -46,6 +47,7 @@ def load_config(path):
 
 
 def build_model(cfg):
+    cfg = dict(DEFAULTS, **cfg)  # configs and checkpoints from before a key existed get its default
     sites = LAYOUTS[cfg["layout"]]
     if cfg["variant"] == "h":
         nodes, site_index = 27, sites + [24, 25, 26]
@@ -69,6 +71,22 @@ def fill_startup_stats(model, data, layout, frames=5000, seed=0):
     model.nearest_site.copy_(torch.from_numpy(mean[:, sites].argmin(1)))
 
 
+def warm_start(model, state: dict, source: str) -> list:
+    """Loads a checkpoint's weights into `model` for a new run (`--init`); returns the parameters the
+    checkpoint lacks (they keep their initialisation). A different window length keeps the current frame's
+    time embedding at the last position: added older positions get the oldest learned one, a shorter window
+    drops the oldest."""
+    state = dict(state)
+    te = state["time_embed"]
+    old_w, new_w = te.shape[0], model.window
+    if old_w != new_w:
+        state["time_embed"] = torch.cat([te[:1].repeat(max(new_w - old_w, 0), 1), te[max(old_w - new_w, 0):]])
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    if unexpected:
+        raise SystemExit(f"--init {source}: parameters this config does not have: {unexpected}")
+    return missing
+
+
 def stage2_trainable(name: str) -> bool:
     """Parameters trained in stage II: the gated cross-attention and the STJ-SA layers."""
     return any(k in name for k in (".cross.", ".norm_c.", ".gate.", ".stj.", ".norm_s."))
@@ -83,6 +101,7 @@ def main(argv=None):
     ap.add_argument("--config", required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--set", nargs="*", default=[], help="overrides, key=json-value")
+    ap.add_argument("--init", default=None, help="start a new run from this checkpoint's weights (parameters it lacks keep their initialisation)")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
     args = ap.parse_args(argv)
     cfg = load_config(args.config)
@@ -113,6 +132,11 @@ def main(argv=None):
         step, best = ck["step"], ck["best"]
         if rank == 0:
             print(f"resumed {ckpt_path} at step {step}")
+    elif args.init:
+        init = torch.load(args.init, map_location=device, weights_only=False)
+        missing = warm_start(model, init["model"], args.init)
+        if rank == 0:
+            print(f"initialised from {args.init} (step {init['step']}); new parameters: {missing}")
     else:
         fill_startup_stats(model, train, cfg["layout"])
     total_steps = cfg["steps_stage1"] + cfg["steps_stage2"]
@@ -169,7 +193,7 @@ def main(argv=None):
                     hist = torch.cat([b["prev_pwd"][:, :1], own[:, :-1]], dim=1)
             b["prev_pwd"] = hist
         pose, pwd = net(b["prev_pwd"], b["meas_pwd"], b["meas_mask"])
-        loss, terms = losses(pose, pwd, b["target"], stage=stage, full_body=full)
+        loss, terms = losses(pose, pwd, b["target"], stage=stage, full_body=full, weights=cfg["loss_weights"])
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -190,7 +214,7 @@ def main(argv=None):
                 best = key
                 torch.save({"model": model.state_dict(), "cfg": cfg, "step": step, "val_other": other, "val_same": same}, os.path.join(args.out, "best.pt"))
             print(f"step {step} stage {stage} loss {run_avg['loss']:.4f} | val same-lab PE {same['pe_cm']:.1f} EEE {same['eee_cm']:.1f} | "
-                  f"other-lab PE {other['pe_cm']:.1f} EEE {other['eee_cm']:.1f} cm | {time.time() - start:.0f} s", flush=True)
+                  f"other-lab PE {other['pe_cm']:.1f} EEE {other['eee_cm']:.1f} cm | same-lab jerk {same['jerk_km_s3']:.2f} (truth {same['jerk_truth_km_s3']:.2f}) km/s3 | {time.time() - start:.0f} s", flush=True)
         if step % cfg["log_every"] == 0 or evaluated:
             log.writerow([step, stage, f"{run_avg['loss']:.5f}", f"{run_avg['pd']:.5f}", f"{run_avg['pos']:.5f}",
                           f"{evaluated[0]['pe_cm']:.2f}" if evaluated else "", f"{evaluated[1]['pe_cm']:.2f}" if evaluated else "",

@@ -5,7 +5,7 @@
 //!   Bevy asset loader uses it too).
 //! - [`WipSolver`]: the autoregressive loop on a [`Backend`] (ONNX Runtime or tract, see [`backend`]).
 //!   Per subject it keeps the last W predicted full PWDs and the last W measurements (the model's input
-//!   windows), the running head–pelvis scale, and the last ⌊W/2⌋ poses for the de-jitter filter. Many
+//!   windows), the running head–pelvis scale, and its pose smoother's state. Many
 //!   subjects are stacked into one batched run by [`Solver::step_many`].
 //!
 //! The loop, step by step (the Python reference is `training/wip_train/stream.py`; the parity test
@@ -21,9 +21,9 @@
 //!    from the rig; WiP-SI: the first measurement itself — and every measurement slot is the first
 //!    measurement. Why a seed rather than MDS: the model was trained to refine from exactly this start
 //!    (the same rule runs in training's evaluator), and it needs no full-body guess the sensors cannot give.
-//! 5. Run, push the predicted PWD into the history, multiply the pose by `s`, de-jitter (a half-normal
-//!    weighted average over the last ⌊W/2⌋ raw poses, σ = [`WipOptions::dejitter`] frames; 0 = off) and
-//!    place it in the world through the anchors' frame.
+//! 5. Run, push the predicted PWD into the history, multiply the pose by `s`, smooth it (a One-Euro
+//!    filter per joint on the frames' timestamps, [`WipOptions::smoothing`]; `None` = off, see
+//!    [`crate::solve::smoothing`]) and place it in the world through the anchors' frame.
 //!
 //! A non-finite model output resets that subject and holds its last pose: no NaN ever reaches a [`Pose`].
 
@@ -41,6 +41,7 @@ pub use contract::{Contract, ContractError, SUPPORTED_CONTRACT_VERSIONS, Variant
 #[cfg(feature = "wip-runtime")]
 pub use solver::{StepTiming, WipSolver};
 
+use crate::solve::smoothing::OneEuro;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -123,8 +124,8 @@ pub struct WipOptions {
     pub backend: Backend,
     /// The rig's anchors (the model works in their frame).
     pub anchors: crate::skeleton::Anchors,
-    /// De-jitter strength: σ of the half-normal weights in frames; 0 turns the filter off.
-    pub dejitter: f64,
+    /// Pose smoothing (a One-Euro filter per joint); `None` turns it off.
+    pub smoothing: Option<OneEuro>,
     /// A subject whose frames stop for longer than this (seconds) starts afresh.
     pub reset_after_s: f64,
     /// Threads one inference may use (1 keeps a game's other cores free).
@@ -132,12 +133,12 @@ pub struct WipOptions {
 }
 
 impl WipOptions {
-    /// Defaults for a rig: automatic backend, de-jitter σ = 1 frame, reset after 0.5 s, one thread.
+    /// Defaults for a rig: automatic backend, the default One-Euro smoothing, reset after 0.5 s, one thread.
     pub fn new(anchors: crate::skeleton::Anchors) -> Self {
         Self {
             backend: Backend::Auto,
             anchors,
-            dejitter: 1.0,
+            smoothing: Some(OneEuro::default()),
             reset_after_s: 0.5,
             threads: 1,
         }
@@ -184,29 +185,9 @@ pub enum WipError {
     Options(String),
 }
 
-/// Half-normal de-jitter weights over the last ⌊W/2⌋ poses, newest first (one weight when off).
-pub fn dejitter_weights(strength: f64, window: usize) -> Vec<f64> {
-    if strength <= 0.0 {
-        return vec![1.0];
-    }
-    (0..(window / 2).max(1))
-        .map(|k| (-((k * k) as f64) / (2.0 * strength * strength)).exp())
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn dejitter_weights_are_half_normal_and_off_at_zero() {
-        assert_eq!(dejitter_weights(0.0, 16), vec![1.0]);
-        let w = dejitter_weights(1.0, 16);
-        assert_eq!(w.len(), 8);
-        assert!((w[1] - (-0.5f64).exp()).abs() < 1e-12);
-        assert!(w.windows(2).all(|p| p[1] < p[0]));
-        assert_eq!(dejitter_weights(2.0, 1).len(), 1);
-    }
 
     #[test]
     fn the_builtin_models_follow_the_contract() {

@@ -2,15 +2,16 @@
 
 use super::backend::{self, ActiveBackend};
 use super::contract::{Contract, Variant};
-use super::{WipError, WipModel, WipOptions, dejitter_weights};
+use super::{WipError, WipModel, WipOptions};
 use crate::pwd::PwdFrame;
 use crate::skeleton::{SMPL24_NAMES, SensorLayout};
+use crate::solve::smoothing::PoseSmoother;
 use crate::solve::{Pose, Reconstructs, SolveError, Solver, SubjectId};
 use glam::{DMat3, DVec3};
 use ort::session::Session;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::value::TensorRef;
-use std::collections::{HashMap, VecDeque};
+use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 /// Timing of the last batched step.
@@ -34,8 +35,8 @@ struct SubjectState {
     meas: Vec<f32>,
     /// W × M × M masks (1 valid, 0 masked).
     mask: Vec<f32>,
-    /// Recent raw poses (anchor frame, metres), newest last, at most the de-jitter length.
-    raw: VecDeque<Vec<DVec3>>,
+    /// The pose smoother's state (anchor frame, metres).
+    smoother: PoseSmoother,
     last: Option<Pose>,
     last_t: Option<f64>,
 }
@@ -48,7 +49,7 @@ impl SubjectState {
             prev: Vec::new(),
             meas: Vec::new(),
             mask: Vec::new(),
-            raw: VecDeque::new(),
+            smoother: PoseSmoother::default(),
             last: None,
             last_t: None,
         }
@@ -79,7 +80,6 @@ pub struct WipSolver {
     to_world: (DMat3, DVec3),
     /// Rig anchor–anchor distances, metres (3 × 3).
     anchor_pwd: [[f64; 3]; 3],
-    weights: Vec<f64>,
     subjects: HashMap<SubjectId, SubjectState>,
     rejected: u64,
     timing: StepTiming,
@@ -123,11 +123,8 @@ impl WipSolver {
                 )));
             }
         }
-        if !(opts.dejitter.is_finite() && opts.dejitter >= 0.0) {
-            return Err(WipError::Options(format!(
-                "dejitter must be 0 or more, got {}",
-                opts.dejitter
-            )));
+        if let Some(smoothing) = &opts.smoothing {
+            smoothing.validate().map_err(WipError::Options)?;
         }
         if opts.reset_after_s.is_nan() || opts.reset_after_s <= 0.0 {
             return Err(WipError::Options(format!(
@@ -167,7 +164,6 @@ impl WipSolver {
             ));
         }
         Ok(Self {
-            weights: dejitter_weights(opts.dejitter, c.window),
             contract: c.clone(),
             model_name: model.name(),
             session,
@@ -532,21 +528,10 @@ impl WipSolver {
                 ) * s
             })
             .collect();
-        state.raw.push_back(raw);
-        while state.raw.len() > self.weights.len() {
-            state.raw.pop_front();
-        }
-        let mut smoothed = vec![DVec3::ZERO; n];
-        let mut total = 0.0;
-        for (wk, past) in self.weights.iter().zip(state.raw.iter().rev()) {
-            total += wk;
-            for (acc, q) in smoothed.iter_mut().zip(past) {
-                *acc += *q * *wk;
-            }
-        }
-        for v in &mut smoothed {
-            *v /= total;
-        }
+        let smoothed = match &self.opts.smoothing {
+            Some(settings) => state.smoother.filter(settings, p.t, &raw),
+            None => raw,
+        };
         let out = self.make_pose(&smoothed, p.t, p.confidence);
         self.subjects
             .get_mut(&p.subject)
