@@ -190,6 +190,12 @@ fn both_backends_match_the_python_reference() {
     let mut expected = Vec::new();
     for name in STREAMS {
         let s = read_stream(name);
+        // The fixtures hold the runtime's default, so the parity covers what users get.
+        assert_eq!(
+            s.smoothing,
+            OneEuro::default(),
+            "{name}: smoothing settings"
+        );
         expected.push(s.raw);
         expected.push(s.smoothed);
     }

@@ -518,6 +518,29 @@ mod tests {
         bone_change: f32,
     }
 
+    impl Driven {
+        /// Reachable targets met within 2 cm (and on average), unreachable ones missed by no more than
+        /// their distance beyond reach (+1 cm), bones kept to 0.1 %.
+        fn assert_on_target(&self) {
+            assert!(
+                self.mean < 2.0 && self.worst_reachable < 2.0,
+                "effector error mean {} cm, reachable max {} cm",
+                self.mean,
+                self.worst_reachable
+            );
+            assert!(
+                self.unreachable.1 < 1.0,
+                "an unreachable target missed by {} cm more than its distance",
+                self.unreachable.1
+            );
+            assert!(
+                self.bone_change < 0.1,
+                "bone length change {} %",
+                self.bone_change
+            );
+        }
+    }
+
     fn drive(sk: RigSkeleton, name: &str) -> Driven {
         let map = HumanoidMap::for_rig(&sk, None, name).unwrap();
         let rt = Retargeter::new(sk.clone(), map.clone());
@@ -566,22 +589,7 @@ mod tests {
             "humanoid: effector error mean {:.3} cm, reachable max {:.3} cm, {} unreachable; bone length change {:.4} %",
             d.mean, d.worst_reachable, d.unreachable.0, d.bone_change
         );
-        assert!(
-            d.mean < 2.0 && d.worst_reachable < 2.0,
-            "effector error mean {} cm, max {} cm",
-            d.mean,
-            d.worst_reachable
-        );
-        assert!(
-            d.unreachable.1 < 1.0,
-            "an unreachable target missed by {} cm more than its distance",
-            d.unreachable.1
-        );
-        assert!(
-            d.bone_change < 0.1,
-            "bone length change {} %",
-            d.bone_change
-        );
+        d.assert_on_target();
     }
 
     #[test]
@@ -669,21 +677,6 @@ mod tests {
         // This rig's legs are short for its high, wide hips: at the end of some strides a foot target lies
         // beyond the straightened leg. Reachable targets are met within 2 cm; unreachable ones miss by no more
         // than their distance beyond reach (the leg points straight at them).
-        assert!(
-            d.mean < 2.0 && d.worst_reachable < 2.0,
-            "effector error mean {} cm, reachable max {} cm",
-            d.mean,
-            d.worst_reachable
-        );
-        assert!(
-            d.unreachable.1 < 1.0,
-            "an unreachable target missed by {} cm more than its distance",
-            d.unreachable.1
-        );
-        assert!(
-            d.bone_change < 0.1,
-            "bone length change {} %",
-            d.bone_change
-        );
+        d.assert_on_target();
     }
 }

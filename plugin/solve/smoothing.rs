@@ -46,7 +46,7 @@ impl OneEuro {
             .split(',')
             .map(|v| v.trim().parse::<f64>())
             .collect::<Result<Vec<_>, _>>()
-            .map_err(|e| format!("smoothing `{text}`: {e}; expected off or MIN_CUTOFF_HZ,BETA[,DERIVATIVE_CUTOFF_HZ]"))?;
+            .map_err(|e| format!("smoothing `{text}`: {e}; expected {SMOOTHING_FORMAT}"))?;
         let settings = match values[..] {
             [min_cutoff_hz, beta] => Self {
                 min_cutoff_hz,
@@ -58,11 +58,7 @@ impl OneEuro {
                 beta,
                 derivative_cutoff_hz,
             },
-            _ => {
-                return Err(format!(
-                    "smoothing `{text}`: expected off or MIN_CUTOFF_HZ,BETA[,DERIVATIVE_CUTOFF_HZ]"
-                ));
-            }
+            _ => return Err(format!("smoothing `{text}`: expected {SMOOTHING_FORMAT}")),
         };
         settings
             .validate()
@@ -88,6 +84,9 @@ impl OneEuro {
         Ok(())
     }
 }
+
+/// What `OneEuro::parse` accepts, for its error messages.
+const SMOOTHING_FORMAT: &str = "off or MIN_CUTOFF_HZ,BETA[,DERIVATIVE_CUTOFF_HZ]";
 
 /// Shortest step the filter accepts, seconds: frames with the same (or an earlier) timestamp are treated
 /// as this far apart, so a repeated timestamp never divides by zero.

@@ -187,10 +187,10 @@ def evaluate_segments(model, cfg, data, segments=48, length=150, noise=True, see
 
 
 def load(ckpt):
-    from .train import DEFAULTS, build_model
+    from .train import build_model, with_defaults
 
     ck = torch.load(ckpt, map_location="cpu", weights_only=False)
-    cfg = dict(DEFAULTS, **ck["cfg"])  # checkpoints from before a key existed get its default
+    cfg = with_defaults(ck["cfg"])
     model = build_model(cfg)
     model.load_state_dict(ck["model"])
     model.eval()

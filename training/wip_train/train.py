@@ -38,16 +38,20 @@ DEFAULTS = {
 }
 
 
+def with_defaults(cfg: dict) -> dict:
+    """`cfg` with every key it lacks at its default: configs and checkpoints from before a key existed."""
+    return dict(DEFAULTS, **cfg)
+
+
 def load_config(path):
-    cfg = dict(DEFAULTS)
-    if path:
-        with open(path) as f:
-            cfg.update(json.load(f))
-    return cfg
+    if not path:
+        return dict(DEFAULTS)
+    with open(path) as f:
+        return with_defaults(json.load(f))
 
 
 def build_model(cfg):
-    cfg = dict(DEFAULTS, **cfg)  # configs and checkpoints from before a key existed get its default
+    cfg = with_defaults(cfg)
     sites = LAYOUTS[cfg["layout"]]
     if cfg["variant"] == "h":
         nodes, site_index = 27, sites + [24, 25, 26]
