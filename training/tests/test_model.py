@@ -117,3 +117,25 @@ def test_last_only_equals_the_last_position_of_the_full_pass():
             assert last[0].shape[1] == 1
             assert torch.allclose(full[0][:, -1], last[0][:, -1], atol=1e-5)
             assert torch.allclose(full[1][:, -1], last[1][:, -1], atol=1e-5)
+
+
+def test_recover_rebuilds_a_checkpoint_from_its_onnx_export(tmp_path):
+    from wip_train.recover import check_against, recover
+
+    for variant in ("h", "si"):
+        cfg = cfg_for(variant)
+        m = build_model(cfg).eval()
+        with torch.no_grad():
+            for p in m.parameters():
+                p.add_(torch.randn_like(p) * 0.1)
+            m.seed_body_pwd.copy_(torch.rand(24, 24))
+            m.nearest_site.copy_(torch.randint(0, 6, (24,)))
+        out = str(tmp_path / f"{variant}.onnx")
+        export(m, cfg, out)
+        back, back_cfg = recover(out)
+        assert back_cfg == cfg
+        want, got = m.state_dict(), back.state_dict()
+        assert set(want) == set(got)
+        for k in want:
+            assert torch.allclose(want[k].float(), got[k].float(), atol=1e-6), k
+        assert check_against(back, out) < 1e-5
