@@ -445,7 +445,9 @@ mod serial {
             master.write_all(&bytes).unwrap();
             master
         });
-        let got = collect(&h, Duration::from_secs(20), |v| {
+        // A bound on waiting, not a speed target: what is checked is that nothing is lost. Ptys differ in
+        // throughput by kernel: on a 6.18 kernel these 5,000 frames took 24 s to arrive (20 s had been ample).
+        let got = collect(&h, Duration::from_secs(90), |v| {
             samples(v).len() >= frames as usize * 4
         });
         let _master = writer.join().unwrap();
