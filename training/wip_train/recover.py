@@ -22,12 +22,13 @@ import onnx
 import torch
 from onnx import numpy_helper
 
+from .data import pwd_np
 from .export import export
 from .train import build_model, with_defaults
 
 
-def _initializers(path):
-    return {i.name: numpy_helper.to_array(i) for i in onnx.load(path).graph.initializer}
+def _initializers(proto):
+    return {i.name: numpy_helper.to_array(i) for i in proto.graph.initializer}
 
 
 def recover(onnx_path: str):
@@ -43,12 +44,11 @@ def recover(onnx_path: str):
     with torch.no_grad():
         for p in probe.parameters():
             p.copy_(torch.randn(p.shape, generator=gen))
-    probe.seed_body_pwd.copy_(model.seed_body_pwd)
     with tempfile.TemporaryDirectory() as tmp:
         probe_path = os.path.join(tmp, "probe.onnx")
         export(probe, cfg, probe_path)
-        probe_init = _initializers(probe_path)
-    shipped = {i.name: numpy_helper.to_array(i) for i in proto.graph.initializer}
+        probe_init = _initializers(onnx.load(probe_path))
+    shipped = _initializers(proto)
     if set(probe_init) != set(shipped):
         raise SystemExit(f"{onnx_path}: its graph differs from what this code exports for its config "
                          f"(initializers only in the file: {sorted(set(shipped) - set(probe_init))[:5]}, "
@@ -82,7 +82,7 @@ def check_against(model, onnx_path: str, tol: float = 1e-4) -> float:
     anchors = np.array([[0.0, 0, 0], [3, 0, 0], [0, 0, 3]])
     body = rng.random((2, w, n - 3, 3)) * [1.0, 1.8, 1.0] + [1.0, 0.05, 1.0]
     nodes = np.concatenate([body, np.broadcast_to(anchors, (2, w, 3, 3))], axis=2)
-    d = np.sqrt(((nodes[..., :, None, :] - nodes[..., None, :, :]) ** 2).sum(-1)).astype(np.float32)
+    d = pwd_np(nodes).astype(np.float32)
     idx = model.site_index.tolist()
     meas = np.ascontiguousarray(d[:, :, idx][:, :, :, idx])
     mask = np.ones_like(meas)
