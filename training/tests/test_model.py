@@ -3,7 +3,7 @@ import onnxruntime as ort
 import torch
 
 from wip_train.export import export
-from wip_train.model import pairwise_distances
+from wip_train.model import inverse_sym3, pairwise_distances, refine_sites, trilaterate
 from wip_train.train import build_model, load_config
 
 
@@ -54,22 +54,33 @@ def test_outputs_are_causal_in_time():
 
 
 def test_masked_entries_do_not_matter_and_all_masked_stays_finite():
-    m = build_model(cfg_for()).eval()
-    prev, meas, mask = inputs(1, 4, 27, 9, seed=2)
-    mask[:, :, 0, 1] = mask[:, :, 1, 0] = 0
-    other = meas.clone()
-    other[:, :, 0, 1] = other[:, :, 1, 0] = 99.0
-    assert torch.allclose(m(prev, meas, mask)[0], m(prev, other, mask)[0], atol=1e-6)
-    none = torch.zeros_like(mask)
-    pose, pwd = m(prev, meas, none)
-    assert torch.isfinite(pose).all() and torch.isfinite(pwd).all()
+    for refine, partial in ((0, False), (4, False), (4, True)):
+        m = build_model(cfg_for(prior_refine_iters=refine, prior_partial_sites=partial)).eval()
+        prev, meas, mask = inputs(1, 4, 27, 9, seed=2)
+        # A site-site pair and a site-anchor pair dropped (the latter leaves site 2 without trilateration).
+        for i, j in ((0, 1), (2, 7)):
+            mask[:, :, i, j] = mask[:, :, j, i] = 0
+        other = meas.clone()
+        for i, j in ((0, 1), (2, 7)):
+            other[:, :, i, j] = other[:, :, j, i] = 99.0
+        assert torch.allclose(m(prev, meas, mask)[0], m(prev, other, mask)[0], atol=1e-6), refine
+        none = torch.zeros_like(mask)
+        pose, pwd = m(prev, meas, none)
+        assert torch.isfinite(pose).all() and torch.isfinite(pwd).all(), refine
 
 
 def test_wip_si_is_equivariant_to_permuting_the_sites():
-    m = build_model(cfg_for("si")).eval()
-    prev, meas, mask = inputs(1, 4, 9, 9, seed=3)
     sym = lambda x: 0.5 * (x + x.transpose(-1, -2))
-    prev, meas = sym(prev), sym(meas)
+    prev, meas, mask = inputs(1, 4, 9, 9, seed=3)
+    check_si_equivariance(build_model(cfg_for("si")).eval(), sym(prev), sym(meas), mask)
+    # The least-squares prior is checked on real geometry: on arbitrary numbers its 3x3 solves are
+    # ill-conditioned enough that float32 rounding alone differs between orders.
+    for partial in (False, True):
+        m = build_model(cfg_for("si", prior_refine_iters=4, prior_partial_sites=partial)).eval()
+        check_si_equivariance(m, *geometric_inputs(1, 4, 9, 9, seed=3))
+
+
+def check_si_equivariance(m, prev, meas, mask):
     perm = torch.tensor([3, 0, 5, 1, 4, 2, 6, 7, 8])  # sites permuted, anchors stay last
     pp = prev[..., perm, :][..., :, perm]
     mp = meas[..., perm, :][..., :, perm]
@@ -79,6 +90,35 @@ def test_wip_si_is_equivariant_to_permuting_the_sites():
     assert torch.allclose(pwd[..., perm, :][..., :, perm], pwd_p, atol=1e-5)
 
 
+def test_inverse_sym3_inverts():
+    g = torch.Generator().manual_seed(7)
+    a = torch.randn(5, 3, 3, generator=g, dtype=torch.float64)
+    a = a @ a.transpose(-1, -2) + 0.1 * torch.eye(3, dtype=torch.float64)
+    assert torch.allclose(inverse_sym3(a) @ a, torch.eye(3, dtype=torch.float64).expand(5, 3, 3), atol=1e-10)
+
+
+def test_refine_sites_keeps_exact_ranges_and_cuts_noisy_ones_error():
+    """On exact ranges the least-squares sites stay where trilateration put them; on noisy ranges (15 cm
+    per pair, about what the paper's noise gives a single frame) they land nearer the truth than
+    trilateration's, above all in height, which floor anchors observe poorly."""
+    g = torch.Generator().manual_seed(8)
+    _, meas, mask = geometric_inputs(64, 1, 9, 9, seed=9)
+    truth, _ = trilaterate(meas, mask)
+    refined = refine_sites(truth, meas, mask, iters=4)
+    assert torch.allclose(refined, truth, atol=1e-4)
+    noise = torch.randn(meas.shape, generator=g) * 0.15
+    noise = torch.triu(noise, 1)
+    noise = noise + noise.transpose(-1, -2)
+    noise[..., -3:, -3:] = 0
+    noisy = (meas + noise).clamp(min=0)
+    tri, _ = trilaterate(noisy, mask)
+    refined = refine_sites(tri, noisy, mask, iters=4)
+    err = lambda p: (p[..., :-3, :] - truth[..., :-3, :]).norm(dim=-1).mean().item()
+    assert err(refined) < 0.8 * err(tri), (err(refined), err(tri))
+    assert (refined[..., :-3, 1] >= 0).all(), "no site below the floor"
+    assert torch.equal(refined[..., -3:, :], tri[..., -3:, :]), "the anchors stay"
+
+
 def test_pairwise_distances_known_case():
     p = torch.tensor([[0.0, 0, 0], [3, 4, 0], [0, 0, 1]])
     d = pairwise_distances(p)
@@ -86,10 +126,10 @@ def test_pairwise_distances_known_case():
 
 
 def test_onnx_export_matches_pytorch(tmp_path):
-    for variant, n in (("h", 27), ("si", 9)):
-        cfg = cfg_for(variant)
+    for variant, n, refine in (("h", 27, 0), ("si", 9, 0), ("h", 27, 4), ("si", 9, 4)):
+        cfg = cfg_for(variant, prior_refine_iters=refine, prior_partial_sites=variant == "si")
         m = build_model(cfg).eval()
-        out = str(tmp_path / f"{variant}.onnx")
+        out = str(tmp_path / f"{variant}{refine}.onnx")
         export(m, cfg, out)
         assert not m.training, "export leaves the model in eval mode"
         s = ort.InferenceSession(out, providers=["CPUExecutionProvider"])
@@ -107,8 +147,8 @@ def test_onnx_export_matches_pytorch(tmp_path):
 
 def test_last_only_equals_the_last_position_of_the_full_pass():
     for variant, n in (("h", 27), ("si", 9)):
-        for use_stj in (True, False):
-            cfg = dict(cfg_for(variant), use_stj=use_stj)
+        for use_stj, refine in ((True, 0), (False, 0), (True, 4)):
+            cfg = dict(cfg_for(variant), use_stj=use_stj, prior_refine_iters=refine)
             m = build_model(cfg).eval()
             x = geometric_inputs(2, 4, n, 9, seed=5)
             with torch.no_grad():

@@ -10,6 +10,7 @@ body PWD), body-anchor entries from the measured distance of each joint's `neare
 entries from the rig — and every measurement slot is the first measurement.
 
 `python -m wip_train.evaluate --ckpt runs/X/best.pt --data ../data/cmu.npz [--split val] [--noise paper|clean]`
+`python -m wip_train.evaluate --prior --data ../data/bandai.npz --split val` (the measured prior's site errors)
 """
 
 import argparse
@@ -179,6 +180,39 @@ def mds_baseline_eee(meas, truth, layout: str, spacing: float = 3.0):
     return float(np.linalg.norm(aligned - t, axis=-1)[..., 1:].mean() * 100)
 
 
+@torch.no_grad()
+def prior_site_errors(data, layout="feet", iters=(0, 4), segments=48, length=150, seed=1, spacing=3.0):
+    """The measured prior alone, no network: the sites' error (cm) as trilateration places them (iters 0) and
+    after `refine_sites` steps, on `segments` random segments with paper noise, placed as
+    `run_autoregressive` places them. EEE-style (pelvis site aligned, the other sites) and in the world frame."""
+    from .model import refine_sites, trilaterate
+
+    rng = np.random.default_rng(seed)
+    sites = LAYOUTS[layout]
+    anchors = np.array([[0, 0, 0], [spacing, 0, 0], [0, 0, spacing]], dtype=np.float32)
+    centroid = anchors.mean(0)
+    meas, truth = [], []
+    for seg in segments_of(data, length, segments, seed):
+        j = seg - np.array([seg[:, 0, 0].mean() - centroid[0], 0, seg[:, 0, 2].mean() - centroid[2]], dtype=np.float32)
+        nodes = np.concatenate([j[:, sites], np.broadcast_to(anchors, (len(j), 3, 3))], axis=1)
+        d = pwd_np(nodes)
+        dn = d + paper_noise(rng, d.shape, 0.15, 5)
+        dn[:, -3:, -3:] = d[:, -3:, -3:]
+        meas.append(np.maximum(dn, 0))
+        truth.append(nodes)
+    meas = torch.tensor(np.stack(meas), dtype=torch.float64)
+    truth = torch.tensor(np.stack(truth), dtype=torch.float64)[..., : len(sites), :]
+    mask = torch.ones_like(meas)
+    tri, _ = trilaterate(meas, mask)
+    out = {}
+    for k in iters:
+        p = (refine_sites(tri, meas, mask, k) if k else tri)[..., : len(sites), :]
+        aligned = p - p[..., :1, :] + truth[..., :1, :]
+        out[k] = {"eee_cm": float((aligned - truth).norm(dim=-1)[..., 1:].mean() * 100),
+                  "world_cm": float((p - truth).norm(dim=-1).mean() * 100)}
+    return out
+
+
 def evaluate_segments(model, cfg, data, segments=48, length=150, noise=True, seed=0):
     model.eval()
     segs = np.stack(segments_of(data, length, segments, seed))
@@ -199,13 +233,19 @@ def load(ckpt):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description="Autoregressive evaluation of a WiP checkpoint")
-    ap.add_argument("--ckpt", required=True)
+    ap.add_argument("--ckpt", help="the checkpoint to evaluate (not needed with --prior)")
+    ap.add_argument("--prior", action="store_true", help="evaluate only the measured prior (trilaterated and least-squares sites)")
     ap.add_argument("--data", required=True)
     ap.add_argument("--split", default=None)
     ap.add_argument("--noise", default="paper", choices=["paper", "clean"])
     ap.add_argument("--length", type=int, default=300)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
+    if args.prior:
+        print(json.dumps(prior_site_errors(MotionData(args.data, args.split)), indent=2))
+        return
+    if not args.ckpt:
+        ap.error("--ckpt is required (or --prior)")
     model, cfg = load(args.ckpt)
     data = MotionData(args.data, args.split, min_frames=args.length)
     segs = segments_of(data, args.length, None, 0)

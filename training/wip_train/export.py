@@ -1,6 +1,6 @@
 """Export a checkpoint to ONNX with the WiP contract (see docs/wip-contract.md) in `metadata_props`.
 
-`python -m wip_train.export --ckpt runs/X/best.pt --out ../assets/models/wip_h_feet.onnx`
+`python -m wip_train.export --ckpt runs/X/best.pt --out ../assets/models/wip_h_feet.onnx [--prior-refine-iters K]`
 """
 
 import argparse
@@ -94,8 +94,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description="Export a WiP checkpoint to ONNX")
     ap.add_argument("--ckpt", required=True)
     ap.add_argument("--out", required=True)
+    ap.add_argument("--prior-refine-iters", type=int, default=None,
+                    help="least-squares steps of the measured prior, instead of the checkpoint's own setting (the prior "
+                         "has no parameters, so a checkpoint trained with trilateration alone can be exported with them)")
     args = ap.parse_args(argv)
     model, cfg = load(args.ckpt)
+    if args.prior_refine_iters is not None:
+        cfg = dict(cfg, prior_refine_iters=args.prior_refine_iters)
+        model.prior_refine_iters = args.prior_refine_iters
     export(model, cfg, args.out)
     print(f"wrote {args.out}")
 

@@ -54,6 +54,52 @@ def trilaterate(meas, mask):
     return pos, avail
 
 
+def inverse_sym3(h):
+    """Inverse of symmetric 3x3 matrices [..., 3, 3] by the adjugate: for a symmetric matrix the adjugate's
+    rows are the cross products of the other two rows. Plain arithmetic in few graph nodes, because every node
+    of the live graph costs a fixed dispatch time in tract."""
+    r1 = h[..., [1, 2, 0], :]
+    r2 = h[..., [2, 0, 1], :]
+    adj = r1[..., [1, 2, 0]] * r2[..., [2, 0, 1]] - r1[..., [2, 0, 1]] * r2[..., [1, 2, 0]]
+    det = (h[..., :1, :] * adj[..., :1, :]).sum(-1, keepdim=True)
+    return adj / det
+
+
+def refine_sites(pos, meas, mask, iters: int, site_weight: float = 0.5, damping: float = 1e-2, levenberg: float = 0.1):
+    """Least-squares multilateration: `iters` block-Jacobi Gauss-Newton steps that move every site [B,T,M,3]
+    (anchors, the last three, stay) towards the positions that best fit *all* its measured ranges — to the
+    anchors and to the other sites (weighted `site_weight`) — instead of the three anchor ranges that
+    trilateration uses. Each step solves every site's own 3x3 normal equations with the others held, damped by
+    `damping` plus `levenberg` times a third of the matrix's trace (the site's summed range weights): without
+    that, a site left with a few nearly collinear ranges by dropped pairs can be thrown metres away. A site
+    never goes below the floor (y = 0).
+
+    Why: with the anchors on the floor, trilateration's height is badly conditioned near the ground, and the
+    sites' own ranges are ignored. On held-out motion under paper noise, 4 steps take the sites' pelvis-aligned
+    error from 24 to 11 cm and their world error from 17 to 10 cm (training/README.md, "Measured prior")."""
+    ns = meas.shape[-1] - 3
+    sites, anchors = pos[..., :ns, :], pos[..., ns:, :]
+    w = torch.ones(meas.shape[-1], dtype=pos.dtype, device=pos.device)
+    w[:ns] = site_weight
+    w = (w * (1 - torch.eye(ns, meas.shape[-1], dtype=pos.dtype, device=pos.device))) * mask[..., :ns, :]
+    target = meas[..., :ns, :]
+    up = torch.tensor([0.0, 1.0, 0.0], dtype=pos.dtype, device=pos.device)
+    eye = torch.eye(3, dtype=pos.dtype, device=pos.device)
+    reg = (damping + (levenberg / 3.0) * w.sum(-1).unsqueeze(-1).unsqueeze(-1)) * eye
+    for _ in range(iters):
+        nodes = torch.cat([sites, anchors], dim=-2)
+        diff = sites.unsqueeze(-2) - nodes.unsqueeze(-3)  # [B,T,ns,M,3]
+        dist = torch.sqrt((diff * diff).sum(-1) + 1e-9)
+        unit = diff / dist.unsqueeze(-1)
+        resid = (dist - target) * w
+        grad = (unit * resid.unsqueeze(-1)).sum(-2)
+        wu = unit * w.unsqueeze(-1)
+        normal = wu.transpose(-1, -2) @ unit + reg
+        sites = sites - (inverse_sym3(normal) @ grad.unsqueeze(-1)).squeeze(-1)
+        sites = sites - (sites * up).clamp(max=0.0)  # y < 0 lifted to the floor
+    return torch.cat([sites, anchors], dim=-2)
+
+
 class Attention(nn.Module):
     """Multi-head attention written out (matmul + softmax), so the ONNX graph is plain and identical in
     every runtime. `bias` is added to the logits: 0 where allowed, a large negative number where not."""
@@ -155,8 +201,10 @@ class WiP(nn.Module):
 
     def __init__(self, nodes: int, meas_nodes: int, site_index, window: int, d: int = 64, heads: int = 4, layers: int = 2,
                  ff: int = 128, dropout: float = 0.1, shape_invariant: bool = False, use_stj: bool = True,
-                 use_gate: bool = True, use_pwd_head: bool = True):
+                 use_gate: bool = True, use_pwd_head: bool = True, prior_refine_iters: int = 0, prior_partial_sites: bool = False):
         super().__init__()
+        self.prior_refine_iters = prior_refine_iters
+        self.prior_partial_sites = prior_partial_sites and prior_refine_iters > 0
         self.nodes, self.meas_nodes, self.window = nodes, meas_nodes, window
         self.shape_invariant = shape_invariant
         self.use_pwd_head = use_pwd_head
@@ -213,12 +261,28 @@ class WiP(nn.Module):
         # point (the pelvis site, or the mean of the sites that have all three anchor ranges). The pose head
         # predicts offsets from the same base: the network refines the measured geometry instead of
         # regressing absolute coordinates.
+        # With `prior_refine_iters`, the trilaterated sites are then refined by least squares over all measured
+        # ranges (`refine_sites`). A site lacking an anchor range (a dropped pair) is unavailable to trilateration;
+        # with `prior_partial_sites` the refinement places it from the ranges it has (starting at the base
+        # point) and it counts as measured, otherwise it stays out (its pairs get no weight) and unavailable.
+        # WiP-H ships without: its weights were trained on the trilaterated prior, and such sites, placed for
+        # it, cost 1.2 cm PE under realistic noise. WiP-SI, fine-tuned with them, ships with them (model card).
         pos, avail = trilaterate(meas_pwd, meas_mask)
         # (WiP-SI weighs all sites alike, which keeps it equivariant to their order.)
         first = 1.0 if self.shape_invariant else 100.0
         wgt = avail * torch.cat([first * torch.ones_like(avail[..., :1]), torch.ones_like(avail[..., 1:-3]), 0.0 * avail[..., -3:]], dim=-1)
-        base = (pos * wgt.unsqueeze(-1)).sum(-2) / (wgt.sum(-1, keepdim=True) + 1e-6)
-        rel = (pos - base.unsqueeze(-2)) * avail.unsqueeze(-1)
+
+        def base_of(p):
+            return (p * wgt.unsqueeze(-1)).sum(-2) / (wgt.sum(-1, keepdim=True) + 1e-6)
+
+        base = base_of(pos)
+        if self.prior_refine_iters > 0:
+            pos = torch.where(avail.unsqueeze(-1) > 0, pos, base.unsqueeze(-2).expand_as(pos))
+            usable = meas_mask if self.prior_partial_sites else meas_mask * avail.unsqueeze(-1) * avail.unsqueeze(-2)
+            pos = refine_sites(pos, meas_pwd, usable, self.prior_refine_iters)
+            base = base_of(pos)
+        placed = torch.ones_like(avail) if self.prior_partial_sites else avail
+        rel = (pos - base.unsqueeze(-2)) * placed.unsqueeze(-1)
         m = self.meas_embed(torch.cat([self.rows(meas_pwd, meas_mask), rel, avail.unsqueeze(-1)], dim=-1))
         m = m + self.node_embed(ids[self.site_index])
         # A measured node with no valid pair in this frame is hidden from the cross-attention (the anchors
@@ -235,10 +299,10 @@ class WiP(nn.Module):
         h = self.norm(h)
         if last_only:
             t = 1
-            pos, avail, base = pos[:, -1:], avail[:, -1:], base[:, -1:]
-        # Sites start from their own trilaterated position (where available), every other node from the base.
+            pos, placed, base = pos[:, -1:], placed[:, -1:], base[:, -1:]
+        # Sites start from their own measured position (where placed), every other node from the base.
         prior = base.unsqueeze(-2).expand(b, t, n, 3)
-        site_prior = torch.where(avail.unsqueeze(-1) > 0, pos, base.unsqueeze(-2).expand_as(pos))
+        site_prior = torch.where(placed.unsqueeze(-1) > 0, pos, base.unsqueeze(-2).expand_as(pos))
         onehot = F.one_hot(self.site_index, n).to(h.dtype)  # [M, N]: measured node -> output node
         covered = onehot.sum(0)  # [N]
         prior = prior * (1 - covered)[:, None] + torch.einsum("mn,btmc->btnc", onehot, site_prior)

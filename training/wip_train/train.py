@@ -28,7 +28,7 @@ from .skeleton import LAYOUTS
 
 DEFAULTS = {
     "variant": "h", "layout": "feet", "window": 8, "d": 64, "heads": 4, "layers": 2, "ff": 128, "dropout": 0.1,
-    "use_stj": True, "use_gate": True, "use_pwd_head": True,
+    "use_stj": True, "use_gate": True, "use_pwd_head": True, "prior_refine_iters": 0, "prior_partial_sites": False,
     "batch": 32, "lr": 1e-3, "weight_decay": 1e-4, "steps_stage1": 2000, "steps_stage2": 2000,
     "noise_sigma": 0.15, "noise_window": 5, "stage1_noise_prob": 0.0, "stage2_noise_prob": 1.0, "freeze_in_stage2": True,
     "data": "../data/bandai.npz", "val_same_lab": "../data/bandai.npz", "val_other_lab": "../data/cmu.npz",
@@ -59,7 +59,8 @@ def build_model(cfg):
         nodes, site_index = len(sites) + 3, list(range(len(sites) + 3))
     return WiP(nodes, len(sites) + 3, site_index, cfg["window"], d=cfg["d"], heads=cfg["heads"], layers=cfg["layers"], ff=cfg["ff"],
                dropout=cfg["dropout"], shape_invariant=cfg["variant"] == "si", use_stj=cfg["use_stj"], use_gate=cfg["use_gate"],
-               use_pwd_head=cfg["use_pwd_head"])
+               use_pwd_head=cfg["use_pwd_head"], prior_refine_iters=cfg["prior_refine_iters"],
+               prior_partial_sites=cfg["prior_partial_sites"])
 
 
 def fill_startup_stats(model, data, layout, frames=5000, seed=0):
