@@ -106,3 +106,12 @@ def test_warm_start_keeps_the_current_frames_time_embedding():
     back = build_model(dict(cfg, window=4))
     warm_start(back, long.state_dict(), "long")
     assert torch.equal(back.time_embed.detach(), te_l[2:])
+
+
+def test_the_prior_alone_is_measured_and_least_squares_beats_trilateration(tiny_npz):
+    from wip_train.data import MotionData
+    from wip_train.evaluate import prior_site_errors
+
+    out = prior_site_errors(MotionData(tiny_npz, None), segments=8, length=100)
+    assert set(out) == {0, 4}
+    assert out[4]["eee_cm"] < out[0]["eee_cm"] and out[4]["world_cm"] < out[0]["world_cm"], out

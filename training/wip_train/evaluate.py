@@ -58,6 +58,23 @@ def seed_history(model, meas, anchors_n, variant):
     return d
 
 
+def anchor_square(spacing: float = 3.0):
+    return np.array([[0, 0, 0], [spacing, 0, 0], [0, 0, spacing]], dtype=np.float32)
+
+
+def measure_segment(seg, sites, anchors, rng, noise: bool, sigma: float = 0.15, window: int = 5):
+    """One segment [F,24,3] placed with its mean pelvis over the anchors' centroid; returns the placed joints
+    [F,24,3] and the measurement [F,M,M] of its sites and the anchors (eq.-15 noise when `noise`), metres."""
+    centroid = anchors.mean(0)
+    j = seg - np.array([seg[:, 0, 0].mean() - centroid[0], 0, seg[:, 0, 2].mean() - centroid[2]], dtype=np.float32)
+    d = pwd_np(np.concatenate([j[:, sites], np.broadcast_to(anchors, (len(j), 3, 3))], axis=1))
+    if noise:
+        dn = d + paper_noise(rng, d.shape, sigma, window)
+        dn[:, -3:, -3:] = d[:, -3:, -3:]
+        d = np.maximum(dn, 0)
+    return j, d.astype(np.float32)
+
+
 @torch.no_grad()
 def run_autoregressive(model, cfg, segs, noise: bool, seed: int, spacing: float = 3.0):
     """Runs segments [S,F,24,3] (metres) through the model; returns predicted [S,F,N,3], truth nodes (metres)
@@ -66,21 +83,13 @@ def run_autoregressive(model, cfg, segs, noise: bool, seed: int, spacing: float 
     sites = LAYOUTS[cfg["layout"]]
     w = cfg["window"]
     variant = cfg["variant"]
-    anchors = np.array([[0, 0, 0], [spacing, 0, 0], [0, 0, spacing]], dtype=np.float32)
-    centroid = anchors.mean(0)
+    anchors = anchor_square(spacing)
     truth, meas_all = [], []
     for seg in segs:
-        j = seg - np.array([seg[:, 0, 0].mean() - centroid[0], 0, seg[:, 0, 2].mean() - centroid[2]], dtype=np.float32)
+        j, d = measure_segment(seg, sites, anchors, rng, noise, cfg["noise_sigma"], cfg["noise_window"])
         body = j if variant == "h" else j[:, sites]
-        nodes = np.concatenate([body, np.broadcast_to(anchors, (len(j), 3, 3))], axis=1)
-        mnodes = np.concatenate([j[:, sites], np.broadcast_to(anchors, (len(j), 3, 3))], axis=1)
-        d = pwd_np(mnodes)
-        if noise:
-            dn = d + paper_noise(rng, d.shape, cfg["noise_sigma"], cfg["noise_window"])
-            dn[:, -3:, -3:] = d[:, -3:, -3:]
-            d = np.maximum(dn, 0)
-        truth.append(nodes)
-        meas_all.append(d.astype(np.float32))
+        truth.append(np.concatenate([body, np.broadcast_to(anchors, (len(j), 3, 3))], axis=1))
+        meas_all.append(d)
     truth = np.stack(truth)
     meas_all = np.stack(meas_all)
     s_count, frames, m = meas_all.shape[0], meas_all.shape[1], meas_all.shape[2]
@@ -189,19 +198,14 @@ def prior_site_errors(data, layout="feet", iters=(0, 4), segments=48, length=150
 
     rng = np.random.default_rng(seed)
     sites = LAYOUTS[layout]
-    anchors = np.array([[0, 0, 0], [spacing, 0, 0], [0, 0, spacing]], dtype=np.float32)
-    centroid = anchors.mean(0)
+    anchors = anchor_square(spacing)
     meas, truth = [], []
     for seg in segments_of(data, length, segments, seed):
-        j = seg - np.array([seg[:, 0, 0].mean() - centroid[0], 0, seg[:, 0, 2].mean() - centroid[2]], dtype=np.float32)
-        nodes = np.concatenate([j[:, sites], np.broadcast_to(anchors, (len(j), 3, 3))], axis=1)
-        d = pwd_np(nodes)
-        dn = d + paper_noise(rng, d.shape, 0.15, 5)
-        dn[:, -3:, -3:] = d[:, -3:, -3:]
-        meas.append(np.maximum(dn, 0))
-        truth.append(nodes)
+        j, d = measure_segment(seg, sites, anchors, rng, noise=True)
+        meas.append(d)
+        truth.append(j[:, sites])
     meas = torch.tensor(np.stack(meas), dtype=torch.float64)
-    truth = torch.tensor(np.stack(truth), dtype=torch.float64)[..., : len(sites), :]
+    truth = torch.tensor(np.stack(truth), dtype=torch.float64)
     mask = torch.ones_like(meas)
     tri, _ = trilaterate(meas, mask)
     out = {}
