@@ -2,6 +2,7 @@ import numpy as np
 import onnxruntime as ort
 import torch
 
+from wip_train.data import paper_noise
 from wip_train.export import export
 from wip_train.model import inverse_sym3, pairwise_distances, refine_sites, trilaterate
 from wip_train.train import build_model, load_config
@@ -101,14 +102,12 @@ def test_refine_sites_keeps_exact_ranges_and_cuts_noisy_ones_error():
     """On exact ranges the least-squares sites stay where trilateration put them; on noisy ranges (15 cm
     per pair, about what the paper's noise gives a single frame) they land nearer the truth than
     trilateration's, above all in height, which floor anchors observe poorly."""
-    g = torch.Generator().manual_seed(8)
     _, meas, mask = geometric_inputs(64, 1, 9, 9, seed=9)
     truth, _ = trilaterate(meas, mask)
     refined = refine_sites(truth, meas, mask, iters=4)
     assert torch.allclose(refined, truth, atol=1e-4)
-    noise = torch.randn(meas.shape, generator=g) * 0.15
-    noise = torch.triu(noise, 1)
-    noise = noise + noise.transpose(-1, -2)
+    # Eq.-15 noise without the averaging (window 1): independent per pair; the rig's anchor pairs are exact.
+    noise = torch.from_numpy(paper_noise(np.random.default_rng(8), (64, 9, 9), 0.15, 1)).float().unsqueeze(1)
     noise[..., -3:, -3:] = 0
     noisy = (meas + noise).clamp(min=0)
     tri, _ = trilaterate(noisy, mask)

@@ -90,6 +90,7 @@ def export(model, cfg, out, extra_meta=None):
 
 def main(argv=None):
     from .evaluate import load
+    from .train import build_model
 
     ap = argparse.ArgumentParser(description="Export a WiP checkpoint to ONNX")
     ap.add_argument("--ckpt", required=True)
@@ -100,8 +101,11 @@ def main(argv=None):
     args = ap.parse_args(argv)
     model, cfg = load(args.ckpt)
     if args.prior_refine_iters is not None:
+        # Rebuilt from the changed config, so the module and the `training_config` metadata cannot disagree.
         cfg = dict(cfg, prior_refine_iters=args.prior_refine_iters)
-        model.prior_refine_iters = args.prior_refine_iters
+        weights = model.state_dict()
+        model = build_model(cfg)
+        model.load_state_dict(weights)
     export(model, cfg, args.out)
     print(f"wrote {args.out}")
 

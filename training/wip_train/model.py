@@ -204,7 +204,7 @@ class WiP(nn.Module):
                  use_gate: bool = True, use_pwd_head: bool = True, prior_refine_iters: int = 0, prior_partial_sites: bool = False):
         super().__init__()
         self.prior_refine_iters = prior_refine_iters
-        self.prior_partial_sites = prior_partial_sites and prior_refine_iters > 0
+        self.prior_partial_sites = prior_partial_sites
         self.nodes, self.meas_nodes, self.window = nodes, meas_nodes, window
         self.shape_invariant = shape_invariant
         self.use_pwd_head = use_pwd_head
@@ -276,12 +276,14 @@ class WiP(nn.Module):
             return (p * wgt.unsqueeze(-1)).sum(-2) / (wgt.sum(-1, keepdim=True) + 1e-6)
 
         base = base_of(pos)
+        placed = avail  # the sites whose measured position the network gets and starts from
         if self.prior_refine_iters > 0:
             pos = torch.where(avail.unsqueeze(-1) > 0, pos, base.unsqueeze(-2).expand_as(pos))
             usable = meas_mask if self.prior_partial_sites else meas_mask * avail.unsqueeze(-1) * avail.unsqueeze(-2)
             pos = refine_sites(pos, meas_pwd, usable, self.prior_refine_iters)
             base = base_of(pos)
-        placed = torch.ones_like(avail) if self.prior_partial_sites else avail
+            if self.prior_partial_sites:
+                placed = torch.ones_like(avail)
         rel = (pos - base.unsqueeze(-2)) * placed.unsqueeze(-1)
         m = self.meas_embed(torch.cat([self.rows(meas_pwd, meas_mask), rel, avail.unsqueeze(-1)], dim=-1))
         m = m + self.node_embed(ids[self.site_index])

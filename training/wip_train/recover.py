@@ -23,6 +23,7 @@ import torch
 from onnx import numpy_helper
 
 from .data import pwd_np
+from .evaluate import anchor_square
 from .export import export
 from .train import build_model, with_defaults
 
@@ -79,7 +80,7 @@ def check_against(model, onnx_path: str, tol: float = 1e-4) -> float:
 
     n, m, w = model.nodes, model.meas_nodes, model.window
     rng = np.random.default_rng(0)
-    anchors = np.array([[0.0, 0, 0], [3, 0, 0], [0, 0, 3]])
+    anchors = anchor_square(3.0)
     body = rng.random((2, w, n - 3, 3)) * [1.0, 1.8, 1.0] + [1.0, 0.05, 1.0]
     nodes = np.concatenate([body, np.broadcast_to(anchors, (2, w, 3, 3))], axis=2)
     d = pwd_np(nodes).astype(np.float32)
