@@ -58,6 +58,10 @@ pub struct ClipMetrics {
 
 /// Runs one clip through the simulator, frame assembly and `solver`: the clip as placed over the anchors'
 /// centroid, and one result per clip frame. `on_frame` sees every assembled frame (for input statistics).
+///
+/// Each pose goes to the frame whose time it shows (`Pose::t`), so a solver that shows poses late
+/// (fixed-lag smoothing) is measured against the frame it reconstructs; at the clip's end the solver is
+/// flushed for the poses it still holds back. A frame no pose shows keeps that step's error.
 pub fn reconstruct_clip(
     clip: &Clip,
     solver: &mut dyn Solver,
@@ -82,8 +86,19 @@ pub fn reconstruct_clip(
     let mut asm = FrameAssembler::new(ns, cfg.anchors.clone(), cfg.pair_timeout_s);
     solver.reset(subject);
     let mut next = 0;
-    let mut out = Vec::with_capacity(clip.frame_count());
-    for f in 0..clip.frame_count() {
+    let frames = clip.frame_count();
+    let mut out: Vec<Option<Result<crate::solve::Pose, crate::solve::SolveError>>> =
+        vec![None; frames];
+    // The latest frame a pose was placed on: later poses must show later frames.
+    let mut placed: Option<usize> = None;
+    let mut place = |out: &mut Vec<Option<_>>, pose: crate::solve::Pose| {
+        let g = (pose.t * clip.fps).round();
+        if g >= 0.0 && (g as usize) < frames && placed.is_none_or(|p| g as usize > p) {
+            placed = Some(g as usize);
+            out[g as usize] = Some(Ok(pose));
+        }
+    };
+    for f in 0..frames {
         let t = f as f64 / clip.fps;
         while next < samples.len() && samples[next].t <= t + 1e-9 {
             // Simulated samples are always valid; a rejection here would be a simulator bug worth seeing.
@@ -93,8 +108,26 @@ pub fn reconstruct_clip(
         }
         let frame = asm.frame_at(t + 1e-9);
         on_frame(f, &frame);
-        out.push(solver.step(subject, &frame));
+        match solver.step(subject, &frame) {
+            Ok(pose) => place(&mut out, pose),
+            Err(e) => {
+                out[f].get_or_insert(Err(e));
+            }
+        }
     }
+    for pose in solver.flush(subject) {
+        place(&mut out, pose);
+    }
+    let skipped = |f: usize| {
+        crate::solve::SolveError::Runtime(format!(
+            "no pose shows frame {f}: the solver's poses skipped it"
+        ))
+    };
+    let out = out
+        .into_iter()
+        .enumerate()
+        .map(|(f, r)| r.unwrap_or_else(|| Err(skipped(f))))
+        .collect();
     (clip, out)
 }
 

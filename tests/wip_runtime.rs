@@ -11,7 +11,7 @@ use glam::DVec3;
 use std::path::{Path, PathBuf};
 use wip_mocap::pwd::PwdFrame;
 use wip_mocap::skeleton::{Anchors, SensorLayout};
-use wip_mocap::solve::smoothing::OneEuro;
+use wip_mocap::solve::smoothing::{FixedLag, OneEuro, Smoothing};
 use wip_mocap::solve::wip::{Backend, WipModel, WipOptions, WipSolver};
 use wip_mocap::solve::{SolveError, Solver};
 
@@ -108,7 +108,7 @@ fn run_streams(backend: Backend) -> Vec<Vec<Option<Vec<f64>>>> {
         let model = WipModel::from_file(model_path(&s)).unwrap();
         let nodes = model.contract.nodes();
         let body = model.contract.body_nodes();
-        for smoothing in [None, Some(s.smoothing)] {
+        for smoothing in [None, Some(Smoothing::OneEuro(s.smoothing))] {
             let mut opts = WipOptions::new(s.anchors.clone());
             opts.backend = backend;
             opts.smoothing = smoothing;
@@ -246,7 +246,7 @@ fn tiny() -> WipModel {
     WipModel::from_file(fixtures().join("tiny_h.onnx")).unwrap()
 }
 
-fn solver(smoothing: Option<OneEuro>) -> WipSolver {
+fn solver(smoothing: Option<Smoothing>) -> WipSolver {
     let mut opts = WipOptions::new(Anchors::square(3.0));
     opts.smoothing = smoothing;
     WipSolver::new(&tiny(), SensorLayout::feet(), opts).unwrap()
@@ -267,7 +267,7 @@ fn finite(p: &wip_mocap::solve::Pose) -> bool {
 
 #[test]
 fn nan_infinite_and_negative_distances_are_masked_never_nan() {
-    let mut s = solver(Some(OneEuro::default()));
+    let mut s = solver(Some(Smoothing::default()));
     let frames = walk(40);
     let mut rejected = 0;
     for (k, f) in frames.iter().enumerate() {
@@ -333,8 +333,8 @@ fn wrong_frame_shapes_are_errors() {
 #[test]
 fn batched_subjects_match_one_at_a_time() {
     let frames = walk(30);
-    let mut one = solver(Some(OneEuro::default()));
-    let mut many = solver(Some(OneEuro::default()));
+    let mut one = solver(Some(Smoothing::default()));
+    let mut many = solver(Some(Smoothing::default()));
     for k in 0..10 {
         let batch: Vec<(u32, &PwdFrame)> =
             (0..3).map(|s| (s, &frames[k + 5 * s as usize])).collect();
@@ -384,10 +384,12 @@ fn a_model_for_another_layout_is_refused_by_name() {
         "{e}"
     );
     let mut opts = WipOptions::new(Anchors::square(3.0));
-    opts.smoothing = Some(OneEuro {
+    opts.smoothing = Some(Smoothing::OneEuro(OneEuro {
         beta: f64::NAN,
         ..OneEuro::default()
-    });
+    }));
+    assert!(WipSolver::new(&tiny(), SensorLayout::feet(), opts.clone()).is_err());
+    opts.smoothing = Some(Smoothing::FixedLag(FixedLag { delay_s: 0.0 }));
     assert!(WipSolver::new(&tiny(), SensorLayout::feet(), opts).is_err());
 }
 
@@ -424,4 +426,88 @@ fn the_shipped_model_reconstructs_the_demo_walk() {
     eprintln!("built-in WiP-H on the clean demo walk: PE {pe:.2} cm, EEE {eee:.2} cm");
     assert_eq!(m.frames_without_pose, 0);
     assert!(pe < 12.0 && eee < 12.0, "PE {pe} EEE {eee}");
+}
+
+#[test]
+fn fixed_lag_shows_each_pose_late_and_flushes_the_rest() {
+    let delay_s = 0.1;
+    let mut s = solver(Some(Smoothing::FixedLag(FixedLag { delay_s })));
+    let frames = walk(30);
+    let mut shown = Vec::new();
+    for f in &frames {
+        match s.step(0, f) {
+            Ok(p) => {
+                assert!(finite(&p));
+                assert!(
+                    (p.t - (f.t - delay_s)).abs() < 0.02,
+                    "pose at {} for frame {}",
+                    p.t,
+                    f.t
+                );
+                shown.push(p.t);
+            }
+            Err(SolveError::Delayed { delay_s: d, .. }) => {
+                assert!(
+                    shown.is_empty() && d == delay_s,
+                    "a delay error after the first pose"
+                );
+            }
+            Err(e) => panic!("{e}"),
+        }
+    }
+    // The poses it still holds come out at the end, so every frame is shown exactly once, in order.
+    shown.extend(s.flush(0).iter().map(|p| p.t));
+    let times: Vec<f64> = frames.iter().map(|f| f.t).collect();
+    assert_eq!(shown.len(), times.len());
+    assert!(
+        shown.iter().zip(&times).all(|(a, b)| (a - b).abs() < 1e-9),
+        "{shown:?}"
+    );
+    assert!(s.flush(0).is_empty(), "a flushed subject holds nothing");
+}
+
+#[test]
+fn fixed_lag_is_smoother_and_no_less_accurate_than_one_euro_on_the_noisy_demo_walk() {
+    use wip_mocap::eval::{EvalConfig, evaluate_clip};
+    use wip_mocap::motion::{ClipOptions, clip_from_bvh};
+    use wip_mocap::sim::NoiseModel;
+    let clip = clip_from_bvh(
+        &wip_mocap::motion::demo::demo_bvh(10.0),
+        "demo",
+        "<demo>",
+        &ClipOptions {
+            fps: Some(30.0),
+            ..ClipOptions::default()
+        },
+    )
+    .unwrap();
+    let cfg = EvalConfig {
+        layout: SensorLayout::feet(),
+        anchors: Anchors::square(3.0),
+        noise: NoiseModel::paper(),
+        seed: 0,
+        pair_timeout_s: 0.2,
+    };
+    let run = |smoothing: Smoothing| {
+        let mut opts = WipOptions::new(cfg.anchors.clone());
+        opts.smoothing = Some(smoothing);
+        let mut wip =
+            WipSolver::new(&WipModel::builtin_human(), SensorLayout::feet(), opts).unwrap();
+        evaluate_clip(&clip, &mut wip, 0, &cfg)
+    };
+    let (euro, lag) = (run(Smoothing::default()), run(FixedLag::default().into()));
+    eprintln!(
+        "demo walk, paper noise: One-Euro EEE {:.2} cm jerk {:.0} m/s³; fixed-lag EEE {:.2} cm jerk {:.0} m/s³ (truth {:.0})",
+        euro.eee.unwrap() * 100.0,
+        euro.jerk.unwrap(),
+        lag.eee.unwrap() * 100.0,
+        lag.jerk.unwrap(),
+        lag.jerk_truth.unwrap()
+    );
+    // Every frame gets a pose measured against the frame it shows (a pose compared with the wrong frame
+    // would be 0.2 s of walking off).
+    assert_eq!(lag.frames_without_pose, 0);
+    assert_eq!(lag.frames, euro.frames);
+    assert!(lag.jerk.unwrap() < 0.5 * euro.jerk.unwrap());
+    assert!(lag.eee.unwrap() <= euro.eee.unwrap());
 }

@@ -6,7 +6,7 @@ use super::{MocapSystems, StartupSource};
 use crate::assemble::{FrameAssembler, FrameClock};
 use crate::pwd::PwdFrame;
 use crate::skeleton::{Anchors, SensorLayout};
-use crate::solve::{MdsProcrustes, Reconstructs, Solver, SolverWorker, SubjectId};
+use crate::solve::{MdsProcrustes, Reconstructs, SolveError, Solver, SolverWorker, SubjectId};
 use bevy::prelude::*;
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -101,9 +101,11 @@ pub struct MocapPose {
     pub parents: Vec<Option<usize>>,
     /// Joint index of each sensor site.
     pub site_joints: Vec<usize>,
-    /// Frame time on the data's clock, seconds.
+    /// Time on the data's clock of the frame the pose shows, seconds (fixed-lag smoothing shows each
+    /// pose its delay after the newest frame).
     pub t: f64,
-    /// From frame submission to the pose being available, seconds.
+    /// From frame submission to the pose being available, seconds (the solver's work; a fixed-lag
+    /// smoothing delay comes on top).
     pub latency_s: f32,
     /// 0 (held or guessed) to 1 (every pair measured).
     pub confidence: f32,
@@ -157,8 +159,9 @@ pub struct MocapSettings {
     pub max_frames_per_update: usize,
     /// WiP backend.
     pub backend: crate::solve::wip::Backend,
-    /// WiP pose smoothing (a One-Euro filter per joint); `None` = off.
-    pub smoothing: Option<crate::solve::smoothing::OneEuro>,
+    /// WiP pose smoothing: live One-Euro (the default), or fixed-lag (the character shows each pose a fixed
+    /// delay late, much smoother); `None` = off.
+    pub smoothing: Option<crate::solve::smoothing::Smoothing>,
 }
 
 impl Default for MocapSettings {
@@ -169,7 +172,7 @@ impl Default for MocapSettings {
             lost_after_s: 1.0,
             max_frames_per_update: 4,
             backend: crate::solve::wip::Backend::Auto,
-            smoothing: Some(crate::solve::smoothing::OneEuro::default()),
+            smoothing: Some(crate::solve::smoothing::Smoothing::default()),
         }
     }
 }
@@ -409,6 +412,8 @@ fn collect_poses(
                         found.write(SubjectFound { subject: entity });
                     }
                 }
+                // Fixed-lag smoothing waiting out its delay after a (re)start: nothing failed.
+                Err(SolveError::Delayed { .. }) => {}
                 Err(e) => {
                     status.frames_failed += 1;
                     status.last_error = Some(e.to_string());

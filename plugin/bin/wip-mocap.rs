@@ -215,8 +215,10 @@ struct RuntimeArgs {
     /// WiP inference backend: auto (ONNX Runtime when found, else tract), onnxruntime, tract.
     #[arg(long, default_value = "auto")]
     backend: String,
-    /// WiP pose smoothing, a One-Euro filter per joint: off, or MIN_CUTOFF_HZ,BETA[,DERIVATIVE_CUTOFF_HZ]
-    /// (beta in Hz per m/s).
+    /// WiP pose smoothing: off; MIN_CUTOFF_HZ,BETA[,DERIVATIVE_CUTOFF_HZ] for the live One-Euro filter
+    /// (beta in Hz per m/s); or fixed-lag[:DELAY_S] (default 0.2 s) to show each pose DELAY_S late as a
+    /// smooth mean of the poses around it (smoother and more accurate; `eval` and `drive` measure each
+    /// pose against the frame it shows).
     #[arg(long, default_value = "1,3")]
     smoothing: String,
 }
@@ -408,7 +410,7 @@ fn make_wip(name: &str, cfg: &EvalConfig, rt: &RuntimeArgs) -> Result<Box<dyn So
     let model = WipModel::open(name).map_err(|e| e.to_string())?;
     let mut opts = WipOptions::new(cfg.anchors.clone());
     opts.backend = Backend::parse(&rt.backend)?;
-    opts.smoothing = wip_mocap::solve::smoothing::OneEuro::parse(&rt.smoothing)?;
+    opts.smoothing = wip_mocap::solve::smoothing::Smoothing::parse(&rt.smoothing)?;
     let solver = WipSolver::new(&model, cfg.layout.clone(), opts).map_err(|e| e.to_string())?;
     eprintln!(
         "WiP model {} on {}",

@@ -65,6 +65,19 @@ pub enum SolveError {
         /// Frame time.
         t: f64,
     },
+    /// The solver's fixed-lag smoothing is still waiting out its delay: the first pose of a subject (or of
+    /// a fresh start) comes `delay_s` after its first frame.
+    #[error(
+        "subject {subject}: fixed-lag smoothing shows poses {delay_s} s late; none is due yet at t={t}"
+    )]
+    Delayed {
+        /// The subject.
+        subject: SubjectId,
+        /// Frame time.
+        t: f64,
+        /// The smoothing's delay, seconds.
+        delay_s: f64,
+    },
     /// The solver's engine failed (a learned model's inference, a worker that stopped).
     #[error("solver runtime: {0}")]
     Runtime(String),
@@ -80,6 +93,13 @@ pub trait Solver: Send {
     fn step(&mut self, subject: SubjectId, frame: &PwdFrame) -> Result<Pose, SolveError>;
     /// Forgets a subject's state (after a gap, or when the subject leaves).
     fn reset(&mut self, subject: SubjectId);
+    /// Ends a subject's stream (a recording's last frame): returns the poses the solver still holds back,
+    /// oldest first (a fixed-lag smoother's last `delay_s`), and forgets the subject. Solvers that hold
+    /// nothing back keep this default, which only resets.
+    fn flush(&mut self, subject: SubjectId) -> Vec<Pose> {
+        self.reset(subject);
+        Vec::new()
+    }
     /// Solves one frame for each of several subjects; solvers that batch override this.
     fn step_many(&mut self, frames: &[(SubjectId, &PwdFrame)]) -> Vec<Result<Pose, SolveError>> {
         frames.iter().map(|(s, f)| self.step(*s, f)).collect()

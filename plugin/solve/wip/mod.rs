@@ -21,9 +21,10 @@
 //!    from the rig; WiP-SI: the first measurement itself — and every measurement slot is the first
 //!    measurement. Why a seed rather than MDS: the model was trained to refine from exactly this start
 //!    (the same rule runs in training's evaluator), and it needs no full-body guess the sensors cannot give.
-//! 5. Run, push the predicted PWD into the history, multiply the pose by `s`, smooth it (a One-Euro
-//!    filter per joint on the frames' timestamps, [`WipOptions::smoothing`]; `None` = off, see
-//!    [`crate::solve::smoothing`]) and place it in the world through the anchors' frame.
+//! 5. Run, push the predicted PWD into the history, multiply the pose by `s`, smooth it
+//!    ([`WipOptions::smoothing`]: a One-Euro filter per joint on the frames' timestamps, or fixed-lag,
+//!    which returns the pose `delay_s` older and [`crate::solve::SolveError::Delayed`] until one is due;
+//!    `None` = off, see [`crate::solve::smoothing`]) and place it in the world through the anchors' frame.
 //!
 //! A non-finite model output resets that subject and holds its last pose: no NaN ever reaches a [`Pose`].
 
@@ -41,7 +42,7 @@ pub use contract::{Contract, ContractError, SUPPORTED_CONTRACT_VERSIONS, Variant
 #[cfg(feature = "wip-runtime")]
 pub use solver::{StepTiming, WipSolver};
 
-use crate::solve::smoothing::OneEuro;
+use crate::solve::smoothing::Smoothing;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -124,8 +125,8 @@ pub struct WipOptions {
     pub backend: Backend,
     /// The rig's anchors (the model works in their frame).
     pub anchors: crate::skeleton::Anchors,
-    /// Pose smoothing (a One-Euro filter per joint); `None` turns it off.
-    pub smoothing: Option<OneEuro>,
+    /// Pose smoothing (live One-Euro, or fixed-lag with a delay); `None` turns it off.
+    pub smoothing: Option<Smoothing>,
     /// A subject whose frames stop for longer than this (seconds) starts afresh.
     pub reset_after_s: f64,
     /// Threads one inference may use (1 keeps a game's other cores free).
@@ -138,7 +139,7 @@ impl WipOptions {
         Self {
             backend: Backend::Auto,
             anchors,
-            smoothing: Some(OneEuro::default()),
+            smoothing: Some(Smoothing::default()),
             reset_after_s: 0.5,
             threads: 1,
         }

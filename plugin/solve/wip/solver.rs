@@ -347,6 +347,11 @@ impl WipSolver {
     }
 
     /// Builds a pose from anchor-frame node positions (metres).
+    /// The time a pose solved at `t` shows: earlier by the smoothing's delay, if it has one.
+    fn shown_t(&self, t: f64) -> f64 {
+        t - self.opts.smoothing.map_or(0.0, |s| s.delay_s())
+    }
+
     fn make_pose(&self, nodes: &[DVec3], t: f64, confidence: f32) -> Pose {
         let (rot, origin) = self.to_world;
         let world = |p: DVec3| origin + rot * p;
@@ -404,6 +409,20 @@ impl Solver for WipSolver {
         self.subjects.remove(&subject);
     }
 
+    fn flush(&mut self, subject: SubjectId) -> Vec<Pose> {
+        let (Some(mut state), Some(settings)) =
+            (self.subjects.remove(&subject), self.opts.smoothing)
+        else {
+            return Vec::new();
+        };
+        state
+            .smoother
+            .drain(&settings)
+            .into_iter()
+            .map(|p| self.make_pose(&p.joints, p.t, p.confidence))
+            .collect()
+    }
+
     fn step(&mut self, subject: SubjectId, frame: &PwdFrame) -> Result<Pose, SolveError> {
         self.step_many(&[(subject, frame)])
             .pop()
@@ -432,8 +451,9 @@ impl Solver for WipSolver {
             match self.prepare(*subject, frame) {
                 Err(e) => results[slot] = Some(Err(e)),
                 Ok(None) => {
+                    let shown_t = self.shown_t(frame.t);
                     let held = self.subjects[subject].last.clone().map(|mut p| {
-                        p.t = frame.t;
+                        p.t = shown_t;
                         p.confidence = 0.0;
                         p
                     });
@@ -502,6 +522,7 @@ impl WipSolver {
     /// Step 5 for one subject of the batch.
     fn finish(&mut self, p: &Prepared, pose: &[f32], pwd: &[f32]) -> Result<Pose, SolveError> {
         let n = self.contract.nodes();
+        let shown_t = self.shown_t(p.t);
         let state = self.subjects.get_mut(&p.subject).expect("prepared subject");
         if pose.iter().chain(pwd).any(|v| !v.is_finite()) {
             // Never feed a NaN back: start this subject afresh and hold its last pose.
@@ -509,7 +530,7 @@ impl WipSolver {
             *state = SubjectState::new();
             return last
                 .map(|mut l| {
-                    l.t = p.t;
+                    l.t = shown_t;
                     l.confidence = 0.0;
                     l
                 })
@@ -528,11 +549,19 @@ impl WipSolver {
                 ) * s
             })
             .collect();
-        let smoothed = match &self.opts.smoothing {
-            Some(settings) => state.smoother.filter(settings, p.t, &raw),
-            None => raw,
+        let out = match &self.opts.smoothing {
+            None => self.make_pose(&raw, p.t, p.confidence),
+            Some(settings) => match state.smoother.filter(settings, p.t, &raw, p.confidence) {
+                Some(smoothed) => self.make_pose(&smoothed.joints, smoothed.t, smoothed.confidence),
+                None => {
+                    return Err(SolveError::Delayed {
+                        subject: p.subject,
+                        t: p.t,
+                        delay_s: settings.delay_s(),
+                    });
+                }
+            },
         };
-        let out = self.make_pose(&smoothed, p.t, p.confidence);
         self.subjects
             .get_mut(&p.subject)
             .expect("prepared subject")
