@@ -65,6 +65,8 @@ impl OneEuro {
 /// `delay_s` before and after it, weighted by a raised cosine of their time offset (a Hann window: 1 at the
 /// frame, falling smoothly to 0 at ±`delay_s`, so no frame-to-frame jitter leaks through the window's
 /// edges). The window is symmetric, so a steady move is not delayed or shortened beyond the fixed `delay_s`.
+/// A live subject that starts afresh (after a gap longer than the solver's reset time) drops the poses
+/// still held back; at the end of a recording, `Solver::flush` returns them.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FixedLag {
     /// How late every pose is shown, seconds; also the half-width of the averaging window.

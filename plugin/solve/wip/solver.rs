@@ -346,12 +346,12 @@ impl WipSolver {
         d
     }
 
-    /// Builds a pose from anchor-frame node positions (metres).
     /// The time a pose solved at `t` shows: earlier by the smoothing's delay, if it has one.
     fn shown_t(&self, t: f64) -> f64 {
         t - self.opts.smoothing.map_or(0.0, |s| s.delay_s())
     }
 
+    /// Builds a pose from anchor-frame node positions (metres).
     fn make_pose(&self, nodes: &[DVec3], t: f64, confidence: f32) -> Pose {
         let (rot, origin) = self.to_world;
         let world = |p: DVec3| origin + rot * p;
