@@ -393,11 +393,12 @@ fn a_model_for_another_layout_is_refused_by_name() {
     assert!(WipSolver::new(&tiny(), SensorLayout::feet(), opts).is_err());
 }
 
-#[test]
-fn the_shipped_model_reconstructs_the_demo_walk() {
-    use wip_mocap::eval::{EvalConfig, evaluate_clip};
+/// The built-in 10 s demo walk at 30 fps, and an evaluation setup for it: `feet` layout, 3 m anchor square,
+/// `noise`, seed 0.
+fn demo_walk(
+    noise: wip_mocap::sim::NoiseModel,
+) -> (wip_mocap::motion::Clip, wip_mocap::eval::EvalConfig) {
     use wip_mocap::motion::{ClipOptions, clip_from_bvh};
-    use wip_mocap::sim::NoiseModel;
     let clip = clip_from_bvh(
         &wip_mocap::motion::demo::demo_bvh(10.0),
         "demo",
@@ -408,13 +409,20 @@ fn the_shipped_model_reconstructs_the_demo_walk() {
         },
     )
     .unwrap();
-    let cfg = EvalConfig {
+    let cfg = wip_mocap::eval::EvalConfig {
         layout: SensorLayout::feet(),
         anchors: Anchors::square(3.0),
-        noise: NoiseModel::parse("clean").unwrap(),
+        noise,
         seed: 0,
         pair_timeout_s: 0.2,
     };
+    (clip, cfg)
+}
+
+#[test]
+fn the_shipped_model_reconstructs_the_demo_walk() {
+    use wip_mocap::eval::evaluate_clip;
+    let (clip, cfg) = demo_walk(wip_mocap::sim::NoiseModel::parse("clean").unwrap());
     let mut wip = WipSolver::new(
         &WipModel::builtin_human(),
         SensorLayout::feet(),
@@ -468,26 +476,8 @@ fn fixed_lag_shows_each_pose_late_and_flushes_the_rest() {
 
 #[test]
 fn fixed_lag_is_smoother_and_no_less_accurate_than_one_euro_on_the_noisy_demo_walk() {
-    use wip_mocap::eval::{EvalConfig, evaluate_clip};
-    use wip_mocap::motion::{ClipOptions, clip_from_bvh};
-    use wip_mocap::sim::NoiseModel;
-    let clip = clip_from_bvh(
-        &wip_mocap::motion::demo::demo_bvh(10.0),
-        "demo",
-        "<demo>",
-        &ClipOptions {
-            fps: Some(30.0),
-            ..ClipOptions::default()
-        },
-    )
-    .unwrap();
-    let cfg = EvalConfig {
-        layout: SensorLayout::feet(),
-        anchors: Anchors::square(3.0),
-        noise: NoiseModel::paper(),
-        seed: 0,
-        pair_timeout_s: 0.2,
-    };
+    use wip_mocap::eval::evaluate_clip;
+    let (clip, cfg) = demo_walk(wip_mocap::sim::NoiseModel::paper());
     let run = |smoothing: Smoothing| {
         let mut opts = WipOptions::new(cfg.anchors.clone());
         opts.smoothing = Some(smoothing);

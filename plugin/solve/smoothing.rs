@@ -193,7 +193,7 @@ impl Smoothing {
 }
 
 /// What `Smoothing::parse` accepts, for its error messages.
-pub const SMOOTHING_FORMAT: &str =
+const SMOOTHING_FORMAT: &str =
     "off, MIN_CUTOFF_HZ,BETA[,DERIVATIVE_CUTOFF_HZ] (One-Euro) or fixed-lag[:DELAY_S]";
 
 /// Shortest step the filter accepts, seconds: frames with the same (or an earlier) timestamp are treated
@@ -232,6 +232,7 @@ struct Held {
 /// fixed-lag smoother holds.
 #[derive(Clone, Debug, Default)]
 pub struct PoseSmoother {
+    /// One-Euro: the last frame's time, and every joint's filtered position and speed.
     last_t: f64,
     position: Vec<DVec3>,
     velocity: Vec<DVec3>,
