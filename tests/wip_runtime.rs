@@ -112,6 +112,8 @@ fn run_streams(backend: Backend) -> Vec<Vec<Option<Vec<f64>>>> {
             let mut opts = WipOptions::new(s.anchors.clone());
             opts.backend = backend;
             opts.smoothing = smoothing;
+            // The Python reference has no site fusion (a Rust-side output stage).
+            opts.site_fusion = None;
             let mut solver = WipSolver::new(&model, SensorLayout::feet(), opts).unwrap();
             let site_joints = SensorLayout::feet().site_joints();
             let mut poses = Vec::new();
@@ -500,4 +502,51 @@ fn fixed_lag_is_smoother_and_no_less_accurate_than_one_euro_on_the_noisy_demo_wa
     assert_eq!(lag.frames, euro.frames);
     assert!(lag.jerk.unwrap() < 0.5 * euro.jerk.unwrap());
     assert!(lag.eee.unwrap() <= euro.eee.unwrap());
+}
+
+#[test]
+fn site_fusion_puts_the_sites_on_exact_ranges_and_does_not_hurt_realistic_input() {
+    use wip_mocap::eval::evaluate_clip;
+    use wip_mocap::sim::NoiseModel;
+    use wip_mocap::solve::site_fusion::SiteFusion;
+    let run = |noise: NoiseModel, fusion: Option<SiteFusion>| {
+        let (clip, cfg) = demo_walk(noise);
+        let mut opts = WipOptions::new(cfg.anchors.clone());
+        opts.smoothing = None;
+        opts.site_fusion = fusion;
+        let mut wip =
+            WipSolver::new(&WipModel::builtin_human(), SensorLayout::feet(), opts).unwrap();
+        evaluate_clip(&clip, &mut wip, 0, &cfg)
+    };
+    let clean = || NoiseModel::parse("clean").unwrap();
+    let (plain, fused) = (
+        run(clean(), None),
+        run(clean(), Some(SiteFusion::default())),
+    );
+    let realistic = || NoiseModel::parse("realistic").unwrap();
+    let (plain_r, fused_r) = (
+        run(realistic(), None),
+        run(realistic(), Some(SiteFusion::default())),
+    );
+    let cm = |v: Option<f64>| v.unwrap() * 100.0;
+    eprintln!(
+        "demo walk, no smoothing: clean EEE {:.2} → {:.2} cm, PE {:.2} → {:.2} cm with site fusion; \
+         realistic EEE {:.2} → {:.2} cm",
+        cm(plain.eee),
+        cm(fused.eee),
+        cm(plain.pe),
+        cm(fused.pe),
+        cm(plain_r.eee),
+        cm(fused_r.eee)
+    );
+    // Exact ranges fix every site: the end-effectors land on them whatever the model said, and the
+    // limbs follow, so the whole body gets closer.
+    assert_eq!(fused.frames_without_pose, 0);
+    assert!(cm(fused.eee) < 0.5, "EEE {} cm", cm(fused.eee));
+    assert!(cm(fused.pe) < cm(plain.pe));
+    // Dropped pairs, NLoS bias and outliers: fusion weighs them by the frame's residual and must not
+    // make the end-effectors worse, nor lose a pose (the first frames, before a pelvis–head range, have
+    // none either way).
+    assert_eq!(fused_r.frames_without_pose, plain_r.frames_without_pose);
+    assert!(cm(fused_r.eee) <= cm(plain_r.eee) + 0.2);
 }

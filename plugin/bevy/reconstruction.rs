@@ -162,6 +162,9 @@ pub struct MocapSettings {
     /// WiP pose smoothing: live One-Euro (the default), or fixed-lag (the character shows each pose a fixed
     /// delay late, much smoother); `None` = off.
     pub smoothing: Option<crate::solve::smoothing::Smoothing>,
+    /// WiP measured-site fusion (each pose's sensor sites pulled towards where the frame's ranges put
+    /// them, before smoothing); `None` = off.
+    pub site_fusion: Option<crate::solve::site_fusion::SiteFusion>,
 }
 
 impl Default for MocapSettings {
@@ -173,6 +176,7 @@ impl Default for MocapSettings {
             max_frames_per_update: 4,
             backend: crate::solve::wip::Backend::Auto,
             smoothing: Some(crate::solve::smoothing::Smoothing::default()),
+            site_fusion: Some(crate::solve::site_fusion::SiteFusion::default()),
         }
     }
 }
@@ -311,6 +315,7 @@ fn spawn_worker(
         let mut o = crate::solve::wip::WipOptions::new(anchors.clone());
         o.backend = settings.backend;
         o.smoothing = settings.smoothing;
+        o.site_fusion = settings.site_fusion;
         o
     };
     let wip = |model: Option<crate::solve::wip::WipModel>, name: &str| -> SolverWorker {

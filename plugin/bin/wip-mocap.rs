@@ -221,6 +221,11 @@ struct RuntimeArgs {
     /// pose against the frame it shows).
     #[arg(long, default_value = "1,3")]
     smoothing: String,
+    /// Measured-site fusion: off, or the model's site uncertainty in metres (default 0.025). Each raw
+    /// pose's sensor sites are pulled towards where that frame's ranges put them (by least squares),
+    /// weighed against this uncertainty, before smoothing.
+    #[arg(long)]
+    site_fusion: Option<String>,
 }
 
 #[derive(Args)]
@@ -411,6 +416,9 @@ fn make_wip(name: &str, cfg: &EvalConfig, rt: &RuntimeArgs) -> Result<Box<dyn So
     let mut opts = WipOptions::new(cfg.anchors.clone());
     opts.backend = Backend::parse(&rt.backend)?;
     opts.smoothing = wip_mocap::solve::smoothing::Smoothing::parse(&rt.smoothing)?;
+    if let Some(fusion) = &rt.site_fusion {
+        opts.site_fusion = wip_mocap::solve::site_fusion::SiteFusion::parse(fusion)?;
+    }
     let solver = WipSolver::new(&model, cfg.layout.clone(), opts).map_err(|e| e.to_string())?;
     eprintln!(
         "WiP model {} on {}",

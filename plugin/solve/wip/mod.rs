@@ -21,7 +21,8 @@
 //!    from the rig; WiP-SI: the first measurement itself — and every measurement slot is the first
 //!    measurement. Why a seed rather than MDS: the model was trained to refine from exactly this start
 //!    (the same rule runs in training's evaluator), and it needs no full-body guess the sensors cannot give.
-//! 5. Run, push the predicted PWD into the history, multiply the pose by `s`, smooth it
+//! 5. Run, push the predicted PWD into the history, multiply the pose by `s`, fuse its sites with the
+//!    frame's own multilateration ([`WipOptions::site_fusion`], see [`crate::solve::site_fusion`]), smooth it
 //!    ([`WipOptions::smoothing`]: a One-Euro filter per joint on the frames' timestamps, or fixed-lag,
 //!    which returns the pose `delay_s` older and [`crate::solve::SolveError::Delayed`] until one is due;
 //!    `None` = off, see [`crate::solve::smoothing`]) and place it in the world through the anchors' frame.
@@ -42,6 +43,7 @@ pub use contract::{Contract, ContractError, SUPPORTED_CONTRACT_VERSIONS, Variant
 #[cfg(feature = "wip-runtime")]
 pub use solver::{StepTiming, WipSolver};
 
+use crate::solve::site_fusion::SiteFusion;
 use crate::solve::smoothing::Smoothing;
 use std::path::Path;
 use std::sync::Arc;
@@ -127,6 +129,9 @@ pub struct WipOptions {
     pub anchors: crate::skeleton::Anchors,
     /// Pose smoothing (live One-Euro, or fixed-lag with a delay); `None` turns it off.
     pub smoothing: Option<Smoothing>,
+    /// Measured-site fusion: each raw pose's sensor sites pulled towards where that frame's ranges put
+    /// them, before smoothing ([`crate::solve::site_fusion`]); `None` turns it off.
+    pub site_fusion: Option<SiteFusion>,
     /// A subject whose frames stop for longer than this (seconds) starts afresh.
     pub reset_after_s: f64,
     /// Threads one inference may use (1 keeps a game's other cores free).
@@ -134,12 +139,14 @@ pub struct WipOptions {
 }
 
 impl WipOptions {
-    /// Defaults for a rig: automatic backend, the default One-Euro smoothing, reset after 0.5 s, one thread.
+    /// Defaults for a rig: automatic backend, site fusion and the default One-Euro smoothing, reset after
+    /// 0.5 s, one thread.
     pub fn new(anchors: crate::skeleton::Anchors) -> Self {
         Self {
             backend: Backend::Auto,
             anchors,
             smoothing: Some(Smoothing::default()),
+            site_fusion: Some(SiteFusion::default()),
             reset_after_s: 0.5,
             threads: 1,
         }

@@ -5,6 +5,7 @@ use super::contract::{Contract, Variant};
 use super::{WipError, WipModel, WipOptions};
 use crate::pwd::PwdFrame;
 use crate::skeleton::{SMPL24_NAMES, SensorLayout};
+use crate::solve::site_fusion::{MeasuredSite, SiteLimb, measure_sites};
 use crate::solve::smoothing::PoseSmoother;
 use crate::solve::{Pose, Reconstructs, SolveError, Solver, SubjectId};
 use glam::{DMat3, DVec3};
@@ -60,12 +61,17 @@ impl SubjectState {
     }
 }
 
+/// The sites one frame's ranges place, in measured order (`None`: not placed).
+type MeasuredSites = Vec<Option<MeasuredSite>>;
+
 /// A prepared frame waiting for the batched run.
 struct Prepared {
     slot: usize,
     subject: SubjectId,
     t: f64,
     confidence: f32,
+    /// The sites placed from this frame's ranges (empty without site fusion).
+    measured: MeasuredSites,
 }
 
 /// The WiP model as a [`Solver`] for any number of subjects.
@@ -80,6 +86,12 @@ pub struct WipSolver {
     to_world: (DMat3, DVec3),
     /// Rig anchor–anchor distances, metres (3 × 3).
     anchor_pwd: [[f64; 3]; 3],
+    /// The anchors in their own frame, where the model works (`o` at the origin, `x` on +X).
+    frame_anchors: [DVec3; 3],
+    /// Output node of each measured site, root first.
+    site_nodes: Vec<usize>,
+    /// How each site's fusion correction spreads over the body (empty for WiP-SI, which outputs sites).
+    site_limbs: Vec<SiteLimb>,
     subjects: HashMap<SubjectId, SubjectState>,
     rejected: u64,
     timing: StepTiming,
@@ -126,6 +138,9 @@ impl WipSolver {
         if let Some(smoothing) = &opts.smoothing {
             smoothing.validate().map_err(WipError::Options)?;
         }
+        if let Some(fusion) = &opts.site_fusion {
+            fusion.validate().map_err(WipError::Options)?;
+        }
         if opts.reset_after_s.is_nan() || opts.reset_after_s <= 0.0 {
             return Err(WipError::Options(format!(
                 "reset_after_s must be more than 0, got {}",
@@ -163,14 +178,23 @@ impl WipSolver {
                 "the three anchors must be at least 0.2 m apart".into(),
             ));
         }
+        let rot = DMat3::from_cols(ex, ey, ez);
+        let frame_anchors = a.map(|p| rot.transpose() * (p - a[0]));
+        let (site_nodes, site_limbs) = match c.variant {
+            Variant::Human => (layout.site_joints(), SiteLimb::of_layout(&layout)),
+            Variant::ShapeInvariant => (c.measured_to_node[..c.sites()].to_vec(), Vec::new()),
+        };
         Ok(Self {
             contract: c.clone(),
             model_name: model.name(),
             session,
             backend: rt.backend.clone(),
             layout,
-            to_world: (DMat3::from_cols(ex, ey, ez), a[0]),
+            to_world: (rot, a[0]),
             anchor_pwd,
+            frame_anchors,
+            site_nodes,
+            site_limbs,
             opts,
             subjects: HashMap::new(),
             rejected: 0,
@@ -211,8 +235,13 @@ impl WipSolver {
         ns * (ns - 1) / 2 + ns * 3
     }
 
-    /// Steps 1–4 of the loop for one subject; `Ok(None)` means "hold the last pose".
-    fn prepare(&mut self, subject: SubjectId, frame: &PwdFrame) -> Result<Option<f32>, SolveError> {
+    /// Steps 1–4 of the loop for one subject: the frame's confidence and its measured sites (for site
+    /// fusion); `Ok(None)` means "hold the last pose".
+    fn prepare(
+        &mut self,
+        subject: SubjectId,
+        frame: &PwdFrame,
+    ) -> Result<Option<(f32, MeasuredSites)>, SolveError> {
         let (m, ns, w) = (
             self.contract.measured(),
             self.contract.sites(),
@@ -298,6 +327,10 @@ impl WipSolver {
         // 4. Start-up or shift.
         let needs_seed = state.prev.is_empty();
         let seed = needs_seed.then(|| self.seed(&cur, &ok, s));
+        let sites = match self.opts.site_fusion {
+            Some(_) => measure_sites(&d, &ok, ns, &self.frame_anchors, s),
+            None => Vec::new(),
+        };
         let state = self.subjects.get_mut(&subject).expect("inserted above");
         if let Some(seed) = seed {
             state.prev = seed.repeat(w);
@@ -307,9 +340,8 @@ impl WipSolver {
             shift_in(&mut state.meas, &cur);
             shift_in(&mut state.mask, &cur_mask);
         }
-        Ok(Some(
-            (measured as f32 / self.measured_pairs_total() as f32).min(1.0),
-        ))
+        let confidence = (measured as f32 / self.measured_pairs_total() as f32).min(1.0);
+        Ok(Some((confidence, sites)))
     }
 
     /// The start-up PWD (N × N, normalised) from the first measurement.
@@ -463,7 +495,7 @@ impl Solver for WipSolver {
                         t: frame.t,
                     }));
                 }
-                Ok(Some(confidence)) => {
+                Ok(Some((confidence, measured))) => {
                     let st = &self.subjects[subject];
                     self.in_prev.extend_from_slice(&st.prev);
                     self.in_meas.extend_from_slice(&st.meas);
@@ -473,6 +505,7 @@ impl Solver for WipSolver {
                         subject: *subject,
                         t: frame.t,
                         confidence,
+                        measured,
                     });
                 }
             }
@@ -540,7 +573,7 @@ impl WipSolver {
         }
         shift_in(&mut state.prev, pwd);
         let s = state.scale();
-        let raw: Vec<DVec3> = (0..n)
+        let mut raw: Vec<DVec3> = (0..n)
             .map(|i| {
                 DVec3::new(
                     f64::from(pose[i * 3]),
@@ -549,6 +582,16 @@ impl WipSolver {
                 ) * s
             })
             .collect();
+        if let Some(fusion) = &self.opts.site_fusion {
+            let body = self.contract.body_nodes();
+            fusion.fuse(
+                &mut raw,
+                body,
+                &self.site_nodes,
+                &p.measured,
+                &self.site_limbs,
+            );
+        }
         let out = match &self.opts.smoothing {
             None => self.make_pose(&raw, p.t, p.confidence),
             Some(settings) => match state.smoother.filter(settings, p.t, &raw, p.confidence) {

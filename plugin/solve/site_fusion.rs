@@ -1,0 +1,489 @@
+//! Measured-site fusion: pulling a learned solver's sensor sites towards where their own ranges put them.
+//!
+//! A learned model trained on one lab's motion shrinks what it sees towards the poses it knows: with exact
+//! ranges the shipped WiP-H still puts its end-effectors ~5 cm from where the ranges say they are, and on a
+//! second lab's motion its sites are further off than least-squares multilateration of the same ranges
+//! (the model card gives the measurements). Each frame, [`measure_sites`] places every fully ranged site by
+//! least squares over all its ranges and says how well the ranges fix it (an information matrix: the range
+//! directions, scaled by the frame's range residual). [`SiteFusion::fuse`] then combines each site of the
+//! model's pose with that measurement as two Gaussian estimates — the model's with a fixed, isotropic
+//! uncertainty ([`SiteFusion::network_sigma_m`]) — so clean ranges win outright, noisy ranges move a site
+//! only along the directions they constrain well, and an unmeasured site keeps the model's place. The root
+//! site's correction moves the whole body; every other site's spreads along its limb (see [`SiteLimb`]).
+//!
+//! Fusion runs on each raw pose, before smoothing: the smoother then removes the measurement noise that the
+//! fused sites carry (fused poses are noisier frame to frame and more accurate once smoothed).
+
+use crate::skeleton::SensorLayout;
+use glam::{DMat3, DVec3};
+
+/// Gauss-Newton steps of the multilateration (the shipped models' in-graph prior uses 4).
+const LS_STEPS: usize = 4;
+/// Weight of a site–site range against a site–anchor range (site–site ranges pass near or through the
+/// body, so they are noisier in practice); the models' prior uses the same.
+const SITE_SITE_WEIGHT: f64 = 0.5;
+/// Levenberg damping: this share of a third of a site's summed range weights (in normalised units), plus
+/// a small constant, keeps a site with a few nearly collinear ranges from being thrown away.
+const LEVENBERG: f64 = 0.1;
+const DAMPING: f64 = 1e-2;
+/// The range residual is never taken below this (metres), so exact ranges give a large but finite
+/// information.
+const MIN_RESIDUAL_M: f64 = 1e-3;
+
+/// Measured-site fusion settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SiteFusion {
+    /// The model's assumed site uncertainty, metres (one standard deviation per axis): smaller trusts the
+    /// model more against the ranges.
+    pub network_sigma_m: f64,
+}
+
+impl Default for SiteFusion {
+    /// 2.5 cm: on simulated training-split motion under the paper's noise, within 0.03 cm of the lowest
+    /// end-effector error with either smoothing (fixed-lag was best at 3 cm, One-Euro at 2–2.5 cm; the
+    /// model card gives the measurements).
+    fn default() -> Self {
+        Self {
+            network_sigma_m: 0.025,
+        }
+    }
+}
+
+impl SiteFusion {
+    /// Reads `off` (no fusion) or the model's site uncertainty in metres, e.g. `0.025`.
+    pub fn parse(text: &str) -> Result<Option<Self>, String> {
+        let text = text.trim();
+        if text.eq_ignore_ascii_case("off") {
+            return Ok(None);
+        }
+        let network_sigma_m = text.parse::<f64>().map_err(|e| {
+            format!("site fusion `{text}`: {e}; expected `off` or the model's site uncertainty in metres, e.g. 0.025")
+        })?;
+        let fusion = Self { network_sigma_m };
+        fusion
+            .validate()
+            .map_err(|e| format!("site fusion `{text}`: {e}"))?;
+        Ok(Some(fusion))
+    }
+
+    /// Checks that the uncertainty is finite and above zero.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.network_sigma_m.is_finite() && self.network_sigma_m > 0.0 {
+            Ok(())
+        } else {
+            Err(format!(
+                "the model's site uncertainty must be finite and above 0 m, got {}",
+                self.network_sigma_m
+            ))
+        }
+    }
+
+    /// Fuses a pose in place (anchor frame, metres). `nodes` are the solver's output nodes, of which the
+    /// first `body` are the body (anchors after them are left alone); `site_nodes[k]` is the node of measured
+    /// site `k` (site 0 the root) and `measured[k]` its measurement; `limbs[k]` how site `k`'s correction
+    /// spreads (empty for a solver that outputs the sites only).
+    pub fn fuse(
+        &self,
+        nodes: &mut [DVec3],
+        body: usize,
+        site_nodes: &[usize],
+        measured: &[Option<MeasuredSite>],
+        limbs: &[SiteLimb],
+    ) {
+        let prior_info = 1.0 / (self.network_sigma_m * self.network_sigma_m);
+        let fused: Vec<Option<DVec3>> = site_nodes
+            .iter()
+            .zip(measured)
+            .map(|(&node, m)| {
+                m.as_ref().and_then(|m| {
+                    let a = m.information + DMat3::from_diagonal(DVec3::splat(prior_info));
+                    let b = m.information * m.position + nodes[node] * prior_info;
+                    let x = a.inverse() * b;
+                    x.is_finite().then_some(x)
+                })
+            })
+            .collect();
+        for (k, (&node, target)) in site_nodes.iter().zip(&fused).enumerate() {
+            let Some(target) = *target else { continue };
+            let delta = target - nodes[node];
+            if k == 0 {
+                // The root site carries the body.
+                nodes[..body].iter_mut().for_each(|p| *p += delta);
+                continue;
+            }
+            match limbs.get(k) {
+                Some(limb) if !limb.chain.is_empty() => limb.apply(nodes, delta),
+                _ => nodes[node] = target,
+            }
+        }
+    }
+}
+
+/// The joints a site's correction moves, for a solver that outputs the whole body: the site's limb up to
+/// (not including) the first joint whose parent branches, or another site; and the joints below the site
+/// (a hand below a wrist site), which move with it rigidly. Along the limb the correction falls linearly
+/// with the length from the limb's first joint, which stays (on a human arm the elbow takes roughly three
+/// fifths of a wrist's correction and the shoulder a fifth).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SiteLimb {
+    /// The site's joint, then its ancestors up to the limb's fixed first joint (last).
+    pub chain: Vec<usize>,
+    /// The joints below the site, down to the next site.
+    pub below: Vec<usize>,
+}
+
+impl SiteLimb {
+    /// The limbs of every site of `layout` (site 0, the root, moves the body and has none).
+    pub fn of_layout(layout: &SensorLayout) -> Vec<Self> {
+        let parents = &layout.joints.parents;
+        let sites = layout.site_joints();
+        let children = |j: usize| (0..parents.len()).filter(move |&c| parents[c] == Some(j));
+        sites
+            .iter()
+            .enumerate()
+            .map(|(k, &site)| {
+                if k == 0 {
+                    return Self::default();
+                }
+                let mut chain = vec![site];
+                let mut j = site;
+                while let Some(p) = parents[j] {
+                    chain.push(p);
+                    // `p` is the limb's fixed first joint when it branches, is a site, is the root, or
+                    // hangs from a branching joint (a collar from the chest, a hip from the pelvis).
+                    let first = children(p).count() > 1
+                        || sites.contains(&p)
+                        || parents[p].is_none_or(|g| children(g).count() > 1);
+                    if first {
+                        break;
+                    }
+                    j = p;
+                }
+                let mut below = Vec::new();
+                let mut stack: Vec<usize> = children(site).collect();
+                while let Some(c) = stack.pop() {
+                    if sites.contains(&c) {
+                        continue;
+                    }
+                    below.push(c);
+                    stack.extend(children(c));
+                }
+                Self { chain, below }
+            })
+            .collect()
+    }
+
+    /// Moves the limb by a site correction `delta`, weighted by the pose's own bone lengths.
+    fn apply(&self, nodes: &mut [DVec3], delta: DVec3) {
+        let bones: Vec<f64> = self
+            .chain
+            .windows(2)
+            .map(|w| (nodes[w[0]] - nodes[w[1]]).length())
+            .collect();
+        let total: f64 = bones.iter().sum();
+        let mut from_root = total;
+        for (i, &joint) in self.chain.iter().enumerate() {
+            if i + 1 == self.chain.len() {
+                break; // the limb's first joint stays
+            }
+            let w = if total > 1e-9 { from_root / total } else { 1.0 };
+            nodes[joint] += delta * w;
+            from_root -= bones[i];
+        }
+        for &joint in &self.below {
+            nodes[joint] += delta;
+        }
+    }
+}
+
+/// A site placed from its own ranges, and how firmly they place it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MeasuredSite {
+    /// Least-squares position, anchor frame, metres.
+    pub position: DVec3,
+    /// Inverse covariance of `position`, 1/m²: the site's weighted range directions Σ w·u·uᵀ divided by
+    /// the frame's mean squared range residual.
+    pub information: DMat3,
+}
+
+/// Places every site of one measurement by least squares over all its valid ranges.
+///
+/// `d` is the M × M distance matrix in metres (sites first, then the anchors `o`, `x`, `z`), `ok` says
+/// which entries are valid, `anchors` are the anchors in their own frame (`o` at the origin, `x` on +X, `z`
+/// in the floor plane), and `scale` a body length in metres (the solver's head–pelvis scale) that makes
+/// the damping independent of the subject's size. A site without all three anchor ranges is `None`: it is
+/// not placed and its ranges to the other sites are not used.
+pub fn measure_sites(
+    d: &[f64],
+    ok: &[bool],
+    sites: usize,
+    anchors: &[DVec3; 3],
+    scale: f64,
+) -> Vec<Option<MeasuredSite>> {
+    let m = sites + 3;
+    let range = |i: usize, j: usize| ok[i * m + j].then(|| d[i * m + j]);
+    let frame = crate::skeleton::Anchors {
+        names: ["o".into(), "x".into(), "z".into()],
+        positions: *anchors,
+    };
+    let mut pos: Vec<Option<DVec3>> = (0..sites)
+        .map(|i| {
+            let [o, x, z] = [range(i, sites)?, range(i, sites + 1)?, range(i, sites + 2)?];
+            super::trilateration::trilaterate(&frame, o, x, z)
+        })
+        .collect();
+    let s = if scale.is_finite() && scale > 1e-6 {
+        scale
+    } else {
+        1.0
+    };
+    // The ranges each placed site uses: (other node, range, weight).
+    let pairs: Vec<Vec<(usize, f64, f64)>> = (0..sites)
+        .map(|i| {
+            if pos[i].is_none() {
+                return Vec::new();
+            }
+            (0..m)
+                .filter(|&j| j != i && (j >= sites || pos[j].is_some()))
+                .filter_map(|j| {
+                    let w = if j < sites { SITE_SITE_WEIGHT } else { 1.0 };
+                    range(i, j).map(|r| (j, r, w))
+                })
+                .collect()
+        })
+        .collect();
+    let node = |pos: &[Option<DVec3>], j: usize| {
+        if j < sites {
+            pos[j].unwrap_or(DVec3::ZERO)
+        } else {
+            anchors[j - sites]
+        }
+    };
+    for _ in 0..LS_STEPS {
+        // Block Jacobi: every site moves against the others' previous positions.
+        let previous = pos.clone();
+        for i in 0..sites {
+            let Some(p) = previous[i] else { continue };
+            let (mut grad, mut normal, mut weights) = (DVec3::ZERO, DMat3::ZERO, 0.0);
+            for &(j, r, w) in &pairs[i] {
+                let diff = (p - node(&previous, j)) / s;
+                let dist = (diff.length_squared() + 1e-9).sqrt();
+                let u = diff / dist;
+                grad += u * (w * (dist - r / s));
+                normal += outer(u, u) * w;
+                weights += w;
+            }
+            let reg = DAMPING + LEVENBERG / 3.0 * weights;
+            normal += DMat3::from_diagonal(DVec3::splat(reg));
+            let mut q = p / s - normal.inverse() * grad;
+            q.y = q.y.max(0.0); // tags are worn above the floor
+            if q.is_finite() {
+                pos[i] = Some(q * s);
+            }
+        }
+    }
+    // How well the ranges agree with the solution, over every used range.
+    let (mut sq, mut total) = (0.0, 0.0);
+    for (i, p) in pos.iter().enumerate() {
+        let Some(p) = *p else { continue };
+        for &(j, r, w) in &pairs[i] {
+            let e = (p - node(&pos, j)).length() - r;
+            sq += w * e * e;
+            total += w;
+        }
+    }
+    let residual = if total > 0.0 {
+        (sq / total).sqrt().max(MIN_RESIDUAL_M)
+    } else {
+        return vec![None; sites];
+    };
+    (0..sites)
+        .map(|i| {
+            let p = pos[i]?;
+            let mut info = DMat3::ZERO;
+            for &(j, _, w) in &pairs[i] {
+                let u = (p - node(&pos, j)).normalize_or_zero();
+                info += outer(u, u) * w;
+            }
+            Some(MeasuredSite {
+                position: p,
+                information: info * (1.0 / (residual * residual)),
+            })
+        })
+        .collect()
+}
+
+fn outer(a: DVec3, b: DVec3) -> DMat3 {
+    DMat3::from_cols(a * b.x, a * b.y, a * b.z)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::skeleton::SensorLayout;
+
+    fn square_anchors() -> [DVec3; 3] {
+        [
+            DVec3::ZERO,
+            DVec3::new(3.0, 0.0, 0.0),
+            DVec3::new(0.0, 0.0, 3.0),
+        ]
+    }
+
+    /// Sites and the M × M distances among them and the anchors.
+    fn ranges(sites: &[DVec3]) -> (Vec<f64>, Vec<bool>) {
+        let nodes: Vec<DVec3> = sites.iter().copied().chain(square_anchors()).collect();
+        let m = nodes.len();
+        let mut d = vec![0.0; m * m];
+        for i in 0..m {
+            for j in 0..m {
+                d[i * m + j] = (nodes[i] - nodes[j]).length();
+            }
+        }
+        (d, vec![true; m * m])
+    }
+
+    fn body_sites() -> Vec<DVec3> {
+        vec![
+            DVec3::new(1.5, 0.95, 1.4),
+            DVec3::new(1.5, 1.6, 1.45),
+            DVec3::new(1.2, 0.9, 1.3),
+            DVec3::new(1.8, 1.0, 1.5),
+            DVec3::new(1.4, 0.05, 1.35),
+            DVec3::new(1.6, 0.05, 1.5),
+        ]
+    }
+
+    #[test]
+    fn exact_ranges_place_every_site_with_a_large_information() {
+        let sites = body_sites();
+        let (d, ok) = ranges(&sites);
+        let measured = measure_sites(&d, &ok, 6, &square_anchors(), 0.65);
+        for (m, p) in measured.iter().zip(&sites) {
+            let m = m.expect("fully ranged");
+            assert!((m.position - *p).length() < 1e-4, "{m:?} vs {p}");
+            // Residual floored at 1 mm: at least 1e5 per m² along every axis for six well spread ranges.
+            assert!(m.information.determinant() > 1e12, "{m:?}");
+        }
+    }
+
+    #[test]
+    fn noisy_ranges_give_a_smaller_information_and_a_site_without_anchor_ranges_is_unplaced() {
+        let sites = body_sites();
+        let (mut d, mut ok) = ranges(&sites);
+        let m = 9;
+        for (k, v) in d.iter_mut().enumerate() {
+            let (i, j) = (k / m, k % m);
+            if i != j && (i < 6 || j < 6) {
+                *v += 0.05 * (((i * 7 + j * 3) % 5) as f64 - 2.0) / 2.0;
+            }
+        }
+        ok[2 * m + 7] = false; // left wrist – anchor x dropped
+        ok[7 * m + 2] = false;
+        let measured = measure_sites(&d, &ok, 6, &square_anchors(), 0.65);
+        assert!(measured[2].is_none());
+        let clean = measure_sites(&ranges(&sites).0, &[true; 81], 6, &square_anchors(), 0.65);
+        for k in [0, 1, 3, 4, 5] {
+            let (noisy, exact) = (measured[k].unwrap(), clean[k].unwrap());
+            assert!(
+                (noisy.position - sites[k]).length() < 0.15,
+                "site {k}: {noisy:?}"
+            );
+            assert!(noisy.information.determinant() < exact.information.determinant() * 1e-3);
+        }
+    }
+
+    #[test]
+    fn fusion_with_exact_ranges_puts_the_sites_on_their_measurement_and_moves_the_limbs() {
+        let layout = SensorLayout::feet();
+        let limbs = SiteLimb::of_layout(&layout);
+        let wrist = layout.site_joints()[2];
+        let elbow = layout.joints.parents[wrist].unwrap();
+        let hand = (0..24)
+            .find(|&j| layout.joints.parents[j] == Some(wrist))
+            .unwrap();
+        assert_eq!(limbs[2].chain[..2], [wrist, elbow]);
+        assert_eq!(limbs[2].below, vec![hand]);
+        assert!(limbs[0].chain.is_empty());
+
+        // A straight arm along +X and a pose whose every site is off by a known amount.
+        let mut nodes: Vec<DVec3> = (0..27)
+            .map(|j| DVec3::new(j as f64 * 0.01, 1.0, 0.0))
+            .collect();
+        for (k, &j) in limbs[2].chain.iter().enumerate() {
+            nodes[j] = DVec3::new(1.0 - 0.25 * k as f64, 1.2, 1.0);
+        }
+        nodes[hand] = DVec3::new(1.1, 1.2, 1.0);
+        let truth_wrist = nodes[wrist] + DVec3::new(0.0, 0.0, 0.08);
+        let root_shift = DVec3::new(0.02, 0.0, 0.0);
+        let sites = layout.site_joints();
+        let measured: Vec<Option<MeasuredSite>> = sites
+            .iter()
+            .map(|&j| {
+                let target = if j == wrist { truth_wrist } else { nodes[j] } + root_shift;
+                Some(MeasuredSite {
+                    position: target,
+                    information: DMat3::from_diagonal(DVec3::splat(1e12)),
+                })
+            })
+            .collect();
+        let before = nodes.clone();
+        SiteFusion::default().fuse(&mut nodes, 24, &sites, &measured, &limbs);
+        // Every site lands on its measurement (a 3 cm model prior against a 1 µm measurement).
+        for (k, &j) in sites.iter().enumerate() {
+            let m = measured[k].unwrap().position;
+            assert!(
+                (nodes[j] - m).length() < 2e-3,
+                "site {k}: {} vs {m}",
+                nodes[j]
+            );
+        }
+        // The anchors do not move; the whole body moved with the root; the hand with the wrist.
+        assert_eq!(nodes[24..], before[24..]);
+        let moved = |j: usize| nodes[j] - before[j] - root_shift;
+        assert!((moved(hand) - moved(wrist)).length() < 1e-9);
+        // Along the arm the correction falls with the length from the limb's fixed first joint.
+        let first = *limbs[2].chain.last().unwrap();
+        assert!(moved(first).length() < 1e-9);
+        let (w, e) = (moved(wrist).z, moved(elbow).z);
+        assert!(
+            w > 0.07 && e > 0.3 * w && e < 0.9 * w,
+            "wrist {w} elbow {e}"
+        );
+    }
+
+    #[test]
+    fn an_uninformative_measurement_leaves_the_model_and_noisy_ranges_move_a_site_partly() {
+        let sites = vec![0, 1];
+        let mut nodes = vec![DVec3::ZERO, DVec3::new(1.0, 1.0, 1.0)];
+        let none = [None, None];
+        SiteFusion::default().fuse(&mut nodes, 2, &sites, &none, &[]);
+        assert_eq!(nodes[1], DVec3::new(1.0, 1.0, 1.0));
+        // A measurement 10 cm away with a 3 cm standard deviation along X only, nothing across.
+        let m = MeasuredSite {
+            position: DVec3::new(1.1, 1.1, 1.0),
+            information: DMat3::from_diagonal(DVec3::new(1.0 / (0.03 * 0.03), 0.0, 0.0)),
+        };
+        let fusion = SiteFusion {
+            network_sigma_m: 0.03,
+        };
+        fusion.fuse(&mut nodes, 2, &sites, &[None, Some(m)], &[]);
+        assert!((nodes[1].x - 1.05).abs() < 1e-9, "{}", nodes[1]);
+        assert_eq!(nodes[1].y, 1.0);
+    }
+
+    #[test]
+    fn parse_reads_off_and_an_uncertainty_and_rejects_the_rest() {
+        assert_eq!(SiteFusion::parse("off").unwrap(), None);
+        assert_eq!(
+            SiteFusion::parse(" 0.05 ").unwrap(),
+            Some(SiteFusion {
+                network_sigma_m: 0.05
+            })
+        );
+        for bad in ["0", "-0.1", "nan", "inf", "on", ""] {
+            let err = SiteFusion::parse(bad).unwrap_err();
+            assert!(err.contains("site fusion"), "{bad}: {err}");
+        }
+    }
+}
