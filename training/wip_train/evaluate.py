@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from .data import MotionData, paper_noise, pwd_np
+from .fusion import fuse_for
 from .skeleton import LAYOUTS
 
 
@@ -108,6 +109,10 @@ def run_autoregressive(model, cfg, segs, noise: bool, seed: int, spacing: float 
         else:
             meas_hist = np.concatenate([meas_hist[:, 1:], cur[:, None]], axis=1)
         pose, pwd = model(torch.from_numpy(hist_pwd), torch.from_numpy(meas_hist), torch.from_numpy(mask))
+        if variant == "h" and cfg.get("fusion_sigma_m", 0) > 0:
+            # The runtime's output stage (never fed back): the history keeps the network's own PWD.
+            pose = fuse_for(cfg, pose[:, -1:], torch.from_numpy(meas_hist[:, -1:]), torch.from_numpy(mask[:, -1:]),
+                            torch.from_numpy(scale[:, 0, 0]))
         pose = pose[:, -1].numpy()
         pwd = pwd[:, -1].numpy()
         preds[:, f] = pose * scale

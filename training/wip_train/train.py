@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from .data import MotionData, WindowSampler
+from .fusion import fuse_for
 from .losses import losses
 from .model import WiP
 from .skeleton import LAYOUTS
@@ -35,6 +36,8 @@ DEFAULTS = {
     "log_every": 50, "eval_every": 500, "eval_segments": 48, "seed": 0, "threads": 0,
     "self_feed_after": 500, "self_feed_prob": 0.75, "self_feed_passes": 2,
     "loss_weights": {},
+    # > 0: train through the runtime's measured-site fusion with this network σ (metres); WiP-H only.
+    "fusion_sigma_m": 0.0,
 }
 
 
@@ -198,6 +201,8 @@ def main(argv=None):
                     hist = torch.cat([b["prev_pwd"][:, :1], own[:, :-1]], dim=1)
             b["prev_pwd"] = hist
         pose, pwd = net(b["prev_pwd"], b["meas_pwd"], b["meas_mask"])
+        if full and cfg["fusion_sigma_m"] > 0:
+            pose = fuse_for(cfg, pose, b["meas_pwd"], b["meas_mask"], b["scale"])
         loss, terms = losses(pose, pwd, b["target"], stage=stage, full_body=full, weights=cfg["loss_weights"])
         opt.zero_grad()
         loss.backward()
