@@ -16,6 +16,10 @@ use wip_mocap::solve::wip::{Backend, WipModel, WipOptions, WipSolver};
 use wip_mocap::solve::{SolveError, Solver};
 
 const TOLERANCE: f64 = 1e-4;
+/// Site fusion adds least squares from a trilateration that clamps a below-floor height to 0 in Rust and
+/// to 1e-3 normalised units in the in-graph prior the Python reference reuses; four Gauss-Newton steps
+/// leave part of that apart, so the fused poses agree to half a millimetre rather than to 1e-4 m.
+const FUSION_TOLERANCE: f64 = 5e-4;
 
 fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/wip")
@@ -549,4 +553,44 @@ fn site_fusion_puts_the_sites_on_exact_ranges_and_does_not_hurt_realistic_input(
     // none either way).
     assert_eq!(fused_r.frames_without_pose, plain_r.frames_without_pose);
     assert!(cm(fused_r.eee) <= cm(plain_r.eee) + 0.2);
+}
+
+#[test]
+fn site_fusion_matches_the_python_reference() {
+    use wip_mocap::solve::site_fusion::SiteFusion;
+    let mut checked = 0;
+    for name in STREAMS {
+        let text = std::fs::read_to_string(fixtures().join(name)).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let Some(sigma) = v["fusion_sigma_m"].as_f64() else {
+            continue; // the reference fuses WiP-H poses only
+        };
+        let want: Vec<Option<Vec<f64>>> = serde_json::from_value(v["poses_fused"].clone()).unwrap();
+        let s = read_stream(name);
+        let model = WipModel::from_file(model_path(&s)).unwrap();
+        let mut opts = WipOptions::new(s.anchors.clone());
+        opts.smoothing = None;
+        opts.site_fusion = Some(SiteFusion {
+            network_sigma_m: sigma,
+        });
+        let mut solver = WipSolver::new(&model, SensorLayout::feet(), opts).unwrap();
+        let got: Vec<Option<Vec<f64>>> = s
+            .frames
+            .iter()
+            .map(|f| match solver.step(0, f) {
+                Ok(p) => Some(p.joints.iter().flat_map(|q| [q.x, q.y, q.z]).collect()),
+                Err(SolveError::NotEnoughData { .. }) => None,
+                Err(e) => panic!("{name}: {e}"),
+            })
+            .collect();
+        let d = max_diff(&got, &want, name);
+        let moved = max_diff(&s.raw, &want, name);
+        eprintln!(
+            "{name}: site fusion vs Python max |Δ| = {d:.2e} m (fusion moved the poses up to {moved:.3} m)"
+        );
+        assert!(moved > 0.01, "{name}: the fixture must exercise the fusion");
+        assert!(d < FUSION_TOLERANCE, "{name}: {d}");
+        checked += 1;
+    }
+    assert_eq!(checked, 2, "both WiP-H streams carry fused poses");
 }

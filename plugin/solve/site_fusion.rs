@@ -82,6 +82,10 @@ impl SiteFusion {
     /// first `body` are the body (anchors after them are left alone); `site_nodes[k]` is the node of measured
     /// site `k` (site 0 the root) and `measured[k]` its measurement; `limbs[k]` how site `k`'s correction
     /// spreads (empty for a solver that outputs the sites only).
+    ///
+    /// Every site is fused from the network's own place for it (its estimate in the anchor frame), so a site
+    /// that its ranges fix only loosely stays near that place rather than following the root's correction;
+    /// a site without a measurement moves with the body.
     pub fn fuse(
         &self,
         nodes: &mut [DVec3],
@@ -122,8 +126,8 @@ impl SiteFusion {
 /// The joints a site's correction moves, for a solver that outputs the whole body: the site's limb up to
 /// (not including) the first joint whose parent branches, or another site; and the joints below the site
 /// (a hand below a wrist site), which move with it rigidly. Along the limb the correction falls linearly
-/// with the length from the limb's first joint, which stays (on a human arm the elbow takes roughly three
-/// fifths of a wrist's correction and the shoulder a fifth).
+/// with the length from the limb's first joint, which stays: an elbow moves by the share of the arm's length
+/// that lies between it and the collar.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SiteLimb {
     /// The site's joint, then its ancestors up to the limb's fixed first joint (last).

@@ -6,7 +6,7 @@
 - `stream_<model>.json` for the tiny model and for each shipped model in `../assets/models`: a recorded
   measurement sequence (paper noise, dropped pairs, a NaN, a negative distance, a frame with the pelvis-head
   pair missing, a frame with nothing measured) and the poses `stream.StreamRunner` returns for it through
-  onnxruntime, raw and smoothed.
+  onnxruntime, raw and smoothed, and for WiP-H also raw with the runtime's site fusion.
 """
 
 import argparse
@@ -27,6 +27,7 @@ TINY = {"variant": "h", "layout": "feet", "window": 4, "d": 16, "heads": 2, "lay
         "use_stj": True, "use_gate": True, "use_pwd_head": True}
 ANCHORS = [[0.0, 0.0, 0.0], [3.2, 0.0, 0.0], [0.3, 0.0, 2.9]]
 SMOOTHING = (1.0, 3.0, 1.0)  # the runtime's default One-Euro settings
+FUSION_SIGMA_M = 0.025  # the runtime's default site fusion
 
 
 class _Clips:
@@ -71,7 +72,9 @@ def write_stream(onnx_path: str, out_json: str, frames: int, seed: int):
     run, meta = onnx_runner(onnx_path)
     d, mask, m = recorded_sequence(frames, meta["layout"], seed)
     runners = [StreamRunner(run, meta, ANCHORS, smoothing=s) for s in (None, SMOOTHING)]
-    poses = [[], []]
+    if meta["variant"] == "wip-h":
+        runners.append(StreamRunner(run, meta, ANCHORS, fusion_sigma_m=FUSION_SIGMA_M))
+    poses = [[] for _ in runners]
     for f in range(frames):
         for k, r in enumerate(runners):
             p = r.step(d[f], mask[f], f / 30.0)
@@ -88,6 +91,9 @@ def write_stream(onnx_path: str, out_json: str, frames: int, seed: int):
         "poses_raw": poses[0],
         "poses_smoothed": poses[1],
     }
+    if len(poses) > 2:
+        doc["fusion_sigma_m"] = FUSION_SIGMA_M
+        doc["poses_fused"] = poses[2]
     with open(out_json, "w") as fh:
         json.dump(doc, fh)
     return out_json

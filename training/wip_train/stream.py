@@ -50,8 +50,9 @@ def anchor_pwd(anchors: np.ndarray) -> np.ndarray:
 class StreamRunner:
     """One subject's live state over a model: feed `step(distances, mask)` one frame at a time."""
 
-    def __init__(self, run_fn, meta: dict, anchors, smoothing=None):
-        """`smoothing`: None (off) or (min_cutoff_hz, beta, derivative_cutoff_hz) of a One-Euro filter."""
+    def __init__(self, run_fn, meta: dict, anchors, smoothing=None, fusion_sigma_m=None):
+        """`smoothing`: None (off) or (min_cutoff_hz, beta, derivative_cutoff_hz) of a One-Euro filter.
+        `fusion_sigma_m`: None (off) or the network σ of the runtime's measured-site fusion (WiP-H only)."""
         self.run_fn = run_fn
         self.variant = meta["variant"]
         self.window = int(meta["window"])
@@ -61,6 +62,12 @@ class StreamRunner:
         self.nearest = json.loads(meta["nearest_site"]) if self.variant == "wip-h" else None
         self.anchors = np.asarray(anchors, dtype=np.float64)
         self.smoother = OneEuro(*smoothing) if smoothing else None
+        if fusion_sigma_m is not None and self.variant != "wip-h":
+            raise ValueError("site fusion is implemented here for WiP-H only")
+        self.fusion_sigma_m = fusion_sigma_m
+        if fusion_sigma_m is not None:
+            names = json.loads(meta["node_names"])
+            self.sites = [names.index(n) for n in json.loads(meta["measured_nodes"])[:-3]]
         self.scale_sum, self.scale_count = 0.0, 0
         self.prev = self.meas = self.mask = None
         self.last = None
@@ -84,6 +91,18 @@ class StreamRunner:
                 d[nb + a, j] = d[j, nb + a]
         d[nb:, nb:] = cur[ns:, ns:]
         return d
+
+    def _fuse(self, pose, cur, cur_mask, s):
+        """The runtime's measured-site fusion of one normalised pose [N,3] (`fusion.fuse`)."""
+        import torch
+
+        from .fusion import fuse, site_limbs
+        from .skeleton import SMPL24_PARENTS
+
+        t = lambda a: torch.from_numpy(np.asarray(a, dtype=np.float64))[None, None]  # noqa: E731
+        out = fuse(t(pose), t(cur), t(cur_mask), torch.tensor([s], dtype=torch.float64), self.fusion_sigma_m,
+                   self.sites, site_limbs(SMPL24_PARENTS, self.sites), self.nodes - 3)
+        return out[0, 0].numpy()
 
     def scale(self):
         return self.scale_sum / self.scale_count
@@ -124,6 +143,8 @@ class StreamRunner:
         pose, pwd = self.run_fn(self.prev[None], self.meas[None], self.mask[None])
         pose, pwd = np.asarray(pose)[0], np.asarray(pwd)[0]
         self.prev = np.concatenate([self.prev[1:], pwd[None].astype(np.float32)], 0)
+        if self.fusion_sigma_m is not None:
+            pose = self._fuse(pose, cur, cur_mask, s)
         raw = pose.astype(np.float64) * s
         self.last = self.smoother(t, raw) if self.smoother else raw
         return self.last
