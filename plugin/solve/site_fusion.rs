@@ -14,7 +14,7 @@
 //! Fusion runs on each raw pose, before smoothing: the smoother then removes the measurement noise that the
 //! fused sites carry (fused poses are noisier frame to frame and more accurate once smoothed).
 
-use crate::skeleton::SensorLayout;
+use crate::skeleton::{Anchors, SensorLayout};
 use glam::{DMat3, DVec3};
 
 /// Gauss-Newton steps of the multilateration (the shipped models' in-graph prior uses 4).
@@ -221,19 +221,15 @@ pub fn measure_sites(
     d: &[f64],
     ok: &[bool],
     sites: usize,
-    anchors: &[DVec3; 3],
+    anchors: &Anchors,
     scale: f64,
 ) -> Vec<Option<MeasuredSite>> {
     let m = sites + 3;
     let range = |i: usize, j: usize| ok[i * m + j].then(|| d[i * m + j]);
-    let frame = crate::skeleton::Anchors {
-        names: ["o".into(), "x".into(), "z".into()],
-        positions: *anchors,
-    };
     let mut pos: Vec<Option<DVec3>> = (0..sites)
         .map(|i| {
             let [o, x, z] = [range(i, sites)?, range(i, sites + 1)?, range(i, sites + 2)?];
-            super::trilateration::trilaterate(&frame, o, x, z)
+            super::trilateration::trilaterate(anchors, o, x, z)
         })
         .collect();
     let s = if scale.is_finite() && scale > 1e-6 {
@@ -260,7 +256,7 @@ pub fn measure_sites(
         if j < sites {
             pos[j].unwrap_or(DVec3::ZERO)
         } else {
-            anchors[j - sites]
+            anchors.positions[j - sites]
         }
     };
     for _ in 0..LS_STEPS {
@@ -324,27 +320,16 @@ fn outer(a: DVec3, b: DVec3) -> DMat3 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::skeleton::SensorLayout;
+    use crate::pwd::PwdFrame;
 
-    fn square_anchors() -> [DVec3; 3] {
-        [
-            DVec3::ZERO,
-            DVec3::new(3.0, 0.0, 0.0),
-            DVec3::new(0.0, 0.0, 3.0),
-        ]
+    fn square_anchors() -> Anchors {
+        Anchors::square(3.0)
     }
 
-    /// Sites and the M × M distances among them and the anchors.
+    /// The exact M × M distances among the sites and the anchors, all valid.
     fn ranges(sites: &[DVec3]) -> (Vec<f64>, Vec<bool>) {
-        let nodes: Vec<DVec3> = sites.iter().copied().chain(square_anchors()).collect();
-        let m = nodes.len();
-        let mut d = vec![0.0; m * m];
-        for i in 0..m {
-            for j in 0..m {
-                d[i * m + j] = (nodes[i] - nodes[j]).length();
-            }
-        }
-        (d, vec![true; m * m])
+        let f = PwdFrame::from_positions(0.0, sites, &square_anchors());
+        (f.distances, f.mask)
     }
 
     fn body_sites() -> Vec<DVec3> {

@@ -66,8 +66,13 @@ class StreamRunner:
             raise ValueError("site fusion is implemented here for WiP-H only")
         self.fusion_sigma_m = fusion_sigma_m
         if fusion_sigma_m is not None:
+            # Imported here: without fusion the reference loop needs numpy and onnxruntime only, not torch.
+            from .fusion import site_limbs
+            from .skeleton import SMPL24_PARENTS
+
             names = json.loads(meta["node_names"])
             self.sites = [names.index(n) for n in json.loads(meta["measured_nodes"])[:-3]]
+            self.limbs = site_limbs(SMPL24_PARENTS, self.sites)
         self.scale_sum, self.scale_count = 0.0, 0
         self.prev = self.meas = self.mask = None
         self.last = None
@@ -96,12 +101,11 @@ class StreamRunner:
         """The runtime's measured-site fusion of one normalised pose [N,3] (`fusion.fuse`)."""
         import torch
 
-        from .fusion import fuse, site_limbs
-        from .skeleton import SMPL24_PARENTS
+        from .fusion import fuse
 
         t = lambda a: torch.from_numpy(np.asarray(a, dtype=np.float64))[None, None]  # noqa: E731
         out = fuse(t(pose), t(cur), t(cur_mask), torch.tensor([s], dtype=torch.float64), self.fusion_sigma_m,
-                   self.sites, site_limbs(SMPL24_PARENTS, self.sites), self.nodes - 3)
+                   self.sites, self.limbs, self.nodes - 3)
         return out[0, 0].numpy()
 
     def scale(self):

@@ -4,7 +4,7 @@ use super::backend::{self, ActiveBackend};
 use super::contract::{Contract, Variant};
 use super::{WipError, WipModel, WipOptions};
 use crate::pwd::PwdFrame;
-use crate::skeleton::{SMPL24_NAMES, SensorLayout};
+use crate::skeleton::{Anchors, SMPL24_NAMES, SensorLayout};
 use crate::solve::site_fusion::{MeasuredSite, SiteLimb, measure_sites};
 use crate::solve::smoothing::PoseSmoother;
 use crate::solve::{Pose, Reconstructs, SolveError, Solver, SubjectId};
@@ -87,7 +87,7 @@ pub struct WipSolver {
     /// Rig anchor–anchor distances, metres (3 × 3).
     anchor_pwd: [[f64; 3]; 3],
     /// The anchors in their own frame, where the model works (`o` at the origin, `x` on +X).
-    frame_anchors: [DVec3; 3],
+    frame_anchors: Anchors,
     /// Output node of each measured site, root first.
     site_nodes: Vec<usize>,
     /// How each site's fusion correction spreads over the body (empty for WiP-SI, which outputs sites).
@@ -179,7 +179,8 @@ impl WipSolver {
             ));
         }
         let rot = DMat3::from_cols(ex, ey, ez);
-        let frame_anchors = a.map(|p| rot.transpose() * (p - a[0]));
+        let in_frame = |p: DVec3| rot.transpose() * (p - a[0]);
+        let frame_anchors = Anchors::new(in_frame(a[1]).x, in_frame(a[2]));
         let (site_nodes, site_limbs) = match c.variant {
             Variant::Human => (layout.site_joints(), SiteLimb::of_layout(&layout)),
             Variant::ShapeInvariant => (c.measured_to_node[..c.sites()].to_vec(), Vec::new()),
