@@ -16,10 +16,6 @@ use wip_mocap::solve::wip::{Backend, WipModel, WipOptions, WipSolver};
 use wip_mocap::solve::{SolveError, Solver};
 
 const TOLERANCE: f64 = 1e-4;
-/// Site fusion adds least squares from a trilateration that clamps a below-floor height to 0 in Rust and
-/// to 1e-3 normalised units in the in-graph prior the Python reference reuses; four Gauss-Newton steps
-/// leave part of that apart, so the fused poses agree to half a millimetre rather than to 1e-4 m.
-const FUSION_TOLERANCE: f64 = 5e-4;
 
 fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/wip")
@@ -589,7 +585,7 @@ fn site_fusion_matches_the_python_reference() {
             "{name}: site fusion vs Python max |Δ| = {d:.2e} m (fusion moved the poses up to {moved:.3} m)"
         );
         assert!(moved > 0.01, "{name}: the fixture must exercise the fusion");
-        assert!(d < FUSION_TOLERANCE, "{name}: {d}");
+        assert!(d < TOLERANCE, "{name}: {d}");
         checked += 1;
     }
     assert_eq!(checked, 2, "both WiP-H streams carry fused poses");

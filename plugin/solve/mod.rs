@@ -5,6 +5,7 @@
 //! which of its joints are real through [`Pose::valid`] and the solver through [`Solver::reconstructs`].
 
 pub mod mds;
+pub mod multilateration;
 pub mod site_fusion;
 pub mod smoothing;
 pub mod trilateration;

@@ -3,9 +3,9 @@
 //! A learned model trained on one lab's motion shrinks what it sees towards the poses it knows: with exact
 //! ranges the shipped WiP-H still puts its end-effectors ~5 cm from where the ranges say they are, and on a
 //! second lab's motion its sites are further off than least-squares multilateration of the same ranges
-//! (the model card gives the measurements). Each frame, [`measure_sites`] places every fully ranged site by
-//! least squares over all its ranges and says how well the ranges fix it (an information matrix: the range
-//! directions, scaled by the frame's range residual). [`SiteFusion::fuse`] then combines each site of the
+//! (the model card gives the measurements). Each frame, every fully ranged site is placed by least squares
+//! over all its ranges ([`super::multilateration`]), and [`measure_sites`] says how well the ranges fix it
+//! (an information matrix: the range directions, scaled by the frame's range residual). [`SiteFusion::fuse`] then combines each site of the
 //! model's pose with that measurement as two Gaussian estimates — the model's with a fixed, isotropic
 //! uncertainty ([`SiteFusion::network_sigma_m`]) — so clean ranges win outright, noisy ranges move a site
 //! only along the directions they constrain well, and an unmeasured site keeps the model's place. The root
@@ -14,18 +14,10 @@
 //! Fusion runs on each raw pose, before smoothing: the smoother then removes the measurement noise that the
 //! fused sites carry (fused poses are noisier frame to frame and more accurate once smoothed).
 
-use crate::skeleton::{Anchors, SensorLayout};
+use super::multilateration::{Placement, outer};
+use crate::skeleton::SensorLayout;
 use glam::{DMat3, DVec3};
 
-/// Gauss-Newton steps of the multilateration (the shipped models' in-graph prior uses 4).
-const LS_STEPS: usize = 4;
-/// Weight of a site–site range against a site–anchor range (site–site ranges pass near or through the
-/// body, so they are noisier in practice); the models' prior uses the same.
-const SITE_SITE_WEIGHT: f64 = 0.5;
-/// Levenberg damping: this share of a third of a site's summed range weights (in normalised units), plus
-/// a small constant, keeps a site with a few nearly collinear ranges from being thrown away.
-const LEVENBERG: f64 = 0.1;
-const DAMPING: f64 = 1e-2;
 /// The range residual is never taken below this (metres), so exact ranges give a large but finite
 /// information.
 const MIN_RESIDUAL_M: f64 = 1e-3;
@@ -210,120 +202,69 @@ pub struct MeasuredSite {
     pub information: DMat3,
 }
 
-/// Places every site of one measurement by least squares over all its valid ranges.
+/// The fusion's measurement of every site from one frame's placement ([`place_sites`] with
+/// [`Multilateration::default`]'s settings, which leave a site without all three anchor ranges unplaced):
+/// its position in metres and its information. `scale` is the metres per normalised unit the placement
+/// was made in (the solver's head–pelvis scale). An unplaced site is `None`; with no used range at all,
+/// every site is.
 ///
-/// `d` is the M × M distance matrix in metres (sites first, then the anchors `o`, `x`, `z`), `ok` says
-/// which entries are valid, `anchors` are the anchors in their own frame (`o` at the origin, `x` on +X, `z`
-/// in the floor plane), and `scale` a body length in metres (the solver's head–pelvis scale) that makes
-/// the damping independent of the subject's size. A site without all three anchor ranges is `None`: it is
-/// not placed and its ranges to the other sites are not used.
-pub fn measure_sites(
-    d: &[f64],
-    ok: &[bool],
-    sites: usize,
-    anchors: &Anchors,
-    scale: f64,
-) -> Vec<Option<MeasuredSite>> {
-    let m = sites + 3;
-    let range = |i: usize, j: usize| ok[i * m + j].then(|| d[i * m + j]);
-    let mut pos: Vec<Option<DVec3>> = (0..sites)
-        .map(|i| {
-            let [o, x, z] = [range(i, sites)?, range(i, sites + 1)?, range(i, sites + 2)?];
-            super::trilateration::trilaterate(anchors, o, x, z)
-        })
-        .collect();
-    let s = if scale.is_finite() && scale > 1e-6 {
-        scale
-    } else {
-        1.0
-    };
-    // The ranges each placed site uses: (other node, range, weight).
-    let pairs: Vec<Vec<(usize, f64, f64)>> = (0..sites)
-        .map(|i| {
-            if pos[i].is_none() {
-                return Vec::new();
-            }
-            (0..m)
-                .filter(|&j| j != i && (j >= sites || pos[j].is_some()))
-                .filter_map(|j| {
-                    let w = if j < sites { SITE_SITE_WEIGHT } else { 1.0 };
-                    range(i, j).map(|r| (j, r, w))
-                })
-                .collect()
-        })
-        .collect();
-    let node = |pos: &[Option<DVec3>], j: usize| {
-        if j < sites {
-            pos[j].unwrap_or(DVec3::ZERO)
-        } else {
-            anchors.positions[j - sites]
-        }
-    };
-    for _ in 0..LS_STEPS {
-        // Block Jacobi: every site moves against the others' previous positions.
-        let previous = pos.clone();
-        for i in 0..sites {
-            let Some(p) = previous[i] else { continue };
-            let (mut grad, mut normal, mut weights) = (DVec3::ZERO, DMat3::ZERO, 0.0);
-            for &(j, r, w) in &pairs[i] {
-                let diff = (p - node(&previous, j)) / s;
-                let dist = (diff.length_squared() + 1e-9).sqrt();
-                let u = diff / dist;
-                grad += u * (w * (dist - r / s));
-                normal += outer(u, u) * w;
-                weights += w;
-            }
-            let reg = DAMPING + LEVENBERG / 3.0 * weights;
-            normal += DMat3::from_diagonal(DVec3::splat(reg));
-            let mut q = p / s - normal.inverse() * grad;
-            q.y = q.y.max(0.0); // tags are worn above the floor
-            if q.is_finite() {
-                pos[i] = Some(q * s);
-            }
-        }
-    }
+/// [`place_sites`]: super::multilateration::place_sites
+/// [`Multilateration::default`]: super::multilateration::Multilateration::default
+pub fn measure_sites(placement: &Placement, scale: f64) -> Vec<Option<MeasuredSite>> {
+    let sites = placement.sites.len();
     // How well the ranges agree with the solution, over every used range.
     let (mut sq, mut total) = (0.0, 0.0);
-    for (i, p) in pos.iter().enumerate() {
-        let Some(p) = *p else { continue };
-        for &(j, r, w) in &pairs[i] {
-            let e = (p - node(&pos, j)).length() - r;
+    for (i, pairs) in placement.pairs.iter().enumerate() {
+        if !placement.placed[i] {
+            continue;
+        }
+        for &(j, r, w) in pairs {
+            let e = (placement.sites[i] - placement.node(j)).length() - r;
             sq += w * e * e;
             total += w;
         }
     }
-    let residual = if total > 0.0 {
-        (sq / total).sqrt().max(MIN_RESIDUAL_M)
-    } else {
+    if total <= 0.0 {
         return vec![None; sites];
-    };
+    }
+    let residual = ((sq / total).sqrt() * scale).max(MIN_RESIDUAL_M);
     (0..sites)
         .map(|i| {
-            let p = pos[i]?;
+            if !placement.placed[i] {
+                return None;
+            }
+            let p = placement.sites[i];
             let mut info = DMat3::ZERO;
-            for &(j, _, w) in &pairs[i] {
-                let u = (p - node(&pos, j)).normalize_or_zero();
+            for &(j, _, w) in &placement.pairs[i] {
+                let u = (p - placement.node(j)).normalize_or_zero();
                 info += outer(u, u) * w;
             }
             Some(MeasuredSite {
-                position: p,
+                position: p * scale,
                 information: info * (1.0 / (residual * residual)),
             })
         })
         .collect()
 }
 
-fn outer(a: DVec3, b: DVec3) -> DMat3 {
-    DMat3::from_cols(a * b.x, a * b.y, a * b.z)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::pwd::PwdFrame;
+    use crate::skeleton::Anchors;
+    use crate::solve::multilateration::{Multilateration, place_sites};
 
     fn square_anchors() -> Anchors {
         Anchors::square(3.0)
+    }
+
+    /// `measure_sites` on ranges in metres, placed in units of `scale` metres as the solver does.
+    fn measure(d: &[f64], ok: &[bool], scale: f64) -> Vec<Option<MeasuredSite>> {
+        let a = square_anchors().positions;
+        let anchors = Anchors::new(a[1].x / scale, a[2] / scale);
+        let dn: Vec<f64> = d.iter().map(|v| v / scale).collect();
+        let placement = place_sites(&dn, ok, 6, &anchors, &Multilateration::default());
+        measure_sites(&placement, scale)
     }
 
     /// The exact M × M distances among the sites and the anchors, all valid.
@@ -347,7 +288,7 @@ mod tests {
     fn exact_ranges_place_every_site_with_a_large_information() {
         let sites = body_sites();
         let (d, ok) = ranges(&sites);
-        let measured = measure_sites(&d, &ok, 6, &square_anchors(), 0.65);
+        let measured = measure(&d, &ok, 0.65);
         for (m, p) in measured.iter().zip(&sites) {
             let m = m.expect("fully ranged");
             assert!((m.position - *p).length() < 1e-4, "{m:?} vs {p}");
@@ -369,9 +310,9 @@ mod tests {
         }
         ok[2 * m + 7] = false; // left wrist – anchor x dropped
         ok[7 * m + 2] = false;
-        let measured = measure_sites(&d, &ok, 6, &square_anchors(), 0.65);
+        let measured = measure(&d, &ok, 0.65);
         assert!(measured[2].is_none());
-        let clean = measure_sites(&ranges(&sites).0, &[true; 81], 6, &square_anchors(), 0.65);
+        let clean = measure(&ranges(&sites).0, &[true; 81], 0.65);
         for k in [0, 1, 3, 4, 5] {
             let (noisy, exact) = (measured[k].unwrap(), clean[k].unwrap());
             assert!(

@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import onnxruntime as ort
 import torch
@@ -134,14 +136,18 @@ def test_onnx_export_matches_pytorch(tmp_path):
         s = ort.InferenceSession(out, providers=["CPUExecutionProvider"])
         x = geometric_inputs(3, 4, n, 9, seed=4)
         x[2][0, :, 2, 3] = x[2][0, :, 3, 2] = 0
-        o = s.run(None, {"prev_pwd": x[0].numpy(), "meas_pwd": x[1].numpy(), "meas_mask": x[2].numpy()})
         with torch.no_grad():
+            pos, avail = m.measured_prior(x[1], x[2])  # the runtime's job: the graph takes them as inputs
             pose, pwd = m(*x)
+        feeds = {"prev_pwd": x[0], "meas_pwd": x[1], "meas_mask": x[2], "meas_pos": pos, "meas_avail": avail}
+        assert [i.name for i in s.get_inputs()] == list(feeds)
+        o = s.run(None, {k: v.numpy() for k, v in feeds.items()})
         assert np.abs(o[0] - pose[:, -1].numpy()).max() < 1e-4
         assert np.abs(o[1] - pwd[:, -1].numpy()).max() < 1e-4
         meta = {p.key: p.value for p in __import__("onnx").load(out).metadata_props}
-        for key in ("wip_contract_version", "variant", "node_names", "measured_nodes", "window", "fps", "normalisation", "seed_body_pwd", "nearest_site", "training_data_licence"):
+        for key in ("wip_contract_version", "variant", "node_names", "measured_nodes", "window", "fps", "normalisation", "seed_body_pwd", "nearest_site", "training_data_licence", "measured_prior"):
             assert key in meta, key
+        assert json.loads(meta["measured_prior"])["refine_steps"] == refine
 
 
 def test_last_only_equals_the_last_position_of_the_full_pass():
@@ -178,3 +184,28 @@ def test_recover_rebuilds_a_checkpoint_from_its_onnx_export(tmp_path):
         for k in want:
             assert torch.allclose(want[k].float(), got[k].float(), atol=1e-6), k
         assert check_against(back, out) < 1e-5
+
+
+def test_recover_migrates_a_version_1_file_to_the_current_contract(tmp_path):
+    """A version-1 file computed the measured prior inside its graph (3 inputs); `recover --export` rebuilds
+    its weights and writes them in the current contract, whose graph takes the prior as inputs."""
+    import onnx
+
+    from wip_train import CONTRACT_VERSION
+    from wip_train.recover import _LastStepV1, check_against, main
+
+    cfg = cfg_for("h", prior_refine_iters=4)
+    m = build_model(cfg).eval()
+    with torch.no_grad():
+        for p in m.parameters():
+            p.add_(torch.randn_like(p) * 0.1)
+    old, new = str(tmp_path / "v1.onnx"), str(tmp_path / "v2.onnx")
+    export(m, cfg, old, extra_meta={"wip_contract_version": "1", "training_git_revision": "abc123"},
+           graph=(_LastStepV1(m), ["prev_pwd", "meas_pwd", "meas_mask"]))
+    assert len(onnx.load(old).graph.input) == 3
+    main(["--onnx", old, "--out", str(tmp_path / "ckpt.pt"), "--export", new])
+    meta = {p.key: p.value for p in onnx.load(new).metadata_props}
+    assert meta["wip_contract_version"] == str(CONTRACT_VERSION)
+    assert meta["training_git_revision"] == "abc123", "the provenance is kept"
+    assert len(onnx.load(new).graph.input) == 5
+    assert check_against(m, new) < 1e-5 and check_against(m, old) < 1e-5

@@ -36,10 +36,11 @@ def test_the_committed_tiny_stream_is_what_the_reference_loop_gives_now():
 def test_bad_distances_are_masked_and_an_empty_frame_holds():
     model = tiny_model()
 
-    def run_fn(prev, meas, mask):
+    def run_fn(prev, meas, mask, pos, avail):
         import torch
+        t = torch.from_numpy
         with torch.no_grad():
-            pose, pwd = model(torch.from_numpy(prev), torch.from_numpy(meas), torch.from_numpy(mask))
+            pose, pwd = model(t(prev), t(meas), t(mask), prior=(t(pos), t(avail)))
         return pose[:, -1].numpy(), pwd[:, -1].numpy()
 
     from wip_train.export import metadata

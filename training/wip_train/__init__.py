@@ -6,4 +6,4 @@ Modules: `skeleton` (joint sets and layouts, mirrored from the Rust core), `data
 `evaluate` (autoregressive evaluation following the project's metric definitions).
 """
 
-CONTRACT_VERSION = 1
+CONTRACT_VERSION = 2

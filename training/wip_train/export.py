@@ -17,15 +17,18 @@ from .skeleton import ANCHOR_NAMES, LAYOUTS, SMPL24_NAMES
 OPSET = 17
 
 
+INPUTS = ["prev_pwd", "meas_pwd", "meas_mask", "meas_pos", "meas_avail"]
+
+
 class LastStep(torch.nn.Module):
-    """The contract's graph: the window in, the current frame (last position) out."""
+    """The contract's graph: the window and its measured prior in, the current frame (last position) out."""
 
     def __init__(self, model):
         super().__init__()
         self.model = model
 
-    def forward(self, prev_pwd, meas_pwd, meas_mask):
-        pose, pwd = self.model(prev_pwd, meas_pwd, meas_mask, last_only=True)
+    def forward(self, prev_pwd, meas_pwd, meas_mask, meas_pos, meas_avail):
+        pose, pwd = self.model(prev_pwd, meas_pwd, meas_mask, last_only=True, prior=(meas_pos, meas_avail))
         return pose[:, -1], pwd[:, -1]
 
 
@@ -59,6 +62,7 @@ def metadata(model, cfg, extra=None):
         "startup": "every history slot = seed PWD (body-body seed_body_pwd, body-anchor = measured distance of nearest_site, anchor-anchor from the rig); every measurement slot = the first measurement",
         "seed_body_pwd": json.dumps(np.round(model.seed_body_pwd.numpy().astype(float), 6).tolist()),
         "nearest_site": json.dumps(model.nearest_site.tolist()),
+        "measured_prior": json.dumps(model.prior_settings()),
         "training_data": "Bandai Namco Research Motion Dataset 1+2 (train split of wip-mocap dataset build --split val=0.1 --seed 0)",
         "training_data_licence": "CC BY-NC 4.0 (non-commercial); see assets/models/README.md",
         "training_config": json.dumps(cfg),
@@ -68,16 +72,22 @@ def metadata(model, cfg, extra=None):
     return meta
 
 
-def export(model, cfg, out, extra_meta=None):
+def export(model, cfg, out, extra_meta=None, graph=None):
+    """Writes `model` to `out` as the contract's graph with its metadata. `graph` replaces the contract's
+    wrapper (`LastStep`): `recover` uses it to rebuild an earlier contract version's graph."""
     model.eval()
     w = cfg["window"]
     n = model.nodes
     m = model.meas_nodes
-    args = (torch.rand(1, w, n, n), torch.rand(1, w, m, m), torch.ones(1, w, m, m))
+    meas, mask = torch.rand(1, w, m, m), torch.ones(1, w, m, m)
+    with torch.no_grad():
+        pos, avail = model.measured_prior(meas, mask)
+    wrapper, inputs = graph or (LastStep(model), INPUTS)
+    args = (torch.rand(1, w, n, n), meas, mask, pos, avail)[: len(inputs)]
     torch.onnx.export(
-        LastStep(model).eval(), args, out, opset_version=OPSET, dynamo=False,
-        input_names=["prev_pwd", "meas_pwd", "meas_mask"], output_names=["pose", "pwd"],
-        dynamic_axes={"prev_pwd": {0: "batch"}, "meas_pwd": {0: "batch"}, "meas_mask": {0: "batch"}, "pose": {0: "batch"}, "pwd": {0: "batch"}},
+        wrapper.eval(), args, out, opset_version=OPSET, dynamo=False,
+        input_names=inputs, output_names=["pose", "pwd"],
+        dynamic_axes={name: {0: "batch"} for name in inputs + ["pose", "pwd"]},
     )
     proto = onnx.load(out)
     for k, v in metadata(model, cfg, extra_meta).items():

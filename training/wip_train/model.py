@@ -31,6 +31,14 @@ def pairwise_distances(p: torch.Tensor) -> torch.Tensor:
     return torch.sqrt((diff * diff).sum(-1) + 1e-9) * (1 - torch.eye(p.shape[-2], device=p.device, dtype=p.dtype))
 
 
+# The measured prior's fixed settings, in normalised units (the contract's `measured_prior` metadata).
+SITE_WEIGHT = 0.5
+DAMPING = 1e-2
+LEVENBERG = 0.1
+MIN_HEIGHT = 1e-3  # trilateration's lowest height above the floor
+ROOT_WEIGHT = 100.0  # WiP-H: the pelvis site dominates the base point
+
+
 def trilaterate(meas, mask):
     """Positions [B,T,M,3] of the measured nodes in the anchors' frame from a measurement [B,T,M,M] (sites
     first, anchors o, x, z last), and their availability [B,T,M] (1 when all three anchor ranges are valid;
@@ -44,7 +52,7 @@ def trilaterate(meas, mask):
     a_, bx_, bz_ = a.unsqueeze(-1), bx.unsqueeze(-1), bz.unsqueeze(-1)
     x = (do**2 - dx**2 + a_**2) / (2 * a_)
     z = (do**2 - dz**2 + bx_**2 + bz_**2 - 2 * bx_ * x) / (2 * bz_)
-    y = torch.sqrt((do**2 - x**2 - z**2).clamp(min=eps))
+    y = torch.sqrt((do**2 - x**2 - z**2).clamp(min=MIN_HEIGHT**2))
     sites = torch.stack([x, y, z], dim=-1)
     zero = torch.zeros_like(a)
     anchors = torch.stack([torch.stack([zero, zero, zero], -1), torch.stack([a, zero, zero], -1), torch.stack([bx, zero, bz], -1)], dim=-2)
@@ -65,7 +73,8 @@ def inverse_sym3(h):
     return adj / det
 
 
-def refine_sites(pos, meas, mask, iters: int, site_weight: float = 0.5, damping: float = 1e-2, levenberg: float = 0.1):
+def refine_sites(pos, meas, mask, iters: int, site_weight: float = SITE_WEIGHT, damping: float = DAMPING,
+                 levenberg: float = LEVENBERG):
     """Least-squares multilateration: `iters` block-Jacobi Gauss-Newton steps that move every site [B,T,M,3]
     (anchors, the last three, stay) towards the positions that best fit *all* its measured ranges — to the
     anchors and to the other sites (weighted `site_weight`) — instead of the three anchor ranges that
@@ -98,6 +107,35 @@ def refine_sites(pos, meas, mask, iters: int, site_weight: float = 0.5, damping:
         sites = sites - (inverse_sym3(normal) @ grad.unsqueeze(-1)).squeeze(-1)
         sites = sites - (sites * up).clamp(max=0.0)  # y < 0 lifted to the floor
     return torch.cat([sites, anchors], dim=-2)
+
+
+def base_weights(avail, root_weight: float):
+    """Weights [B,T,M] of the base point: the available sites, the root site `root_weight`, anchors 0."""
+    ones = torch.ones_like(avail)
+    return avail * torch.cat([root_weight * ones[..., :1], ones[..., 1:-3], 0.0 * ones[..., -3:]], dim=-1)
+
+
+def measured_prior(meas, mask, refine_iters: int, partial_sites: bool, root_weight: float):
+    """Where a measurement [B,T,M,M] puts the measured nodes: positions [B,T,M,3] in the anchors' frame
+    (sites, then the anchors at their places) and availability [B,T,M] (1 for a site with all three anchor
+    ranges; anchors 1). Each available site is trilaterated; an unavailable one starts at the base point
+    (`base_weights`). With `refine_iters`, `refine_sites` then moves them over all usable ranges: with
+    `partial_sites` every valid range, otherwise only those among available sites (an unavailable site then
+    stays at the base point)."""
+    pos, avail = trilaterate(meas, mask)
+    wgt = base_weights(avail, root_weight)
+    base = (pos * wgt.unsqueeze(-1)).sum(-2) / (wgt.sum(-1, keepdim=True) + 1e-6)
+    pos = torch.where(avail.unsqueeze(-1) > 0, pos, base.unsqueeze(-2).expand_as(pos))
+    if refine_iters > 0:
+        usable = mask if partial_sites else mask * avail.unsqueeze(-1) * avail.unsqueeze(-2)
+        pos = refine_sites(pos, meas, usable, refine_iters)
+    return pos, avail
+
+
+def prior_settings(refine_iters: int, partial_sites: bool, root_weight: float) -> dict:
+    """`measured_prior`'s settings, every constant named, for the contract's metadata."""
+    return {"refine_steps": int(refine_iters), "partial_sites": bool(partial_sites), "root_weight": float(root_weight),
+            "site_weight": SITE_WEIGHT, "damping": DAMPING, "levenberg": LEVENBERG, "min_height": MIN_HEIGHT}
 
 
 class Attention(nn.Module):
@@ -205,6 +243,8 @@ class WiP(nn.Module):
         super().__init__()
         self.prior_refine_iters = prior_refine_iters
         self.prior_partial_sites = prior_partial_sites
+        # WiP-SI weighs all sites alike in the base point, which keeps it equivariant to their order.
+        self.root_weight = 1.0 if shape_invariant else ROOT_WEIGHT
         self.nodes, self.meas_nodes, self.window = nodes, meas_nodes, window
         self.shape_invariant = shape_invariant
         self.use_pwd_head = use_pwd_head
@@ -247,8 +287,21 @@ class WiP(nn.Module):
         sm = torch.gather(mask[..., :-3], -1, idx)
         return torch.cat([sv * sm, v[..., -3:], sm, mask[..., -3:]], dim=-1)
 
-    def forward(self, prev_pwd, meas_pwd, meas_mask, last_only: bool = False):
+    def measured_prior(self, meas_pwd, meas_mask):
+        """This model's measured prior (`measured_prior` with its settings): positions [B,T,M,3], availability
+        [B,T,M]."""
+        return measured_prior(meas_pwd, meas_mask, self.prior_refine_iters, self.prior_partial_sites, self.root_weight)
+
+    def prior_settings(self) -> dict:
+        """The measured prior's settings, as the ONNX contract's `measured_prior` metadata states them."""
+        return prior_settings(self.prior_refine_iters, self.prior_partial_sites, self.root_weight)
+
+    def forward(self, prev_pwd, meas_pwd, meas_mask, last_only: bool = False, prior=None):
         """prev_pwd [B,T,N,N], meas_pwd [B,T,M,M], meas_mask [B,T,M,M] -> pose [B,T,N,3], pwd [B,T,N,N].
+
+        `prior` is the measurement's measured prior `(positions [B,T,M,3], availability [B,T,M])`, computed
+        here from `meas_pwd` when None; the exported graph takes it as inputs, because the runtime computes
+        each frame's prior once instead of the whole window's at every step.
 
         `last_only` computes only the last position (T = 1 in the outputs): the same numbers as the last
         position of the full pass, with the final block's STJ-SA queries, feed-forward and heads run for one
@@ -257,33 +310,24 @@ class WiP(nn.Module):
         b, t, n, _ = prev_pwd.shape
         ids = self.node_ids(n, prev_pwd.device)
         h = self.row_embed(self.rows(prev_pwd)) + self.node_embed(ids) + self.time_embed[:t, None, :]
-        # Measured geometry: each site trilaterated from the anchors (gravity picks y > 0), relative to a base
-        # point (the pelvis site, or the mean of the sites that have all three anchor ranges). The pose head
-        # predicts offsets from the same base: the network refines the measured geometry instead of
-        # regressing absolute coordinates.
-        # With `prior_refine_iters`, the trilaterated sites are then refined by least squares over all measured
-        # ranges (`refine_sites`). A site lacking an anchor range (a dropped pair) is unavailable to trilateration;
-        # with `prior_partial_sites` the refinement places it from the ranges it has (starting at the base
-        # point) and it counts as measured, otherwise it stays out (its pairs get no weight) and unavailable.
-        # WiP-H ships without: its weights were trained on the trilaterated prior, and such sites, placed for
-        # it, cost 1.2 cm PE under realistic noise. WiP-SI, fine-tuned with them, ships with them (model card).
-        pos, avail = trilaterate(meas_pwd, meas_mask)
-        # (WiP-SI weighs all sites alike, which keeps it equivariant to their order.)
-        first = 1.0 if self.shape_invariant else 100.0
-        wgt = avail * torch.cat([first * torch.ones_like(avail[..., :1]), torch.ones_like(avail[..., 1:-3]), 0.0 * avail[..., -3:]], dim=-1)
+        # Measured geometry (`measured_prior`), relative to a base point (the pelvis site, or the mean of the
+        # sites that have all three anchor ranges). The pose head predicts offsets from the same base: the
+        # network refines the measured geometry instead of regressing absolute coordinates. With
+        # `prior_partial_sites`, a site lacking an anchor range is placed from the ranges it has and counts as
+        # measured; otherwise it stays out (its pairs get no weight) and unplaced. WiP-H ships without: its
+        # weights were trained on the trilaterated prior, and such sites, placed for it, cost 1.2 cm PE under
+        # realistic noise. WiP-SI, fine-tuned with them, ships with them (model card).
+        if prior is None:
+            prior = self.measured_prior(meas_pwd, meas_mask)
+        pos, avail = prior
+        wgt = base_weights(avail, self.root_weight)
 
         def base_of(p):
             return (p * wgt.unsqueeze(-1)).sum(-2) / (wgt.sum(-1, keepdim=True) + 1e-6)
 
         base = base_of(pos)
-        placed = avail  # the sites whose measured position the network gets and starts from
-        if self.prior_refine_iters > 0:
-            pos = torch.where(avail.unsqueeze(-1) > 0, pos, base.unsqueeze(-2).expand_as(pos))
-            usable = meas_mask if self.prior_partial_sites else meas_mask * avail.unsqueeze(-1) * avail.unsqueeze(-2)
-            pos = refine_sites(pos, meas_pwd, usable, self.prior_refine_iters)
-            base = base_of(pos)
-            if self.prior_partial_sites:
-                placed = torch.ones_like(avail)
+        # The sites whose measured position the network gets and starts from.
+        placed = torch.ones_like(avail) if self.prior_refine_iters > 0 and self.prior_partial_sites else avail
         rel = (pos - base.unsqueeze(-2)) * placed.unsqueeze(-1)
         m = self.meas_embed(torch.cat([self.rows(meas_pwd, meas_mask), rel, avail.unsqueeze(-1)], dim=-1))
         m = m + self.node_embed(ids[self.site_index])

@@ -10,6 +10,10 @@ names; matching each of that copy's initializers to the parameter it holds (as i
 exporter stores a Linear weight for MatMul) says where every parameter sits in the shipped file. The
 start-up buffers come from the metadata. The result is checked against the shipped graph on a geometric
 input before it is written.
+
+It also reads files of contract version 1, whose graph computed the measured prior itself (3 inputs): the
+probe is then exported in that form. Recovering such a file and exporting the checkpoint again
+(`wip_train.export`) is the migration to version 2.
 """
 
 import argparse
@@ -24,12 +28,35 @@ from onnx import numpy_helper
 
 from .data import pwd_np
 from .evaluate import anchor_square
-from .export import export
+from . import CONTRACT_VERSION
+from .export import INPUTS, export
 from .train import build_model, with_defaults
 
 
-def _initializers(proto):
-    return {i.name: numpy_helper.to_array(i) for i in proto.graph.initializer}
+# The metadata a migrated file keeps from the original: where its weights came from.
+PROVENANCE = ("training_data", "training_data_licence", "training_git_revision")
+
+
+class _LastStepV1(torch.nn.Module):
+    """Contract version 1's graph: the measured prior computed inside, from the window's measurements."""
+
+    def __init__(self, model):
+        super().__init__()
+        self.model = model
+
+    def forward(self, prev_pwd, meas_pwd, meas_mask):
+        pose, pwd = self.model(prev_pwd, meas_pwd, meas_mask, last_only=True)
+        return pose[:, -1], pwd[:, -1]
+
+
+def _graph_for(model, meta):
+    """The export wrapper that rebuilds the file's graph, by its contract version."""
+    version = int(meta.get("wip_contract_version", "0"))
+    if version == 1:
+        return _LastStepV1(model), INPUTS[:3]
+    if version == CONTRACT_VERSION:
+        return None
+    raise SystemExit(f"contract version {version} is not one this code can rebuild (1 or {CONTRACT_VERSION})")
 
 
 def recover(onnx_path: str):
@@ -47,13 +74,20 @@ def recover(onnx_path: str):
             p.copy_(torch.randn(p.shape, generator=gen))
     with tempfile.TemporaryDirectory() as tmp:
         probe_path = os.path.join(tmp, "probe.onnx")
-        export(probe, cfg, probe_path)
-        probe_init = _initializers(onnx.load(probe_path))
-    shipped = _initializers(proto)
-    if set(probe_init) != set(shipped):
+        export(probe, cfg, probe_path, graph=_graph_for(probe, meta))
+        probe_proto = onnx.load(probe_path)
+    # The exporter numbers its unnamed initializers (`onnx::MatMul_1774`) by graph position, and that
+    # numbering shifts with any change elsewhere in the graph code, so the probe's initializers are paired
+    # with the file's by order, and must agree in count, shape and every given name.
+    probe_list, file_list = list(probe_proto.graph.initializer), list(proto.graph.initializer)
+    pairs = list(zip(probe_list, file_list))
+    bad = [(a.name, b.name) for a, b in pairs
+           if tuple(a.dims) != tuple(b.dims) or (not a.name.startswith("onnx::") and a.name != b.name)]
+    if len(probe_list) != len(file_list) or bad:
         raise SystemExit(f"{onnx_path}: its graph differs from what this code exports for its config "
-                         f"(initializers only in the file: {sorted(set(shipped) - set(probe_init))[:5]}, "
-                         f"only in a fresh export: {sorted(set(probe_init) - set(shipped))[:5]})")
+                         f"({len(file_list)} initializers against {len(probe_list)}; first mismatches {bad[:3]})")
+    probe_init = {a.name: numpy_helper.to_array(a) for a in probe_list}
+    shipped = {a.name: numpy_helper.to_array(b) for a, b in pairs}
     state = model.state_dict()
     for pname, p in probe.named_parameters():
         v = p.detach().numpy()
@@ -88,9 +122,11 @@ def check_against(model, onnx_path: str, tol: float = 1e-4) -> float:
     meas = np.ascontiguousarray(d[:, :, idx][:, :, :, idx])
     mask = np.ones_like(meas)
     sess = ort.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
-    ref = sess.run(["pose"], {"prev_pwd": d, "meas_pwd": meas, "meas_mask": mask})[0]
     with torch.no_grad():
+        pos, avail = model.measured_prior(torch.from_numpy(meas), torch.from_numpy(mask))
         pose, _ = model(torch.from_numpy(d), torch.from_numpy(meas), torch.from_numpy(mask), last_only=True)
+    feeds = dict(zip(INPUTS, (d, meas, mask, pos.numpy(), avail.numpy())))
+    ref = sess.run(["pose"], {i.name: feeds[i.name] for i in sess.get_inputs()})[0]
     err = float(np.abs(pose[:, -1].numpy() - ref).max())
     if err > tol:
         raise SystemExit(f"{onnx_path}: the recovered weights give poses {err:.2e} away from the file's (tolerance {tol:.0e})")
@@ -100,13 +136,22 @@ def check_against(model, onnx_path: str, tol: float = 1e-4) -> float:
 def main(argv=None):
     ap = argparse.ArgumentParser(description="Rebuild a checkpoint from an exported WiP ONNX file")
     ap.add_argument("--onnx", required=True)
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out", required=True, help="the checkpoint to write")
+    ap.add_argument("--export", metavar="ONNX",
+                    help="also export the recovered weights here in the current contract version, keeping the file's "
+                         "training provenance (data, licence, git revision): the migration of an older file")
     args = ap.parse_args(argv)
     model, cfg = recover(args.onnx)
     err = check_against(model, args.onnx)
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     torch.save({"model": model.state_dict(), "cfg": cfg, "step": 0, "recovered_from": args.onnx}, args.out)
     print(f"wrote {args.out} (poses within {err:.1e} of {args.onnx})")
+    if args.export:
+        meta = {p.key: p.value for p in onnx.load(args.onnx).metadata_props}
+        keep = {k: meta[k] for k in PROVENANCE if k in meta}
+        export(model, cfg, args.export, extra_meta=keep)
+        err = check_against(model, args.export)
+        print(f"wrote {args.export} (contract version {CONTRACT_VERSION}; poses within {err:.1e} of the checkpoint's)")
 
 
 if __name__ == "__main__":

@@ -5,13 +5,21 @@ measurement (non-finite or negative distances are masked), the running head-pelv
 seed, the history windows, and the pose smoothing (a One-Euro filter per joint). `fixture` records its
 outputs for the Rust parity test.
 
-`StreamRunner(run_fn, meta, anchors)`: `run_fn(prev_pwd, meas_pwd, meas_mask) -> (pose, pwd)` runs the
-graph (an onnxruntime session or the PyTorch module); `meta` is the model's metadata dict.
+`StreamRunner(run_fn, meta, anchors)`: `run_fn(prev_pwd, meas_pwd, meas_mask, meas_pos, meas_avail) -> (pose,
+pwd)` runs the graph (an onnxruntime session or the PyTorch module); `meta` is the model's metadata dict. Each
+frame's measured prior (`meas_pos`, `meas_avail`) is computed once, when the frame arrives, with the settings
+of the metadata's `measured_prior` (`model.measured_prior`, in torch).
 """
 
 import json
 
 import numpy as np
+
+import torch
+
+from .fusion import fuse, site_limbs
+from .model import DAMPING, LEVENBERG, MIN_HEIGHT, SITE_WEIGHT, measured_prior
+from .skeleton import SMPL24_PARENTS
 
 
 class OneEuro:
@@ -66,15 +74,12 @@ class StreamRunner:
             raise ValueError("site fusion is implemented here for WiP-H only")
         self.fusion_sigma_m = fusion_sigma_m
         if fusion_sigma_m is not None:
-            # Imported here: without fusion the reference loop needs numpy and onnxruntime only, not torch.
-            from .fusion import site_limbs
-            from .skeleton import SMPL24_PARENTS
-
             names = json.loads(meta["node_names"])
             self.sites = [names.index(n) for n in json.loads(meta["measured_nodes"])[:-3]]
             self.limbs = site_limbs(SMPL24_PARENTS, self.sites)
+        self.prior = json.loads(meta["measured_prior"])
         self.scale_sum, self.scale_count = 0.0, 0
-        self.prev = self.meas = self.mask = None
+        self.prev = self.meas = self.mask = self.pos = self.avail = None
         self.last = None
 
     def _seed(self, cur, cur_mask):
@@ -99,10 +104,6 @@ class StreamRunner:
 
     def _fuse(self, pose, cur, cur_mask, s):
         """The runtime's measured-site fusion of one normalised pose [N,3] (`fusion.fuse`)."""
-        import torch
-
-        from .fusion import fuse
-
         t = lambda a: torch.from_numpy(np.asarray(a, dtype=np.float64))[None, None]  # noqa: E731
         out = fuse(t(pose), t(cur), t(cur_mask), torch.tensor([s], dtype=torch.float64), self.fusion_sigma_m,
                    self.sites, self.limbs, self.nodes - 3)
@@ -110,6 +111,16 @@ class StreamRunner:
 
     def scale(self):
         return self.scale_sum / self.scale_count
+
+    def _prior(self, cur, cur_mask):
+        """The measured prior of one normalised measurement [M,M]: positions [M,3], availability [M]."""
+        p = self.prior
+        if p["site_weight"] != SITE_WEIGHT or p["damping"] != DAMPING or p["levenberg"] != LEVENBERG or p["min_height"] != MIN_HEIGHT:
+            raise ValueError(f"measured_prior {p} has constants this version does not implement")
+        with torch.no_grad():
+            pos, avail = measured_prior(torch.from_numpy(cur)[None, None], torch.from_numpy(cur_mask)[None, None],
+                                        p["refine_steps"], p["partial_sites"], p["root_weight"])
+        return pos[0, 0].numpy(), avail[0, 0].numpy()
 
     def step(self, distances, mask, t: float):
         """distances [M,M] metres, mask [M,M] bool at time t (seconds) -> pose [N,3] in metres (anchor frame),
@@ -136,15 +147,20 @@ class StreamRunner:
         s = self.scale()
         cur = (d / s).astype(np.float32)
         cur_mask = ok.astype(np.float32)
+        pos, avail = self._prior(cur, cur_mask)
         if self.prev is None:
             seed = self._seed(cur.astype(np.float64), ok).astype(np.float32)
             self.prev = np.repeat(seed[None], self.window, 0)
             self.meas = np.repeat(cur[None], self.window, 0)
             self.mask = np.repeat(cur_mask[None], self.window, 0)
+            self.pos = np.repeat(pos[None], self.window, 0)
+            self.avail = np.repeat(avail[None], self.window, 0)
         else:
             self.meas = np.concatenate([self.meas[1:], cur[None]], 0)
             self.mask = np.concatenate([self.mask[1:], cur_mask[None]], 0)
-        pose, pwd = self.run_fn(self.prev[None], self.meas[None], self.mask[None])
+            self.pos = np.concatenate([self.pos[1:], pos[None]], 0)
+            self.avail = np.concatenate([self.avail[1:], avail[None]], 0)
+        pose, pwd = self.run_fn(self.prev[None], self.meas[None], self.mask[None], self.pos[None], self.avail[None])
         pose, pwd = np.asarray(pose)[0], np.asarray(pwd)[0]
         self.prev = np.concatenate([self.prev[1:], pwd[None].astype(np.float32)], 0)
         if self.fusion_sigma_m is not None:
@@ -164,7 +180,8 @@ def onnx_runner(path: str):
     opts.intra_op_num_threads = 1
     sess = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
 
-    def run(prev, meas, mask):
-        return sess.run(["pose", "pwd"], {"prev_pwd": prev, "meas_pwd": meas, "meas_mask": mask})
+    def run(prev, meas, mask, pos, avail):
+        feeds = {"prev_pwd": prev, "meas_pwd": meas, "meas_mask": mask, "meas_pos": pos, "meas_avail": avail}
+        return sess.run(["pose", "pwd"], feeds)
 
     return run, meta

@@ -120,6 +120,8 @@ pub fn run(
     let prev = vec![0.5f32; w * n * n];
     let meas = vec![0.5f32; w * m * m];
     let mask = vec![1.0f32; w * m * m];
+    let pos = vec![0.5f32; w * m * 3];
+    let avail = vec![1.0f32; w * m];
     let mut step_ms = Vec::with_capacity(steps);
     let mut bare_ms = Vec::with_capacity(steps);
     for k in 0..steps + warmup {
@@ -132,6 +134,8 @@ pub fn run(
             "prev_pwd" => TensorRef::from_array_view(([1, w, n, n], &prev[..])).map_err(|e| e.to_string())?,
             "meas_pwd" => TensorRef::from_array_view(([1, w, m, m], &meas[..])).map_err(|e| e.to_string())?,
             "meas_mask" => TensorRef::from_array_view(([1, w, m, m], &mask[..])).map_err(|e| e.to_string())?,
+            "meas_pos" => TensorRef::from_array_view(([1, w, m, 3], &pos[..])).map_err(|e| e.to_string())?,
+            "meas_avail" => TensorRef::from_array_view(([1, w, m], &avail[..])).map_err(|e| e.to_string())?,
         ];
         drop(session.run(inputs).map_err(|e| e.to_string())?);
         let bare = t0.elapsed().as_secs_f64() * 1e3;

@@ -2,10 +2,11 @@
 //! signature, validated before any session is created.
 
 use super::onnx_file::{Dim, ModelFile, TensorSpec, read_model};
+use crate::solve::multilateration::Multilateration;
 use std::collections::BTreeMap;
 
 /// The contract versions this runtime understands.
-pub const SUPPORTED_CONTRACT_VERSIONS: &[u32] = &[1];
+pub const SUPPORTED_CONTRACT_VERSIONS: &[u32] = &[2];
 
 /// Which network a model is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -39,6 +40,8 @@ pub struct Contract {
     pub seed_body_pwd: Vec<f32>,
     /// WiP-H start-up rule: the measured site whose anchor ranges each body node borrows.
     pub nearest_site: Vec<usize>,
+    /// `measured_prior`: how the runtime computes the graph inputs `meas_pos` and `meas_avail`.
+    pub prior: Multilateration,
     /// Every metadata entry, for reports (training data, licence, revision).
     pub metadata: BTreeMap<String, String>,
 }
@@ -134,7 +137,8 @@ impl Contract {
                 if version > *SUPPORTED_CONTRACT_VERSIONS.last().unwrap_or(&0) {
                     "the model is newer than this build: update wip_mocap"
                 } else {
-                    "re-export the model with a current training/"
+                    "migrate it with `python -m wip_train.recover --onnx OLD.onnx --out CKPT.pt --export NEW.onnx` \
+                     (training/; version 1 computed the measured prior inside the graph)"
                 }
             )));
         }
@@ -248,6 +252,8 @@ impl Contract {
                 "a WiP-SI model outputs its measured nodes: {n} output nodes but {m} measured"
             )));
         }
+        let prior = parse_prior(get("measured_prior")?)
+            .map_err(|e| bad(format!("`measured_prior`: {e}")))?;
         let contract = Self {
             version,
             variant,
@@ -259,6 +265,7 @@ impl Contract {
             fps,
             seed_body_pwd,
             nearest_site,
+            prior,
             metadata: meta.clone(),
         };
         contract.check_graph(file, path)?;
@@ -271,10 +278,12 @@ impl Contract {
             self.nodes() as i64,
             self.measured() as i64,
         );
-        let want_in: [(&str, [i64; 3]); 3] = [
-            ("prev_pwd", [w, n, n]),
-            ("meas_pwd", [w, m, m]),
-            ("meas_mask", [w, m, m]),
+        let want_in: [(&str, &[i64]); 5] = [
+            ("prev_pwd", &[w, n, n]),
+            ("meas_pwd", &[w, m, m]),
+            ("meas_mask", &[w, m, m]),
+            ("meas_pos", &[w, m, 3]),
+            ("meas_avail", &[w, m]),
         ];
         let want_out: [(&str, &[i64]); 2] = [("pose", &[n, 3]), ("pwd", &[n, n])];
         let graph_err = |what: String| ContractError::Graph {
@@ -327,13 +336,42 @@ impl Contract {
             Ok(())
         };
         for (name, tail) in want_in {
-            check(&find(&file.inputs, name, "input")?, &tail, true)?;
+            check(&find(&file.inputs, name, "input")?, tail, true)?;
         }
         for (name, tail) in want_out {
             check(&find(&file.outputs, name, "output")?, tail, false)?;
         }
         Ok(())
     }
+}
+
+/// Reads the `measured_prior` JSON object: every setting of [`Multilateration`] by its key.
+fn parse_prior(text: &str) -> Result<Multilateration, String> {
+    let v: serde_json::Value = serde_json::from_str(text).map_err(|e| format!("not JSON: {e}"))?;
+    let number = |key: &str| -> Result<f64, String> {
+        v.get(key)
+            .and_then(serde_json::Value::as_f64)
+            .ok_or_else(|| format!("`{key}` is missing or not a number in {text}"))
+    };
+    let steps = v
+        .get("refine_steps")
+        .and_then(serde_json::Value::as_u64)
+        .ok_or_else(|| format!("`refine_steps` is missing or not a whole number in {text}"))?;
+    let partial_sites = v
+        .get("partial_sites")
+        .and_then(serde_json::Value::as_bool)
+        .ok_or_else(|| format!("`partial_sites` is missing or not true/false in {text}"))?;
+    let prior = Multilateration {
+        steps: usize::try_from(steps).map_err(|e| e.to_string())?,
+        site_weight: number("site_weight")?,
+        damping: number("damping")?,
+        levenberg: number("levenberg")?,
+        min_height: number("min_height")?,
+        root_weight: number("root_weight")?,
+        partial_sites,
+    };
+    prior.validate()?;
+    Ok(prior)
 }
 
 #[cfg(test)]
@@ -355,6 +393,7 @@ mod tests {
         assert_eq!((c.nodes(), c.measured(), c.window), (27, 9, 4));
         assert_eq!(c.seed_body_pwd.len(), 24 * 24);
         assert_eq!(c.layout, "feet");
+        assert_eq!(c.prior.site_weight, 0.5);
     }
 
     #[test]
@@ -379,6 +418,21 @@ mod tests {
         f.metadata.clear();
         let e = Contract::from_model(&f, "m.onnx").unwrap_err().to_string();
         assert!(e.contains("no metadata at all"), "{e}");
+        let mut f = file.clone();
+        f.metadata.insert("wip_contract_version".into(), "1".into());
+        let e = Contract::from_model(&f, "m.onnx").unwrap_err().to_string();
+        assert!(
+            e.contains("version 1") && e.contains("wip_train.recover"),
+            "{e}"
+        );
+        let mut f = file.clone();
+        let prior = f.metadata["measured_prior"].replace("\"damping\"", "\"dampening\"");
+        f.metadata.insert("measured_prior".into(), prior);
+        let e = Contract::from_model(&f, "m.onnx").unwrap_err().to_string();
+        assert!(
+            e.contains("measured_prior") && e.contains("`damping` is missing"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -388,9 +442,13 @@ mod tests {
         f.metadata.insert("window".into(), "5".into());
         let e = Contract::from_model(&f, "m.onnx").unwrap_err().to_string();
         assert!(e.contains("prev_pwd") && e.contains("window 5"), "{e}");
-        let mut f = file;
+        let mut f = file.clone();
         f.inputs.retain(|t| t.name != "meas_mask");
         let e = Contract::from_model(&f, "m.onnx").unwrap_err().to_string();
         assert!(e.contains("no input `meas_mask`"), "{e}");
+        let mut f = file;
+        f.inputs.retain(|t| t.name != "meas_pos");
+        let e = Contract::from_model(&f, "m.onnx").unwrap_err().to_string();
+        assert!(e.contains("no input `meas_pos`"), "{e}");
     }
 }

@@ -4,8 +4,8 @@
 //! - [`WipModel`]: a model file read and validated against the contract (no inference engine needed; the
 //!   Bevy asset loader uses it too).
 //! - [`WipSolver`]: the autoregressive loop on a [`Backend`] (ONNX Runtime or tract, see [`backend`]).
-//!   Per subject it keeps the last W predicted full PWDs and the last W measurements (the model's input
-//!   windows), the running head–pelvis scale, and its pose smoother's state. Many
+//!   Per subject it keeps the last W predicted full PWDs, the last W measurements and their measured
+//!   priors (the model's input windows), the running head–pelvis scale, and its pose smoother's state. Many
 //!   subjects are stacked into one batched run by [`Solver::step_many`].
 //!
 //! The loop, step by step (the Python reference is `training/wip_train/stream.py`; the parity test
@@ -19,7 +19,9 @@
 //!    every history slot is the seed PWD — WiP-H: the model's mean body PWD, each joint's anchor ranges
 //!    borrowed from its `nearest_site` (masked: the mean of the valid ranges to that anchor), anchor–anchor
 //!    from the rig; WiP-SI: the first measurement itself — and every measurement slot is the first
-//!    measurement. Why a seed rather than MDS: the model was trained to refine from exactly this start
+//!    measurement (and its measured prior). Each frame's measured prior — the sites placed by least squares
+//!    from that frame's ranges, with the model's `measured_prior` settings ([`crate::solve::multilateration`])
+//!    — is computed once, when the frame arrives, and enters the window with it. Why a seed rather than MDS: the model was trained to refine from exactly this start
 //!    (the same rule runs in training's evaluator), and it needs no full-body guess the sensors cannot give.
 //! 5. Run, push the predicted PWD into the history, multiply the pose by `s`, fuse its sites with the
 //!    frame's own multilateration ([`WipOptions::site_fusion`], see [`crate::solve::site_fusion`]), smooth it

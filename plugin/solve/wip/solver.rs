@@ -5,6 +5,7 @@ use super::contract::{Contract, Variant};
 use super::{WipError, WipModel, WipOptions};
 use crate::pwd::PwdFrame;
 use crate::skeleton::{Anchors, SMPL24_NAMES, SensorLayout};
+use crate::solve::multilateration::{Multilateration, place_sites};
 use crate::solve::site_fusion::{MeasuredSite, SiteLimb, measure_sites};
 use crate::solve::smoothing::PoseSmoother;
 use crate::solve::{Pose, Reconstructs, SolveError, Solver, SubjectId};
@@ -36,6 +37,10 @@ struct SubjectState {
     meas: Vec<f32>,
     /// W × M × M masks (1 valid, 0 masked).
     mask: Vec<f32>,
+    /// W × M × 3 measured-prior positions (normalised), each computed once, when its frame arrived.
+    pos: Vec<f32>,
+    /// W × M measured-prior availability (1: all three anchor ranges; anchors 1).
+    avail: Vec<f32>,
     /// The pose smoother's state (anchor frame, metres).
     smoother: PoseSmoother,
     last: Option<Pose>,
@@ -50,6 +55,8 @@ impl SubjectState {
             prev: Vec::new(),
             meas: Vec::new(),
             mask: Vec::new(),
+            pos: Vec::new(),
+            avail: Vec::new(),
             smoother: PoseSmoother::default(),
             last: None,
             last_t: None,
@@ -99,6 +106,8 @@ pub struct WipSolver {
     in_prev: Vec<f32>,
     in_meas: Vec<f32>,
     in_mask: Vec<f32>,
+    in_pos: Vec<f32>,
+    in_avail: Vec<f32>,
 }
 
 impl WipSolver {
@@ -203,6 +212,8 @@ impl WipSolver {
             in_prev: Vec::new(),
             in_meas: Vec::new(),
             in_mask: Vec::new(),
+            in_pos: Vec::new(),
+            in_avail: Vec::new(),
         })
     }
 
@@ -328,21 +339,65 @@ impl WipSolver {
         // 4. Start-up or shift.
         let needs_seed = state.prev.is_empty();
         let seed = needs_seed.then(|| self.seed(&cur, &ok, s));
-        let sites = match self.opts.site_fusion {
-            Some(_) => measure_sites(&d, &ok, ns, &self.frame_anchors, s),
-            None => Vec::new(),
-        };
+        let (pos, avail, sites) = self.measured_prior(&cur, &ok, s);
         let state = self.subjects.get_mut(&subject).expect("inserted above");
         if let Some(seed) = seed {
             state.prev = seed.repeat(w);
             state.meas = cur.repeat(w);
             state.mask = cur_mask.repeat(w);
+            state.pos = pos.repeat(w);
+            state.avail = avail.repeat(w);
         } else {
             shift_in(&mut state.meas, &cur);
             shift_in(&mut state.mask, &cur_mask);
+            shift_in(&mut state.pos, &pos);
+            shift_in(&mut state.avail, &avail);
         }
         let confidence = (measured as f32 / self.measured_pairs_total() as f32).min(1.0);
         Ok(Some((confidence, sites)))
+    }
+
+    /// The graph's measured-prior inputs for one normalised measurement `cur` (M × 3 positions and M
+    /// availabilities, the contract's `measured_prior`), and, with site fusion on, the sites that the
+    /// fusion's own placement measures (`s`: metres per normalised unit).
+    fn measured_prior(
+        &self,
+        cur: &[f32],
+        ok: &[bool],
+        s: f64,
+    ) -> (Vec<f32>, Vec<f32>, MeasuredSites) {
+        let ns = self.contract.sites();
+        let d: Vec<f64> = cur.iter().map(|&v| f64::from(v)).collect();
+        let a = &self.frame_anchors.positions;
+        let anchors = Anchors::new(a[1].x / s, a[2] / s);
+        let placement = place_sites(&d, ok, ns, &anchors, &self.contract.prior);
+        let mut pos = Vec::with_capacity((ns + 3) * 3);
+        for p in placement.sites.iter().chain(&placement.anchors) {
+            pos.extend([p.x as f32, p.y as f32, p.z as f32]);
+        }
+        let avail: Vec<f32> = placement
+            .ranged
+            .iter()
+            .map(|&r| f32::from(u8::from(r)))
+            .chain([1.0; 3])
+            .collect();
+        let measured = match self.opts.site_fusion {
+            None => Vec::new(),
+            Some(_) => {
+                let fusion = Multilateration::default();
+                let any_unranged = placement.ranged.contains(&false);
+                if self
+                    .contract
+                    .prior
+                    .places_ranged_sites_like(&fusion, any_unranged)
+                {
+                    measure_sites(&placement, s)
+                } else {
+                    measure_sites(&place_sites(&d, ok, ns, &anchors, &fusion), s)
+                }
+            }
+        };
+        (pos, avail, measured)
     }
 
     /// The start-up PWD (N × N, normalised) from the first measurement.
@@ -474,6 +529,8 @@ impl Solver for WipSolver {
         self.in_prev.clear();
         self.in_meas.clear();
         self.in_mask.clear();
+        self.in_pos.clear();
+        self.in_avail.clear();
         for (slot, (subject, frame)) in frames.iter().enumerate() {
             if batch.iter().any(|p| p.subject == *subject) {
                 results[slot] = Some(Err(SolveError::Runtime(format!(
@@ -501,6 +558,8 @@ impl Solver for WipSolver {
                     self.in_prev.extend_from_slice(&st.prev);
                     self.in_meas.extend_from_slice(&st.meas);
                     self.in_mask.extend_from_slice(&st.mask);
+                    self.in_pos.extend_from_slice(&st.pos);
+                    self.in_avail.extend_from_slice(&st.avail);
                     batch.push(Prepared {
                         slot,
                         subject: *subject,
@@ -519,9 +578,13 @@ impl Solver for WipSolver {
                 &mut self.session,
                 b,
                 [w, n, m],
-                &self.in_prev,
-                &self.in_meas,
-                &self.in_mask,
+                [
+                    &self.in_prev,
+                    &self.in_meas,
+                    &self.in_mask,
+                    &self.in_pos,
+                    &self.in_avail,
+                ],
             );
             inference = t0.elapsed();
             match out {
@@ -614,20 +677,21 @@ impl WipSolver {
     }
 }
 
-/// One batched `Session::run`; returns pose [B·N·3] and pwd [B·N·N].
+/// One batched `Session::run` over the contract's five inputs (prev_pwd, meas_pwd, meas_mask, meas_pos,
+/// meas_avail); returns pose [B·N·3] and pwd [B·N·N].
 fn run_session(
     session: &mut Session,
     b: usize,
     [w, n, m]: [usize; 3],
-    prev: &[f32],
-    meas: &[f32],
-    mask: &[f32],
+    [prev, meas, mask, pos, avail]: [&[f32]; 5],
 ) -> Result<(Vec<f32>, Vec<f32>), String> {
     let e = |x: ort::Error| format!("inference failed: {x}");
     let inputs = ort::inputs![
         "prev_pwd" => TensorRef::from_array_view(([b, w, n, n], prev)).map_err(e)?,
         "meas_pwd" => TensorRef::from_array_view(([b, w, m, m], meas)).map_err(e)?,
         "meas_mask" => TensorRef::from_array_view(([b, w, m, m], mask)).map_err(e)?,
+        "meas_pos" => TensorRef::from_array_view(([b, w, m, 3], pos)).map_err(e)?,
+        "meas_avail" => TensorRef::from_array_view(([b, w, m], avail)).map_err(e)?,
     ];
     let outputs = session.run(inputs).map_err(e)?;
     let take = |name: &str, len: usize| -> Result<Vec<f32>, String> {

@@ -1,0 +1,335 @@
+//! Least-squares multilateration: where one frame's ranges put the sensor sites.
+//!
+//! Each site with all three anchor ranges is trilaterated ([`super::trilateration`]), then a few damped
+//! Gauss-Newton steps move every site towards the positions that best fit *all* its ranges — to the anchors
+//! and, weighted less, to the other sites. Trilateration alone ignores the sites' own ranges and places a
+//! site near the floor badly (the anchors lie on it); the steps fix both.
+//!
+//! Two consumers: the WiP models' *measured prior* (contract version 2 takes it as the graph inputs
+//! `meas_pos` / `meas_avail`, computed here once per frame instead of inside the graph for the whole window
+//! at every step), and measured-site fusion ([`super::site_fusion::measure_sites`]). The arithmetic is
+//! `training/wip_train/model.py`'s `measured_prior` step for step, in normalised units (head–pelvis
+//! distance 1), where the damping constants are defined.
+
+use crate::skeleton::Anchors;
+use glam::{DMat3, DVec3};
+
+/// The multilateration's settings: a WiP model's `measured_prior` metadata, or the fusion's fixed ones.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Multilateration {
+    /// Gauss-Newton steps after trilateration (0: trilateration only).
+    pub steps: usize,
+    /// Weight of a site–site range against a site–anchor range (site–site ranges pass near or through the
+    /// body, so they are noisier in practice).
+    pub site_weight: f64,
+    /// Constant damping added to each site's 3 × 3 normal matrix.
+    pub damping: f64,
+    /// Levenberg damping: this share of a third of the site's summed range weights, on top of `damping`;
+    /// without it a site left with a few nearly collinear ranges by dropped pairs can be thrown metres away.
+    pub levenberg: f64,
+    /// Trilateration's lowest height above the floor (noise can make the height's square negative).
+    pub min_height: f64,
+    /// Weight of the root site (site 0) in the base point where unranged sites start.
+    pub root_weight: f64,
+    /// Whether a site lacking an anchor range is placed from the ranges it has (from the base point). When
+    /// not, it stays at the base point, unplaced, and its ranges to the other sites are not used.
+    pub partial_sites: bool,
+}
+
+impl Default for Multilateration {
+    /// The shipped WiP-H prior's settings, which site fusion also uses: 4 steps, site–site weight 0.5,
+    /// damping 0.01 + 0.1 × a third of the summed weights, heights from 0.001, root weight 100, unranged
+    /// sites not placed.
+    fn default() -> Self {
+        Self {
+            steps: 4,
+            site_weight: 0.5,
+            damping: 1e-2,
+            levenberg: 0.1,
+            min_height: 1e-3,
+            root_weight: 100.0,
+            partial_sites: false,
+        }
+    }
+}
+
+impl Multilateration {
+    /// Checks that every setting is finite and not negative, and the steps at most 100.
+    pub fn validate(&self) -> Result<(), String> {
+        let values = [
+            ("site_weight", self.site_weight),
+            ("damping", self.damping),
+            ("levenberg", self.levenberg),
+            ("min_height", self.min_height),
+            ("root_weight", self.root_weight),
+        ];
+        if let Some((name, v)) = values.iter().find(|(_, v)| !(v.is_finite() && *v >= 0.0)) {
+            return Err(format!("`{name}` = {v} must be finite and not negative"));
+        }
+        if self.steps > 100 {
+            return Err(format!("`refine_steps` = {} is above 100", self.steps));
+        }
+        Ok(())
+    }
+
+    /// Whether these settings place every ranged site exactly as `other` does, for a frame where some
+    /// site lacks an anchor range (`any_unranged`) or none does. Conservative: with an unranged site, both
+    /// must leave it unplaced (where it is placed, where it starts moves the others).
+    pub fn places_ranged_sites_like(&self, other: &Self, any_unranged: bool) -> bool {
+        let core = |m: &Self| (m.steps, m.site_weight, m.damping, m.levenberg, m.min_height);
+        core(self) == core(other) && (!any_unranged || !(self.partial_sites || other.partial_sites))
+    }
+}
+
+/// One frame's sites as its ranges place them, in normalised units.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Placement {
+    /// Every site's position in the anchors' frame (an unplaced site sits at the base point).
+    pub sites: Vec<DVec3>,
+    /// Whether each site has all three anchor ranges.
+    pub ranged: Vec<bool>,
+    /// Whether each site was placed from its ranges (ranged, or any site under `partial_sites`).
+    pub placed: Vec<bool>,
+    /// The anchors, `o`, `x`, `z`.
+    pub anchors: [DVec3; 3],
+    /// The ranges each site used: (other measured node, range, weight), anchors numbered after the sites.
+    pub pairs: Vec<Vec<(usize, f64, f64)>>,
+}
+
+impl Placement {
+    /// Position of measured node `j` (a site, or an anchor after the sites).
+    pub fn node(&self, j: usize) -> DVec3 {
+        let n = self.sites.len();
+        if j < n {
+            self.sites[j]
+        } else {
+            self.anchors[j - n]
+        }
+    }
+}
+
+/// Places the `sites` sites of one measurement. `d` is the M × M distance matrix in normalised units
+/// (sites first, then the anchors `o`, `x`, `z`; M = `sites` + 3), `ok` says which entries are valid, and
+/// `anchors` are the anchors in their own frame, in the same units.
+pub fn place_sites(
+    d: &[f64],
+    ok: &[bool],
+    sites: usize,
+    anchors: &Anchors,
+    settings: &Multilateration,
+) -> Placement {
+    let m = sites + 3;
+    let range = |i: usize, j: usize| ok[i * m + j].then(|| d[i * m + j]);
+    let trilaterated: Vec<Option<DVec3>> = (0..sites)
+        .map(|i| {
+            let [o, x, z] = [range(i, sites)?, range(i, sites + 1)?, range(i, sites + 2)?];
+            let mut p = super::trilateration::trilaterate(anchors, o, x, z)?;
+            p.y = p.y.max(settings.min_height);
+            Some(p)
+        })
+        .collect();
+    let ranged: Vec<bool> = trilaterated.iter().map(Option::is_some).collect();
+    // The base point: the ranged sites' weighted mean, where the unranged ones start.
+    let (mut sum, mut weight) = (DVec3::ZERO, 0.0);
+    for (i, p) in trilaterated.iter().enumerate() {
+        if let Some(p) = p {
+            let w = if i == 0 { settings.root_weight } else { 1.0 };
+            sum += *p * w;
+            weight += w;
+        }
+    }
+    let base = sum / (weight + 1e-6);
+    let mut pos: Vec<DVec3> = trilaterated.iter().map(|p| p.unwrap_or(base)).collect();
+    let placed: Vec<bool> = if settings.partial_sites && settings.steps > 0 {
+        vec![true; sites]
+    } else {
+        ranged.clone()
+    };
+    let pairs: Vec<Vec<(usize, f64, f64)>> = (0..sites)
+        .map(|i| {
+            if !settings.partial_sites && !ranged[i] {
+                return Vec::new();
+            }
+            (0..m)
+                .filter(|&j| j != i && (j >= sites || settings.partial_sites || ranged[j]))
+                .filter_map(|j| {
+                    let w = if j < sites { settings.site_weight } else { 1.0 };
+                    range(i, j).map(|r| (j, r, w))
+                })
+                .collect()
+        })
+        .collect();
+    let anchors = anchors.positions;
+    let node = |pos: &[DVec3], j: usize| {
+        if j < sites {
+            pos[j]
+        } else {
+            anchors[j - sites]
+        }
+    };
+    for _ in 0..settings.steps {
+        // Block Jacobi: every site moves against the others' previous positions.
+        let previous = pos.clone();
+        for i in 0..sites {
+            let p = previous[i];
+            let (mut grad, mut normal, mut weights) = (DVec3::ZERO, DMat3::ZERO, 0.0);
+            for &(j, r, w) in &pairs[i] {
+                let diff = p - node(&previous, j);
+                let dist = (diff.length_squared() + 1e-9).sqrt();
+                let u = diff / dist;
+                grad += u * (w * (dist - r));
+                normal += outer(u, u) * w;
+                weights += w;
+            }
+            let reg = settings.damping + settings.levenberg / 3.0 * weights;
+            normal += DMat3::from_diagonal(DVec3::splat(reg));
+            let mut q = p - normal.inverse() * grad;
+            q.y = q.y.max(0.0); // tags are worn above the floor
+            if q.is_finite() {
+                pos[i] = q;
+            }
+        }
+    }
+    Placement {
+        sites: pos,
+        ranged,
+        placed,
+        anchors,
+        pairs,
+    }
+}
+
+/// The outer product a·bᵀ.
+pub(crate) fn outer(a: DVec3, b: DVec3) -> DMat3 {
+    DMat3::from_cols(a * b.x, a * b.y, a * b.z)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pwd::PwdFrame;
+
+    /// Normalised distances among `sites` and the anchors of a 3 m square, all valid.
+    fn ranges(sites: &[DVec3], anchors: &Anchors) -> (Vec<f64>, Vec<bool>) {
+        let f = PwdFrame::from_positions(0.0, sites, anchors);
+        let m = sites.len() + 3;
+        (f.distances.clone(), vec![true; m * m])
+    }
+
+    fn body() -> Vec<DVec3> {
+        [
+            (1.0, 0.95, 1.0),
+            (1.02, 1.6, 1.0),
+            (0.75, 1.0, 1.05),
+            (1.25, 1.0, 0.95),
+            (0.9, 0.08, 1.0),
+            (1.1, 0.08, 1.0),
+        ]
+        .iter()
+        .map(|&(x, y, z)| DVec3::new(x, y, z))
+        .collect()
+    }
+
+    #[test]
+    fn exact_ranges_place_every_site_and_noise_is_reduced_by_the_steps() {
+        let anchors = Anchors::square(3.0);
+        let sites = body();
+        let (d, ok) = ranges(&sites, &anchors);
+        let p = place_sites(&d, &ok, 6, &anchors, &Multilateration::default());
+        for (got, want) in p.sites.iter().zip(&sites) {
+            assert!((*got - *want).length() < 1e-3, "{got:?} vs {want:?}");
+        }
+        assert!(p.ranged.iter().all(|&r| r) && p.placed.iter().all(|&r| r));
+        // A feet-high site: noisy ranges put trilateration's height far off; the steps bring it back.
+        let mut noisy = d.clone();
+        let m = 9;
+        for (k, v) in noisy.iter_mut().enumerate() {
+            let (i, j) = (k / m, k % m);
+            if i != j && !(i >= 6 && j >= 6) {
+                *v += 0.03 * (((i * 7 + j * 13) % 5) as f64 - 2.0);
+            }
+        }
+        // Keep the matrix symmetric.
+        for i in 0..m {
+            for j in 0..i {
+                noisy[i * m + j] = noisy[j * m + i];
+            }
+        }
+        let tri = place_sites(
+            &noisy,
+            &ok,
+            6,
+            &anchors,
+            &Multilateration {
+                steps: 0,
+                ..Multilateration::default()
+            },
+        );
+        let ls = place_sites(&noisy, &ok, 6, &anchors, &Multilateration::default());
+        let err = |p: &Placement| -> f64 {
+            p.sites
+                .iter()
+                .zip(&sites)
+                .map(|(a, b)| (*a - *b).length())
+                .sum::<f64>()
+        };
+        assert!(err(&ls) < err(&tri), "{} vs {}", err(&ls), err(&tri));
+    }
+
+    #[test]
+    fn an_unranged_site_starts_at_the_base_point_and_only_partial_sites_place_it() {
+        let anchors = Anchors::square(3.0);
+        let sites = body();
+        let (d, mut ok) = ranges(&sites, &anchors);
+        let m = 9;
+        // Site 3 loses its range to anchor x.
+        ok[3 * m + 7] = false;
+        ok[7 * m + 3] = false;
+        let strict = place_sites(&d, &ok, 6, &anchors, &Multilateration::default());
+        assert!(!strict.ranged[3] && !strict.placed[3] && strict.pairs[3].is_empty());
+        assert!(strict.pairs[0].iter().all(|&(j, _, _)| j != 3));
+        // The base point is dominated by the root (weight 100 against 1 for each other ranged site).
+        assert!(
+            (strict.sites[3] - sites[0]).length() < 0.05,
+            "{:?}",
+            strict.sites[3]
+        );
+        let partial = Multilateration {
+            partial_sites: true,
+            ..Multilateration::default()
+        };
+        let loose = place_sites(&d, &ok, 6, &anchors, &partial);
+        assert!(!loose.ranged[3] && loose.placed[3]);
+        assert!(
+            (loose.sites[3] - sites[3]).length() < (strict.sites[3] - sites[3]).length(),
+            "{:?}",
+            loose.sites[3]
+        );
+        assert!(partial.validate().is_ok());
+        assert!(
+            Multilateration {
+                damping: f64::NAN,
+                ..partial
+            }
+            .validate()
+            .unwrap_err()
+            .contains("damping")
+        );
+    }
+
+    #[test]
+    fn placements_are_shared_only_where_they_agree() {
+        let fusion = Multilateration::default();
+        let si = Multilateration {
+            partial_sites: true,
+            root_weight: 1.0,
+            ..fusion
+        };
+        // With every site ranged the partial-site rule and the root weight change nothing.
+        assert!(si.places_ranged_sites_like(&fusion, false));
+        assert!(!si.places_ranged_sites_like(&fusion, true));
+        assert!(fusion.places_ranged_sites_like(&fusion, true));
+        let trilateration_only = Multilateration { steps: 0, ..fusion };
+        assert!(!trilateration_only.places_ranged_sites_like(&fusion, false));
+    }
+}
