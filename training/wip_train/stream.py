@@ -1,9 +1,10 @@
-"""The reference live loop of the ONNX contract (docs/wip-contract.md), one frame at a time, in numpy.
+"""The reference live loop of the ONNX contract (docs/wip-contract.md), one frame at a time, in numpy
+(and torch for the measured prior and the site fusion).
 
 This is the behaviour the Rust runtime (`plugin/solve/wip/`) must reproduce, step for step: sanitising a
 measurement (non-finite or negative distances are masked), the running head-pelvis scale, the start-up
-seed, the history windows, and the pose smoothing (a One-Euro filter per joint). `fixture` records its
-outputs for the Rust parity test.
+seed, the history windows and their measured priors, the site fusion, and the pose smoothing (a One-Euro
+filter per joint). `fixture` records its outputs for the Rust parity test.
 
 `StreamRunner(run_fn, meta, anchors)`: `run_fn(prev_pwd, meas_pwd, meas_mask, meas_pos, meas_avail) -> (pose,
 pwd)` runs the graph (an onnxruntime session or the PyTorch module); `meta` is the model's metadata dict. Each
