@@ -204,37 +204,43 @@ pub(crate) fn outer(a: DVec3, b: DVec3) -> DMat3 {
     DMat3::from_cols(a * b.x, a * b.y, a * b.z)
 }
 
+/// Test scenes shared by the multilateration and site-fusion tests.
+#[cfg(test)]
+pub(crate) mod test_util {
+    use crate::pwd::PwdFrame;
+    use crate::skeleton::Anchors;
+    use glam::DVec3;
+
+    /// Six `feet`-layout sites of a standing body inside the 3 m anchor square, metres: pelvis, head,
+    /// wrists, feet (the feet 5 cm above the floor, where trilateration's height is worst).
+    pub fn body_sites() -> Vec<DVec3> {
+        vec![
+            DVec3::new(1.5, 0.95, 1.4),
+            DVec3::new(1.5, 1.6, 1.45),
+            DVec3::new(1.2, 0.9, 1.3),
+            DVec3::new(1.8, 1.0, 1.5),
+            DVec3::new(1.4, 0.05, 1.35),
+            DVec3::new(1.6, 0.05, 1.5),
+        ]
+    }
+
+    /// The exact M × M distances among `sites` and `anchors`, all valid.
+    pub fn exact_ranges(sites: &[DVec3], anchors: &Anchors) -> (Vec<f64>, Vec<bool>) {
+        let f = PwdFrame::from_positions(0.0, sites, anchors);
+        (f.distances, f.mask)
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    use super::test_util::{body_sites, exact_ranges};
     use super::*;
-    use crate::pwd::PwdFrame;
-
-    /// Normalised distances among `sites` and the anchors of a 3 m square, all valid.
-    fn ranges(sites: &[DVec3], anchors: &Anchors) -> (Vec<f64>, Vec<bool>) {
-        let f = PwdFrame::from_positions(0.0, sites, anchors);
-        let m = sites.len() + 3;
-        (f.distances.clone(), vec![true; m * m])
-    }
-
-    fn body() -> Vec<DVec3> {
-        [
-            (1.0, 0.95, 1.0),
-            (1.02, 1.6, 1.0),
-            (0.75, 1.0, 1.05),
-            (1.25, 1.0, 0.95),
-            (0.9, 0.08, 1.0),
-            (1.1, 0.08, 1.0),
-        ]
-        .iter()
-        .map(|&(x, y, z)| DVec3::new(x, y, z))
-        .collect()
-    }
 
     #[test]
     fn exact_ranges_place_every_site_and_noise_is_reduced_by_the_steps() {
         let anchors = Anchors::square(3.0);
-        let sites = body();
-        let (d, ok) = ranges(&sites, &anchors);
+        let sites = body_sites();
+        let (d, ok) = exact_ranges(&sites, &anchors);
         let p = place_sites(&d, &ok, 6, &anchors, &Multilateration::default());
         for (got, want) in p.sites.iter().zip(&sites) {
             assert!((*got - *want).length() < 1e-3, "{got:?} vs {want:?}");
@@ -279,8 +285,8 @@ mod tests {
     #[test]
     fn an_unranged_site_starts_at_the_base_point_and_only_partial_sites_place_it() {
         let anchors = Anchors::square(3.0);
-        let sites = body();
-        let (d, mut ok) = ranges(&sites, &anchors);
+        let sites = body_sites();
+        let (d, mut ok) = exact_ranges(&sites, &anchors);
         let m = 9;
         // Site 3 loses its range to anchor x.
         ok[3 * m + 7] = false;

@@ -5,10 +5,11 @@
 //! second lab's motion its sites are further off than least-squares multilateration of the same ranges
 //! (the model card gives the measurements). Each frame, every fully ranged site is placed by least squares
 //! over all its ranges ([`super::multilateration`]), and [`measure_sites`] says how well the ranges fix it
-//! (an information matrix: the range directions, scaled by the frame's range residual). [`SiteFusion::fuse`] then combines each site of the
-//! model's pose with that measurement as two Gaussian estimates — the model's with a fixed, isotropic
-//! uncertainty ([`SiteFusion::network_sigma_m`]) — so clean ranges win outright, noisy ranges move a site
-//! only along the directions they constrain well, and an unmeasured site keeps the model's place. The root
+//! (an information matrix: the range directions, scaled by the frame's range residual).
+//! [`SiteFusion::fuse`] then combines each site of the model's pose with that measurement as two Gaussian
+//! estimates — the model's with a fixed, isotropic uncertainty ([`SiteFusion::network_sigma_m`]) — so
+//! clean ranges win outright, noisy ranges move a site only along the directions they constrain well, and
+//! an unmeasured site keeps the model's place. The root
 //! site's correction moves the whole body; every other site's spreads along its limb (see [`SiteLimb`]).
 //!
 //! Fusion runs on each raw pose, before smoothing: the smoother then removes the measurement noise that the
@@ -250,8 +251,8 @@ pub fn measure_sites(placement: &Placement, scale: f64) -> Vec<Option<MeasuredSi
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::pwd::PwdFrame;
     use crate::skeleton::Anchors;
+    use crate::solve::multilateration::test_util::{body_sites, exact_ranges};
     use crate::solve::multilateration::{Multilateration, place_sites};
 
     fn square_anchors() -> Anchors {
@@ -267,21 +268,9 @@ mod tests {
         measure_sites(&placement, scale)
     }
 
-    /// The exact M × M distances among the sites and the anchors, all valid.
+    /// The exact M × M distances among the sites and the 3 m square's anchors, all valid.
     fn ranges(sites: &[DVec3]) -> (Vec<f64>, Vec<bool>) {
-        let f = PwdFrame::from_positions(0.0, sites, &square_anchors());
-        (f.distances, f.mask)
-    }
-
-    fn body_sites() -> Vec<DVec3> {
-        vec![
-            DVec3::new(1.5, 0.95, 1.4),
-            DVec3::new(1.5, 1.6, 1.45),
-            DVec3::new(1.2, 0.9, 1.3),
-            DVec3::new(1.8, 1.0, 1.5),
-            DVec3::new(1.4, 0.05, 1.35),
-            DVec3::new(1.6, 0.05, 1.5),
-        ]
+        exact_ranges(sites, &square_anchors())
     }
 
     #[test]

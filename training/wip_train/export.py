@@ -83,6 +83,7 @@ def export(model, cfg, out, extra_meta=None, graph=None):
     with torch.no_grad():
         pos, avail = model.measured_prior(meas, mask)
     wrapper, inputs = graph or (LastStep(model), INPUTS)
+    # A version-1 wrapper takes the first three inputs only.
     args = (torch.rand(1, w, n, n), meas, mask, pos, avail)[: len(inputs)]
     torch.onnx.export(
         wrapper.eval(), args, out, opset_version=OPSET, dynamo=False,

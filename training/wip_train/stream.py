@@ -79,6 +79,11 @@ class StreamRunner:
             self.sites = [names.index(n) for n in json.loads(meta["measured_nodes"])[:-3]]
             self.limbs = site_limbs(SMPL24_PARENTS, self.sites)
         self.prior = json.loads(meta["measured_prior"])
+        # `model.measured_prior` has these constants built in; a file stating others cannot be reproduced here.
+        p = self.prior
+        constants = (p["site_weight"], p["damping"], p["levenberg"], p["min_height"])
+        if constants != (SITE_WEIGHT, DAMPING, LEVENBERG, MIN_HEIGHT):
+            raise ValueError(f"measured_prior {p} has constants this version does not implement")
         self.scale_sum, self.scale_count = 0.0, 0
         self.prev = self.meas = self.mask = self.pos = self.avail = None
         self.last = None
@@ -116,8 +121,6 @@ class StreamRunner:
     def _prior(self, cur, cur_mask):
         """The measured prior of one normalised measurement [M,M]: positions [M,3], availability [M]."""
         p = self.prior
-        if p["site_weight"] != SITE_WEIGHT or p["damping"] != DAMPING or p["levenberg"] != LEVENBERG or p["min_height"] != MIN_HEIGHT:
-            raise ValueError(f"measured_prior {p} has constants this version does not implement")
         with torch.no_grad():
             pos, avail = measured_prior(torch.from_numpy(cur)[None, None], torch.from_numpy(cur_mask)[None, None],
                                         p["refine_steps"], p["partial_sites"], p["root_weight"])
