@@ -33,6 +33,26 @@ def test_each_loss_on_known_cases():
     assert "velo" not in losses(y, d, y, stage=1)[1]
 
 
+def test_the_aligned_metric_losses_ignore_the_root_and_count_only_the_end_effectors():
+    y = target()
+    d = torch.cdist(y, y)
+    w = {"pe": 1.0, "ee": 1.0}
+    assert "pe" not in losses(y, d, y)[1]  # off by default
+    _, terms = losses(y + torch.tensor([0.3, -0.2, 0.1]), d, y, weights=w, ee=[15, 20])
+    assert terms["pe"].item() < 1e-6 and terms["ee"].item() < 1e-6  # a translated body is aligned away
+    moved = y.clone()
+    moved[..., 20, :] += torch.tensor([0.0, 0.4, 0.0])  # one end-effector 0.4 off
+    _, terms = losses(moved, d, y, weights=w, ee=[15, 20])
+    assert abs(terms["ee"].item() - 0.2) < 1e-6  # mean of 0 and 0.4, not squared
+    assert abs(terms["pe"].item() - 0.4 / 24) < 1e-6  # over the 24 body nodes, the anchors left out
+    try:
+        losses(moved, d, y, weights=w)
+    except ValueError as e:
+        assert "end-effector" in str(e)
+    else:
+        raise AssertionError("ee > 0 without indices must fail")
+
+
 def test_paper_noise_has_the_averaged_spread():
     rng = np.random.default_rng(0)
     n = paper_noise(rng, (4000, 9, 9), 0.15, 5)

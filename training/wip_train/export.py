@@ -59,7 +59,10 @@ def metadata(model, cfg, extra=None):
         "window": str(cfg["window"]),
         "fps": "30",
         "normalisation": "divide every distance by the running mean of the measured distance between measured nodes 0 and 1 (pelvis and head); multiply outputs by it",
-        "startup": "every history slot = seed PWD (body-body seed_body_pwd, body-anchor = measured distance of nearest_site, anchor-anchor from the rig); every measurement slot = the first measurement",
+        "startup": (
+            "every history slot = seed PWD (body-body seed_body_pwd, body-anchor = measured distance of nearest_site, anchor-anchor from the rig)"
+            if cfg["variant"] == "h" else "every history slot = the first measurement"
+        ) + "; every measurement slot = the first measurement; every prior slot (meas_pos, meas_avail) = its measured prior",
         "seed_body_pwd": json.dumps(np.round(model.seed_body_pwd.numpy().astype(float), 6).tolist()),
         "nearest_site": json.dumps(model.nearest_site.tolist()),
         "measured_prior": json.dumps(model.prior_settings()),

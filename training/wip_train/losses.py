@@ -10,6 +10,11 @@ last three nodes; `pwd`: [B,T,N,N] from the PWD head.
 - L_velo = MSE(dP^/dt, dP/dt)          0.1 (stage II)
 - L_rig  = MSE of SMPL bone lengths    1.0 (full-body variant)
 - L_pos  = MSE(P^, P)                  1.0 (ours: speeds up convergence and fixes the mirror ambiguity)
+- L_pe   = mean ‖(P^ − P^_root) − (P − P_root)‖ over the body nodes   0 (ours, off by default)
+- L_ee   = the same over the end-effectors (`ee`, node indices)       0 (ours, off by default)
+
+L_pe and L_ee are the PE and EEE metrics themselves (root-aligned, not squared): MSE weighs a few large
+errors most, the metrics weigh every frame's error alike.
 """
 
 import torch
@@ -17,11 +22,13 @@ import torch
 from .model import pairwise_distances
 from .skeleton import BONES
 
-WEIGHTS = {"pd": 1.0, "dd": 1.0, "cons": 0.5, "refs": 0.5, "grav": 0.05, "velo": 0.1, "rig": 1.0, "pos": 1.0}
+WEIGHTS = {"pd": 1.0, "dd": 1.0, "cons": 0.5, "refs": 0.5, "grav": 0.05, "velo": 0.1, "rig": 1.0, "pos": 1.0,
+           "pe": 0.0, "ee": 0.0}
 
 
-def losses(pose, pwd, target, stage: int = 1, full_body: bool = True, weights=None):
-    """Returns (total, dict of terms)."""
+def losses(pose, pwd, target, stage: int = 1, full_body: bool = True, weights=None, ee=None):
+    """Returns (total, dict of terms). `ee`: the end-effector node indices L_ee averages over (node 0 is the
+    root); terms whose weight is 0 are not computed."""
     w = dict(WEIGHTS, **(weights or {}))
     d_true = pairwise_distances(target)
     d_pose = pairwise_distances(pose)
@@ -40,5 +47,14 @@ def losses(pose, pwd, target, stage: int = 1, full_body: bool = True, weights=No
         lp = (pose[..., list(c), :] - pose[..., list(p), :]).norm(dim=-1)
         lt = (target[..., list(c), :] - target[..., list(p), :]).norm(dim=-1)
         terms["rig"] = ((lp - lt) ** 2).mean()
+    if w["pe"] > 0 or w["ee"] > 0:
+        body = pose.shape[-2] - 3
+        err = ((pose[..., :body, :] - pose[..., :1, :]) - (target[..., :body, :] - target[..., :1, :])).norm(dim=-1)
+        if w["pe"] > 0:
+            terms["pe"] = err.mean()
+        if w["ee"] > 0:
+            if not ee:
+                raise ValueError("loss weight ee > 0 needs the end-effector indices (ee=...)")
+            terms["ee"] = err[..., list(ee)].mean()
     total = sum(w[k] * v for k, v in terms.items())
     return total, terms

@@ -130,6 +130,9 @@ def main(argv=None):
     os.makedirs(args.out, exist_ok=True)
     model = build_model(cfg).to(device)
     full = cfg["variant"] == "h"
+    # EEE's nodes: the layout's non-root sites (WiP-H: their joint indices; WiP-SI: the sites 1..).
+    sites = LAYOUTS[cfg["layout"]]
+    end_effectors = sites[1:] if full else list(range(1, len(sites)))
     train = MotionData(cfg["data"], "train")
     sampler = WindowSampler(train, cfg["window"], cfg["layout"], cfg["variant"], cfg["noise_sigma"], cfg["noise_window"], seed=cfg["seed"] + 1000 * rank)
     ckpt_path = os.path.join(args.out, "ckpt.pt")
@@ -203,7 +206,7 @@ def main(argv=None):
         pose, pwd = net(b["prev_pwd"], b["meas_pwd"], b["meas_mask"])
         if full and cfg["fusion_sigma_m"] > 0:
             pose = fuse_for(cfg, pose, b["meas_pwd"], b["meas_mask"], b["scale"])
-        loss, terms = losses(pose, pwd, b["target"], stage=stage, full_body=full, weights=cfg["loss_weights"])
+        loss, terms = losses(pose, pwd, b["target"], stage=stage, full_body=full, weights=cfg["loss_weights"], ee=end_effectors)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
