@@ -21,7 +21,7 @@ import torch
 
 from .data import MotionData, paper_noise, pwd_np
 from .fusion import fuse_for
-from .skeleton import LAYOUTS
+from .skeleton import LAYOUTS, end_effector_nodes
 
 
 def segments_of(data: MotionData, length: int, count: int | None, seed: int):
@@ -122,11 +122,8 @@ def run_autoregressive(model, cfg, segs, noise: bool, seed: int, spacing: float 
 
 def metrics(pred, truth, fps: float, variant: str, layout: str):
     """PE/EEE/GTE (cm), jerk (km/s^3), foot contact, over segments [S,F,N,3] in metres."""
-    sites = LAYOUTS[layout]
-    if variant == "h":
-        root, ee, body = 0, sites[1:], list(range(24))
-    else:
-        root, ee, body = 0, list(range(1, len(sites))), list(range(len(sites)))
+    root, ee = 0, end_effector_nodes(variant, layout)
+    body = list(range(24)) if variant == "h" else list(range(len(LAYOUTS[layout])))
     aligned = pred[..., body, :] - pred[..., root : root + 1, :] + truth[..., root : root + 1, :]
     err = np.linalg.norm(aligned - truth[..., body, :], axis=-1)
     out = {

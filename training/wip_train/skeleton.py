@@ -15,6 +15,13 @@ LAYOUTS = {
 
 PELVIS, HEAD = 0, 15
 
+
+def end_effector_nodes(variant: str, layout: str) -> list[int]:
+    """The output nodes EEE averages over: the layout's non-root sites (WiP-H: their joint indices; WiP-SI,
+    whose outputs are the sites themselves: 1..)."""
+    sites = LAYOUTS[layout]
+    return sites[1:] if variant == "h" else list(range(1, len(sites)))
+
 # Left/right partner of every SMPL joint, for mirroring.
 MIRROR = [0, 2, 1, 3, 5, 4, 6, 8, 7, 9, 11, 10, 12, 14, 13, 15, 17, 16, 19, 18, 21, 20, 23, 22]
 

@@ -25,7 +25,7 @@ from .data import MotionData, WindowSampler
 from .fusion import fuse_for
 from .losses import losses
 from .model import WiP
-from .skeleton import LAYOUTS
+from .skeleton import LAYOUTS, end_effector_nodes
 
 DEFAULTS = {
     "variant": "h", "layout": "feet", "window": 8, "d": 64, "heads": 4, "layers": 2, "ff": 128, "dropout": 0.1,
@@ -130,9 +130,7 @@ def main(argv=None):
     os.makedirs(args.out, exist_ok=True)
     model = build_model(cfg).to(device)
     full = cfg["variant"] == "h"
-    # EEE's nodes: the layout's non-root sites (WiP-H: their joint indices; WiP-SI: the sites 1..).
-    sites = LAYOUTS[cfg["layout"]]
-    end_effectors = sites[1:] if full else list(range(1, len(sites)))
+    end_effectors = end_effector_nodes(cfg["variant"], cfg["layout"])
     train = MotionData(cfg["data"], "train")
     sampler = WindowSampler(train, cfg["window"], cfg["layout"], cfg["variant"], cfg["noise_sigma"], cfg["noise_window"], seed=cfg["seed"] + 1000 * rank)
     ckpt_path = os.path.join(args.out, "ckpt.pt")
