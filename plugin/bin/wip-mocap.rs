@@ -487,7 +487,7 @@ fn run_bench(a: BenchArgs) -> Result<(), String> {
         opts.threads = a.threads;
         let r = bench::run(&model, layout, opts, a.subjects, a.steps)?;
         println!(
-            "{:<12} {}: step p50 {:.3} ms  p99 {:.3} ms  (bare Session::run {:.3} ms, runtime +{:.1} %)  {} subjects batched: {:.3} ms/step = {:.0} subject-frames/s",
+            "{:<12} {}: step p50 {:.3} ms  p99 {:.3} ms  (bare Session::run {:.3} ms, runtime {:+.1} %)  {} subjects batched: {:.3} ms/step = {:.0} subject-frames/s",
             r.backend,
             r.model,
             r.step_ms_p50,

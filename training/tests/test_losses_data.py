@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 import torch
 
 from wip_train.data import MotionData, WindowSampler, paper_noise, pwd_np
@@ -126,6 +127,16 @@ def test_warm_start_keeps_the_current_frames_time_embedding():
     back = build_model(dict(cfg, window=4))
     warm_start(back, long.state_dict(), "long")
     assert torch.equal(back.time_embed.detach(), te_l[2:])
+
+
+def test_warm_start_refuses_parameters_the_config_lacks_unless_told_to_drop_them():
+    cfg = load_config(None)
+    full = build_model(cfg)
+    no_stj = build_model(dict(cfg, use_stj=False))
+    with pytest.raises(SystemExit, match="stj"):
+        warm_start(no_stj, full.state_dict(), "full")
+    assert warm_start(no_stj, full.state_dict(), "full", drop_unused=True) == []
+    assert torch.equal(no_stj.blocks[0].cross.q.weight, full.blocks[0].cross.q.weight)
 
 
 def test_the_prior_alone_is_measured_and_least_squares_beats_trilateration(tiny_npz):

@@ -79,18 +79,22 @@ def fill_startup_stats(model, data, layout, frames=5000, seed=0):
     model.nearest_site.copy_(torch.from_numpy(mean[:, sites].argmin(1)))
 
 
-def warm_start(model, state: dict, source: str) -> list:
+def warm_start(model, state: dict, source: str, drop_unused: bool = False) -> list:
     """Loads a checkpoint's weights into `model` for a new run (`--init`); returns the parameters the
     checkpoint lacks (they keep their initialisation). A different window length keeps the current frame's
     time embedding at the last position: added older positions get the oldest learned one, a shorter window
-    drops the oldest."""
+    drops the oldest. Checkpoint parameters the config has no place for are an error unless `drop_unused`
+    (ablating a trained model: `use_stj=false` and so on), because otherwise a typo in `--set` would
+    silently train a different model."""
     state = dict(state)
     te = state["time_embed"]
     old_w, new_w = te.shape[0], model.window
     if old_w != new_w:
         state["time_embed"] = torch.cat([te[:1].repeat(max(new_w - old_w, 0), 1), te[max(old_w - new_w, 0):]])
     missing, unexpected = model.load_state_dict(state, strict=False)
-    if unexpected:
+    if unexpected and drop_unused:
+        print(f"--init {source}: dropped parameters this config does not have: {unexpected}")
+    elif unexpected:
         raise SystemExit(f"--init {source}: parameters this config does not have: {unexpected}")
     return missing
 
@@ -110,6 +114,8 @@ def main(argv=None):
     ap.add_argument("--out", required=True)
     ap.add_argument("--set", nargs="*", default=[], help="overrides, key=json-value")
     ap.add_argument("--init", default=None, help="start a new run from this checkpoint's weights (parameters it lacks keep their initialisation)")
+    ap.add_argument("--init-drop-unused", action="store_true",
+                    help="with --init: drop the checkpoint's parameters this config has no place for (ablations)")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
     args = ap.parse_args(argv)
     cfg = load_config(args.config)
@@ -143,7 +149,7 @@ def main(argv=None):
             print(f"resumed {ckpt_path} at step {step}")
     elif args.init:
         init = torch.load(args.init, map_location=device, weights_only=False)
-        missing = warm_start(model, init["model"], args.init)
+        missing = warm_start(model, init["model"], args.init, args.init_drop_unused)
         if rank == 0:
             print(f"initialised from {args.init} (step {init['step']}); new parameters: {missing}")
     else:
