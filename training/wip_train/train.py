@@ -84,8 +84,8 @@ def warm_start(model, state: dict, source: str, drop_unused: bool = False) -> li
     checkpoint lacks (they keep their initialisation). A different window length keeps the current frame's
     time embedding at the last position: added older positions get the oldest learned one, a shorter window
     drops the oldest. Checkpoint parameters the config has no place for are an error unless `drop_unused`
-    (ablating a trained model: `use_stj=false` and so on), because otherwise a typo in `--set` would
-    silently train a different model."""
+    (ablating a trained model: `use_stj=false` and so on), because a config that differs from the
+    checkpoint's by mistake would otherwise train a different model without a word."""
     state = dict(state)
     te = state["time_embed"]
     old_w, new_w = te.shape[0], model.window
