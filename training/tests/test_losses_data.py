@@ -46,12 +46,8 @@ def test_the_aligned_metric_losses_ignore_the_root_and_count_only_the_end_effect
     _, terms = losses(moved, d, y, weights=w, ee=[15, 20])
     assert abs(terms["ee"].item() - 0.2) < 1e-6  # mean of 0 and 0.4, not squared
     assert abs(terms["pe"].item() - 0.4 / 24) < 1e-6  # over the 24 body nodes, the anchors left out
-    try:
+    with pytest.raises(ValueError, match="end-effector"):  # ee > 0 without indices must fail
         losses(moved, d, y, weights=w)
-    except ValueError as e:
-        assert "end-effector" in str(e)
-    else:
-        raise AssertionError("ee > 0 without indices must fail")
 
 
 def test_paper_noise_has_the_averaged_spread():

@@ -92,10 +92,10 @@ def warm_start(model, state: dict, source: str, drop_unused: bool = False) -> li
     if old_w != new_w:
         state["time_embed"] = torch.cat([te[:1].repeat(max(new_w - old_w, 0), 1), te[max(old_w - new_w, 0):]])
     missing, unexpected = model.load_state_dict(state, strict=False)
-    if unexpected and drop_unused:
+    if unexpected:
+        if not drop_unused:
+            raise SystemExit(f"--init {source}: parameters this config does not have: {unexpected}")
         print(f"--init {source}: dropped parameters this config does not have: {unexpected}")
-    elif unexpected:
-        raise SystemExit(f"--init {source}: parameters this config does not have: {unexpected}")
     return missing
 
 
