@@ -104,10 +104,12 @@ fn mean(v: &[f64]) -> f64 {
 }
 
 #[test]
-fn a_simulated_subject_follows_the_truth_with_mds_and_with_the_wip_model() {
+fn a_simulated_subject_follows_the_truth_with_mds_the_site_tracker_and_the_wip_model() {
     let clip = demo(6.0);
     for (solver, tolerance_cm, pause_ms) in [
         (SubjectSolver::Mds, 4.0, 3),
+        // Tuned for UWB noise, the tracker trails clean ranges by a few centimetres.
+        (SubjectSolver::Track, 6.0, 3),
         (SubjectSolver::BuiltinWip, 15.0, 15),
     ] {
         let mut app = app();
@@ -141,7 +143,9 @@ fn a_simulated_subject_follows_the_truth_with_mds_and_with_the_wip_model() {
         let pose = app.world().get::<MocapPose>(subject).unwrap();
         assert!(pose.latency_s >= 0.0 && pose.latency_s < 1.0);
         match solver {
-            SubjectSolver::Mds => assert_eq!(pose.valid.iter().filter(|v| **v).count(), 6),
+            SubjectSolver::Mds | SubjectSolver::Track => {
+                assert_eq!(pose.valid.iter().filter(|v| **v).count(), 6)
+            }
             _ => assert!(pose.valid.iter().all(|v| *v)),
         }
     }

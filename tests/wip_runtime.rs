@@ -509,35 +509,43 @@ fn site_fusion_puts_the_sites_on_exact_ranges_and_does_not_hurt_realistic_input(
     use wip_mocap::eval::evaluate_clip;
     use wip_mocap::sim::NoiseModel;
     use wip_mocap::solve::site_fusion::SiteFusion;
-    let run = |noise: NoiseModel, fusion: Option<SiteFusion>| {
+    // Fusion with each frame's own multilateration, at the model's fixed uncertainty; and (`tracked`)
+    // the default: with the site tracker's estimates, at the model's running error.
+    let fixed = SiteFusion {
+        adapt_s: None,
+        ..SiteFusion::default()
+    };
+    let run = |noise: NoiseModel, fusion: Option<SiteFusion>, tracked: bool| {
         let (clip, cfg) = demo_walk(noise);
         let mut opts = WipOptions::new(cfg.anchors.clone());
         opts.smoothing = None;
         opts.site_fusion = fusion;
+        if !tracked {
+            opts.site_tracker = None;
+        }
         let mut wip =
             WipSolver::new(&WipModel::builtin_human(), SensorLayout::feet(), opts).unwrap();
         evaluate_clip(&clip, &mut wip, 0, &cfg)
     };
     let clean = || NoiseModel::parse("clean").unwrap();
-    let (plain, fused) = (
-        run(clean(), None),
-        run(clean(), Some(SiteFusion::default())),
-    );
+    let (plain, fused) = (run(clean(), None, false), run(clean(), Some(fixed), false));
     let realistic = || NoiseModel::parse("realistic").unwrap();
-    let (plain_r, fused_r) = (
-        run(realistic(), None),
-        run(realistic(), Some(SiteFusion::default())),
+    let (plain_r, fused_r, tracked_r) = (
+        run(realistic(), None, false),
+        run(realistic(), Some(fixed), false),
+        run(realistic(), Some(SiteFusion::default()), true),
     );
     let cm = |v: Option<f64>| v.unwrap() * 100.0;
     eprintln!(
         "demo walk, no smoothing: clean EEE {:.2} → {:.2} cm, PE {:.2} → {:.2} cm with site fusion; \
-         realistic EEE {:.2} → {:.2} cm",
+         realistic EEE {:.2} → {:.2} cm (tracked, adaptive: {:.2} cm)",
         cm(plain.eee),
         cm(fused.eee),
         cm(plain.pe),
         cm(fused.pe),
         cm(plain_r.eee),
-        cm(fused_r.eee)
+        cm(fused_r.eee),
+        cm(tracked_r.eee)
     );
     // Exact ranges fix every site: the end-effectors land on them whatever the model said, and the
     // limbs follow, so the whole body gets closer.
@@ -549,6 +557,14 @@ fn site_fusion_puts_the_sites_on_exact_ranges_and_does_not_hurt_realistic_input(
     // none either way).
     assert_eq!(fused_r.frames_without_pose, plain_r.frames_without_pose);
     assert!(cm(fused_r.eee) <= cm(plain_r.eee) + 0.2);
+    // The tracker's estimates, robust to those, must help more than one frame's multilateration.
+    assert_eq!(tracked_r.frames_without_pose, plain_r.frames_without_pose);
+    assert!(
+        cm(tracked_r.eee) < cm(fused_r.eee),
+        "{:?} vs {:?}",
+        tracked_r.eee,
+        fused_r.eee
+    );
 }
 
 #[test]
@@ -568,7 +584,10 @@ fn site_fusion_matches_the_python_reference() {
         opts.smoothing = None;
         opts.site_fusion = Some(SiteFusion {
             network_sigma_m: sigma,
+            adapt_s: None,
         });
+        // The reference fuses with each frame's own multilateration.
+        opts.site_tracker = None;
         let mut solver = WipSolver::new(&model, SensorLayout::feet(), opts).unwrap();
         let got: Vec<Option<Vec<f64>>> = s
             .frames
@@ -589,4 +608,59 @@ fn site_fusion_matches_the_python_reference() {
         checked += 1;
     }
     assert_eq!(checked, 2, "both WiP-H streams carry fused poses");
+}
+
+#[test]
+fn one_bogus_pelvis_head_range_does_not_rescale_the_rest_of_the_take() {
+    use wip_mocap::pwd::PwdFrame;
+    let (clip, cfg) = demo_walk(wip_mocap::sim::NoiseModel::parse("clean").unwrap());
+    let sites = cfg.layout.site_joints();
+    let frames: Vec<PwdFrame> = (0..120)
+        .map(|f| {
+            let p: Vec<_> = sites
+                .iter()
+                .map(|&j| clip.frame(f)[j] + glam::DVec3::new(1.5, 0.0, 1.5))
+                .collect();
+            PwdFrame::from_positions(f as f64 / 30.0, &p, &cfg.anchors)
+        })
+        .collect();
+    let run = |bogus: bool| {
+        let mut opts = WipOptions::new(cfg.anchors.clone());
+        opts.smoothing = None;
+        let mut wip =
+            WipSolver::new(&WipModel::builtin_human(), SensorLayout::feet(), opts).unwrap();
+        let poses: Vec<_> = frames
+            .iter()
+            .enumerate()
+            .map(|(k, f)| {
+                let mut f = f.clone();
+                // Pelvis–head: a value no radio reports, then one no body has.
+                if bogus && k == 20 {
+                    f.set(0, 1, 4_294_967.0);
+                }
+                if bogus && k == 40 {
+                    f.set(0, 1, 3.0);
+                }
+                wip.step(0, &f).unwrap()
+            })
+            .collect();
+        (
+            poses,
+            (wip.rejected_distances(), wip.rejected_scale_ranges()),
+        )
+    };
+    let ((clean, none), (hit, rejected)) = (run(false), run(true));
+    assert_eq!((none, rejected), ((0, 0), (1, 1)));
+    // Once the bogus frames have left the model's window, the poses are as if they had never come.
+    let worst = clean[60..]
+        .iter()
+        .zip(&hit[60..])
+        .flat_map(|(a, b)| {
+            a.joints
+                .iter()
+                .zip(&b.joints)
+                .map(|(p, q)| (*p - *q).length())
+        })
+        .fold(0.0, f64::max);
+    assert!(worst < 0.01, "poses moved by up to {worst} m");
 }

@@ -26,6 +26,9 @@ pub enum SubjectSolver {
     Wip(Handle<WipModelAsset>),
     /// Classical MDS + Procrustes on the anchors (sites only; no model).
     Mds,
+    /// The site tracker ([`crate::solve::site_tracker`]): every sensor site from the ranges alone, with
+    /// its uncertainty, on any layout (sites only; no model; settings in [`MocapSettings::tracker`]).
+    Track,
     /// Anything implementing [`Solver`]; `name` tells workers apart.
     Custom {
         /// A stable name: subjects with the same name share one worker (and batch).
@@ -42,6 +45,7 @@ impl std::fmt::Debug for SubjectSolver {
             Self::BuiltinWipSi => f.write_str("BuiltinWipSi"),
             Self::Wip(h) => write!(f, "Wip({h:?})"),
             Self::Mds => f.write_str("Mds"),
+            Self::Track => f.write_str("Track"),
             Self::Custom { name, .. } => write!(f, "Custom({name})"),
         }
     }
@@ -162,9 +166,15 @@ pub struct MocapSettings {
     /// WiP pose smoothing: live One-Euro (the default), or fixed-lag (the character shows each pose a fixed
     /// delay late, much smoother); `None` = off.
     pub smoothing: Option<crate::solve::smoothing::Smoothing>,
-    /// WiP measured-site fusion (each pose's sensor sites pulled towards where the frame's ranges put
-    /// them, before smoothing); `None` = off.
+    /// WiP measured-site fusion (each pose's sensor sites pulled towards where the ranges put them,
+    /// weighed against the model's running site error); `None` = off.
     pub site_fusion: Option<crate::solve::site_fusion::SiteFusion>,
+    /// Where WiP's site fusion measures the sites: the site tracker with these settings (by default
+    /// [`crate::solve::TrackerSettings::for_fusion`]; its mode follows `smoothing`), or, with `None`,
+    /// each frame's own multilateration.
+    pub site_tracker: Option<crate::solve::TrackerSettings>,
+    /// What [`SubjectSolver::Track`] runs (live or fixed-lag as its `mode` says).
+    pub tracker: crate::solve::TrackerSettings,
 }
 
 impl Default for MocapSettings {
@@ -177,6 +187,8 @@ impl Default for MocapSettings {
             backend: crate::solve::wip::Backend::Auto,
             smoothing: Some(crate::solve::smoothing::Smoothing::default()),
             site_fusion: Some(crate::solve::site_fusion::SiteFusion::default()),
+            site_tracker: Some(crate::solve::TrackerSettings::for_fusion()),
+            tracker: crate::solve::TrackerSettings::default(),
         }
     }
 }
@@ -316,6 +328,7 @@ fn spawn_worker(
         o.backend = settings.backend;
         o.smoothing = settings.smoothing;
         o.site_fusion = settings.site_fusion;
+        o.site_tracker = settings.site_tracker;
         o
     };
     let wip = |model: Option<crate::solve::wip::WipModel>, name: &str| -> SolverWorker {
@@ -340,6 +353,13 @@ fn spawn_worker(
     };
     Some(match solver {
         SubjectSolver::Mds => SolverWorker::spawn(Box::new(MdsProcrustes::new(layout, anchors))),
+        SubjectSolver::Track => {
+            let tracker = settings.tracker;
+            SolverWorker::spawn_with("track", Reconstructs::SitesOnly, move || {
+                crate::solve::SiteTracker::new(layout, anchors, tracker)
+                    .map(|s| Box::new(s) as Box<dyn Solver>)
+            })
+        }
         SubjectSolver::BuiltinWip => wip(
             Some(crate::solve::wip::WipModel::builtin_human()),
             "wip_h_feet.onnx",
@@ -368,6 +388,7 @@ fn solver_name(solver: &SubjectSolver) -> String {
         SubjectSolver::BuiltinWipSi => "builtin:wip-si".into(),
         SubjectSolver::Wip(h) => format!("asset:{:?}", h.id()),
         SubjectSolver::Mds => "mds".into(),
+        SubjectSolver::Track => "track".into(),
         SubjectSolver::Custom { name, .. } => format!("custom:{name}"),
     }
 }

@@ -25,7 +25,9 @@ use wip_mocap::pwd::node_names;
 use wip_mocap::recording::RecordingWriter;
 use wip_mocap::sim::{NoiseModel, SimConfig, simulate};
 use wip_mocap::skeleton::{Anchors, LayoutRegistry, SensorLayout};
-use wip_mocap::solve::{MdsProcrustes, Solver};
+use wip_mocap::solve::{
+    MdsProcrustes, MultilaterationSolver, SiteTracker, Solver, TrackerMode, TrackerSettings,
+};
 
 #[derive(Parser)]
 #[command(
@@ -182,9 +184,10 @@ struct EvalArgs {
     /// A BVH file or a directory of them; the built-in demo walk when absent.
     #[arg(long)]
     motion: Option<PathBuf>,
-    /// Solver: `wip` (the built-in WiP-H model), `wip-si` (built-in WiP-SI), `mds`, or a WiP model
-    /// file `PATH.onnx`; with a quadruped layout also `truth` (the true sites, to measure the pipeline
-    /// after the solver alone).
+    /// Solver: `wip` (the built-in WiP-H model), `wip-si` (built-in WiP-SI), `track` (the site tracker,
+    /// geometry only), `multilateration` (per-frame least squares), `mds`, or a WiP model file
+    /// `PATH.onnx`; with a quadruped layout also `truth` (the true sites, to measure the pipeline after
+    /// the solver alone).
     #[arg(long, default_value = "wip")]
     solver: String,
     #[command(flatten)]
@@ -221,11 +224,24 @@ struct RuntimeArgs {
     /// pose against the frame it shows).
     #[arg(long, default_value = "1,3")]
     smoothing: String,
-    /// Measured-site fusion: off, or the model's site uncertainty in metres (default 0.025). Each raw
-    /// pose's sensor sites are pulled towards where that frame's ranges put them (by least squares),
-    /// weighed against this uncertainty, before smoothing.
+    /// Measured-site fusion: `adaptive` (the default), `adaptive:FLOOR_M`, a fixed model site
+    /// uncertainty in metres (e.g. 0.025), or off. Each pose's sensor sites are pulled towards where the
+    /// ranges put them (`--fusion-measure`), weighed against the model's uncertainty: adaptive estimates
+    /// it from how far the model's sites have lately been from the measurements (over 1 s, never below
+    /// FLOOR_M, 0.025 by default).
     #[arg(long)]
     site_fusion: Option<String>,
+    /// Where site fusion's measurements come from: `track` (the site tracker, with `--tracker`'s
+    /// settings) or `multilateration` (each frame's own least squares).
+    #[arg(long, default_value = "track")]
+    fusion_measure: String,
+    /// Site tracker settings, as `KEY=VALUE,...` over the defaults (for `--solver track`; for site
+    /// fusion they replace its faster-following settings, `TrackerSettings::for_fusion`): anchor_sigma,
+    /// site_sigma (metres), root_accel, site_accel (m/s²), huber, nlos_huber, gate (normalised
+    /// innovations), max_range (m), lost_after, coast_decay (s), reinit_after (frames). `--solver track`
+    /// is live unless `--smoothing fixed-lag[:S]`.
+    #[arg(long, default_value = "")]
+    tracker: String,
 }
 
 #[derive(Args)]
@@ -401,10 +417,28 @@ fn make_solver(name: &str, cfg: &EvalConfig, rt: &RuntimeArgs) -> Result<Box<dyn
             cfg.layout.clone(),
             cfg.anchors.clone(),
         ))),
+        "multilateration" => Ok(Box::new(MultilaterationSolver::new(
+            cfg.layout.clone(),
+            cfg.anchors.clone(),
+            8,
+        ))),
+        "track" => {
+            let mut settings = TrackerSettings::parse_overrides(&rt.tracker)?;
+            settings.mode = if rt.smoothing.trim().starts_with("fixed-lag") {
+                TrackerMode::parse(&rt.smoothing)?
+            } else {
+                TrackerMode::Live
+            };
+            Ok(Box::new(SiteTracker::new(
+                cfg.layout.clone(),
+                cfg.anchors.clone(),
+                settings,
+            )?))
+        }
         "wip" | "wip-h" | "wip-si" => make_wip(name, cfg, rt),
         other if other.ends_with(".onnx") => make_wip(name, cfg, rt),
         other => Err(format!(
-            "unknown solver `{other}`: expected `wip`, `wip-si`, `mds` or a WiP model file `PATH.onnx`"
+            "unknown solver `{other}`: expected `wip`, `wip-si`, `track`, `multilateration`, `mds` or a WiP model file `PATH.onnx`"
         )),
     }
 }
@@ -419,6 +453,16 @@ fn make_wip(name: &str, cfg: &EvalConfig, rt: &RuntimeArgs) -> Result<Box<dyn So
     if let Some(fusion) = &rt.site_fusion {
         opts.site_fusion = wip_mocap::solve::site_fusion::SiteFusion::parse(fusion)?;
     }
+    opts.site_tracker = match rt.fusion_measure.as_str() {
+        "track" if rt.tracker.trim().is_empty() => Some(TrackerSettings::for_fusion()),
+        "track" => Some(TrackerSettings::parse_overrides(&rt.tracker)?),
+        "multilateration" => None,
+        other => {
+            return Err(format!(
+                "--fusion-measure must be `track` or `multilateration`, got `{other}`"
+            ));
+        }
+    };
     let solver = WipSolver::new(&model, cfg.layout.clone(), opts).map_err(|e| e.to_string())?;
     eprintln!(
         "WiP model {} on {}",

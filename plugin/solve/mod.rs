@@ -7,12 +7,15 @@
 pub mod mds;
 pub mod multilateration;
 pub mod site_fusion;
+pub mod site_tracker;
 pub mod smoothing;
 pub mod trilateration;
 pub mod wip;
 pub mod worker;
 
 pub use mds::MdsProcrustes;
+pub use multilateration::MultilaterationSolver;
+pub use site_tracker::{SiteTracker, TrackerMode, TrackerSettings};
 pub use worker::{SolverWorker, WorkerOutput, WorkerStats};
 
 use crate::pwd::PwdFrame;

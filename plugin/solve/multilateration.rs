@@ -199,6 +199,101 @@ pub fn place_sites(
     }
 }
 
+/// Per-frame multilateration as a [`Solver`] of the sensor sites: each frame's fully ranged sites placed by
+/// [`place_sites`] in metres, with nothing carried from frame to frame. The geometric reference the site
+/// tracker ([`super::site_tracker`]) is measured against; a site without all three anchor ranges keeps its
+/// previous place, and is invalid until it has one.
+#[derive(Clone, Debug)]
+pub struct MultilaterationSolver {
+    layout: crate::skeleton::SensorLayout,
+    anchors: Anchors,
+    settings: Multilateration,
+    previous: std::collections::HashMap<super::SubjectId, Vec<Option<DVec3>>>,
+}
+
+impl MultilaterationSolver {
+    /// A solver for subjects wearing `layout` in the frame of `anchors`, with `steps` Gauss-Newton steps
+    /// after trilateration (the other settings are [`Multilateration::default`]'s).
+    pub fn new(layout: crate::skeleton::SensorLayout, anchors: Anchors, steps: usize) -> Self {
+        Self {
+            layout,
+            anchors,
+            settings: Multilateration {
+                steps,
+                ..Multilateration::default()
+            },
+            previous: Default::default(),
+        }
+    }
+}
+
+impl super::Solver for MultilaterationSolver {
+    fn name(&self) -> String {
+        "multilateration".into()
+    }
+
+    fn reconstructs(&self) -> super::Reconstructs {
+        super::Reconstructs::SitesOnly
+    }
+
+    fn reset(&mut self, subject: super::SubjectId) {
+        self.previous.remove(&subject);
+    }
+
+    fn step(
+        &mut self,
+        subject: super::SubjectId,
+        frame: &crate::pwd::PwdFrame,
+    ) -> Result<super::Pose, super::SolveError> {
+        let ns = self.layout.sites.len();
+        if frame.sites != ns {
+            return Err(super::SolveError::WrongShape {
+                expected: ns,
+                got: frame.sites,
+            });
+        }
+        let ok: Vec<bool> = frame
+            .mask
+            .iter()
+            .zip(&frame.distances)
+            .map(|(&m, d)| m && d.is_finite() && *d >= 0.0)
+            .collect();
+        let placed = place_sites(&frame.distances, &ok, ns, &self.anchors, &self.settings);
+        let previous = self
+            .previous
+            .entry(subject)
+            .or_insert_with(|| vec![None; ns]);
+        for ((slot, &ok), &p) in previous.iter_mut().zip(&placed.placed).zip(&placed.sites) {
+            if ok && p.is_finite() {
+                *slot = Some(p);
+            }
+        }
+        let Some(root) = previous.iter().flatten().next().copied() else {
+            return Err(super::SolveError::NotEnoughData {
+                subject,
+                measured: frame.measured_pairs(),
+                t: frame.t,
+            });
+        };
+        let mut joints = vec![root; self.layout.joints.len()];
+        let mut valid = vec![false; joints.len()];
+        for (site, &j) in previous.iter().zip(&self.layout.site_joints()) {
+            if let Some(p) = site {
+                joints[j] = *p;
+                valid[j] = true;
+            }
+        }
+        let fresh = placed.placed.iter().filter(|&&p| p).count();
+        Ok(super::Pose {
+            t: frame.t,
+            joints,
+            valid,
+            confidence: fresh as f32 / ns as f32,
+            world_anchored: true,
+        })
+    }
+}
+
 /// The outer product a·bᵀ.
 pub(crate) fn outer(a: DVec3, b: DVec3) -> DMat3 {
     DMat3::from_cols(a * b.x, a * b.y, a * b.z)

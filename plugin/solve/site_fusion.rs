@@ -26,41 +26,112 @@ const MIN_RESIDUAL_M: f64 = 1e-3;
 /// Measured-site fusion settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SiteFusion {
-    /// The model's assumed site uncertainty, metres (one standard deviation per axis): smaller trusts the
-    /// model more against the ranges.
+    /// The model's site uncertainty, metres (one standard deviation per axis): smaller trusts the model
+    /// more against the ranges. With `adapt_s` it is the floor under the running estimate.
     pub network_sigma_m: f64,
+    /// Time constant, seconds, of a running estimate of how far the model's sites actually lie from the
+    /// measurements, per site and subject ([`NetworkError`]): on motion the model knows it stays near the
+    /// floor and the model's place wins; on motion unlike its training data it grows and the
+    /// measurements win. `None` keeps `network_sigma_m` fixed.
+    pub adapt_s: Option<f64>,
 }
 
 impl Default for SiteFusion {
-    /// 2.5 cm: on simulated training-split motion under the paper's noise, within 0.03 cm of the lowest
-    /// end-effector error with either smoothing (fixed-lag was best at 3 cm, One-Euro at 2–2.5 cm; the
-    /// model card gives the measurements).
+    /// Adaptive, over 1 s, from a floor of 2.5 cm (the fixed uncertainty that gave the lowest
+    /// end-effector error on simulated training-split motion under the paper's noise).
     fn default() -> Self {
         Self {
             network_sigma_m: 0.025,
+            adapt_s: Some(1.0),
+        }
+    }
+}
+
+/// A subject's running estimate of the model's site error against the measurements (see
+/// [`SiteFusion::adapt_s`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct NetworkError {
+    /// Per site: running mean of |model − measurement|², m².
+    squared: Vec<f64>,
+    /// Per site: running mean of the measurement's own variance (trace of its covariance), m².
+    measured_var: Vec<f64>,
+    last_t: Option<f64>,
+}
+
+impl NetworkError {
+    /// The model's current σ per site, metres, never below `floor`.
+    pub fn sigmas(&self, floor: f64) -> Vec<f64> {
+        self.squared
+            .iter()
+            .zip(&self.measured_var)
+            .map(|(sq, mv)| (((sq - mv) / 3.0).max(0.0)).sqrt().max(floor))
+            .collect()
+    }
+
+    /// Adds one frame at time `t`: `model[k]` is site `k`'s place in the model's pose, `measured[k]` its
+    /// measurement.
+    fn update(&mut self, t: f64, tau: f64, model: &[DVec3], measured: &[Option<MeasuredSite>]) {
+        if self.squared.len() != model.len() {
+            self.squared = vec![f64::NAN; model.len()];
+            self.measured_var = vec![0.0; model.len()];
+        }
+        let dt = self.last_t.map_or(0.0, |l| (t - l).max(0.0));
+        self.last_t = Some(t);
+        let alpha = 1.0 - (-dt / tau).exp();
+        for (k, (p, m)) in model.iter().zip(measured).enumerate() {
+            let Some(m) = m else { continue };
+            let cov = m.information.inverse();
+            let var = cov.x_axis.x + cov.y_axis.y + cov.z_axis.z;
+            let sq = (*p - m.position).length_squared();
+            if !(var.is_finite() && sq.is_finite()) {
+                continue;
+            }
+            if self.squared[k].is_nan() {
+                self.squared[k] = sq;
+                self.measured_var[k] = var;
+            } else {
+                self.squared[k] += alpha * (sq - self.squared[k]);
+                self.measured_var[k] += alpha * (var - self.measured_var[k]);
+            }
         }
     }
 }
 
 impl SiteFusion {
-    /// Reads `off` (no fusion) or the model's site uncertainty in metres, e.g. `0.025`.
+    /// Reads `off` (no fusion), `adaptive` (the default), `adaptive:FLOOR_M`, or a fixed model site
+    /// uncertainty in metres, e.g. `0.025`.
     pub fn parse(text: &str) -> Result<Option<Self>, String> {
         let text = text.trim();
         if text.eq_ignore_ascii_case("off") {
             return Ok(None);
         }
-        let network_sigma_m = text.parse::<f64>().map_err(|e| {
-            format!("site fusion `{text}`: {e}; expected `off` or the model's site uncertainty in metres, e.g. 0.025")
+        if text == "adaptive" {
+            return Ok(Some(Self::default()));
+        }
+        let (number, adapt_s) = match text.strip_prefix("adaptive:") {
+            Some(floor) => (floor, Self::default().adapt_s),
+            None => (text, None),
+        };
+        let network_sigma_m = number.parse::<f64>().map_err(|e| {
+            format!("site fusion `{text}`: {e}; expected `off`, `adaptive`, `adaptive:FLOOR_M` or the model's site uncertainty in metres, e.g. 0.025")
         })?;
-        let fusion = Self { network_sigma_m };
+        let fusion = Self {
+            network_sigma_m,
+            adapt_s,
+        };
         fusion
             .validate()
             .map_err(|e| format!("site fusion `{text}`: {e}"))?;
         Ok(Some(fusion))
     }
 
-    /// Checks that the uncertainty is finite and above zero.
+    /// Checks that the uncertainty (and the time constant) is finite and above zero.
     pub fn validate(&self) -> Result<(), String> {
+        if let Some(tau) = self.adapt_s.filter(|t| !(t.is_finite() && *t > 0.0)) {
+            return Err(format!(
+                "the model's error estimate needs a time constant above 0 s, got {tau}"
+            ));
+        }
         if self.network_sigma_m.is_finite() && self.network_sigma_m > 0.0 {
             Ok(())
         } else {
@@ -79,6 +150,10 @@ impl SiteFusion {
     /// Every site is fused from the network's own place for it (its estimate in the anchor frame), so a site
     /// that its ranges fix only loosely stays near that place rather than following the root's correction;
     /// a site without a measurement moves with the body.
+    ///
+    /// With [`Self::adapt_s`], `error` (the subject's running estimate, updated here with this frame at
+    /// time `t`) sets each site's uncertainty; without, `network_sigma_m` does.
+    #[allow(clippy::too_many_arguments)]
     pub fn fuse(
         &self,
         nodes: &mut [DVec3],
@@ -86,12 +161,23 @@ impl SiteFusion {
         site_nodes: &[usize],
         measured: &[Option<MeasuredSite>],
         limbs: &[SiteLimb],
+        error: &mut NetworkError,
+        t: f64,
     ) {
-        let prior_info = 1.0 / (self.network_sigma_m * self.network_sigma_m);
+        let sigmas = match self.adapt_s {
+            Some(tau) => {
+                let model: Vec<DVec3> = site_nodes.iter().map(|&n| nodes[n]).collect();
+                error.update(t, tau, &model, measured);
+                error.sigmas(self.network_sigma_m)
+            }
+            None => vec![self.network_sigma_m; site_nodes.len()],
+        };
         let fused: Vec<Option<DVec3>> = site_nodes
             .iter()
             .zip(measured)
-            .map(|(&node, m)| {
+            .zip(&sigmas)
+            .map(|((&node, m), sigma)| {
+                let prior_info = 1.0 / (sigma * sigma);
                 m.as_ref().and_then(|m| {
                     let a = m.information + DMat3::from_diagonal(DVec3::splat(prior_info));
                     let b = m.information * m.position + nodes[node] * prior_info;
@@ -347,7 +433,15 @@ mod tests {
             })
             .collect();
         let before = nodes.clone();
-        SiteFusion::default().fuse(&mut nodes, 24, &sites, &measured, &limbs);
+        SiteFusion::default().fuse(
+            &mut nodes,
+            24,
+            &sites,
+            &measured,
+            &limbs,
+            &mut NetworkError::default(),
+            0.0,
+        );
         // Every site lands on its measurement (a 3 cm model prior against a 1 µm measurement).
         for (k, &j) in sites.iter().enumerate() {
             let m = measured[k].unwrap().position;
@@ -376,7 +470,15 @@ mod tests {
         let sites = vec![0, 1];
         let mut nodes = vec![DVec3::ZERO, DVec3::new(1.0, 1.0, 1.0)];
         let none = [None, None];
-        SiteFusion::default().fuse(&mut nodes, 2, &sites, &none, &[]);
+        SiteFusion::default().fuse(
+            &mut nodes,
+            2,
+            &sites,
+            &none,
+            &[],
+            &mut NetworkError::default(),
+            0.0,
+        );
         assert_eq!(nodes[1], DVec3::new(1.0, 1.0, 1.0));
         // A measurement 10 cm away with a 3 cm standard deviation along X only, nothing across.
         let m = MeasuredSite {
@@ -385,8 +487,17 @@ mod tests {
         };
         let fusion = SiteFusion {
             network_sigma_m: 0.03,
+            adapt_s: None,
         };
-        fusion.fuse(&mut nodes, 2, &sites, &[None, Some(m)], &[]);
+        fusion.fuse(
+            &mut nodes,
+            2,
+            &sites,
+            &[None, Some(m)],
+            &[],
+            &mut NetworkError::default(),
+            0.0,
+        );
         assert!((nodes[1].x - 1.05).abs() < 1e-9, "{}", nodes[1]);
         assert_eq!(nodes[1].y, 1.0);
     }
@@ -397,12 +508,70 @@ mod tests {
         assert_eq!(
             SiteFusion::parse(" 0.05 ").unwrap(),
             Some(SiteFusion {
-                network_sigma_m: 0.05
+                network_sigma_m: 0.05,
+                adapt_s: None,
             })
+        );
+        assert_eq!(
+            SiteFusion::parse("adaptive").unwrap(),
+            Some(SiteFusion::default())
+        );
+        assert_eq!(
+            SiteFusion::parse("adaptive:0.04")
+                .unwrap()
+                .unwrap()
+                .network_sigma_m,
+            0.04
+        );
+        assert!(
+            SiteFusion::parse("adaptive:x")
+                .unwrap_err()
+                .contains("adaptive")
         );
         for bad in ["0", "-0.1", "nan", "inf", "on", ""] {
             let err = SiteFusion::parse(bad).unwrap_err();
             assert!(err.contains("site fusion"), "{bad}: {err}");
         }
+    }
+
+    #[test]
+    fn a_model_that_keeps_missing_its_measurements_loses_to_them() {
+        // The model puts site 1 20 cm from where firm (5 cm) measurements place it, frame after frame.
+        let sites = vec![0, 1];
+        let truth = DVec3::new(1.0, 1.0, 1.0);
+        let m = MeasuredSite {
+            position: truth,
+            information: DMat3::from_diagonal(DVec3::splat(1.0 / (0.05 * 0.05))),
+        };
+        let run = |fusion: SiteFusion| {
+            let mut error = NetworkError::default();
+            let mut last = DVec3::ZERO;
+            for f in 0..90 {
+                let mut nodes = vec![DVec3::ZERO, truth + DVec3::new(0.2, 0.0, 0.0)];
+                fusion.fuse(
+                    &mut nodes,
+                    2,
+                    &sites,
+                    &[None, Some(m)],
+                    &[],
+                    &mut error,
+                    f as f64 / 30.0,
+                );
+                last = nodes[1];
+            }
+            let sigma = error.sigmas(fusion.network_sigma_m).get(1).copied();
+            ((last - truth).length(), sigma)
+        };
+        let (fixed, _) = run(SiteFusion {
+            adapt_s: None,
+            ..SiteFusion::default()
+        });
+        let (adaptive, sigma) = run(SiteFusion::default());
+        // Fixed at 2.5 cm, the model keeps most of its error; adaptive, it learns it is ~20 cm off.
+        assert!(fixed > 0.15, "{fixed}");
+        // 20 cm × 5² / (5² + 11.5²) ≈ 3.2 cm: the measurement wins.
+        assert!(adaptive < 0.04 && adaptive < fixed / 4.0, "{adaptive}");
+        let sigma = sigma.expect("the adaptive fusion keeps an estimate");
+        assert!((sigma - 0.2 / 3f64.sqrt()).abs() < 0.03, "{sigma}");
     }
 }

@@ -10,10 +10,12 @@
 //!
 //! The loop, step by step (the Python reference is `training/wip_train/stream.py`; the parity test
 //! `tests/wip_runtime.rs` holds the two together within 1e-4):
-//! 1. Sanitise: a distance that is NaN, infinite or negative is masked, and counted in
+//! 1. Sanitise: a distance that is NaN, infinite, negative or beyond 300 m is masked, and counted in
 //!    [`WipSolver::rejected_distances`]. Anchor–anchor entries come from the rig, never from the radio.
 //! 2. Scale: `s` = running mean of the valid pelvis–head (measured nodes 0–1) distances. Before the first
-//!    one there is no scale and no pose ([`SolveError::NotEnoughData`]).
+//!    one there is no scale and no pose ([`SolveError::NotEnoughData`]). A first one of 5 m or more, and a
+//!    later one more than 50 % from the mean so far, is left out and counted
+//!    ([`WipSolver::rejected_scale_ranges`]): one bogus range would otherwise rescale the rest of the take.
 //! 3. A frame with no valid measured pair holds the last pose (confidence 0) and leaves the history alone.
 //! 4. Start-up (no history, after [`Solver::reset`] or a gap longer than [`WipOptions::reset_after_s`]):
 //!    every history slot is the seed PWD — WiP-H: the model's mean body PWD, each joint's anchor ranges
@@ -24,7 +26,10 @@
 //!    — is computed once, when the frame arrives, and enters the window with it. Why a seed rather than MDS: the model was trained to refine from exactly this start
 //!    (the same rule runs in training's evaluator), and it needs no full-body guess the sensors cannot give.
 //! 5. Run, push the predicted PWD into the history, multiply the pose by `s`, fuse its sites with the
-//!    frame's own multilateration ([`WipOptions::site_fusion`], see [`crate::solve::site_fusion`]), smooth it
+//!    site tracker's estimates ([`WipOptions::site_tracker`]; or, without it, the frame's own
+//!    multilateration) weighed against the model's running site error ([`WipOptions::site_fusion`], see
+//!    [`crate::solve::site_fusion`]; with fixed-lag smoothing, fusion runs on the smoothed pose with the
+//!    tracker's fixed-lag estimates of the same frame), smooth it
 //!    ([`WipOptions::smoothing`]: a One-Euro filter per joint on the frames' timestamps, or fixed-lag,
 //!    which returns the pose `delay_s` older and [`crate::solve::SolveError::Delayed`] until one is due;
 //!    `None` = off, see [`crate::solve::smoothing`]) and place it in the world through the anchors' frame.
@@ -134,6 +139,12 @@ pub struct WipOptions {
     /// Measured-site fusion: each raw pose's sensor sites pulled towards where that frame's ranges put
     /// them, before smoothing ([`crate::solve::site_fusion`]); `None` turns it off.
     pub site_fusion: Option<SiteFusion>,
+    /// Where site fusion's measurements come from: the site tracker with these settings
+    /// ([`crate::solve::site_tracker`]; by default [`crate::solve::TrackerSettings::for_fusion`]; its mode
+    /// follows `smoothing`: with fixed-lag smoothing the tracker smooths over the same delay), fused with
+    /// the smoothed pose of the frame both show; or, with `None`, each frame's own multilateration, fused
+    /// with the raw pose before smoothing.
+    pub site_tracker: Option<crate::solve::TrackerSettings>,
     /// A subject whose frames stop for longer than this (seconds) starts afresh.
     pub reset_after_s: f64,
     /// Threads one inference may use (1 keeps a game's other cores free).
@@ -149,6 +160,7 @@ impl WipOptions {
             anchors,
             smoothing: Some(Smoothing::default()),
             site_fusion: Some(SiteFusion::default()),
+            site_tracker: Some(crate::solve::TrackerSettings::for_fusion()),
             reset_after_s: 0.5,
             threads: 1,
         }

@@ -6,7 +6,8 @@ use super::{WipError, WipModel, WipOptions};
 use crate::pwd::PwdFrame;
 use crate::skeleton::{Anchors, SMPL24_NAMES, SensorLayout};
 use crate::solve::multilateration::{Multilateration, place_sites};
-use crate::solve::site_fusion::{MeasuredSite, SiteLimb, measure_sites};
+use crate::solve::site_fusion::{MeasuredSite, NetworkError, SiteLimb, measure_sites};
+use crate::solve::site_tracker::{SiteEstimate, SiteTracker, TrackerMode};
 use crate::solve::smoothing::PoseSmoother;
 use crate::solve::{Pose, Reconstructs, SolveError, Solver, SubjectId};
 use glam::{DMat3, DVec3};
@@ -27,6 +28,22 @@ pub struct StepTiming {
     pub inference: Duration,
 }
 
+/// Two poses less than this apart show the same frame (half a frame at 30 Hz), seconds.
+const SAME_FRAME_S: f64 = 1.0 / 60.0;
+
+/// The longest range any UWB radio reports, metres; a longer one is corrupt.
+const MAX_RANGE_M: f64 = 300.0;
+
+/// Whether a distance could have come from a radio: finite, not negative, within [`MAX_RANGE_M`].
+fn plausible(d: f64) -> bool {
+    d.is_finite() && (0.0..=MAX_RANGE_M).contains(&d)
+}
+
+/// The first pelvis–head range that can start a subject's scale is shorter than this, metres.
+const MAX_FIRST_SCALE_M: f64 = 5.0;
+/// Later pelvis–head ranges join the running scale only within this share of it.
+const SCALE_TOLERANCE: f64 = 0.5;
+
 /// One subject's live state.
 struct SubjectState {
     scale_sum: f64,
@@ -43,6 +60,8 @@ struct SubjectState {
     avail: Vec<f32>,
     /// The pose smoother's state (anchor frame, metres).
     smoother: PoseSmoother,
+    /// Site fusion's running estimate of the model's site error.
+    network_error: NetworkError,
     last: Option<Pose>,
     last_t: Option<f64>,
 }
@@ -58,6 +77,7 @@ impl SubjectState {
             pos: Vec::new(),
             avail: Vec::new(),
             smoother: PoseSmoother::default(),
+            network_error: NetworkError::default(),
             last: None,
             last_t: None,
         }
@@ -77,8 +97,14 @@ struct Prepared {
     subject: SubjectId,
     t: f64,
     confidence: f32,
-    /// The sites placed from this frame's ranges (empty without site fusion).
+    /// The sites placed from this frame's ranges, or the site tracker's estimates (empty without site
+    /// fusion).
     measured: MeasuredSites,
+    /// Whether `measured` fuses with the pose after smoothing (the site tracker's estimates) rather than
+    /// with the raw pose (each frame's multilateration).
+    measured_smoothed: bool,
+    /// The time the tracker's estimates show (fixed-lag: `delay_s` before the frame).
+    measured_t: f64,
 }
 
 /// The WiP model as a [`Solver`] for any number of subjects.
@@ -100,7 +126,11 @@ pub struct WipSolver {
     /// How each site's fusion correction spreads over the body (empty for WiP-SI, which outputs sites).
     site_limbs: Vec<SiteLimb>,
     subjects: HashMap<SubjectId, SubjectState>,
+    /// The site tracker that measures the sites for fusion, in the anchors' own frame (see
+    /// [`WipOptions::site_tracker`]).
+    tracker: Option<SiteTracker>,
     rejected: u64,
+    rejected_scale: u64,
     timing: StepTiming,
     // Reused batch buffers.
     in_prev: Vec<f32>,
@@ -194,7 +224,20 @@ impl WipSolver {
             Variant::Human => (layout.site_joints(), SiteLimb::of_layout(&layout)),
             Variant::ShapeInvariant => (c.measured_to_node[..c.sites()].to_vec(), Vec::new()),
         };
+        let tracker = match (&opts.site_fusion, opts.site_tracker) {
+            (Some(_), Some(mut settings)) => {
+                settings.mode = match opts.smoothing.map(|s| s.delay_s()) {
+                    Some(delay_s) if delay_s > 0.0 => TrackerMode::FixedLag { delay_s },
+                    _ => TrackerMode::Live,
+                };
+                let t = SiteTracker::new(layout.clone(), frame_anchors.clone(), settings)
+                    .map_err(WipError::Options)?;
+                Some(t)
+            }
+            _ => None,
+        };
         Ok(Self {
+            tracker,
             contract: c.clone(),
             model_name: model.name(),
             session,
@@ -208,6 +251,7 @@ impl WipSolver {
             opts,
             subjects: HashMap::new(),
             rejected: 0,
+            rejected_scale: 0,
             timing: StepTiming::default(),
             in_prev: Vec::new(),
             in_meas: Vec::new(),
@@ -232,9 +276,21 @@ impl WipSolver {
         self.timing
     }
 
-    /// Distances rejected so far (NaN, infinite or negative), each counted once per frame.
+    /// Distances rejected so far (NaN, infinite, negative or beyond 300 m), each counted once per frame.
     pub fn rejected_distances(&self) -> u64 {
         self.rejected
+    }
+
+    /// Pelvis–head ranges kept out of the running scale so far: a first one of 5 m or more, or a later
+    /// one more than 50 % from the scale.
+    pub fn rejected_scale_ranges(&self) -> u64 {
+        self.rejected_scale
+    }
+
+    /// The site tracker that measures the sites for fusion, if [`WipOptions::site_tracker`] set one
+    /// (its [`SiteTracker::stats`] say what it did with each subject's ranges).
+    pub fn site_tracker(&self) -> Option<&SiteTracker> {
+        self.tracker.as_ref()
     }
 
     /// The underlying session, for benchmarks that time the bare `Session::run`.
@@ -253,7 +309,7 @@ impl WipSolver {
         &mut self,
         subject: SubjectId,
         frame: &PwdFrame,
-    ) -> Result<Option<(f32, MeasuredSites)>, SolveError> {
+    ) -> Result<Option<(f32, MeasuredSites, bool, f64)>, SolveError> {
         let (m, ns, w) = (
             self.contract.measured(),
             self.contract.sites(),
@@ -278,6 +334,21 @@ impl WipSolver {
         }
         state.last_t = Some(frame.t);
 
+        // The tracker sees every frame, so its timeline has no holes; its estimates replace the frame's
+        // own multilateration as fusion's measurements.
+        let tracked: Option<(MeasuredSites, f64)> = self.tracker.as_mut().map(|t| {
+            let shown = t.step(subject, frame).map(|p| p.t);
+            // The tracker's estimates are already smooth: they fuse with the smoothed pose (live: of
+            // this frame; fixed-lag: of the frame both show), so smoothing adds no lag to them.
+            match (t.estimates(subject), shown) {
+                (Some(e), Ok(shown_t)) => (
+                    e.iter().map(SiteEstimate::as_measurement).collect(),
+                    shown_t,
+                ),
+                _ => (Vec::new(), frame.t),
+            }
+        });
+
         // 1. Sanitise.
         let mut d = vec![0.0f64; m * m];
         let mut ok = vec![false; m * m];
@@ -291,9 +362,9 @@ impl WipSolver {
                 } else if i >= ns && j >= ns {
                     d[k] = self.anchor_pwd[i - ns][j - ns];
                     ok[k] = true;
-                } else if valid && v.is_finite() && v >= 0.0 {
+                } else if valid && plausible(v) {
                     let other = frame.distances[j * m + i];
-                    if other.is_finite() && other >= 0.0 {
+                    if plausible(other) {
                         d[k] = v;
                         ok[k] = true;
                     } else if i < j {
@@ -309,10 +380,22 @@ impl WipSolver {
             .map(|i| (i + 1..m).filter(|&j| ok[i * m + j]).count())
             .sum::<usize>();
 
-        // 2. Scale.
+        // 2. Scale: a pelvis–head range no body has, or one far from the scale so far, is not averaged in
+        // (one bogus range would otherwise rescale every later pose of the take).
+        let mut scale_rejected = false;
         if ok[1] && d[1] > 0.0 {
-            state.scale_sum += d[1];
-            state.scale_count += 1;
+            let plausible = if state.scale_count == 0 {
+                d[1] < MAX_FIRST_SCALE_M
+            } else {
+                let mean = state.scale();
+                (mean * (1.0 - SCALE_TOLERANCE)..=mean * (1.0 + SCALE_TOLERANCE)).contains(&d[1])
+            };
+            if plausible {
+                state.scale_sum += d[1];
+                state.scale_count += 1;
+            } else {
+                scale_rejected = true;
+            }
         }
         if state.scale_count == 0 {
             return Err(SolveError::NotEnoughData {
@@ -354,7 +437,11 @@ impl WipSolver {
             shift_in(&mut state.avail, &avail);
         }
         let confidence = (measured as f32 / self.measured_pairs_total() as f32).min(1.0);
-        Ok(Some((confidence, sites)))
+        self.rejected_scale += u64::from(scale_rejected);
+        Ok(Some(match tracked {
+            Some((tracked, shown_t)) => (confidence, tracked, true, shown_t),
+            None => (confidence, sites, false, frame.t),
+        }))
     }
 
     /// The graph's measured-prior inputs for one normalised measurement `cur` (M × 3 positions and M
@@ -381,9 +468,10 @@ impl WipSolver {
             .map(|&r| f32::from(u8::from(r)))
             .chain([1.0; 3])
             .collect();
-        let measured = match self.opts.site_fusion {
-            None => Vec::new(),
-            Some(_) => {
+        let measured = match (self.opts.site_fusion, &self.tracker) {
+            // No fusion, or the tracker measures the sites.
+            (None, _) | (_, Some(_)) => Vec::new(),
+            (Some(_), None) => {
                 let fusion = Multilateration::default();
                 let any_unranged = placement.ranged.contains(&false);
                 if self
@@ -495,9 +583,17 @@ impl Solver for WipSolver {
 
     fn reset(&mut self, subject: SubjectId) {
         self.subjects.remove(&subject);
+        if let Some(t) = &mut self.tracker {
+            t.reset(subject);
+        }
     }
 
     fn flush(&mut self, subject: SubjectId) -> Vec<Pose> {
+        let held: Vec<(f64, Vec<SiteEstimate>)> = self
+            .tracker
+            .as_mut()
+            .map(|t| t.flush_estimates(subject))
+            .unwrap_or_default();
         let (Some(mut state), Some(settings)) =
             (self.subjects.remove(&subject), self.opts.smoothing)
         else {
@@ -507,7 +603,15 @@ impl Solver for WipSolver {
             .smoother
             .drain(&settings)
             .into_iter()
-            .map(|p| self.make_pose(&p.joints, p.t, p.confidence))
+            .map(|mut p| {
+                // The tracker's held-back frames fuse with the smoother's, frame by frame.
+                if let Some((_, e)) = held.iter().find(|(t, _)| (t - p.t).abs() < 1e-6) {
+                    let measured: MeasuredSites =
+                        e.iter().map(SiteEstimate::as_measurement).collect();
+                    self.fuse(&mut p.joints, &measured, &mut state.network_error, p.t);
+                }
+                self.make_pose(&p.joints, p.t, p.confidence)
+            })
             .collect()
     }
 
@@ -553,7 +657,7 @@ impl Solver for WipSolver {
                         t: frame.t,
                     }));
                 }
-                Ok(Some((confidence, measured))) => {
+                Ok(Some((confidence, measured, measured_smoothed, measured_t))) => {
                     let st = &self.subjects[subject];
                     self.in_prev.extend_from_slice(&st.prev);
                     self.in_meas.extend_from_slice(&st.meas);
@@ -566,6 +670,8 @@ impl Solver for WipSolver {
                         t: frame.t,
                         confidence,
                         measured,
+                        measured_smoothed,
+                        measured_t,
                     });
                 }
             }
@@ -616,6 +722,29 @@ impl Solver for WipSolver {
 }
 
 impl WipSolver {
+    /// Site fusion of anchor-frame nodes (metres, showing time `t`) with `measured`, when fusion is on;
+    /// `error` is the subject's running estimate of the model's site error.
+    fn fuse(
+        &self,
+        nodes: &mut [DVec3],
+        measured: &[Option<MeasuredSite>],
+        error: &mut NetworkError,
+        t: f64,
+    ) {
+        if let Some(fusion) = &self.opts.site_fusion {
+            let body = self.contract.body_nodes();
+            fusion.fuse(
+                nodes,
+                body,
+                &self.site_nodes,
+                measured,
+                &self.site_limbs,
+                error,
+                t,
+            );
+        }
+    }
+
     /// Step 5 for one subject of the batch.
     fn finish(&mut self, p: &Prepared, pose: &[f32], pwd: &[f32]) -> Result<Pose, SolveError> {
         let n = self.contract.nodes();
@@ -646,29 +775,43 @@ impl WipSolver {
                 ) * s
             })
             .collect();
-        if let Some(fusion) = &self.opts.site_fusion {
-            let body = self.contract.body_nodes();
-            fusion.fuse(
-                &mut raw,
-                body,
-                &self.site_nodes,
-                &p.measured,
-                &self.site_limbs,
-            );
+        // Fusion runs on the raw pose before smoothing, or — with the tracker's fixed-lag estimates — on
+        // the smoothed pose of the frame they both show.
+        let mut error = std::mem::take(&mut state.network_error);
+        if !p.measured_smoothed {
+            self.fuse(&mut raw, &p.measured, &mut error, p.t);
         }
-        let out = match &self.opts.smoothing {
-            None => self.make_pose(&raw, p.t, p.confidence),
-            Some(settings) => match state.smoother.filter(settings, p.t, &raw, p.confidence) {
-                Some(smoothed) => self.make_pose(&smoothed.joints, smoothed.t, smoothed.confidence),
-                None => {
-                    return Err(SolveError::Delayed {
-                        subject: p.subject,
-                        t: p.t,
-                        delay_s: settings.delay_s(),
-                    });
+        let state = self.subjects.get_mut(&p.subject).expect("prepared subject");
+        let smoothed = self.opts.smoothing.map(|settings| {
+            (
+                settings,
+                state.smoother.filter(&settings, p.t, &raw, p.confidence),
+            )
+        });
+        let out = match smoothed {
+            None => {
+                if p.measured_smoothed {
+                    self.fuse(&mut raw, &p.measured, &mut error, p.t);
                 }
-            },
+                Ok(self.make_pose(&raw, p.t, p.confidence))
+            }
+            Some((_, Some(mut smoothed))) => {
+                // Fixed-lag: the tracker and the smoother each show a frame `delay_s` old; fuse only when
+                // it is the same frame (always, with regular frames).
+                if p.measured_smoothed && (smoothed.t - p.measured_t).abs() < SAME_FRAME_S {
+                    self.fuse(&mut smoothed.joints, &p.measured, &mut error, smoothed.t);
+                }
+                Ok(self.make_pose(&smoothed.joints, smoothed.t, smoothed.confidence))
+            }
+            Some((settings, None)) => Err(SolveError::Delayed {
+                subject: p.subject,
+                t: p.t,
+                delay_s: settings.delay_s(),
+            }),
         };
+        let state = self.subjects.get_mut(&p.subject).expect("prepared subject");
+        state.network_error = error;
+        let out = out?;
         self.subjects
             .get_mut(&p.subject)
             .expect("prepared subject")

@@ -1,0 +1,1311 @@
+//! The site tracker: where every sensor site is and how fast it moves, from the ranges alone.
+//!
+//! A motion-agnostic, probabilistic estimate that knows nothing of any lab's motion, so it holds up on
+//! people and motion no model was trained on. Each site carries a constant-velocity state (position and
+//! velocity, anchor frame, metres) with its 6 × 6 covariance, predicted with white-acceleration process
+//! noise and corrected by every new range that reaches it, one scalar extended-Kalman update per range:
+//!
+//! - **site–anchor ranges** with the configured range σ;
+//! - **site–site ranges** against the other site's current estimate, with that site's position uncertainty
+//!   along the range added to the range σ (each site keeps its own filter; the pair couples them through
+//!   the measurement, which is what keeps the cost per subject-frame in microseconds);
+//! - **robust weighting**: a range whose normalised innovation exceeds [`TrackerSettings::huber`] is
+//!   down-weighted as a Huber loss would (its variance grows with the innovation) — a range longer than
+//!   predicted already beyond [`TrackerSettings::nlos_huber`], because a path through the body only ever
+//!   lengthens a range — and one beyond [`TrackerSettings::gate`] is rejected and counted. Values that no radio can produce (not finite,
+//!   negative, beyond [`TrackerSettings::max_range_m`]) are rejected before they reach the filter, so one
+//!   bogus range never skews a later frame;
+//! - **held values**: a frame assembler repeats a pair's latest sample until it times out; a value equal to
+//!   the previous frame's, bit for bit, is not a new measurement and is not used again (a stuck radio that
+//!   keeps sending one value adds nothing either).
+//!
+//! A site is first placed by least-squares multilateration ([`super::multilateration`]) once three
+//! frames in a row place it within 30 cm of each other (one frame's solution can be a wrong one that no
+//! later range corrects). A site that nothing reaches coasts with its velocity decaying, its covariance
+//! (and so its confidence) growing, and is reported lost after [`TrackerSettings::lost_after_s`]; it is
+//! never extrapolated beyond that. A site that is suspect for [`TrackerSettings::reinit_after_frames`]
+//! frames in a row — most of its ranges rejected, or its place far from the frame's own multilateration
+//! (a wrong solution the ranges cannot tell apart: a head mirrored below the pelvis, a height the floor
+//! anchors barely see) — is placed afresh.
+//!
+//! Two modes ([`TrackerMode`]): live (causal, the filter's own estimate at each frame) and fixed-lag (a
+//! Rauch–Tung–Striebel smoother over the last `delay_s` of filter steps, showing each frame `delay_s`
+//! late).
+//!
+//! The ranges carry correlated errors (the paper's noise is a moving average over five frames): a causal
+//! filter can only trade them for lag, so the live mode's gain is smoothness at equal accuracy; the
+//! fixed-lag mode sees both sides of each frame and removes more of the noise.
+
+use super::multilateration::{Multilateration, place_sites};
+use super::{Pose, Reconstructs, SolveError, Solver, SubjectId};
+use crate::pwd::PwdFrame;
+use crate::skeleton::{Anchors, SensorLayout};
+use glam::{DMat3, DVec3};
+use std::collections::{HashMap, VecDeque};
+
+/// A site's position σ (metres) at which its confidence is one half.
+const CONFIDENCE_SIGMA_M: f64 = 0.10;
+/// Horizontal and vertical position σ of a freshly placed site, metres: one frame's multilateration under
+/// UWB noise fixes the height worst (the anchors lie on the floor).
+const INIT_POSITION_SIGMA_M: [f64; 2] = [0.3, 0.6];
+/// Frames after a site is placed during which no range is gated out, only down-weighted: a placement can be
+/// far off, and a gate would then reject exactly the ranges that correct it.
+const SETTLE_FRAMES: usize = 10;
+/// Velocity σ of a freshly placed site, m/s.
+const INIT_VELOCITY_SIGMA_M_S: f64 = 5.0;
+/// How new sites are placed: more Gauss-Newton steps than the per-frame prior takes, from a trilateration
+/// height of at least 10 cm (at the floor's height the anchors' ranges have no vertical gradient, and a
+/// site started there stays there).
+const PLACEMENT: Multilateration = Multilateration {
+    steps: 20,
+    site_weight: 0.5,
+    damping: 1e-2,
+    levenberg: 0.1,
+    min_height: 0.1,
+    root_weight: 100.0,
+    partial_sites: false,
+};
+/// A tracked site further than this (plus three times its own σ) from the frame's multilateration is
+/// suspect, metres; suspect for `reinit_after_frames` frames in a row, it is placed afresh.
+const DIVERGED_M: f64 = 0.4;
+/// A site is first placed once this many frames in a row place it within [`CONFIRM_M`] of each other: one
+/// frame's multilateration can be a wrong solution that no later range corrects.
+const CONFIRM_FRAMES: usize = 3;
+/// How close the confirming placements must lie, metres.
+const CONFIRM_M: f64 = 0.3;
+/// A subject's first pose waits until every site is placed, or this long after its first frame (seconds):
+/// a pose that lacks a site only because the tracker has not placed it yet says less than no pose.
+const STARTUP_S: f64 = 1.0;
+/// A gap between frames longer than this restarts every site (seconds).
+const MAX_FRAME_GAP_S: f64 = 1.0;
+
+/// Live or fixed-lag estimates.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum TrackerMode {
+    /// Causal: each frame's estimate uses that frame and the ones before it.
+    Live,
+    /// Each frame is shown `delay_s` late, smoothed with the frames up to `delay_s` after it.
+    FixedLag {
+        /// The delay, seconds.
+        delay_s: f64,
+    },
+}
+
+impl TrackerMode {
+    /// Reads `live`, `fixed-lag` (0.2 s) or `fixed-lag:DELAY_S`.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let text = text.trim();
+        match text {
+            "live" => return Ok(Self::Live),
+            "fixed-lag" => return Ok(Self::FixedLag { delay_s: 0.2 }),
+            _ => {}
+        }
+        let Some(delay) = text.strip_prefix("fixed-lag:") else {
+            return Err(format!(
+                "tracker mode `{text}`: expected `live`, `fixed-lag` or `fixed-lag:DELAY_S`"
+            ));
+        };
+        let delay_s: f64 = delay
+            .parse()
+            .map_err(|e| format!("tracker mode `{text}`: delay `{delay}`: {e}"))?;
+        if !(delay_s.is_finite() && (0.0..=5.0).contains(&delay_s)) {
+            return Err(format!(
+                "tracker mode `{text}`: the delay must be between 0 and 5 s"
+            ));
+        }
+        Ok(Self::FixedLag { delay_s })
+    }
+
+    /// How late poses are shown, seconds.
+    pub fn delay_s(&self) -> f64 {
+        match self {
+            Self::Live => 0.0,
+            Self::FixedLag { delay_s } => *delay_s,
+        }
+    }
+}
+
+/// The tracker's settings. The defaults were chosen on simulated Bandai Namco dataset 1 (the WiP models'
+/// training lab) under the paper's noise, never on a lab the tracker is reported for. The range σ exceed
+/// the paper noise's per-frame 6.7 cm because its errors are correlated over five frames: each frame
+/// carries less new information than an independent range would.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrackerSettings {
+    /// σ of a site–anchor range, metres.
+    pub anchor_range_sigma_m: f64,
+    /// σ of a site–site range, metres (its path often crosses the body).
+    pub site_range_sigma_m: f64,
+    /// White-acceleration process noise of the root site (the pelvis), m/s² per √Hz.
+    pub root_accel_m_s2: f64,
+    /// White-acceleration process noise of every other site (head, wrists, feet), m/s² per √Hz.
+    pub site_accel_m_s2: f64,
+    /// Normalised innovation beyond which a range shorter than predicted is down-weighted (Huber).
+    pub huber: f64,
+    /// The same for a range longer than predicted, which a path through the body (NLoS) makes.
+    pub nlos_huber: f64,
+    /// Normalised innovation beyond which a range is rejected.
+    pub gate: f64,
+    /// Longest range any radio reports, metres; longer ones are rejected as corrupt.
+    pub max_range_m: f64,
+    /// A site no accepted range has reached for this long is reported lost, seconds.
+    pub lost_after_s: f64,
+    /// Time constant of the velocity's decay while a site coasts without ranges, seconds.
+    pub coast_decay_s: f64,
+    /// Frames in a row in which a site is suspect (most of its ranges rejected, or its place far from the
+    /// frame's own multilateration) before it is placed afresh.
+    pub reinit_after_frames: usize,
+    /// Live or fixed-lag.
+    pub mode: TrackerMode,
+}
+
+impl Default for TrackerSettings {
+    fn default() -> Self {
+        Self {
+            anchor_range_sigma_m: 0.10,
+            site_range_sigma_m: 0.10,
+            root_accel_m_s2: 0.5,
+            site_accel_m_s2: 4.0,
+            huber: 1.5,
+            nlos_huber: 1.0,
+            gate: 4.0,
+            max_range_m: 300.0,
+            lost_after_s: 0.5,
+            coast_decay_s: 0.3,
+            reinit_after_frames: 8,
+            mode: TrackerMode::Live,
+        }
+    }
+}
+
+impl TrackerSettings {
+    /// The settings WiP's site fusion measures with: the defaults, but following faster (process noise
+    /// 2 m/s² at the root, 12 m/s² elsewhere). Under a learned model the network's pose and its smoothing
+    /// supply the smoothness; fusion's measurements must above all not lag.
+    pub fn for_fusion() -> Self {
+        Self {
+            root_accel_m_s2: 2.0,
+            site_accel_m_s2: 12.0,
+            ..Self::default()
+        }
+    }
+
+    /// The defaults with `KEY=VALUE` overrides separated by commas (the CLI's `--tracker`): `anchor_sigma`,
+    /// `site_sigma`, `root_accel`, `site_accel`, `huber`, `nlos_huber`, `gate`, `max_range`, `lost_after`,
+    /// `coast_decay`, `reinit_after`. An empty text gives the defaults.
+    pub fn parse_overrides(text: &str) -> Result<Self, String> {
+        let mut s = Self::default();
+        for item in text.split(',').map(str::trim).filter(|i| !i.is_empty()) {
+            let (key, value) = item
+                .split_once('=')
+                .ok_or_else(|| format!("tracker setting `{item}`: expected KEY=VALUE"))?;
+            let v: f64 = value
+                .trim()
+                .parse()
+                .map_err(|e| format!("tracker setting `{item}`: {e}"))?;
+            let slot = match key.trim() {
+                "anchor_sigma" => &mut s.anchor_range_sigma_m,
+                "site_sigma" => &mut s.site_range_sigma_m,
+                "root_accel" => &mut s.root_accel_m_s2,
+                "site_accel" => &mut s.site_accel_m_s2,
+                "huber" => &mut s.huber,
+                "nlos_huber" => &mut s.nlos_huber,
+                "gate" => &mut s.gate,
+                "max_range" => &mut s.max_range_m,
+                "lost_after" => &mut s.lost_after_s,
+                "coast_decay" => &mut s.coast_decay_s,
+                "reinit_after" => {
+                    if !(v >= 1.0 && v.fract() == 0.0 && v <= 1e6) {
+                        return Err(format!(
+                            "tracker setting `{item}`: expected a whole number of frames"
+                        ));
+                    }
+                    s.reinit_after_frames = v as usize;
+                    continue;
+                }
+                other => {
+                    return Err(format!(
+                        "unknown tracker setting `{other}`: expected anchor_sigma, site_sigma, root_accel, site_accel, huber, nlos_huber, gate, max_range, lost_after, coast_decay or reinit_after"
+                    ));
+                }
+            };
+            *slot = v;
+        }
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Checks that every value is finite and positive, and the gate beyond the Huber threshold.
+    pub fn validate(&self) -> Result<(), String> {
+        let values = [
+            ("anchor_range_sigma_m", self.anchor_range_sigma_m),
+            ("site_range_sigma_m", self.site_range_sigma_m),
+            ("root_accel_m_s2", self.root_accel_m_s2),
+            ("site_accel_m_s2", self.site_accel_m_s2),
+            ("huber", self.huber),
+            ("nlos_huber", self.nlos_huber),
+            ("gate", self.gate),
+            ("max_range_m", self.max_range_m),
+            ("lost_after_s", self.lost_after_s),
+            ("coast_decay_s", self.coast_decay_s),
+        ];
+        if let Some((name, v)) = values.iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
+            return Err(format!(
+                "tracker setting `{name}` = {v} must be finite and above 0"
+            ));
+        }
+        if self.gate <= self.huber.max(self.nlos_huber) {
+            return Err(format!(
+                "tracker setting `gate` = {} must exceed `huber` = {} and `nlos_huber` = {}",
+                self.gate, self.huber, self.nlos_huber
+            ));
+        }
+        if self.reinit_after_frames == 0 {
+            return Err("tracker setting `reinit_after_frames` must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// What the tracker did with a subject's ranges, since the subject's last reset.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TrackerStats {
+    /// Ranges that updated a site (a site–site range counts once per site it updates).
+    pub ranges_used: u64,
+    /// Ranges rejected before the filter: not finite, negative, or beyond `max_range_m`.
+    pub rejected_implausible: u64,
+    /// Ranges rejected by the innovation gate (they contradict the rest).
+    pub rejected_outliers: u64,
+    /// Values repeated from the previous frame (held by the assembler, or stuck), not used again.
+    pub held_repeats: u64,
+    /// Times a site was placed afresh from multilateration after its ranges were all rejected.
+    pub reinitialisations: u64,
+    /// Times a site was reported lost (no accepted range for `lost_after_s`).
+    pub sites_lost: u64,
+}
+
+/// Whether a site is followed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SiteStatus {
+    /// Ranges reached it in the latest frame.
+    Tracking,
+    /// No accepted range in the latest frame: predicted, with growing uncertainty.
+    Coasting,
+    /// Not placed yet, or no accepted range for `lost_after_s`.
+    Lost,
+}
+
+/// One site's estimate at the time of the pose it belongs to.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SiteEstimate {
+    /// Position, anchor frame, metres.
+    pub position: DVec3,
+    /// Velocity, m/s.
+    pub velocity: DVec3,
+    /// Covariance of `position`, m².
+    pub covariance: DMat3,
+    /// Whether it is followed.
+    pub status: SiteStatus,
+}
+
+impl SiteEstimate {
+    /// The estimate as a site-fusion measurement (position and inverse covariance), or `None` for a lost
+    /// site.
+    pub fn as_measurement(&self) -> Option<super::site_fusion::MeasuredSite> {
+        if self.status == SiteStatus::Lost {
+            return None;
+        }
+        let information = self.covariance.inverse();
+        information
+            .is_finite()
+            .then_some(super::site_fusion::MeasuredSite {
+                position: self.position,
+                information,
+            })
+    }
+
+    /// 0 (lost) to 1: one half where the position's σ (root of the covariance's mean diagonal) is 10 cm.
+    pub fn confidence(&self) -> f32 {
+        if self.status == SiteStatus::Lost {
+            return 0.0;
+        }
+        let var =
+            (self.covariance.x_axis.x + self.covariance.y_axis.y + self.covariance.z_axis.z) / 3.0;
+        let r = var / (CONFIDENCE_SIGMA_M * CONFIDENCE_SIGMA_M);
+        (1.0 / (1.0 + r)) as f32
+    }
+}
+
+type V6 = [f64; 6];
+type M6 = [[f64; 6]; 6];
+
+/// A site's filter state: position then velocity, and their covariance.
+#[derive(Clone, Copy, Debug)]
+struct SiteFilter {
+    x: V6,
+    p: M6,
+    /// Time of the last accepted range.
+    last_update_t: f64,
+    /// Frames in a row in which most ranges of this site were rejected, or its place disagreed with the
+    /// frame's own multilateration.
+    rejected_run: usize,
+    /// Frames since the site was placed.
+    age: usize,
+}
+
+impl SiteFilter {
+    fn placed_at(p: DVec3, t: f64) -> Self {
+        let mut cov = [[0.0; 6]; 6];
+        for k in 0..3 {
+            let sigma = INIT_POSITION_SIGMA_M[usize::from(k == 1)];
+            cov[k][k] = sigma * sigma;
+            cov[k + 3][k + 3] = INIT_VELOCITY_SIGMA_M_S * INIT_VELOCITY_SIGMA_M_S;
+        }
+        Self {
+            x: [p.x, p.y, p.z, 0.0, 0.0, 0.0],
+            p: cov,
+            last_update_t: t,
+            rejected_run: 0,
+            age: 0,
+        }
+    }
+
+    fn position(&self) -> DVec3 {
+        DVec3::new(self.x[0], self.x[1], self.x[2])
+    }
+
+    fn position_cov(&self) -> DMat3 {
+        position_block(&self.p)
+    }
+
+    /// One scalar range update against a point `other` whose own position uncertainty along the range is
+    /// folded into `var`. Returns whether the range was used (else it was gated out).
+    fn update_range(&mut self, other: DVec3, range: f64, var: f64, s: &TrackerSettings) -> bool {
+        let diff = self.position() - other;
+        let h = diff.length();
+        if h < 1e-6 {
+            return false; // no direction to correct along
+        }
+        let u = diff / h;
+        let hvec = [u.x, u.y, u.z, 0.0, 0.0, 0.0];
+        let ph = mat_vec(&self.p, &hvec); // P Hᵀ
+        let hph = dot(&hvec, &ph);
+        let innovation = range - h;
+        let nu = innovation.abs() / (hph + var).sqrt();
+        if nu > s.gate && self.age >= SETTLE_FRAMES {
+            return false;
+        }
+        // Huber: beyond the threshold the range's variance grows so its pull is k·σ, not its residual.
+        // A range longer than predicted may have gone through the body (NLoS: always longer), so its
+        // threshold is lower.
+        let k = if innovation > 0.0 {
+            s.nlos_huber
+        } else {
+            s.huber
+        };
+        let var = if nu > k { var * nu / k } else { var };
+        let sv = hph + var;
+        let k: V6 = std::array::from_fn(|i| ph[i] / sv);
+        for ((x, row), &ki) in self.x.iter_mut().zip(self.p.iter_mut()).zip(&k) {
+            *x += ki * innovation;
+            for (pij, &phj) in row.iter_mut().zip(&ph) {
+                *pij -= ki * phj;
+            }
+        }
+        symmetrise(&mut self.p);
+        true
+    }
+}
+
+/// One filter step of one site, kept for the fixed-lag smoother.
+#[derive(Clone, Copy, Debug)]
+struct StepRecord {
+    /// The filtered state after this frame's ranges.
+    filtered: SiteFilter,
+    /// The prediction into this frame from the previous one, and the transition it used; `None` where the
+    /// site was (re)placed in this frame, which starts a new chain.
+    predicted: Option<(V6, M6, M6)>,
+    status: SiteStatus,
+}
+
+#[derive(Clone, Debug)]
+struct FrameRecord {
+    t: f64,
+    sites: Vec<Option<StepRecord>>,
+}
+
+#[derive(Clone, Debug, Default)]
+struct SubjectTrack {
+    sites: Vec<Option<SiteFilter>>,
+    /// Time of the subject's first frame, and whether its poses have started (see [`STARTUP_S`]).
+    first_t: Option<f64>,
+    started: bool,
+    /// For each unplaced site, its latest placement and how many frames in a row agreed with it.
+    candidates: Vec<Option<(DVec3, usize)>>,
+    last_t: Option<f64>,
+    /// The previous frame's distances and mask, to recognise held values.
+    previous: Option<(Vec<f64>, Vec<bool>)>,
+    history: VecDeque<FrameRecord>,
+    /// The estimates of the latest pose returned.
+    shown: Vec<SiteEstimate>,
+    stats: TrackerStats,
+}
+
+/// The site tracker as a [`Solver`] of the sensor sites (see the module docs).
+#[derive(Clone, Debug)]
+pub struct SiteTracker {
+    layout: SensorLayout,
+    anchors: Anchors,
+    settings: TrackerSettings,
+    subjects: HashMap<SubjectId, SubjectTrack>,
+}
+
+impl SiteTracker {
+    /// A tracker for subjects wearing `layout`, in the frame of `anchors`.
+    pub fn new(
+        layout: SensorLayout,
+        anchors: Anchors,
+        settings: TrackerSettings,
+    ) -> Result<Self, String> {
+        settings.validate()?;
+        Ok(Self {
+            layout,
+            anchors,
+            settings,
+            subjects: HashMap::new(),
+        })
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &TrackerSettings {
+        &self.settings
+    }
+
+    /// The site estimates of the latest pose returned for `subject` (sites in layout order), or `None`
+    /// before its first pose.
+    pub fn estimates(&self, subject: SubjectId) -> Option<&[SiteEstimate]> {
+        self.subjects
+            .get(&subject)
+            .map(|s| s.shown.as_slice())
+            .filter(|s| !s.is_empty())
+    }
+
+    /// What the tracker did with `subject`'s ranges since its last reset.
+    pub fn stats(&self, subject: SubjectId) -> TrackerStats {
+        self.subjects
+            .get(&subject)
+            .map(|s| s.stats)
+            .unwrap_or_default()
+    }
+
+    /// Ends `subject`'s stream: the smoothed estimates of the frames a fixed-lag tracker still holds back
+    /// (with their times, oldest first; none for a live one), as [`Solver::flush`] returns its poses, and
+    /// forgets the subject.
+    pub fn flush_estimates(&mut self, subject: SubjectId) -> Vec<(f64, Vec<SiteEstimate>)> {
+        let ns = self.layout.sites.len();
+        let Some(track) = self.subjects.remove(&subject) else {
+            return Vec::new();
+        };
+        if self.settings.mode.delay_s() == 0.0 || !track.started {
+            return Vec::new();
+        }
+        (0..track.history.len())
+            .map(|k| (track.history[k].t, Self::smoothed(&track.history, k, ns)))
+            .filter(|(_, e)| e.iter().any(|e| e.status != SiteStatus::Lost))
+            .collect()
+    }
+
+    fn accel(&self, site: usize) -> f64 {
+        if site == 0 {
+            self.settings.root_accel_m_s2
+        } else {
+            self.settings.site_accel_m_s2
+        }
+    }
+
+    /// Runs the filter over one frame and records the step.
+    fn filter_frame(&mut self, subject: SubjectId, frame: &PwdFrame) {
+        let ns = self.layout.sites.len();
+        let n = frame.nodes();
+        let anchors = self.anchors.positions;
+        let s = self.settings;
+        let accel: Vec<f64> = (0..ns).map(|i| self.accel(i)).collect();
+        let track = self.subjects.entry(subject).or_default();
+        if track.sites.len() != ns {
+            track.sites = vec![None; ns];
+            track.candidates = vec![None; ns];
+        }
+        let t = frame.t;
+        let dt = match track.last_t {
+            Some(prev) if t > prev && t - prev <= MAX_FRAME_GAP_S => t - prev,
+            Some(prev) if t <= prev => 0.0,
+            Some(_) => {
+                // A long gap: nothing carried over is worth predicting.
+                track.sites.iter_mut().for_each(|f| *f = None);
+                track.history.clear();
+                track.first_t = None;
+                track.started = false;
+                0.0
+            }
+            None => 0.0,
+        };
+        track.last_t = Some(t);
+
+        // Which ranges are plausible, and which of those are new measurements (the filter uses only
+        // these; placements use every plausible one, held or not).
+        let mut usable = vec![false; n * n];
+        let mut plausible = vec![false; n * n];
+        for i in 0..ns {
+            for j in i + 1..n {
+                let k = i * n + j;
+                if !frame.mask[k] {
+                    continue;
+                }
+                let d = frame.distances[k];
+                let repeated = track.previous.as_ref().is_some_and(|(pd, pm)| {
+                    pm.get(k) == Some(&true) && pd[k].to_bits() == d.to_bits()
+                });
+                if !(d.is_finite() && d >= 0.0 && d <= s.max_range_m) {
+                    if !repeated {
+                        track.stats.rejected_implausible += 1;
+                    }
+                    continue;
+                }
+                plausible[k] = true;
+                plausible[j * n + i] = true;
+                if repeated {
+                    track.stats.held_repeats += 1;
+                } else {
+                    usable[k] = true;
+                    usable[j * n + i] = true;
+                }
+            }
+        }
+        track.previous = Some((frame.distances.clone(), frame.mask.clone()));
+        let range = |i: usize, j: usize| usable[i * n + j].then(|| frame.distances[i * n + j]);
+
+        // Predict.
+        let mut predicted: Vec<Option<(V6, M6, M6)>> = vec![None; ns];
+        for (i, slot) in track.sites.iter_mut().enumerate() {
+            let Some(f) = slot else { continue };
+            let coasting = track
+                .history
+                .back()
+                .is_some_and(|r| r.sites[i].is_some_and(|st| st.status == SiteStatus::Coasting));
+            let decay = if coasting {
+                (-dt / s.coast_decay_s).exp()
+            } else {
+                1.0
+            };
+            let fm = transition(dt, decay);
+            let q = process_noise(dt, accel[i]);
+            f.x = mat_vec(&fm, &f.x);
+            f.p = add(&mat_mul(&mat_mul(&fm, &f.p), &transpose(&fm)), &q);
+            symmetrise(&mut f.p);
+            predicted[i] = Some((f.x, f.p, fm));
+        }
+
+        // Site–anchor ranges.
+        let mut used = vec![0usize; ns];
+        let mut rejected = vec![0usize; ns];
+        for i in 0..ns {
+            let Some(f) = track.sites[i].as_mut() else {
+                continue;
+            };
+            for (a, &anchor) in anchors.iter().enumerate() {
+                if let Some(r) = range(i, ns + a) {
+                    let var = s.anchor_range_sigma_m * s.anchor_range_sigma_m;
+                    if f.update_range(anchor, r, var, &s) {
+                        used[i] += 1;
+                    } else {
+                        rejected[i] += 1;
+                    }
+                }
+            }
+        }
+        // Site–site ranges, each site against the other's estimate before this pair's update.
+        for i in 0..ns {
+            for j in i + 1..ns {
+                let Some(r) = range(i, j) else { continue };
+                let (Some(fi), Some(fj)) = (track.sites[i], track.sites[j]) else {
+                    continue;
+                };
+                for (me, other, mine) in [(i, fj, fi), (j, fi, fj)] {
+                    let u = (mine.position() - other.position()).normalize_or_zero();
+                    let var = s.site_range_sigma_m * s.site_range_sigma_m
+                        + u.dot(other.position_cov() * u);
+                    let f = track.sites[me].as_mut().expect("checked above");
+                    if f.update_range(other.position(), r, var, &s) {
+                        used[me] += 1;
+                    } else {
+                        rejected[me] += 1;
+                    }
+                }
+            }
+        }
+
+        // Place new sites, restart lost ones, and say what each site is doing.
+        let fully_ranged: Vec<bool> = (0..ns)
+            .map(|i| (0..anchors.len()).all(|a| plausible[i * n + ns + a]))
+            .collect();
+        // This frame's own multilateration: where new sites are placed, and the check that a tracked site
+        // has not settled into a wrong solution its ranges cannot tell apart (a head mirrored below the
+        // pelvis, a height the floor anchors barely see).
+        let placement = fully_ranged.iter().any(|&r| r).then(|| {
+            let ok: Vec<bool> = (0..n * n)
+                .map(|k| plausible[k] || (k / n >= ns && k % n >= ns && frame.mask[k]))
+                .collect();
+            place_sites(&frame.distances, &ok, ns, &self.anchors, &PLACEMENT)
+        });
+        let suspect: Vec<bool> = (0..ns)
+            .map(|i| {
+                let Some(f) = &track.sites[i] else {
+                    return false;
+                };
+                let diverged = placement.as_ref().is_some_and(|pl| {
+                    let sigma = (f.p[0][0] + f.p[1][1] + f.p[2][2]).max(0.0).sqrt();
+                    fully_ranged[i]
+                        && (pl.sites[i] - f.position()).length() > DIVERGED_M + 3.0 * sigma
+                });
+                rejected[i] > used[i] || diverged
+            })
+            .collect();
+        // Unplaced sites wait for placements that agree.
+        for (i, slot) in track.candidates.iter_mut().enumerate() {
+            let candidate = placement
+                .as_ref()
+                .filter(|_| fully_ranged[i] && track.sites[i].is_none())
+                .map(|pl| pl.sites[i]);
+            *slot = match (candidate, *slot) {
+                (None, _) => None,
+                (Some(p), Some((q, k))) if (p - q).length() <= CONFIRM_M => Some((p, k + 1)),
+                (Some(p), _) => Some((p, 1)),
+            };
+        }
+        let needs_place: Vec<bool> = (0..ns)
+            .map(|i| match &track.sites[i] {
+                None => track.candidates[i].is_some_and(|(_, k)| k >= CONFIRM_FRAMES),
+                Some(f) => {
+                    fully_ranged[i] && suspect[i] && f.rejected_run + 1 >= s.reinit_after_frames
+                }
+            })
+            .collect();
+        let mut record = FrameRecord {
+            t,
+            sites: vec![None; ns],
+        };
+        for i in 0..ns {
+            if needs_place[i] {
+                let p = placement.as_ref().expect("placed above").sites[i];
+                if track.sites[i].is_some() {
+                    track.stats.reinitialisations += 1;
+                }
+                track.sites[i] = Some(SiteFilter::placed_at(p, t));
+                predicted[i] = None;
+            }
+            let Some(f) = track.sites[i].as_mut() else {
+                continue;
+            };
+            track.stats.ranges_used += used[i] as u64;
+            track.stats.rejected_outliers += rejected[i] as u64;
+            if used[i] > 0 || needs_place[i] {
+                f.last_update_t = t;
+            }
+            f.age += 1;
+            if suspect[i] && !needs_place[i] {
+                f.rejected_run += 1;
+            } else {
+                f.rejected_run = 0;
+            }
+            // Tags are worn above the floor.
+            if f.x[1] < 0.0 {
+                f.x[1] = 0.0;
+                f.x[4] = f.x[4].max(0.0);
+            }
+            if t - f.last_update_t > s.lost_after_s {
+                track.sites[i] = None;
+                track.stats.sites_lost += 1;
+                continue;
+            }
+            let status = if used[i] > 0 || needs_place[i] {
+                SiteStatus::Tracking
+            } else {
+                SiteStatus::Coasting
+            };
+            record.sites[i] = Some(StepRecord {
+                filtered: *f,
+                predicted: predicted[i],
+                status,
+            });
+        }
+        track.history.push_back(record);
+    }
+
+    /// The smoothed estimates of history frame `target` (RTS backwards from the newest frame).
+    fn smoothed(history: &VecDeque<FrameRecord>, target: usize, ns: usize) -> Vec<SiteEstimate> {
+        (0..ns)
+            .map(|i| {
+                let newest = history.len() - 1;
+                let Some(mut rec) = history[target].sites[i] else {
+                    return lost_estimate();
+                };
+                // Walk back from the newest frame of this site's unbroken chain that reaches `target`.
+                let mut end = target;
+                while end < newest {
+                    match history[end + 1].sites[i] {
+                        Some(next) if next.predicted.is_some() => end += 1,
+                        _ => break,
+                    }
+                }
+                let last = history[end].sites[i].expect("chain frames hold the site");
+                let (mut xs, mut ps) = (last.filtered.x, last.filtered.p);
+                for k in (target..end).rev() {
+                    let cur = history[k].sites[i].expect("chain frames hold the site");
+                    let (xp, pp, fm) = history[k + 1].sites[i]
+                        .and_then(|r| r.predicted)
+                        .expect("chain links are predicted");
+                    let Some(pp_inv) = invert(&pp) else {
+                        // A singular prediction: keep the filtered estimate from here on.
+                        xs = cur.filtered.x;
+                        ps = cur.filtered.p;
+                        continue;
+                    };
+                    let c = mat_mul(&mat_mul(&cur.filtered.p, &transpose(&fm)), &pp_inv);
+                    let dx: V6 = std::array::from_fn(|r| xs[r] - xp[r]);
+                    let corr = mat_vec(&c, &dx);
+                    xs = std::array::from_fn(|r| cur.filtered.x[r] + corr[r]);
+                    let dp = sub(&ps, &pp);
+                    ps = add(&cur.filtered.p, &mat_mul(&mat_mul(&c, &dp), &transpose(&c)));
+                    symmetrise(&mut ps);
+                }
+                rec.filtered.x = xs;
+                rec.filtered.p = ps;
+                estimate_of(&rec)
+            })
+            .collect()
+    }
+
+    fn pose_of(&self, t: f64, estimates: &[SiteEstimate]) -> Pose {
+        let site_joints = self.layout.site_joints();
+        let root = estimates
+            .iter()
+            .find(|e| e.status != SiteStatus::Lost)
+            .map(|e| e.position)
+            .unwrap_or_else(|| self.anchors.centroid());
+        let mut joints = vec![root; self.layout.joints.len()];
+        let mut valid = vec![false; joints.len()];
+        for (e, &j) in estimates.iter().zip(&site_joints) {
+            if e.status != SiteStatus::Lost {
+                joints[j] = e.position;
+                valid[j] = true;
+            }
+        }
+        let confidence = estimates.iter().map(SiteEstimate::confidence).sum::<f32>()
+            / estimates.len().max(1) as f32;
+        Pose {
+            t,
+            joints,
+            valid,
+            confidence,
+            world_anchored: true,
+        }
+    }
+}
+
+fn lost_estimate() -> SiteEstimate {
+    SiteEstimate {
+        position: DVec3::ZERO,
+        velocity: DVec3::ZERO,
+        covariance: DMat3::from_diagonal(DVec3::splat(f64::MAX / 4.0)),
+        status: SiteStatus::Lost,
+    }
+}
+
+fn estimate_of(rec: &StepRecord) -> SiteEstimate {
+    let x = rec.filtered.x;
+    SiteEstimate {
+        position: DVec3::new(x[0], x[1].max(0.0), x[2]),
+        velocity: DVec3::new(x[3], x[4], x[5]),
+        covariance: rec.filtered.position_cov(),
+        status: rec.status,
+    }
+}
+
+impl Solver for SiteTracker {
+    fn name(&self) -> String {
+        match self.settings.mode {
+            TrackerMode::Live => "track".into(),
+            TrackerMode::FixedLag { delay_s } => format!("track (fixed-lag {delay_s} s)"),
+        }
+    }
+
+    fn reconstructs(&self) -> Reconstructs {
+        Reconstructs::SitesOnly
+    }
+
+    fn reset(&mut self, subject: SubjectId) {
+        self.subjects.remove(&subject);
+    }
+
+    fn step(&mut self, subject: SubjectId, frame: &PwdFrame) -> Result<Pose, SolveError> {
+        let ns = self.layout.sites.len();
+        if frame.sites != ns {
+            return Err(SolveError::WrongShape {
+                expected: ns,
+                got: frame.sites,
+            });
+        }
+        self.filter_frame(subject, frame);
+        let delay = self.settings.mode.delay_s();
+        let track = self.subjects.get_mut(&subject).expect("filtered above");
+        let first_t = *track.first_t.get_or_insert(frame.t);
+        if !track.started {
+            track.started =
+                track.sites.iter().all(Option::is_some) || frame.t - first_t >= STARTUP_S;
+            if !track.started {
+                track.history.clear();
+                return Err(SolveError::NotEnoughData {
+                    subject,
+                    measured: frame.measured_pairs(),
+                    t: frame.t,
+                });
+            }
+            // Poses start at this frame: the frames before it are not shown.
+            let newest = track.history.len() - 1;
+            track.history.drain(..newest);
+        }
+        let newest = track.history.len() - 1;
+        // The frame to show: the newest for live, else the latest one at least `delay` old.
+        let due = (0..=newest)
+            .rev()
+            .find(|&k| track.history[k].t <= frame.t - delay + 1e-9);
+        let Some(due) = due else {
+            return Err(SolveError::Delayed {
+                subject,
+                t: frame.t,
+                delay_s: delay,
+            });
+        };
+        let estimates = if delay == 0.0 {
+            track.history[due]
+                .sites
+                .iter()
+                .map(|r| r.as_ref().map(estimate_of).unwrap_or_else(lost_estimate))
+                .collect()
+        } else {
+            Self::smoothed(&track.history, due, ns)
+        };
+        let shown_t = track.history[due].t;
+        // Older frames are no longer needed: the next pose shows a later one.
+        track.history.drain(..due);
+        if delay == 0.0 {
+            track.history.drain(..track.history.len() - 1);
+        } else {
+            // `due` itself goes too: the next call shows a later frame.
+            track.history.pop_front();
+        }
+        if estimates.iter().all(|e| e.status == SiteStatus::Lost) {
+            track.shown = estimates;
+            return Err(SolveError::NotEnoughData {
+                subject,
+                measured: frame.measured_pairs(),
+                t: frame.t,
+            });
+        }
+        let pose = self.pose_of(shown_t, &estimates);
+        self.subjects.get_mut(&subject).expect("exists").shown = estimates;
+        Ok(pose)
+    }
+
+    fn flush(&mut self, subject: SubjectId) -> Vec<Pose> {
+        self.flush_estimates(subject)
+            .into_iter()
+            .map(|(t, e)| self.pose_of(t, &e))
+            .collect()
+    }
+}
+
+/// The constant-velocity transition over `dt`, the velocity scaled by `decay`.
+fn transition(dt: f64, decay: f64) -> M6 {
+    let mut f = identity();
+    for k in 0..3 {
+        f[k][k + 3] = dt;
+        f[k + 3][k + 3] = decay;
+    }
+    f
+}
+
+/// White-acceleration process noise over `dt` with spectral density `accel²`.
+fn process_noise(dt: f64, accel: f64) -> M6 {
+    let q = accel * accel;
+    let mut m = [[0.0; 6]; 6];
+    for k in 0..3 {
+        m[k][k] = q * dt * dt * dt / 3.0;
+        m[k][k + 3] = q * dt * dt / 2.0;
+        m[k + 3][k] = q * dt * dt / 2.0;
+        m[k + 3][k + 3] = q * dt;
+    }
+    m
+}
+
+fn identity() -> M6 {
+    std::array::from_fn(|i| std::array::from_fn(|j| if i == j { 1.0 } else { 0.0 }))
+}
+
+fn position_block(p: &M6) -> DMat3 {
+    DMat3::from_cols_array(&[
+        p[0][0], p[1][0], p[2][0], p[0][1], p[1][1], p[2][1], p[0][2], p[1][2], p[2][2],
+    ])
+}
+
+fn dot(a: &V6, b: &V6) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+fn mat_vec(m: &M6, v: &V6) -> V6 {
+    std::array::from_fn(|i| dot(&m[i], v))
+}
+
+fn mat_mul(a: &M6, b: &M6) -> M6 {
+    std::array::from_fn(|i| std::array::from_fn(|j| (0..6).map(|k| a[i][k] * b[k][j]).sum()))
+}
+
+fn transpose(a: &M6) -> M6 {
+    std::array::from_fn(|i| std::array::from_fn(|j| a[j][i]))
+}
+
+fn add(a: &M6, b: &M6) -> M6 {
+    std::array::from_fn(|i| std::array::from_fn(|j| a[i][j] + b[i][j]))
+}
+
+fn sub(a: &M6, b: &M6) -> M6 {
+    std::array::from_fn(|i| std::array::from_fn(|j| a[i][j] - b[i][j]))
+}
+
+#[allow(clippy::needless_range_loop)] // the upper triangle, mirrored: indices say it best
+fn symmetrise(p: &mut M6) {
+    for i in 0..6 {
+        for j in i + 1..6 {
+            let m = 0.5 * (p[i][j] + p[j][i]);
+            p[i][j] = m;
+            p[j][i] = m;
+        }
+    }
+}
+
+/// Gauss–Jordan inverse with partial pivoting; `None` when singular.
+fn invert(m: &M6) -> Option<M6> {
+    let mut a = *m;
+    let mut inv = identity();
+    for col in 0..6 {
+        let pivot = (col..6).max_by(|&r, &s| a[r][col].abs().total_cmp(&a[s][col].abs()))?;
+        if a[pivot][col].abs() < 1e-300 {
+            return None;
+        }
+        a.swap(col, pivot);
+        inv.swap(col, pivot);
+        let d = a[col][col];
+        for k in 0..6 {
+            a[col][k] /= d;
+            inv[col][k] /= d;
+        }
+        for r in 0..6 {
+            if r != col {
+                let f = a[r][col];
+                if f != 0.0 {
+                    for k in 0..6 {
+                        a[r][k] -= f * a[col][k];
+                        inv[r][k] -= f * inv[col][k];
+                    }
+                }
+            }
+        }
+    }
+    Some(inv)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::{EvalConfig, evaluate_clip};
+    use crate::motion::{Clip, ClipOptions, clip_from_bvh, demo::demo_bvh};
+    use crate::sim::NoiseModel;
+    use crate::solve::MultilaterationSolver;
+    use crate::solve::multilateration::test_util::body_sites;
+
+    fn demo(seconds: f64) -> Clip {
+        clip_from_bvh(
+            &demo_bvh(seconds),
+            "demo",
+            "<demo>",
+            &ClipOptions::default(),
+        )
+        .unwrap()
+    }
+
+    fn cfg(noise: NoiseModel) -> EvalConfig {
+        EvalConfig {
+            layout: SensorLayout::feet(),
+            anchors: Anchors::square(3.0),
+            noise,
+            seed: 0,
+            pair_timeout_s: 0.2,
+        }
+    }
+
+    fn tracker(mode: TrackerMode) -> SiteTracker {
+        let settings = TrackerSettings {
+            mode,
+            ..TrackerSettings::default()
+        };
+        SiteTracker::new(SensorLayout::feet(), Anchors::square(3.0), settings).unwrap()
+    }
+
+    /// Frames of a body walking at 1 m/s along +X with every range exact.
+    fn walking_frames(count: usize) -> Vec<(PwdFrame, Vec<DVec3>)> {
+        let anchors = Anchors::square(3.0);
+        (0..count)
+            .map(|f| {
+                let t = f as f64 / 30.0;
+                let sites: Vec<DVec3> = body_sites()
+                    .into_iter()
+                    .map(|p| p + DVec3::new(t - 1.0, 0.0, 0.0))
+                    .collect();
+                (PwdFrame::from_positions(t, &sites, &anchors), sites)
+            })
+            .collect()
+    }
+
+    fn max_error(pose: &Pose, sites: &[DVec3]) -> f64 {
+        SensorLayout::feet()
+            .site_joints()
+            .iter()
+            .zip(sites)
+            .map(|(&j, s)| (pose.joints[j] - *s).length())
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn exact_ranges_are_followed_to_the_millimetre_live_and_fixed_lag() {
+        for mode in [TrackerMode::Live, TrackerMode::FixedLag { delay_s: 0.2 }] {
+            let mut t = tracker(mode);
+            let frames = walking_frames(90);
+            let mut shown = 0;
+            for (f, (frame, _)) in frames.iter().enumerate() {
+                match t.step(0, frame) {
+                    Ok(pose) => {
+                        shown += 1;
+                        let g = (pose.t * 30.0).round() as usize;
+                        assert!(g <= f);
+                        if f >= 30 {
+                            assert!(max_error(&pose, &frames[g].1) < 0.005, "{mode:?} frame {f}");
+                            assert!(pose.valid.iter().filter(|v| **v).count() == 6);
+                            // The feet's height is what floor anchors see worst: their σ stays largest.
+                            assert!(pose.confidence > 0.4, "{}", pose.confidence);
+                        }
+                    }
+                    Err(SolveError::Delayed { .. }) => assert!(mode != TrackerMode::Live && f < 9),
+                    // The first pose waits for three agreeing placements of every site.
+                    Err(SolveError::NotEnoughData { .. }) => {
+                        assert!(f < CONFIRM_FRAMES - 1, "frame {f}");
+                        shown += 1;
+                    }
+                    Err(e) => panic!("{e}"),
+                }
+            }
+            shown += t.flush(0).len();
+            assert_eq!(shown, frames.len(), "{mode:?}: one pose per frame");
+            assert_eq!(
+                t.stats(0),
+                TrackerStats::default(),
+                "flush forgets the subject"
+            );
+        }
+    }
+
+    #[test]
+    fn beats_per_frame_multilateration_on_noisy_walks() {
+        let clip = demo(20.0);
+        let c = cfg(NoiseModel::paper());
+        let mut ml = MultilaterationSolver::new(SensorLayout::feet(), Anchors::square(3.0), 8);
+        let base = evaluate_clip(&clip, &mut ml, 0, &c);
+        let live = evaluate_clip(&clip, &mut tracker(TrackerMode::Live), 0, &c);
+        let lag = evaluate_clip(
+            &clip,
+            &mut tracker(TrackerMode::FixedLag { delay_s: 0.2 }),
+            0,
+            &c,
+        );
+        let (b, l, g) = (base.eee.unwrap(), live.eee.unwrap(), lag.eee.unwrap());
+        // Every frame has a pose but the first two, which confirm the sites' first placement.
+        assert_eq!(live.frames, clip.frame_count() - (CONFIRM_FRAMES - 1));
+        assert_eq!(lag.frames, clip.frame_count() - (CONFIRM_FRAMES - 1));
+        // Live: as accurate, far smoother; fixed-lag: clearly more accurate.
+        assert!(l <= b * 1.02, "live EEE {l} vs multilateration {b}");
+        assert!(
+            live.jerk.unwrap() <= base.jerk.unwrap() / 3.0,
+            "live jerk {:?} vs {:?}",
+            live.jerk,
+            base.jerk
+        );
+        assert!(g <= 0.85 * b, "fixed-lag EEE {g} vs multilateration {b}");
+        assert!(lag.gte.unwrap() < base.gte.unwrap());
+    }
+
+    #[test]
+    fn impossible_and_contradicting_ranges_are_rejected_counted_and_forgotten() {
+        let frames = walking_frames(60);
+        let mut clean = tracker(TrackerMode::Live);
+        let reference: Vec<Option<Pose>> =
+            frames.iter().map(|(f, _)| clean.step(0, f).ok()).collect();
+        let mut t = tracker(TrackerMode::Live);
+        for (k, (frame, sites)) in frames.iter().enumerate() {
+            let mut frame = frame.clone();
+            match k {
+                // Values no radio reports: thousands of kilometres, negative, not a number.
+                20 => frame.set(0, 1, 4_294_967.0),
+                21 => frame.set(2, 6, -1.0),
+                22 => frame.set(3, 7, f64::NAN),
+                _ => {}
+            }
+            // One range that contradicts the rest by two metres.
+            if k == 40 {
+                frame.set(0, 6, frame.get(0, 6).unwrap() + 2.0);
+            }
+            let Ok(pose) = t.step(0, &frame) else {
+                assert!(k < CONFIRM_FRAMES - 1 && reference[k].is_none());
+                continue;
+            };
+            if k < 10 {
+                continue; // settling after the first placement
+            } else if k < 40 {
+                // Implausible values never reach the filter: bit for bit the clean run (but for the
+                // frames' held-value memory, which a rejected value does not disturb).
+                assert!(max_error(&pose, sites) < 0.01, "frame {k}");
+                assert!(
+                    (pose.joints[0] - reference[k].as_ref().unwrap().joints[0]).length() < 0.01,
+                    "frame {k}"
+                );
+            } else {
+                assert!(
+                    max_error(&pose, sites) < 0.02,
+                    "frame {k}: {}",
+                    max_error(&pose, sites)
+                );
+            }
+        }
+        let stats = t.stats(0);
+        assert_eq!(stats.rejected_implausible, 3, "{stats:?}");
+        assert_eq!(stats.rejected_outliers, 1, "{stats:?}");
+        assert_eq!(stats.reinitialisations, 0);
+    }
+
+    #[test]
+    fn a_site_no_range_reaches_coasts_then_is_lost_then_found_again() {
+        let frames = walking_frames(90);
+        let mut t = tracker(TrackerMode::Live);
+        let l_wrist = 2; // site index in the `feet` layout
+        let joint = SensorLayout::feet().site_joints()[l_wrist];
+        let mut confidences = Vec::new();
+        for (k, (frame, sites)) in frames.iter().enumerate() {
+            let mut frame = frame.clone();
+            let dark = (30..60).contains(&k);
+            if dark {
+                for other in 0..frame.nodes() {
+                    if other != l_wrist {
+                        frame.clear(l_wrist, other);
+                    }
+                }
+            }
+            let Ok(pose) = t.step(0, &frame) else {
+                assert!(k < CONFIRM_FRAMES - 1);
+                continue;
+            };
+            let status = t.estimates(0).unwrap()[l_wrist].status;
+            if dark {
+                confidences.push(t.estimates(0).unwrap()[l_wrist].confidence());
+                let lost = k as f64 / 30.0 - 29.0 / 30.0 > 0.5 + 1e-9;
+                assert_eq!(status == SiteStatus::Lost, lost, "frame {k}: {status:?}");
+                assert_eq!(pose.valid[joint], !lost, "frame {k}");
+                if !lost {
+                    assert_eq!(status, SiteStatus::Coasting);
+                }
+            } else if k >= 60 + CONFIRM_FRAMES - 1 {
+                // Placed afresh once three frames that range it again agree.
+                assert_eq!(status, SiteStatus::Tracking);
+                assert!(max_error(&pose, sites) < 0.01, "frame {k}");
+            }
+        }
+        assert!(
+            confidences.windows(2).all(|w| w[1] <= w[0]),
+            "{confidences:?}"
+        );
+        assert_eq!(*confidences.last().unwrap(), 0.0);
+        assert_eq!(t.stats(0).sites_lost, 1);
+    }
+
+    #[test]
+    fn held_values_are_not_measurements_twice() {
+        let frames = walking_frames(4);
+        let mut t = tracker(TrackerMode::Live);
+        for (f, _) in &frames[..3] {
+            let _ = t.step(0, f);
+        }
+        let mut again = frames[2].0.clone();
+        again.t = frames[3].0.t;
+        let before = t.stats(0).held_repeats;
+        t.step(0, &again).unwrap();
+        // Every site–site and site–anchor pair of the last frame repeats the one before.
+        assert_eq!(t.stats(0).held_repeats - before, 15 + 18);
+        assert_eq!(t.estimates(0).unwrap()[0].status, SiteStatus::Coasting);
+    }
+
+    #[test]
+    fn settings_and_modes_are_checked() {
+        assert_eq!(TrackerMode::parse("live").unwrap(), TrackerMode::Live);
+        assert_eq!(
+            TrackerMode::parse("fixed-lag:0.3").unwrap(),
+            TrackerMode::FixedLag { delay_s: 0.3 }
+        );
+        assert!(
+            TrackerMode::parse("fixed-lag:-1")
+                .unwrap_err()
+                .contains("between")
+        );
+        assert!(TrackerMode::parse("smooth").is_err());
+        let s = TrackerSettings::parse_overrides("gate=8, site_accel=20").unwrap();
+        assert_eq!((s.gate, s.site_accel_m_s2), (8.0, 20.0));
+        assert!(
+            TrackerSettings::parse_overrides("gate=1")
+                .unwrap_err()
+                .contains("huber")
+        );
+        assert!(
+            TrackerSettings::parse_overrides("speed=1")
+                .unwrap_err()
+                .contains("unknown")
+        );
+        assert!(
+            TrackerSettings::parse_overrides("huber")
+                .unwrap_err()
+                .contains("KEY=VALUE")
+        );
+        assert!(
+            TrackerSettings::parse_overrides("root_accel=nan")
+                .unwrap_err()
+                .contains("root_accel")
+        );
+        let layout = SensorLayout::feet();
+        let mut t =
+            SiteTracker::new(layout, Anchors::square(3.0), TrackerSettings::default()).unwrap();
+        let wrong = PwdFrame::new(0.0, 4, &Anchors::square(3.0));
+        assert!(matches!(
+            t.step(0, &wrong),
+            Err(SolveError::WrongShape { .. })
+        ));
+        let empty = PwdFrame::new(0.0, 6, &Anchors::square(3.0));
+        assert!(matches!(
+            t.step(0, &empty),
+            Err(SolveError::NotEnoughData { .. })
+        ));
+    }
+}
