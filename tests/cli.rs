@@ -748,3 +748,60 @@ fn drive_writes_an_animated_rig_a_bvh_and_the_documented_report() {
         stderr(&o)
     );
 }
+
+#[test]
+fn the_site_tracker_is_a_solver_of_its_own_and_its_settings_are_checked() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("r.json");
+    let eee = |args: &[&str]| {
+        let mut all = vec!["eval", "--noise", "paper", "--json", out.to_str().unwrap()];
+        all.extend_from_slice(args);
+        let o = run(&all);
+        assert!(o.status.success(), "{args:?}: {}", stderr(&o));
+        let r = json(&out);
+        assert_eq!(r["solver_output"], "sites", "{args:?}");
+        assert!(r["pe_cm"].is_null());
+        (
+            r["eee_cm"].as_f64().unwrap(),
+            r["jerk_km_s3"].as_f64().unwrap(),
+        )
+    };
+    let (per_frame, per_frame_jerk) = eee(&["--solver", "multilateration"]);
+    let (live, live_jerk) = eee(&["--solver", "track"]);
+    let (lag, _) = eee(&["--solver", "track", "--smoothing", "fixed-lag"]);
+    // On the demo walk under the paper's noise: no less accurate live and far smoother; fixed-lag better.
+    assert!(live <= per_frame * 1.02, "live {live} vs {per_frame}");
+    assert!(
+        live_jerk < per_frame_jerk / 3.0,
+        "{live_jerk} vs {per_frame_jerk}"
+    );
+    assert!(lag < 0.85 * per_frame, "fixed-lag {lag} vs {per_frame}");
+    // Overrides change it; unknown or contradictory ones are refused with the reason.
+    let (loose, _) = eee(&[
+        "--solver",
+        "track",
+        "--tracker",
+        "site_accel=40,root_accel=20",
+    ]);
+    assert!(loose != live);
+    for (bad, says) in [
+        ("speed=3", "unknown tracker setting `speed`"),
+        ("gate=1", "must exceed `huber`"),
+        ("root_accel=-1", "root_accel"),
+    ] {
+        let o = run(&["eval", "--solver", "track", "--tracker", bad]);
+        assert!(
+            !o.status.success() && stderr(&o).contains(says),
+            "{bad}: {}",
+            stderr(&o)
+        );
+    }
+    if cfg!(feature = "wip-runtime") {
+        let o = run(&["eval", "--solver", "wip", "--fusion-measure", "radar"]);
+        assert!(
+            !o.status.success() && stderr(&o).contains("--fusion-measure must be"),
+            "{}",
+            stderr(&o)
+        );
+    }
+}
