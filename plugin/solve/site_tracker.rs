@@ -548,7 +548,12 @@ impl SiteTracker {
             }
             None => 0.0,
         };
-        track.last_t = Some(t);
+        // A frame older than the last one is filtered as if it were simultaneous with it.
+        track.last_t = Some(
+            track
+                .last_t
+                .map_or(t, |prev| if t < prev { prev } else { t }),
+        );
 
         // Which ranges are plausible, and which of those are new measurements (the filter uses only
         // these; placements use every plausible one, held or not).
