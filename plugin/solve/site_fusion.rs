@@ -2,18 +2,22 @@
 //!
 //! A learned model trained on one lab's motion shrinks what it sees towards the poses it knows: with exact
 //! ranges the shipped WiP-H still puts its end-effectors ~5 cm from where the ranges say they are, and on a
-//! second lab's motion its sites are further off than least-squares multilateration of the same ranges
-//! (the model card gives the measurements). Each frame, every fully ranged site is placed by least squares
-//! over all its ranges ([`super::multilateration`]), and [`measure_sites`] says how well the ranges fix it
-//! (an information matrix: the range directions, scaled by the frame's range residual).
-//! [`SiteFusion::fuse`] then combines each site of the model's pose with that measurement as two Gaussian
-//! estimates — the model's with a fixed, isotropic uncertainty ([`SiteFusion::network_sigma_m`]) — so
-//! clean ranges win outright, noisy ranges move a site only along the directions they constrain well, and
-//! an unmeasured site keeps the model's place. The root
-//! site's correction moves the whole body; every other site's spreads along its limb (see [`SiteLimb`]).
+//! second lab's motion its sites are further off than geometry alone places them (the model card gives
+//! the measurements). Each site's measurement is a position with an information matrix ([`MeasuredSite`]):
+//! by default the site tracker's estimate and its inverse covariance
+//! ([`super::site_tracker::SiteEstimate::as_measurement`]); otherwise each frame's own least-squares
+//! placement ([`super::multilateration`]) with the information [`measure_sites`] gives it (the range
+//! directions, scaled by the frame's range residual). [`SiteFusion::fuse`] combines each site of the
+//! model's pose with its measurement as two Gaussian estimates — the model's isotropic, with the σ that
+//! [`NetworkError`] estimates from how far the model's sites have lately been from the measurements
+//! (or a fixed one) — so firm measurements win, noisy ones move a site only along the directions they
+//! constrain well, a model that keeps missing its measurements loses to them, and an unmeasured site keeps
+//! the model's place. The root site's correction moves the whole body; every other site's spreads along
+//! its limb (see [`SiteLimb`]).
 //!
-//! Fusion runs on each raw pose, before smoothing: the smoother then removes the measurement noise that the
-//! fused sites carry (fused poses are noisier frame to frame and more accurate once smoothed).
+//! Per-frame placements fuse with each raw pose, before smoothing (the smoother then removes the
+//! measurement noise the fused sites carry); the tracker's estimates, smooth already, fuse with the
+//! smoothed pose.
 
 use super::multilateration::{Placement, outer};
 use crate::skeleton::SensorLayout;
