@@ -2,46 +2,16 @@
 //! multilateration of the same frames, on one core.
 //!
 //! The built-in demo walk (20 s at 30 fps) through the simulator with the paper's noise is assembled into
-//! frames once; each run then steps every frame through a fresh solver. Median of `WIP_BENCH_RUNS`
+//! frames once (the WiP benchmark's `demo_frames`, hence the `wip-runtime` feature); each run then steps
+//! every frame through a fresh solver. Median of `WIP_BENCH_RUNS`
 //! (default 7) runs. `cargo bench --bench site_tracker`
 
 use std::hint::black_box;
 use std::time::Instant;
-use wip_mocap::assemble::FrameAssembler;
-use wip_mocap::motion::demo::demo_bvh;
-use wip_mocap::motion::{ClipOptions, clip_from_bvh};
 use wip_mocap::pwd::PwdFrame;
-use wip_mocap::sim::{NoiseModel, SimConfig, simulate};
 use wip_mocap::skeleton::{Anchors, SensorLayout};
+use wip_mocap::solve::wip::bench::demo_frames;
 use wip_mocap::solve::{MultilaterationSolver, SiteTracker, Solver, TrackerMode, TrackerSettings};
-
-fn frames() -> Vec<PwdFrame> {
-    let mut clip =
-        clip_from_bvh(&demo_bvh(20.0), "demo", "<demo>", &ClipOptions::default()).expect("demo");
-    let anchors = Anchors::square(3.0);
-    let c = anchors.centroid();
-    clip.center_at(c.x, c.z);
-    let cfg = SimConfig {
-        layout: SensorLayout::feet(),
-        anchors: anchors.clone(),
-        noise: NoiseModel::paper(),
-        seed: 0,
-    };
-    let samples = simulate(&clip, &cfg);
-    let mut asm = FrameAssembler::new(6, anchors, 0.2);
-    let mut next = 0;
-    (0..clip.frame_count())
-        .map(|f| {
-            let t = f as f64 / clip.fps;
-            while next < samples.len() && samples[next].t <= t + 1e-9 {
-                asm.push(&samples[next])
-                    .expect("simulated samples are valid");
-                next += 1;
-            }
-            asm.frame_at(t + 1e-9)
-        })
-        .collect()
-}
 
 fn time(frames: &[PwdFrame], runs: usize, make: impl Fn() -> Box<dyn Solver>) -> f64 {
     let mut per_frame: Vec<f64> = (0..runs)
@@ -64,7 +34,7 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(7);
-    let frames = frames();
+    let frames = demo_frames(&SensorLayout::feet(), &Anchors::square(3.0), 600, 0);
     let tracker = |mode: TrackerMode| {
         move || -> Box<dyn Solver> {
             let settings = TrackerSettings {
