@@ -7,6 +7,14 @@
 use crate::skeleton::Anchors;
 use glam::DVec3;
 
+/// The longest range any UWB radio reports, metres; a longer one is corrupt.
+pub const MAX_RANGE_M: f64 = 300.0;
+
+/// Whether a distance could have come from a radio: finite, not negative, at most [`MAX_RANGE_M`].
+pub fn plausible_range(d: f64) -> bool {
+    d.is_finite() && (0.0..=MAX_RANGE_M).contains(&d)
+}
+
 /// One synchronous PWD matrix over `sites + anchors` nodes (sites first, then anchors `o, x, z`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct PwdFrame {

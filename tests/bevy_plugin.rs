@@ -13,7 +13,9 @@ use wip_mocap::motion::{Clip, ClipOptions, clip_from_bvh};
 use wip_mocap::pwd::PwdFrame;
 use wip_mocap::sim::{NoiseModel, SimConfig};
 use wip_mocap::skeleton::{Anchors, SensorLayout};
-use wip_mocap::solve::{MdsProcrustes, Pose, Reconstructs, SolveError, Solver, SubjectId};
+use wip_mocap::solve::{
+    MdsProcrustes, Pose, Reconstructs, SolveError, Solver, SubjectId, TrackerSettings,
+};
 
 const STEP: f64 = 1.0 / 60.0;
 
@@ -109,7 +111,7 @@ fn a_simulated_subject_follows_the_truth_with_mds_the_site_tracker_and_the_wip_m
     for (solver, tolerance_cm, pause_ms) in [
         (SubjectSolver::Mds, 4.0, 3),
         // Tuned for UWB noise, the tracker trails clean ranges by a few centimetres.
-        (SubjectSolver::Track, 6.0, 3),
+        (SubjectSolver::Track(TrackerSettings::default()), 6.0, 3),
         (SubjectSolver::BuiltinWip, 15.0, 15),
     ] {
         let mut app = app();
@@ -143,7 +145,7 @@ fn a_simulated_subject_follows_the_truth_with_mds_the_site_tracker_and_the_wip_m
         let pose = app.world().get::<MocapPose>(subject).unwrap();
         assert!(pose.latency_s >= 0.0 && pose.latency_s < 1.0);
         match solver {
-            SubjectSolver::Mds | SubjectSolver::Track => {
+            SubjectSolver::Mds | SubjectSolver::Track(_) => {
                 assert_eq!(pose.valid.iter().filter(|v| **v).count(), 6)
             }
             _ => assert!(pose.valid.iter().all(|v| *v)),

@@ -26,9 +26,10 @@ pub enum SubjectSolver {
     Wip(Handle<WipModelAsset>),
     /// Classical MDS + Procrustes on the anchors (sites only; no model).
     Mds,
-    /// The site tracker ([`crate::solve::site_tracker`]): every sensor site from the ranges alone, with
-    /// its uncertainty, on any layout (sites only; no model; settings in [`MocapSettings::tracker`]).
-    Track,
+    /// The site tracker ([`crate::solve::site_tracker`]) with these settings: every sensor site from the
+    /// ranges alone, with its uncertainty, on any layout (sites only; no model; live or fixed-lag as the
+    /// settings' `mode` says).
+    Track(crate::solve::TrackerSettings),
     /// Anything implementing [`Solver`]; `name` tells workers apart.
     Custom {
         /// A stable name: subjects with the same name share one worker (and batch).
@@ -45,7 +46,7 @@ impl std::fmt::Debug for SubjectSolver {
             Self::BuiltinWipSi => f.write_str("BuiltinWipSi"),
             Self::Wip(h) => write!(f, "Wip({h:?})"),
             Self::Mds => f.write_str("Mds"),
-            Self::Track => f.write_str("Track"),
+            Self::Track(s) => write!(f, "Track({:?})", s.mode),
             Self::Custom { name, .. } => write!(f, "Custom({name})"),
         }
     }
@@ -173,8 +174,6 @@ pub struct MocapSettings {
     /// [`crate::solve::TrackerSettings::for_fusion`]; its mode follows `smoothing`), or, with `None`,
     /// each frame's own multilateration.
     pub site_tracker: Option<crate::solve::TrackerSettings>,
-    /// What [`SubjectSolver::Track`] runs (live or fixed-lag as its `mode` says).
-    pub tracker: crate::solve::TrackerSettings,
 }
 
 impl Default for MocapSettings {
@@ -188,7 +187,6 @@ impl Default for MocapSettings {
             smoothing: Some(crate::solve::smoothing::Smoothing::default()),
             site_fusion: Some(crate::solve::site_fusion::SiteFusion::default()),
             site_tracker: Some(crate::solve::TrackerSettings::for_fusion()),
-            tracker: crate::solve::TrackerSettings::default(),
         }
     }
 }
@@ -353,8 +351,8 @@ fn spawn_worker(
     };
     Some(match solver {
         SubjectSolver::Mds => SolverWorker::spawn(Box::new(MdsProcrustes::new(layout, anchors))),
-        SubjectSolver::Track => {
-            let tracker = settings.tracker;
+        SubjectSolver::Track(tracker) => {
+            let tracker = *tracker;
             SolverWorker::spawn_with("track", Reconstructs::SitesOnly, move || {
                 crate::solve::SiteTracker::new(layout, anchors, tracker)
                     .map(|s| Box::new(s) as Box<dyn Solver>)
@@ -388,7 +386,8 @@ fn solver_name(solver: &SubjectSolver) -> String {
         SubjectSolver::BuiltinWipSi => "builtin:wip-si".into(),
         SubjectSolver::Wip(h) => format!("asset:{:?}", h.id()),
         SubjectSolver::Mds => "mds".into(),
-        SubjectSolver::Track => "track".into(),
+        // Subjects share a worker only when they share the settings.
+        SubjectSolver::Track(s) => format!("track:{s:?}"),
         SubjectSolver::Custom { name, .. } => format!("custom:{name}"),
     }
 }

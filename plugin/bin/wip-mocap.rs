@@ -235,8 +235,8 @@ struct RuntimeArgs {
     /// settings) or `multilateration` (each frame's own least squares).
     #[arg(long, default_value = "track")]
     fusion_measure: String,
-    /// Site tracker settings, as `KEY=VALUE,...` over the defaults (for `--solver track`; for site
-    /// fusion they replace its faster-following settings, `TrackerSettings::for_fusion`): anchor_sigma,
+    /// Site tracker settings, as `KEY=VALUE,...` over the tracker's defaults (`--solver track`) or over
+    /// site fusion's faster-following ones (`TrackerSettings::for_fusion`, with a WiP solver): anchor_sigma,
     /// site_sigma (metres), root_accel, site_accel (m/s²), huber, nlos_huber, gate (normalised
     /// innovations), max_range (m), lost_after, coast_decay (s), reinit_after (frames). `--solver track`
     /// is live unless `--smoothing fixed-lag[:S]`.
@@ -423,7 +423,7 @@ fn make_solver(name: &str, cfg: &EvalConfig, rt: &RuntimeArgs) -> Result<Box<dyn
             8,
         ))),
         "track" => {
-            let mut settings = TrackerSettings::parse_overrides(&rt.tracker)?;
+            let mut settings = TrackerSettings::default().with_overrides(&rt.tracker)?;
             settings.mode = if rt.smoothing.trim().starts_with("fixed-lag") {
                 TrackerMode::parse(&rt.smoothing)?
             } else {
@@ -454,8 +454,7 @@ fn make_wip(name: &str, cfg: &EvalConfig, rt: &RuntimeArgs) -> Result<Box<dyn So
         opts.site_fusion = wip_mocap::solve::site_fusion::SiteFusion::parse(fusion)?;
     }
     opts.site_tracker = match rt.fusion_measure.as_str() {
-        "track" if rt.tracker.trim().is_empty() => Some(TrackerSettings::for_fusion()),
-        "track" => Some(TrackerSettings::parse_overrides(&rt.tracker)?),
+        "track" => Some(TrackerSettings::for_fusion().with_overrides(&rt.tracker)?),
         "multilateration" => None,
         other => {
             return Err(format!(

@@ -108,21 +108,10 @@ impl Solver for MdsProcrustes {
             });
         }
         let state = self.states.entry(subject).or_default();
-        let site_joints = self.layout.site_joints();
         let make_pose = |sites: &[DVec3], confidence: f32, anchored: bool| {
-            let mut joints = vec![sites[0]; self.layout.joints.len()];
-            let mut valid = vec![false; joints.len()];
-            for (k, &j) in site_joints.iter().enumerate() {
-                joints[j] = sites[k];
-                valid[j] = true;
-            }
-            Pose {
-                t: frame.t,
-                joints,
-                valid,
-                confidence,
-                world_anchored: anchored,
-            }
+            let known: Vec<Option<DVec3>> = sites.iter().copied().map(Some).collect();
+            Pose::of_sites(frame.t, &self.layout, &known, confidence, anchored)
+                .expect("MDS places every site")
         };
         let measured = frame.measured_pairs();
         if measured == 0 {

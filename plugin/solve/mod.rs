@@ -49,6 +49,36 @@ pub struct Pose {
     pub world_anchored: bool,
 }
 
+impl Pose {
+    /// A pose of the sensor sites only: `sites[k]` is site `k`'s position (in `layout`'s site order), `None`
+    /// where it is not known. Every other joint holds the first known site, a finite placeholder, and is
+    /// invalid. `None` when no site is known.
+    pub fn of_sites(
+        t: f64,
+        layout: &crate::skeleton::SensorLayout,
+        sites: &[Option<DVec3>],
+        confidence: f32,
+        world_anchored: bool,
+    ) -> Option<Self> {
+        let placeholder = sites.iter().flatten().next().copied()?;
+        let mut joints = vec![placeholder; layout.joints.len()];
+        let mut valid = vec![false; joints.len()];
+        for (site, j) in sites.iter().zip(layout.site_joints()) {
+            if let Some(p) = site {
+                joints[j] = *p;
+                valid[j] = true;
+            }
+        }
+        Some(Self {
+            t,
+            joints,
+            valid,
+            confidence,
+            world_anchored,
+        })
+    }
+}
+
 /// Why a solver produced no pose.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SolveError {

@@ -256,7 +256,7 @@ impl super::Solver for MultilaterationSolver {
             .mask
             .iter()
             .zip(&frame.distances)
-            .map(|(&m, d)| m && d.is_finite() && *d >= 0.0)
+            .map(|(&m, &d)| m && crate::pwd::plausible_range(d))
             .collect();
         let placed = place_sites(&frame.distances, &ok, ns, &self.anchors, &self.settings);
         let previous = self
@@ -268,29 +268,15 @@ impl super::Solver for MultilaterationSolver {
                 *slot = Some(p);
             }
         }
-        let Some(root) = previous.iter().flatten().next().copied() else {
-            return Err(super::SolveError::NotEnoughData {
+        let fresh = placed.placed.iter().filter(|&&p| p).count();
+        let confidence = fresh as f32 / ns as f32;
+        super::Pose::of_sites(frame.t, &self.layout, previous, confidence, true).ok_or(
+            super::SolveError::NotEnoughData {
                 subject,
                 measured: frame.measured_pairs(),
                 t: frame.t,
-            });
-        };
-        let mut joints = vec![root; self.layout.joints.len()];
-        let mut valid = vec![false; joints.len()];
-        for (site, &j) in previous.iter().zip(&self.layout.site_joints()) {
-            if let Some(p) = site {
-                joints[j] = *p;
-                valid[j] = true;
-            }
-        }
-        let fresh = placed.placed.iter().filter(|&&p| p).count();
-        Ok(super::Pose {
-            t: frame.t,
-            joints,
-            valid,
-            confidence: fresh as f32 / ns as f32,
-            world_anchored: true,
-        })
+            },
+        )
     }
 }
 

@@ -168,7 +168,7 @@ impl Default for TrackerSettings {
             huber: 1.5,
             nlos_huber: 1.0,
             gate: 4.0,
-            max_range_m: 300.0,
+            max_range_m: crate::pwd::MAX_RANGE_M,
             lost_after_s: 0.5,
             coast_decay_s: 0.3,
             reinit_after_frames: 8,
@@ -189,11 +189,11 @@ impl TrackerSettings {
         }
     }
 
-    /// The defaults with `KEY=VALUE` overrides separated by commas (the CLI's `--tracker`): `anchor_sigma`,
-    /// `site_sigma`, `root_accel`, `site_accel`, `huber`, `nlos_huber`, `gate`, `max_range`, `lost_after`,
-    /// `coast_decay`, `reinit_after`. An empty text gives the defaults.
-    pub fn parse_overrides(text: &str) -> Result<Self, String> {
-        let mut s = Self::default();
+    /// These settings with `KEY=VALUE` overrides separated by commas (the CLI's `--tracker`):
+    /// `anchor_sigma`, `site_sigma`, `root_accel`, `site_accel`, `huber`, `nlos_huber`, `gate`,
+    /// `max_range`, `lost_after`, `coast_decay`, `reinit_after`. An empty text changes nothing.
+    pub fn with_overrides(self, text: &str) -> Result<Self, String> {
+        let mut s = self;
         for item in text.split(',').map(str::trim).filter(|i| !i.is_empty()) {
             let (key, value) = item
                 .split_once('=')
@@ -514,21 +514,20 @@ impl SiteTracker {
             .collect()
     }
 
-    fn accel(&self, site: usize) -> f64 {
-        if site == 0 {
-            self.settings.root_accel_m_s2
-        } else {
-            self.settings.site_accel_m_s2
-        }
-    }
-
     /// Runs the filter over one frame and records the step.
     fn filter_frame(&mut self, subject: SubjectId, frame: &PwdFrame) {
         let ns = self.layout.sites.len();
         let n = frame.nodes();
         let anchors = self.anchors.positions;
         let s = self.settings;
-        let accel: Vec<f64> = (0..ns).map(|i| self.accel(i)).collect();
+        // The root site (the pelvis) moves more smoothly than the limbs' sites.
+        let accel = |site: usize| {
+            if site == 0 {
+                s.root_accel_m_s2
+            } else {
+                s.site_accel_m_s2
+            }
+        };
         let track = self.subjects.entry(subject).or_default();
         if track.sites.len() != ns {
             track.sites = vec![None; ns];
@@ -585,7 +584,14 @@ impl SiteTracker {
                 }
             }
         }
-        track.previous = Some((frame.distances.clone(), frame.mask.clone()));
+        // Kept for the next frame's held-value test; the buffers are reused.
+        match &mut track.previous {
+            Some((d, m)) => {
+                d.clone_from(&frame.distances);
+                m.clone_from(&frame.mask);
+            }
+            None => track.previous = Some((frame.distances.clone(), frame.mask.clone())),
+        }
         let range = |i: usize, j: usize| usable[i * n + j].then(|| frame.distances[i * n + j]);
 
         // Predict.
@@ -602,7 +608,7 @@ impl SiteTracker {
                 1.0
             };
             let fm = transition(dt, decay);
-            let q = process_noise(dt, accel[i]);
+            let q = process_noise(dt, accel(i));
             f.x = mat_vec(&fm, &f.x);
             f.p = add(&mat_mul(&mat_mul(&fm, &f.p), &transpose(&fm)), &q);
             symmetrise(&mut f.p);
@@ -789,30 +795,15 @@ impl SiteTracker {
             .collect()
     }
 
-    fn pose_of(&self, t: f64, estimates: &[SiteEstimate]) -> Pose {
-        let site_joints = self.layout.site_joints();
-        let root = estimates
+    /// The pose of `estimates` shown at `t`; `None` when every site is lost.
+    fn pose_of(&self, t: f64, estimates: &[SiteEstimate]) -> Option<Pose> {
+        let sites: Vec<Option<DVec3>> = estimates
             .iter()
-            .find(|e| e.status != SiteStatus::Lost)
-            .map(|e| e.position)
-            .unwrap_or_else(|| self.anchors.centroid());
-        let mut joints = vec![root; self.layout.joints.len()];
-        let mut valid = vec![false; joints.len()];
-        for (e, &j) in estimates.iter().zip(&site_joints) {
-            if e.status != SiteStatus::Lost {
-                joints[j] = e.position;
-                valid[j] = true;
-            }
-        }
+            .map(|e| (e.status != SiteStatus::Lost).then_some(e.position))
+            .collect();
         let confidence = estimates.iter().map(SiteEstimate::confidence).sum::<f32>()
             / estimates.len().max(1) as f32;
-        Pose {
-            t,
-            joints,
-            valid,
-            confidence,
-            world_anchored: true,
-        }
+        Pose::of_sites(t, &self.layout, &sites, confidence, true)
     }
 }
 
@@ -908,23 +899,19 @@ impl Solver for SiteTracker {
             // `due` itself goes too: the next call shows a later frame.
             track.history.pop_front();
         }
-        if estimates.iter().all(|e| e.status == SiteStatus::Lost) {
-            track.shown = estimates;
-            return Err(SolveError::NotEnoughData {
-                subject,
-                measured: frame.measured_pairs(),
-                t: frame.t,
-            });
-        }
         let pose = self.pose_of(shown_t, &estimates);
         self.subjects.get_mut(&subject).expect("exists").shown = estimates;
-        Ok(pose)
+        pose.ok_or(SolveError::NotEnoughData {
+            subject,
+            measured: frame.measured_pairs(),
+            t: frame.t,
+        })
     }
 
     fn flush(&mut self, subject: SubjectId) -> Vec<Pose> {
         self.flush_estimates(subject)
             .into_iter()
-            .map(|(t, e)| self.pose_of(t, &e))
+            .filter_map(|(t, e)| self.pose_of(t, &e))
             .collect()
     }
 }
@@ -1277,28 +1264,27 @@ mod tests {
                 .contains("between")
         );
         assert!(TrackerMode::parse("smooth").is_err());
-        let s = TrackerSettings::parse_overrides("gate=8, site_accel=20").unwrap();
+        let s = TrackerSettings::default()
+            .with_overrides("gate=8, site_accel=20")
+            .unwrap();
         assert_eq!((s.gate, s.site_accel_m_s2), (8.0, 20.0));
-        assert!(
-            TrackerSettings::parse_overrides("gate=1")
-                .unwrap_err()
-                .contains("huber")
+        // Overrides apply to the settings they are given, not to the defaults.
+        let f = TrackerSettings::for_fusion()
+            .with_overrides("gate=8")
+            .unwrap();
+        assert_eq!(
+            (f.gate, f.root_accel_m_s2),
+            (8.0, TrackerSettings::for_fusion().root_accel_m_s2)
         );
-        assert!(
-            TrackerSettings::parse_overrides("speed=1")
-                .unwrap_err()
-                .contains("unknown")
-        );
-        assert!(
-            TrackerSettings::parse_overrides("huber")
-                .unwrap_err()
-                .contains("KEY=VALUE")
-        );
-        assert!(
-            TrackerSettings::parse_overrides("root_accel=nan")
-                .unwrap_err()
-                .contains("root_accel")
-        );
+        for (bad, says) in [
+            ("gate=1", "huber"),
+            ("speed=1", "unknown"),
+            ("huber", "KEY=VALUE"),
+            ("root_accel=nan", "root_accel"),
+        ] {
+            let err = TrackerSettings::default().with_overrides(bad).unwrap_err();
+            assert!(err.contains(says), "{bad}: {err}");
+        }
         let layout = SensorLayout::feet();
         let mut t =
             SiteTracker::new(layout, Anchors::square(3.0), TrackerSettings::default()).unwrap();

@@ -3,7 +3,7 @@
 use super::backend::{self, ActiveBackend};
 use super::contract::{Contract, Variant};
 use super::{WipError, WipModel, WipOptions};
-use crate::pwd::PwdFrame;
+use crate::pwd::{PwdFrame, plausible_range};
 use crate::skeleton::{Anchors, SMPL24_NAMES, SensorLayout};
 use crate::solve::multilateration::{Multilateration, place_sites};
 use crate::solve::site_fusion::{MeasuredSite, NetworkError, SiteLimb, measure_sites};
@@ -30,14 +30,6 @@ pub struct StepTiming {
 
 /// Two poses less than this apart show the same frame (half a frame at 30 Hz), seconds.
 const SAME_FRAME_S: f64 = 1.0 / 60.0;
-
-/// The longest range any UWB radio reports, metres; a longer one is corrupt.
-const MAX_RANGE_M: f64 = 300.0;
-
-/// Whether a distance could have come from a radio: finite, not negative, within [`MAX_RANGE_M`].
-fn plausible(d: f64) -> bool {
-    d.is_finite() && (0.0..=MAX_RANGE_M).contains(&d)
-}
 
 /// The first pelvis–head range that can start a subject's scale is shorter than this, metres.
 const MAX_FIRST_SCALE_M: f64 = 5.0;
@@ -100,10 +92,7 @@ struct Prepared {
     /// The sites placed from this frame's ranges, or the site tracker's estimates (empty without site
     /// fusion).
     measured: MeasuredSites,
-    /// Whether `measured` fuses with the pose after smoothing (the site tracker's estimates) rather than
-    /// with the raw pose (each frame's multilateration).
-    measured_smoothed: bool,
-    /// The time the tracker's estimates show (fixed-lag: `delay_s` before the frame).
+    /// The time the site tracker's estimates show (fixed-lag: `delay_s` before the frame).
     measured_t: f64,
 }
 
@@ -309,7 +298,7 @@ impl WipSolver {
         &mut self,
         subject: SubjectId,
         frame: &PwdFrame,
-    ) -> Result<Option<(f32, MeasuredSites, bool, f64)>, SolveError> {
+    ) -> Result<Option<(f32, MeasuredSites, f64)>, SolveError> {
         let (m, ns, w) = (
             self.contract.measured(),
             self.contract.sites(),
@@ -362,9 +351,9 @@ impl WipSolver {
                 } else if i >= ns && j >= ns {
                     d[k] = self.anchor_pwd[i - ns][j - ns];
                     ok[k] = true;
-                } else if valid && plausible(v) {
+                } else if valid && plausible_range(v) {
                     let other = frame.distances[j * m + i];
-                    if plausible(other) {
+                    if plausible_range(other) {
                         d[k] = v;
                         ok[k] = true;
                     } else if i < j {
@@ -439,8 +428,8 @@ impl WipSolver {
         let confidence = (measured as f32 / self.measured_pairs_total() as f32).min(1.0);
         self.rejected_scale += u64::from(scale_rejected);
         Ok(Some(match tracked {
-            Some((tracked, shown_t)) => (confidence, tracked, true, shown_t),
-            None => (confidence, sites, false, frame.t),
+            Some((tracked, shown_t)) => (confidence, tracked, shown_t),
+            None => (confidence, sites, frame.t),
         }))
     }
 
@@ -605,7 +594,7 @@ impl Solver for WipSolver {
             .into_iter()
             .map(|mut p| {
                 // The tracker's held-back frames fuse with the smoother's, frame by frame.
-                if let Some((_, e)) = held.iter().find(|(t, _)| (t - p.t).abs() < 1e-6) {
+                if let Some((_, e)) = held.iter().find(|(t, _)| (t - p.t).abs() < SAME_FRAME_S) {
                     let measured: MeasuredSites =
                         e.iter().map(SiteEstimate::as_measurement).collect();
                     self.fuse(&mut p.joints, &measured, &mut state.network_error, p.t);
@@ -657,7 +646,7 @@ impl Solver for WipSolver {
                         t: frame.t,
                     }));
                 }
-                Ok(Some((confidence, measured, measured_smoothed, measured_t))) => {
+                Ok(Some((confidence, measured, measured_t))) => {
                     let st = &self.subjects[subject];
                     self.in_prev.extend_from_slice(&st.prev);
                     self.in_meas.extend_from_slice(&st.meas);
@@ -670,7 +659,6 @@ impl Solver for WipSolver {
                         t: frame.t,
                         confidence,
                         measured,
-                        measured_smoothed,
                         measured_t,
                     });
                 }
@@ -775,47 +763,37 @@ impl WipSolver {
                 ) * s
             })
             .collect();
-        // Fusion runs on the raw pose before smoothing, or — with the tracker's fixed-lag estimates — on
-        // the smoothed pose of the frame they both show.
+        // Each frame's multilateration fuses with the raw pose, before smoothing; the tracker's estimates,
+        // smooth already, with the pose that smoothing shows, when they show the same frame (always, with
+        // regular frames; fixed-lag, both show the frame `delay_s` old).
         let mut error = std::mem::take(&mut state.network_error);
-        if !p.measured_smoothed {
+        let tracked = self.tracker.is_some();
+        if !tracked {
             self.fuse(&mut raw, &p.measured, &mut error, p.t);
         }
         let state = self.subjects.get_mut(&p.subject).expect("prepared subject");
-        let smoothed = self.opts.smoothing.map(|settings| {
-            (
-                settings,
-                state.smoother.filter(&settings, p.t, &raw, p.confidence),
-            )
-        });
-        let out = match smoothed {
-            None => {
-                if p.measured_smoothed {
-                    self.fuse(&mut raw, &p.measured, &mut error, p.t);
-                }
-                Ok(self.make_pose(&raw, p.t, p.confidence))
-            }
-            Some((_, Some(mut smoothed))) => {
-                // Fixed-lag: the tracker and the smoother each show a frame `delay_s` old; fuse only when
-                // it is the same frame (always, with regular frames).
-                if p.measured_smoothed && (smoothed.t - p.measured_t).abs() < SAME_FRAME_S {
-                    self.fuse(&mut smoothed.joints, &p.measured, &mut error, smoothed.t);
-                }
-                Ok(self.make_pose(&smoothed.joints, smoothed.t, smoothed.confidence))
-            }
-            Some((settings, None)) => Err(SolveError::Delayed {
-                subject: p.subject,
-                t: p.t,
-                delay_s: settings.delay_s(),
-            }),
+        let mut shown = match self.opts.smoothing {
+            None => Ok((raw, p.t, p.confidence)),
+            Some(settings) => state
+                .smoother
+                .filter(&settings, p.t, &raw, p.confidence)
+                .map(|s| (s.joints, s.t, s.confidence))
+                .ok_or(SolveError::Delayed {
+                    subject: p.subject,
+                    t: p.t,
+                    delay_s: settings.delay_s(),
+                }),
         };
+        if let Ok((nodes, t, _)) = &mut shown {
+            if tracked && (*t - p.measured_t).abs() < SAME_FRAME_S {
+                self.fuse(nodes, &p.measured, &mut error, *t);
+            }
+        }
+        let out = shown.map(|(nodes, t, confidence)| self.make_pose(&nodes, t, confidence));
         let state = self.subjects.get_mut(&p.subject).expect("prepared subject");
         state.network_error = error;
         let out = out?;
-        self.subjects
-            .get_mut(&p.subject)
-            .expect("prepared subject")
-            .last = Some(out.clone());
+        state.last = Some(out.clone());
         Ok(out)
     }
 }
