@@ -784,10 +784,11 @@ impl WipSolver {
                     delay_s: settings.delay_s(),
                 }),
         };
-        if let Ok((nodes, t, _)) = &mut shown {
-            if tracked && (*t - p.measured_t).abs() < SAME_FRAME_S {
-                self.fuse(nodes, &p.measured, &mut error, *t);
-            }
+        if let Ok((nodes, t, _)) = &mut shown
+            && tracked
+            && (*t - p.measured_t).abs() < SAME_FRAME_S
+        {
+            self.fuse(nodes, &p.measured, &mut error, *t);
         }
         let out = shown.map(|(nodes, t, confidence)| self.make_pose(&nodes, t, confidence));
         let state = self.subjects.get_mut(&p.subject).expect("prepared subject");
