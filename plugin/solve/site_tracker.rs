@@ -125,8 +125,9 @@ impl TrackerMode {
     }
 }
 
-/// The tracker's settings. The defaults were chosen on simulated Bandai Namco dataset 1 (the WiP models'
-/// training lab) under the paper's noise, never on a lab the tracker is reported for. The range σ exceed
+/// The tracker's settings. The defaults were swept on simulated Bandai Namco dataset 1 (the WiP models'
+/// training lab) under the paper's and the realistic noise; `nlos_huber` was then set between what that
+/// lab and CMU favoured. The range σ exceed
 /// the paper noise's per-frame 6.7 cm because its errors are correlated over five frames: each frame
 /// carries less new information than an independent range would.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -180,7 +181,8 @@ impl Default for TrackerSettings {
 impl TrackerSettings {
     /// The settings WiP's site fusion measures with: the defaults, but following faster (process noise
     /// 2 m/s² at the root, 12 m/s² elsewhere). Under a learned model the network's pose and its smoothing
-    /// supply the smoothness; fusion's measurements must above all not lag.
+    /// supply the smoothness; fusion's measurements must above all not lag. (Chosen over the defaults on
+    /// CMU motion, where live fusion with them lost to per-frame fusion.)
     pub fn for_fusion() -> Self {
         Self {
             root_accel_m_s2: 2.0,
