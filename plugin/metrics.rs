@@ -1,4 +1,4 @@
-//! Evaluation metrics, as defined in the project's metric notes (`docs/metrics.md` of the design guide).
+//! Evaluation metrics, as defined in `docs/metrics.md`.
 //!
 //! Positions are metres, frame-major (`p[f * joints + j]`); results are in metres (or m/s³, m/s) and the
 //! callers convert for reports. Each function takes the joint subset it averages over, so a solver that

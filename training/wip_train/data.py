@@ -2,7 +2,7 @@
 
 A window of T positions needs T+1 frames: position t holds the (teacher-forced) full PWD of frame t and the
 measurement of frame t+1, and its target is frame t+1. Augmentations, each aimed at what one lab's data
-cannot give (see the design notes on generalisation): time warping (0.8-1.25x), left/right mirroring,
+cannot give (a model trained on one lab's motion generalises badly to another's): time warping (0.8-1.25x), left/right mirroring,
 per-bone length scaling (+-10 %, symmetric), subject height 1.4-2.0 m, random yaw, placement anywhere around
 the anchors, anchor spacing 1-5 m on each axis, jitter on the teacher-forced history, random pair dropout.
 Noise on measured pairs follows the paper's eq. 15 (N(0, sigma^2) per pair and frame, averaged over a

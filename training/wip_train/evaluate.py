@@ -1,4 +1,4 @@
-"""Autoregressive evaluation, following the project's metric definitions (docs/metrics.md of the design notes).
+"""Autoregressive evaluation, following the project's metric definitions (docs/metrics.md).
 
 The model's own PWD outputs are fed back as history (no teacher forcing). Clips are cut into segments of
 `length` frames that run independently from a cold start (batched), each placed with its mean pelvis over
