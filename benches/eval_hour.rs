@@ -29,6 +29,7 @@ fn main() {
     let cfg = EvalConfig {
         layout: SensorLayout::feet(),
         anchors: Anchors::square(3.0),
+        placement: wip_mocap::eval::Placement::Centred,
         noise: NoiseModel::paper(),
         seed: 0,
         pair_timeout_s: 0.2,

@@ -17,14 +17,50 @@ use serde::Serialize;
 pub struct EvalConfig {
     /// Sensor layout.
     pub layout: SensorLayout,
-    /// Anchors (the subject's clip is centred over their centroid).
+    /// Anchors.
     pub anchors: Anchors,
+    /// Where the clip is put relative to the anchors.
+    pub placement: Placement,
     /// Noise model.
     pub noise: NoiseModel,
     /// Seed (each clip gets its own stream derived from it).
     pub seed: u64,
     /// Pairs older than this are masked, seconds.
     pub pair_timeout_s: f64,
+}
+
+/// Where [`reconstruct_clip`] puts a clip relative to the anchors. The clip's own path is kept either way;
+/// only its offset differs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Placement {
+    /// The clip's mean pelvis over the anchors' centroid: the take stays as close to the anchors as its
+    /// path allows.
+    #[default]
+    Centred,
+    /// The clip's first pelvis over the anchors' centroid: a take that roams leaves the anchors behind, as a
+    /// performer on a floor larger than the anchors' triangle does (the wide-area evaluation).
+    Start,
+}
+
+impl Placement {
+    /// Parses the CLI's `--area` value: `standard` ([`Placement::Centred`]) or `wide` ([`Placement::Start`]).
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "standard" => Ok(Self::Centred),
+            "wide" => Ok(Self::Start),
+            other => Err(format!(
+                "--area must be `standard` or `wide`, got `{other}`"
+            )),
+        }
+    }
+
+    /// The CLI name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Centred => "standard",
+            Self::Start => "wide",
+        }
+    }
 }
 
 /// Metrics of one clip (metres and seconds; `None` where not computable).
@@ -54,10 +90,14 @@ pub struct ClipMetrics {
     pub input_cev: Option<f64>,
     /// Mean TIS of the input PWD frames.
     pub input_tis: Option<f64>,
+    /// Mean horizontal distance of the true pelvis from the anchors' centroid, metres.
+    pub pelvis_from_anchors_mean: f64,
+    /// Largest horizontal distance of the true pelvis from the anchors' centroid, metres.
+    pub pelvis_from_anchors_max: f64,
 }
 
-/// Runs one clip through the simulator, frame assembly and `solver`: the clip as placed over the anchors'
-/// centroid, and one result per clip frame. `on_frame` sees every assembled frame (for input statistics).
+/// Runs one clip through the simulator, frame assembly and `solver`: the clip as placed by
+/// [`EvalConfig::placement`], and one result per clip frame. `on_frame` sees every assembled frame (for input statistics).
 ///
 /// Each pose goes to the frame whose time it shows (`Pose::t`), so a solver that shows poses late
 /// (fixed-lag smoothing) is measured against the frame it reconstructs; at the clip's end the solver is
@@ -74,7 +114,10 @@ pub fn reconstruct_clip(
 ) {
     let mut clip = clip.clone();
     let c = cfg.anchors.centroid();
-    clip.center_at(c.x, c.z);
+    match cfg.placement {
+        Placement::Centred => clip.center_at(c.x, c.z),
+        Placement::Start => clip.start_at(c.x, c.z),
+    }
     let sim = SimConfig {
         layout: cfg.layout.clone(),
         anchors: cfg.anchors.clone(),
@@ -162,6 +205,17 @@ pub fn evaluate_clip(
         }
     }
     out.frames = truth.len() / nj;
+    let centroid = cfg.anchors.centroid();
+    let from_anchors: Vec<f64> = (0..clip.frame_count())
+        .map(|f| {
+            let p = clip.frame(f)[0] - centroid;
+            p.x.hypot(p.z)
+        })
+        .collect();
+    if !from_anchors.is_empty() {
+        out.pelvis_from_anchors_mean = from_anchors.iter().sum::<f64>() / from_anchors.len() as f64;
+        out.pelvis_from_anchors_max = from_anchors.iter().copied().fold(0.0, f64::max);
+    }
     if q_n > 0 {
         out.input_cev = Some(cev_sum / q_n as f64);
         out.input_tis = Some(tis_sum / q_n as f64);
@@ -231,6 +285,12 @@ pub struct Report {
     pub input_cev: Option<f64>,
     /// Mean TIS of the solver's input PWDs.
     pub input_tis: Option<f64>,
+    /// `standard` (clips centred over the anchors) or `wide` (clips start over them and roam).
+    pub area: String,
+    /// Mean horizontal distance of the true pelvis from the anchors' centroid, metres.
+    pub pelvis_from_anchors_mean_m: f64,
+    /// Largest horizontal distance of the true pelvis from the anchors' centroid, metres.
+    pub pelvis_from_anchors_max_m: f64,
     /// Solver name.
     pub solver: String,
     /// `sites` or `full_body`.
@@ -304,6 +364,15 @@ impl ReportBuilder {
             foot_skate_cm_s: self.weighted(|c| c.foot_skate).map(|v| v * 100.0),
             input_cev: self.weighted(|c| c.input_cev),
             input_tis: self.weighted(|c| c.input_tis),
+            area: cfg.placement.name().into(),
+            pelvis_from_anchors_mean_m: self
+                .weighted(|c| Some(c.pelvis_from_anchors_mean))
+                .unwrap_or(0.0),
+            pelvis_from_anchors_max_m: self
+                .clips
+                .iter()
+                .map(|c| c.pelvis_from_anchors_max)
+                .fold(0.0, f64::max),
             solver: solver.name(),
             solver_output: match solver.reconstructs() {
                 Reconstructs::FullBody => "full_body".into(),
@@ -339,6 +408,7 @@ mod tests {
         EvalConfig {
             layout: SensorLayout::feet(),
             anchors: Anchors::square(3.0),
+            placement: Placement::Centred,
             noise,
             seed: 0,
             pair_timeout_s: 0.2,

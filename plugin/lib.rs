@@ -53,11 +53,11 @@
 //! anchor, +X towards the second; joints in SMPL-24 order ([`skeleton::SMPL24_NAMES`]).
 //!
 //! ```
-//! use wip_mocap::{motion::{demo::demo_bvh, clip_from_bvh, ClipOptions}, eval::{evaluate_clip, EvalConfig},
+//! use wip_mocap::{motion::{demo::demo_bvh, clip_from_bvh, ClipOptions}, eval::{evaluate_clip, EvalConfig, Placement},
 //!     sim::NoiseModel, skeleton::{Anchors, SensorLayout}, solve::MdsProcrustes};
 //!
 //! let clip = clip_from_bvh(&demo_bvh(5.0), "demo", "<demo>", &ClipOptions::default()).unwrap();
-//! let cfg = EvalConfig { layout: SensorLayout::feet(), anchors: Anchors::square(3.0),
+//! let cfg = EvalConfig { layout: SensorLayout::feet(), anchors: Anchors::square(3.0), placement: Placement::Centred,
 //!     noise: NoiseModel::Clean, seed: 0, pair_timeout_s: 0.2 };
 //! let mut solver = MdsProcrustes::new(cfg.layout.clone(), cfg.anchors.clone());
 //! let m = evaluate_clip(&clip, &mut solver, 0, &cfg);
@@ -81,3 +81,5 @@ pub mod rig;
 pub mod sim;
 pub mod skeleton;
 pub mod solve;
+#[cfg(test)]
+mod test_support;

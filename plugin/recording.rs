@@ -108,7 +108,9 @@ impl<W: Write> RecordingWriter<W> {
     }
 }
 
-/// Writes one data row of the format (the one place that decides its precision).
+/// Writes one data row of the format (the one place that decides its precision). A quality outside 0–1
+/// (a device's own scale gone wrong) is saturated into it and NaN written as 0, so every row written reads
+/// back: the reader refuses what the format does not allow.
 pub fn write_row(
     out: &mut impl Write,
     t: f64,
@@ -117,6 +119,11 @@ pub fn write_row(
     distance_m: f64,
     quality: f32,
 ) -> std::io::Result<()> {
+    let quality = if quality.is_nan() {
+        0.0
+    } else {
+        quality.clamp(0.0, 1.0)
+    };
     writeln!(out, "{t:.6},{a},{b},{distance_m:.6},{quality:.3}")
 }
 
@@ -238,6 +245,9 @@ pub fn read_recording(input: impl BufRead, origin: &str) -> Result<Recording, Re
             return Err(err(n, format!("distance_m {d} is negative")));
         }
         let q = num(f[4], "quality")?;
+        if !(0.0..=1.0).contains(&q) {
+            return Err(err(n, format!("quality {q} is outside 0–1")));
+        }
         let mut node = |name: &str| -> Result<u16, RecordingError> {
             if let Some(k) = rec.nodes.iter().position(|x| x == name) {
                 return Ok(k as u16);
@@ -322,6 +332,27 @@ mod tests {
                 .to_string()
                 .starts_with("r.csv:6:")
         );
+        // Quality is 0–1: the reader names the line of one outside it; the writer saturates into it.
+        for q in ["1.5", "-0.1"] {
+            let bad = text.replace("1.250000,0.500", &format!("1.250000,{q}"));
+            let e = read_recording(bad.as_bytes(), "r.csv")
+                .unwrap_err()
+                .to_string();
+            assert!(e.starts_with("r.csv:6:") && e.contains("quality"), "{e}");
+        }
+        for (q, written) in [
+            (f32::INFINITY, "1.000"),
+            (1e30, "1.000"),
+            (-2.0, "0.000"),
+            (f32::NAN, "0.000"),
+        ] {
+            let mut row = Vec::new();
+            write_row(&mut row, 0.0, "a", "b", 1.0, q).unwrap();
+            assert_eq!(
+                String::from_utf8(row).unwrap(),
+                format!("0.000000,a,b,1.000000,{written}\n")
+            );
+        }
         let bad = text.replace("anchor_x,", "elbow,");
         assert!(
             read_recording(bad.as_bytes(), "r.csv")

@@ -76,20 +76,25 @@ fn error_vs_truth(pose: &MocapPose, truth: &Clip) -> f64 {
 /// Steps the app `frames` times, pausing briefly so worker threads can answer, and records every new pose
 /// of `subject` with its error.
 fn run(app: &mut App, subject: Entity, frames: usize, truth: &Clip) -> Vec<f64> {
-    run_paced(app, subject, frames, truth, 3)
+    run_until(app, subject, frames, usize::MAX, truth, 3)
 }
 
-/// As [`run`], pausing `pause_ms` after each update (a learned model on a debug build is slower).
-fn run_paced(
+/// As [`run`], pausing `pause_ms` after each update (a learned model on a debug build is slower) and
+/// stopping early once `enough` poses came.
+fn run_until(
     app: &mut App,
     subject: Entity,
     frames: usize,
+    enough: usize,
     truth: &Clip,
     pause_ms: u64,
 ) -> Vec<f64> {
     let mut errors = Vec::new();
     let mut last = 0;
     for _ in 0..frames {
+        if errors.len() >= enough {
+            break;
+        }
         app.update();
         std::thread::sleep(Duration::from_millis(pause_ms));
         let pose = app.world().get::<MocapPose>(subject).unwrap();
@@ -108,11 +113,13 @@ fn mean(v: &[f64]) -> f64 {
 #[test]
 fn a_simulated_subject_follows_the_truth_with_mds_the_site_tracker_and_the_wip_model() {
     let clip = demo(6.0);
+    // Clean ranges, so each bound is what the solver itself achieves (measured 0.00, 3.11 and 9.52 cm) with
+    // room for scheduling, not for error: MDS is exact on clean ranges; the tracker, tuned for UWB noise,
+    // trails them by a few centimetres; WiP-H's joints between the sites are learned from another body.
     for (solver, tolerance_cm, pause_ms) in [
-        (SubjectSolver::Mds, 4.0, 3),
-        // Tuned for UWB noise, the tracker trails clean ranges by a few centimetres.
-        (SubjectSolver::Track(TrackerSettings::default()), 6.0, 3),
-        (SubjectSolver::BuiltinWip, 15.0, 15),
+        (SubjectSolver::Mds, 0.02, 3),
+        (SubjectSolver::Track(TrackerSettings::default()), 4.5, 3),
+        (SubjectSolver::BuiltinWip, 12.0, 15),
     ] {
         let mut app = app();
         let cfg = sim(1);
@@ -124,14 +131,18 @@ fn a_simulated_subject_follows_the_truth_with_mds_the_site_tracker_and_the_wip_m
             .world_mut()
             .spawn(MocapSubject::new(source, "subject").with_solver(solver.clone()))
             .id();
-        let errors = run_paced(&mut app, subject, 240, &placed(&clip, &cfg), pause_ms);
+        // Up to the clip's 6 s of frames (360 updates at 60 Hz), stopping once 60 poses are in: how many
+        // poses a debug build answers depends on the machine's load, so the loop waits for them instead
+        // of counting what came in a fixed time.
+        let errors = run_until(&mut app, subject, 360, 60, &placed(&clip, &cfg), pause_ms);
         let status = app
             .world()
             .get::<MocapSubjectStatus>(subject)
             .unwrap()
             .clone();
+        // The settled mean below skips the first 10 poses; 30 more make it a fair judge.
         assert!(
-            errors.len() > 60,
+            errors.len() >= 40,
             "{solver:?}: only {} poses ({status:?})",
             errors.len()
         );
@@ -233,22 +244,27 @@ fn two_subjects_and_a_source_removed_mid_run_and_added_back() {
     );
 }
 
-/// MDS that sleeps: slower than the 30 Hz frames on purpose.
-struct Slow(MdsProcrustes);
+/// MDS held back until the test opens its gate: the solver is busy for as long as the test says, so
+/// whether updates wait for it is a matter of logic, not of the machine's speed.
+struct Gated {
+    inner: MdsProcrustes,
+    gate: crossbeam_channel::Receiver<()>,
+}
 
-impl Solver for Slow {
+impl Solver for Gated {
     fn name(&self) -> String {
-        "slow-mds".into()
+        "gated-mds".into()
     }
     fn reconstructs(&self) -> Reconstructs {
         Reconstructs::SitesOnly
     }
     fn step(&mut self, s: SubjectId, f: &PwdFrame) -> Result<Pose, SolveError> {
-        std::thread::sleep(Duration::from_millis(120));
-        self.0.step(s, f)
+        // Blocks until the gate's sender is dropped (then `recv` fails at once, for every later step).
+        let _ = self.gate.recv();
+        self.inner.step(s, f)
     }
     fn reset(&mut self, s: SubjectId) {
-        self.0.reset(s)
+        self.inner.reset(s)
     }
 }
 
@@ -261,44 +277,64 @@ fn a_slow_solver_never_stalls_the_frame_loop_and_drops_are_counted() {
         .world_mut()
         .resource_mut::<UwbDevices>()
         .add_simulated(&clip, &cfg);
+    let (open_gate, gate) = crossbeam_channel::bounded::<()>(0);
     let solver = SubjectSolver::Custom {
-        name: "slow".into(),
-        make: std::sync::Arc::new(|layout: &SensorLayout, anchors: &Anchors| {
-            Ok(
-                Box::new(Slow(MdsProcrustes::new(layout.clone(), anchors.clone())))
-                    as Box<dyn Solver>,
-            )
+        name: "gated".into(),
+        make: std::sync::Arc::new(move |layout: &SensorLayout, anchors: &Anchors| {
+            Ok(Box::new(Gated {
+                inner: MdsProcrustes::new(layout.clone(), anchors.clone()),
+                gate: gate.clone(),
+            }) as Box<dyn Solver>)
         }),
     };
     let subject = app
         .world_mut()
         .spawn(MocapSubject::new(source, "subject").with_solver(solver))
         .id();
-    let mut worst = Duration::ZERO;
+    // A watchdog opens the gate if the updates below hang on the solver (so a regression fails instead of
+    // hanging CI); the updates finishing first tell it to stand down.
+    let (finished, stand_down) = crossbeam_channel::bounded::<()>(1);
+    let watchdog = std::thread::spawn(move || {
+        let fired = stand_down.recv_timeout(Duration::from_secs(120)).is_err();
+        drop(open_gate);
+        fired
+    });
     for _ in 0..120 {
-        let t0 = Instant::now();
         app.update();
-        worst = worst.max(t0.elapsed());
         std::thread::sleep(Duration::from_millis(2));
     }
-    let status = app
-        .world()
-        .get::<MocapSubjectStatus>(subject)
-        .unwrap()
-        .clone();
+    let blocked = {
+        let status = app.world().get::<MocapSubjectStatus>(subject).unwrap();
+        let pose = app.world().get::<MocapPose>(subject).unwrap();
+        // With the solver held on its first batch, nothing came back and every newer batch but the
+        // queued one was dropped.
+        assert_eq!(pose.updates, 0, "the gated solver answered");
+        assert!(status.frames_submitted >= 50, "{status:?}");
+        assert!(
+            status.frames_dropped + 2 >= status.frames_submitted,
+            "{status:?}"
+        );
+        status.clone()
+    };
+    finished.send(()).unwrap();
+    assert!(
+        !watchdog.join().unwrap(),
+        "the frame loop waited for the solver"
+    );
+    // The gate is open: the held batch, then the queued newest, come back.
+    for _ in 0..2000 {
+        if app.world().get::<MocapPose>(subject).unwrap().updates >= 1 {
+            break;
+        }
+        app.update();
+        std::thread::sleep(Duration::from_millis(2));
+    }
     let pose = app.world().get::<MocapPose>(subject).unwrap();
     eprintln!(
-        "slowest update {worst:?}; {status:?}; {} poses",
+        "while the solver was held: {blocked:?}; then {} poses",
         pose.updates
     );
-    // Updates never wait for the 120 ms solver (generous bound for a loaded CI machine).
-    assert!(
-        worst < Duration::from_millis(100),
-        "an update took {worst:?}"
-    );
-    assert!(status.frames_submitted >= 50, "{status:?}");
-    assert!(status.frames_dropped >= 20, "{status:?}");
-    assert!(pose.updates >= 1 && pose.updates < status.frames_submitted);
+    assert!(pose.updates >= 1, "no pose after the solver was released");
 }
 
 #[test]
@@ -548,19 +584,95 @@ fn a_spawned_rig_follows_a_scripted_pose_and_its_animation_player_is_paused() {
             want[k]
         );
     }
-    // The hands sit on the pose's wrists (scaled to the rig).
-    let lw = ids[sk.index("LeftHand").unwrap()];
-    let s = reference.scale_for(&joints);
-    let target = frame[15 + 5].as_vec3() * s; // l_wrist = SMPL 20
-    assert!(
-        (app.world()
-            .get::<GlobalTransform>(lw)
+    // Independent of the retargeter: what any correct solution must satisfy, computed here by hand.
+    let world = |name: &str| {
+        app.world()
+            .get::<GlobalTransform>(ids[sk.index(name).unwrap()])
             .unwrap()
             .translation()
-            - target)
-            .length()
-            < 0.02
+    };
+    let rest = rest_world(&sk);
+    let f = |j: usize| frame[j].as_vec3();
+    let s = leg_scale(&sk, &frame);
+    // 1. Rigid bones: every joint keeps its rest distance to its parent (float32 transforms: 1e-4 m).
+    for k in 0..sk.len() {
+        if let Some(p) = sk.parents[k] {
+            let got = (world(&sk.names[k]) - world(&sk.names[p])).length();
+            let want = (rest[k] - rest[p]).length();
+            assert!(
+                (got - want).abs() < 1e-4,
+                "{}: bone {got} m, rest {want} m",
+                sk.names[k]
+            );
+        }
+    }
+    // 2. Root motion: the hips over the scaled pelvis (the root is placed, not solved), lowered where the
+    //    rig's legs would otherwise not reach the feet, never raised.
+    let (hips, pelvis) = (world("Hips"), f(0) * s);
+    assert!(
+        (hips - pelvis).with_y(0.0).length() < 1e-4,
+        "hips {hips} vs {pelvis}"
     );
+    assert!(
+        (0.0..0.1).contains(&(pelvis.y - hips.y + 1e-5)),
+        "hips {hips} vs {pelvis}"
+    );
+    // 3. End-effectors near their scaled targets (SMPL 20/21 wrists, 7/8 ankles): the retargeter moves
+    //    each limb's target with the root's lowering and the rig's own shoulder and hip placement (0.37 cm
+    //    on average for this rig over the demo walk, `drive --solver truth`), so a hand or foot is within
+    //    the hips' lowering plus 1 cm of the scaled joint.
+    let lowered = pelvis.y - hips.y;
+    for (bone, joint) in [
+        ("LeftHand", 20),
+        ("RightHand", 21),
+        ("LeftFoot", 7),
+        ("RightFoot", 8),
+    ] {
+        let target = f(joint) * s;
+        let miss = (world(bone) - target).length();
+        assert!(
+            miss < lowered + 0.01,
+            "{bone}: {miss} m from its target (hips lowered {lowered} m)"
+        );
+    }
+}
+
+/// A rig's rest pose in world space, from its local transforms (its joints carry no scale).
+fn rest_world(sk: &wip_mocap::rig::RigSkeleton) -> Vec<Vec3> {
+    let mut pos = vec![Vec3::ZERO; sk.len()];
+    let mut rot = vec![Quat::IDENTITY; sk.len()];
+    for k in 0..sk.len() {
+        let (pt, pr) = sk.parents[k].map_or((Vec3::ZERO, Quat::IDENTITY), |p| (pos[p], rot[p]));
+        pos[k] = pt + pr * sk.rest[k].translation;
+        rot[k] = pr * sk.rest[k].rotation;
+    }
+    pos
+}
+
+/// The subject-to-rig scale computed by hand: the rig's leg (hip–knee–ankle, the project's humanoid
+/// names) over the subject's (SMPL 1–4–7 and 2–5–8), both sides averaged.
+fn leg_scale(sk: &wip_mocap::rig::RigSkeleton, frame: &[glam::DVec3]) -> f32 {
+    let rest = rest_world(sk);
+    let at = |name: String| rest[sk.index(&name).unwrap()];
+    let rig_leg: f32 = ["Left", "Right"]
+        .iter()
+        .map(|side| {
+            let (h, k, a) = (
+                at(format!("{side}UpLeg")),
+                at(format!("{side}Leg")),
+                at(format!("{side}Foot")),
+            );
+            (k - h).length() + (a - k).length()
+        })
+        .sum::<f32>()
+        / 2.0;
+    let f = |j: usize| frame[j].as_vec3();
+    let subject_leg = ((f(4) - f(1)).length()
+        + (f(7) - f(4)).length()
+        + (f(5) - f(2)).length()
+        + (f(8) - f(5)).length())
+        / 2.0;
+    rig_leg / subject_leg
 }
 
 /// A headless app that loads glTF files from `assets` (no renderer). Call `finish` and `cleanup` after
@@ -644,8 +756,17 @@ fn the_projects_humanoid_glb_spawns_through_the_gltf_loader_and_follows_a_pose()
         sk.clone(),
         wip_mocap::rig::retarget::HumanoidMap::for_rig(&sk, None, "h").unwrap(),
     );
+    // The scene's joints show what the offline retargeting computes for the same pose...
     let want = rt.retarget(&frame, rt.scale_for(&frame)).world[sk.index("LeftHand").unwrap()];
     assert!((hand - want).length() < 1e-3, "{hand} vs {want}");
+    // ...and, independently of it, the hand is by the pose's left wrist scaled to the rig (SMPL 20), within
+    // the retargeter's target adjustment (see `a_spawned_rig_follows_a_scripted_pose…`).
+    let s = leg_scale(&sk, &frame);
+    let target = frame[20].as_vec3() * s;
+    assert!(
+        (hand - target).length() < 0.01,
+        "hand {hand}, scaled wrist {target}"
+    );
 }
 
 #[test]

@@ -5,6 +5,10 @@ use std::process::{Command, Output};
 use wip_mocap::motion::demo::demo_bvh;
 use wip_mocap::recording::read_recording;
 
+#[path = "../plugin/test_support.rs"]
+mod test_support;
+use test_support::validate_glb;
+
 fn run(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_wip-mocap"))
         .args(args)
@@ -721,7 +725,11 @@ fn drive_writes_an_animated_rig_a_bvh_and_the_documented_report() {
     assert_eq!(r["frames"], 120);
     assert!(r["effector_error_cm"].as_f64().unwrap() < 2.0, "{r}");
     assert!(r["bone_length_change_pct"].as_f64().unwrap() < 0.1, "{r}");
-    // The glTF re-imports with one animation of the right length.
+    // The file passes the Khronos validator and re-imports with one animation of the right length.
+    validate_glb(
+        "drive_writes_an_animated_rig_a_bvh_and_the_documented_report",
+        &out,
+    );
     let bytes = std::fs::read(&out).unwrap();
     let doc = gltf::Gltf::from_slice(&bytes).unwrap();
     assert_eq!(doc.animations().count(), 1);
@@ -803,5 +811,76 @@ fn the_site_tracker_is_a_solver_of_its_own_and_its_settings_are_checked() {
             "{}",
             stderr(&o)
         );
+    }
+}
+
+#[test]
+fn eval_takes_any_anchor_triangle_and_a_wide_area_that_keeps_the_clips_path() {
+    let dir = tempfile::tempdir().unwrap();
+    // The demo's figure of eight, drifting 0.5 m/s along +X: a take that travels.
+    let mut bvh = demo_bvh(8.0);
+    let x = bvh.joints[0].first_channel; // the root's Xposition
+    for (f, frame) in bvh.values.chunks_mut(bvh.channel_count).enumerate() {
+        frame[x] += 0.5 * f as f64 * bvh.frame_time;
+    }
+    let walk = dir.path().join("walk.bvh");
+    bvh.write(&walk).unwrap();
+    let out = dir.path().join("r.json");
+    let eval = |extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            "--motion",
+            walk.to_str().unwrap(),
+            "--solver",
+            "multilateration",
+            "--json",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let o = run(&args);
+        (
+            o.status.success(),
+            stderr(&o),
+            o.status.success().then(|| json(&out)),
+        )
+    };
+    let (ok, err, standard) = eval(&[]);
+    assert!(ok, "{err}");
+    let standard = standard.unwrap();
+    assert_eq!(standard["area"], "standard");
+    let (ok, err, wide) = eval(&["--area", "wide"]);
+    assert!(ok, "{err}");
+    let wide = wide.unwrap();
+    assert_eq!(wide["area"], "wide");
+    // Centred, the take's 4 m of drift spans ±2 m about the centroid; started there, it walks 4 m away
+    // (on top of the figure of eight's own extent: about 1 m mean, 2.7 m at most, when centred).
+    let far = |r: &serde_json::Value| r["pelvis_from_anchors_max_m"].as_f64().unwrap();
+    let mean = |r: &serde_json::Value| r["pelvis_from_anchors_mean_m"].as_f64().unwrap();
+    assert!(
+        mean(&wide) > 2.0 * mean(&standard),
+        "wide {wide}\nstandard {standard}"
+    );
+    assert!(
+        far(&wide) > far(&standard) + 0.5,
+        "wide {wide}\nstandard {standard}"
+    );
+    assert!(far(&standard) >= mean(&standard) && mean(&standard) > 0.0);
+    // A scalene triangle works; a malformed, a degenerate or a doubly given one is refused, saying why.
+    let (ok, err, scalene) = eval(&["--anchors", "6,1.5,4"]);
+    assert!(ok, "{err}");
+    assert!(scalene.unwrap()["eee_cm"].as_f64().unwrap() > 0.0);
+    for (bad, why) in [
+        (vec!["--anchors", "1,2"], "three numbers"),
+        (vec!["--anchors", "3,x,2"], "three numbers"),
+        (vec!["--anchors", "3,6,0"], "one line"),
+        (vec!["--anchors", "0.1,0,3"], "at least 0.2 m apart"),
+        (
+            vec!["--anchors", "3,0,3", "--anchor-spacing", "4"],
+            "cannot be used with",
+        ),
+        (vec!["--area", "huge"], "`standard` or `wide`"),
+    ] {
+        let (ok, err, _) = eval(&bad);
+        assert!(!ok && err.contains(why), "{bad:?}: {err}");
     }
 }

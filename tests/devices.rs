@@ -13,6 +13,10 @@ use wip_mocap::device::{DeviceSample, SourceHandle, SourceMessage, SourceStatus,
 use wip_mocap::recording::read_recording;
 use wip_mocap::skeleton::LayoutRegistry;
 
+#[path = "../plugin/test_support.rs"]
+mod test_support;
+use test_support::{Need, current_test, skip};
+
 const RIG: &str = r#"
 [anchors]
 anchor_o = { id = "00:00:0100", position = [0.0, 0.0, 0.0] }
@@ -25,6 +29,18 @@ sites = { pelvis = "00:00:0001", head = "00:00:0002", l_wrist = "00:00:0003", r_
 "#;
 
 /// Collects messages until `until` holds or `timeout` passes.
+/// Polls `done` every millisecond until it holds or `limit` passes; says which.
+fn wait_until(limit: Duration, mut done: impl FnMut() -> bool) -> bool {
+    let start = Instant::now();
+    while !done() {
+        if start.elapsed() > limit {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    true
+}
+
 fn collect(
     h: &SourceHandle,
     timeout: Duration,
@@ -105,7 +121,11 @@ fn cdp_over_multicast_loopback_when_the_kernel_allows_it() {
     let sock = match cdp::bind(&cfg) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("SKIPPED: cannot join {group} on loopback here ({e})");
+            skip(
+                Need::Multicast,
+                &current_test(),
+                &format!("cannot join {group} on loopback here ({e})"),
+            );
             return;
         }
     };
@@ -129,9 +149,13 @@ fn cdp_over_multicast_loopback_when_the_kernel_allows_it() {
             )
         };
         if rc != 0 {
-            eprintln!(
-                "SKIPPED: cannot send multicast out of loopback ({})",
-                std::io::Error::last_os_error()
+            skip(
+                Need::Multicast,
+                &current_test(),
+                &format!(
+                    "cannot send multicast out of loopback ({})",
+                    std::io::Error::last_os_error()
+                ),
             );
             return;
         }
@@ -149,7 +173,11 @@ fn cdp_over_multicast_loopback_when_the_kernel_allows_it() {
         }
     }
     if got.is_empty() {
-        eprintln!("SKIPPED: multicast is not delivered on loopback in this environment");
+        skip(
+            Need::Multicast,
+            &current_test(),
+            "multicast is not delivered on loopback in this environment",
+        );
         return;
     }
     assert_eq!(got[0].distance_m, 1.234);
@@ -173,7 +201,10 @@ fn garbage_packets_are_counted_exactly_and_never_stop_the_source() {
     let mut wrong_size = build::header(0, 1);
     build::raw_item(&mut wrong_size, cdp::DISTANCE_V2, &[0; 8]);
     let garbage_kinds = 4;
-    for k in 0..400 {
+    // One packet at a time, each sent again until the source has read it: the counts below are then exact
+    // whatever the kernel's buffer and the machine's load (loopback UDP may drop under pressure, and a
+    // resend of a dropped datagram is the same packet).
+    for k in 0..400u64 {
         let pkt: Vec<u8> = match k % (garbage_kinds + 1) {
             0 => valid.clone(),
             1 => (0..(rng.uniform() * 100.0) as usize)
@@ -183,17 +214,21 @@ fn garbage_packets_are_counted_exactly_and_never_stop_the_source() {
             3 => wrong_size.clone(),
             _ => b"LC02 definitely not cdp".to_vec(),
         };
-        tx.send_to(&pkt, ("127.0.0.1", port)).unwrap();
-        if k % 50 == 0 {
-            std::thread::sleep(Duration::from_millis(2));
+        let mut tries = 0;
+        while h.counters.snapshot().packets <= k {
+            assert!(
+                tries < 1000,
+                "packet {k} never reached the source in 1000 sends"
+            );
+            tx.send_to(&pkt, ("127.0.0.1", port)).unwrap();
+            tries += 1;
+            wait_until(Duration::from_millis(50), || {
+                h.counters.snapshot().packets > k
+            });
         }
     }
-    let start = Instant::now();
-    while h.counters.snapshot().packets < 400 && start.elapsed() < Duration::from_secs(5) {
-        std::thread::sleep(Duration::from_millis(10));
-    }
     let c = h.counters.snapshot();
-    assert_eq!(c.packets, 400, "loopback delivered every packet");
+    assert_eq!(c.packets, 400, "every packet was read once");
     assert_eq!(
         c.malformed, 320,
         "four malformed kinds of every five packets"
@@ -207,23 +242,25 @@ fn garbage_packets_are_counted_exactly_and_never_stop_the_source() {
 }
 
 #[test]
-fn a_flood_of_100k_packets_per_second_keeps_memory_bounded_and_counters_consistent() {
+fn a_flood_of_200k_packets_keeps_memory_bounded_and_counters_consistent() {
     let port = free_udp_port();
     let capacity = 4096;
     let h = open_source(&format!("cdp://127.0.0.1:{port}"), capacity).unwrap();
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
     let mut p = build::header(0, 0x0100);
     build::distance_v2(&mut p, 1, 2, 1000, 0);
-    // Nobody reads the channel during the flood: the source must drop the oldest, not grow.
-    let start = Instant::now();
-    let mut sent = 0u64;
-    while start.elapsed() < Duration::from_secs(3) {
-        let due = (start.elapsed().as_secs_f64() * 100_000.0) as u64;
-        while sent < due {
-            let _ = tx.send_to(&p, ("127.0.0.1", port));
-            sent += 1;
-        }
-        std::thread::yield_now();
+    // Nobody reads the channel during the flood: the source must drop the oldest, not grow. The flood is
+    // as fast as this machine sends (how fast is for `cargo bench`, not a test); 200,000 packets are 49×
+    // the channel's capacity, so the bound is exercised however many the kernel drops.
+    let sent = 200_000u64;
+    for _ in 0..sent {
+        let _ = tx.send_to(&p, ("127.0.0.1", port));
+    }
+    // The source has read all that reached it once its count stops moving.
+    let mut last = u64::MAX;
+    while h.counters.snapshot().packets != last {
+        last = h.counters.snapshot().packets;
+        std::thread::sleep(Duration::from_millis(200));
     }
     std::thread::sleep(Duration::from_millis(200));
     assert!(
@@ -237,13 +274,16 @@ fn a_flood_of_100k_packets_per_second_keeps_memory_bounded_and_counters_consiste
         "flood: sent {sent}, source read {} packets, kept {kept}, dropped {}",
         c.packets, c.dropped_overflow
     );
-    assert!(
-        sent >= 150_000,
-        "the flood ran at 100k/s (at least half that on a loaded machine): {sent}"
-    );
     // Every message (the decoded samples plus the one `Connected` status) was either kept or counted as dropped.
     assert_eq!(c.samples + 1, kept + c.dropped_overflow);
-    assert!(c.packets <= sent && c.packets > 10_000);
+    assert!(c.packets <= sent);
+    // Loopback keeps most of a flood even on a loaded machine; what matters is that far more arrived than
+    // the channel holds, or the bound above would be untested.
+    assert!(
+        c.packets > 4 * capacity as u64,
+        "only {} packets arrived",
+        c.packets
+    );
     assert!(h.is_running(), "the source survives the flood");
 }
 
@@ -491,7 +531,8 @@ mod serial {
             master.write_all(text.as_bytes()).unwrap();
             master
         });
-        let got = collect(&h, Duration::from_secs(20), |v| samples(v).len() >= 3000);
+        // The limit only ends a hung test: 3000 lines take well under a second, a loaded machine far longer.
+        let got = collect(&h, Duration::from_secs(120), |v| samples(v).len() >= 3000);
         let _master = writer.join().unwrap();
         let got = samples(&got);
         assert_eq!(got.len(), 3000);

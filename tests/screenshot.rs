@@ -12,6 +12,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+#[path = "../plugin/test_support.rs"]
+mod test_support;
+use test_support::{Need, current_test, skip};
+
 /// The example binaries sit next to the package's binaries, in `examples/`.
 fn example(name: &str) -> PathBuf {
     let bin = Path::new(env!("CARGO_BIN_EXE_wip-mocap"));
@@ -97,15 +101,17 @@ fn read_png(path: &Path) -> (u32, u32, Vec<[u8; 3]>) {
 #[test]
 fn the_puppet_example_renders_the_character_and_the_panel() {
     if !vulkan_driver() {
-        eprintln!(
-            "SKIPPED screenshot test: no Vulkan driver (install mesa-vulkan-drivers for lavapipe)"
+        skip(
+            Need::Screenshot,
+            &current_test(),
+            "no Vulkan driver (install mesa-vulkan-drivers for lavapipe)",
         );
         return;
     }
     let (display, _xvfb) = match display() {
         Ok(d) => d,
         Err(why) => {
-            eprintln!("SKIPPED screenshot test: {why}");
+            skip(Need::Screenshot, &current_test(), &why);
             return;
         }
     };

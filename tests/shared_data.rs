@@ -1,8 +1,10 @@
 //! Tests on real third-party motion capture from `../shared/data` (never committed into the project).
 //!
 //! Each test extracts the few files it needs from the archives with the system's `tar` into a temporary
-//! directory. When `../shared` (or `tar`) is absent the tests print that they were skipped and why, and pass,
-//! so `cargo test` works on a fresh machine with the project's own fixtures only.
+//! directory. When `../shared/data` or an archive is absent a test is skipped through the skip log (see
+//! `plugin/test_support.rs`; a failure where `WIP_REQUIRE` names `shared-data`), so `cargo test` works on a
+//! fresh machine with the project's own fixtures only. An archive that is present but cannot be read, or a
+//! file in it that does not parse, fails the test.
 
 use glam::DVec3;
 use std::path::{Path, PathBuf};
@@ -18,14 +20,19 @@ fn shared_data() -> Option<PathBuf> {
     p.is_dir().then_some(p)
 }
 
-/// Extracts `members` of `archive` into a fresh temp dir, or says why it cannot.
+#[path = "../plugin/test_support.rs"]
+mod test_support;
+use test_support::{Need, current_test, skip, validate_glb};
+
+/// Extracts `members` of `archive` into a fresh temp dir. `Err` says what is absent (a skip); a present
+/// archive that `tar` cannot read panics.
 fn extract(archive: &str, members: &[&str]) -> Result<(tempfile::TempDir, Vec<PathBuf>), String> {
     let data = shared_data().ok_or("../shared/data is absent")?;
     let tar = data.join(archive);
     if !tar.is_file() {
         return Err(format!("{} is absent", tar.display()));
     }
-    let dir = tempfile::tempdir().map_err(|e| e.to_string())?;
+    let dir = tempfile::tempdir().expect("a temporary directory");
     let status = Command::new("tar")
         .arg("-xJf")
         .arg(&tar)
@@ -34,10 +41,12 @@ fn extract(archive: &str, members: &[&str]) -> Result<(tempfile::TempDir, Vec<Pa
         .arg("--occurrence=1")
         .args(members)
         .status()
-        .map_err(|e| format!("cannot run tar: {e}"))?;
-    if !status.success() {
-        return Err(format!("tar failed on {}", tar.display()));
-    }
+        .unwrap_or_else(|e| panic!("{} is present but `tar` cannot run: {e}", tar.display()));
+    assert!(
+        status.success(),
+        "tar failed on {} (members {members:?}): the archive is present but unreadable",
+        tar.display()
+    );
     let paths = members.iter().map(|m| dir.path().join(m)).collect();
     Ok((dir, paths))
 }
@@ -47,7 +56,7 @@ macro_rules! or_skip {
         match $e {
             Ok(v) => v,
             Err(why) => {
-                eprintln!("SKIPPED: {why}; this test needs the third-party data in ../shared/data");
+                skip(Need::SharedData, &current_test(), &why);
                 return;
             }
         }
@@ -273,6 +282,7 @@ fn mds_on_real_motion_is_exact_when_clean_and_worse_with_each_noise_model() {
         let cfg = EvalConfig {
             layout: SensorLayout::feet(),
             anchors: Anchors::square(3.0),
+            placement: wip_mocap::eval::Placement::Centred,
             noise,
             seed: 1,
             pair_timeout_s: 0.2,
@@ -323,7 +333,7 @@ fn dog_clip() -> Result<(tempfile::TempDir, Clip), String> {
         wip_mocap::motion::UpAxis::Auto,
         Some(30.0),
     )
-    .map_err(|e| e.to_string())?;
+    .unwrap_or_else(|e| panic!("the dog clip is present but does not load: {e}"));
     Ok((dir, clip))
 }
 
@@ -381,7 +391,11 @@ fn the_dog_drives_the_camel_and_the_fox() {
     let fox = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/rigs/Fox.glb");
     match std::fs::read(&fox) {
         Ok(b) => rigs.push(("Fox.glb".into(), b)),
-        Err(e) => eprintln!("SKIPPED the Fox half: {}: {e}", fox.display()),
+        Err(e) => skip(
+            Need::SharedData,
+            "the_dog_drives_the_camel_and_the_fox (the Fox half)",
+            &format!("{}: {e}", fox.display()),
+        ),
     }
     for (name, bytes) in rigs {
         let d = wip_mocap::rig::drive::drive_quadruped(
@@ -405,5 +419,8 @@ fn the_dog_drives_the_camel_and_the_fox() {
         assert!(r.bone_length_change_pct < 0.5, "{name}: {r:?}");
         let g = gltf::Gltf::from_slice(&d.glb).unwrap();
         assert_eq!(g.animations().count(), 1);
+        let written = _dir.path().join(format!("driven-{name}"));
+        std::fs::write(&written, &d.glb).unwrap();
+        validate_glb("the_dog_drives_the_camel_and_the_fox", &written);
     }
 }

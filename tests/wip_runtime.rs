@@ -3,8 +3,9 @@
 //!
 //! `ort`'s backend is process-global, so each backend's parity run happens in a child process (this test
 //! binary re-run with `WIP_PARITY_CHILD=<backend>`). ONNX Runtime is looked for as the runtime does
-//! (`ORT_DYLIB_PATH`, then Python's `onnxruntime`); when it is absent its half is SKIPPED and says so,
-//! unless `WIP_REQUIRE_ONNXRUNTIME=1` (CI sets it) turns that into a failure.
+//! (`ORT_DYLIB_PATH`, then Python's `onnxruntime`); when no library is found its half is skipped through
+//! the skip log (a failure where `WIP_REQUIRE` names `onnxruntime`, as CI's does); once one is found, any
+//! failure of that half is a failure.
 #![cfg(feature = "wip-runtime")]
 
 use glam::DVec3;
@@ -15,7 +16,15 @@ use wip_mocap::solve::smoothing::{FixedLag, OneEuro, Smoothing};
 use wip_mocap::solve::wip::{Backend, WipModel, WipOptions, WipSolver};
 use wip_mocap::solve::{SolveError, Solver};
 
-const TOLERANCE: f64 = 1e-4;
+#[path = "../plugin/test_support.rs"]
+mod test_support;
+use test_support::{Need, skip};
+
+/// Rust vs the Python reference loop, per coordinate in metres. Both run the same float32 graph; what
+/// differs is kernel order and the float64 prior around it: the fixtures measure up to 2.1e-6 m (a few
+/// ulps of metre-scale float32 values, grown over an autoregressive stream). 1e-5 leaves room for another
+/// CPU's kernels and catches any real divergence, which starts at millimetres.
+const TOLERANCE: f64 = 1e-5;
 
 fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/wip")
@@ -157,12 +166,13 @@ fn max_diff(a: &[Option<Vec<f64>>], b: &[Option<Vec<f64>>], what: &str) -> f64 {
     worst
 }
 
-/// Child mode: run the streams on the backend named in the environment and write them out.
+/// Child mode: run the streams on the backend named in the environment and write them out. Ignored in a
+/// plain run (it shows as such, not as a pass): `both_backends_match_the_python_reference` runs it.
 #[test]
+#[ignore = "the child process of both_backends_match_the_python_reference, which runs it"]
 fn parity_child() {
-    let Ok(backend) = std::env::var("WIP_PARITY_CHILD") else {
-        return; // Only meaningful when spawned by `both_backends_match_the_python_reference`.
-    };
+    let backend = std::env::var("WIP_PARITY_CHILD")
+        .expect("parity_child runs only as the child of both_backends_match_the_python_reference");
     let out = std::env::var("WIP_PARITY_OUT").unwrap();
     let runs = run_streams(Backend::parse(&backend).unwrap());
     std::fs::write(out, serde_json::to_string(&runs).unwrap()).unwrap();
@@ -172,7 +182,13 @@ fn run_child(backend: &str) -> Result<Vec<Vec<Option<Vec<f64>>>>, String> {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("poses.json");
     let o = std::process::Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "parity_child", "--nocapture", "--test-threads=1"])
+        .args([
+            "--exact",
+            "parity_child",
+            "--ignored",
+            "--nocapture",
+            "--test-threads=1",
+        ])
         .env("WIP_PARITY_CHILD", backend)
         .env("WIP_PARITY_OUT", &out)
         .output()
@@ -202,6 +218,7 @@ fn both_backends_match_the_python_reference() {
         expected.push(s.smoothed);
     }
     let tract = run_child("tract").expect("tract always runs");
+    assert_eq!(tract.len(), expected.len(), "tract: runs");
     for (k, (got, want)) in tract.iter().zip(&expected).enumerate() {
         let d = max_diff(got, want, &format!("tract, run {k}"));
         eprintln!(
@@ -215,30 +232,29 @@ fn both_backends_match_the_python_reference() {
             STREAMS[k / 2]
         );
     }
-    match run_child("onnxruntime") {
-        Ok(ort) => {
-            for (k, want) in expected.iter().enumerate() {
-                let d = max_diff(&ort[k], want, &format!("onnxruntime, run {k}"));
-                assert!(d < TOLERANCE, "onnxruntime vs Python, run {k}: {d}");
-                let e = max_diff(&ort[k], &tract[k], &format!("backends, run {k}"));
-                eprintln!(
-                    "onnxruntime vs Python {d:.2e} m, vs tract {e:.2e} m ({}, smoothing {})",
-                    STREAMS[k / 2],
-                    if k % 2 == 1 { "on" } else { "off" }
-                );
-                let d = e;
-                assert!(d < TOLERANCE, "onnxruntime vs tract, run {k}: {d}");
-            }
-        }
-        Err(why) => {
-            assert!(
-                std::env::var("WIP_REQUIRE_ONNXRUNTIME").as_deref() != Ok("1"),
-                "ONNX Runtime is required here but did not run:\n{why}"
-            );
-            eprintln!(
-                "SKIPPED (onnxruntime half): ONNX Runtime was not found or failed; tract was checked. Reason:\n{why}"
-            );
-        }
+    // Only a machine without the library skips the ONNX Runtime half; once a library is found, any failure
+    // of the child (a crash, a load error, a wrong answer) fails the test.
+    if wip_mocap::solve::wip::onnxruntime_candidates().is_empty() {
+        skip(
+            Need::OnnxRuntime,
+            "both_backends_match_the_python_reference (onnxruntime half; tract was checked)",
+            "no libonnxruntime found (set ORT_DYLIB_PATH, or `pip install onnxruntime`)",
+        );
+        return;
+    }
+    let ort = run_child("onnxruntime")
+        .unwrap_or_else(|why| panic!("ONNX Runtime was found but its parity run failed:\n{why}"));
+    assert_eq!(ort.len(), expected.len(), "onnxruntime: runs");
+    for (k, want) in expected.iter().enumerate() {
+        let d = max_diff(&ort[k], want, &format!("onnxruntime, run {k}"));
+        assert!(d < TOLERANCE, "onnxruntime vs Python, run {k}: {d}");
+        let e = max_diff(&ort[k], &tract[k], &format!("backends, run {k}"));
+        eprintln!(
+            "onnxruntime vs Python {d:.2e} m, vs tract {e:.2e} m ({}, smoothing {})",
+            STREAMS[k / 2],
+            if k % 2 == 1 { "on" } else { "off" }
+        );
+        assert!(e < TOLERANCE, "onnxruntime vs tract, run {k}: {e}");
     }
 }
 
@@ -414,6 +430,7 @@ fn demo_walk(
     let cfg = wip_mocap::eval::EvalConfig {
         layout: SensorLayout::feet(),
         anchors: Anchors::square(3.0),
+        placement: wip_mocap::eval::Placement::Centred,
         noise,
         seed: 0,
         pair_timeout_s: 0.2,
@@ -435,7 +452,10 @@ fn the_shipped_model_reconstructs_the_demo_walk() {
     let (pe, eee) = (m.pe.unwrap() * 100.0, m.eee.unwrap() * 100.0);
     eprintln!("built-in WiP-H on the clean demo walk: PE {pe:.2} cm, EEE {eee:.2} cm");
     assert_eq!(m.frames_without_pose, 0);
-    assert!(pe < 12.0 && eee < 12.0, "PE {pe} EEE {eee}");
+    // Measured: PE 7.07, EEE 6.65 cm. Not near zero: with the defaults the sites are fused with the site
+    // tracker, which trails exact ranges by 3–6 cm by design (its process noise is set for UWB noise), and
+    // the demo walker is not a Bandai actor. The bounds catch a model or runtime that goes wrong.
+    assert!(pe < 8.5 && eee < 8.0, "PE {pe} EEE {eee}");
 }
 
 #[test]

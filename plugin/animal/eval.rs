@@ -380,6 +380,7 @@ mod tests {
         let cfg = EvalConfig {
             layout: setup.layout.clone(),
             anchors: Anchors::square(5.0),
+            placement: crate::eval::Placement::Centred,
             noise: NoiseModel::paper(),
             seed: 1,
             pair_timeout_s: 0.2,

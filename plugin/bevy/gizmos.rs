@@ -28,6 +28,23 @@ pub(crate) fn link_color(quality: f32, age_s: f64) -> Color {
     Color::srgba(1.0 - q, q, 0.1, alpha)
 }
 
+/// The bones drawn for a pose: parent to child, where both joints are valid (an invalid joint's position
+/// is a placeholder and must not be drawn).
+fn bone_segments(pose: &MocapPose) -> Vec<(Vec3, Vec3)> {
+    pose.parents
+        .iter()
+        .enumerate()
+        .filter_map(|(c, p)| {
+            let p = (*p)?;
+            let valid = |j: usize| pose.valid.get(j) == Some(&true);
+            if !(valid(c) && valid(p)) {
+                return None;
+            }
+            Some((*pose.joints.get(p)?, *pose.joints.get(c)?))
+        })
+        .collect()
+}
+
 fn draw_mocap_gizmos(
     mut gizmos: Gizmos<MocapGizmos>,
     devices: Option<Res<UwbDevices>>,
@@ -37,13 +54,8 @@ fn draw_mocap_gizmos(
     let site = Color::srgb(1.0, 0.6, 0.1);
     let anchor = Color::srgb(0.2, 0.6, 1.0);
     for (subject, pose) in &subjects {
-        for (c, p) in pose.parents.iter().enumerate() {
-            if let Some(p) = *p
-                && pose.valid.get(c) == Some(&true)
-                && pose.valid.get(p) == Some(&true)
-            {
-                gizmos.line(pose.joints[p], pose.joints[c], bone);
-            }
+        for (a, b) in bone_segments(pose) {
+            gizmos.line(a, b, bone);
         }
         for &j in &pose.site_joints {
             if let Some(x) = pose.joints.get(j) {
@@ -86,5 +98,31 @@ fn draw_mocap_gizmos(
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bones_join_valid_parents_and_children_at_the_poses_positions() {
+        // A chain 0 → 1 → 2 → 3 with joint 2 invalid: only the bone 0–1 is drawn.
+        let joints = vec![Vec3::ZERO, Vec3::Y, Vec3::new(9.0, 9.0, 9.0), Vec3::X];
+        let pose = MocapPose {
+            joints,
+            valid: vec![true, true, false, true],
+            parents: vec![None, Some(0), Some(1), Some(2)],
+            ..Default::default()
+        };
+        assert_eq!(bone_segments(&pose), [(Vec3::ZERO, Vec3::Y)]);
+        // A pose shorter than its parent list (a layout change mid-run) draws what it has, never panics.
+        let short = MocapPose {
+            joints: vec![Vec3::ZERO],
+            valid: vec![true, true],
+            parents: vec![None, Some(0)],
+            ..Default::default()
+        };
+        assert!(bone_segments(&short).is_empty());
     }
 }

@@ -177,6 +177,14 @@ struct SetupArgs {
     /// Anchor spacing in metres (anchors at the origin, +X and +Z).
     #[arg(long, default_value_t = 3.0)]
     anchor_spacing: f64,
+    /// Any triangle of floor anchors instead of `--anchor-spacing`'s right angle, as `X,ZX,ZZ`: anchor o
+    /// at the origin, anchor x at (X, 0, 0), anchor z at (ZX, 0, ZZ), metres.
+    #[arg(long, conflicts_with = "anchor_spacing")]
+    anchors: Option<String>,
+    /// `standard`: each clip's mean pelvis over the anchors' centroid; `wide`: its first pelvis there, the
+    /// rest of its path as recorded (a roaming take leaves the anchors behind).
+    #[arg(long, default_value = "standard")]
+    area: String,
 }
 
 #[derive(Args)]
@@ -402,13 +410,56 @@ fn setup(s: &SetupArgs) -> Result<EvalConfig, String> {
             s.anchor_spacing
         ));
     }
+    let anchors = match &s.anchors {
+        None => Anchors::square(s.anchor_spacing),
+        Some(text) => parse_anchor_triangle(text)?,
+    };
     Ok(EvalConfig {
         layout,
-        anchors: Anchors::square(s.anchor_spacing),
+        anchors,
+        placement: wip_mocap::eval::Placement::parse(&s.area)?,
         noise: NoiseModel::parse(&s.noise)?,
         seed: s.seed,
         pair_timeout_s: 0.2,
     })
+}
+
+/// `--anchors X,ZX,ZZ`: a floor triangle with every side at least 0.2 m.
+fn parse_anchor_triangle(text: &str) -> Result<Anchors, String> {
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("--anchors must be three numbers `X,ZX,ZZ` (metres), got `{text}`"))?;
+    let [x, zx, zz] = v[..] else {
+        return Err(format!(
+            "--anchors must be three numbers `X,ZX,ZZ` (metres), got {} in `{text}`",
+            v.len()
+        ));
+    };
+    if !(x.is_finite() && zx.is_finite() && zz.is_finite()) {
+        return Err(format!("--anchors: `{text}` is not finite"));
+    }
+    let a = Anchors::new(x, glam::DVec3::new(zx, 0.0, zz));
+    let p = &a.positions;
+    for (i, j) in [(0, 1), (0, 2), (1, 2)] {
+        if p[i].distance(p[j]) < 0.2 {
+            return Err(format!(
+                "--anchors `{text}`: {} and {} are {:.3} m apart; anchors must be at least 0.2 m apart",
+                a.names[i],
+                a.names[j],
+                p[i].distance(p[j])
+            ));
+        }
+    }
+    // Collinear anchors leave the site's side of their line unobservable.
+    let area = (p[1] - p[0]).cross(p[2] - p[0]).length() / 2.0;
+    if area < 0.05 {
+        return Err(format!(
+            "--anchors `{text}`: the three anchors are (nearly) on one line ({area:.3} m² of triangle)"
+        ));
+    }
+    Ok(a)
 }
 
 fn make_solver(name: &str, cfg: &EvalConfig, rt: &RuntimeArgs) -> Result<Box<dyn Solver>, String> {
@@ -933,6 +984,10 @@ fn print_report(r: &wip_mocap::eval::Report, source: &str) {
         r.frames, r.seconds, r.fps, r.clips, r.skipped_files, r.frames_without_pose
     );
     println!("joints       {}", r.joints_evaluated.join(", "));
+    println!(
+        "area         {} (pelvis from the anchors' centroid: mean {:.2} m, farthest {:.2} m)",
+        r.area, r.pelvis_from_anchors_mean_m, r.pelvis_from_anchors_max_m
+    );
     println!("PE           {}", f(r.pe_cm, "cm", 2));
     println!("EEE          {}", f(r.eee_cm, "cm", 2));
     println!("GTE          {}", f(r.gte_cm, "cm", 2));

@@ -304,6 +304,45 @@ pub mod build {
 mod tests {
     use super::*;
 
+    /// Bytes typed from the layout in `docs/uwb.md`, not from [`build`]: an oracle the builder cannot share
+    /// a mistake with.
+    #[test]
+    fn a_packet_typed_byte_by_byte_from_the_layout_decodes() {
+        #[rustfmt::skip]
+        let packet: [u8; 48] = [
+            0x4C, 0x43, 0x30, 0x32,                         // mark "LC02" (0x3230434C little-endian)
+            0x2A, 0x00, 0x00, 0x00,                         // sequence 42
+            b'C', b'D', b'P', b'0', b'0', b'0', b'2', 0x00, // protocol "CDP0002\0"
+            0x78, 0x56, 0x34, 0x12,                         // reporting serial 0x12345678
+            0x27, 0x01, 0x18, 0x00,                         // item type 0x0127 (DistanceV2), 24 bytes
+            0x01, 0x00, 0x00, 0x00,                         // serial 1
+            0xEF, 0xBE, 0x00, 0x00,                         // serial 0xBEEF
+            0x00, 0x01,                                     // interfaces
+            0, 0, 0, 0, 0, 0, 0, 0,                         // receive time stamp
+            0xD2, 0x04, 0x00, 0x00,                         // 1234 mm
+            0x00, 0x80,                                     // quality 0x8000 of 0xFFFF
+        ];
+        let d = parse_packet(&packet).unwrap();
+        assert_eq!((d.sequence, d.serial), (42, 0x1234_5678));
+        assert_eq!((d.unknown_items, d.bad_items, d.truncated), (0, 0, false));
+        assert_eq!(d.ranges.len(), 1);
+        let r = &d.ranges[0];
+        assert_eq!(
+            (r.a, r.b, r.distance_m, r.rssi_dbm),
+            (1, 0xBEEF, 1.234, None)
+        );
+        assert!(
+            (r.quality - 32768.0 / 65535.0).abs() < 1e-6,
+            "{}",
+            r.quality
+        );
+        // The builder, which the other tests use, writes the same bytes but for its fixed time stamp.
+        let mut built = build::header(42, 0x1234_5678);
+        build::distance_v2(&mut built, 1, 0xBEEF, 1234, 0x8000);
+        built[34..42].fill(0);
+        assert_eq!(built[..], packet[..]);
+    }
+
     #[test]
     fn decodes_all_three_range_items_and_skips_unknown_ones() {
         let mut p = build::header(9, 0x4E21_0002);
@@ -379,12 +418,34 @@ mod tests {
         assert_eq!((d.bad_items, d.ranges.len()), (2, 0));
         // Random bytes after a valid header.
         let mut rng = crate::sim::rng::Rng::new(5);
+        let sane = |d: &CdpPacket, len: usize| {
+            // Every item takes at least its 4-byte type/size prefix.
+            assert!(d.ranges.len() + d.unknown_items + d.bad_items <= (len - 20) / 4);
+            for r in &d.ranges {
+                assert!(r.distance_m.is_finite() && r.distance_m >= 0.0, "{r:?}");
+                assert!((0.0..=1.0).contains(&r.quality), "{r:?}");
+            }
+        };
         for _ in 0..2000 {
             let mut p = build::header(1, 1);
             let n = (rng.uniform() * 200.0) as usize;
             p.extend((0..n).map(|_| rng.next_u64() as u8));
-            let _ = parse_packet(&p);
-            let _ = parse_packet(&p[..(rng.uniform() * p.len() as f64) as usize]);
+            // A valid header always parses, whatever follows it.
+            let full = parse_packet(&p).expect("a valid header parses");
+            assert_eq!(full.serial, 1);
+            sane(&full, p.len());
+            let cut = (rng.uniform() * p.len() as f64) as usize;
+            match parse_packet(&p[..cut]) {
+                Err(CdpError::Short(n)) => assert!(cut < 20 && n == cut),
+                Err(e) => panic!("a cut of a valid header: {e}"),
+                Ok(d) => {
+                    assert!(cut >= 20);
+                    sane(&d, cut);
+                    // Items are read in order: a prefix's ranges are a prefix of the whole packet's.
+                    assert!(d.ranges.len() <= full.ranges.len());
+                    assert_eq!(d.ranges[..], full.ranges[..d.ranges.len()]);
+                }
+            }
         }
     }
 }

@@ -89,6 +89,12 @@ mod tests {
     use crate::ik::test_util::{random_chain, random_target, reachable_target};
     use crate::sim::rng::Rng;
 
+    // On these 300 seeded chains FABRIK takes a median of 3 sweeps and at most 50 (a nearly straight chain
+    // reaching for a target close to its root converges slowest); the bounds leave room for a change of
+    // seed, not for a solver that stops converging (the cap is 100).
+    const MEDIAN_ITERATIONS: usize = 6;
+    const WORST_ITERATIONS: usize = 75;
+
     #[test]
     fn reachable_targets_are_met_within_a_millimetre() {
         let mut rng = Rng::new(1);
@@ -96,23 +102,34 @@ mod tests {
             max_iterations: 100,
             tolerance: 1e-4,
         };
-        let mut worst = 0usize;
+        let mut iterations = Vec::new();
         for _ in 0..300 {
             let bones = 2 + (rng.uniform() * 5.0) as usize;
             let mut c = random_chain(&mut rng, bones);
             let target = reachable_target(&mut rng, &c, 0.9);
             let r = solve(&mut c, target, budget);
+            // Reached means within the budget's 0.1 mm, before the iteration cap.
             assert!(
-                r.error < 1e-3,
+                r.reached && r.error <= budget.tolerance,
                 "error {} after {} iterations",
                 r.error,
                 r.iterations
             );
             assert!(c.is_valid(1e-4));
             assert_eq!(c.joints[0], Vec3::ZERO);
-            worst = worst.max(r.iterations);
+            iterations.push(r.iterations);
         }
-        assert!(worst <= 100);
+        // FABRIK converges linearly on targets well inside reach (90 % of the chain's length at most):
+        // most take a handful of sweeps, and none comes near the cap.
+        iterations.sort_unstable();
+        let (median, worst) = (
+            iterations[iterations.len() / 2],
+            iterations[iterations.len() - 1],
+        );
+        assert!(
+            median <= MEDIAN_ITERATIONS && worst <= WORST_ITERATIONS,
+            "median {median}, worst {worst}"
+        );
     }
 
     #[test]

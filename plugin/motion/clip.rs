@@ -190,6 +190,18 @@ impl Clip {
         }
     }
 
+    /// Shifts the whole clip horizontally so its first root (pelvis) position sits at `(x, z)`.
+    pub fn start_at(&mut self, x: f64, z: f64) {
+        if self.frame_count() == 0 {
+            return;
+        }
+        let first = self.frame(0)[0];
+        let shift = DVec3::new(x - first.x, 0.0, z - first.z);
+        for p in &mut self.joints {
+            *p += shift;
+        }
+    }
+
     /// Shifts the whole clip horizontally so its mean root (pelvis) position sits at `(x, z)`.
     pub fn center_at(&mut self, x: f64, z: f64) {
         let n = self.frame_count();
@@ -537,5 +549,235 @@ fn axis_name(v: DVec3) -> &'static str {
         (_, y, _) if y < -0.5 => "-Y",
         (_, _, z) if z > 0.5 => "+Z",
         _ => "-Z",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::bvh::Channel;
+    use crate::motion::demo::demo_bvh;
+
+    fn convert(bvh: &Bvh, fps: Option<f64>) -> Clip {
+        let opts = ClipOptions {
+            fps,
+            ..ClipOptions::default()
+        };
+        clip_from_bvh(bvh, "demo", "<test>", &opts).unwrap()
+    }
+
+    /// The largest distance between the same joint of two clips (the same frame count required).
+    fn max_gap(a: &Clip, b: &Clip) -> f64 {
+        assert_eq!(a.joints.len(), b.joints.len(), "frame counts");
+        a.joints
+            .iter()
+            .zip(&b.joints)
+            .map(|(p, q)| (*p - *q).length())
+            .fold(0.0, f64::max)
+    }
+
+    /// Applies `f` to every translation the file holds: OFFSETs and position channels.
+    fn map_lengths(bvh: &mut Bvh, f: impl Fn(f64) -> f64) {
+        for j in &mut bvh.joints {
+            j.offset = DVec3::new(f(j.offset.x), f(j.offset.y), f(j.offset.z));
+        }
+        let positions: Vec<usize> = bvh
+            .joints
+            .iter()
+            .flat_map(|j| {
+                j.channels.iter().enumerate().filter_map(move |(k, c)| {
+                    matches!(
+                        c,
+                        Channel::Xposition | Channel::Yposition | Channel::Zposition
+                    )
+                    .then_some(j.first_channel + k)
+                })
+            })
+            .collect();
+        for frame in bvh.values.chunks_mut(bvh.channel_count) {
+            for &c in &positions {
+                frame[c] = f(frame[c]);
+            }
+        }
+    }
+
+    // The conversion is exact arithmetic on float64 file values; 1e-9 m is a few hundred ulps of metre-scale
+    // positions, room for the reordered products a unit or axis change causes.
+    const EXACT_M: f64 = 1e-9;
+
+    #[test]
+    fn units_are_detected_from_the_skeletons_size_and_converted_exactly() {
+        let metres = demo_bvh(2.0);
+        let reference = convert(&metres, None);
+        assert!(
+            reference
+                .notes
+                .iter()
+                .any(|n| n.starts_with("units: m (auto"))
+        );
+        for (per_metre, label) in [
+            (100.0, "cm"),
+            (1.0 / 0.0254, "in"),
+            (1.0 / CMU_UNIT_M, "CMU units"),
+        ] {
+            let mut file = metres.clone();
+            map_lengths(&mut file, |v| v * per_metre);
+            let clip = convert(&file, None);
+            let note = format!("units: {label} (auto");
+            assert!(
+                clip.notes.iter().any(|n| n.starts_with(&note)),
+                "{label}: {:?}",
+                clip.notes
+            );
+            assert!(
+                max_gap(&clip, &reference) < EXACT_M,
+                "{label}: {}",
+                max_gap(&clip, &reference)
+            );
+        }
+        // Given units win over the guess: centimetres read as metres make a 100× giant.
+        let opts = ClipOptions {
+            fps: None,
+            units: Units::Centimetres,
+            ..ClipOptions::default()
+        };
+        let shrunk = clip_from_bvh(&metres, "demo", "<test>", &opts).unwrap();
+        let height = |c: &Clip| c.frame(0)[smpl::HEAD].y;
+        assert!((height(&shrunk) * 100.0 - height(&reference)).abs() < EXACT_M);
+    }
+
+    #[test]
+    fn a_z_up_file_is_detected_and_turned_to_y_up() {
+        let y_up = demo_bvh(2.0);
+        let reference = convert(&y_up, None);
+        // Rotate the whole file so +Y becomes +Z: the root's offset, translation and rotation.
+        let turn = DQuat::from_rotation_x(std::f64::consts::FRAC_PI_2);
+        assert!((turn * DVec3::Y - DVec3::Z).length() < 1e-12);
+        let mut z_up = y_up.clone();
+        let root = &mut z_up.joints[0];
+        // The demo's root channels: X, Y, Z position, then Y, X, Z rotation (intrinsic: Ry·Rx·Rz).
+        assert_eq!(
+            root.channels,
+            [
+                Channel::Xposition,
+                Channel::Yposition,
+                Channel::Zposition,
+                Channel::Yrotation,
+                Channel::Xrotation,
+                Channel::Zrotation
+            ]
+        );
+        root.offset = turn * root.offset;
+        let c0 = root.first_channel;
+        for frame in z_up.values.chunks_mut(y_up.channel_count) {
+            let v = &mut frame[c0..c0 + 6];
+            let p = turn * DVec3::new(v[0], v[1], v[2]);
+            let r = |d: f64| d.to_radians();
+            let q = turn
+                * DQuat::from_rotation_y(r(v[3]))
+                * DQuat::from_rotation_x(r(v[4]))
+                * DQuat::from_rotation_z(r(v[5]));
+            let (y, x, z) = q.to_euler(glam::EulerRot::YXZ);
+            let again =
+                DQuat::from_rotation_y(y) * DQuat::from_rotation_x(x) * DQuat::from_rotation_z(z);
+            assert!(again.abs_diff_eq(q, 1e-12) || again.abs_diff_eq(-q, 1e-12));
+            v.copy_from_slice(&[
+                p.x,
+                p.y,
+                p.z,
+                y.to_degrees(),
+                x.to_degrees(),
+                z.to_degrees(),
+            ]);
+        }
+        let clip = convert(&z_up, None);
+        assert!(
+            clip.notes.iter().any(|n| n == "up axis: +Z (auto)"),
+            "{:?}",
+            clip.notes
+        );
+        assert!(
+            max_gap(&clip, &reference) < EXACT_M,
+            "{}",
+            max_gap(&clip, &reference)
+        );
+    }
+
+    #[test]
+    fn the_floor_is_under_the_lowest_foot_whatever_the_files_height() {
+        let file = demo_bvh(2.0);
+        let reference = convert(&file, None);
+        let mut raised = file.clone();
+        let c = raised.joints[0].first_channel + 1; // the root's Yposition
+        for frame in raised.values.chunks_mut(file.channel_count) {
+            frame[c] += 0.75;
+        }
+        let clip = convert(&raised, None);
+        assert!(max_gap(&clip, &reference) < EXACT_M);
+        // The 5th percentile of each frame's lowest foot joint is the floor.
+        let mut lows: Vec<f64> = (0..clip.frame_count())
+            .map(|f| {
+                [smpl::L_ANKLE, smpl::R_ANKLE, smpl::L_FOOT, smpl::R_FOOT]
+                    .iter()
+                    .map(|&j| clip.frame(f)[j].y)
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
+        lows.sort_by(f64::total_cmp);
+        let p5 = lows[((lows.len() - 1) as f64 * 0.05).round() as usize];
+        assert!(p5.abs() < EXACT_M, "{p5}");
+    }
+
+    #[test]
+    fn resampling_keeps_the_source_frames_and_the_bone_lengths() {
+        let file = demo_bvh(2.0);
+        assert!(
+            (1.0 / file.frame_time - 60.0).abs() < 1e-6,
+            "the demo is 60 fps"
+        );
+        let source = convert(&file, None);
+        let at30 = convert(&file, Some(30.0));
+        assert_eq!(at30.fps, 30.0);
+        // (n − 1) intervals of 1/60 s hold (n − 1) / 2 of 1/30 s.
+        assert_eq!(at30.frame_count(), (source.frame_count() - 1) / 2 + 1);
+        assert!(
+            at30.notes
+                .iter()
+                .any(|n| n.starts_with("resampled 60.000 fps → 30.000 fps"))
+        );
+        let mut worst_kept: f64 = 0.0;
+        for f in 0..at30.frame_count() {
+            for (p, q) in at30.frame(f).iter().zip(source.frame(2 * f)) {
+                worst_kept = worst_kept.max((*p - *q).length());
+            }
+        }
+        assert!(
+            worst_kept < EXACT_M,
+            "source frames moved by {worst_kept} m"
+        );
+        // At 45 fps most frames fall between the file's: rotations are slerped, not positions lerped, so
+        // every bone keeps its length.
+        let at45 = convert(&file, Some(45.0));
+        let bone =
+            |c: &Clip, f: usize, a: usize, b: usize| (c.frame(f)[a] - c.frame(f)[b]).length();
+        for (a, b) in [
+            (smpl::L_KNEE, smpl::L_ANKLE),
+            (smpl::R_ELBOW, smpl::R_WRIST),
+            (smpl::L_HIP, smpl::L_KNEE),
+        ] {
+            let rest = bone(&source, 0, a, b);
+            for f in 0..at45.frame_count() {
+                assert!(
+                    (bone(&at45, f, a, b) - rest).abs() < EXACT_M,
+                    "frame {f}, bone {a}-{b}"
+                );
+            }
+        }
+        // Within 0.1 % of the target rate, a file is taken as it is (rounded frame times).
+        let mut rounded = file.clone();
+        rounded.frame_time = 0.0166667;
+        let kept = convert(&rounded, Some(60.0));
+        assert_eq!(kept.frame_count(), source.frame_count());
+        assert!(!kept.notes.iter().any(|n| n.starts_with("resampled")));
     }
 }

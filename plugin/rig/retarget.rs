@@ -645,7 +645,12 @@ mod tests {
             "/../shared/rigs/RobotExpressive.glb"
         );
         let Ok(bytes) = std::fs::read(path) else {
-            eprintln!("SKIPPED: {path} is absent");
+            use crate::test_support::{Need, skip};
+            skip(
+                Need::SharedData,
+                "robot_expressive_maps_and_follows",
+                &format!("{path} is absent"),
+            );
             return;
         };
         let sk = RigSkeleton::from_gltf(&bytes, "RobotExpressive.glb").unwrap();

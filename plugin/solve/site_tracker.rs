@@ -1040,6 +1040,7 @@ mod tests {
         EvalConfig {
             layout: SensorLayout::feet(),
             anchors: Anchors::square(3.0),
+            placement: crate::eval::Placement::Centred,
             noise,
             seed: 0,
             pair_timeout_s: 0.2,

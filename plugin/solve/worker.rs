@@ -257,22 +257,28 @@ mod tests {
     use crate::skeleton::{Anchors, SensorLayout};
     use crate::solve::MdsProcrustes;
 
-    /// A solver that sleeps, to fall behind on purpose.
-    struct Slow(MdsProcrustes, Duration);
+    /// A solver that falls behind on purpose: each step says it has started, then waits for the test to
+    /// let it finish, so the test decides the order of events instead of the machine's speed.
+    struct Gated {
+        inner: MdsProcrustes,
+        started: Sender<()>,
+        finish: Receiver<()>,
+    }
 
-    impl Solver for Slow {
+    impl Solver for Gated {
         fn name(&self) -> String {
-            "slow".into()
+            "gated".into()
         }
         fn reconstructs(&self) -> Reconstructs {
             Reconstructs::SitesOnly
         }
         fn step(&mut self, s: SubjectId, f: &PwdFrame) -> Result<Pose, SolveError> {
-            std::thread::sleep(self.1);
-            self.0.step(s, f)
+            self.started.send(()).unwrap();
+            self.finish.recv().unwrap();
+            self.inner.step(s, f)
         }
         fn reset(&mut self, s: SubjectId) {
-            self.0.reset(s)
+            self.inner.reset(s)
         }
     }
 
@@ -286,33 +292,49 @@ mod tests {
 
     #[test]
     fn a_slow_solver_drops_queued_batches_and_never_blocks_the_caller() {
-        let slow = Slow(
-            MdsProcrustes::new(SensorLayout::feet(), Anchors::square(3.0)),
-            Duration::from_millis(30),
-        );
-        let mut w = SolverWorker::spawn(Box::new(slow));
-        let t0 = Instant::now();
-        for k in 0..20 {
-            w.submit(vec![(0, frame(k as f64 / 30.0))]);
-        }
-        assert!(t0.elapsed() < Duration::from_millis(25), "submit blocked");
-        let mut got = Vec::new();
-        while got.len() as u64 + w.stats().dropped < 20 {
-            if let Some(o) = w.recv_timeout(Duration::from_secs(5)) {
-                got.push(o);
-            } else {
-                break;
+        let (started_tx, started) = unbounded();
+        let (finish, finish_rx) = unbounded();
+        let gated = Gated {
+            inner: MdsProcrustes::new(SensorLayout::feet(), Anchors::square(3.0)),
+            started: started_tx,
+            finish: finish_rx,
+        };
+        let mut w = SolverWorker::spawn(Box::new(gated));
+        w.submit(vec![(0, frame(0.0))]);
+        // Batch 0 is being solved (and held there); 1..19 arrive while the solver is busy.
+        started.recv_timeout(Duration::from_secs(60)).unwrap();
+        // Submitting must not wait for the busy solver: were it to block, this thread would hang on
+        // batch 2 (the solver never finishes until told), and the hang detector below reports it.
+        let (submitted_tx, submitted) = unbounded();
+        let submitter = std::thread::spawn(move || {
+            for k in 1..20 {
+                w.submit(vec![(0, frame(k as f64 / 30.0))]);
             }
+            submitted_tx.send(()).unwrap();
+            w
+        });
+        submitted
+            .recv_timeout(Duration::from_secs(60))
+            .expect("submit blocked behind a busy solver");
+        let mut w = submitter.join().unwrap();
+        // Let the solver finish batch 0 and then the newest.
+        finish.send(()).unwrap();
+        finish.send(()).unwrap();
+        let mut got = Vec::new();
+        while got.len() < 2 {
+            got.push(
+                w.recv_timeout(Duration::from_secs(60))
+                    .expect("two results come back"),
+            );
         }
         let st = w.stats();
-        assert!(st.dropped >= 15, "{st:?}");
-        assert_eq!(st.completed + st.dropped, 20, "{st:?}");
-        assert!(got.windows(2).all(|p| p[0].seq < p[1].seq));
+        // Exactly: batch 0 solved, 1..18 each replaced in the one-slot queue by the next, 19 solved.
         assert_eq!(
-            got.last().unwrap().seq,
-            19,
-            "the newest batch is always solved"
+            (st.submitted, st.completed, st.dropped),
+            (20, 2, 18),
+            "{st:?}"
         );
+        assert_eq!(got.iter().map(|o| o.seq).collect::<Vec<_>>(), [0, 19]);
         assert!(got.iter().all(|o| o.results[0].1.is_ok()));
     }
 

@@ -142,3 +142,68 @@ def test_the_prior_alone_is_measured_and_least_squares_beats_trilateration(tiny_
     out = prior_site_errors(MotionData(tiny_npz, None), segments=8, length=100)
     assert set(out) == {0, 4}
     assert out[4]["eee_cm"] < out[0]["eee_cm"] and out[4]["world_cm"] < out[0]["world_cm"], out
+
+
+def test_wide_distribution_anchors_placement_and_config():
+    from wip_train.data import Distribution
+
+    rng = np.random.default_rng(3)
+    wide = Distribution.wide()
+    for _ in range(200):
+        a = wide.anchors(rng)
+        sides = [np.linalg.norm(a[i] - a[j]) for i, j in ((0, 1), (0, 2), (1, 2))]
+        assert all(2.0 - 1e-5 <= s <= 12.0 + 1e-5 for s in sides), sides
+        assert np.allclose(a[:, 1], 0) and np.allclose(a[0], 0) and a[1, 2] == 0 and a[2, 2] > 0
+        p = wide.placement(rng, a)
+        assert a.min(0)[0] - 6.0 <= p[0] <= a.max(0)[0] + 6.0 and p[1] == 0
+    narrow = Distribution()
+    a = narrow.anchors(rng)
+    assert a[2, 0] == 0 and a[1, 2] == 0, "the narrow distribution keeps the right angle"
+    assert Distribution.from_config({}) == narrow and Distribution.from_config({"distribution": "wide"}) == wide
+    assert Distribution.from_config({"distribution": {"base": "wide", "body_mix_prob": 0.0}}).body_mix_prob == 0.0
+    with pytest.raises(ValueError, match="unknown keys"):
+        Distribution.from_config({"distribution": {"beyond": 3}})
+    with pytest.raises(ValueError, match="expected"):
+        Distribution.from_config({"distribution": "huge"})
+
+
+def test_turned_paths_keep_speed_and_bones_and_mixing_keeps_the_legs(tiny_npz):
+    from wip_train.data import mix_upper_body, turn_path
+    from wip_train.skeleton import UPPER_BODY
+
+    clip = MotionData(tiny_npz, "train").clips[0][:30]
+    clip = clip + np.array([0.0, 0.0, 0.0], dtype=np.float32)
+    heading = np.linspace(0, 1.5, len(clip))
+    turned = turn_path(clip, heading)
+    speed = lambda j: np.linalg.norm(np.diff(j[:, 0, [0, 2]], axis=0), axis=-1)
+    assert np.allclose(speed(turned), speed(clip), atol=1e-5)
+    bone = lambda j: np.linalg.norm(j[:, 4] - j[:, 7], axis=-1)
+    assert np.allclose(bone(turned), bone(clip), atol=1e-5)
+    # A straight path turned by a heading that grows bends: the end lies off the straight line.
+    straight = clip.copy()
+    straight[:, :, 0] += np.arange(len(clip))[:, None] * 0.05
+    bent = turn_path(straight, heading)
+    assert abs(bent[-1, 0, 2] - straight[-1, 0, 2]) > 0.1
+    other = np.roll(clip, 7, axis=0)
+    mixed = mix_upper_body(clip, other)
+    legs = [i for i in range(24) if i not in UPPER_BODY]
+    assert np.array_equal(mixed[:, legs], clip[:, legs])
+    arm = lambda j: np.linalg.norm(j[:, 18] - j[:, 20], axis=-1)
+    assert np.allclose(arm(mixed), arm(other), atol=1e-5)
+    assert not np.allclose(mixed[:, 15], clip[:, 15])
+
+
+def test_wide_sampler_windows_are_finite_and_far(tiny_npz):
+    from wip_train.data import Distribution
+
+    data = MotionData(tiny_npz, "train")
+    b = WindowSampler(data, window=4, seed=5, distribution=Distribution.wide()).sample(16)
+    assert all(np.isfinite(v).all() for v in b.values())
+    metres = b["target"] * b["scale"][:, None, None, None]
+    assert np.linalg.norm(metres[:, 0, 24:], axis=-1).max() > 2.0, "anchors are spread beyond the narrow 1-5 m"
+
+
+def test_data_from_several_files(tiny_npz):
+    one = MotionData(tiny_npz, None)
+    two = MotionData([tiny_npz, tiny_npz], None)
+    assert len(two) == 2 * len(one) and two.fps == one.fps

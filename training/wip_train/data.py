@@ -3,40 +3,153 @@
 A window of T positions needs T+1 frames: position t holds the (teacher-forced) full PWD of frame t and the
 measurement of frame t+1, and its target is frame t+1. Augmentations, each aimed at what one lab's data
 cannot give (a model trained on one lab's motion generalises badly to another's): time warping (0.8-1.25x), left/right mirroring,
-per-bone length scaling (+-10 %, symmetric), subject height 1.4-2.0 m, random yaw, placement anywhere around
-the anchors, anchor spacing 1-5 m on each axis, jitter on the teacher-forced history, random pair dropout.
+per-bone length scaling (+-10 %, symmetric), subject height 1.4-2.0 m, random yaw, jitter on the teacher-forced
+history, random pair dropout, and a `Distribution` of where the body and the anchors are: by default anchor
+spacing 1-5 m on each axis of a right angle and the body inside their rectangle; `Distribution.wide()` gives
+arbitrary anchor triangles 2-12 m a side, bodies up to 6 m beyond them, root paths that turn (a time-varying
+heading) and one clip's upper body over another's lower body.
 Noise on measured pairs follows the paper's eq. 15 (N(0, sigma^2) per pair and frame, averaged over a
 centred window of w frames). Scale normalisation: all distances divided by the window's mean measured
 head-pelvis distance.
 """
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from .skeleton import BONES, LAYOUTS, MIRROR, SMPL24_PARENTS
+from .skeleton import BONES, LAYOUTS, MIRROR, SMPL24_PARENTS, UPPER_BODY
 
 
 class MotionData:
-    """Clips of one split of an .npz dataset."""
+    """Clips of one split of one or more .npz datasets (`path` a file or a list of files of one frame rate)."""
 
-    def __init__(self, path: str, split: str | None = None, min_frames: int = 40):
-        z = np.load(path)
-        joints = z["joints"].astype(np.float32)
-        self.fps = float(z["fps"])
+    def __init__(self, path: str | list, split: str | None = None, min_frames: int = 40):
+        paths = [path] if isinstance(path, str) else list(path)
         self.clips = []
         self.names = []
-        for s, n, sp, name in zip(z["clip_start"], z["clip_frames"], z["clip_split"], z["clip_source"]):
-            if split is not None and str(sp) != split:
-                continue
-            if n < min_frames:
-                continue
-            self.clips.append(joints[s : s + n])
-            self.names.append(str(name))
+        self.fps = None
+        for one in paths:
+            z = np.load(one)
+            fps = float(z["fps"])
+            if self.fps is not None and fps != self.fps:
+                raise ValueError(f"{one}: {fps} fps, but {paths[0]} has {self.fps}")
+            self.fps = fps
+            joints = z["joints"].astype(np.float32)
+            for s, n, sp, name in zip(z["clip_start"], z["clip_frames"], z["clip_split"], z["clip_source"]):
+                if split is not None and str(sp) != split:
+                    continue
+                if n < min_frames:
+                    continue
+                self.clips.append(joints[s : s + n])
+                self.names.append(str(name))
         if not self.clips:
-            raise ValueError(f"{path}: no clips in split {split!r} with at least {min_frames} frames")
+            raise ValueError(f"{', '.join(paths)}: no clips in split {split!r} with at least {min_frames} frames")
         self.frames = np.array([len(c) for c in self.clips], dtype=np.float64)
 
     def __len__(self):
         return len(self.clips)
+
+
+@dataclass
+class Distribution:
+    """Where training puts the anchors and the body, and how far the motion is varied beyond the clip.
+
+    The default is the distribution the first shipped weights learned (right-angle anchors, body inside
+    their rectangle, the clip's own path). Why wider: a performer roams past the anchors, and anchors are
+    set up in whatever triangle a room allows; a network that never saw either learns to distrust ranges it
+    should believe."""
+
+    anchor_min_m: float = 1.0
+    anchor_max_m: float = 5.0
+    # False: anchors o, x on +X and z on +Z (a right angle). True: z anywhere 35-145 degrees from the o-x
+    # side, every side within [anchor_min_m, anchor_max_m].
+    triangle: bool = False
+    # How far beyond the anchors' bounding box the window's mean pelvis may lie (metres).
+    beyond_m: float = 0.3
+    # Turn rate of the root path (rad/s, uniform in +-this) and of its change (rad/s^2): curves and turns.
+    heading_rate: float = 0.0
+    heading_accel: float = 0.0
+    # Probability of replacing the upper body by another window's (aligned to this one's hips).
+    body_mix_prob: float = 0.0
+
+    @staticmethod
+    def wide() -> "Distribution":
+        return Distribution(anchor_min_m=2.0, anchor_max_m=12.0, triangle=True, beyond_m=6.0, heading_rate=1.5,
+                            heading_accel=3.0, body_mix_prob=0.3)
+
+    @staticmethod
+    def from_config(cfg: dict) -> "Distribution":
+        """The config's `distribution`: "narrow" (the default), "wide", or a dict of fields over the narrow one."""
+        d = cfg.get("distribution", "narrow")
+        if d == "narrow":
+            return Distribution()
+        if d == "wide":
+            return Distribution.wide()
+        if isinstance(d, dict):
+            base = Distribution.wide() if d.get("base") == "wide" else Distribution()
+            fields = {k: v for k, v in d.items() if k != "base"}
+            unknown = set(fields) - set(Distribution.__dataclass_fields__)
+            if unknown:
+                raise ValueError(f"distribution: unknown keys {sorted(unknown)}")
+            return Distribution(**{**base.__dict__, **fields})
+        raise ValueError(f"distribution: expected \"narrow\", \"wide\" or an object, got {d!r}")
+
+    def anchors(self, rng) -> np.ndarray:
+        """Anchors o, x, z [3,3] on the floor in their own frame (o at the origin, x on +X, z at +Z side)."""
+        lo, hi = self.anchor_min_m, self.anchor_max_m
+        if not self.triangle:
+            return np.array([[0, 0, 0], [rng.uniform(lo, hi), 0, 0], [0, 0, rng.uniform(lo, hi)]], dtype=np.float32)
+        while True:
+            a, b = rng.uniform(lo, hi), rng.uniform(lo, hi)
+            ang = rng.uniform(np.radians(35), np.radians(145))
+            z = np.array([b * np.cos(ang), 0.0, b * np.sin(ang)])
+            if lo <= np.linalg.norm(z - np.array([a, 0, 0])) <= hi:
+                return np.array([[0, 0, 0], [a, 0, 0], z], dtype=np.float32)
+
+    def placement(self, rng, anchors: np.ndarray) -> np.ndarray:
+        """The window's mean pelvis (on the floor): uniform over the anchors' bounding box grown by `beyond_m`."""
+        lo = anchors.min(0) - self.beyond_m
+        hi = anchors.max(0) + self.beyond_m
+        return np.array([rng.uniform(lo[0], hi[0]), 0.0, rng.uniform(lo[2], hi[2])], dtype=np.float32)
+
+
+def yaw_about(points: np.ndarray, centre: np.ndarray, angle) -> np.ndarray:
+    """`points` [..., 3] rotated about the vertical through `centre` by `angle` (scalar, or one per leading row)."""
+    c, s = np.cos(angle), np.sin(angle)
+    rel = points - centre
+    out = rel.copy()
+    out[..., 0] = c * rel[..., 0] + s * rel[..., 2]
+    out[..., 2] = -s * rel[..., 0] + c * rel[..., 2]
+    return out + centre
+
+
+def hip_heading(j: np.ndarray) -> np.ndarray:
+    """Per-frame yaw [T] of the line from the right hip to the left hip."""
+    v = j[:, 1] - j[:, 2]
+    return np.arctan2(-v[:, 2], v[:, 0])
+
+
+def turn_path(j: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """The window `j` [T,24,3] with its root path turned: frame t's horizontal pelvis step and its body are
+    rotated by `heading[t]`, so the subject walks a curve with its own speed and facing along it."""
+    root = j[:, 0].copy()
+    root[:, 1] = 0.0
+    steps = np.diff(root, axis=0)
+    steps = yaw_about(steps, np.zeros(3, dtype=np.float32), heading[1:, None][:, 0])
+    new_root = np.concatenate([root[:1], root[:1] + np.cumsum(steps, axis=0)])
+    body = yaw_about(j - root[:, None], np.zeros(3, dtype=np.float32), heading[:, None])
+    return (body + new_root[:, None]).astype(np.float32)
+
+
+def mix_upper_body(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """`lower`'s legs and pelvis with `upper`'s joints above the pelvis, hung from `lower`'s spine1 and turned
+    so that both windows' hips face the same way in every frame."""
+    out = lower.copy()
+    turn = hip_heading(lower) - hip_heading(upper)
+    rel = upper[:, UPPER_BODY] - upper[:, 3:4]
+    rel = yaw_about(rel, np.zeros(3, dtype=np.float32), turn[:, None])
+    out[:, UPPER_BODY] = lower[:, 3:4] + rel
+    return out
 
 
 def pwd_np(p):
@@ -62,8 +175,10 @@ class WindowSampler:
     """
 
     def __init__(self, data: MotionData, window: int, layout: str = "feet", variant: str = "h", noise_sigma: float = 0.15,
-                 noise_window: int = 5, noise_prob: float = 1.0, dropout_max: float = 0.3, augment: bool = True, seed: int = 0):
+                 noise_window: int = 5, noise_prob: float = 1.0, dropout_max: float = 0.3, augment: bool = True, seed: int = 0,
+                 distribution: Distribution | None = None):
         self.data, self.window, self.variant = data, window, variant
+        self.dist = distribution or Distribution()
         self.sites = LAYOUTS[layout]
         self.noise_sigma, self.noise_window, self.noise_prob = noise_sigma, noise_window, noise_prob
         self.dropout_max, self.augment = dropout_max, augment
@@ -91,7 +206,14 @@ class WindowSampler:
         return clip[i] * (1 - a) + clip[i + 1] * a
 
     def _augment(self, j):
-        rng = self.rng
+        rng, dist = self.rng, self.dist
+        if dist.body_mix_prob > 0 and rng.random() < dist.body_mix_prob:
+            j = mix_upper_body(j, self._frames())
+        if dist.heading_rate > 0 or dist.heading_accel > 0:
+            t = np.arange(len(j)) / self.data.fps
+            rate = rng.uniform(-dist.heading_rate, dist.heading_rate)
+            accel = rng.uniform(-dist.heading_accel, dist.heading_accel)
+            j = turn_path(j, rate * t + 0.5 * accel * t * t)
         if rng.random() < 0.5:
             j = j[:, MIRROR].copy()
             j[..., 0] *= -1
@@ -108,14 +230,9 @@ class WindowSampler:
         # Feet back on the floor: the lowest joint rests where it rested before scaling.
         out[..., 1] -= np.percentile(out[..., 1].min(axis=1), 5) - np.percentile(j[..., 1].min(axis=1), 5)
         # Yaw about the window's mean pelvis, then placement around the anchors.
-        yaw = rng.uniform(0, 2 * np.pi)
-        c, s = np.cos(yaw), np.sin(yaw)
         centre = out[:, 0].mean(0)
-        rel = out - np.array([centre[0], 0, centre[2]], dtype=np.float32)
-        x = c * rel[..., 0] + s * rel[..., 2]
-        z = -s * rel[..., 0] + c * rel[..., 2]
-        rel[..., 0], rel[..., 2] = x, z
-        return rel
+        centre = np.array([centre[0], 0, centre[2]], dtype=np.float32)
+        return (yaw_about(out, centre, rng.uniform(0, 2 * np.pi)) - centre).astype(np.float32)
 
     def sample(self, batch: int):
         """Returns a dict of float32 arrays: prev_pwd [B,T,N,N], meas_pwd [B,T,M,M], meas_mask, target [B,T,N,3],
@@ -125,10 +242,12 @@ class WindowSampler:
         for _ in range(batch):
             j = self._frames()
             j = self._augment(j) if self.augment else j - np.array([j[:, 0, 0].mean(), 0, j[:, 0, 2].mean()], dtype=np.float32)
-            ax, az = (rng.uniform(1.0, 5.0), rng.uniform(1.0, 5.0)) if self.augment else (3.0, 3.0)
-            anchors = np.array([[0, 0, 0], [ax, 0, 0], [0, 0, az]], dtype=np.float32)
-            place = np.array([rng.uniform(-0.3, ax + 0.3), 0, rng.uniform(-0.3, az + 0.3)] if self.augment else [ax / 3, 0, az / 3], dtype=np.float32)
-            j = j + place
+            if self.augment:
+                anchors = self.dist.anchors(rng)
+                j = j + self.dist.placement(rng, anchors)
+            else:
+                anchors = np.array([[0, 0, 0], [3, 0, 0], [0, 0, 3]], dtype=np.float32)
+                j = j + np.array([1, 0, 1], dtype=np.float32)
             body = j if self.variant == "h" else j[:, self.sites]
             if self.variant == "si":
                 body = body[:, rng.permutation(body.shape[1])] if self.augment else body

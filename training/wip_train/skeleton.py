@@ -15,6 +15,9 @@ LAYOUTS = {
 
 PELVIS, HEAD = 0, 15
 
+# The joints above spine1 (its descendants): what body-part mixing takes from another clip.
+UPPER_BODY = [6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22, 23]
+
 
 def end_effector_nodes(variant: str, layout: str) -> list[int]:
     """The output nodes EEE averages over: the layout's non-root sites (WiP-H: their joint indices; WiP-SI,

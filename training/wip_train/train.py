@@ -21,7 +21,7 @@ import time
 import numpy as np
 import torch
 
-from .data import MotionData, WindowSampler
+from .data import Distribution, MotionData, WindowSampler
 from .fusion import fuse_for
 from .losses import losses
 from .model import WiP
@@ -38,6 +38,11 @@ DEFAULTS = {
     "loss_weights": {},
     # > 0: train through the runtime's measured-site fusion with this network σ (metres); WiP-H only.
     "fusion_sigma_m": 0.0,
+    # Where the anchors and the body are (data.Distribution.from_config): "narrow", "wide" or an object.
+    "distribution": "narrow",
+    # Which validation picks best.pt: "other" (the second lab's PE, or EEE for WiP-SI) or "same" (the
+    # training lab's held-out files: keeps the second lab unseen, for leave-one-lab-out figures).
+    "select_on": "other",
 }
 
 
@@ -138,7 +143,10 @@ def main(argv=None):
     full = cfg["variant"] == "h"
     end_effectors = end_effector_nodes(cfg["variant"], cfg["layout"])
     train = MotionData(cfg["data"], "train")
-    sampler = WindowSampler(train, cfg["window"], cfg["layout"], cfg["variant"], cfg["noise_sigma"], cfg["noise_window"], seed=cfg["seed"] + 1000 * rank)
+    sampler = WindowSampler(train, cfg["window"], cfg["layout"], cfg["variant"], cfg["noise_sigma"], cfg["noise_window"],
+                            seed=cfg["seed"] + 1000 * rank, distribution=Distribution.from_config(cfg))
+    if cfg["select_on"] not in ("other", "same"):
+        raise ValueError(f"select_on: expected \"other\" or \"same\", got {cfg['select_on']!r}")
     ckpt_path = os.path.join(args.out, "ckpt.pt")
     step, best, ck = 0, float("inf"), None
     if os.path.exists(ckpt_path):
@@ -225,7 +233,8 @@ def main(argv=None):
             model.eval()
             same = evaluate_segments(model, cfg, val_same, segments=cfg["eval_segments"], noise=True, seed=1)
             other = evaluate_segments(model, cfg, val_other, segments=cfg["eval_segments"], noise=True, seed=2)
-            key = other["pe_cm"] if full else other["eee_cm"]
+            chosen = other if cfg["select_on"] == "other" else same
+            key = chosen["pe_cm"] if full else chosen["eee_cm"]
             evaluated = (same, other)
             if key < best:
                 best = key

@@ -45,7 +45,7 @@ pub mod onnx_file;
 #[cfg(feature = "wip-runtime")]
 mod solver;
 
-pub use backend::{ActiveBackend, Backend, BackendError, active_backend};
+pub use backend::{ActiveBackend, Backend, BackendError, active_backend, onnxruntime_candidates};
 pub use contract::{Contract, ContractError, SUPPORTED_CONTRACT_VERSIONS, Variant};
 #[cfg(feature = "wip-runtime")]
 pub use solver::{StepTiming, WipSolver};

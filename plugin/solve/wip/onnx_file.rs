@@ -349,10 +349,16 @@ mod tests {
     #[test]
     fn truncated_and_foreign_files_are_errors_with_offsets() {
         let full = tiny();
+        let mut failed = 0;
         for cut in 1..full.len() {
-            // Every prefix either fails cleanly or (when the cut falls between fields) lacks parts.
-            let _ = read_model(&full[..cut]);
+            // Every prefix either fails cleanly, pointing inside what it was given, or (when the cut falls
+            // between fields) parses with parts missing.
+            if let Err(e) = read_model(&full[..cut]) {
+                assert!(e.offset <= cut && !e.what.is_empty(), "cut {cut}: {e}");
+                failed += 1;
+            }
         }
+        assert!(failed > 0, "some cut lands inside a field");
         let e = read_model(&full[..full.len() - 3]).unwrap_err();
         assert!(e.what.contains("past the end"), "{e}");
         assert!(e.offset > 0 && e.offset < full.len());
