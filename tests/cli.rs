@@ -645,8 +645,28 @@ fn bench_writes_the_documented_json_and_eval_takes_a_model_file() {
     }
     assert_eq!(r["backend"], "tract");
     assert_eq!(r["subjects"], 3);
-    assert!(r["step_ms_p50"].as_f64().unwrap() > 0.0);
-    assert!(r["step_ms_p99"].as_f64().unwrap() >= r["step_ms_p50"].as_f64().unwrap());
+    // The report's derived figures follow from its measured ones as documented (`BenchResult`), so a
+    // bench that mislabels or mixes up its medians fails here; the timings themselves are not judged.
+    let v = |k: &str| {
+        r[k].as_f64()
+            .unwrap_or_else(|| panic!("{k} is not a number: {r}"))
+    };
+    for k in [
+        "step_ms_p50",
+        "step_ms_p99",
+        "session_run_ms_p50",
+        "batch_step_ms_p50",
+    ] {
+        assert!(v(k).is_finite() && v(k) > 0.0, "{k}: {r}");
+    }
+    assert!(v("step_ms_p99") >= v("step_ms_p50"), "{r}");
+    let overhead = (v("step_ms_p50") / v("session_run_ms_p50") - 1.0) * 100.0;
+    assert!((v("runtime_overhead_pct") - overhead).abs() < 1e-9, "{r}");
+    let throughput = 3.0 / (v("batch_step_ms_p50") / 1e3);
+    assert!(
+        (v("subject_frames_per_s") - throughput).abs() < 1e-6 * throughput,
+        "{r}"
+    );
 
     let model = concat!(
         env!("CARGO_MANIFEST_DIR"),

@@ -379,7 +379,7 @@ fn the_dog_is_a_quadruped_and_its_true_contacts_and_gait_are_found() {
 #[test]
 fn the_dog_drives_the_camel_and_the_fox() {
     use wip_mocap::animal::eval::AnimalOptions;
-    let (_dir, clip) = or_skip!(dog_clip());
+    let (dir, clip) = or_skip!(dog_clip());
     let mut rigs = vec![(
         "camel.glb".to_string(),
         std::fs::read(concat!(
@@ -419,7 +419,7 @@ fn the_dog_drives_the_camel_and_the_fox() {
         assert!(r.bone_length_change_pct < 0.5, "{name}: {r:?}");
         let g = gltf::Gltf::from_slice(&d.glb).unwrap();
         assert_eq!(g.animations().count(), 1);
-        let written = _dir.path().join(format!("driven-{name}"));
+        let written = dir.path().join(format!("driven-{name}"));
         std::fs::write(&written, &d.glb).unwrap();
         validate_glb("the_dog_drives_the_camel_and_the_fox", &written);
     }
