@@ -78,6 +78,9 @@ pub struct BvhJoint {
     pub end_site: bool,
 }
 
+/// The longest frame time a file may declare, seconds.
+pub const MAX_FRAME_TIME_S: f64 = 1.0;
+
 /// A parsed BVH file: hierarchy plus raw channel values.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Bvh {
@@ -323,7 +326,20 @@ impl Bvh {
                 format!("Frame Time must be positive, found {frame_time}"),
             ));
         }
-        let mut values = Vec::with_capacity(frames * channel_count);
+        // Slower than one frame a second is not motion capture, and a huge frame time would make any
+        // resampling allocate the take's whole duration at the target rate.
+        if frame_time > MAX_FRAME_TIME_S {
+            return Err(ls.err(
+                tl,
+                format!(
+                    "Frame Time must be at most {MAX_FRAME_TIME_S} s (1 fps), found {frame_time}"
+                ),
+            ));
+        }
+        // The header's count is a claim: reserve no more than the text can hold (each value takes at
+        // least two bytes), so a forged `Frames:` becomes the truncation error below, not an allocation.
+        let room = text.len() / (2 * channel_count.max(1)) + 1;
+        let mut values = Vec::with_capacity(frames.min(room).saturating_mul(channel_count));
         for k in 0..frames {
             let (ln, l) = ls.next().ok_or_else(|| {
                 ls.err(
@@ -619,6 +635,28 @@ mod tests {
         assert!(err_of(&word).contains("`abc` is not a number"));
         let zero = SAMPLE.replace("Frame Time: 0.0333333", "Frame Time: 0");
         assert!(err_of(&zero).contains("bad.bvh:18:") && err_of(&zero).contains("positive"));
+        for slow in ["1e300", "100000", "1.5"] {
+            let e =
+                err_of(&SAMPLE.replace("Frame Time: 0.0333333", &format!("Frame Time: {slow}")));
+            assert!(
+                e.contains("bad.bvh:18:") && e.contains("at most 1 s"),
+                "{slow}: {e}"
+            );
+        }
+        // A forged frame count is a truncation error at the last line, never an allocation or a panic.
+        for frames in [
+            "1000000000000000000",
+            "18446744073709551615",
+            "100000000000",
+        ] {
+            let e = err_of(&SAMPLE.replace("Frames: 2", &format!("Frames: {frames}")));
+            assert!(
+                e.contains("bad.bvh:20:") && e.contains("truncated"),
+                "{frames}: {e}"
+            );
+        }
+        let e = err_of(&SAMPLE.replace("Frames: 2", "Frames: 99999999999999999999999"));
+        assert!(e.contains("bad.bvh:17:") && e.contains("Frames: n"), "{e}");
         let no_motion: String = SAMPLE.split("MOTION").next().unwrap().to_string();
         assert!(err_of(&no_motion).contains("file ends early"));
         assert!(err_of("hello").contains("not a BVH file"));
