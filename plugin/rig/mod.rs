@@ -65,6 +65,42 @@ pub struct RigError {
     pub message: String,
 }
 
+/// Refuses what would make every later pose wrong: joints whose parents form a cycle (the world transforms
+/// would recurse forever) and rest transforms that are not finite or scale a joint to nothing (its world
+/// matrix has no inverse: every pose below it would be NaN).
+fn check_joints(
+    names: &[String],
+    parents: &[Option<usize>],
+    rest: &[LocalTransform],
+) -> Result<(), String> {
+    for start in 0..parents.len() {
+        let mut k = start;
+        for _ in 0..parents.len() {
+            match parents[k] {
+                Some(p) => k = p,
+                None => break,
+            }
+        }
+        if parents[k].is_some() {
+            return Err(format!(
+                "the joints form a cycle: `{}` is its own ancestor through `{}`",
+                names[start], names[k]
+            ));
+        }
+    }
+    for (name, r) in names.iter().zip(rest) {
+        let finite = r.translation.is_finite() && r.rotation.is_finite() && r.scale.is_finite();
+        if !finite || r.scale.abs().min_element() < 1e-6 {
+            return Err(format!(
+                "joint `{name}` has a rest transform that is not finite or scales it to nothing \
+                 (scale {}, translation {})",
+                r.scale, r.translation
+            ));
+        }
+    }
+    Ok(())
+}
+
 impl RigSkeleton {
     /// Reads the first skin of a glTF (`.gltf` JSON or `.glb`); `source_name` names it in errors.
     pub fn from_gltf(bytes: &[u8], source_name: &str) -> Result<Self, RigError> {
@@ -127,6 +163,7 @@ impl RigSkeleton {
                 scale,
             });
         }
+        check_joints(&names, &parents, &rest).map_err(err)?;
         Ok(Self {
             names,
             parents,
@@ -209,5 +246,48 @@ impl RigSkeleton {
             .iter()
             .map(|m| m.w_axis.truncate())
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod hierarchy_tests {
+    use super::*;
+
+    fn rest(n: usize) -> Vec<LocalTransform> {
+        vec![
+            LocalTransform {
+                translation: Vec3::Y,
+                rotation: glam::Quat::IDENTITY,
+                scale: Vec3::ONE,
+            };
+            n
+        ]
+    }
+
+    #[test]
+    fn cycles_and_degenerate_scales_are_refused_with_the_joints_name() {
+        let names: Vec<String> = ["hips", "spine", "head"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        assert!(check_joints(&names, &[None, Some(0), Some(1)], &rest(3)).is_ok());
+        let e = check_joints(&names, &[None, Some(2), Some(1)], &rest(3)).unwrap_err();
+        assert!(e.contains("cycle") && e.contains("`spine`"), "{e}");
+        let e = check_joints(&names, &[Some(0), Some(0), Some(1)], &rest(3)).unwrap_err();
+        assert!(e.contains("`hips` is its own ancestor"), "{e}");
+        let mut flat = rest(3);
+        flat[2].scale = Vec3::new(1.0, 0.0, 1.0);
+        let e = check_joints(&names, &[None, Some(0), Some(1)], &flat).unwrap_err();
+        assert!(
+            e.contains("`head`") && e.contains("scales it to nothing"),
+            "{e}"
+        );
+        let mut nan = rest(3);
+        nan[1].translation.x = f32::NAN;
+        assert!(
+            check_joints(&names, &[None, Some(0), Some(1)], &nan)
+                .unwrap_err()
+                .contains("`spine`")
+        );
     }
 }
