@@ -30,19 +30,15 @@ pub(crate) fn link_color(quality: f32, age_s: f64) -> Color {
 
 /// The bones drawn for a pose: parent to child, where both joints are valid (an invalid joint's position
 /// is a placeholder and must not be drawn).
-fn bone_segments(pose: &MocapPose) -> Vec<(Vec3, Vec3)> {
-    pose.parents
-        .iter()
-        .enumerate()
-        .filter_map(|(c, p)| {
-            let p = (*p)?;
-            let valid = |j: usize| pose.valid.get(j) == Some(&true);
-            if !(valid(c) && valid(p)) {
-                return None;
-            }
-            Some((*pose.joints.get(p)?, *pose.joints.get(c)?))
-        })
-        .collect()
+fn bone_segments(pose: &MocapPose) -> impl Iterator<Item = (Vec3, Vec3)> + '_ {
+    let valid = |j: usize| pose.valid.get(j) == Some(&true);
+    pose.parents.iter().enumerate().filter_map(move |(c, p)| {
+        let p = (*p)?;
+        if !(valid(c) && valid(p)) {
+            return None;
+        }
+        Some((*pose.joints.get(p)?, *pose.joints.get(c)?))
+    })
 }
 
 fn draw_mocap_gizmos(
@@ -115,7 +111,10 @@ mod tests {
             parents: vec![None, Some(0), Some(1), Some(2)],
             ..Default::default()
         };
-        assert_eq!(bone_segments(&pose), [(Vec3::ZERO, Vec3::Y)]);
+        assert_eq!(
+            bone_segments(&pose).collect::<Vec<_>>(),
+            [(Vec3::ZERO, Vec3::Y)]
+        );
         // A pose shorter than its parent list (a layout change mid-run) draws what it has, never panics.
         let short = MocapPose {
             joints: vec![Vec3::ZERO],
@@ -123,6 +122,6 @@ mod tests {
             parents: vec![None, Some(0)],
             ..Default::default()
         };
-        assert!(bone_segments(&short).is_empty());
+        assert_eq!(bone_segments(&short).count(), 0);
     }
 }

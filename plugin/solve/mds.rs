@@ -101,12 +101,7 @@ impl Solver for MdsProcrustes {
 
     fn step(&mut self, subject: SubjectId, frame: &PwdFrame) -> Result<Pose, SolveError> {
         let ns = self.layout.sites.len();
-        if frame.sites != ns {
-            return Err(SolveError::WrongShape {
-                expected: ns,
-                got: frame.sites,
-            });
-        }
+        SolveError::check_sites(ns, frame)?;
         let state = self.states.entry(subject).or_default();
         let make_pose = |sites: &[DVec3], confidence: f32, anchored: bool| {
             let known: Vec<Option<DVec3>> = sites.iter().copied().map(Some).collect();

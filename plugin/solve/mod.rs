@@ -118,6 +118,21 @@ pub enum SolveError {
     Runtime(String),
 }
 
+impl SolveError {
+    /// `Ok` when `frame` has the `expected` number of sites, else [`SolveError::WrongShape`]: the check every
+    /// solver makes before reading a frame.
+    pub fn check_sites(expected: usize, frame: &PwdFrame) -> Result<(), SolveError> {
+        if frame.sites == expected {
+            Ok(())
+        } else {
+            Err(SolveError::WrongShape {
+                expected,
+                got: frame.sites,
+            })
+        }
+    }
+}
+
 /// A reconstruction algorithm with per-subject state.
 pub trait Solver: Send {
     /// Name for reports (`mds`, a model file, …).

@@ -246,12 +246,7 @@ impl super::Solver for MultilaterationSolver {
         frame: &crate::pwd::PwdFrame,
     ) -> Result<super::Pose, super::SolveError> {
         let ns = self.layout.sites.len();
-        if frame.sites != ns {
-            return Err(super::SolveError::WrongShape {
-                expected: ns,
-                got: frame.sites,
-            });
-        }
+        super::SolveError::check_sites(ns, frame)?;
         let ok: Vec<bool> = frame
             .mask
             .iter()

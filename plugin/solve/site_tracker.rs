@@ -846,12 +846,7 @@ impl Solver for SiteTracker {
 
     fn step(&mut self, subject: SubjectId, frame: &PwdFrame) -> Result<Pose, SolveError> {
         let ns = self.layout.sites.len();
-        if frame.sites != ns {
-            return Err(SolveError::WrongShape {
-                expected: ns,
-                got: frame.sites,
-            });
-        }
+        SolveError::check_sites(ns, frame)?;
         self.filter_frame(subject, frame);
         let delay = self.settings.mode.delay_s();
         let track = self.subjects.get_mut(&subject).expect("filtered above");
