@@ -195,7 +195,7 @@ fn setup(
         MeshMaterial3d(materials.add(Color::srgb(0.32, 0.34, 0.38))),
         Transform::from_translation(Vec3::new(c.x, 0.0, c.z)),
     ));
-    for p in anchors.positions {
+    for &p in &anchors.positions {
         commands.spawn((
             Mesh3d(meshes.add(Cuboid::new(0.08, 0.15, 0.08))),
             MeshMaterial3d(materials.add(Color::srgb(0.95, 0.75, 0.1))),

@@ -69,7 +69,7 @@ pub struct PairStats {
 impl FrameAssembler {
     /// An assembler for `sites` body sites plus the anchors; pairs older than `timeout` seconds are masked.
     pub fn new(sites: usize, anchors: Anchors, timeout: f64) -> Self {
-        let n = sites + 3;
+        let n = sites + anchors.len();
         Self {
             sites,
             anchors,
@@ -83,7 +83,7 @@ impl FrameAssembler {
 
     /// Takes one sample (keeps it if it is newer than what the pair has).
     pub fn push(&mut self, s: &RangeSample) -> Result<(), SampleError> {
-        let n = self.sites + 3;
+        let n = self.sites + self.anchors.len();
         let (a, b) = (s.node_a as usize, s.node_b as usize);
         if a >= n || b >= n || a == b {
             self.rejected += 1;
@@ -119,7 +119,7 @@ impl FrameAssembler {
 
     /// The frame at time `t`.
     pub fn frame_at(&self, t: f64) -> PwdFrame {
-        let n = self.sites + 3;
+        let n = self.sites + self.anchors.len();
         let mut f = PwdFrame::new(t, self.sites, &self.anchors);
         for i in 0..self.sites {
             for j in i + 1..n {
@@ -136,7 +136,7 @@ impl FrameAssembler {
 
     /// Rate and age of every measured pair (site–site and site–anchor) at time `now`.
     pub fn pair_stats(&self, now: f64) -> Vec<PairStats> {
-        let n = self.sites + 3;
+        let n = self.sites + self.anchors.len();
         let mut v = Vec::new();
         for a in 0..self.sites {
             for b in a + 1..n {
@@ -160,7 +160,7 @@ impl FrameAssembler {
 
     /// Samples accepted so far for pair `(i, j)`.
     pub fn received(&self, i: usize, j: usize) -> u64 {
-        let n = self.sites + 3;
+        let n = self.sites + self.anchors.len();
         self.received[i.min(j) * n + i.max(j)]
     }
 }

@@ -1,6 +1,6 @@
 //! Pairwise-distance (PWD) frames: what every solver consumes.
 //!
-//! A [`PwdFrame`] holds the distances between a subject's sensor sites and the three anchors at one instant,
+//! A [`PwdFrame`] holds the distances between a subject's sensor sites and the anchors at one instant,
 //! with a mask that marks which entries were measured (or, for anchor–anchor pairs, known from the rig).
 //! Missing data is a mask bit, never a silent zero or NaN.
 
@@ -15,13 +15,16 @@ pub fn plausible_range(d: f64) -> bool {
     d.is_finite() && (0.0..=MAX_RANGE_M).contains(&d)
 }
 
-/// One synchronous PWD matrix over `sites + anchors` nodes (sites first, then anchors `o, x, z`).
+/// One synchronous PWD matrix over `sites + anchors` nodes (sites first, then the anchors: the reference
+/// `o, x, z`, then any others).
 #[derive(Clone, Debug, PartialEq)]
 pub struct PwdFrame {
     /// Time of the frame, seconds.
     pub t: f64,
-    /// Number of body sites (the first `sites` nodes); the remaining three are anchors.
+    /// Number of body sites (the first `sites` nodes).
     pub sites: usize,
+    /// Number of anchors (the last nodes; the first three of them are the reference anchors).
+    pub anchors: usize,
     /// Row-major symmetric `n × n` distances in metres, zero diagonal; masked entries hold 0.
     pub distances: Vec<f64>,
     /// Row-major `n × n`; `true` where the distance is valid.
@@ -32,18 +35,19 @@ impl PwdFrame {
     /// An empty frame (everything masked except the diagonal and the anchor–anchor pairs, which the anchor
     /// geometry fixes).
     pub fn new(t: f64, sites: usize, anchors: &Anchors) -> Self {
-        let n = sites + 3;
+        let n = sites + anchors.len();
         let mut f = Self {
             t,
             sites,
+            anchors: anchors.len(),
             distances: vec![0.0; n * n],
             mask: vec![false; n * n],
         };
         for i in 0..n {
             f.mask[i * n + i] = true;
         }
-        for a in 0..3 {
-            for b in 0..3 {
+        for a in 0..anchors.len() {
+            for b in 0..anchors.len() {
                 if a != b {
                     f.set(
                         sites + a,
@@ -59,7 +63,11 @@ impl PwdFrame {
     /// The exact frame for known node positions (sites then anchors).
     pub fn from_positions(t: f64, sites: &[DVec3], anchors: &Anchors) -> Self {
         let mut f = Self::new(t, sites.len(), anchors);
-        let all: Vec<DVec3> = sites.iter().copied().chain(anchors.positions).collect();
+        let all: Vec<DVec3> = sites
+            .iter()
+            .copied()
+            .chain(anchors.positions.iter().copied())
+            .collect();
         for i in 0..all.len() {
             for j in i + 1..all.len() {
                 f.set(i, j, (all[i] - all[j]).length());
@@ -70,7 +78,30 @@ impl PwdFrame {
 
     /// Number of nodes.
     pub fn nodes(&self) -> usize {
-        self.sites + 3
+        self.sites + self.anchors
+    }
+
+    /// The frame over the sites and the three reference anchors only (what WiP's input holds); the frame
+    /// itself when it has no other anchors.
+    pub fn reference_frame(&self) -> std::borrow::Cow<'_, PwdFrame> {
+        if self.anchors <= 3 {
+            return std::borrow::Cow::Borrowed(self);
+        }
+        let (n, m) = (self.nodes(), self.sites + 3);
+        let mut f = PwdFrame {
+            t: self.t,
+            sites: self.sites,
+            anchors: 3,
+            distances: vec![0.0; m * m],
+            mask: vec![false; m * m],
+        };
+        for i in 0..m {
+            for j in 0..m {
+                f.distances[i * m + j] = self.distances[i * n + j];
+                f.mask[i * m + j] = self.mask[i * n + j];
+            }
+        }
+        std::borrow::Cow::Owned(f)
     }
 
     /// Sets a valid distance on both triangles.
@@ -136,5 +167,30 @@ mod tests {
         g.clear(1, 0);
         assert_eq!(g.get(0, 1), None);
         assert_eq!(g.measured_pairs(), 6);
+    }
+
+    #[test]
+    fn the_reference_frame_drops_the_other_anchors_and_keeps_the_rest() {
+        let a = Anchors::square(2.0)
+            .with_extra("anchor_up", DVec3::new(1.0, 2.5, 1.0))
+            .unwrap();
+        let sites = [DVec3::new(1.0, 1.0, 1.0), DVec3::new(0.5, 0.0, 1.5)];
+        let mut f = PwdFrame::from_positions(0.5, &sites, &a);
+        assert_eq!((f.nodes(), f.anchors), (6, 4));
+        // Site 1 to the lifted anchor: (0.5, 2.5, 0.5) away.
+        assert!((f.get(1, 5).unwrap() - 6.75f64.sqrt()).abs() < 1e-12);
+        assert_eq!(f.measured_pairs(), 1 + 2 * 4);
+        f.clear(0, 2);
+        let r = f.reference_frame();
+        assert_eq!((r.nodes(), r.anchors, r.t), (5, 3, 0.5));
+        assert_eq!(r.get(0, 2), None, "a masked entry stays masked");
+        assert_eq!(r.get(1, 4), f.get(1, 4));
+        assert_eq!(r.get(3, 4), Some(8f64.sqrt()));
+        assert_eq!(r.measured_pairs(), 1 + 2 * 3 - 1);
+        let plain = PwdFrame::from_positions(0.0, &sites, &Anchors::square(2.0));
+        assert!(matches!(
+            plain.reference_frame(),
+            std::borrow::Cow::Borrowed(_)
+        ));
     }
 }

@@ -12,7 +12,8 @@
 //! - `t` seconds (f64, the source's clock), nodes by name (a site, an anchor, or — for raw device
 //!   recordings without a rig — any device id without commas), `distance_m` metres, `quality` 0–1.
 //! - `# sites:` and `# anchors:` are optional (a raw recording has neither); when present, every row's
-//!   nodes must be among them. Anchor positions are metres in the world frame.
+//!   nodes must be among them. Anchor positions are metres in the world frame; there are three or more, the
+//!   first three the reference anchors (origin, +X, +Z side), at least 0.2 m apart.
 //! - Further `# key: value` lines are free-form metadata and are kept.
 //!
 //! Reading never panics: every error names the file and line.
@@ -77,7 +78,7 @@ impl<W: Write> RecordingWriter<W> {
             let parts: Vec<String> = a
                 .names
                 .iter()
-                .zip(a.positions)
+                .zip(&a.positions)
                 .map(|(n, p)| format!("{n}={},{},{}", p.x, p.y, p.z))
                 .collect();
             writeln!(out, "# anchors: {}", parts.join(";"))?;
@@ -129,15 +130,15 @@ pub fn write_row(
 
 fn parse_anchors(v: &str) -> Result<Anchors, String> {
     let parts: Vec<&str> = v.split(';').map(str::trim).collect();
-    if parts.len() != 3 {
+    if parts.len() < 3 {
         return Err(format!(
-            "expected three anchors `name=x,y,z` separated by `;`, found {}",
+            "expected at least three anchors `name=x,y,z` separated by `;`, found {}",
             parts.len()
         ));
     }
-    let mut names: [String; 3] = Default::default();
-    let mut pos = [DVec3::ZERO; 3];
-    for (k, p) in parts.iter().enumerate() {
+    let mut names = Vec::with_capacity(parts.len());
+    let mut positions = Vec::with_capacity(parts.len());
+    for p in &parts {
         let (n, xyz) = p
             .split_once('=')
             .ok_or_else(|| format!("anchor `{p}` lacks `=`"))?;
@@ -149,13 +150,12 @@ fn parse_anchors(v: &str) -> Result<Anchors, String> {
         if c.len() != 3 || c.iter().any(|x| !x.is_finite()) {
             return Err(format!("anchor `{n}`: `{xyz}` is not three finite numbers"));
         }
-        names[k] = n.trim().to_string();
-        pos[k] = DVec3::new(c[0], c[1], c[2]);
+        names.push(n.trim().to_string());
+        positions.push(DVec3::new(c[0], c[1], c[2]));
     }
-    Ok(Anchors {
-        names,
-        positions: pos,
-    })
+    let anchors = Anchors { names, positions };
+    anchors.validate().map_err(|e| e.to_string())?;
+    Ok(anchors)
 }
 
 /// Reads a recording from any buffered reader; `origin` names it in errors.
@@ -376,5 +376,49 @@ mod tests {
         let raw = format!("{MAGIC}\n{COLUMNS}\n0.1,4E:21:0001,4E:21:0002,2.5,0.9\n");
         let rec = read_recording(raw.as_bytes(), "raw.csv").unwrap();
         assert_eq!(rec.nodes.len(), 2);
+    }
+
+    #[test]
+    fn further_anchors_round_trip_and_bad_ones_are_refused() {
+        let anchors = Anchors::square(3.0)
+            .with_extra("wall", DVec3::new(3.0, 2.0, 3.0))
+            .unwrap();
+        let nodes: Vec<String> = std::iter::once("pelvis".to_string())
+            .chain(anchors.names.iter().cloned())
+            .collect();
+        let mut w =
+            RecordingWriter::new(Vec::new(), nodes.clone(), 1, Some(&anchors), &[]).unwrap();
+        let s = RangeSample {
+            t: 0.5,
+            node_a: 0,
+            node_b: 4,
+            distance_m: 2.5,
+            quality: 1.0,
+        };
+        w.write(&s).unwrap();
+        let text = String::from_utf8(w.finish().unwrap()).unwrap();
+        assert!(text.contains("anchor_z=0,0,3;wall=3,2,3\n"), "{text}");
+        let rec = read_recording(text.as_bytes(), "r.csv").unwrap();
+        assert_eq!(rec.anchors, Some(anchors));
+        assert_eq!(rec.samples, vec![s]);
+        let header = "# anchors: anchor_o=0,0,0;anchor_x=3,0,0;anchor_z=0,0,3;wall=3,2,3";
+        assert!(text.contains(header));
+        for (bad, why) in [
+            ("anchor_o=0,0,0;anchor_x=3,0,0", "at least three anchors"),
+            (
+                "anchor_o=0,0,0;anchor_x=3,0,0;anchor_z=0,0,3;wall=0,0.1,3",
+                "`anchor_z` and `wall` are 0.100 m apart",
+            ),
+            (
+                "anchor_o=0,0,0;anchor_x=3,0,0;anchor_z=0,0,3;anchor_x=1,2,3",
+                "`anchor_x` is used twice",
+            ),
+        ] {
+            let t = text.replace(header, &format!("# anchors: {bad}"));
+            let e = read_recording(t.as_bytes(), "r.csv")
+                .unwrap_err()
+                .to_string();
+            assert!(e.starts_with("r.csv:3:") && e.contains(why), "{bad}: {e}");
+        }
     }
 }

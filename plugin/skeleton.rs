@@ -260,27 +260,71 @@ impl SensorLayout {
     }
 }
 
-/// The three ground anchors. Their frame is the world frame, so their positions are `(0,0,0)`,
-/// `(x_spacing, 0, 0)` and a point `z` on the floor on the +Z side (usually `(0, 0, z_spacing)`).
+/// The ground anchors: three reference anchors that define the world frame, then any number of others.
+///
+/// The reference anchors are `(0,0,0)`, `(x_spacing, 0, 0)` and a point on the floor on the +Z side (usually
+/// `(0, 0, z_spacing)`); WiP's input holds these three. Further anchors may sit anywhere, a wall or a
+/// tripod included: the site tracker and the geometric solvers range against all of them, and one lifted off
+/// the floor is what makes a site's height well observed.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Anchors {
-    /// Names of the anchor nodes, `[origin, +X, +Z]`.
-    pub names: [String; 3],
-    /// Positions in the world frame, metres.
-    pub positions: [DVec3; 3],
+    /// Names of the anchor nodes, `[origin, +X, +Z, extra…]`.
+    pub names: Vec<String>,
+    /// Positions in the world frame, metres, in the order of `names`.
+    pub positions: Vec<DVec3>,
+}
+
+/// Why a set of anchors cannot serve as a capture setup.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum AnchorError {
+    /// A position that is NaN or infinite.
+    #[error("anchor `{name}`: position {position} is not finite")]
+    NotFinite {
+        /// The anchor.
+        name: String,
+        /// Its position.
+        position: DVec3,
+    },
+    /// Two anchors closer than [`Anchors::MIN_SEPARATION_M`].
+    #[error(
+        "anchors `{a}` and `{b}` are {distance_m:.3} m apart; anchors must be at least 0.2 m apart"
+    )]
+    TooClose {
+        /// One anchor.
+        a: String,
+        /// The other.
+        b: String,
+        /// Their distance.
+        distance_m: f64,
+    },
+    /// The reference anchors (nearly) on one line: the side of their line a site is on is unobservable.
+    #[error("the reference anchors are (nearly) on one line ({area_m2:.3} m² of triangle)")]
+    Collinear {
+        /// The triangle's area.
+        area_m2: f64,
+    },
+    /// Two anchors with one name.
+    #[error("anchor name `{0}` is used twice")]
+    DuplicateName(String),
 }
 
 impl Anchors {
+    /// The least distance between two anchors, metres.
+    pub const MIN_SEPARATION_M: f64 = 0.2;
+    /// The least area of the reference triangle, m².
+    pub const MIN_REFERENCE_AREA_M2: f64 = 0.05;
+
     /// Anchors at the origin, `spacing` metres along +X and `spacing` metres along +Z.
     pub fn square(spacing: f64) -> Self {
         Self::new(spacing, DVec3::new(0.0, 0.0, spacing))
     }
 
-    /// Anchors at the origin, `x_spacing` along +X and at `z_anchor` (y is forced to 0: anchors lie on the floor).
+    /// Reference anchors at the origin, `x_spacing` along +X and at `z_anchor` (y is forced to 0: the
+    /// reference anchors lie on the floor). Not validated; see [`Anchors::validate`].
     pub fn new(x_spacing: f64, z_anchor: DVec3) -> Self {
         Self {
-            names: ["anchor_o".into(), "anchor_x".into(), "anchor_z".into()],
-            positions: [
+            names: vec!["anchor_o".into(), "anchor_x".into(), "anchor_z".into()],
+            positions: vec![
                 DVec3::ZERO,
                 DVec3::new(x_spacing, 0.0, 0.0),
                 DVec3::new(z_anchor.x, 0.0, z_anchor.z),
@@ -288,9 +332,79 @@ impl Anchors {
         }
     }
 
-    /// The anchors' centroid on the floor, where a simulated subject is placed by default.
+    /// The same anchors with one more, anywhere (a wall or a tripod), validated.
+    pub fn with_extra(
+        mut self,
+        name: impl Into<String>,
+        position: DVec3,
+    ) -> Result<Self, AnchorError> {
+        self.names.push(name.into());
+        self.positions.push(position);
+        self.validate()?;
+        Ok(self)
+    }
+
+    /// Checks what every solver relies on: finite positions, distinct names, anchors at least
+    /// [`Anchors::MIN_SEPARATION_M`] apart and a reference triangle that is not (nearly) a line.
+    pub fn validate(&self) -> Result<(), AnchorError> {
+        for (n, p) in self.names.iter().zip(&self.positions) {
+            if !p.is_finite() {
+                return Err(AnchorError::NotFinite {
+                    name: n.clone(),
+                    position: *p,
+                });
+            }
+        }
+        for i in 0..self.len() {
+            for j in i + 1..self.len() {
+                if self.names[i] == self.names[j] {
+                    return Err(AnchorError::DuplicateName(self.names[i].clone()));
+                }
+                let d = self.positions[i].distance(self.positions[j]);
+                if d < Self::MIN_SEPARATION_M {
+                    return Err(AnchorError::TooClose {
+                        a: self.names[i].clone(),
+                        b: self.names[j].clone(),
+                        distance_m: d,
+                    });
+                }
+            }
+        }
+        let [o, x, z] = self.reference();
+        let area_m2 = (x - o).cross(z - o).length() / 2.0;
+        if area_m2 < Self::MIN_REFERENCE_AREA_M2 {
+            return Err(AnchorError::Collinear { area_m2 });
+        }
+        Ok(())
+    }
+
+    /// Number of anchors (at least the three reference ones).
+    pub fn len(&self) -> usize {
+        self.positions.len()
+    }
+
+    /// Always false: a capture setup has its three reference anchors.
+    pub fn is_empty(&self) -> bool {
+        self.positions.is_empty()
+    }
+
+    /// The three reference anchors `o`, `x`, `z`.
+    pub fn reference(&self) -> [DVec3; 3] {
+        [self.positions[0], self.positions[1], self.positions[2]]
+    }
+
+    /// The reference anchors alone (what WiP's input holds).
+    pub fn reference_only(&self) -> Self {
+        Self {
+            names: self.names[..3].to_vec(),
+            positions: self.positions[..3].to_vec(),
+        }
+    }
+
+    /// The reference anchors' centroid on the floor, where a simulated subject is placed by default.
     pub fn centroid(&self) -> DVec3 {
-        (self.positions[0] + self.positions[1] + self.positions[2]) / 3.0
+        let [o, x, z] = self.reference();
+        (o + x + z) / 3.0
     }
 }
 
@@ -342,6 +456,33 @@ impl LayoutRegistry {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn anchors_beyond_the_reference_three_are_checked_like_them() {
+        let a = Anchors::square(3.0)
+            .with_extra("wall", DVec3::new(3.0, 2.0, 3.0))
+            .unwrap();
+        assert_eq!(a.len(), 4);
+        assert_eq!(a.reference_only(), Anchors::square(3.0));
+        assert_eq!(
+            a.centroid(),
+            DVec3::new(1.0, 0.0, 1.0),
+            "the reference triangle's"
+        );
+        let e = |r: Result<Anchors, AnchorError>| r.unwrap_err().to_string();
+        assert_eq!(
+            e(a.clone().with_extra("low", DVec3::new(3.0, 1.9, 3.0))),
+            "anchors `wall` and `low` are 0.100 m apart; anchors must be at least 0.2 m apart"
+        );
+        assert!(e(a.clone().with_extra("wall", DVec3::new(9.0, 0.0, 0.0))).contains("used twice"));
+        assert!(e(a.with_extra("nan", DVec3::new(f64::NAN, 0.0, 0.0))).contains("not finite"));
+        let flat = Anchors::new(3.0, DVec3::new(6.0, 0.0, 0.01));
+        assert!(matches!(
+            flat.validate(),
+            Err(AnchorError::Collinear { .. })
+        ));
+        assert_eq!(Anchors::square(0.5).validate(), Ok(()));
+    }
 
     #[test]
     fn smpl_parents_form_a_tree_rooted_at_pelvis() {

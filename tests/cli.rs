@@ -889,7 +889,13 @@ fn eval_takes_any_anchor_triangle_and_a_wide_area_that_keeps_the_clips_path() {
     let (ok, err, scalene) = eval(&["--anchors", "6,1.5,4"]);
     assert!(ok, "{err}");
     assert!(scalene.unwrap()["eee_cm"].as_f64().unwrap() > 0.0);
+    // A further anchor, lifted: every solver accepts the larger frames.
+    let (ok, err, lifted) = eval(&["--extra-anchor", "3,2,3"]);
+    assert!(ok, "{err}");
+    assert!(lifted.unwrap()["eee_cm"].as_f64().unwrap() > 0.0);
     for (bad, why) in [
+        (vec!["--extra-anchor", "1,2"], "three numbers `X,Y,Z`"),
+        (vec!["--extra-anchor", "0,0.1,0"], "at least 0.2 m apart"),
         (vec!["--anchors", "1,2"], "three numbers"),
         (vec!["--anchors", "3,x,2"], "three numbers"),
         (vec!["--anchors", "3,6,0"], "one line"),

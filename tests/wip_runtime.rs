@@ -67,6 +67,7 @@ fn read_stream(name: &str) -> Stream {
             PwdFrame {
                 t: k as f64 / fps,
                 sites: m - 3,
+                anchors: 3,
                 distances,
                 mask,
             }
@@ -330,6 +331,40 @@ fn no_pose_before_the_first_pelvis_head_distance() {
         s.step(0, &f),
         Err(SolveError::NotEnoughData { .. })
     ));
+}
+
+#[test]
+fn further_anchors_reach_the_site_tracker_and_not_the_model() {
+    let (three, four) = (
+        Anchors::square(3.0),
+        Anchors::square(3.0)
+            .with_extra("anchor_up", glam::DVec3::new(3.0, 2.5, 3.0))
+            .unwrap(),
+    );
+    let frames = wip_mocap::solve::wip::bench::demo_frames(&SensorLayout::feet(), &four, 30, 3);
+    assert_eq!(frames[0].anchors, 4);
+    let run = |anchors: &Anchors, fusion: bool, reference_only: bool| {
+        let mut opts = WipOptions::new(anchors.clone());
+        if !fusion {
+            opts.site_fusion = None;
+        }
+        let mut s = WipSolver::new(&tiny(), SensorLayout::feet(), opts).unwrap();
+        frames
+            .iter()
+            .map(|f| {
+                let f = if reference_only {
+                    f.reference_frame().into_owned()
+                } else {
+                    f.clone()
+                };
+                s.step(0, &f).unwrap().joints
+            })
+            .collect::<Vec<_>>()
+    };
+    // Without fusion the model alone answers, from the reference anchors: bit for bit the same poses.
+    assert_eq!(run(&four, false, false), run(&three, false, true));
+    // With fusion the tracker ranges against the fourth anchor too, and the poses move.
+    assert_ne!(run(&four, true, false), run(&three, true, true));
 }
 
 #[test]

@@ -211,7 +211,7 @@ struct SubjectRuntime {
 struct WorkerKey {
     solver: String,
     layout: String,
-    anchors: [u64; 9],
+    anchors: Vec<u64>,
 }
 
 /// The solver workers, one per (solver, layout, anchors); subjects sharing one are batched.
@@ -302,14 +302,12 @@ fn open_startup_sources(
     }
 }
 
-fn anchors_key(a: &Anchors) -> [u64; 9] {
-    let mut k = [0u64; 9];
-    for (i, p) in a.positions.iter().enumerate() {
-        k[i * 3] = p.x.to_bits();
-        k[i * 3 + 1] = p.y.to_bits();
-        k[i * 3 + 2] = p.z.to_bits();
-    }
-    k
+/// The anchors' positions bit for bit: subjects share a worker only over identical anchors.
+fn anchors_key(a: &Anchors) -> Vec<u64> {
+    a.positions
+        .iter()
+        .flat_map(|p| [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()])
+        .collect()
 }
 
 /// Starts a worker for a solver choice; the solver is built on the worker thread.

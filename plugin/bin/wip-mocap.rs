@@ -181,6 +181,11 @@ struct SetupArgs {
     /// at the origin, anchor x at (X, 0, 0), anchor z at (ZX, 0, ZZ), metres.
     #[arg(long, conflicts_with = "anchor_spacing")]
     anchors: Option<String>,
+    /// A further anchor anywhere, as `X,Y,Z` metres (repeat for more): the site tracker and the geometric
+    /// solvers range against it too, WiP keeps the three reference anchors. One lifted off the floor is
+    /// what observes a site's height.
+    #[arg(long = "extra-anchor", value_name = "X,Y,Z")]
+    extra_anchors: Vec<String>,
     /// `standard`: each clip's mean pelvis over the anchors' centroid; `wide`: its first pelvis there, the
     /// rest of its path as recorded (a roaming take leaves the anchors behind).
     #[arg(long, default_value = "standard")]
@@ -410,10 +415,28 @@ fn setup(s: &SetupArgs) -> Result<EvalConfig, String> {
             s.anchor_spacing
         ));
     }
-    let anchors = match &s.anchors {
+    let mut anchors = match &s.anchors {
         None => Anchors::square(s.anchor_spacing),
         Some(text) => parse_anchor_triangle(text)?,
     };
+    for (k, text) in s.extra_anchors.iter().enumerate() {
+        let v: Vec<f64> = text
+            .split(',')
+            .map(|t| t.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| {
+                format!("--extra-anchor must be three numbers `X,Y,Z` (metres), got `{text}`")
+            })?;
+        let [x, y, z] = v[..] else {
+            return Err(format!(
+                "--extra-anchor must be three numbers `X,Y,Z` (metres), got {} in `{text}`",
+                v.len()
+            ));
+        };
+        anchors = anchors
+            .with_extra(format!("anchor_{}", k + 3), glam::DVec3::new(x, y, z))
+            .map_err(|e| format!("--extra-anchor `{text}`: {e}"))?;
+    }
     Ok(EvalConfig {
         layout,
         anchors,
@@ -441,24 +464,8 @@ fn parse_anchor_triangle(text: &str) -> Result<Anchors, String> {
         return Err(format!("--anchors: `{text}` is not finite"));
     }
     let a = Anchors::new(x, glam::DVec3::new(zx, 0.0, zz));
-    let p = &a.positions;
-    for (i, j) in [(0, 1), (0, 2), (1, 2)] {
-        if p[i].distance(p[j]) < 0.2 {
-            return Err(format!(
-                "--anchors `{text}`: {} and {} are {:.3} m apart; anchors must be at least 0.2 m apart",
-                a.names[i],
-                a.names[j],
-                p[i].distance(p[j])
-            ));
-        }
-    }
-    // Collinear anchors leave the site's side of their line unobservable.
-    let area = (p[1] - p[0]).cross(p[2] - p[0]).length() / 2.0;
-    if area < 0.05 {
-        return Err(format!(
-            "--anchors `{text}`: the three anchors are (nearly) on one line ({area:.3} m² of triangle)"
-        ));
-    }
+    a.validate()
+        .map_err(|e| format!("--anchors `{text}`: {e}"))?;
     Ok(a)
 }
 

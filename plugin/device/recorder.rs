@@ -114,7 +114,7 @@ pub fn record(
             .anchors
             .names
             .iter()
-            .zip(rig.anchors.positions)
+            .zip(rig.anchors.positions.iter().copied())
             .map(|(n, p)| format!("{n}={},{},{}", p.x, p.y, p.z))
             .collect();
         writeln!(out, "# anchors: {}", a.join(";"))?;

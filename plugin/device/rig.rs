@@ -1,11 +1,13 @@
 //! The rig config: which device sits where.
 //!
 //! ```toml
-//! # Anchors define the world frame: anchor_o at the origin, anchor_x on +X, anchor_z on the floor at +Z.
+//! # The reference anchors define the world frame: anchor_o at the origin, anchor_x on +X, anchor_z on the
+//! # floor at +Z. Any other name is a further anchor, anywhere (here one on a wall, 2 m up).
 //! [anchors]
 //! anchor_o = { id = "4E:21:0100", position = [0.0, 0.0, 0.0] }
 //! anchor_x = { id = "4E:21:0101", position = [3.0, 0.0, 0.0] }
 //! anchor_z = { id = "4E:21:0102", position = [0.0, 0.0, 3.0] }
+//! wall = { id = "4E:21:0103", position = [3.0, 2.0, 3.0] }
 //!
 //! [[subject]]
 //! name = "performer"
@@ -23,7 +25,7 @@
 
 use crate::pwd::node_names;
 use crate::sim::RangeSample;
-use crate::skeleton::{Anchors, LayoutRegistry, SensorLayout};
+use crate::skeleton::{AnchorError, Anchors, LayoutRegistry, SensorLayout};
 use glam::DVec3;
 use serde::Deserialize;
 use std::collections::{BTreeMap, HashMap};
@@ -87,8 +89,8 @@ impl RigSubject {
 pub struct Rig {
     /// Anchor names and positions (the world frame).
     pub anchors: Anchors,
-    /// Device ids of the anchors, `[o, x, z]`.
-    pub anchor_ids: [String; 3],
+    /// Device ids of the anchors, in the order of `anchors` (`o`, `x`, `z`, then the others by name).
+    pub anchor_ids: Vec<String>,
     /// The subjects.
     pub subjects: Vec<RigSubject>,
     /// Source URIs the file lists (`sources = ["cdp://…"]`), opened by the Bevy plugin at start-up.
@@ -138,32 +140,31 @@ impl Rig {
                 .unwrap_or(0);
             err(line, e.message().to_string())
         })?;
-        let names = ["anchor_o", "anchor_x", "anchor_z"];
-        for k in file.anchors.keys() {
-            if !names.contains(&k.as_str()) {
-                return Err(err(
-                    line_of(k),
-                    format!(
-                        "unknown anchor `{k}`: the anchors are anchor_o, anchor_x and anchor_z"
-                    ),
-                ));
-            }
-        }
-        let mut pos = [DVec3::ZERO; 3];
-        let mut ids: [String; 3] = Default::default();
-        for (k, n) in names.iter().enumerate() {
-            let a = file
-                .anchors
-                .get(*n)
-                .ok_or_else(|| err(line_of("[anchors]"), format!("anchor `{n}` is missing")))?;
+        let reference = ["anchor_o", "anchor_x", "anchor_z"];
+        let mut names: Vec<&str> = reference.to_vec();
+        names.extend(
+            file.anchors
+                .keys()
+                .map(String::as_str)
+                .filter(|k| !reference.contains(k)),
+        );
+        let mut pos = Vec::with_capacity(names.len());
+        let mut ids = Vec::with_capacity(names.len());
+        for n in &names {
+            let a = file.anchors.get(*n).ok_or_else(|| {
+                err(
+                    line_of("[anchors]"),
+                    format!("anchor `{n}` is missing (the reference anchors are anchor_o, anchor_x and anchor_z)"),
+                )
+            })?;
             if a.position.iter().any(|v| !v.is_finite()) {
                 return Err(err(
                     line_of(n),
                     format!("anchor `{n}`: position is not finite"),
                 ));
             }
-            pos[k] = DVec3::from_array(a.position);
-            ids[k] = a.id.clone();
+            pos.push(DVec3::from_array(a.position));
+            ids.push(a.id.clone());
         }
         let tol = 1e-6;
         if pos[0].length() > tol {
@@ -184,7 +185,19 @@ impl Rig {
                 "anchor_z must lie on the floor (y = 0) at z > 0.2 m".into(),
             ));
         }
-        let anchors = Anchors::new(pos[1].x, pos[2]);
+        let mut anchors = Anchors::new(pos[1].x, pos[2]);
+        for (n, p) in names.iter().zip(&pos).skip(3) {
+            anchors.names.push((*n).to_string());
+            anchors.positions.push(*p);
+        }
+        if let Err(e) = anchors.validate() {
+            let line = match &e {
+                AnchorError::TooClose { b, .. } => line_of(b),
+                AnchorError::NotFinite { name, .. } => line_of(name),
+                _ => line_of("[anchors]"),
+            };
+            return Err(err(line, e.to_string()));
+        }
         let mut seen: HashMap<String, String> = HashMap::new();
         for (k, id) in ids.iter().enumerate() {
             if let Some(other) = seen.insert(id.clone(), names[k].to_string()) {
@@ -387,6 +400,50 @@ sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee
         }
         assert_eq!(got, vec![(0, 1, 0), (1, 4, 7)]);
         assert_eq!(r.unknown.get("Z9"), Some(&1));
+    }
+
+    #[test]
+    fn further_anchors_sit_anywhere_and_route_after_the_reference_ones() {
+        let reg = LayoutRegistry::default();
+        let text = RIG.replace(
+            "anchor_z = { id = \"A2\", position = [0.5, 0.0, 3.0] }",
+            "anchor_z = { id = \"A2\", position = [0.5, 0.0, 3.0] }\nwall = { id = \"A3\", position = [4.0, 2.0, 3.0] }",
+        );
+        let rig = Rig::parse(&text, "rig.toml", &reg).unwrap();
+        assert_eq!(
+            rig.anchors.names,
+            ["anchor_o", "anchor_x", "anchor_z", "wall"]
+        );
+        assert_eq!(rig.anchors.positions[3], DVec3::new(4.0, 2.0, 3.0));
+        assert_eq!(rig.anchor_ids, ["A0", "A1", "A2", "A3"]);
+        let mut r = Router::new(&rig);
+        let mut got = Vec::new();
+        let sample = DeviceSample {
+            t: 1.0,
+            a: "T12".into(),
+            b: "A3".into(),
+            distance_m: 2.0,
+            quality: 1.0,
+            rssi_dbm: None,
+        };
+        r.route(&sample, |subj, rs| got.push((subj, rs.node_a, rs.node_b)));
+        assert_eq!(
+            got,
+            vec![(1, 2, 9)],
+            "bob's l_wrist to the fourth anchor, node 6 + 3"
+        );
+        // One too close to another is refused on its own line.
+        let e = Rig::parse(
+            &text.replace("[4.0, 2.0, 3.0]", "[0.5, 0.1, 3.0]"),
+            "rig.toml",
+            &reg,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.starts_with("rig.toml:6: anchors `anchor_z` and `wall` are 0.100 m apart"),
+            "{e}"
+        );
     }
 
     #[test]

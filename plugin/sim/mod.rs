@@ -1,6 +1,6 @@
 //! UWB simulator: joint trajectories in, timestamped pairwise ranges out.
 //!
-//! Nodes are the layout's sites (in layout order) followed by the three anchors. Every pair of sites and
+//! Nodes are the layout's sites (in layout order) followed by the anchors. Every pair of sites and
 //! every site–anchor pair is ranged; anchor–anchor distances are fixed by the rig and never simulated.
 //!
 //! Noise models ([`NoiseModel`]), all deterministic for a seed:
@@ -157,17 +157,23 @@ pub struct SimConfig {
     pub seed: u64,
 }
 
-/// All measured pairs of a layout: site–site (i < j), then site–anchor.
-pub fn measured_pairs(sites: usize) -> Vec<(u16, u16)> {
+/// All measured pairs of `sites` sites and `anchors` anchors: site–site (i < j), then site–reference anchor,
+/// then site–other anchor. (Each pair's noise is drawn from a stream of its own index, so adding anchors
+/// leaves the noise of the reference setup's pairs as it was.)
+pub fn measured_pairs(sites: usize, anchors: usize) -> Vec<(u16, u16)> {
     let mut v = Vec::new();
     for i in 0..sites {
         for j in i + 1..sites {
             v.push((i as u16, j as u16));
         }
     }
-    for i in 0..sites {
-        for a in 0..3 {
-            v.push((i as u16, (sites + a) as u16));
+    for extra in [false, true] {
+        for i in 0..sites {
+            for a in 0..anchors {
+                if (a >= 3) == extra {
+                    v.push((i as u16, (sites + a) as u16));
+                }
+            }
         }
     }
     v
@@ -177,7 +183,7 @@ pub fn measured_pairs(sites: usize) -> Vec<(u16, u16)> {
 /// set (site joint indices address the clip's joints).
 pub fn simulate(clip: &Clip, cfg: &SimConfig) -> Vec<RangeSample> {
     let sites = cfg.layout.site_joints();
-    let pairs = measured_pairs(sites.len());
+    let pairs = measured_pairs(sites.len(), cfg.anchors.len());
     let node_pos = |frame: &[DVec3], k: u16| -> DVec3 {
         let k = k as usize;
         if k < sites.len() {

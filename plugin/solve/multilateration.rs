@@ -90,8 +90,8 @@ pub struct Placement {
     pub ranged: Vec<bool>,
     /// Whether each site was placed from its ranges (ranged, or any site under `partial_sites`).
     pub placed: Vec<bool>,
-    /// The anchors, `o`, `x`, `z`.
-    pub anchors: [DVec3; 3],
+    /// The anchors, `o`, `x`, `z`, then the others.
+    pub anchors: Vec<DVec3>,
     /// The ranges each site used: (other measured node, range, weight), anchors numbered after the sites.
     pub pairs: Vec<Vec<(usize, f64, f64)>>,
 }
@@ -109,8 +109,9 @@ impl Placement {
 }
 
 /// Places the `sites` sites of one measurement. `d` is the M × M distance matrix in normalised units
-/// (sites first, then the anchors `o`, `x`, `z`; M = `sites` + 3), `ok` says which entries are valid, and
-/// `anchors` are the anchors in their own frame, in the same units.
+/// (sites first, then the anchors `o`, `x`, `z` and any others; M = `sites` + anchors), `ok` says which
+/// entries are valid, and `anchors` are the anchors in their own frame, in the same units. Sites start from
+/// the reference anchors' trilateration; the refinement ranges against every anchor.
 pub fn place_sites(
     d: &[f64],
     ok: &[bool],
@@ -118,7 +119,7 @@ pub fn place_sites(
     anchors: &Anchors,
     settings: &Multilateration,
 ) -> Placement {
-    let m = sites + 3;
+    let m = sites + anchors.len();
     let range = |i: usize, j: usize| ok[i * m + j].then(|| d[i * m + j]);
     let trilaterated: Vec<Option<DVec3>> = (0..sites)
         .map(|i| {
@@ -159,7 +160,7 @@ pub fn place_sites(
                 .collect()
         })
         .collect();
-    let anchors = anchors.positions;
+    let anchors = anchors.positions.clone();
     let node = |pos: &[DVec3], j: usize| {
         if j < sites {
             pos[j]

@@ -208,7 +208,12 @@ impl WipSolver {
         }
         let rot = DMat3::from_cols(ex, ey, ez);
         let in_frame = |p: DVec3| rot.transpose() * (p - a[0]);
-        let frame_anchors = Anchors::new(in_frame(a[1]).x, in_frame(a[2]));
+        // The model sees the reference anchors; the tracker ranges against every anchor.
+        let mut frame_anchors = Anchors::new(in_frame(a[1]).x, in_frame(a[2]));
+        for (name, &p) in opts.anchors.names.iter().zip(a).skip(3) {
+            frame_anchors.names.push(name.clone());
+            frame_anchors.positions.push(in_frame(p));
+        }
         let (site_nodes, site_limbs) = match c.variant {
             Variant::Human => (layout.site_joints(), SiteLimb::of_layout(&layout)),
             Variant::ShapeInvariant => (c.measured_to_node[..c.sites()].to_vec(), Vec::new()),
@@ -304,7 +309,12 @@ impl WipSolver {
             self.contract.sites(),
             self.contract.window,
         );
-        if frame.sites != ns || frame.distances.len() != m * m || frame.mask.len() != m * m {
+        let n = frame.nodes();
+        if frame.sites != ns
+            || frame.anchors < 3
+            || frame.distances.len() != n * n
+            || frame.mask.len() != n * n
+        {
             return Err(SolveError::WrongShape {
                 expected: ns,
                 got: frame.sites,
@@ -338,21 +348,22 @@ impl WipSolver {
             }
         });
 
-        // 1. Sanitise.
+        // 1. Sanitise, keeping the reference anchors (the model's input); `frame` has `n` nodes, the model
+        // `m`, and both number the sites and the reference anchors alike.
         let mut d = vec![0.0f64; m * m];
         let mut ok = vec![false; m * m];
         let mut rejected = 0;
         for i in 0..m {
             for j in 0..m {
-                let k = i * m + j;
-                let (v, valid) = (frame.distances[k], frame.mask[k] && frame.mask[j * m + i]);
+                let (k, fk) = (i * m + j, i * n + j);
+                let (v, valid) = (frame.distances[fk], frame.mask[fk] && frame.mask[j * n + i]);
                 if i == j {
                     ok[k] = true;
                 } else if i >= ns && j >= ns {
                     d[k] = self.anchor_pwd[i - ns][j - ns];
                     ok[k] = true;
                 } else if valid && plausible_range(v) {
-                    let other = frame.distances[j * m + i];
+                    let other = frame.distances[j * n + i];
                     if plausible_range(other) {
                         d[k] = v;
                         ok[k] = true;
