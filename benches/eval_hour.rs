@@ -7,8 +7,8 @@
 //! `cargo bench --bench eval_hour`
 
 use std::time::Instant;
-use wip_mocap::eval::{EvalConfig, evaluate_clip};
 use wip_mocap::motion::{ClipOptions, demo::demo_bvh, load_clip};
+use wip_mocap::pipeline::eval::{EvalConfig, evaluate_clip};
 use wip_mocap::sim::NoiseModel;
 use wip_mocap::skeleton::{Anchors, SensorLayout};
 use wip_mocap::solve::MdsProcrustes;
@@ -29,7 +29,7 @@ fn main() {
     let cfg = EvalConfig {
         layout: SensorLayout::feet(),
         anchors: Anchors::square(3.0),
-        placement: wip_mocap::eval::Placement::Centred,
+        placement: wip_mocap::pipeline::eval::Placement::Centred,
         noise: NoiseModel::paper(),
         seed: 0,
         pair_timeout_s: 0.2,

@@ -8,9 +8,9 @@
 
 use std::hint::black_box;
 use std::time::Instant;
+use wip_mocap::pipeline::bench::demo_frames;
 use wip_mocap::pwd::PwdFrame;
 use wip_mocap::skeleton::{Anchors, SensorLayout};
-use wip_mocap::solve::wip::bench::demo_frames;
 use wip_mocap::solve::{MultilaterationSolver, SiteTracker, Solver, TrackerMode, TrackerSettings};
 
 fn time(frames: &[PwdFrame], runs: usize, make: impl Fn() -> Box<dyn Solver>) -> f64 {

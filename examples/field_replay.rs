@@ -25,14 +25,14 @@ use std::path::PathBuf;
 use wip_mocap::animal::FEET;
 use wip_mocap::animal::QuadrupedSetup;
 use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
+use wip_mocap::animal::retarget::QuadrupedRetargeter;
 use wip_mocap::bevy::{
     MocapGait, MocapQuadruped, MocapSubject, MocapSubjectStatus, SubjectSolver, UwbDevices,
     WipMocapPlugin,
 };
-use wip_mocap::device::rig::Rig;
+use wip_mocap::device::setup::CaptureSetup;
 use wip_mocap::recording::RecordingWriter;
 use wip_mocap::rig::RigSkeleton;
-use wip_mocap::rig::quadruped::QuadrupedRetargeter;
 use wip_mocap::sim::{NoiseModel, SimConfig, simulate};
 use wip_mocap::skeleton::Anchors;
 
@@ -200,7 +200,9 @@ fn setup(
         },
     };
     let uri = format!("replay://{}", path.display());
-    let source = match devices.add_with_rig(&uri, Rig::by_name(setup.layout.clone(), anchors())) {
+    let source = match devices
+        .add_with_setup(&uri, CaptureSetup::by_name(setup.layout.clone(), anchors()))
+    {
         Ok(s) => s,
         Err(e) => return fail(e, &mut exit),
     };

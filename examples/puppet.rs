@@ -2,13 +2,13 @@
 //!
 //! ```text
 //! cargo run --release --example puppet --features egui                 # the simulator, built-in walk
-//! cargo run --release --example puppet --features egui -- --rig-file assets/config/rig.example.toml
+//! cargo run --release --example puppet --features egui -- --rig-file assets/config/setup.example.toml
 //! cargo run --release --example puppet --features egui -- --frames 120 --screenshot shot.png
 //! ```
 //!
 //! With no hardware it runs on the simulator: the project's own demo walk, looping, with the noise model
 //! chosen in the panel; the panel then also shows the error against the truth. With `--rig-file` it opens
-//! that rig file's sources (serial, UDP, replays) and drives its first subject. The panels: devices (from
+//! that setup file's sources (serial, UDP, replays) and drives its first subject. The panels: devices (from
 //! `MocapUiPlugin`), and "Puppet": solver (built-in WiP-H or MDS), noise, record (the take so far, to a
 //! recording file) and replay (that file as a source), metrics against the truth, and frame timing.
 //!
@@ -114,7 +114,7 @@ fn main() -> AppExit {
         }
     };
     let mocap = match &opts.rig_file {
-        Some(path) => match WipMocapPlugin::from_rig_file(path) {
+        Some(path) => match WipMocapPlugin::from_setup_file(path) {
             Ok(p) => p,
             Err(e) => {
                 eprintln!("error: {e}");
@@ -210,7 +210,7 @@ fn setup(
         }
     };
     let scene = assets.load(GltfAssetLabel::Scene(0).from_asset("rigs/humanoid.glb"));
-    // Hardware: the rig file's first subject is bound once the plugin has spawned it.
+    // Hardware: the setup file's first subject is bound once the plugin has spawned it.
     let subject = if opts.rig_file.is_none() {
         let clip = clip_from_bvh(&demo_bvh(60.0), "demo", "<demo>", &ClipOptions::default())
             .expect("the demo motion converts");
@@ -247,7 +247,7 @@ fn setup(
     });
 }
 
-/// With a rig file, the first subject the plugin spawned drives the rig.
+/// With a setup file, the first subject the plugin spawned drives the rig.
 fn bind_hardware_subject(
     mut puppet: Option<ResMut<Puppet>>,
     subjects: Query<Entity, With<MocapSubject>>,

@@ -1,15 +1,20 @@
 //! # wip_mocap
 //!
 //! Motion capture from UWB pairwise distances. Six tags on a body (pelvis, head, wrists, feet) range each
-//! other and three ground anchors; solvers turn the noisy distance matrices into joint positions in the
+//! other and three or more ground anchors; solvers turn the noisy distance matrices into joint positions in the
 //! anchors' world frame.
 //!
 //! This crate's engine-agnostic core (everything but [`crate::bevy`]) covers the data flow of one frame:
 //!
 //! ```text
 //! device (UWB sources) or motion (BVH → SMPL-24 clip) ─▶ sim (UWB ranges + noise)
-//!        ─▶ assemble (PwdFrame + mask) ─▶ solve (Solver: WiP model, MDS+Procrustes) ─▶ Pose ─▶ metrics / eval
+//!        ─▶ assemble (PwdFrame + mask) ─▶ solve (Solver: site tracker, WiP model, geometry) ─▶ Pose
+//!        ─▶ rig / animal (retargeting, IK, contacts) ─▶ metrics; pipeline runs them offline
 //! ```
+//!
+//! The layers, lowest first; each imports only those before it (tests aside): `linalg`, `skeleton` → `pwd`,
+//! `motion`, `metrics` → `sim`, `recording` → `assemble` → `solve`, `ik` → `rig` → `animal` → `device` →
+//! `pipeline` → `bevy`. `docs/architecture.md` draws them.
 //!
 //! The Bevy layer ([`crate::bevy`], feature `bevy`) wraps it as `WipMocapPlugin`: sources as a resource,
 //! subjects as entities, inference on worker threads, poses as components. The smallest app that moves:
@@ -36,24 +41,26 @@
 //! - [`motion`]: BVH read/write, forward kinematics, skeleton maps, units and axes, resampling, datasets.
 //! - [`sim`]: the UWB simulator and its noise models (`clean`, `paper`, `realistic`).
 //! - [`assemble`]: asynchronous range samples → fixed-rate [`pwd::PwdFrame`]s.
-//! - [`solve`]: the [`solve::Solver`] trait, the WiP runtime ([`solve::wip`]: ONNX Runtime or tract), the
-//!   geometric baseline [`solve::MdsProcrustes`], and [`solve::SolverWorker`] to run any solver off-thread.
-//! - [`metrics`] and [`eval`]: the project's metrics and the end-to-end evaluation behind `wip-mocap eval`.
+//! - [`solve`]: the [`solve::Solver`] trait, the site tracker ([`solve::SiteTracker`]), the WiP runtime
+//!   ([`solve::wip`]: ONNX Runtime or tract), the geometric solvers ([`solve::MdsProcrustes`],
+//!   [`solve::MultilaterationSolver`]), and [`solve::SolverWorker`] to run any solver off-thread.
+//! - [`metrics`]: the project's metrics (`docs/metrics.md`).
 //! - [`recording`]: the CSV recording format.
 //! - [`ik`]: FABRIK (chains with poles, and trees with several end-effectors), CCD and two-bone IK on
 //!   joint positions, with hinge and cone limits.
-//! - [`rig`]: glTF rig skeletons, and the generator of the project's own rigs; humanoid retargeting and
-//!   quadruped IK ([`rig::quadruped`]).
-//! - [`animal`]: quadruped layouts, foot contacts and locking, gait cycles, procedural gaits, and the
-//!   quadruped evaluation.
-//! - [`device`]: UWB sources (CDP over UDP, NLink and text over serial, replays, the simulator), the rig
-//!   config, and the recorder.
+//! - [`rig`]: glTF rig skeletons, the generator of the project's own rigs, humanoid retargeting, glTF
+//!   animation and BVH export.
+//! - [`animal`]: quadruped layouts, foot contacts and locking, gait cycles, procedural gaits, and quadruped
+//!   retargeting ([`animal::retarget`]).
+//! - [`pipeline`]: the offline pipelines behind `wip-mocap eval`, `drive` and `bench`.
+//! - [`device`]: UWB sources (CDP over UDP, NLink and text over serial, replays, the simulator), the
+//!   capture setup (which device sits where), and the recorder.
 //!
 //! Conventions: metres and seconds; world frame right-handed, Y up, floor at y = 0, origin at the first
 //! anchor, +X towards the second; joints in SMPL-24 order ([`skeleton::SMPL24_NAMES`]).
 //!
 //! ```
-//! use wip_mocap::{motion::{demo::demo_bvh, clip_from_bvh, ClipOptions}, eval::{evaluate_clip, EvalConfig, Placement},
+//! use wip_mocap::{motion::{demo::demo_bvh, clip_from_bvh, ClipOptions}, pipeline::eval::{evaluate_clip, EvalConfig, Placement},
 //!     sim::NoiseModel, skeleton::{Anchors, SensorLayout}, solve::MdsProcrustes};
 //!
 //! let clip = clip_from_bvh(&demo_bvh(5.0), "demo", "<demo>", &ClipOptions::default()).unwrap();
@@ -70,11 +77,11 @@ pub mod assemble;
 #[cfg(feature = "bevy")]
 pub mod bevy;
 pub mod device;
-pub mod eval;
 pub mod ik;
 pub mod linalg;
 pub mod metrics;
 pub mod motion;
+pub mod pipeline;
 pub mod pwd;
 pub mod recording;
 pub mod rig;

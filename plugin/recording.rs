@@ -16,7 +16,9 @@
 //!   first three the reference anchors (origin, +X, +Z side), at least 0.2 m apart.
 //! - Further `# key: value` lines are free-form metadata and are kept.
 //!
-//! Reading never panics: every error names the file and line.
+//! Reading never panics: every error names the file and line. A last row cut off before its newline (the
+//! recorder was killed while writing it) is dropped and reported in [`Recording::torn_tail`]; every row
+//! before it is kept.
 
 use crate::sim::RangeSample;
 use crate::skeleton::Anchors;
@@ -41,6 +43,18 @@ pub struct Recording {
     pub metadata: Vec<(String, String)>,
     /// The samples, in file order.
     pub samples: Vec<RangeSample>,
+    /// A last data row cut off before its newline (a recorder killed while writing), which the reader
+    /// dropped: its line number and length in bytes. Every complete row before it is kept.
+    pub torn_tail: Option<TornTail>,
+}
+
+/// The cut-off last row of a recording (see [`Recording::torn_tail`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TornTail {
+    /// Its 1-based line.
+    pub line: usize,
+    /// Its length in bytes.
+    pub bytes: usize,
 }
 
 /// A recording error with its location.
@@ -171,13 +185,36 @@ pub fn read_recording(input: impl BufRead, origin: &str) -> Result<Recording, Re
         anchors: None,
         metadata: vec![],
         samples: vec![],
+        torn_tail: None,
     };
     let mut declared = false;
     let mut seen_columns = false;
-    for (i, line) in input.lines().enumerate() {
-        let n = i + 1;
-        let line = line.map_err(|e| err(n, format!("cannot read: {e}")))?;
-        let line = line.trim_end_matches('\r');
+    let mut input = input;
+    let mut buf = Vec::new();
+    for n in 1.. {
+        buf.clear();
+        let read = input
+            .read_until(b'\n', &mut buf)
+            .map_err(|e| err(n, format!("cannot read: {e}")))?;
+        if read == 0 {
+            break;
+        }
+        // The writer ends every row with a newline: a data row without one was cut off mid-write, and
+        // even when it parses its last value may be short. It is dropped, and said so.
+        if seen_columns && !buf.ends_with(b"\n") {
+            rec.torn_tail = Some(TornTail {
+                line: n,
+                bytes: buf.len(),
+            });
+            break;
+        }
+        let line = std::str::from_utf8(&buf).map_err(|e| {
+            err(
+                n,
+                format!("not UTF-8 text (byte {} of the line)", e.valid_up_to()),
+            )
+        })?;
+        let line = line.trim_end_matches('\n').trim_end_matches('\r');
         if n == 1 {
             if line.trim() != MAGIC {
                 return Err(err(
@@ -419,6 +456,45 @@ mod tests {
                 .unwrap_err()
                 .to_string();
             assert!(e.starts_with("r.csv:3:") && e.contains(why), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_recording_cut_anywhere_keeps_every_complete_row() {
+        let anchors = Anchors::square(3.0);
+        let nodes: Vec<String> = std::iter::once("pelvis".to_string())
+            .chain(anchors.names.iter().cloned())
+            .collect();
+        let mut w = RecordingWriter::new(Vec::new(), nodes, 1, Some(&anchors), &[]).unwrap();
+        for k in 0..4 {
+            w.write(&RangeSample {
+                t: 0.1 * f64::from(k),
+                node_a: 0,
+                node_b: 1 + (k % 3) as u16,
+                distance_m: 1.234567,
+                quality: 0.5,
+            })
+            .unwrap();
+        }
+        let full = w.finish().unwrap();
+        let rows_start = full.len() - 4 * "0.000000,pelvis,anchor_o,1.234567,0.500\n".len();
+        // Every cut from the start of the rows to the end: the complete rows survive, a partial one is
+        // reported with its line and length, never read as a (shortened) value.
+        for cut in rows_start..=full.len() {
+            let rec = read_recording(&full[..cut], "r.csv").unwrap();
+            let row = "0.000000,pelvis,anchor_o,1.234567,0.500\n".len();
+            let complete = (cut - rows_start) / row;
+            let partial = (cut - rows_start) % row;
+            assert_eq!(rec.samples.len(), complete, "cut at {cut}");
+            assert!(rec.samples.iter().all(|s| s.distance_m == 1.234567));
+            assert_eq!(
+                rec.torn_tail,
+                (partial > 0).then_some(TornTail {
+                    line: 5 + complete,
+                    bytes: partial
+                }),
+                "cut at {cut}"
+            );
         }
     }
 }

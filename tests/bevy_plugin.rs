@@ -472,7 +472,7 @@ sites = { pelvis = "pelvis", head = "head", l_wrist = "l_wrist", r_wrist = "r_wr
     let mut app = App::new();
     app.add_plugins((MinimalPlugins, AssetPlugin::default(), TransformPlugin))
         .add_plugins(
-            WipMocapPlugin::from_rig_file(&rig)
+            WipMocapPlugin::from_setup_file(&rig)
                 .unwrap()
                 .build()
                 .disable::<MocapGizmosPlugin>(),
@@ -501,7 +501,7 @@ sites = { pelvis = "pelvis", head = "head", l_wrist = "l_wrist", r_wrist = "r_wr
     assert_eq!(app.world().resource::<UwbDevices>().len(), 1);
 
     std::fs::write(&rig, "[anchors]\n").unwrap();
-    let e = WipMocapPlugin::from_rig_file(&rig).unwrap_err();
+    let e = WipMocapPlugin::from_setup_file(&rig).unwrap_err();
     assert!(e.contains("rig.toml"), "{e}");
 }
 
@@ -780,7 +780,8 @@ fn a_driven_rig_reimports_in_bevy_with_one_animation_of_the_right_length() {
     ))
     .unwrap();
     let clip = demo(3.0);
-    let driven = wip_mocap::rig::drive::drive(&rig, "humanoid.glb", None, &clip, None).unwrap();
+    let driven =
+        wip_mocap::pipeline::drive::drive(&rig, "humanoid.glb", None, &clip, None).unwrap();
     std::fs::write(dir.path().join("driven.glb"), &driven.glb).unwrap();
     let mut app = gltf_app(&dir.path().display().to_string());
     app.finish();
@@ -823,7 +824,7 @@ fn a_quadruped_rig_follows_simulated_sites_with_contacts_and_the_gait_pattern() 
     use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
     let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
     let bytes = std::fs::read(format!("{assets}/rigs/camel.glb")).unwrap();
-    let rt = wip_mocap::rig::quadruped::QuadrupedRetargeter::new(
+    let rt = wip_mocap::animal::retarget::QuadrupedRetargeter::new(
         wip_mocap::rig::RigSkeleton::from_gltf(&bytes, "camel.glb").unwrap(),
     )
     .unwrap();

@@ -521,22 +521,82 @@ fn record_from_the_simulator_and_from_a_replay_with_limits() {
         "{}",
         stderr(&o)
     );
+    // An existing take is never replaced without --force, and is left as it was.
+    let before = std::fs::read(&c).unwrap();
+    let again = |force: bool| {
+        let mut args = vec![
+            "record",
+            "--source",
+            &src,
+            "--out",
+            c.to_str().unwrap(),
+            "--samples",
+            "10",
+        ];
+        if force {
+            args.push("--force");
+        }
+        run(&args)
+    };
+    let o = again(false);
+    assert!(
+        !o.status.success() && stderr(&o).contains("exists; pass --force"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(std::fs::read(&c).unwrap(), before);
+    let o = again(true);
+    assert!(
+        o.status.success() && stderr(&o).contains("wrote 10 samples"),
+        "{}",
+        stderr(&o)
+    );
+    // A source that delivers nothing is a failure, and leaves no header-only file behind.
+    let empty = dir.path().join("empty.csv");
+    std::fs::write(
+        &empty,
+        format!(
+            "{}\n{}\n",
+            wip_mocap::recording::MAGIC,
+            wip_mocap::recording::COLUMNS
+        ),
+    )
+    .unwrap();
+    let d = dir.path().join("d.csv");
+    let o = run(&[
+        "record",
+        "--source",
+        &format!("replay://{}?speed=max", empty.display()),
+        "--out",
+        d.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("delivered no sample"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!d.exists());
 
     let rig = dir.path().join("rig.toml");
-    let bad_rig = include_str!("../assets/config/rig.example.toml")
+    let bad_rig = include_str!("../assets/config/setup.example.toml")
         .replace("position = [0.0, 0.0, 0.0]", "position = [1.0, 0.0, 0.0]");
     std::fs::write(&rig, bad_rig).unwrap();
     let o = run(&[
         "record",
         "--source",
         &src,
-        "--rig",
+        "--setup",
         rig.to_str().unwrap(),
         "--out",
         c.to_str().unwrap(),
     ]);
+    let line = 1 + include_str!("../assets/config/setup.example.toml")
+        .lines()
+        .position(|l| l.starts_with("anchor_o = "))
+        .unwrap();
     assert!(
-        !o.status.success() && stderr(&o).contains("rig.toml:13: anchor_o must be at [0, 0, 0]"),
+        !o.status.success()
+            && stderr(&o).contains(&format!("rig.toml:{line}: anchor_o must be at [0, 0, 0]")),
         "{}",
         stderr(&o)
     );

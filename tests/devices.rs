@@ -8,7 +8,7 @@ use wip_mocap::assemble::FrameAssembler;
 use wip_mocap::device::cdp::{self, CdpConfig, build};
 use wip_mocap::device::recorder::{StopWhen, record};
 use wip_mocap::device::replay::cdplog_line;
-use wip_mocap::device::rig::{Rig, Router};
+use wip_mocap::device::setup::{CaptureSetup, Router};
 use wip_mocap::device::{DeviceSample, SourceHandle, SourceMessage, SourceStatus, open_source};
 use wip_mocap::recording::read_recording;
 use wip_mocap::skeleton::LayoutRegistry;
@@ -91,7 +91,7 @@ fn cdp_over_udp_loopback_assembles_the_sent_distances_with_masks() {
         samples(v).len() >= 3
     }));
     assert_eq!(got.len(), 3);
-    let rig = Rig::parse(RIG, "rig.toml", &LayoutRegistry::default()).unwrap();
+    let rig = CaptureSetup::parse(RIG, "rig.toml", &LayoutRegistry::default()).unwrap();
     let mut router = Router::new(&rig);
     let mut asm = FrameAssembler::new(6, rig.anchors.clone(), 0.5);
     for s in &got {
@@ -111,12 +111,75 @@ fn cdp_over_udp_loopback_assembles_the_sent_distances_with_masks() {
 }
 
 #[test]
+fn a_silent_source_is_reported_while_it_is_silent() {
+    let port = free_udp_port();
+    let mut h = open_source(&format!("cdp://127.0.0.1:{port}"), 1024).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut heard = Vec::new();
+    let sum = record(
+        &mut h,
+        None,
+        std::fs::File::create(dir.path().join("silent.csv")).unwrap(),
+        &StopWhen {
+            seconds: Some(3.5),
+            ..Default::default()
+        },
+        &[],
+        |e| heard.push(e.to_string()),
+    )
+    .unwrap();
+    assert_eq!(sum.samples, 0);
+    assert!(
+        heard
+            .iter()
+            .any(|e| e.starts_with("no sample for 3 s (0 so far)")),
+        "{heard:?}"
+    );
+    assert_eq!(
+        heard.iter().filter(|e| e.starts_with("no sample")).count(),
+        1,
+        "once per silence: {heard:?}"
+    );
+}
+
+#[test]
+fn cdp_reads_only_the_allowed_senders_and_counts_lost_packets() {
+    let port = free_udp_port();
+    let h = open_source(&format!("cdp://127.0.0.1:{port}?from=127.0.0.2"), 1024).unwrap();
+    let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let anchor = UdpSocket::bind("127.0.0.2:0").unwrap();
+    let packet = |seq: u32| {
+        let mut p = build::header(seq, 0x0100);
+        build::distance_v2(&mut p, 0x0001, 0x0002, 610, 40_000);
+        p
+    };
+    for seq in 1..=3 {
+        stranger.send_to(&packet(seq), ("127.0.0.1", port)).unwrap();
+    }
+    // The anchor's packets 3 and 4 never arrive; 2 arrives twice and late.
+    for seq in [1, 2, 5, 2] {
+        anchor.send_to(&packet(seq), ("127.0.0.1", port)).unwrap();
+    }
+    let got = samples(&collect(&h, Duration::from_secs(5), |v| {
+        samples(v).len() >= 4
+    }));
+    assert_eq!(
+        got.len(),
+        4,
+        "the allowed sender's four packets, nothing of the other's"
+    );
+    let c = h.counters.snapshot();
+    assert_eq!((c.foreign_packets, c.lost_packets, c.packets), (3, 2, 4));
+}
+
+#[test]
 fn cdp_over_multicast_loopback_when_the_kernel_allows_it() {
     let port = free_udp_port();
     let group: Ipv4Addr = "239.255.76.67".parse().unwrap();
     let cfg = CdpConfig {
         addr: SocketAddrV4::new(group, port),
         iface: Ipv4Addr::LOCALHOST,
+        allow_from: Vec::new(),
     };
     let sock = match cdp::bind(&cfg) {
         Ok(s) => s,
@@ -129,7 +192,7 @@ fn cdp_over_multicast_loopback_when_the_kernel_allows_it() {
             return;
         }
     };
-    let h = cdp::spawn("multicast", sock, 1024);
+    let h = cdp::spawn("multicast", sock, Vec::new(), 1024);
     let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
     tx.set_multicast_loop_v4(true).unwrap();
     // std has no IP_MULTICAST_IF: send the group's packets out of the loopback interface through libc.
@@ -301,7 +364,7 @@ fn record_then_replay_loses_nothing() {
     let layouts = LayoutRegistry::default();
     let rig = wip_mocap::device::SourceSpec::parse(&uri)
         .unwrap()
-        .implied_rig(&layouts)
+        .implied_setup(&layouts)
         .unwrap();
     let a = dir.path().join("a.csv");
     let mut src = open_source(&uri, 1 << 20).unwrap();
@@ -311,6 +374,7 @@ fn record_then_replay_loses_nothing() {
         std::fs::File::create(&a).unwrap(),
         &StopWhen::default(),
         &[],
+        |_| {},
     )
     .unwrap();
     assert_eq!(sa.stopped_by, "source finished");
@@ -331,6 +395,7 @@ fn record_then_replay_loses_nothing() {
         std::fs::File::create(&b).unwrap(),
         &StopWhen::default(),
         &[],
+        |_| {},
     )
     .unwrap();
     let rec_b = read_recording(
@@ -353,6 +418,7 @@ fn record_then_replay_loses_nothing() {
             ..Default::default()
         },
         &[],
+        |_| {},
     )
     .unwrap();
     assert_eq!(sc.samples, 100);

@@ -9,8 +9,8 @@
 use glam::DVec3;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use wip_mocap::eval::{EvalConfig, evaluate_clip};
 use wip_mocap::motion::{Clip, ClipOptions, load_clip};
+use wip_mocap::pipeline::eval::{EvalConfig, evaluate_clip};
 use wip_mocap::sim::NoiseModel;
 use wip_mocap::skeleton::{Anchors, SensorLayout, smpl};
 use wip_mocap::solve::MdsProcrustes;
@@ -282,7 +282,7 @@ fn mds_on_real_motion_is_exact_when_clean_and_worse_with_each_noise_model() {
         let cfg = EvalConfig {
             layout: SensorLayout::feet(),
             anchors: Anchors::square(3.0),
-            placement: wip_mocap::eval::Placement::Centred,
+            placement: wip_mocap::pipeline::eval::Placement::Centred,
             noise,
             seed: 1,
             pair_timeout_s: 0.2,
@@ -340,7 +340,7 @@ fn dog_clip() -> Result<(tempfile::TempDir, Clip), String> {
 #[test]
 fn the_dog_is_a_quadruped_and_its_true_contacts_and_gait_are_found() {
     use wip_mocap::animal::QuadrupedSetup;
-    use wip_mocap::animal::eval::{AnimalOptions, AnimalReport, track};
+    use wip_mocap::pipeline::animal::{AnimalOptions, AnimalReport, track};
     let (_dir, clip) = or_skip!(dog_clip());
     let setup = QuadrupedSetup::for_clip(&clip, "quadruped+tail").unwrap();
     assert_eq!(
@@ -378,7 +378,7 @@ fn the_dog_is_a_quadruped_and_its_true_contacts_and_gait_are_found() {
 
 #[test]
 fn the_dog_drives_the_camel_and_the_fox() {
-    use wip_mocap::animal::eval::AnimalOptions;
+    use wip_mocap::pipeline::animal::AnimalOptions;
     let (dir, clip) = or_skip!(dog_clip());
     let mut rigs = vec![(
         "camel.glb".to_string(),
@@ -398,7 +398,7 @@ fn the_dog_drives_the_camel_and_the_fox() {
         ),
     }
     for (name, bytes) in rigs {
-        let d = wip_mocap::rig::drive::drive_quadruped(
+        let d = wip_mocap::pipeline::drive::drive_quadruped(
             &bytes,
             &name,
             &clip,

@@ -272,12 +272,7 @@ fn solver(smoothing: Option<Smoothing>) -> WipSolver {
 }
 
 fn walk(count: usize) -> Vec<PwdFrame> {
-    wip_mocap::solve::wip::bench::demo_frames(
-        &SensorLayout::feet(),
-        &Anchors::square(3.0),
-        count,
-        3,
-    )
+    wip_mocap::pipeline::bench::demo_frames(&SensorLayout::feet(), &Anchors::square(3.0), count, 3)
 }
 
 fn finite(p: &wip_mocap::solve::Pose) -> bool {
@@ -341,7 +336,7 @@ fn further_anchors_reach_the_site_tracker_and_not_the_model() {
             .with_extra("anchor_up", glam::DVec3::new(3.0, 2.5, 3.0))
             .unwrap(),
     );
-    let frames = wip_mocap::solve::wip::bench::demo_frames(&SensorLayout::feet(), &four, 30, 3);
+    let frames = wip_mocap::pipeline::bench::demo_frames(&SensorLayout::feet(), &four, 30, 3);
     assert_eq!(frames[0].anchors, 4);
     let run = |anchors: &Anchors, fusion: bool, reference_only: bool| {
         let mut opts = WipOptions::new(anchors.clone());
@@ -424,6 +419,30 @@ fn a_gap_longer_than_the_reset_time_starts_afresh() {
 }
 
 #[test]
+fn a_model_with_a_nan_weight_is_refused_at_load() {
+    // tests/fixtures/wip/tiny_h_nan.onnx: tiny_h.onnx with one weight set to NaN (wip_train.fixture).
+    let broken = WipModel::from_file(fixtures().join("tiny_h_nan.onnx")).unwrap();
+    let e = WipSolver::new(
+        &broken,
+        SensorLayout::feet(),
+        WipOptions::new(Anchors::square(3.0)),
+    )
+    .err()
+    .expect("refused");
+    assert!(
+        matches!(e, wip_mocap::solve::wip::WipError::Probe { .. }),
+        "{e}"
+    );
+    assert!(
+        e.to_string().contains("tiny_h_nan.onnx") && e.to_string().contains("non-finite"),
+        "{e}"
+    );
+    // The probe leaves a healthy solver as if it had never run.
+    let s = solver(None);
+    assert_eq!((s.rejected_distances(), s.rejected_scale_ranges()), (0, 0));
+}
+
+#[test]
 fn a_model_for_another_layout_is_refused_by_name() {
     let e = WipSolver::new(
         &tiny(),
@@ -450,7 +469,10 @@ fn a_model_for_another_layout_is_refused_by_name() {
 /// `noise`, seed 0.
 fn demo_walk(
     noise: wip_mocap::sim::NoiseModel,
-) -> (wip_mocap::motion::Clip, wip_mocap::eval::EvalConfig) {
+) -> (
+    wip_mocap::motion::Clip,
+    wip_mocap::pipeline::eval::EvalConfig,
+) {
     use wip_mocap::motion::{ClipOptions, clip_from_bvh};
     let clip = clip_from_bvh(
         &wip_mocap::motion::demo::demo_bvh(10.0),
@@ -462,10 +484,10 @@ fn demo_walk(
         },
     )
     .unwrap();
-    let cfg = wip_mocap::eval::EvalConfig {
+    let cfg = wip_mocap::pipeline::eval::EvalConfig {
         layout: SensorLayout::feet(),
         anchors: Anchors::square(3.0),
-        placement: wip_mocap::eval::Placement::Centred,
+        placement: wip_mocap::pipeline::eval::Placement::Centred,
         noise,
         seed: 0,
         pair_timeout_s: 0.2,
@@ -475,7 +497,7 @@ fn demo_walk(
 
 #[test]
 fn the_shipped_model_reconstructs_the_demo_walk() {
-    use wip_mocap::eval::evaluate_clip;
+    use wip_mocap::pipeline::eval::evaluate_clip;
     let (clip, cfg) = demo_walk(wip_mocap::sim::NoiseModel::parse("clean").unwrap());
     let mut wip = WipSolver::new(
         &WipModel::builtin_human(),
@@ -533,7 +555,7 @@ fn fixed_lag_shows_each_pose_late_and_flushes_the_rest() {
 
 #[test]
 fn fixed_lag_is_smoother_and_no_less_accurate_than_one_euro_on_the_noisy_demo_walk() {
-    use wip_mocap::eval::evaluate_clip;
+    use wip_mocap::pipeline::eval::evaluate_clip;
     let (clip, cfg) = demo_walk(wip_mocap::sim::NoiseModel::paper());
     let run = |smoothing: Smoothing| {
         let mut opts = WipOptions::new(cfg.anchors.clone());
@@ -561,7 +583,7 @@ fn fixed_lag_is_smoother_and_no_less_accurate_than_one_euro_on_the_noisy_demo_wa
 
 #[test]
 fn site_fusion_puts_the_sites_on_exact_ranges_and_does_not_hurt_realistic_input() {
-    use wip_mocap::eval::evaluate_clip;
+    use wip_mocap::pipeline::eval::evaluate_clip;
     use wip_mocap::sim::NoiseModel;
     use wip_mocap::solve::site_fusion::SiteFusion;
     // Fusion with each frame's own multilateration, at the model's fixed uncertainty; and (`tracked`)

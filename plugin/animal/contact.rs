@@ -41,7 +41,7 @@ impl ContactParams {
     /// Thresholds for a body whose withers (or hips) stand `height` metres high: heights scale with the
     /// body, speeds with the square root of it (dynamic similarity: walking speeds go as √(g·h)).
     /// What they give on the dog motion capture in `../shared/data`, clean and noisy, is measured by
-    /// `wip-mocap eval --layout quadruped` (figures in the README).
+    /// `wip-mocap eval --layout quadruped` (figures in `docs/measurements.md`).
     pub fn for_height(height: f64) -> Self {
         let h = height.max(0.05);
         let v = (h / 0.5).sqrt();

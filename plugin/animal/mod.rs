@@ -4,7 +4,7 @@
 //! skeleton (rig or BVH) ─▶ QuadrupedParts (legs, spine, neck, tail found by shape and names)
 //!     ─▶ quadruped layout (withers, head, four feet [+ pelvis, tail, knees]) ─▶ sim / devices ─▶ solver
 //!     (WiP-SI or MDS: sites only) ─▶ ContactDetector ─▶ FootLock ─▶ GaitAnalysis (cycles, template, pattern)
-//!     ─▶ rig::quadruped (two-bone legs, FABRIK spine / neck / tail)
+//!     ─▶ animal::retarget (two-bone legs, FABRIK spine / neck / tail)
 //! ```
 //!
 //! Everything here works on any quadruped skeleton: [`QuadrupedParts::detect`] finds the parts from the
@@ -13,9 +13,9 @@
 //! of a leg; without them the side is where the leg leaves the body), any case.
 
 pub mod contact;
-pub mod eval;
 pub mod gait;
 pub mod procedural;
+pub mod retarget;
 
 use crate::skeleton::{JointSet, SensorLayout};
 use glam::DVec3;
@@ -307,7 +307,7 @@ impl QuadrupedSetup {
     /// The layout named `layout` on a quadruped rig's own skeleton (for captures and recordings whose
     /// tags are named after the rig's joints).
     pub fn for_rig(
-        rig: &crate::rig::quadruped::QuadrupedRetargeter,
+        rig: &crate::animal::retarget::QuadrupedRetargeter,
         layout: &str,
     ) -> Result<Self, String> {
         let extras = QuadrupedExtras::parse(layout)?;
@@ -355,6 +355,17 @@ impl BodyFrame {
     pub fn to_world(&self, b: DVec3) -> DVec3 {
         self.origin + self.left() * b.x + DVec3::Y * b.y + self.forward * b.z
     }
+}
+
+/// Withers height above the feet (sites in the `quadruped` layout's order: withers, head, four feet),
+/// median over frames.
+pub fn withers_height(frames: &[Vec<DVec3>]) -> f64 {
+    let mut v: Vec<f64> = frames
+        .iter()
+        .map(|s| s[0].y - (s[2].y + s[3].y + s[4].y + s[5].y) / 4.0)
+        .collect();
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(0.0)
 }
 
 #[cfg(test)]

@@ -5,8 +5,8 @@
 //! nods, and the rig's own quadruped IK ([`QuadrupedRetargeter`]) poses the rest, so bone lengths are the
 //! rig's. Speeds and periods scale with the rig's size by dynamic similarity (√(g·h)).
 
+use crate::animal::retarget::{QuadrupedRetargeter, QuadrupedTargets};
 use crate::motion::Clip;
-use crate::rig::quadruped::{QuadrupedRetargeter, QuadrupedTargets};
 use glam::{DVec3, Quat, Vec3};
 use std::f32::consts::PI;
 

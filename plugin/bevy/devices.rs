@@ -1,7 +1,7 @@
 //! [`UwbDevices`]: the UWB sources as an ECS resource, and the system that drains them.
 
 use super::MocapSystems;
-use crate::device::rig::{Rig, Router};
+use crate::device::setup::{CaptureSetup, Router};
 use crate::device::{
     CounterSnapshot, DEFAULT_CAPACITY, DeviceSample, SourceHandle, SourceMessage, SourceStatus,
 };
@@ -58,15 +58,19 @@ enum Feed {
     },
 }
 
+/// How many links between devices a setup does not name a [`DeviceSource`] keeps statistics for.
+pub const MAX_OTHER_LINKS: usize = 256;
+
 /// One source in [`UwbDevices`].
 pub struct DeviceSource {
     /// The URI (or description) it was opened with.
     pub uri: String,
-    /// The rig that maps its device ids onto subjects.
-    pub rig: Rig,
+    /// The capture setup that maps its device ids onto subjects.
+    pub setup: CaptureSetup,
     /// Its current status.
     pub status: DeviceStatus,
-    /// Per link (device ids, sorted), its statistics.
+    /// Per link (device ids, sorted), its statistics: every link between devices the setup names, and
+    /// up to [`MAX_OTHER_LINKS`] others.
     pub links: BTreeMap<(String, String), LinkStats>,
     /// Newest sample time on the source's clock, seconds.
     pub newest_t: Option<f64>,
@@ -74,8 +78,6 @@ pub struct DeviceSource {
     pub last_heard_app_s: Option<f64>,
     /// Transport counters (packets, malformed, dropped on overflow, reconnects).
     pub counters: CounterSnapshot,
-    /// Samples whose device ids the rig does not know, by id.
-    pub unknown_ids: BTreeMap<String, u64>,
     feed: Feed,
     router: Router,
 }
@@ -86,9 +88,20 @@ impl DeviceSource {
         self.newest_t.map_or(0.0, |n| (n - link.last_t).max(0.0))
     }
 
-    /// Index of the rig subject called `name`.
-    pub fn rig_subject(&self, name: &str) -> Option<usize> {
-        self.rig.subjects.iter().position(|s| s.name == name)
+    /// Samples whose device ids the setup does not know, by id (the first
+    /// [`crate::device::setup::MAX_UNKNOWN_IDS`] ids; the rest in [`DeviceSource::unknown_other`]).
+    pub fn unknown_ids(&self) -> &BTreeMap<String, u64> {
+        &self.router.unknown
+    }
+
+    /// Samples from unknown device ids beyond the ones [`DeviceSource::unknown_ids`] names.
+    pub fn unknown_other(&self) -> u64 {
+        self.router.unknown_other
+    }
+
+    /// Index of the setup's subject called `name`.
+    pub fn setup_subject(&self, name: &str) -> Option<usize> {
+        self.setup.subjects.iter().position(|s| s.name == name)
     }
 }
 
@@ -97,37 +110,37 @@ impl DeviceSource {
 pub struct UwbDevices {
     sources: BTreeMap<SourceId, DeviceSource>,
     next_id: u64,
-    /// Routed samples of this frame, per (source, rig subject), for the reconstruction to take.
+    /// Routed samples of this frame, per (source, setup subject), for the reconstruction to take.
     pub(crate) inbox: HashMap<(SourceId, usize), Vec<RangeSample>>,
     removed: Vec<SourceId>,
 }
 
 impl UwbDevices {
-    /// Opens a source URI (see [`crate::device`] for the schemes). The simulator implies its rig; other
-    /// sources need [`UwbDevices::add_with_rig`].
+    /// Opens a source URI (see [`crate::device`] for the schemes). The simulator implies its capture setup; other
+    /// sources need [`UwbDevices::add_with_setup`].
     pub fn add(&mut self, uri: &str) -> Result<SourceId, String> {
         let spec = crate::device::SourceSpec::parse(uri)?;
-        let rig = spec.implied_rig(&LayoutRegistry::default()).ok_or_else(|| {
-            format!("{uri}: this source needs a rig (which device sits where): use add_with_rig or a rig file")
+        let setup = spec.implied_setup(&LayoutRegistry::default()).ok_or_else(|| {
+            format!("{uri}: this source needs a capture setup (which device sits where): use add_with_setup or a setup file")
         })?;
-        self.add_with_rig(uri, rig)
+        self.add_with_setup(uri, setup)
     }
 
-    /// Opens a source URI with a rig.
-    pub fn add_with_rig(&mut self, uri: &str, rig: Rig) -> Result<SourceId, String> {
+    /// Opens a source URI with a capture setup.
+    pub fn add_with_setup(&mut self, uri: &str, setup: CaptureSetup) -> Result<SourceId, String> {
         let handle = crate::device::open_source(uri, DEFAULT_CAPACITY)?;
-        Ok(self.add_handle(handle, rig))
+        Ok(self.add_handle(handle, setup))
     }
 
     /// Adds an already running source.
-    pub fn add_handle(&mut self, handle: SourceHandle, rig: Rig) -> SourceId {
+    pub fn add_handle(&mut self, handle: SourceHandle, setup: CaptureSetup) -> SourceId {
         let uri = handle.name.clone();
-        self.insert(uri, rig, Feed::Thread(handle))
+        self.insert(uri, setup, Feed::Thread(handle))
     }
 
     /// Adds a simulated subject whose samples are released as the app's `Time` advances (deterministic
     /// under `TimeUpdateStrategy::ManualDuration`); sample times are the motion's own time. Device ids are
-    /// the node names, routed by [`Rig::by_name`].
+    /// the node names, routed by [`CaptureSetup::by_name`].
     pub fn add_simulated(&mut self, clip: &Clip, cfg: &SimConfig) -> SourceId {
         let mut clip = clip.clone();
         let c = cfg.anchors.centroid();
@@ -144,10 +157,10 @@ impl UwbDevices {
                 rssi_dbm: None,
             })
             .collect();
-        let rig = Rig::by_name(cfg.layout.clone(), cfg.anchors.clone());
+        let setup = CaptureSetup::by_name(cfg.layout.clone(), cfg.anchors.clone());
         self.insert(
             format!("simulated:{}", clip.name),
-            rig,
+            setup,
             Feed::Lockstep {
                 samples,
                 next: 0,
@@ -156,21 +169,20 @@ impl UwbDevices {
         )
     }
 
-    fn insert(&mut self, uri: String, rig: Rig, feed: Feed) -> SourceId {
+    fn insert(&mut self, uri: String, setup: CaptureSetup, feed: Feed) -> SourceId {
         let id = SourceId(self.next_id);
         self.next_id += 1;
-        let router = Router::new(&rig);
+        let router = Router::new(&setup);
         self.sources.insert(
             id,
             DeviceSource {
                 uri,
-                rig,
+                setup,
                 status: DeviceStatus::Starting,
                 links: BTreeMap::new(),
                 newest_t: None,
                 last_heard_app_s: None,
                 counters: CounterSnapshot::default(),
-                unknown_ids: BTreeMap::new(),
                 feed,
                 router,
             },
@@ -352,6 +364,14 @@ fn read_devices(
             } else {
                 (s.b.clone(), s.a.clone())
             };
+            // Links between devices the setup does not name are kept only up to a bound (forged ids).
+            if !src.links.contains_key(&key)
+                && !(src.router.knows(&s.a) && src.router.knows(&s.b))
+                && src.links.len() >= MAX_OTHER_LINKS
+            {
+                src.router.route(s, |_, _| {});
+                continue;
+            }
             let link = src.links.entry(key).or_insert(LinkStats {
                 samples: 0,
                 rate_hz: 0.0,
@@ -377,6 +397,5 @@ fn read_devices(
                 inbox.entry((id, subject)).or_default().push(r)
             });
         }
-        src.unknown_ids = src.router.unknown.clone();
     }
 }

@@ -65,12 +65,12 @@ fn draw_mocap_gizmos(
             let Some(src) = devices.get(*sid) else {
                 continue;
             };
-            let Some(k) = src.rig_subject(&subject.rig_subject) else {
+            let Some(k) = src.setup_subject(&subject.setup_subject) else {
                 continue;
             };
-            let rig_subject = &src.rig.subjects[k];
+            let setup_subject = &src.setup.subjects[k];
             let anchors: Vec<Vec3> = src
-                .rig
+                .setup
                 .anchors
                 .positions
                 .iter()
@@ -81,11 +81,11 @@ fn draw_mocap_gizmos(
             }
             // A node's position: a site's reconstructed joint, or an anchor.
             let node_pos = |id: &str| -> Option<Vec3> {
-                if let Some(i) = rig_subject.site_ids.iter().position(|s| s == id) {
+                if let Some(i) = setup_subject.site_ids.iter().position(|s| s == id) {
                     let j = *pose.site_joints.get(i)?;
                     return pose.joints.get(j).copied();
                 }
-                let a = src.rig.anchor_ids.iter().position(|s| s == id)?;
+                let a = src.setup.anchor_ids.iter().position(|s| s == id)?;
                 Some(anchors[a])
             };
             for ((a, b), link) in &src.links {

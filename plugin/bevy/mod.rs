@@ -72,7 +72,7 @@ mod ui;
 pub use asset::{WipModelAsset, WipModelLoader};
 pub use devices::{
     DeviceConnected, DeviceDisconnected, DeviceError, DeviceSource, DeviceStatus, LinkStats,
-    MocapDevicesPlugin, SourceId, UwbDevices,
+    MAX_OTHER_LINKS, MocapDevicesPlugin, SourceId, UwbDevices,
 };
 pub use gizmos::{MocapGizmos, MocapGizmosPlugin};
 pub use joints::{MocapJoint, MocapJointsPlugin, spawn_joint_proxies};
@@ -135,8 +135,8 @@ pub(crate) fn ensure_sets(app: &mut App) {
 #[derive(Clone, Debug)]
 pub(crate) struct StartupSource {
     pub(crate) uri: String,
-    pub(crate) rig: Option<crate::device::rig::Rig>,
-    /// Sources of one group (one rig file) feed the same subjects.
+    pub(crate) setup: Option<crate::device::setup::CaptureSetup>,
+    /// Sources of one group (one setup file) feed the same subjects.
     pub(crate) group: usize,
 }
 
@@ -154,48 +154,48 @@ impl WipMocapPlugin {
         Self::default()
     }
 
-    /// Opens `uri` at start-up and spawns a subject for each subject of its rig (the simulator implies
-    /// its rig; other sources need [`WipMocapPlugin::with_rig`] or a rig file).
+    /// Opens `uri` at start-up and spawns a subject for each subject of its capture setup (the simulator implies
+    /// its setup; other sources need [`WipMocapPlugin::with_setup`] or a setup file).
     pub fn with_source(mut self, uri: &str) -> Self {
         let group = self.startup.len();
         self.startup.push(StartupSource {
             uri: uri.into(),
-            rig: None,
+            setup: None,
             group,
         });
         self
     }
 
-    /// Opens `uri` at start-up with an explicit rig, spawning its subjects.
-    pub fn with_rig(mut self, uri: &str, rig: crate::device::rig::Rig) -> Self {
+    /// Opens `uri` at start-up with an explicit capture setup, spawning its subjects.
+    pub fn with_setup(mut self, uri: &str, setup: crate::device::setup::CaptureSetup) -> Self {
         let group = self.startup.len();
         self.startup.push(StartupSource {
             uri: uri.into(),
-            rig: Some(rig),
+            setup: Some(setup),
             group,
         });
         self
     }
 
-    /// Reads a rig file (see `assets/config/rig.example.toml`): its `sources` are opened at start-up and
+    /// Reads a capture setup file (see `assets/config/setup.example.toml`): its `sources` are opened at start-up and
     /// its subjects spawned with the solvers it names.
-    pub fn from_rig_file(path: impl AsRef<Path>) -> Result<Self, String> {
-        let rig = crate::device::rig::Rig::read(
+    pub fn from_setup_file(path: impl AsRef<Path>) -> Result<Self, String> {
+        let setup = crate::device::setup::CaptureSetup::read(
             path.as_ref(),
             &crate::skeleton::LayoutRegistry::default(),
         )
         .map_err(|e| e.to_string())?;
-        if rig.sources.is_empty() {
+        if setup.sources.is_empty() {
             return Err(format!(
-                "{}: the rig lists no `sources = [...]` to open",
+                "{}: the setup lists no `sources = [...]` to open",
                 path.as_ref().display()
             ));
         }
         let mut plugin = Self::new();
-        for uri in &rig.sources {
+        for uri in &setup.sources {
             plugin.startup.push(StartupSource {
                 uri: uri.clone(),
-                rig: Some(rig.clone()),
+                setup: Some(setup.clone()),
                 group: 0,
             });
         }

@@ -7,15 +7,15 @@
 //! [`FootLock`]; the reference foot's strikes give the phase and period, and the last ten seconds of
 //! contacts the gait pattern, all in the [`MocapGait`] component. The subject's proportions (withers height,
 //! body length) are measured over its first three seconds and mapped onto the rig
-//! ([`crate::rig::quadruped::SiteMapping`]).
+//! ([`crate::animal::retarget::SiteMapping`]).
 
 use super::MocapSystems;
 use super::reconstruction::MocapPose;
 use super::rig::{bind_joints, write_joints};
 use crate::animal::contact::{ContactDetector, ContactParams, FootLock};
 use crate::animal::gait::{GaitAnalysis, GaitParams, GaitPattern};
+use crate::animal::retarget::{QuadrupedRetargeter, QuadrupedTargets, SiteMapping};
 use crate::rig::RigSkeleton;
-use crate::rig::quadruped::{QuadrupedRetargeter, QuadrupedTargets, SiteMapping};
 use bevy::animation::AnimationPlayer;
 use bevy::mesh::skinning::SkinnedMesh;
 use bevy::prelude::*;
@@ -151,7 +151,7 @@ fn quadruped_gait(
         let rt = q.retargeter.clone();
         let st = q.state.get_or_insert_with(|| {
             // Thresholds scale with the subject's height, taken from its first pose.
-            let h = crate::animal::eval::withers_height(std::slice::from_ref(&sites));
+            let h = crate::animal::withers_height(std::slice::from_ref(&sites));
             Box::new(GaitState {
                 detector: ContactDetector::new(ContactParams::for_height(h), 4),
                 lock: FootLock::new(4, 3),

@@ -69,7 +69,7 @@ impl SubjectSolver {
 #[require(MocapPose, MocapSubjectStatus)]
 pub struct MocapSubject {
     /// The subject's name in its sources' rig (`subject` for the simulator).
-    pub rig_subject: String,
+    pub setup_subject: String,
     /// The sources whose samples it takes.
     pub sources: Vec<SourceId>,
     /// The solver.
@@ -78,9 +78,9 @@ pub struct MocapSubject {
 
 impl MocapSubject {
     /// A subject fed by one source, reconstructed by the built-in WiP-H model.
-    pub fn new(source: SourceId, rig_subject: &str) -> Self {
+    pub fn new(source: SourceId, setup_subject: &str) -> Self {
         Self {
-            rig_subject: rig_subject.into(),
+            setup_subject: setup_subject.into(),
             sources: vec![source],
             solver: SubjectSolver::BuiltinWip,
         }
@@ -264,11 +264,11 @@ fn open_startup_sources(
     mut devices: ResMut<UwbDevices>,
     assets: Res<AssetServer>,
 ) {
-    // Sources of one group (one rig file) feed the same subjects.
+    // Sources of one group (one setup file) feed the same subjects.
     let mut groups: Vec<(usize, Vec<SourceId>)> = Vec::new();
     for s in &pending.0 {
-        let result = match &s.rig {
-            Some(rig) => devices.add_with_rig(&s.uri, rig.clone()),
+        let result = match &s.setup {
+            Some(setup) => devices.add_with_setup(&s.uri, setup.clone()),
             None => devices.add(&s.uri),
         };
         match result {
@@ -280,10 +280,10 @@ fn open_startup_sources(
         }
     }
     for (_, ids) in groups {
-        let Some(rig) = devices.get(ids[0]).map(|d| d.rig.clone()) else {
+        let Some(setup) = devices.get(ids[0]).map(|d| d.setup.clone()) else {
             continue;
         };
-        for subject in &rig.subjects {
+        for subject in &setup.subjects {
             let solver = subject
                 .solver
                 .as_deref()
@@ -293,7 +293,7 @@ fn open_startup_sources(
             commands.spawn((
                 Name::new(subject.name.clone()),
                 MocapSubject {
-                    rig_subject: subject.name.clone(),
+                    setup_subject: subject.name.clone(),
                     sources: ids.clone(),
                     solver,
                 },
@@ -471,15 +471,15 @@ fn submit_frames(
         let Some(src) = subject.sources.first().and_then(|id| devices.get(*id)) else {
             continue;
         };
-        let Some(k) = src.rig_subject(&subject.rig_subject) else {
+        let Some(k) = src.setup_subject(&subject.setup_subject) else {
             error!(
                 "wip_mocap: subject `{}` is not in the rig of {}",
-                subject.rig_subject, src.uri
+                subject.setup_subject, src.uri
             );
             continue;
         };
-        let layout = src.rig.subjects[k].layout.clone();
-        let anchors = src.rig.anchors.clone();
+        let layout = src.setup.subjects[k].layout.clone();
+        let anchors = src.setup.anchors.clone();
         let id = workers.next_subject;
         workers.next_subject += 1;
         workers.subject_entities.insert(id, entity);
@@ -519,7 +519,7 @@ fn submit_frames(
                 missing.push(sid);
                 continue;
             };
-            let Some(k) = src.rig_subject(&subject.rig_subject) else {
+            let Some(k) = src.setup_subject(&subject.setup_subject) else {
                 continue;
             };
             if let Some(samples) = devices.inbox.remove(&(sid, k)) {

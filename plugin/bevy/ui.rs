@@ -61,12 +61,23 @@ fn mocap_panels(
                         ui.collapsing(format!("#{} {}", id.0, src.uri), |ui| {
                             ui.label(status_text(&src.status));
                             ui.label(format!(
-                                "samples {}  malformed {}  dropped {}  reconnects {}",
+                                "samples {}  malformed {}  dropped {}  reconnects {}  lost {}  foreign {}",
                                 src.counters.samples,
                                 src.counters.malformed,
                                 src.counters.dropped_overflow,
-                                src.counters.reconnects
+                                src.counters.reconnects,
+                                src.counters.lost_packets,
+                                src.counters.foreign_packets
                             ));
+                            let unknown: u64 =
+                                src.unknown_ids().values().sum::<u64>() + src.unknown_other();
+                            if unknown > 0 {
+                                ui.label(format!(
+                                    "samples from devices the setup does not name: {unknown} ({} ids{})",
+                                    src.unknown_ids().len(),
+                                    if src.unknown_other() > 0 { ", and more" } else { "" }
+                                ));
+                            }
                             egui::Grid::new(("links", id.0))
                                 .striped(true)
                                 .show(ui, |ui| {
@@ -90,7 +101,7 @@ fn mocap_panels(
             ui.separator();
             ui.heading("Subjects");
             for (name, subject, pose, status) in &subjects {
-                let title = name.map_or(subject.rig_subject.clone(), |n| n.as_str().to_string());
+                let title = name.map_or(subject.setup_subject.clone(), |n| n.as_str().to_string());
                 ui.collapsing(title, |ui| {
                     ui.label(format!("solver {}", status.solver));
                     ui.label(format!(

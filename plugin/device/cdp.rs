@@ -164,11 +164,13 @@ pub fn parse_packet(b: &[u8]) -> Result<CdpPacket, CdpError> {
 }
 
 /// Decodes a packet into samples on `out`, updating its counters. Returns false when the consumer is gone.
-pub fn deliver(out: &Outbox, payload: &[u8], t: f64) -> bool {
+pub fn deliver(out: &Outbox, payload: &[u8], t: f64, sequences: &mut SequenceGaps) -> bool {
     let c = out.counters();
     c.packets.fetch_add(1, Ordering::Relaxed);
     match parse_packet(payload) {
         Ok(p) => {
+            c.lost_packets
+                .fetch_add(sequences.observe(p.serial, p.sequence), Ordering::Relaxed);
             if p.truncated || p.bad_items > 0 {
                 c.malformed.fetch_add(1, Ordering::Relaxed);
             }
@@ -196,6 +198,46 @@ pub fn deliver(out: &Outbox, payload: &[u8], t: f64) -> bool {
     }
 }
 
+/// Packets lost between each device and us, from the gaps in its header sequence numbers.
+#[derive(Clone, Debug, Default)]
+pub struct SequenceGaps {
+    last: std::collections::HashMap<u32, u32>,
+}
+
+impl SequenceGaps {
+    /// How many devices' sequences are followed; packets of further serials are not (forged serials must
+    /// not grow memory).
+    pub const MAX_DEVICES: usize = 1024;
+    /// A jump forward by more than this is a restart of the device, not a loss.
+    pub const MAX_GAP: u32 = 1 << 16;
+
+    /// Notes packet `sequence` of device `serial`; returns how many of its packets went missing just
+    /// before it (0 for the first, a repeat, one that arrives late, or a restart).
+    pub fn observe(&mut self, serial: u32, sequence: u32) -> u64 {
+        let room = self.last.len() < Self::MAX_DEVICES;
+        match self.last.get_mut(&serial) {
+            Some(last) => {
+                let step = sequence.wrapping_sub(*last);
+                if step == 0 || step > u32::MAX / 2 {
+                    return 0; // a repeat, or late (reordered)
+                }
+                *last = sequence;
+                if step <= Self::MAX_GAP {
+                    u64::from(step - 1)
+                } else {
+                    0
+                }
+            }
+            None => {
+                if room {
+                    self.last.insert(serial, sequence);
+                }
+                0
+            }
+        }
+    }
+}
+
 /// Where a CDP source listens.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CdpConfig {
@@ -203,6 +245,9 @@ pub struct CdpConfig {
     pub addr: SocketAddrV4,
     /// Interface address to join a multicast group on.
     pub iface: Ipv4Addr,
+    /// Senders whose packets are read (`from=IP,IP`); empty: any sender. Packets from others are counted
+    /// in [`super::SourceCounters::foreign_packets`] and dropped unread.
+    pub allow_from: Vec<Ipv4Addr>,
 }
 
 /// Opens the UDP socket (binding, and joining the group for a multicast address).
@@ -218,15 +263,30 @@ pub fn bind(cfg: &CdpConfig) -> std::io::Result<UdpSocket> {
     Ok(sock)
 }
 
-/// Starts a CDP source on an already bound socket (see [`bind`]).
-pub fn spawn(name: &str, sock: UdpSocket, capacity: usize) -> SourceHandle {
+/// Starts a CDP source on an already bound socket (see [`bind`]), reading packets from the senders in
+/// `allow_from` (any sender when it is empty).
+pub fn spawn(
+    name: &str,
+    sock: UdpSocket,
+    allow_from: Vec<Ipv4Addr>,
+    capacity: usize,
+) -> SourceHandle {
     SourceHandle::spawn(name, capacity, move |out| {
         out.status(SourceStatus::Connected);
         let mut buf = vec![0u8; 65_536];
+        let mut sequences = SequenceGaps::default();
         while !out.stopping() {
             match sock.recv_from(&mut buf) {
-                Ok((n, _)) => {
-                    if !deliver(&out, &buf[..n], clock()) {
+                Ok((n, from)) => {
+                    let allowed = allow_from.is_empty()
+                        || matches!(from.ip(), std::net::IpAddr::V4(ip) if allow_from.contains(&ip));
+                    if !allowed {
+                        out.counters()
+                            .foreign_packets
+                            .fetch_add(1, Ordering::Relaxed);
+                        continue;
+                    }
+                    if !deliver(&out, &buf[..n], clock(), &mut sequences) {
                         break;
                     }
                 }
@@ -304,7 +364,7 @@ pub mod build {
 mod tests {
     use super::*;
 
-    /// Bytes typed from the layout in `docs/uwb.md`, not from [`build`]: an oracle the builder cannot share
+    /// Bytes typed from the layout in `docs/protocols.md`, not from [`build`]: an oracle the builder cannot share
     /// a mistake with.
     #[test]
     fn a_packet_typed_byte_by_byte_from_the_layout_decodes() {
@@ -447,5 +507,25 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn sequence_gaps_count_losses_not_repeats_late_packets_wraps_or_restarts() {
+        let mut g = SequenceGaps::default();
+        let seen: Vec<u64> = [(7, 1), (7, 2), (7, 5), (7, 5), (7, 4), (9, 100), (7, 6)]
+            .iter()
+            .map(|&(serial, seq)| g.observe(serial, seq))
+            .collect();
+        assert_eq!(seen, [0, 0, 2, 0, 0, 0, 0]);
+        assert_eq!(
+            (g.observe(1, u32::MAX), g.observe(1, 1)),
+            (0, 1),
+            "across the wrap"
+        );
+        assert_eq!(g.observe(1, 1_000_000), 0, "a device restart is no loss");
+        for serial in 0..5_000 {
+            g.observe(1_000 + serial, 0);
+        }
+        assert_eq!(g.last.len(), SequenceGaps::MAX_DEVICES);
     }
 }

@@ -1,10 +1,10 @@
-//! UWB devices: sources, the rig config, and the recorder.
+//! UWB devices: sources, the capture setup (which device sits where), and the recorder.
 //!
 //! Every source (Ciholas CDP over UDP, Nooploop NLink over serial, text lines over serial, replays, the
 //! simulator) runs on its own thread and sends [`SourceMessage`]s — range samples keyed by **device id** and
 //! status events — over a bounded crossbeam channel. When the consumer falls behind, the oldest message is
 //! dropped and counted ([`SourceCounters::dropped_overflow`]); a device thread never blocks and memory stays
-//! bounded. A [`rig::Rig`] maps device ids onto subjects' sites and the anchors ([`rig::Router`]); the
+//! bounded. A [`setup::CaptureSetup`] maps device ids onto subjects' sites and the anchors ([`setup::Router`]); the
 //! [`crate::assemble::FrameAssembler`] then builds fixed-rate frames.
 //!
 //! Sources are opened from URIs ([`open_source`]):
@@ -12,7 +12,8 @@
 //! | URI | source |
 //! |---|---|
 //! | `cdp://239.255.76.67:7667?iface=192.168.1.10` | Ciholas CDP, multicast group joined on an interface (default 0.0.0.0) |
-//! | `cdp://0.0.0.0:7667` | Ciholas CDP, unicast |
+//! | `cdp://0.0.0.0:7667` | Ciholas CDP, unicast, on every interface (name one address to listen on it alone) |
+//! | `cdp://…?from=10.0.0.7,10.0.0.8` | either, reading only packets from these senders (others are counted as foreign) |
 //! | `nlink:///dev/ttyUSB0?baud=921600` | Nooploop LinkTrack NodeFrame3/5 (feature `serial`) |
 //! | `serial:///dev/ttyACM0?baud=115200&self=A0` | text lines (`a,b,distance_m[,quality]` or Arduino DW1000 `from: … Range: … m`); `self` names the reporting board (feature `serial`) |
 //! | `replay://FILE?speed=1` | a recording (CSV) or a raw CDP log (`.cdplog`); `speed=max` replays as fast as possible |
@@ -25,9 +26,9 @@ pub mod cdp;
 pub mod nlink;
 pub mod recorder;
 pub mod replay;
-pub mod rig;
 #[cfg(feature = "serial")]
 pub mod serial;
+pub mod setup;
 pub mod sim_source;
 pub mod text;
 pub mod uri;
@@ -46,7 +47,7 @@ pub fn clock() -> f64 {
     EPOCH.get_or_init(Instant::now).elapsed().as_secs_f64()
 }
 
-/// One range between two devices, before the rig maps ids to sites.
+/// One range between two devices, before the capture setup maps ids to sites.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DeviceSample {
     /// Time stamp, seconds ([`clock`] for live sources, the recorded time for replays).
@@ -100,6 +101,11 @@ pub struct SourceCounters {
     pub dropped_overflow: AtomicU64,
     /// Times the transport was reopened after a disconnect.
     pub reconnects: AtomicU64,
+    /// Packets the transport lost on the way, as the gaps in a device's packet sequence numbers say (CDP;
+    /// always 0 for transports without sequence numbers).
+    pub lost_packets: AtomicU64,
+    /// Packets from senders the source URI does not allow (CDP's `from=`), dropped unread.
+    pub foreign_packets: AtomicU64,
 }
 
 impl SourceCounters {
@@ -113,6 +119,8 @@ impl SourceCounters {
             unknown_items: g(&self.unknown_items),
             dropped_overflow: g(&self.dropped_overflow),
             reconnects: g(&self.reconnects),
+            lost_packets: g(&self.lost_packets),
+            foreign_packets: g(&self.foreign_packets),
         }
     }
 }
@@ -132,6 +140,10 @@ pub struct CounterSnapshot {
     pub dropped_overflow: u64,
     /// See [`SourceCounters::reconnects`].
     pub reconnects: u64,
+    /// See [`SourceCounters::lost_packets`].
+    pub lost_packets: u64,
+    /// See [`SourceCounters::foreign_packets`].
+    pub foreign_packets: u64,
 }
 
 /// Default capacity of a source's channel: a few seconds of a busy 30-tag system.

@@ -43,7 +43,7 @@ pub struct NLinkRow {
     pub nodes: Vec<NLinkNode>,
 }
 
-/// A node id with its role, as the rig config names it.
+/// A node id with its role, as the capture setup names it.
 pub fn device_id(role: u8, id: u32) -> String {
     match role {
         1 => format!("A{id}"),

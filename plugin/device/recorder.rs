@@ -1,13 +1,14 @@
 //! The recorder: any source to the recording format, without losing a sample.
 //!
-//! With a rig, device ids become node names (the site, or `subject.site` when the rig has several
+//! With a capture setup, device ids become node names (the site, or `subject.site` when the setup has several
 //! subjects, and the anchor names) and the header carries the sites and anchor positions, so the file
-//! replays without the rig. Without a rig the raw device ids are written and the header has no sites.
-//! Samples between devices the rig does not know are still written, under their raw ids, and counted:
-//! nothing recorded is lost. The file is flushed every quarter second, at the end, and when the stop
+//! replays without the setup. Without a setup the raw device ids are written and the header has no sites.
+//! Samples between devices the setup does not know are still written, under their raw ids, and counted:
+//! nothing recorded is lost. The file is flushed every quarter second, synced to the disk every second,
+//! and flushed and synced at the end and when the stop
 //! flag is raised (the CLI raises it on SIGINT/SIGTERM).
 
-use super::rig::Rig;
+use super::setup::CaptureSetup;
 use super::{DeviceSample, SourceHandle, SourceMessage, SourceStatus};
 use crate::recording::{COLUMNS, MAGIC, write_row};
 use std::collections::HashMap;
@@ -32,7 +33,7 @@ pub struct StopWhen {
 pub struct RecordSummary {
     /// Samples written.
     pub samples: u64,
-    /// Samples whose devices the rig does not know (written with raw ids).
+    /// Samples whose devices the setup does not know (written with raw ids).
     pub unmapped: u64,
     /// Status events seen (connects, disconnects, errors).
     pub events: Vec<String>,
@@ -40,8 +41,8 @@ pub struct RecordSummary {
     pub stopped_by: String,
 }
 
-/// The node names a rig gives to device ids.
-pub fn rig_names(rig: &Rig) -> HashMap<String, String> {
+/// The node names a capture setup gives to device ids.
+pub fn setup_names(rig: &CaptureSetup) -> HashMap<String, String> {
     let mut m = HashMap::new();
     let many = rig.subjects.len() > 1;
     for s in &rig.subjects {
@@ -62,16 +63,16 @@ pub fn rig_names(rig: &Rig) -> HashMap<String, String> {
     m
 }
 
-/// Writes one sample under its node names (raw ids where the rig has none) and counts it.
+/// Writes one sample under its node names (raw ids where the setup has none) and counts it.
 fn write_sample(
     out: &mut impl Write,
     names: &HashMap<String, String>,
-    with_rig: bool,
+    with_setup: bool,
     s: &DeviceSample,
     sum: &mut RecordSummary,
 ) -> std::io::Result<()> {
     let (a, b) = (names.get(&s.a), names.get(&s.b));
-    if with_rig && (a.is_none() || b.is_none()) {
+    if with_setup && (a.is_none() || b.is_none()) {
         sum.unmapped += 1;
     }
     write_row(
@@ -86,17 +87,26 @@ fn write_sample(
     Ok(())
 }
 
-/// Writes `source` to `out` until a stop condition holds.
+/// How often the recording reaches the disk (`fsync`), at most: a crash or a power cut loses no more.
+pub const SYNC_INTERVAL: Duration = Duration::from_secs(1);
+
+/// How long a source may deliver nothing before `record` reports it (once per silence).
+pub const SILENCE_REPORT: Duration = Duration::from_secs(3);
+
+/// Writes `source` to `out` until a stop condition holds. The file is flushed every quarter second,
+/// synced to the disk every [`SYNC_INTERVAL`], and flushed and synced at the end. `report` hears, while it
+/// happens, every status change of the source and every silence longer than [`SILENCE_REPORT`].
 pub fn record(
     source: &mut SourceHandle,
-    rig: Option<&Rig>,
-    out: impl Write,
+    rig: Option<&CaptureSetup>,
+    out: std::fs::File,
     stop: &StopWhen,
     meta: &[(String, String)],
+    mut report: impl FnMut(&str),
 ) -> std::io::Result<RecordSummary> {
     let mut out = std::io::BufWriter::new(out);
     writeln!(out, "{MAGIC}")?;
-    let names = rig.map(rig_names).unwrap_or_default();
+    let names = rig.map(setup_names).unwrap_or_default();
     if let Some(rig) = rig {
         let many = rig.subjects.len() > 1;
         let sites: Vec<String> = rig
@@ -131,7 +141,10 @@ pub fn record(
     writeln!(out, "{COLUMNS}")?;
     let start = Instant::now();
     let mut last_flush = Instant::now();
+    let mut last_sync = Instant::now();
     let mut sum = RecordSummary::default();
+    let mut last_sample = Instant::now();
+    let mut silence_reported = false;
     let stopped_by = loop {
         if let Some(f) = &stop.flag
             && f.load(Ordering::Relaxed)
@@ -150,20 +163,39 @@ pub fn record(
         }
         match source.rx.recv_timeout(Duration::from_millis(20)) {
             Ok(SourceMessage::Sample(s)) => {
-                write_sample(&mut out, &names, rig.is_some(), &s, &mut sum)?
+                write_sample(&mut out, &names, rig.is_some(), &s, &mut sum)?;
+                last_sample = Instant::now();
+                silence_reported = false;
             }
             Ok(SourceMessage::Status(st)) => {
-                sum.events.push(format!("{st:?}"));
+                let event = format!("{st:?}");
+                report(&event);
+                sum.events.push(event);
                 if st == SourceStatus::Finished {
                     break "source finished".into();
                 }
             }
-            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
+            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {
+                if !silence_reported && last_sample.elapsed() >= SILENCE_REPORT {
+                    silence_reported = true;
+                    let event = format!(
+                        "no sample for {:.0} s ({} so far)",
+                        last_sample.elapsed().as_secs_f64(),
+                        sum.samples
+                    );
+                    report(&event);
+                    sum.events.push(event);
+                }
+            }
             Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break "source ended".into(),
         }
         if last_flush.elapsed() > Duration::from_millis(250) {
             out.flush()?;
             last_flush = Instant::now();
+        }
+        if last_sync.elapsed() > SYNC_INTERVAL {
+            out.get_ref().sync_data()?;
+            last_sync = Instant::now();
         }
     };
     // Whatever the source still holds is written too: a stop never drops queued samples (a sample-count
@@ -180,6 +212,7 @@ pub fn record(
         }
     }
     out.flush()?;
+    out.get_ref().sync_data()?;
     sum.stopped_by = stopped_by;
     Ok(sum)
 }

@@ -61,13 +61,22 @@ impl Pacer {
 /// Replays a recording (CSV). Fails up front when the file cannot be read; device ids are the node names.
 pub fn spawn_recording(path: &Path, pace: Pace, capacity: usize) -> Result<SourceHandle, String> {
     let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let rec = read_recording(std::io::BufReader::new(file), &path.display().to_string())
-        .map_err(|e| e.to_string())?;
+    let origin = path.display().to_string();
+    let rec = read_recording(std::io::BufReader::new(file), &origin).map_err(|e| e.to_string())?;
     Ok(SourceHandle::spawn(
         &format!("replay://{}", path.display()),
         capacity,
         move |out| {
             out.status(SourceStatus::Connected);
+            if let Some(torn) = rec.torn_tail {
+                out.counters().malformed.fetch_add(1, Ordering::Relaxed);
+                out.status(SourceStatus::Error(format!(
+                    "{origin}:{}: the last row was cut off ({} bytes, no newline: the recording stopped while it was written) and is skipped; the {} rows before it replay",
+                    torn.line,
+                    torn.bytes,
+                    rec.samples.len()
+                )));
+            }
             let mut pacer = Pacer::new(pace);
             for s in &rec.samples {
                 let Some(t) = pacer.wait(s.t, &out) else {
@@ -123,6 +132,7 @@ pub fn spawn_cdplog(path: &Path, pace: Pace, capacity: usize) -> Result<SourceHa
         capacity,
         move |out| {
             out.status(SourceStatus::Connected);
+            let mut sequences = cdp::SequenceGaps::default();
             let mut pacer = Pacer::new(pace);
             for line in std::io::BufReader::new(file).lines() {
                 let Ok(line) = line else {
@@ -137,7 +147,7 @@ pub fn spawn_cdplog(path: &Path, pace: Pace, capacity: usize) -> Result<SourceHa
                     continue;
                 };
                 let Some(t) = pacer.wait(t, &out) else { return };
-                if !cdp::deliver(&out, &payload, t) {
+                if !cdp::deliver(&out, &payload, t, &mut sequences) {
                     return;
                 }
             }

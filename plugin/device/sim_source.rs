@@ -1,6 +1,6 @@
 //! The simulator as a live source: a motion through [`crate::sim`], paced in real time.
 //!
-//! Device ids are the node names (site names and `anchor_o/x/z`), so [`super::rig::Rig::by_name`] routes
+//! Device ids are the node names (site names and `anchor_o/x/z`), so [`super::setup::CaptureSetup::by_name`] routes
 //! them. The whole clip is simulated when the source starts; samples are then released at their times.
 
 use super::replay::{Pace, Pacer};

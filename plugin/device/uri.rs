@@ -2,7 +2,7 @@
 
 use super::cdp::{self, CdpConfig};
 use super::replay::{self, Pace};
-use super::rig::Rig;
+use super::setup::CaptureSetup;
 use super::{SourceHandle, sim_source};
 use crate::motion::{ClipOptions, clip_from_bvh, demo::demo_bvh, load_clip};
 use crate::sim::{NoiseModel, SimConfig};
@@ -101,7 +101,7 @@ impl SourceSpec {
         let (target, q) = rest.split_once('?').unwrap_or((rest, ""));
         match scheme {
             "cdp" => {
-                let q = query(uri, q, &["iface"])?;
+                let q = query(uri, q, &["iface", "from"])?;
                 let addr: SocketAddrV4 = target
                     .parse()
                     .map_err(|_| format!("{uri}: `{target}` is not IPv4-address:port"))?;
@@ -111,7 +111,22 @@ impl SourceSpec {
                         .map_err(|_| format!("{uri}: iface `{i}` is not an IPv4 address"))?,
                     None => Ipv4Addr::UNSPECIFIED,
                 };
-                Ok(Self::Cdp(CdpConfig { addr, iface }))
+                let allow_from = match q.get("from") {
+                    Some(list) => list
+                        .split(',')
+                        .map(|ip| {
+                            ip.trim()
+                                .parse()
+                                .map_err(|_| format!("{uri}: from `{ip}` is not an IPv4 address"))
+                        })
+                        .collect::<Result<Vec<Ipv4Addr>, String>>()?,
+                    None => Vec::new(),
+                };
+                Ok(Self::Cdp(CdpConfig {
+                    addr,
+                    iface,
+                    allow_from,
+                }))
             }
             "nlink" | "serial" => {
                 if target.is_empty() {
@@ -187,12 +202,12 @@ impl SourceSpec {
         }
     }
 
-    /// The rig a source implies when none is given: the simulator names its nodes itself.
-    pub fn implied_rig(&self, layouts: &LayoutRegistry) -> Option<Rig> {
+    /// The capture setup a source implies when none is given: the simulator names its nodes itself.
+    pub fn implied_setup(&self, layouts: &LayoutRegistry) -> Option<CaptureSetup> {
         match self {
             Self::Sim {
                 layout, spacing, ..
-            } => Some(Rig::by_name(
+            } => Some(CaptureSetup::by_name(
                 layouts.get(layout).ok()?.clone(),
                 Anchors::square(*spacing),
             )),
@@ -208,7 +223,7 @@ pub fn open_source(uri: &str, capacity: usize) -> Result<SourceHandle, String> {
         SourceSpec::Cdp(cfg) => {
             let sock = cdp::bind(&cfg)
                 .map_err(|e| format!("{uri}: cannot listen on {}: {e}", cfg.addr))?;
-            Ok(cdp::spawn(uri, sock, capacity))
+            Ok(cdp::spawn(uri, sock, cfg.allow_from, capacity))
         }
         #[cfg(feature = "serial")]
         SourceSpec::NLink { path, baud } => Ok(super::serial::spawn(
@@ -285,8 +300,22 @@ mod tests {
             SourceSpec::parse("cdp://239.255.76.67:7667?iface=10.0.0.2").unwrap(),
             SourceSpec::Cdp(CdpConfig {
                 addr: "239.255.76.67:7667".parse().unwrap(),
-                iface: "10.0.0.2".parse().unwrap()
+                iface: "10.0.0.2".parse().unwrap(),
+                allow_from: Vec::new(),
             })
+        );
+        assert_eq!(
+            SourceSpec::parse("cdp://0.0.0.0:7667?from=10.0.0.7,10.0.0.8").unwrap(),
+            SourceSpec::Cdp(CdpConfig {
+                addr: "0.0.0.0:7667".parse().unwrap(),
+                iface: Ipv4Addr::UNSPECIFIED,
+                allow_from: vec!["10.0.0.7".parse().unwrap(), "10.0.0.8".parse().unwrap()],
+            })
+        );
+        assert!(
+            SourceSpec::parse("cdp://0.0.0.0:7667?from=10.0.0.7,nowhere")
+                .unwrap_err()
+                .contains("from `nowhere` is not an IPv4 address")
         );
         assert_eq!(
             SourceSpec::parse("nlink:///dev/ttyUSB0").unwrap(),

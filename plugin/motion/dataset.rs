@@ -36,8 +36,18 @@ pub fn find_bvh_files(path: &Path) -> Result<Vec<PathBuf>, MotionError> {
         });
     }
     let mut out = Vec::new();
+    // Every directory and file is taken once by its canonical path, so a link back up the tree (or two
+    // links to one place) neither loops nor counts a take twice.
+    let mut seen_dirs = std::collections::HashSet::new();
+    let mut seen_files = std::collections::HashSet::new();
     let mut stack = vec![path.to_path_buf()];
     while let Some(d) = stack.pop() {
+        let Ok(canonical) = d.canonicalize() else {
+            continue; // a dangling link
+        };
+        if !seen_dirs.insert(canonical) {
+            continue;
+        }
         let entries = std::fs::read_dir(&d).map_err(|e| MotionError::Io {
             path: d.display().to_string(),
             message: e.to_string(),
@@ -46,7 +56,9 @@ pub fn find_bvh_files(path: &Path) -> Result<Vec<PathBuf>, MotionError> {
             let p = e.path();
             if p.is_dir() {
                 stack.push(p);
-            } else if p.extension().is_some_and(|x| x.eq_ignore_ascii_case("bvh")) {
+            } else if p.extension().is_some_and(|x| x.eq_ignore_ascii_case("bvh"))
+                && p.canonicalize().is_ok_and(|c| seen_files.insert(c))
+            {
                 out.push(p);
             }
         }
@@ -358,6 +370,21 @@ pub fn crc32(data: &[u8]) -> u32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn links_are_followed_once_and_never_loop() {
+        let dir = tempfile::tempdir().unwrap();
+        let take = dir.path().join("takes");
+        std::fs::create_dir(&take).unwrap();
+        std::fs::write(take.join("walk.bvh"), "").unwrap();
+        // A link back up the tree, a second link to the same directory, and one to the same file.
+        std::os::unix::fs::symlink(dir.path(), take.join("up")).unwrap();
+        std::os::unix::fs::symlink(&take, dir.path().join("again")).unwrap();
+        std::os::unix::fs::symlink(take.join("walk.bvh"), dir.path().join("same.bvh")).unwrap();
+        std::os::unix::fs::symlink(dir.path().join("gone"), dir.path().join("dangling")).unwrap();
+        let found = find_bvh_files(dir.path()).unwrap();
+        assert_eq!(found.len(), 1, "{found:?}");
+    }
 
     #[test]
     fn crc32_matches_the_standard_check_value() {

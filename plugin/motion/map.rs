@@ -307,7 +307,10 @@ fn ancestors(joints: &[BvhJoint], mut i: usize) -> Vec<usize> {
     v
 }
 
-/// Builds the SMPL-24 map for a hierarchy: automatic matching, then `file`'s explicit entries, then fill-in rules.
+/// Builds the SMPL-24 map for a hierarchy: automatic matching by name, then `file`'s explicit entries, then
+/// the fill-in rules for what the source lacks, in this order (each rule only fills joints still missing):
+/// wrists from the forearm's child, feet from the ankle's End Site, the spine by arc length, then the neck,
+/// collars and hands from their neighbours. Every rule used leaves a note.
 pub fn build_map(
     joints: &[BvhJoint],
     file: Option<&MapFile>,
@@ -315,6 +318,35 @@ pub fn build_map(
 ) -> Result<SmplMap, MotionError> {
     let names: Vec<&str> = joints.iter().map(|j| j.name.as_str()).collect();
     let family = detect_family(&names).to_string();
+    let found = match_by_name(joints);
+    let explicit = explicit_entries(file, &names, origin)?;
+    let mut combo: Vec<Option<Combination>> = (0..24)
+        .map(|j| {
+            explicit[j]
+                .clone()
+                .or_else(|| found[j].map(|i| vec![(i, 1.0)]))
+        })
+        .collect();
+    let mut notes = Vec::new();
+    fill_wrists(joints, &names, &mut combo, &mut notes);
+    check_required(&names, &combo, origin)?;
+    fill_feet(joints, &names, &mut combo, &mut notes, origin)?;
+    fill_spine(joints, &names, &explicit, &mut combo, &mut notes, origin)?;
+    fill_neck_collars_hands(&mut combo, &mut notes);
+    Ok(SmplMap {
+        family,
+        joints: combo
+            .into_iter()
+            .map(|c| c.expect("every joint resolved above"))
+            .collect(),
+        notes,
+    })
+}
+
+/// The automatic match: each SMPL joint to the source joint whose side and name part match one of the
+/// usual words, a collar only above its upper arm, the pelvis (else the hips' common ancestor), and the
+/// neck on the head's path.
+fn match_by_name(joints: &[BvhJoint]) -> [Option<usize>; 24] {
     let parsed: Vec<(Option<Side>, String)> = joints
         .iter()
         .map(|j| {
@@ -430,7 +462,15 @@ pub fn build_map(
             .find(|&i| parsed[i].0.is_none() && parsed[i].1.contains("neck"));
     }
 
-    // Explicit entries override the automatic ones.
+    found
+}
+
+/// The map file's entries, by SMPL joint (they override the automatic match and the fill-in rules).
+fn explicit_entries(
+    file: Option<&MapFile>,
+    names: &[&str],
+    origin: &str,
+) -> Result<[Option<Combination>; 24], MotionError> {
     let mut explicit: [Option<Combination>; 24] = Default::default();
     if let Some(file) = file {
         let idx = |n: &str| {
@@ -455,17 +495,17 @@ pub fn build_map(
             });
         }
     }
-    let mut combo: Vec<Option<Combination>> = (0..24)
-        .map(|j| {
-            explicit[j]
-                .clone()
-                .or_else(|| found[j].map(|i| vec![(i, 1.0)]))
-        })
-        .collect();
-    let mut notes = Vec::new();
+    Ok(explicit)
+}
 
-    // Wrists missing (rigs that go straight from the forearm to the palm or fingers): the forearm's first
-    // child joint.
+/// Wrists missing (rigs that go straight from the forearm to the palm or fingers): the forearm's first
+/// child joint.
+fn fill_wrists(
+    joints: &[BvhJoint],
+    names: &[&str],
+    combo: &mut [Option<Combination>],
+    notes: &mut Vec<String>,
+) {
     for (elbow, wrist) in [
         (smpl::L_ELBOW, smpl::L_WRIST),
         (smpl::R_ELBOW, smpl::R_WRIST),
@@ -485,6 +525,14 @@ pub fn build_map(
             combo[wrist] = Some(vec![(child, 1.0)]);
         }
     }
+}
+
+/// Every joint of [`REQUIRED_JOINTS`] found, or an error that lists the source's joints.
+fn check_required(
+    names: &[&str],
+    combo: &[Option<Combination>],
+    origin: &str,
+) -> Result<(), MotionError> {
     let missing: Vec<&str> = REQUIRED_JOINTS
         .iter()
         .filter(|&&j| combo[j].is_none())
@@ -506,8 +554,17 @@ pub fn build_map(
             ),
         });
     }
+    Ok(())
+}
 
-    // Feet: the ankle's End Site when there is no toe joint.
+/// Feet: the ankle's End Site when there is no toe joint.
+fn fill_feet(
+    joints: &[BvhJoint],
+    names: &[&str],
+    combo: &mut [Option<Combination>],
+    notes: &mut Vec<String>,
+    origin: &str,
+) -> Result<(), MotionError> {
     for (ankle, foot) in [(smpl::L_ANKLE, smpl::L_FOOT), (smpl::R_ANKLE, smpl::R_FOOT)] {
         if combo[foot].is_none() {
             let a = combo[ankle]
@@ -539,8 +596,19 @@ pub fn build_map(
             }
         }
     }
+    Ok(())
+}
 
-    // Spine by arc length along pelvis → neck (or pelvis → head when there is no neck joint).
+/// The spine by arc length along pelvis → neck (or pelvis → head when there is no neck joint): spine1, 2
+/// and 3 at 21, 47 and 58 % of the chain, unless the map file names them.
+fn fill_spine(
+    joints: &[BvhJoint],
+    names: &[&str],
+    explicit: &[Option<Combination>; 24],
+    combo: &mut [Option<Combination>],
+    notes: &mut Vec<String>,
+    origin: &str,
+) -> Result<(), MotionError> {
     let pelvis = single(&combo[smpl::PELVIS]);
     let top = single(&combo[smpl::NECK]).or(single(&combo[smpl::HEAD]));
     // The chain starts at the pelvis, or at the deepest joint above both the pelvis and the neck when the
@@ -595,6 +663,12 @@ pub fn build_map(
             message: "cannot place the spine: no joint chain links the pelvis to the neck or head; name spine1, spine2 and spine3 in the map file".into(),
         });
     }
+    Ok(())
+}
+
+/// The neck halfway between spine3 and the head, collars between the spine3/neck midpoint and the
+/// shoulders, hands beyond the wrists along the forearms, where the source has none.
+fn fill_neck_collars_hands(combo: &mut [Option<Combination>], notes: &mut Vec<String>) {
     if combo[smpl::NECK].is_none() {
         combo[smpl::NECK] = Some(mix(&[
             (combo[smpl::SPINE3].clone().unwrap(), 0.5),
@@ -636,14 +710,6 @@ pub fn build_map(
             ));
         }
     }
-    Ok(SmplMap {
-        family,
-        joints: combo
-            .into_iter()
-            .map(|c| c.expect("every joint resolved above"))
-            .collect(),
-        notes,
-    })
 }
 
 /// The SMPL joints every skeleton must provide (the rest have fill-in rules); a rig driven by

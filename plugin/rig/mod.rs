@@ -12,10 +12,8 @@
 
 pub mod animate;
 pub mod bvh_export;
-pub mod drive;
 pub mod generate;
 pub mod glb;
-pub mod quadruped;
 pub mod retarget;
 
 use glam::{Mat4, Quat, Vec3};

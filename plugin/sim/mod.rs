@@ -35,7 +35,7 @@ pub struct RangeSample {
     pub quality: f32,
 }
 
-/// Parameters of the realistic noise model. Defaults follow `docs/uwb.md`: LoS σ a few cm,
+/// Parameters of the realistic noise model. Defaults follow `docs/noise.md`: LoS σ a few cm,
 /// antenna-delay offsets of ±5–10 cm, NLoS bias of tens of cm, a 25 Hz per-pair rate, ~30 ms host latency.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RealisticNoise {

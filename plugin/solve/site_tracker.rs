@@ -1071,8 +1071,8 @@ fn invert(m: &M6) -> Option<M6> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::{EvalConfig, evaluate_clip};
     use crate::motion::{Clip, ClipOptions, clip_from_bvh, demo::demo_bvh};
+    use crate::pipeline::eval::{EvalConfig, evaluate_clip};
     use crate::sim::NoiseModel;
     use crate::solve::MultilaterationSolver;
     use crate::solve::multilateration::test_util::body_sites;
@@ -1091,7 +1091,7 @@ mod tests {
         EvalConfig {
             layout: SensorLayout::feet(),
             anchors: Anchors::square(3.0),
-            placement: crate::eval::Placement::Centred,
+            placement: crate::pipeline::eval::Placement::Centred,
             noise,
             seed: 0,
             pair_timeout_s: 0.2,

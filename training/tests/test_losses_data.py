@@ -5,7 +5,8 @@ import torch
 from wip_train.data import MotionData, WindowSampler, paper_noise, pwd_np
 from wip_train.evaluate import evaluate_segments
 from wip_train.losses import losses
-from wip_train.train import build_model, fill_startup_stats, load_config, main, warm_start
+from wip_train.config import build_model, load_config
+from wip_train.train import fill_startup_stats, main, warm_start
 
 
 def target(b=2, t=3):

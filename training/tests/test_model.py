@@ -7,7 +7,7 @@ import torch
 from wip_train.data import paper_noise
 from wip_train.export import export
 from wip_train.model import inverse_sym3, pairwise_distances, refine_sites, trilaterate
-from wip_train.train import build_model, load_config
+from wip_train.config import build_model, load_config
 
 
 def cfg_for(variant="h", **over):

@@ -19,6 +19,7 @@ import json
 import numpy as np
 import torch
 
+from .config import load_checkpoint
 from .data import MotionData, paper_noise, pwd_np
 from .fusion import fuse_for
 from .skeleton import LAYOUTS, end_effector_nodes
@@ -226,17 +227,6 @@ def evaluate_segments(model, cfg, data, segments=48, length=150, noise=True, see
     return metrics(pred, truth, data.fps, cfg["variant"], cfg["layout"])
 
 
-def load(ckpt):
-    from .train import build_model, with_defaults
-
-    ck = torch.load(ckpt, map_location="cpu", weights_only=False)
-    cfg = with_defaults(ck["cfg"])
-    model = build_model(cfg)
-    model.load_state_dict(ck["model"])
-    model.eval()
-    return model, cfg
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description="Autoregressive evaluation of a WiP checkpoint")
     ap.add_argument("--ckpt", help="the checkpoint to evaluate (not needed with --prior)")
@@ -252,7 +242,7 @@ def main(argv=None):
         return
     if not args.ckpt:
         ap.error("--ckpt is required (or --prior)")
-    model, cfg = load(args.ckpt)
+    model, cfg = load_checkpoint(args.ckpt)
     data = MotionData(args.data, args.split, min_frames=args.length)
     segs = segments_of(data, args.length, None, 0)
     results = []

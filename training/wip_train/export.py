@@ -12,6 +12,7 @@ import onnx
 import torch
 
 from . import CONTRACT_VERSION
+from .config import load_checkpoint
 from .skeleton import ANCHOR_NAMES, LAYOUTS, SMPL24_NAMES
 
 OPSET = 17
@@ -103,9 +104,6 @@ def export(model, cfg, out, extra_meta=None, graph=None):
 
 
 def main(argv=None):
-    from .evaluate import load
-    from .train import build_model
-
     ap = argparse.ArgumentParser(description="Export a WiP checkpoint to ONNX")
     ap.add_argument("--ckpt", required=True)
     ap.add_argument("--out", required=True)
@@ -113,7 +111,7 @@ def main(argv=None):
                     help="least-squares steps of the measured prior, instead of the checkpoint's own setting (the prior "
                          "has no parameters, so a checkpoint trained with trilateration alone can be exported with them)")
     args = ap.parse_args(argv)
-    model, cfg = load(args.ckpt)
+    model, cfg = load_checkpoint(args.ckpt)
     if args.prior_refine_iters is not None:
         # Rebuilt from the changed config, so the module and the `training_config` metadata cannot disagree.
         cfg = dict(cfg, prior_refine_iters=args.prior_refine_iters)

@@ -21,7 +21,8 @@ from .export import export
 from .skeleton import LAYOUTS
 from .stream import StreamRunner, onnx_runner
 from .synthetic import synthetic_clip
-from .train import build_model, fill_startup_stats
+from .config import build_model
+from .train import fill_startup_stats
 
 TINY = {"variant": "h", "layout": "feet", "window": 4, "d": 16, "heads": 2, "layers": 1, "ff": 32, "dropout": 0.0,
         "use_stj": True, "use_gate": True, "use_pwd_head": True}
@@ -99,6 +100,26 @@ def write_stream(onnx_path: str, out_json: str, frames: int, seed: int):
     return out_json
 
 
+def write_broken(onnx_path: str, out: str):
+    """The same model with one weight set to NaN (its largest weight matrix's first entry), checked to give
+    non-finite poses: the runtime must refuse such a file at load."""
+    import onnx
+    from onnx import numpy_helper
+
+    proto = onnx.load(onnx_path)
+    init = max((t for t in proto.graph.initializer if t.data_type == onnx.TensorProto.FLOAT),
+               key=lambda t: int(np.prod(t.dims)))
+    w = numpy_helper.to_array(init).copy()
+    w.flat[0] = np.nan
+    init.CopyFrom(numpy_helper.from_array(w, init.name))
+    onnx.save(proto, out)
+    run, meta = onnx_runner(out)
+    d, mask, _ = recorded_sequence(30, meta["layout"], 0)
+    pose = StreamRunner(run, meta, ANCHORS).step(d[0], mask[0], 0.0)
+    assert pose is None or not np.isfinite(pose).all(), "the broken fixture still gives finite poses"
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description="Write the Rust runtime's parity fixtures")
     ap.add_argument("--out", default="../tests/fixtures/wip")
@@ -110,6 +131,7 @@ def main(argv=None):
     export(tiny_model(), dict(TINY, data="synthetic"), tiny,
            {"training_data": "none: random weights, a test fixture", "training_data_licence": "n/a", "training_git_revision": "n/a"})
     write_stream(tiny, os.path.join(args.out, "stream_tiny_h.json"), args.frames, 0)
+    write_broken(tiny, os.path.join(args.out, "tiny_h_nan.onnx"))
     for name in ("wip_h_feet", "wip_si"):
         path = os.path.join(args.models, name + ".onnx")
         if os.path.exists(path):

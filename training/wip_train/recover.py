@@ -29,8 +29,8 @@ from onnx import numpy_helper
 from .data import pwd_np
 from .evaluate import anchor_square
 from . import CONTRACT_VERSION
+from .config import build_model, with_defaults
 from .export import INPUTS, export
-from .train import build_model, with_defaults
 
 
 # The metadata a migrated file keeps from the original: where its weights came from.

@@ -37,8 +37,6 @@
 //! A non-finite model output resets that subject and holds its last pose: no NaN ever reaches a [`Pose`].
 
 pub mod backend;
-#[cfg(feature = "wip-runtime")]
-pub mod bench;
 pub mod contract;
 pub mod onnx_file;
 
@@ -205,6 +203,13 @@ pub enum WipError {
     /// The options are unusable.
     #[error("WiP options: {0}")]
     Options(String),
+    /// The model loads but answers a probe input (a subject standing among the anchors, exact ranges) with
+    /// NaN or infinite values: its weights are broken, and it would give no pose for any frame.
+    #[error("{model}: the model returns non-finite values on a probe input (broken weights?)")]
+    Probe {
+        /// The model.
+        model: String,
+    },
 }
 
 #[cfg(test)]

@@ -35,6 +35,8 @@ const SAME_FRAME_S: f64 = 1.0 / 60.0;
 const MAX_FIRST_SCALE_M: f64 = 5.0;
 /// Later pelvis–head ranges join the running scale only within this share of it.
 const SCALE_TOLERANCE: f64 = 0.5;
+/// The runtime error of a model output that is NaN or infinite.
+const NON_FINITE_OUTPUT: &str = "the model returned a non-finite output";
 
 /// One subject's live state.
 struct SubjectState {
@@ -230,7 +232,7 @@ impl WipSolver {
             }
             _ => None,
         };
-        Ok(Self {
+        let mut solver = Self {
             tracker,
             contract: c.clone(),
             model_name: model.name(),
@@ -252,7 +254,37 @@ impl WipSolver {
             in_mask: Vec::new(),
             in_pos: Vec::new(),
             in_avail: Vec::new(),
-        })
+        };
+        solver.probe().map_err(|()| WipError::Probe {
+            model: source.clone(),
+        })?;
+        Ok(solver)
+    }
+
+    /// Runs the model once on a made-up subject standing among the anchors (exact ranges) and forgets it:
+    /// `Err` when the answer is not finite. A model with one NaN weight otherwise loads and then gives no
+    /// pose for any frame.
+    fn probe(&mut self) -> Result<(), ()> {
+        const PROBE: SubjectId = SubjectId::MAX;
+        let ns = self.layout.sites.len();
+        let centre = self.opts.anchors.centroid();
+        let sites: Vec<DVec3> = (0..ns)
+            .map(|k| {
+                let angle = k as f64 * std::f64::consts::TAU / ns as f64;
+                let height = 1.6 - 1.5 * k as f64 / (ns.max(2) - 1) as f64;
+                centre + DVec3::new(0.3 * angle.cos(), height, 0.3 * angle.sin())
+            })
+            .collect();
+        let frame = PwdFrame::from_positions(0.0, &sites, &self.opts.anchors);
+        let result = self.step(PROBE, &frame);
+        self.reset(PROBE);
+        self.rejected = 0;
+        self.rejected_scale = 0;
+        self.timing = StepTiming::default();
+        match result {
+            Err(SolveError::Runtime(m)) if m == NON_FINITE_OUTPUT => Err(()),
+            _ => Ok(()),
+        }
     }
 
     /// The backend running the model.
@@ -759,9 +791,7 @@ impl WipSolver {
                     l.confidence = 0.0;
                     l
                 })
-                .ok_or_else(|| {
-                    SolveError::Runtime("the model returned a non-finite output".into())
-                });
+                .ok_or_else(|| SolveError::Runtime(NON_FINITE_OUTPUT.into()));
         }
         shift_in(&mut state.prev, pwd);
         let s = state.scale();

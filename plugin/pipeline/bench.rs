@@ -2,13 +2,13 @@
 //! of subjects, and the bare `Session::run` time on the same inputs, so the runtime's own overhead is a
 //! ratio measured side by side.
 
-use super::{WipModel, WipOptions, WipSolver};
 use crate::assemble::FrameAssembler;
 use crate::motion::demo::demo_bvh;
 use crate::motion::{ClipOptions, clip_from_bvh};
 use crate::pwd::PwdFrame;
 use crate::sim::{NoiseModel, SimConfig, simulate};
 use crate::skeleton::{Anchors, SensorLayout};
+use crate::solve::wip::{WipModel, WipOptions, WipSolver};
 use crate::solve::{Solver, SubjectId};
 use ort::value::TensorRef;
 use serde::Serialize;

@@ -4,10 +4,10 @@
 //! the template at each frame's phase, filling unmeasured sites) → foot locking. Each stage's sites are kept
 //! so the report can say what each one changed.
 
-use super::contact::{ContactDetector, ContactParams, FootLock, foot_skate, true_contacts};
-use super::gait::{GaitAnalysis, GaitParams, GaitTemplate};
-use super::{BodyFrame, QuadrupedSetup};
-use crate::eval::{EvalConfig, reconstruct_clip};
+use super::eval::{EvalConfig, reconstruct_clip};
+use crate::animal::contact::{ContactDetector, ContactParams, FootLock, foot_skate, true_contacts};
+use crate::animal::gait::{GaitAnalysis, GaitParams, GaitTemplate};
+use crate::animal::{BodyFrame, QuadrupedSetup, withers_height};
 use crate::motion::Clip;
 use crate::solve::Solver;
 use glam::DVec3;
@@ -66,21 +66,6 @@ pub struct AnimalTrack {
     pub frames_without_pose: usize,
     /// The subject's withers height (median over the reconstruction), metres.
     pub withers_height: f64,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(0.0)
-}
-
-/// Withers height above the feet, median over frames of sites.
-pub fn withers_height(frames: &[Vec<DVec3>]) -> f64 {
-    median(
-        frames
-            .iter()
-            .map(|s| s[0].y - (s[2].y + s[3].y + s[4].y + s[5].y) / 4.0)
-            .collect(),
-    )
 }
 
 /// Runs the pipeline on `clip`. `solver` None takes the true sites.
@@ -342,7 +327,8 @@ impl AnimalReport {
 mod tests {
     use super::*;
     use crate::animal::procedural::{ProceduralGait, procedural_clip};
-    use crate::rig::{RigSkeleton, generate, quadruped::QuadrupedRetargeter};
+    use crate::animal::retarget::QuadrupedRetargeter;
+    use crate::rig::{RigSkeleton, generate};
     use crate::sim::NoiseModel;
     use crate::skeleton::Anchors;
     use crate::solve::MdsProcrustes;
@@ -380,7 +366,7 @@ mod tests {
         let cfg = EvalConfig {
             layout: setup.layout.clone(),
             anchors: Anchors::square(5.0),
-            placement: crate::eval::Placement::Centred,
+            placement: crate::pipeline::eval::Placement::Centred,
             noise: NoiseModel::paper(),
             seed: 1,
             pair_timeout_s: 0.2,

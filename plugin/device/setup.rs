@@ -1,4 +1,5 @@
-//! The rig config: which device sits where.
+//! The capture setup: which device sits where (the TOML file that `wip-mocap record --setup` and the Bevy
+//! plugin read).
 //!
 //! ```toml
 //! # The reference anchors define the world frame: anchor_o at the origin, anchor_x on +X, anchor_z on the
@@ -64,9 +65,9 @@ fn default_layout() -> String {
     "feet".into()
 }
 
-/// One subject of a rig.
+/// One subject of a capture setup.
 #[derive(Clone, Debug, PartialEq)]
-pub struct RigSubject {
+pub struct SetupSubject {
     /// Subject name.
     pub name: String,
     /// Its sensor layout.
@@ -77,30 +78,30 @@ pub struct RigSubject {
     pub solver: Option<String>,
 }
 
-impl RigSubject {
+impl SetupSubject {
     /// Node names of this subject's frames (sites, then anchors).
     pub fn node_names(&self, anchors: &Anchors) -> Vec<String> {
         node_names(&self.layout.site_names(), anchors)
     }
 }
 
-/// A validated rig.
+/// A validated capture setup: the anchors, the subjects and which device sits where.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Rig {
+pub struct CaptureSetup {
     /// Anchor names and positions (the world frame).
     pub anchors: Anchors,
     /// Device ids of the anchors, in the order of `anchors` (`o`, `x`, `z`, then the others by name).
     pub anchor_ids: Vec<String>,
     /// The subjects.
-    pub subjects: Vec<RigSubject>,
+    pub subjects: Vec<SetupSubject>,
     /// Source URIs the file lists (`sources = ["cdp://…"]`), opened by the Bevy plugin at start-up.
     pub sources: Vec<String>,
 }
 
-/// A rig error with its location.
+/// A capture setup error with its location.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{path}:{line}: {message}")]
-pub struct RigError {
+pub struct SetupError {
     /// The file.
     pub path: String,
     /// 1-based line (0 when not known).
@@ -109,10 +110,10 @@ pub struct RigError {
     pub message: String,
 }
 
-impl Rig {
-    /// Reads and validates a rig file.
-    pub fn read(path: &std::path::Path, layouts: &LayoutRegistry) -> Result<Self, RigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| RigError {
+impl CaptureSetup {
+    /// Reads and validates a capture setup file.
+    pub fn read(path: &std::path::Path, layouts: &LayoutRegistry) -> Result<Self, SetupError> {
+        let text = std::fs::read_to_string(path).map_err(|e| SetupError {
             path: path.display().to_string(),
             line: 0,
             message: e.to_string(),
@@ -120,15 +121,15 @@ impl Rig {
         Self::parse(&text, &path.display().to_string(), layouts)
     }
 
-    /// Parses and validates rig TOML; `origin` names it in errors.
-    pub fn parse(text: &str, origin: &str, layouts: &LayoutRegistry) -> Result<Self, RigError> {
+    /// Parses and validates capture setup TOML; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str, layouts: &LayoutRegistry) -> Result<Self, SetupError> {
         // The first non-comment line that mentions `needle` (serde's spans do not reach validation errors).
         let line_of = |needle: &str| {
             text.lines()
                 .position(|l| !l.trim_start().starts_with('#') && l.contains(needle))
                 .map_or(0, |i| i + 1)
         };
-        let err = |line: usize, message: String| RigError {
+        let err = |line: usize, message: String| SetupError {
             path: origin.into(),
             line,
             message,
@@ -212,7 +213,7 @@ impl Rig {
         }
         let mut subjects = Vec::new();
         for s in &file.subjects {
-            if subjects.iter().any(|x: &RigSubject| x.name == s.name) {
+            if subjects.iter().any(|x: &SetupSubject| x.name == s.name) {
                 return Err(err(
                     line_of(&s.name),
                     format!("subject `{}` is declared twice", s.name),
@@ -254,7 +255,7 @@ impl Rig {
                 }
                 site_ids.push(id.clone());
             }
-            subjects.push(RigSubject {
+            subjects.push(SetupSubject {
                 name: s.name.clone(),
                 layout,
                 site_ids,
@@ -269,7 +270,7 @@ impl Rig {
         })
     }
 
-    /// A rig whose device ids are the node names themselves (the simulator and replays of simulated
+    /// A setup whose device ids are the node names themselves (the simulator and replays of simulated
     /// recordings use it).
     pub fn by_name(layout: SensorLayout, anchors: Anchors) -> Self {
         let site_ids = layout.site_names();
@@ -277,7 +278,7 @@ impl Rig {
         Self {
             anchors,
             anchor_ids,
-            subjects: vec![RigSubject {
+            subjects: vec![SetupSubject {
                 name: "subject".into(),
                 layout,
                 site_ids,
@@ -288,18 +289,24 @@ impl Rig {
     }
 }
 
+/// How many distinct unknown device ids a [`Router`] names; samples from any further ones are counted in
+/// [`Router::unknown_other`] (a flood of forged ids must not grow memory without bound).
+pub const MAX_UNKNOWN_IDS: usize = 64;
+
 /// Maps device samples onto subjects' nodes.
 #[derive(Clone, Debug)]
 pub struct Router {
     nodes: HashMap<String, Vec<(usize, u16)>>,
     sites: Vec<u16>,
-    /// Samples with a device id the rig does not know, by id.
+    /// Samples with a device id the setup does not know, by id (the first [`MAX_UNKNOWN_IDS`] ids).
     pub unknown: BTreeMap<String, u64>,
+    /// Samples with an unknown device id beyond the first [`MAX_UNKNOWN_IDS`].
+    pub unknown_other: u64,
 }
 
 impl Router {
-    /// A router for `rig`.
-    pub fn new(rig: &Rig) -> Self {
+    /// A router for `setup`.
+    pub fn new(rig: &CaptureSetup) -> Self {
         let mut nodes: HashMap<String, Vec<(usize, u16)>> = HashMap::new();
         for (si, s) in rig.subjects.iter().enumerate() {
             for (k, id) in s.site_ids.iter().enumerate() {
@@ -320,7 +327,13 @@ impl Router {
                 .map(|s| s.site_ids.len() as u16)
                 .collect(),
             unknown: BTreeMap::new(),
+            unknown_other: 0,
         }
+    }
+
+    /// Whether the setup names device `id`.
+    pub fn knows(&self, id: &str) -> bool {
+        self.nodes.contains_key(id)
     }
 
     /// The subject samples for one device sample: one per subject that has both devices (anchor–anchor
@@ -329,14 +342,21 @@ impl Router {
         let (Some(a), Some(b)) = (self.nodes.get(&s.a), self.nodes.get(&s.b)) else {
             for id in [&s.a, &s.b] {
                 if !self.nodes.contains_key(id) {
-                    *self.unknown.entry(id.clone()).or_default() += 1;
+                    let room = self.unknown.len() < MAX_UNKNOWN_IDS;
+                    match self.unknown.get_mut(id) {
+                        Some(n) => *n += 1,
+                        None if room => {
+                            self.unknown.insert(id.clone(), 1);
+                        }
+                        None => self.unknown_other += 1,
+                    }
                 }
             }
             return;
         };
         for &(sa, na) in a {
             for &(sb, nb) in b {
-                // Anchor–anchor distances come from the rig, never from measurements.
+                // Anchor–anchor distances come from the setup, never from measurements.
                 if sa == sb && na != nb && na.min(nb) < self.sites[sa] {
                     out(
                         sa,
@@ -376,7 +396,7 @@ sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee
 
     #[test]
     fn a_two_subject_rig_routes_samples_to_the_right_nodes() {
-        let rig = Rig::parse(RIG, "rig.toml", &LayoutRegistry::default()).unwrap();
+        let rig = CaptureSetup::parse(RIG, "rig.toml", &LayoutRegistry::default()).unwrap();
         assert_eq!(rig.subjects.len(), 2);
         assert_eq!(rig.anchors.positions[2], DVec3::new(0.5, 0.0, 3.0));
         let mut r = Router::new(&rig);
@@ -400,6 +420,15 @@ sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee
         }
         assert_eq!(got, vec![(0, 1, 0), (1, 4, 7)]);
         assert_eq!(r.unknown.get("Z9"), Some(&1));
+        // A flood of invented ids names the first MAX_UNKNOWN_IDS and counts the rest.
+        for k in 0..10_000 {
+            r.route(&s(&format!("forged{k}"), "T0"), |_, _| {
+                panic!("routed a forged id")
+            });
+        }
+        assert_eq!(r.unknown.len(), MAX_UNKNOWN_IDS);
+        assert_eq!(r.unknown_other, 10_000 - (MAX_UNKNOWN_IDS as u64 - 1));
+        assert!(r.knows("T0") && !r.knows("Z9"));
     }
 
     #[test]
@@ -409,7 +438,7 @@ sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee
             "anchor_z = { id = \"A2\", position = [0.5, 0.0, 3.0] }",
             "anchor_z = { id = \"A2\", position = [0.5, 0.0, 3.0] }\nwall = { id = \"A3\", position = [4.0, 2.0, 3.0] }",
         );
-        let rig = Rig::parse(&text, "rig.toml", &reg).unwrap();
+        let rig = CaptureSetup::parse(&text, "rig.toml", &reg).unwrap();
         assert_eq!(
             rig.anchors.names,
             ["anchor_o", "anchor_x", "anchor_z", "wall"]
@@ -433,7 +462,7 @@ sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee
             "bob's l_wrist to the fourth anchor, node 6 + 3"
         );
         // One too close to another is refused on its own line.
-        let e = Rig::parse(
+        let e = CaptureSetup::parse(
             &text.replace("[4.0, 2.0, 3.0]", "[0.5, 0.1, 3.0]"),
             "rig.toml",
             &reg,
@@ -448,9 +477,9 @@ sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee
 
     #[test]
     fn the_shipped_example_rig_parses() {
-        let rig = Rig::parse(
-            include_str!("../../assets/config/rig.example.toml"),
-            "rig.example.toml",
+        let rig = CaptureSetup::parse(
+            include_str!("../../assets/config/setup.example.toml"),
+            "setup.example.toml",
             &LayoutRegistry::default(),
         )
         .unwrap();
@@ -461,7 +490,11 @@ sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee
     #[test]
     fn rig_errors_name_file_line_and_what() {
         let reg = LayoutRegistry::default();
-        let e = |t: &str| Rig::parse(t, "rig.toml", &reg).unwrap_err().to_string();
+        let e = |t: &str| {
+            CaptureSetup::parse(t, "rig.toml", &reg)
+                .unwrap_err()
+                .to_string()
+        };
         assert!(
             e(&RIG.replace("[4.0, 0.0, 0.0]", "[4.0, 1.0, 0.0]"))
                 .starts_with("rig.toml:4: anchor_x must be")

@@ -2,16 +2,16 @@
 //! retargeting with limb IK on a rig → the rig with a glTF animation, and a report. Humanoids go through
 //! [`drive`]; quadrupeds through [`drive_quadruped`] (effectors: the four feet and the head).
 
-use super::RigSkeleton;
-use super::animate::animated_glb;
-use super::quadruped::{QuadrupedRetargeter, SiteMapping};
-use super::retarget::{HumanoidMap, Retargeter};
+use super::animal::{self as animal_eval, AnimalOptions};
+use super::eval::{EvalConfig, reconstruct_clip};
 use crate::animal::QuadrupedSetup;
 use crate::animal::contact::{foot_skate, true_contacts};
-use crate::animal::eval::{self as animal_eval, AnimalOptions};
-use crate::eval::{EvalConfig, reconstruct_clip};
+use crate::animal::retarget::{QuadrupedRetargeter, SiteMapping};
 use crate::metrics::{self, Track};
 use crate::motion::{Clip, MapFile};
+use crate::rig::RigSkeleton;
+use crate::rig::animate::animated_glb;
+use crate::rig::retarget::{HumanoidMap, Retargeter};
 use crate::skeleton::smpl;
 use crate::solve::{Reconstructs, Solver};
 use glam::DVec3;
@@ -21,7 +21,7 @@ use std::time::Instant;
 /// What `drive` measured (the JSON of `--json`).
 #[derive(Clone, Debug, Serialize)]
 pub struct DriveReport {
-    /// The rig file.
+    /// The glTF rig file.
     pub rig: String,
     /// The naming family the bone matcher recognised.
     pub rig_family: String,
@@ -182,7 +182,7 @@ pub fn drive(
 }
 
 /// Drives a quadruped `rig` (GLB bytes) with an animal `clip` through the quadruped pipeline
-/// ([`crate::animal::eval::track`]: sites, contacts, gait averaging, foot locking) and
+/// ([`crate::pipeline::animal::track`]: sites, contacts, gait averaging, foot locking) and
 /// [`QuadrupedRetargeter`]. `layout` is a quadruped layout name (`quadruped`, `quadruped+tail`, …);
 /// `solver` None uses the true sites.
 pub fn drive_quadruped(
@@ -268,14 +268,14 @@ fn export(
     rig: &[u8],
     rig_name: &str,
     sk: &RigSkeleton,
-    frames: &[Vec<super::LocalTransform>],
+    frames: &[Vec<crate::rig::LocalTransform>],
     translated: &[bool],
     clip: &Clip,
     solver_name: &str,
 ) -> Result<(Vec<u8>, Result<crate::motion::bvh::Bvh, String>), String> {
     let title = format!("{} ({solver_name})", clip.name);
     let glb = animated_glb(rig, rig_name, sk, frames, translated, clip.fps, &title)?;
-    let bvh = super::bvh_export::to_bvh(sk, frames, translated, clip.fps);
+    let bvh = crate::rig::bvh_export::to_bvh(sk, frames, translated, clip.fps);
     Ok((glb, bvh))
 }
 

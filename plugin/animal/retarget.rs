@@ -8,9 +8,9 @@
 //! rest pose bends it. Legs of four or more joints keep their last segment (pastern, paw) at its rest
 //! attitude turned with the body's heading.
 
-use super::{LocalTransform, RigSkeleton};
-use crate::animal::QuadrupedParts;
+use super::QuadrupedParts;
 use crate::ik::{Budget, Chain, fabrik, two_bone};
+use crate::rig::{LocalTransform, RigSkeleton};
 use glam::{DVec3, Mat3, Quat, Vec3};
 
 /// Targets of one frame, in the rig's world frame (already scaled to the rig).

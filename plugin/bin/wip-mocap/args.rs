@@ -1,0 +1,335 @@
+//! Arguments and helpers several commands share: conversion of motion files, the simulated capture setup,
+//! the solver choice and the WiP runtime options.
+
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use wip_mocap::motion::demo::demo_bvh;
+use wip_mocap::motion::{
+    Clip, ClipOptions, MapFile, Units, UpAxis, clip_from_bvh, load_skeleton_clip,
+};
+use wip_mocap::pipeline::eval::EvalConfig;
+use wip_mocap::sim::NoiseModel;
+use wip_mocap::skeleton::{Anchors, LayoutRegistry, SensorLayout};
+use wip_mocap::solve::{
+    MdsProcrustes, MultilaterationSolver, SiteTracker, Solver, TrackerMode, TrackerSettings,
+};
+
+#[derive(Args, Clone)]
+pub(crate) struct ConversionArgs {
+    /// Target frame rate.
+    #[arg(long, default_value_t = 30.0)]
+    pub(crate) fps: f64,
+    /// Explicit skeleton map (TOML) for rigs the automatic mapping does not know.
+    #[arg(long)]
+    pub(crate) map: Option<PathBuf>,
+    /// Source units: auto, m, cm, in, cmu, or metres per unit.
+    #[arg(long, default_value = "auto")]
+    pub(crate) units: String,
+    /// Source up axis: auto, y, z, x, -y, -z, -x.
+    #[arg(long, default_value = "auto")]
+    pub(crate) up: String,
+}
+
+/// The quadruped pipeline's options (with `--layout quadruped…`).
+#[derive(Args, Clone)]
+pub(crate) struct AnimalArgs {
+    /// Quadrupeds: do not lock planted feet.
+    #[arg(long)]
+    pub(crate) no_foot_lock: bool,
+    /// Quadrupeds: how far each frame moves towards the averaged gait cycle (0 = no averaging, 1 = the
+    /// average).
+    #[arg(long, default_value_t = 0.5)]
+    pub(crate) gait_weight: f64,
+}
+
+impl AnimalArgs {
+    pub(crate) fn options(&self) -> Result<wip_mocap::pipeline::animal::AnimalOptions, String> {
+        if !(0.0..=1.0).contains(&self.gait_weight) {
+            return Err(format!(
+                "--gait-weight must be within 0..1, got {}",
+                self.gait_weight
+            ));
+        }
+        Ok(wip_mocap::pipeline::animal::AnimalOptions {
+            lock: !self.no_foot_lock,
+            gait_weight: self.gait_weight,
+            ..Default::default()
+        })
+    }
+}
+
+#[derive(Args, Clone)]
+pub(crate) struct SetupArgs {
+    /// Sensor layout: feet or knees (humans), or `quadruped` with optional `+pelvis`, `+tail`, `+knees`
+    /// (animals: found on the motion's own skeleton; WiP-SI measures the six sites of plain `quadruped`).
+    #[arg(long, default_value = "feet")]
+    pub(crate) layout: String,
+    /// Noise model: clean, paper or realistic.
+    #[arg(long, default_value = "paper")]
+    pub(crate) noise: String,
+    /// Seed of the noise.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) seed: u64,
+    /// Anchor spacing in metres (anchors at the origin, +X and +Z).
+    #[arg(long, default_value_t = 3.0)]
+    pub(crate) anchor_spacing: f64,
+    /// Any triangle of floor anchors instead of `--anchor-spacing`'s right angle, as `X,ZX,ZZ`: anchor o
+    /// at the origin, anchor x at (X, 0, 0), anchor z at (ZX, 0, ZZ), metres.
+    #[arg(long, conflicts_with = "anchor_spacing")]
+    pub(crate) anchors: Option<String>,
+    /// A further anchor anywhere, as `X,Y,Z` metres (repeat for more): the site tracker and the geometric
+    /// solvers range against it too, WiP keeps the three reference anchors. One lifted off the floor is
+    /// what observes a site's height.
+    #[arg(long = "extra-anchor", value_name = "X,Y,Z")]
+    pub(crate) extra_anchors: Vec<String>,
+    /// `standard`: each clip's mean pelvis over the anchors' centroid; `wide`: its first pelvis there, the
+    /// rest of its path as recorded (a roaming take leaves the anchors behind).
+    #[arg(long, default_value = "standard")]
+    pub(crate) area: String,
+}
+
+#[derive(Args, Clone)]
+pub(crate) struct RuntimeArgs {
+    /// WiP inference backend: auto (ONNX Runtime when found, else tract), onnxruntime, tract.
+    #[arg(long, default_value = "auto")]
+    pub(crate) backend: String,
+    /// WiP pose smoothing: off; MIN_CUTOFF_HZ,BETA[,DERIVATIVE_CUTOFF_HZ] for the live One-Euro filter
+    /// (beta in Hz per m/s); or fixed-lag[:DELAY_S] (default 0.2 s) to show each pose DELAY_S late as a
+    /// smooth mean of the poses around it (smoother and more accurate; `eval` and `drive` measure each
+    /// pose against the frame it shows).
+    #[arg(long, default_value = "1,3")]
+    pub(crate) smoothing: String,
+    /// Measured-site fusion: `adaptive` (the default), `adaptive:FLOOR_M`, a fixed model site
+    /// uncertainty in metres (e.g. 0.025), or off. Each pose's sensor sites are pulled towards where the
+    /// ranges put them (`--fusion-measure`), weighed against the model's uncertainty: adaptive estimates
+    /// it from how far the model's sites have lately been from the measurements (over 1 s, never below
+    /// FLOOR_M, 0.025 by default).
+    #[arg(long)]
+    pub(crate) site_fusion: Option<String>,
+    /// Where site fusion's measurements come from: `track` (the site tracker, with `--tracker`'s
+    /// settings) or `multilateration` (each frame's own least squares).
+    #[arg(long, default_value = "track")]
+    pub(crate) fusion_measure: String,
+    /// Site tracker settings, as `KEY=VALUE,...` over the tracker's defaults (`--solver track`) or over
+    /// site fusion's faster-following ones (`TrackerSettings::for_fusion`, with a WiP solver): anchor_sigma,
+    /// site_sigma (metres), root_accel, site_accel (m/s²), huber, nlos_huber, gate (normalised
+    /// innovations), max_range (m), lost_after, coast_decay (s), reinit_after (frames). `--solver track`
+    /// is live unless `--smoothing fixed-lag[:S]`.
+    #[arg(long, default_value = "")]
+    pub(crate) tracker: String,
+}
+
+pub(crate) fn clip_options(c: &ConversionArgs) -> Result<ClipOptions, String> {
+    if !(c.fps > 0.0 && c.fps.is_finite()) {
+        return Err(format!("--fps must be positive, got {}", c.fps));
+    }
+    let map = c
+        .map
+        .as_deref()
+        .map(MapFile::read)
+        .transpose()
+        .map_err(|e| e.to_string())?;
+    Ok(ClipOptions {
+        fps: Some(c.fps),
+        units: Units::parse(&c.units)?,
+        up: UpAxis::parse(&c.up)?,
+        map,
+    })
+}
+
+pub(crate) fn parse_split(s: &str) -> Result<f64, String> {
+    let v = s
+        .strip_prefix("val=")
+        .ok_or_else(|| format!("--split must look like `val=0.1`, got `{s}`"))?;
+    let f: f64 = v
+        .parse()
+        .map_err(|_| format!("--split: `{v}` is not a number"))?;
+    if !(0.0..=1.0).contains(&f) {
+        return Err(format!(
+            "--split: the validation share must be within 0..1, got {f}"
+        ));
+    }
+    Ok(f)
+}
+
+pub(crate) fn setup(s: &SetupArgs) -> Result<EvalConfig, String> {
+    let layout = LayoutRegistry::default().get(&s.layout)?.clone();
+    if !(s.anchor_spacing > 0.2 && s.anchor_spacing.is_finite()) {
+        return Err(format!(
+            "--anchor-spacing must be more than 0.2 m, got {}",
+            s.anchor_spacing
+        ));
+    }
+    let mut anchors = match &s.anchors {
+        None => Anchors::square(s.anchor_spacing),
+        Some(text) => parse_anchor_triangle(text)?,
+    };
+    for (k, text) in s.extra_anchors.iter().enumerate() {
+        let v: Vec<f64> = text
+            .split(',')
+            .map(|t| t.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| {
+                format!("--extra-anchor must be three numbers `X,Y,Z` (metres), got `{text}`")
+            })?;
+        let [x, y, z] = v[..] else {
+            return Err(format!(
+                "--extra-anchor must be three numbers `X,Y,Z` (metres), got {} in `{text}`",
+                v.len()
+            ));
+        };
+        anchors = anchors
+            .with_extra(format!("anchor_{}", k + 3), glam::DVec3::new(x, y, z))
+            .map_err(|e| format!("--extra-anchor `{text}`: {e}"))?;
+    }
+    Ok(EvalConfig {
+        layout,
+        anchors,
+        placement: wip_mocap::pipeline::eval::Placement::parse(&s.area)?,
+        noise: NoiseModel::parse(&s.noise)?,
+        seed: s.seed,
+        pair_timeout_s: 0.2,
+    })
+}
+
+/// `--anchors X,ZX,ZZ`: a floor triangle with every side at least 0.2 m.
+pub(crate) fn parse_anchor_triangle(text: &str) -> Result<Anchors, String> {
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("--anchors must be three numbers `X,ZX,ZZ` (metres), got `{text}`"))?;
+    let [x, zx, zz] = v[..] else {
+        return Err(format!(
+            "--anchors must be three numbers `X,ZX,ZZ` (metres), got {} in `{text}`",
+            v.len()
+        ));
+    };
+    if !(x.is_finite() && zx.is_finite() && zz.is_finite()) {
+        return Err(format!("--anchors: `{text}` is not finite"));
+    }
+    let a = Anchors::new(x, glam::DVec3::new(zx, 0.0, zz));
+    a.validate()
+        .map_err(|e| format!("--anchors `{text}`: {e}"))?;
+    Ok(a)
+}
+
+pub(crate) fn make_solver(
+    name: &str,
+    cfg: &EvalConfig,
+    rt: &RuntimeArgs,
+) -> Result<Box<dyn Solver>, String> {
+    match name {
+        "mds" => Ok(Box::new(MdsProcrustes::new(
+            cfg.layout.clone(),
+            cfg.anchors.clone(),
+        ))),
+        "multilateration" => Ok(Box::new(MultilaterationSolver::new(
+            cfg.layout.clone(),
+            cfg.anchors.clone(),
+            8,
+        ))),
+        "track" => {
+            let mut settings = TrackerSettings::default().with_overrides(&rt.tracker)?;
+            settings.mode = if rt.smoothing.trim().starts_with("fixed-lag") {
+                TrackerMode::parse(&rt.smoothing)?
+            } else {
+                TrackerMode::Live
+            };
+            Ok(Box::new(SiteTracker::new(
+                cfg.layout.clone(),
+                cfg.anchors.clone(),
+                settings,
+            )?))
+        }
+        "wip" | "wip-h" | "wip-si" => make_wip(name, cfg, rt),
+        other if other.ends_with(".onnx") => make_wip(name, cfg, rt),
+        other => Err(format!(
+            "unknown solver `{other}`: expected `wip`, `wip-si`, `track`, `multilateration`, `mds` or a WiP model file `PATH.onnx`"
+        )),
+    }
+}
+
+#[cfg(feature = "wip-runtime")]
+pub(crate) fn make_wip(
+    name: &str,
+    cfg: &EvalConfig,
+    rt: &RuntimeArgs,
+) -> Result<Box<dyn Solver>, String> {
+    use wip_mocap::solve::wip::{Backend, WipModel, WipOptions, WipSolver};
+    let model = WipModel::open(name).map_err(|e| e.to_string())?;
+    let mut opts = WipOptions::new(cfg.anchors.clone());
+    opts.backend = Backend::parse(&rt.backend)?;
+    opts.smoothing = wip_mocap::solve::smoothing::Smoothing::parse(&rt.smoothing)?;
+    if let Some(fusion) = &rt.site_fusion {
+        opts.site_fusion = wip_mocap::solve::site_fusion::SiteFusion::parse(fusion)?;
+    }
+    opts.site_tracker = match rt.fusion_measure.as_str() {
+        "track" => Some(TrackerSettings::for_fusion().with_overrides(&rt.tracker)?),
+        "multilateration" => None,
+        other => {
+            return Err(format!(
+                "--fusion-measure must be `track` or `multilateration`, got `{other}`"
+            ));
+        }
+    };
+    let solver = WipSolver::new(&model, cfg.layout.clone(), opts).map_err(|e| e.to_string())?;
+    eprintln!(
+        "WiP model {} on {}",
+        model.name(),
+        solver.backend().describe()
+    );
+    Ok(Box::new(solver))
+}
+
+#[cfg(not(feature = "wip-runtime"))]
+pub(crate) fn make_wip(
+    name: &str,
+    _: &EvalConfig,
+    _: &RuntimeArgs,
+) -> Result<Box<dyn Solver>, String> {
+    Err(format!(
+        "--solver {name}: this build has no WiP runtime (build with the `wip-runtime` feature); use --solver mds"
+    ))
+}
+
+pub(crate) fn demo_clip(opts: &ClipOptions) -> Clip {
+    clip_from_bvh(&demo_bvh(60.0), "demo-walk", "<demo>", opts)
+        .expect("the built-in demo motion converts")
+}
+
+pub(crate) fn bar(len: usize, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len as u64);
+    pb.set_style(
+        ProgressStyle::with_template(&format!(
+            "{{bar:40}} {{pos}}/{{len}} {what} {{elapsed}} {{msg}}"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb
+}
+
+/// The capture setup for a layout found on a clip (quadrupeds): anchors, noise and seed from the flags.
+pub(crate) fn setup_for_layout(s: &SetupArgs, layout: SensorLayout) -> Result<EvalConfig, String> {
+    let mut cfg = setup(&SetupArgs {
+        layout: "feet".into(),
+        ..s.clone()
+    })?;
+    cfg.layout = layout;
+    Ok(cfg)
+}
+
+/// Loads an animal clip (its own skeleton) with the conversion flags (`--map` does not apply).
+pub(crate) fn animal_clip(path: &Path, c: &ConversionArgs) -> Result<Clip, String> {
+    if c.map.is_some() {
+        return Err(
+            "--map maps human skeletons onto SMPL-24; animal clips keep their own skeleton".into(),
+        );
+    }
+    let up = match UpAxis::parse(&c.up)? {
+        UpAxis::Auto => UpAxis::Axis(glam::DVec3::Y),
+        up => up,
+    };
+    load_skeleton_clip(path, Units::parse(&c.units)?, up, Some(c.fps)).map_err(|e| e.to_string())
+}

@@ -1,0 +1,157 @@
+//! `wip-mocap drive`: motion → solver → retargeting onto a glTF rig → an animated `.glb`, a BVH, a report.
+
+use clap::Args;
+use std::path::PathBuf;
+use wip_mocap::motion::{MapFile, load_clip};
+
+use crate::args::{
+    AnimalArgs, ConversionArgs, RuntimeArgs, SetupArgs, animal_clip, clip_options, demo_clip,
+    make_solver, setup, setup_for_layout,
+};
+
+#[derive(Args)]
+pub(crate) struct DriveArgs {
+    /// The rig (.glb with its buffer embedded).
+    #[arg(long)]
+    pub(crate) rig: PathBuf,
+    /// A BVH file; the built-in demo walk when absent.
+    #[arg(long)]
+    pub(crate) motion: Option<PathBuf>,
+    /// Explicit bone map for the rig (TOML, the skeleton map format) where names are not recognised.
+    #[arg(long)]
+    pub(crate) map: Option<PathBuf>,
+    /// `truth` (the motion's own joints straight to IK), `wip`, or a WiP-H model `PATH.onnx`; for a
+    /// quadruped layout also `mds` or `wip-si`.
+    #[arg(long, default_value = "truth")]
+    pub(crate) solver: String,
+    #[command(flatten)]
+    pub(crate) runtime: RuntimeArgs,
+    #[command(flatten)]
+    pub(crate) setup: SetupArgs,
+    #[command(flatten)]
+    pub(crate) animal: AnimalArgs,
+    /// Frame rate of the motion and the animation.
+    #[arg(long, default_value_t = 30.0)]
+    pub(crate) fps: f64,
+    /// Output .glb (the rig with one animation).
+    #[arg(long)]
+    pub(crate) out: PathBuf,
+    /// Write the report as JSON here.
+    #[arg(long)]
+    pub(crate) json: Option<PathBuf>,
+    /// Also write the motion as BVH here.
+    #[arg(long)]
+    pub(crate) bvh: Option<PathBuf>,
+}
+
+pub(crate) fn run_drive(a: DriveArgs) -> Result<(), String> {
+    let conv = ConversionArgs {
+        fps: a.fps,
+        map: None,
+        units: "auto".into(),
+        up: "auto".into(),
+    };
+    let rig = std::fs::read(&a.rig).map_err(|e| format!("{}: {e}", a.rig.display()))?;
+    let rig_name = a.rig.display().to_string();
+    if a.setup.layout.starts_with("quadruped") {
+        use wip_mocap::animal::QuadrupedSetup;
+        use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
+        if a.map.is_some() {
+            return Err(
+                "--map applies to humanoid rigs; quadruped parts are found by shape".into(),
+            );
+        }
+        let clip = match &a.motion {
+            Some(p) => animal_clip(p, &conv)?,
+            None => {
+                // The project's own procedural trot, on the rig itself.
+                let sk = wip_mocap::rig::RigSkeleton::from_gltf(&rig, &rig_name)
+                    .map_err(|e| e.to_string())?;
+                let rt = wip_mocap::animal::retarget::QuadrupedRetargeter::new(sk)?;
+                procedural_clip(&rt, ProceduralGait::Trot, 10.0, a.fps)
+            }
+        };
+        let opts = a.animal.options()?;
+        let driven = if a.solver == "truth" {
+            wip_mocap::pipeline::drive::drive_quadruped(
+                &rig,
+                &rig_name,
+                &clip,
+                &a.setup.layout,
+                None,
+                &opts,
+            )?
+        } else {
+            let setup = QuadrupedSetup::for_clip(&clip, &a.setup.layout)?;
+            let cfg = setup_for_layout(&a.setup, setup.layout.clone())?;
+            let mut solver = make_solver(&a.solver, &cfg, &a.runtime)?;
+            wip_mocap::pipeline::drive::drive_quadruped(
+                &rig,
+                &rig_name,
+                &clip,
+                &a.setup.layout,
+                Some((solver.as_mut(), &cfg)),
+                &opts,
+            )?
+        };
+        return write_driven(&a, driven);
+    }
+    let opts = clip_options(&conv)?;
+    let clip = match &a.motion {
+        None => demo_clip(&opts),
+        Some(p) => load_clip(p, &opts).map_err(|e| e.to_string())?,
+    };
+    let map = a
+        .map
+        .as_deref()
+        .map(MapFile::read)
+        .transpose()
+        .map_err(|e| e.to_string())?;
+    let driven = if a.solver == "truth" {
+        wip_mocap::pipeline::drive::drive(&rig, &rig_name, map.as_ref(), &clip, None)?
+    } else {
+        let cfg = setup(&a.setup)?;
+        let mut solver = make_solver(&a.solver, &cfg, &a.runtime)?;
+        wip_mocap::pipeline::drive::drive(
+            &rig,
+            &rig_name,
+            map.as_ref(),
+            &clip,
+            Some((solver.as_mut(), &cfg)),
+        )?
+    };
+    write_driven(&a, driven)
+}
+
+pub(crate) fn write_driven(
+    a: &DriveArgs,
+    driven: wip_mocap::pipeline::drive::Driven,
+) -> Result<(), String> {
+    let report = driven.report;
+    std::fs::write(&a.out, &driven.glb).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    if let Some(p) = &a.bvh {
+        driven.bvh?.write(p).map_err(|e| e.to_string())?;
+    }
+    println!(
+        "{}: {} frames on {} ({}, height {:.2}), solver {}: effector error {:.2} cm (max {:.2}; shift {:.2} cm), bone length change {:.4} %, foot skate {}, IK {:.4} ms/frame",
+        a.out.display(),
+        report.frames,
+        report.rig,
+        report.rig_family,
+        report.rig_height_m,
+        report.solver,
+        report.effector_error_cm,
+        report.effector_error_max_cm,
+        report.effector_shift_cm,
+        report.bone_length_change_pct,
+        report
+            .foot_skate_cm_s
+            .map_or("n/a".to_string(), |v| format!("{v:.1} cm/s")),
+        report.ik_ms_per_frame
+    );
+    if let Some(out) = &a.json {
+        let text = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+        std::fs::write(out, text + "\n").map_err(|e| format!("{}: {e}", out.display()))?;
+    }
+    Ok(())
+}
