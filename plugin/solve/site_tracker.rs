@@ -3,7 +3,9 @@
 //! A motion-agnostic, probabilistic estimate that knows nothing of any lab's motion, so it holds up on
 //! people and motion no model was trained on. Each site carries a constant-velocity state (position and
 //! velocity, anchor frame, metres) with its 6 × 6 covariance, predicted with white-acceleration process
-//! noise and corrected by every new range that reaches it, one scalar extended-Kalman update per range:
+//! noise (raised while the site's ranges keep surprising the filter: [`TrackerSettings::adapt_max`]) and
+//! corrected by every new range that reaches it, against every anchor, one scalar extended-Kalman update
+//! per range:
 //!
 //! - **site–anchor ranges** with the configured range σ;
 //! - **site–site ranges** against the other site's current estimate, with that site's position uncertainty
@@ -126,10 +128,10 @@ impl TrackerMode {
 }
 
 /// The tracker's settings. The defaults were swept on simulated Bandai Namco dataset 1 (the WiP models'
-/// training lab) under the paper's and the realistic noise; `nlos_huber` was then set between what that
-/// lab and CMU favoured. The range σ exceed
-/// the paper noise's per-frame 6.7 cm because its errors are correlated over five frames: each frame
-/// carries less new information than an independent range would.
+/// training lab) under the paper's and the realistic noise; `nlos_huber` and the adaptive process noise
+/// (`site_accel`, `adapt_max`, `adapt_ref`) were then set between what that lab's walks and CMU's dances
+/// favoured. The range σ exceed the paper noise's per-frame 6.7 cm because its errors are correlated over
+/// five frames: each frame carries less new information than an independent range would.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TrackerSettings {
     /// σ of a site–anchor range, metres.
