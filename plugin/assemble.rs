@@ -3,7 +3,8 @@
 //!
 //! Each pair keeps its latest sample. A frame at time `t` takes, for every pair, the latest sample with a
 //! time stamp in `(t − timeout, t]`; older or missing pairs are masked. Samples that cannot be right
-//! (unknown node, NaN, infinite or negative distance) are rejected and counted, never stored.
+//! (unknown node, NaN, infinite or negative distance, longer than the pair can span: [`RangeBounds`]) are
+//! rejected and counted, never stored.
 
 use crate::pwd::PwdFrame;
 use crate::sim::RangeSample;
@@ -24,6 +25,22 @@ pub enum SampleError {
         /// Number of nodes.
         nodes: usize,
     },
+    /// A distance longer than any this pair can have ([`RangeBounds`]): a corrupt or forged range.
+    #[error(
+        "sample at t={t} for pair ({a}, {b}): {d} m is longer than the {bound} m this pair can span"
+    )]
+    Implausible {
+        /// Time stamp of the sample.
+        t: f64,
+        /// First node.
+        a: u16,
+        /// Second node.
+        b: u16,
+        /// The distance.
+        d: f64,
+        /// The pair's bound, metres.
+        bound: f64,
+    },
     /// A distance that is NaN, infinite or negative, or a non-finite time stamp.
     #[error("sample at t={t} for pair ({a}, {b}): invalid distance {d}")]
     BadValue {
@@ -38,11 +55,31 @@ pub enum SampleError {
     },
 }
 
+/// The longest ranges a subject's samples can carry; longer ones are rejected and counted before they
+/// reach a frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RangeBounds {
+    /// Between two sites of one body, metres (the body's span: 5 m by default, beyond any person or dog).
+    pub max_body_m: f64,
+    /// Between a site and an anchor, metres (the space's span; [`crate::pwd::MAX_RANGE_M`] by default).
+    pub max_range_m: f64,
+}
+
+impl Default for RangeBounds {
+    fn default() -> Self {
+        Self {
+            max_body_m: 5.0,
+            max_range_m: crate::pwd::MAX_RANGE_M,
+        }
+    }
+}
+
 /// Builds fixed-rate PWD frames from samples.
 #[derive(Clone, Debug)]
 pub struct FrameAssembler {
     sites: usize,
     anchors: Anchors,
+    bounds: RangeBounds,
     timeout: f64,
     latest: Vec<Option<(f64, f64)>>,
     received: Vec<u64>,
@@ -73,12 +110,19 @@ impl FrameAssembler {
         Self {
             sites,
             anchors,
+            bounds: RangeBounds::default(),
             timeout,
             latest: vec![None; n * n],
             received: vec![0; n * n],
             interval: vec![None; n * n],
             rejected: 0,
         }
+    }
+
+    /// The same assembler with other range bounds (a capture setup's, [`crate::device::setup::CaptureSetup::bounds`]).
+    pub fn with_bounds(mut self, bounds: RangeBounds) -> Self {
+        self.bounds = bounds;
+        self
     }
 
     /// Takes one sample (keeps it if it is newer than what the pair has).
@@ -101,6 +145,21 @@ impl FrameAssembler {
                 a: s.node_a,
                 b: s.node_b,
                 d: s.distance_m,
+            });
+        }
+        let bound = if a < self.sites && b < self.sites {
+            self.bounds.max_body_m
+        } else {
+            self.bounds.max_range_m
+        };
+        if s.distance_m > bound {
+            self.rejected += 1;
+            return Err(SampleError::Implausible {
+                t: s.t,
+                a: s.node_a,
+                b: s.node_b,
+                d: s.distance_m,
+                bound,
             });
         }
         let k = a.min(b) * n + a.max(b);
@@ -293,5 +352,21 @@ mod tests {
         assert!(fa.push(&s(f64::INFINITY, 0, 1, 0.5)).is_err());
         assert_eq!(fa.rejected(), 5);
         assert_eq!(fa.frame_at(0.0).measured_pairs(), 0);
+        // Longer than the body or the space can span: refused, naming the bound.
+        let mut fa = FrameAssembler::new(2, Anchors::square(3.0), 0.5).with_bounds(RangeBounds {
+            max_body_m: 2.5,
+            max_range_m: 20.0,
+        });
+        assert!(fa.push(&s(0.0, 0, 1, 2.5)).is_ok());
+        assert!(fa.push(&s(0.0, 0, 2, 20.0)).is_ok());
+        let e = fa.push(&s(0.1, 0, 1, 2.6)).unwrap_err().to_string();
+        assert!(e.contains("2.6 m is longer than the 2.5 m"), "{e}");
+        assert!(fa.push(&s(0.1, 1, 3, 4_294_967.0)).is_err());
+        assert_eq!(fa.rejected(), 2);
+        assert_eq!(
+            fa.frame_at(0.1).get(0, 1),
+            Some(2.5),
+            "the bogus range never replaced it"
+        );
     }
 }

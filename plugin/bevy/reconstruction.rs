@@ -3,7 +3,7 @@
 use super::asset::{WipModelAsset, WipModelLoader};
 use super::devices::{SourceId, UwbDevices};
 use super::{MocapSystems, StartupSource};
-use crate::assemble::{FrameAssembler, FrameClock};
+use crate::assemble::{FrameAssembler, FrameClock, RangeBounds};
 use crate::pwd::PwdFrame;
 use crate::skeleton::{Anchors, SensorLayout};
 use crate::solve::{MdsProcrustes, Reconstructs, SolveError, Solver, SolverWorker, SubjectId};
@@ -199,6 +199,8 @@ struct SubjectRuntime {
     sources: Vec<SourceId>,
     layout: SensorLayout,
     anchors: Anchors,
+    /// The longest ranges its setup allows (kept for restarts).
+    bounds: RangeBounds,
     assembler: FrameAssembler,
     clock: FrameClock,
     newest_t: Option<f64>,
@@ -480,6 +482,7 @@ fn submit_frames(
         };
         let layout = src.setup.subjects[k].layout.clone();
         let anchors = src.setup.anchors.clone();
+        let bounds = src.setup.bounds(k);
         let id = workers.next_subject;
         workers.next_subject += 1;
         workers.subject_entities.insert(id, entity);
@@ -490,7 +493,9 @@ fn submit_frames(
                 layout.sites.len(),
                 anchors.clone(),
                 settings.pair_timeout_s,
-            ),
+            )
+            .with_bounds(bounds),
+            bounds,
             clock: FrameClock::new(settings.frame_rate_hz),
             worker: WorkerKey {
                 solver: solver_name(&subject.solver),
@@ -600,7 +605,8 @@ fn restart(rt: &mut SubjectRuntime, settings: &MocapSettings, workers: &Workers)
         rt.layout.sites.len(),
         rt.anchors.clone(),
         settings.pair_timeout_s,
-    );
+    )
+    .with_bounds(rt.bounds);
     rt.clock = FrameClock::new(settings.frame_rate_hz);
     rt.newest_t = None;
     if let Some(w) = workers.workers.get(&rt.worker) {

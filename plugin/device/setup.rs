@@ -24,6 +24,7 @@
 //! Device ids are strings: a CDP serial as printed (`4E:21:0001`), an NLink id with its role (`T1`, `A0`),
 //! or a text board's label. Several subjects share the anchors. Every error names the file and line.
 
+use crate::assemble::RangeBounds;
 use crate::pwd::node_names;
 use crate::sim::RangeSample;
 use crate::skeleton::{AnchorError, Anchors, LayoutRegistry, SensorLayout};
@@ -38,6 +39,8 @@ use super::DeviceSample;
 struct RigFile {
     #[serde(default)]
     sources: Vec<String>,
+    #[serde(default)]
+    max_range_m: Option<f64>,
     anchors: BTreeMap<String, AnchorEntry>,
     #[serde(default, rename = "subject")]
     subjects: Vec<SubjectEntry>,
@@ -58,6 +61,8 @@ struct SubjectEntry {
     layout: String,
     #[serde(default)]
     solver: Option<String>,
+    #[serde(default)]
+    max_body_m: Option<f64>,
     sites: BTreeMap<String, String>,
 }
 
@@ -76,6 +81,9 @@ pub struct SetupSubject {
     pub site_ids: Vec<String>,
     /// The solver the file asks for (`wip`, `wip-si`, `mds` or a model path), if any.
     pub solver: Option<String>,
+    /// The longest distance between two of its sites, metres (`max_body_m`; 5 m by default): longer
+    /// site–site ranges are rejected.
+    pub max_body_m: f64,
 }
 
 impl SetupSubject {
@@ -96,6 +104,9 @@ pub struct CaptureSetup {
     pub subjects: Vec<SetupSubject>,
     /// Source URIs the file lists (`sources = ["cdp://…"]`), opened by the Bevy plugin at start-up.
     pub sources: Vec<String>,
+    /// The longest site–anchor distance, metres (`max_range_m`; [`crate::pwd::MAX_RANGE_M`] by default):
+    /// longer ranges are rejected.
+    pub max_range_m: f64,
 }
 
 /// A capture setup error with its location.
@@ -255,19 +266,51 @@ impl CaptureSetup {
                 }
                 site_ids.push(id.clone());
             }
+            let max_body_m = s.max_body_m.unwrap_or(RangeBounds::default().max_body_m);
+            if !(max_body_m.is_finite() && max_body_m > 0.0) {
+                return Err(err(
+                    line_of("max_body_m"),
+                    format!(
+                        "subject `{}`: max_body_m must be a positive number of metres",
+                        s.name
+                    ),
+                ));
+            }
             subjects.push(SetupSubject {
                 name: s.name.clone(),
                 layout,
                 site_ids,
                 solver: s.solver.clone(),
+                max_body_m,
             });
+        }
+        let max_range_m = file
+            .max_range_m
+            .unwrap_or(RangeBounds::default().max_range_m);
+        if !(max_range_m.is_finite() && max_range_m > 0.0) {
+            return Err(err(
+                line_of("max_range_m"),
+                "max_range_m must be a positive number of metres".into(),
+            ));
         }
         Ok(Self {
             anchors,
             anchor_ids: ids,
             subjects,
             sources: file.sources,
+            max_range_m,
         })
+    }
+
+    /// The range bounds of subject `k`'s frames (see [`RangeBounds`]).
+    pub fn bounds(&self, k: usize) -> RangeBounds {
+        RangeBounds {
+            max_body_m: self
+                .subjects
+                .get(k)
+                .map_or(RangeBounds::default().max_body_m, |s| s.max_body_m),
+            max_range_m: self.max_range_m,
+        }
     }
 
     /// A setup whose device ids are the node names themselves (the simulator and replays of simulated
@@ -283,8 +326,10 @@ impl CaptureSetup {
                 layout,
                 site_ids,
                 solver: None,
+                max_body_m: RangeBounds::default().max_body_m,
             }],
             sources: Vec::new(),
+            max_range_m: RangeBounds::default().max_range_m,
         }
     }
 }
@@ -511,5 +556,36 @@ sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee
                 .starts_with("rig.toml:3:")
         );
         assert!(e("[anchors]\n").contains("anchor `anchor_o` is missing"));
+        let bad = RIG.replace("name = \"bob\"", "name = \"bob\"\nmax_body_m = -1");
+        assert!(
+            e(&bad).contains("max_body_m must be a positive"),
+            "{}",
+            e(&bad)
+        );
+    }
+
+    #[test]
+    fn range_bounds_come_from_the_file_or_the_defaults() {
+        let reg = LayoutRegistry::default();
+        let rig = CaptureSetup::parse(RIG, "rig.toml", &reg).unwrap();
+        assert_eq!(rig.bounds(1), RangeBounds::default());
+        let text = format!(
+            "max_range_m = 25.0\n{}",
+            RIG.replace("name = \"bob\"", "name = \"bob\"\nmax_body_m = 2.4")
+        );
+        let rig = CaptureSetup::parse(&text, "rig.toml", &reg).unwrap();
+        assert_eq!(
+            (rig.bounds(0), rig.bounds(1)),
+            (
+                RangeBounds {
+                    max_body_m: 5.0,
+                    max_range_m: 25.0
+                },
+                RangeBounds {
+                    max_body_m: 2.4,
+                    max_range_m: 25.0
+                }
+            )
+        );
     }
 }
