@@ -383,7 +383,7 @@ impl Anchors {
         self.positions.len()
     }
 
-    /// Always false: a capture setup has its three reference anchors.
+    /// Whether there are none (never for anchors that pass [`Anchors::validate`]).
     pub fn is_empty(&self) -> bool {
         self.positions.is_empty()
     }

@@ -46,6 +46,25 @@ pub struct LinkStats {
     pub distance_m: f64,
 }
 
+impl LinkStats {
+    /// Takes one more sample of the link: count, recent rate, newest time, quality and distance.
+    fn observe(&mut self, s: &DeviceSample) {
+        let dt = s.t - self.last_t;
+        if self.samples > 0 && dt > 1e-6 {
+            let inst = 1.0 / dt;
+            self.rate_hz = if self.rate_hz == 0.0 {
+                inst
+            } else {
+                0.9 * self.rate_hz + 0.1 * inst
+            };
+        }
+        self.samples += 1;
+        self.last_t = self.last_t.max(s.t);
+        self.quality = s.quality;
+        self.distance_m = s.distance_m;
+    }
+}
+
 /// Where a source's samples come from.
 enum Feed {
     /// A device thread (CDP, NLink, serial text, replay, real-time simulator).
@@ -365,33 +384,21 @@ fn read_devices(
                 (s.b.clone(), s.a.clone())
             };
             // Links between devices the setup does not name are kept only up to a bound (forged ids).
-            if !src.links.contains_key(&key)
-                && !(src.router.knows(&s.a) && src.router.knows(&s.b))
-                && src.links.len() >= MAX_OTHER_LINKS
-            {
-                src.router.route(s, |_, _| {});
-                continue;
+            let tracked = src.links.contains_key(&key)
+                || (src.router.knows(&s.a) && src.router.knows(&s.b))
+                || src.links.len() < MAX_OTHER_LINKS;
+            if tracked {
+                src.links
+                    .entry(key)
+                    .or_insert(LinkStats {
+                        samples: 0,
+                        rate_hz: 0.0,
+                        last_t: s.t,
+                        quality: s.quality,
+                        distance_m: s.distance_m,
+                    })
+                    .observe(s);
             }
-            let link = src.links.entry(key).or_insert(LinkStats {
-                samples: 0,
-                rate_hz: 0.0,
-                last_t: s.t,
-                quality: s.quality,
-                distance_m: s.distance_m,
-            });
-            let dt = s.t - link.last_t;
-            if link.samples > 0 && dt > 1e-6 {
-                let inst = 1.0 / dt;
-                link.rate_hz = if link.rate_hz == 0.0 {
-                    inst
-                } else {
-                    0.9 * link.rate_hz + 0.1 * inst
-                };
-            }
-            link.samples += 1;
-            link.last_t = link.last_t.max(s.t);
-            link.quality = s.quality;
-            link.distance_m = s.distance_m;
             let inbox = &mut devices.inbox;
             src.router.route(s, |subject, r| {
                 inbox.entry((id, subject)).or_default().push(r)

@@ -83,6 +83,21 @@ fn fnv1a(seed: u64, s: &str) -> u64 {
     h
 }
 
+/// The paths of `files` (found below `motion` by [`find_bvh_files`]) relative to `motion`, or to its folder
+/// for one file: what [`split_files`] hashes, so `dataset build` and `eval --only-split` select the same
+/// files.
+pub fn relative_paths(motion: &Path, files: &[PathBuf]) -> Vec<String> {
+    let base = if motion.is_dir() {
+        motion.to_path_buf()
+    } else {
+        motion.parent().map(Path::to_path_buf).unwrap_or_default()
+    };
+    files
+        .iter()
+        .map(|f| f.strip_prefix(&base).unwrap_or(f).display().to_string())
+        .collect()
+}
+
 /// Which of `rel_paths` go to validation (by the documented hash rule).
 pub fn split_files(rel_paths: &[String], val_fraction: f64, seed: u64) -> Vec<bool> {
     let mut order: Vec<usize> = (0..rel_paths.len()).collect();
@@ -118,15 +133,7 @@ pub fn build_dataset(
     mut progress: impl FnMut(usize, usize),
 ) -> Result<DatasetSummary, MotionError> {
     let files = find_bvh_files(motion)?;
-    let base = if motion.is_dir() {
-        motion.to_path_buf()
-    } else {
-        motion.parent().map(Path::to_path_buf).unwrap_or_default()
-    };
-    let rel: Vec<String> = files
-        .iter()
-        .map(|f| f.strip_prefix(&base).unwrap_or(f).display().to_string())
-        .collect();
+    let rel = relative_paths(motion, &files);
     let val = split_files(&rel, val_fraction, seed);
     let mut summary = DatasetSummary::default();
     let mut joints: Vec<f32> = Vec::new();

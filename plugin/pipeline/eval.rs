@@ -29,6 +29,29 @@ pub struct EvalConfig {
     pub pair_timeout_s: f64,
 }
 
+impl EvalConfig {
+    /// `clip` moved to where [`EvalConfig::placement`] puts it relative to the anchors.
+    pub fn place(&self, clip: &Clip) -> Clip {
+        let mut clip = clip.clone();
+        let c = self.anchors.centroid();
+        match self.placement {
+            Placement::Centred => clip.center_at(c.x, c.z),
+            Placement::Start => clip.start_at(c.x, c.z),
+        }
+        clip
+    }
+
+    /// The simulator's settings for this setup.
+    pub fn sim_config(&self) -> SimConfig {
+        SimConfig {
+            layout: self.layout.clone(),
+            anchors: self.anchors.clone(),
+            noise: self.noise.clone(),
+            seed: self.seed,
+        }
+    }
+}
+
 /// Where [`reconstruct_clip`] puts a clip relative to the anchors. The clip's own path is kept either way;
 /// only its offset differs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -112,19 +135,8 @@ pub fn reconstruct_clip(
     Clip,
     Vec<Result<crate::solve::Pose, crate::solve::SolveError>>,
 ) {
-    let mut clip = clip.clone();
-    let c = cfg.anchors.centroid();
-    match cfg.placement {
-        Placement::Centred => clip.center_at(c.x, c.z),
-        Placement::Start => clip.start_at(c.x, c.z),
-    }
-    let sim = SimConfig {
-        layout: cfg.layout.clone(),
-        anchors: cfg.anchors.clone(),
-        noise: cfg.noise.clone(),
-        seed: cfg.seed,
-    };
-    let samples = simulate(&clip, &sim);
+    let clip = cfg.place(clip);
+    let samples = simulate(&clip, &cfg.sim_config());
     let ns = cfg.layout.sites.len();
     let mut asm = FrameAssembler::new(ns, cfg.anchors.clone(), cfg.pair_timeout_s);
     solver.reset(subject);

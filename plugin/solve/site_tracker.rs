@@ -572,7 +572,7 @@ impl SiteTracker {
     fn filter_frame(&mut self, subject: SubjectId, frame: &PwdFrame) {
         let ns = self.layout.sites.len();
         let n = frame.nodes();
-        let anchors = self.anchors.positions.clone();
+        let anchors = &self.anchors.positions;
         let s = self.settings;
         // The root site (the pelvis) moves more smoothly than the limbs' sites.
         let accel = |site: usize| {

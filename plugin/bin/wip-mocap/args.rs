@@ -120,16 +120,18 @@ pub(crate) struct RuntimeArgs {
     pub(crate) tracker: String,
 }
 
+/// An explicit skeleton or bone map file (`--map`), if one is given.
+pub(crate) fn read_map(path: Option<&Path>) -> Result<Option<MapFile>, String> {
+    path.map(MapFile::read)
+        .transpose()
+        .map_err(|e| e.to_string())
+}
+
 pub(crate) fn clip_options(c: &ConversionArgs) -> Result<ClipOptions, String> {
     if !(c.fps > 0.0 && c.fps.is_finite()) {
         return Err(format!("--fps must be positive, got {}", c.fps));
     }
-    let map = c
-        .map
-        .as_deref()
-        .map(MapFile::read)
-        .transpose()
-        .map_err(|e| e.to_string())?;
+    let map = read_map(c.map.as_deref())?;
     Ok(ClipOptions {
         fps: Some(c.fps),
         units: Units::parse(&c.units)?,
@@ -166,19 +168,7 @@ pub(crate) fn setup(s: &SetupArgs) -> Result<EvalConfig, String> {
         Some(text) => parse_anchor_triangle(text)?,
     };
     for (k, text) in s.extra_anchors.iter().enumerate() {
-        let v: Vec<f64> = text
-            .split(',')
-            .map(|t| t.trim().parse::<f64>())
-            .collect::<Result<_, _>>()
-            .map_err(|_| {
-                format!("--extra-anchor must be three numbers `X,Y,Z` (metres), got `{text}`")
-            })?;
-        let [x, y, z] = v[..] else {
-            return Err(format!(
-                "--extra-anchor must be three numbers `X,Y,Z` (metres), got {} in `{text}`",
-                v.len()
-            ));
-        };
+        let [x, y, z] = three_numbers(text, "--extra-anchor", "X,Y,Z")?;
         anchors = anchors
             .with_extra(format!("anchor_{}", k + 3), glam::DVec3::new(x, y, z))
             .map_err(|e| format!("--extra-anchor `{text}`: {e}"))?;
@@ -194,18 +184,23 @@ pub(crate) fn setup(s: &SetupArgs) -> Result<EvalConfig, String> {
 }
 
 /// `--anchors X,ZX,ZZ`: a floor triangle with every side at least 0.2 m.
-pub(crate) fn parse_anchor_triangle(text: &str) -> Result<Anchors, String> {
+/// `A,B,C` as three numbers (metres), or an error that names `flag` and the expected `shape`.
+fn three_numbers(text: &str, flag: &str, shape: &str) -> Result<[f64; 3], String> {
     let v: Vec<f64> = text
         .split(',')
         .map(|t| t.trim().parse::<f64>())
         .collect::<Result<_, _>>()
-        .map_err(|_| format!("--anchors must be three numbers `X,ZX,ZZ` (metres), got `{text}`"))?;
-    let [x, zx, zz] = v[..] else {
-        return Err(format!(
-            "--anchors must be three numbers `X,ZX,ZZ` (metres), got {} in `{text}`",
+        .map_err(|_| format!("{flag} must be three numbers `{shape}` (metres), got `{text}`"))?;
+    <[f64; 3]>::try_from(v.as_slice()).map_err(|_| {
+        format!(
+            "{flag} must be three numbers `{shape}` (metres), got {} in `{text}`",
             v.len()
-        ));
-    };
+        )
+    })
+}
+
+fn parse_anchor_triangle(text: &str) -> Result<Anchors, String> {
+    let [x, zx, zz] = three_numbers(text, "--anchors", "X,ZX,ZZ")?;
     if !(x.is_finite() && zx.is_finite() && zz.is_finite()) {
         return Err(format!("--anchors: `{text}` is not finite"));
     }

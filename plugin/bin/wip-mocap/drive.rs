@@ -2,11 +2,11 @@
 
 use clap::Args;
 use std::path::PathBuf;
-use wip_mocap::motion::{MapFile, load_clip};
+use wip_mocap::motion::load_clip;
 
 use crate::args::{
     AnimalArgs, ConversionArgs, RuntimeArgs, SetupArgs, animal_clip, clip_options, demo_clip,
-    make_solver, setup, setup_for_layout,
+    make_solver, read_map, setup, setup_for_layout,
 };
 
 #[derive(Args)]
@@ -101,12 +101,7 @@ pub(crate) fn run_drive(a: DriveArgs) -> Result<(), String> {
         None => demo_clip(&opts),
         Some(p) => load_clip(p, &opts).map_err(|e| e.to_string())?,
     };
-    let map = a
-        .map
-        .as_deref()
-        .map(MapFile::read)
-        .transpose()
-        .map_err(|e| e.to_string())?;
+    let map = read_map(a.map.as_deref())?;
     let driven = if a.solver == "truth" {
         wip_mocap::pipeline::drive::drive(&rig, &rig_name, map.as_ref(), &clip, None)?
     } else {

@@ -1,8 +1,8 @@
 //! `wip-mocap eval`: motion → simulated UWB → solver → metrics, for humans and quadrupeds.
 
 use clap::Args;
-use std::path::{Path, PathBuf};
-use wip_mocap::motion::dataset::{find_bvh_files, split_files};
+use std::path::PathBuf;
+use wip_mocap::motion::dataset::{find_bvh_files, relative_paths, split_files};
 use wip_mocap::motion::load_clip;
 use wip_mocap::pipeline::eval::{ReportBuilder, evaluate_clip, joints_evaluated};
 
@@ -75,16 +75,11 @@ pub(crate) fn run_eval(a: EvalArgs) -> Result<(), String> {
                         ));
                     }
                 };
-                let base = if path.is_dir() {
-                    path.clone()
-                } else {
-                    path.parent().map(Path::to_path_buf).unwrap_or_default()
-                };
-                let rel: Vec<String> = files
-                    .iter()
-                    .map(|f| f.strip_prefix(&base).unwrap_or(f).display().to_string())
-                    .collect();
-                let val = split_files(&rel, parse_split(&a.split)?, a.split_seed);
+                let val = split_files(
+                    &relative_paths(path, &files),
+                    parse_split(&a.split)?,
+                    a.split_seed,
+                );
                 files = files
                     .into_iter()
                     .zip(val)

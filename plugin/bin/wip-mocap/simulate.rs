@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use wip_mocap::motion::load_clip;
 use wip_mocap::pwd::node_names;
 use wip_mocap::recording::RecordingWriter;
-use wip_mocap::sim::{SimConfig, simulate};
+use wip_mocap::sim::simulate;
 
 use crate::args::{ConversionArgs, SetupArgs, bar, clip_options, demo_clip, setup};
 
@@ -26,19 +26,13 @@ pub(crate) struct SimulateArgs {
 pub(crate) fn run_simulate(a: SimulateArgs) -> Result<(), String> {
     let opts = clip_options(&a.conv)?;
     let cfg = setup(&a.setup)?;
-    let mut clip = match &a.motion {
+    let clip = match &a.motion {
         None => demo_clip(&opts),
         Some(p) => load_clip(p, &opts).map_err(|e| e.to_string())?,
     };
-    let c = cfg.anchors.centroid();
-    clip.center_at(c.x, c.z);
-    let sim = SimConfig {
-        layout: cfg.layout.clone(),
-        anchors: cfg.anchors.clone(),
-        noise: cfg.noise.clone(),
-        seed: cfg.seed,
-    };
-    let samples = simulate(&clip, &sim);
+    // The same placement and simulator settings as `eval`'s (`--area` included).
+    let clip = cfg.place(&clip);
+    let samples = simulate(&clip, &cfg.sim_config());
     let nodes = node_names(&cfg.layout.site_names(), &cfg.anchors);
     let file = std::fs::File::create(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     let meta = vec![
