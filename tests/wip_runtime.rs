@@ -662,6 +662,8 @@ fn site_fusion_matches_the_python_reference() {
         opts.site_fusion = Some(SiteFusion {
             network_sigma_m: sigma,
             adapt_s: None,
+            // The reference weighs the model by the fixed σ alone.
+            model_sigma: false,
         });
         // The reference fuses with each frame's own multilateration.
         opts.site_tracker = None;
@@ -685,6 +687,76 @@ fn site_fusion_matches_the_python_reference() {
         checked += 1;
     }
     assert_eq!(checked, 2, "both WiP-H streams carry fused poses");
+}
+
+#[test]
+fn the_model_sigma_output_matches_the_python_reference_and_raises_the_fused_sigma() {
+    use wip_mocap::solve::site_fusion::SiteFusion;
+    let mut checked = 0;
+    for name in STREAMS {
+        let text = std::fs::read_to_string(fixtures().join(name)).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let want: Vec<Option<Vec<f64>>> = match v.get("sigmas_raw") {
+            Some(w) => serde_json::from_value(w.clone()).unwrap(),
+            None => continue, // a graph without the `sigma` output
+        };
+        let s = read_stream(name);
+        let model = WipModel::from_file(model_path(&s)).unwrap();
+        assert!(model.contract.has_sigma, "{name}");
+        let mut opts = WipOptions::new(s.anchors.clone());
+        opts.smoothing = None;
+        opts.site_fusion = None;
+        let mut solver = WipSolver::new(&model, SensorLayout::feet(), opts).unwrap();
+        let mut worst = 0.0f64;
+        for (f, w) in s.frames.iter().zip(&want) {
+            let ok = solver.step(0, f).is_ok();
+            match (w, solver.node_sigmas(0)) {
+                (Some(w), Some(got)) if ok => {
+                    assert_eq!(w.len(), got.len(), "{name}");
+                    for (a, b) in w.iter().zip(got) {
+                        worst = worst.max((a - b).abs());
+                    }
+                }
+                (None, _) => {}
+                (w, got) => panic!("{name}: reference σ {w:?}, runtime σ {got:?}"),
+            }
+        }
+        eprintln!("{name}: σ vs Python max |Δ| = {worst:.2e} m");
+        assert!(worst < TOLERANCE, "{name}: {worst}");
+        checked += 1;
+    }
+    assert!(checked >= 1, "the tiny fixture has a `sigma` output");
+
+    // A model σ far above the floor weighs the model less: fused sites move further towards the ranges.
+    let s = read_stream("stream_tiny_h.json");
+    let model = WipModel::from_file(model_path(&s)).unwrap();
+    let moved = |model_sigma: bool| {
+        let mut opts = WipOptions::new(s.anchors.clone());
+        opts.smoothing = None;
+        opts.site_tracker = None;
+        opts.site_fusion = Some(SiteFusion {
+            network_sigma_m: 0.001,
+            adapt_s: None,
+            model_sigma,
+        });
+        let mut solver = WipSolver::new(&model, SensorLayout::feet(), opts).unwrap();
+        let got: Vec<Option<Vec<f64>>> = s
+            .frames
+            .iter()
+            .map(|f| {
+                solver
+                    .step(0, f)
+                    .ok()
+                    .map(|p| p.joints.iter().flat_map(|q| [q.x, q.y, q.z]).collect())
+            })
+            .collect();
+        max_diff(&got, &s.raw, "tiny")
+    };
+    let (floor_only, with_model) = (moved(false), moved(true));
+    assert!(
+        with_model > floor_only * 2.0,
+        "fusion moved the poses {floor_only:.4} m at a 1 mm σ, {with_model:.4} m with the model's σ"
+    );
 }
 
 #[test]

@@ -5,7 +5,7 @@
 //! and, weighted less, to the other sites. Trilateration alone ignores the sites' own ranges and places a
 //! site near the floor badly (the anchors lie on it); the steps fix both.
 //!
-//! Two consumers: the WiP models' *measured prior* (contract version 2 takes it as the graph inputs
+//! Two consumers: the WiP models' *measured prior* (contract versions 2 and 3 take it as the graph inputs
 //! `meas_pos` / `meas_avail`, computed here once per frame instead of inside the graph for the whole window
 //! at every step), and measured-site fusion ([`super::site_fusion::measure_sites`]). The arithmetic is
 //! `training/wip_train/model.py`'s `measured_prior` step for step, in normalised units (head–pelvis

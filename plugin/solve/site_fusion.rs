@@ -38,6 +38,11 @@ pub struct SiteFusion {
     /// floor and the model's place wins; on motion unlike its training data it grows and the
     /// measurements win. `None` keeps `network_sigma_m` fixed.
     pub adapt_s: Option<f64>,
+    /// Weigh each site by the model's own σ for it, frame by frame, when the model outputs one (a
+    /// `sigma` output, contract version 3): the larger of it and the fixed or running uncertainty. A
+    /// model without it is weighed as if this were off. Off by default: on the training lab's held-out
+    /// motion the model's σ costs more than it gains on other labs' (see the model card).
+    pub model_sigma: bool,
 }
 
 impl Default for SiteFusion {
@@ -47,6 +52,7 @@ impl Default for SiteFusion {
         Self {
             network_sigma_m: 0.025,
             adapt_s: Some(1.0),
+            model_sigma: false,
         }
     }
 }
@@ -102,26 +108,37 @@ impl NetworkError {
 }
 
 impl SiteFusion {
-    /// Reads `off` (no fusion), `adaptive` (the default), `adaptive:FLOOR_M`, or a fixed model site
-    /// uncertainty in metres, e.g. `0.025`.
+    /// Reads `off` (no fusion), `adaptive` (a running estimate over a 2.5 cm floor), `adaptive:FLOOR_M`,
+    /// or a fixed model site uncertainty in metres, e.g. `0.025`; any of these but `off` may end in
+    /// `+model` to weigh each site by the model's own σ as well ([`Self::model_sigma`]), e.g.
+    /// `adaptive+model` or `0.005+model`.
     pub fn parse(text: &str) -> Result<Option<Self>, String> {
         let text = text.trim();
         if text.eq_ignore_ascii_case("off") {
             return Ok(None);
         }
-        if text == "adaptive" {
-            return Ok(Some(Self::default()));
-        }
-        let (number, adapt_s) = match text.strip_prefix("adaptive:") {
-            Some(floor) => (floor, Self::default().adapt_s),
-            None => (text, None),
+        let (base, model_sigma) = match text.strip_suffix("+model") {
+            Some(base) => (base, true),
+            None => (text, false),
         };
-        let network_sigma_m = number.parse::<f64>().map_err(|e| {
-            format!("site fusion `{text}`: {e}; expected `off`, `adaptive`, `adaptive:FLOOR_M` or the model's site uncertainty in metres, e.g. 0.025")
-        })?;
+        let (number, adapt_s) = if base == "adaptive" {
+            (None, Self::default().adapt_s)
+        } else {
+            match base.strip_prefix("adaptive:") {
+                Some(floor) => (Some(floor), Self::default().adapt_s),
+                None => (Some(base), None),
+            }
+        };
+        let network_sigma_m = match number {
+            None => Self::default().network_sigma_m,
+            Some(number) => number.parse::<f64>().map_err(|e| {
+                format!("site fusion `{text}`: {e}; expected `off`, `adaptive`, `adaptive:FLOOR_M` or the model's site uncertainty in metres, e.g. 0.025, each optionally followed by `+model`")
+            })?,
+        };
         let fusion = Self {
             network_sigma_m,
             adapt_s,
+            model_sigma,
         };
         fusion
             .validate()
@@ -156,7 +173,9 @@ impl SiteFusion {
     /// a site without a measurement moves with the body.
     ///
     /// With [`Self::adapt_s`], `error` (the subject's running estimate, updated here with this frame at
-    /// time `t`) sets each site's uncertainty; without, `network_sigma_m` does.
+    /// time `t`) sets each site's uncertainty; without, `network_sigma_m` does. With
+    /// [`Self::model_sigma`], `model_sigmas[k]` (the model's own σ for site `k` in this frame, metres)
+    /// raises it.
     #[allow(clippy::too_many_arguments)]
     pub fn fuse(
         &self,
@@ -167,8 +186,9 @@ impl SiteFusion {
         limbs: &[SiteLimb],
         error: &mut NetworkError,
         t: f64,
+        model_sigmas: Option<&[f64]>,
     ) {
-        let sigmas = match self.adapt_s {
+        let mut sigmas = match self.adapt_s {
             Some(tau) => {
                 let model: Vec<DVec3> = site_nodes.iter().map(|&n| nodes[n]).collect();
                 error.update(t, tau, &model, measured);
@@ -176,6 +196,13 @@ impl SiteFusion {
             }
             None => vec![self.network_sigma_m; site_nodes.len()],
         };
+        if let Some(own) = model_sigmas.filter(|_| self.model_sigma) {
+            // The model's σ only ever raises a site's uncertainty: a model that says it does not know
+            // lets the measurements win, but it cannot claim more certainty than its track record.
+            for (s, o) in sigmas.iter_mut().zip(own) {
+                *s = s.max(*o);
+            }
+        }
         let fused: Vec<Option<DVec3>> = site_nodes
             .iter()
             .zip(measured)
@@ -445,6 +472,7 @@ mod tests {
             &limbs,
             &mut NetworkError::default(),
             0.0,
+            None,
         );
         // Every site lands on its measurement (a 3 cm model prior against a 1 µm measurement).
         for (k, &j) in sites.iter().enumerate() {
@@ -482,6 +510,7 @@ mod tests {
             &[],
             &mut NetworkError::default(),
             0.0,
+            None,
         );
         assert_eq!(nodes[1], DVec3::new(1.0, 1.0, 1.0));
         // A measurement 10 cm away with a 3 cm standard deviation along X only, nothing across.
@@ -492,6 +521,7 @@ mod tests {
         let fusion = SiteFusion {
             network_sigma_m: 0.03,
             adapt_s: None,
+            model_sigma: false,
         };
         fusion.fuse(
             &mut nodes,
@@ -501,6 +531,7 @@ mod tests {
             &[],
             &mut NetworkError::default(),
             0.0,
+            None,
         );
         assert!((nodes[1].x - 1.05).abs() < 1e-9, "{}", nodes[1]);
         assert_eq!(nodes[1].y, 1.0);
@@ -514,12 +545,24 @@ mod tests {
             Some(SiteFusion {
                 network_sigma_m: 0.05,
                 adapt_s: None,
+                model_sigma: false,
             })
         );
         assert_eq!(
             SiteFusion::parse("adaptive").unwrap(),
             Some(SiteFusion::default())
         );
+        assert_eq!(
+            SiteFusion::parse("adaptive+model").unwrap(),
+            Some(SiteFusion {
+                model_sigma: true,
+                ..SiteFusion::default()
+            })
+        );
+        let adaptive = SiteFusion::parse("adaptive").unwrap().unwrap();
+        assert!(!adaptive.model_sigma && adaptive.adapt_s.is_some());
+        let own = SiteFusion::parse("0.005+model").unwrap().unwrap();
+        assert!(own.model_sigma && own.adapt_s.is_none() && own.network_sigma_m == 0.005);
         assert_eq!(
             SiteFusion::parse("adaptive:0.04")
                 .unwrap()
@@ -532,7 +575,7 @@ mod tests {
                 .unwrap_err()
                 .contains("adaptive")
         );
-        for bad in ["0", "-0.1", "nan", "inf", "on", ""] {
+        for bad in ["0", "-0.1", "nan", "inf", "on", "", "+model", "off+model"] {
             let err = SiteFusion::parse(bad).unwrap_err();
             assert!(err.contains("site fusion"), "{bad}: {err}");
         }
@@ -560,6 +603,7 @@ mod tests {
                     &[],
                     &mut error,
                     f as f64 / 30.0,
+                    None,
                 );
                 last = nodes[1];
             }

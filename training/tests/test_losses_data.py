@@ -208,3 +208,44 @@ def test_data_from_several_files(tiny_npz):
     one = MotionData(tiny_npz, None)
     two = MotionData([tiny_npz, tiny_npz], None)
     assert len(two) == 2 * len(one) and two.fps == one.fps
+
+
+def test_gaussian_nll_is_least_at_the_true_spread_and_ignores_the_pose_gradient():
+    from wip_train.losses import gaussian_nll
+
+    g = torch.Generator().manual_seed(0)
+    target = torch.zeros(4, 50, 27, 3)
+    pose = (target + 0.2 * torch.randn(target.shape, generator=g)).requires_grad_(True)
+    nll = {s: gaussian_nll(pose, torch.full((4, 50, 27), s), target, body=24).item() for s in (0.1, 0.2, 0.4)}
+    assert nll[0.2] < nll[0.1] and nll[0.2] < nll[0.4]
+    sigma = torch.full((4, 50, 27), 0.2, requires_grad=True)
+    gaussian_nll(pose, sigma, target, body=24).backward()
+    assert pose.grad is None and sigma.grad is not None
+
+
+def test_sigma_only_training_keeps_the_pose_and_learns_a_spread(tiny_npz, tmp_path):
+    import json
+
+    cfg = load_config(None)
+    cfg.update(window=4, d=16, heads=2, layers=1, ff=32, batch=4, steps_stage1=1, steps_stage2=0, log_every=1, eval_every=100,
+               eval_segments=2, data=tiny_npz, val_same_lab=tiny_npz, val_other_lab=tiny_npz, threads=1, self_feed_after=100)
+    conf = tmp_path / "c.json"
+    conf.write_text(json.dumps(cfg))
+    main(["--config", str(conf), "--out", str(tmp_path / "base")])
+    base = torch.load(tmp_path / "base" / "ckpt.pt", weights_only=False)["model"]
+    main(["--config", str(conf), "--out", str(tmp_path / "sig"), "--init", str(tmp_path / "base" / "ckpt.pt"),
+          "--set", "uncertainty=true", 'train_only="sigma"', "steps_stage1=30", "lr=0.01"])
+    ck = torch.load(tmp_path / "sig" / "ckpt.pt", weights_only=False)
+    changed = [k for k in base if not torch.equal(base[k], ck["model"][k])]
+    assert changed == [], changed
+    assert ck["model"]["sigma_head.bias"].item() != -2.2
+    m = build_model(ck["cfg"])
+    m.load_state_dict(ck["model"])
+    r = evaluate_segments(m, ck["cfg"], MotionData(tiny_npz, "val"), segments=3, length=40)
+    for key in ("nll", "z2", "cover95", "sigma_cm", "corr"):
+        assert np.isfinite(r[key]), key
+    try:
+        main(["--config", str(conf), "--out", str(tmp_path / "bad"), "--set", 'train_only="sigma"'])
+        raise AssertionError("train_only without the head must be refused")
+    except ValueError as e:
+        assert "uncertainty" in str(e)

@@ -209,3 +209,39 @@ def test_recover_migrates_a_version_1_file_to_the_current_contract(tmp_path):
     assert meta["training_git_revision"] == "abc123", "the provenance is kept"
     assert len(onnx.load(new).graph.input) == 5
     assert check_against(m, new) < 1e-5 and check_against(m, old) < 1e-5
+
+
+def test_the_sigma_output_is_exported_positive_and_recovered(tmp_path):
+    from wip_train.recover import check_against, recover
+
+    cfg = cfg_for("h", uncertainty=True, prior_refine_iters=4)
+    m = build_model(cfg).eval()
+    with torch.no_grad():
+        # Distinct values everywhere, as trained weights have (the exporter merges equal initializers).
+        g = torch.Generator().manual_seed(3)
+        for p in m.parameters():
+            p.add_(torch.randn(p.shape, generator=g) * 0.1)
+    out = str(tmp_path / "sigma.onnx")
+    export(m, cfg, out)
+    s = ort.InferenceSession(out, providers=["CPUExecutionProvider"])
+    assert [o.name for o in s.get_outputs()] == ["pose", "pwd", "sigma"]
+    x = geometric_inputs(2, 4, 27, 9, seed=6)
+    with torch.no_grad():
+        pos, avail = m.measured_prior(x[1], x[2])
+        pose, _, sigma = m(*x, with_sigma=True)
+    feeds = {"prev_pwd": x[0], "meas_pwd": x[1], "meas_mask": x[2], "meas_pos": pos, "meas_avail": avail}
+    o = s.run(None, {k: v.numpy() for k, v in feeds.items()})
+    assert o[2].shape == (2, 27) and (o[2] > 0).all()
+    assert np.abs(o[2] - sigma[:, -1].numpy()).max() < 1e-5
+    assert np.abs(o[0] - pose[:, -1].numpy()).max() < 1e-4
+    meta = {p.key: p.value for p in __import__("onnx").load(out).metadata_props}
+    assert meta["wip_contract_version"] == "3"
+    back, back_cfg = recover(out)
+    assert back_cfg["uncertainty"] and torch.allclose(back.sigma_head.weight, m.sigma_head.weight)
+    assert check_against(back, out) < 1e-5
+    plain = build_model(cfg_for("h"))
+    try:
+        plain(*x, with_sigma=True)
+        raise AssertionError("a model without the head must refuse with_sigma")
+    except ValueError as e:
+        assert "uncertainty" in str(e)

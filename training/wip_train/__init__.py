@@ -6,4 +6,4 @@ Modules: `skeleton` (joint sets and layouts, mirrored from the Rust core), `data
 `evaluate` (autoregressive evaluation following the project's metric definitions).
 """
 
-CONTRACT_VERSION = 2
+CONTRACT_VERSION = 3  # 3: the optional `sigma` output (docs/wip-contract.md)

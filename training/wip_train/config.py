@@ -25,6 +25,9 @@ DEFAULTS = {
     # Which validation picks best.pt: "other" (the second lab's PE, or EEE for WiP-SI) or "same" (the
     # training lab's held-out files: keeps the second lab unseen, for leave-one-lab-out figures).
     "select_on": "other",
+    # An uncertainty head (a σ per node, trained with the Gaussian NLL weighted `nll_weight`); with
+    # `train_only` = "sigma" every other parameter stays frozen (an uncertainty head for trained weights).
+    "uncertainty": False, "nll_weight": 0.0, "train_only": None,
 }
 
 
@@ -50,7 +53,7 @@ def build_model(cfg):
     return WiP(nodes, len(sites) + 3, site_index, cfg["window"], d=cfg["d"], heads=cfg["heads"], layers=cfg["layers"], ff=cfg["ff"],
                dropout=cfg["dropout"], shape_invariant=cfg["variant"] == "si", use_stj=cfg["use_stj"], use_gate=cfg["use_gate"],
                use_pwd_head=cfg["use_pwd_head"], prior_refine_iters=cfg["prior_refine_iters"],
-               prior_partial_sites=cfg["prior_partial_sites"])
+               prior_partial_sites=cfg["prior_partial_sites"], uncertainty=cfg["uncertainty"])
 
 
 

@@ -79,8 +79,9 @@ def measure_segment(seg, sites, anchors, rng, noise: bool, sigma: float = 0.15, 
 
 @torch.no_grad()
 def run_autoregressive(model, cfg, segs, noise: bool, seed: int, spacing: float = 3.0):
-    """Runs segments [S,F,24,3] (metres) through the model; returns predicted [S,F,N,3], truth nodes (metres)
-    and the noisy measurements [S,F,M,M] it was given (metres)."""
+    """Runs segments [S,F,24,3] (metres) through the model; returns predicted [S,F,N,3], truth nodes (metres),
+    the noisy measurements [S,F,M,M] it was given (metres), and each node's predicted σ [S,F,N] (metres) for a
+    model with an uncertainty head (else None)."""
     rng = np.random.default_rng(seed)
     sites = LAYOUTS[cfg["layout"]]
     w = cfg["window"]
@@ -97,6 +98,8 @@ def run_autoregressive(model, cfg, segs, noise: bool, seed: int, spacing: float 
     s_count, frames, m = meas_all.shape[0], meas_all.shape[1], meas_all.shape[2]
     mask = np.ones((s_count, w, m, m), dtype=np.float32)
     preds = np.zeros(truth.shape, dtype=np.float32)
+    with_sigma = model.sigma_head is not None
+    sigmas = np.zeros(truth.shape[:-1], dtype=np.float32) if with_sigma else None
     scale_sum = np.zeros(s_count)
     hist_pwd = meas_hist = None
     for f in range(frames):
@@ -109,7 +112,10 @@ def run_autoregressive(model, cfg, segs, noise: bool, seed: int, spacing: float 
             meas_hist = np.repeat(cur[:, None], w, axis=1)
         else:
             meas_hist = np.concatenate([meas_hist[:, 1:], cur[:, None]], axis=1)
-        pose, pwd = model(torch.from_numpy(hist_pwd), torch.from_numpy(meas_hist), torch.from_numpy(mask))
+        out = model(torch.from_numpy(hist_pwd), torch.from_numpy(meas_hist), torch.from_numpy(mask), with_sigma=with_sigma)
+        pose, pwd = out[0], out[1]
+        if with_sigma:
+            sigmas[:, f] = out[2][:, -1].numpy() * scale[:, :, 0]
         if variant == "h" and cfg.get("fusion_sigma_m", 0) > 0:
             # The runtime's output stage (never fed back): the history keeps the network's own PWD.
             pose = fuse_for(cfg, pose[:, -1:], torch.from_numpy(meas_hist[:, -1:]), torch.from_numpy(mask[:, -1:]),
@@ -118,7 +124,30 @@ def run_autoregressive(model, cfg, segs, noise: bool, seed: int, spacing: float 
         pwd = pwd[:, -1].numpy()
         preds[:, f] = pose * scale
         hist_pwd = np.concatenate([hist_pwd[:, 1:], pwd[:, None]], axis=1)
-    return preds, truth, meas_all
+    return preds, truth, meas_all, sigmas
+
+
+# |e|/σ of an isotropic 3-D Gaussian is chi-distributed with 3 degrees of freedom: 95 % fall below this.
+CHI3_95 = 2.7955
+
+
+def uncertainty_metrics(pred, sigma, truth, variant: str, layout: str):
+    """How well the predicted σ [S,F,N] (metres) describes the world-frame errors of the sites (the nodes
+    site fusion weighs): `nll` (mean Gaussian NLL, metres, constant dropped), `z2` (mean ‖e‖²/(3σ²): 1 when
+    σ is right on average, above 1 when over-confident), `cover95` (share of errors inside the 95 % radius;
+    0.95 when calibrated), `sigma_cm` and `site_err_cm` (means), `corr` (Pearson correlation of σ and ‖e‖
+    over site-frames: how well σ ranks the errors)."""
+    sites = LAYOUTS[layout] if variant == "h" else list(range(len(LAYOUTS[layout])))
+    e = np.linalg.norm(pred[..., sites, :] - truth[..., sites, :], axis=-1).astype(np.float64)
+    s = sigma[..., sites].astype(np.float64)
+    return {
+        "nll": float((3 * np.log(s) + e**2 / (2 * s**2)).mean()),
+        "z2": float((e**2 / (3 * s**2)).mean()),
+        "cover95": float((e < CHI3_95 * s).mean()),
+        "sigma_cm": float(s.mean() * 100),
+        "site_err_cm": float(e.mean() * 100),
+        "corr": float(np.corrcoef(s.ravel(), e.ravel())[0, 1]),
+    }
 
 
 def metrics(pred, truth, fps: float, variant: str, layout: str):
@@ -223,8 +252,11 @@ def prior_site_errors(data, layout="feet", iters=(0, 4), segments=48, length=150
 def evaluate_segments(model, cfg, data, segments=48, length=150, noise=True, seed=0):
     model.eval()
     segs = np.stack(segments_of(data, length, segments, seed))
-    pred, truth, _ = run_autoregressive(model, cfg, segs, noise, seed)
-    return metrics(pred, truth, data.fps, cfg["variant"], cfg["layout"])
+    pred, truth, _, sigma = run_autoregressive(model, cfg, segs, noise, seed)
+    out = metrics(pred, truth, data.fps, cfg["variant"], cfg["layout"])
+    if sigma is not None:
+        out.update(uncertainty_metrics(pred, sigma, truth, cfg["variant"], cfg["layout"]))
+    return out
 
 
 def main(argv=None):
@@ -247,8 +279,10 @@ def main(argv=None):
     segs = segments_of(data, args.length, None, 0)
     results = []
     for k in range(0, len(segs), 64):
-        pred, truth, meas = run_autoregressive(model, cfg, np.stack(segs[k : k + 64]), args.noise == "paper", seed=k)
+        pred, truth, meas, sigma = run_autoregressive(model, cfg, np.stack(segs[k : k + 64]), args.noise == "paper", seed=k)
         r = metrics(pred, truth, data.fps, cfg["variant"], cfg["layout"])
+        if sigma is not None:
+            r.update(uncertainty_metrics(pred, sigma, truth, cfg["variant"], cfg["layout"]))
         if cfg["variant"] == "h":
             r["mds_eee_cm"] = mds_baseline_eee(meas, truth, cfg["layout"])
         results.append((r, pred.shape[0]))

@@ -22,15 +22,20 @@ INPUTS = ["prev_pwd", "meas_pwd", "meas_mask", "meas_pos", "meas_avail"]
 
 
 class LastStep(torch.nn.Module):
-    """The contract's graph: the window and its measured prior in, the current frame (last position) out."""
+    """The contract's graph: the window and its measured prior in, the current frame (last position) out,
+    with each node's σ for a model with an uncertainty head."""
 
     def __init__(self, model):
         super().__init__()
         self.model = model
 
+    def outputs(self):
+        return ["pose", "pwd"] + (["sigma"] if self.model.sigma_head is not None else [])
+
     def forward(self, prev_pwd, meas_pwd, meas_mask, meas_pos, meas_avail):
-        pose, pwd = self.model(prev_pwd, meas_pwd, meas_mask, last_only=True, prior=(meas_pos, meas_avail))
-        return pose[:, -1], pwd[:, -1]
+        with_sigma = self.model.sigma_head is not None
+        out = self.model(prev_pwd, meas_pwd, meas_mask, last_only=True, prior=(meas_pos, meas_avail), with_sigma=with_sigma)
+        return tuple(o[:, -1] for o in out)
 
 
 def git_revision():
@@ -87,12 +92,13 @@ def export(model, cfg, out, extra_meta=None, graph=None):
     with torch.no_grad():
         pos, avail = model.measured_prior(meas, mask)
     wrapper, inputs = graph or (LastStep(model), INPUTS)
+    outputs = wrapper.outputs() if hasattr(wrapper, "outputs") else ["pose", "pwd"]
     # A version-1 wrapper takes the first three inputs only.
     args = (torch.rand(1, w, n, n), meas, mask, pos, avail)[: len(inputs)]
     torch.onnx.export(
         wrapper.eval(), args, out, opset_version=OPSET, dynamo=False,
-        input_names=inputs, output_names=["pose", "pwd"],
-        dynamic_axes={name: {0: "batch"} for name in inputs + ["pose", "pwd"]},
+        input_names=inputs, output_names=outputs,
+        dynamic_axes={name: {0: "batch"} for name in inputs + outputs},
     )
     proto = onnx.load(out)
     for k, v in metadata(model, cfg, extra_meta).items():

@@ -1,12 +1,13 @@
 """Fixtures for the Rust runtime's parity tests (`tests/wip_runtime.rs`), written by the reference loop.
 
 `python -m wip_train.fixture --out ../tests/fixtures/wip` writes
-- `tiny_h.onnx`: a tiny WiP-H (d=16, one block, W=4) with random weights and start-up statistics from the
-  synthetic motion — a test fixture only, it reconstructs nothing useful;
+- `tiny_h.onnx`: a tiny WiP-H (d=16, one block, W=4, with the `sigma` output) with random weights and
+  start-up statistics from the synthetic motion — a test fixture only, it reconstructs nothing useful;
 - `stream_<model>.json` for the tiny model and for each shipped model in `../assets/models`: a recorded
   measurement sequence (paper noise, dropped pairs, a NaN, a negative distance, a frame with the pelvis-head
   pair missing, a frame with nothing measured) and the poses `stream.StreamRunner` returns for it through
-  onnxruntime, raw and smoothed, and for WiP-H also raw with the runtime's site fusion.
+  onnxruntime, raw and smoothed, for WiP-H also raw with the runtime's site fusion, and for a graph with
+  `sigma` the raw runner's σ per node.
 """
 
 import argparse
@@ -25,7 +26,7 @@ from .config import build_model
 from .train import fill_startup_stats
 
 TINY = {"variant": "h", "layout": "feet", "window": 4, "d": 16, "heads": 2, "layers": 1, "ff": 32, "dropout": 0.0,
-        "use_stj": True, "use_gate": True, "use_pwd_head": True}
+        "use_stj": True, "use_gate": True, "use_pwd_head": True, "uncertainty": True}
 ANCHORS = [[0.0, 0.0, 0.0], [3.2, 0.0, 0.0], [0.3, 0.0, 2.9]]
 SMOOTHING = (1.0, 3.0, 1.0)  # the runtime's default One-Euro settings
 FUSION_SIGMA_M = 0.025  # the runtime's default site fusion
@@ -40,6 +41,9 @@ def tiny_model():
     torch.manual_seed(0)
     model = build_model(TINY)
     fill_startup_stats(model, _Clips([synthetic_clip(200, 0)]), "feet")
+    # A trained head starts from zero weights; random ones make σ vary by node and frame, as parity needs.
+    with torch.no_grad():
+        model.sigma_head.weight.normal_(0.0, 0.5, generator=torch.Generator().manual_seed(1))
     return model.eval()
 
 
@@ -76,10 +80,13 @@ def write_stream(onnx_path: str, out_json: str, frames: int, seed: int):
     if meta["variant"] == "wip-h":
         runners.append(StreamRunner(run, meta, ANCHORS, fusion_sigma_m=FUSION_SIGMA_M))
     poses = [[] for _ in runners]
+    sigmas = []  # the raw runner's σ per node (metres), for a graph with the `sigma` output
     for f in range(frames):
         for k, r in enumerate(runners):
             p = r.step(d[f], mask[f], f / 30.0)
             poses[k].append(None if p is None else p.reshape(-1).tolist())
+        s = runners[0].last_sigma
+        sigmas.append(None if s is None or poses[0][-1] is None else s.tolist())
     doc = {
         "about": "Recorded input and the Python reference loop's poses (training/wip_train/stream.py), for the Rust parity test",
         "model": os.path.basename(onnx_path),
@@ -92,6 +99,8 @@ def write_stream(onnx_path: str, out_json: str, frames: int, seed: int):
         "poses_raw": poses[0],
         "poses_smoothed": poses[1],
     }
+    if any(s is not None for s in sigmas):
+        doc["sigmas_raw"] = sigmas
     if len(poses) > 2:
         doc["fusion_sigma_m"] = FUSION_SIGMA_M
         doc["poses_fused"] = poses[2]

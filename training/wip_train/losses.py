@@ -13,6 +13,9 @@ last three nodes; `pwd`: [B,T,N,N] from the PWD head.
 - L_pe   = mean ‖(P^ − P^_root) − (P − P_root)‖ over the body nodes   0 (ours, off by default)
 - L_ee   = the same over the end-effectors (`ee`, node indices)       0 (ours, off by default)
 
+Beside these, `gaussian_nll` trains an uncertainty head: each body node's error as an isotropic 3-D Gaussian
+with the predicted σ.
+
 L_pe and L_ee are the PE and EEE metrics themselves (root-aligned, not squared): MSE weighs a few large
 errors most, the metrics weigh every frame's error alike.
 """
@@ -58,3 +61,12 @@ def losses(pose, pwd, target, stage: int = 1, full_body: bool = True, weights=No
             terms["ee"] = err[..., list(ee)].mean()
     total = sum(w[k] * v for k, v in terms.items())
     return total, terms
+
+
+def gaussian_nll(pose, sigma, target, body: int):
+    """Mean negative log-likelihood (constant dropped) of the body nodes' errors under isotropic 3-D
+    Gaussians with the predicted σ [B,T,N]: 3·log σ + ‖P^ − P‖² / (2σ²). The pose is detached: the head
+    learns how wrong the pose is, never to move the pose to suit its σ."""
+    sq = ((pose[..., :body, :].detach() - target[..., :body, :]) ** 2).sum(-1)
+    s = sigma[..., :body]
+    return (3.0 * torch.log(s) + sq / (2.0 * s * s)).mean()

@@ -14,7 +14,9 @@ Blocks (the paper's design):
   h <- A * g + dropout(h);
 - STJ-SA: self-attention over all T x N tokens of the window (block-causal in time), post-norm;
 - a feed-forward layer;
-- heads: pose (N x 3) and PWD (N x N, symmetrised, non-negative, zero diagonal).
+- heads: pose (N x 3) and PWD (N x N, symmetrised, non-negative, zero diagonal); optionally (`uncertainty`)
+  a σ per node: the standard deviation, per axis, of that node's position error, trained with a Gaussian
+  negative log-likelihood (`losses.gaussian_nll`).
 
 WiP-SI (shape-invariant) uses no per-node identity embedding for body nodes (only body vs anchor), so it is
 equivariant to permutations of the sites, and is trained on randomly permuted sites.
@@ -181,6 +183,7 @@ class Attention(nn.Module):
 
 
 NEG = -1e4
+SIGMA_FLOOR = 1e-3  # normalised: about 0.6 mm, so the likelihood stays finite on exact poses
 
 
 class Block(nn.Module):
@@ -239,7 +242,8 @@ class WiP(nn.Module):
 
     def __init__(self, nodes: int, meas_nodes: int, site_index, window: int, d: int = 64, heads: int = 4, layers: int = 2,
                  ff: int = 128, dropout: float = 0.1, shape_invariant: bool = False, use_stj: bool = True,
-                 use_gate: bool = True, use_pwd_head: bool = True, prior_refine_iters: int = 0, prior_partial_sites: bool = False):
+                 use_gate: bool = True, use_pwd_head: bool = True, prior_refine_iters: int = 0, prior_partial_sites: bool = False,
+                 uncertainty: bool = False):
         super().__init__()
         self.prior_refine_iters = prior_refine_iters
         self.prior_partial_sites = prior_partial_sites
@@ -259,6 +263,12 @@ class WiP(nn.Module):
         self.norm = nn.LayerNorm(d)
         self.pose_head = nn.Linear(d, 3)
         self.pwd_head = nn.Linear(d, max(nodes, 16))
+        # σ per node (normalised units): softplus of a linear map of the node's final token, plus a floor.
+        # The bias starts σ near 0.1 (about 6 cm), the size of the error under the paper's noise.
+        self.sigma_head = nn.Linear(d, 1) if uncertainty else None
+        if self.sigma_head is not None:
+            nn.init.zeros_(self.sigma_head.weight)
+            nn.init.constant_(self.sigma_head.bias, -2.2)
         # Start-up statistics (see `evaluate.seed_history`), filled from the training data before training.
         self.register_buffer("seed_body_pwd", torch.zeros(24, 24))
         self.register_buffer("nearest_site", torch.zeros(24, dtype=torch.long))
@@ -296,8 +306,9 @@ class WiP(nn.Module):
         """The measured prior's settings, as the ONNX contract's `measured_prior` metadata states them."""
         return prior_settings(self.prior_refine_iters, self.prior_partial_sites, self.root_weight)
 
-    def forward(self, prev_pwd, meas_pwd, meas_mask, last_only: bool = False, prior=None):
-        """prev_pwd [B,T,N,N], meas_pwd [B,T,M,M], meas_mask [B,T,M,M] -> pose [B,T,N,3], pwd [B,T,N,N].
+    def forward(self, prev_pwd, meas_pwd, meas_mask, last_only: bool = False, prior=None, with_sigma: bool = False):
+        """prev_pwd [B,T,N,N], meas_pwd [B,T,M,M], meas_mask [B,T,M,M] -> pose [B,T,N,3], pwd [B,T,N,N]; with
+        `with_sigma` (a model built with `uncertainty`) also σ [B,T,N], each node's error per axis.
 
         `prior` is the measurement's measured prior `(positions [B,T,M,3], availability [B,T,M])`, computed
         here from `meas_pwd` when None; the exported graph takes it as inputs, because the runtime computes
@@ -361,4 +372,8 @@ class WiP(nn.Module):
             pwd = F.softplus(0.5 * (raw + raw.transpose(-1, -2))) * (1 - torch.eye(n, device=h.device, dtype=h.dtype))
         else:
             pwd = pairwise_distances(pose)
-        return pose, pwd
+        if not with_sigma:
+            return pose, pwd
+        if self.sigma_head is None:
+            raise ValueError("with_sigma: this model has no uncertainty head (config `uncertainty`)")
+        return pose, pwd, F.softplus(self.sigma_head(h)).squeeze(-1) + SIGMA_FLOOR

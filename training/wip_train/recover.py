@@ -54,9 +54,11 @@ def _graph_for(model, meta):
     version = int(meta.get("wip_contract_version", "0"))
     if version == 1:
         return _LastStepV1(model), INPUTS[:3]
-    if version == CONTRACT_VERSION:
+    if version in (2, CONTRACT_VERSION):
+        # Version 3 only adds the optional `sigma` output, which the current wrapper writes when the
+        # config has an uncertainty head (a version-2 config never has one).
         return None
-    raise SystemExit(f"contract version {version} is not one this code can rebuild (1 or {CONTRACT_VERSION})")
+    raise SystemExit(f"contract version {version} is not one this code can rebuild (1 to {CONTRACT_VERSION})")
 
 
 def recover(onnx_path: str):

@@ -7,7 +7,7 @@ seed, the history windows and their measured priors, the site fusion, and the po
 filter per joint). `fixture` records its outputs for the Rust parity test.
 
 `StreamRunner(run_fn, meta, anchors)`: `run_fn(prev_pwd, meas_pwd, meas_mask, meas_pos, meas_avail) -> (pose,
-pwd)` runs the graph (an onnxruntime session or the PyTorch module); `meta` is the model's metadata dict. Each
+pwd)`, or `(pose, pwd, sigma)` for a graph with the version-3 `sigma` output, runs the graph (an onnxruntime session or the PyTorch module); `meta` is the model's metadata dict. Each
 frame's measured prior (`meas_pos`, `meas_avail`) is computed once, when the frame arrives, with the settings
 of the metadata's `measured_prior` (`model.measured_prior`, in torch).
 """
@@ -87,6 +87,7 @@ class StreamRunner:
         self.scale_sum, self.scale_count = 0.0, 0
         self.prev = self.meas = self.mask = self.pos = self.avail = None
         self.last = None
+        self.last_sigma = None  # the model's σ per node of the last run, metres (graphs with `sigma`)
 
     def _seed(self, cur, cur_mask):
         m = self.meas_nodes
@@ -164,8 +165,10 @@ class StreamRunner:
             self.mask = np.concatenate([self.mask[1:], cur_mask[None]], 0)
             self.pos = np.concatenate([self.pos[1:], pos[None]], 0)
             self.avail = np.concatenate([self.avail[1:], avail[None]], 0)
-        pose, pwd = self.run_fn(self.prev[None], self.meas[None], self.mask[None], self.pos[None], self.avail[None])
-        pose, pwd = np.asarray(pose)[0], np.asarray(pwd)[0]
+        out = self.run_fn(self.prev[None], self.meas[None], self.mask[None], self.pos[None], self.avail[None])
+        pose, pwd = np.asarray(out[0])[0], np.asarray(out[1])[0]
+        if len(out) > 2:
+            self.last_sigma = np.asarray(out[2])[0].astype(np.float64) * s
         self.prev = np.concatenate([self.prev[1:], pwd[None].astype(np.float32)], 0)
         if self.fusion_sigma_m is not None:
             pose = self._fuse(pose, cur, cur_mask, s)
@@ -184,8 +187,10 @@ def onnx_runner(path: str):
     opts.intra_op_num_threads = 1
     sess = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
 
+    outputs = [o.name for o in sess.get_outputs() if o.name in ("pose", "pwd", "sigma")]
+
     def run(prev, meas, mask, pos, avail):
         feeds = {"prev_pwd": prev, "meas_pwd": meas, "meas_mask": mask, "meas_pos": pos, "meas_avail": avail}
-        return sess.run(["pose", "pwd"], feeds)
+        return sess.run(outputs, feeds)
 
     return run, meta

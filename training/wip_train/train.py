@@ -25,7 +25,7 @@ from .config import build_model, load_config
 from .data import Distribution, MotionData, WindowSampler
 from .evaluate import evaluate_segments
 from .fusion import fuse_for
-from .losses import losses
+from .losses import gaussian_nll, losses
 from .skeleton import LAYOUTS, end_effector_nodes
 
 def fill_startup_stats(model, data, layout, frames=5000, seed=0):
@@ -121,8 +121,17 @@ def main(argv=None):
         fill_startup_stats(model, train, cfg["layout"])
     total_steps = cfg["steps_stage1"] + cfg["steps_stage2"]
 
+    sigma_only = cfg["train_only"] == "sigma"
+    if cfg["train_only"] not in (None, "sigma"):
+        raise ValueError(f"train_only: expected null or \"sigma\", got {cfg['train_only']!r}")
+    if (sigma_only or cfg["nll_weight"] > 0) and not cfg["uncertainty"]:
+        raise ValueError("train_only = \"sigma\" and nll_weight > 0 need \"uncertainty\": true")
+
     def configure_stage(stage):
         for n, p in model.named_parameters():
+            if sigma_only:
+                p.requires_grad = n.startswith("sigma_head.")
+                continue
             p.requires_grad = (stage == 1) or not cfg["freeze_in_stage2"] or stage2_trainable(n)
         params = [p for p in model.parameters() if p.requires_grad]
         o = torch.optim.AdamW(params, lr=cfg["lr"] * (1.0 if stage == 1 else 0.5), weight_decay=cfg["weight_decay"])
@@ -141,7 +150,7 @@ def main(argv=None):
     logf = open(log_path, "a", newline="") if rank == 0 else None
     log = csv.writer(logf) if logf else None
     if log and new_log:
-        log.writerow(["step", "stage", "loss", "pd", "pos", "val_same_pe_cm", "val_other_pe_cm", "val_other_eee_cm", "seconds"])
+        log.writerow(["step", "stage", "loss", "pd", "pos", "val_same_pe_cm", "val_other_pe_cm", "val_other_eee_cm", "seconds", "nll"])
     val_same = MotionData(cfg["val_same_lab"], "val")
     val_other = MotionData(cfg["val_other_lab"], None)
     start = time.time()
@@ -171,10 +180,15 @@ def main(argv=None):
                     _, own = model(hist, b["meas_pwd"], b["meas_mask"])
                     hist = torch.cat([b["prev_pwd"][:, :1], own[:, :-1]], dim=1)
             b["prev_pwd"] = hist
-        pose, pwd = net(b["prev_pwd"], b["meas_pwd"], b["meas_mask"])
+        out = net(b["prev_pwd"], b["meas_pwd"], b["meas_mask"], with_sigma=cfg["uncertainty"])
+        pose, pwd = out[0], out[1]
         if full and cfg["fusion_sigma_m"] > 0:
             pose = fuse_for(cfg, pose, b["meas_pwd"], b["meas_mask"], b["scale"])
         loss, terms = losses(pose, pwd, b["target"], stage=stage, full_body=full, weights=cfg["loss_weights"], ee=end_effectors)
+        if cfg["uncertainty"]:
+            # The σ head learns the raw pose's error (before fusion), which is what fusion weighs.
+            terms["nll"] = gaussian_nll(out[0], out[2], b["target"], body=model.nodes - 3)
+            loss = terms["nll"] if sigma_only else loss + cfg["nll_weight"] * terms["nll"]
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -190,17 +204,21 @@ def main(argv=None):
             same = evaluate_segments(model, cfg, val_same, segments=cfg["eval_segments"], noise=True, seed=1)
             other = evaluate_segments(model, cfg, val_other, segments=cfg["eval_segments"], noise=True, seed=2)
             chosen = other if cfg["select_on"] == "other" else same
-            key = chosen["pe_cm"] if full else chosen["eee_cm"]
+            # Training only σ leaves the pose as it was: the checkpoint with the best-calibrated σ wins.
+            key = chosen["nll"] if sigma_only else chosen["pe_cm"] if full else chosen["eee_cm"]
             evaluated = (same, other)
             if key < best:
                 best = key
                 torch.save({"model": model.state_dict(), "cfg": cfg, "step": step, "val_other": other, "val_same": same}, os.path.join(args.out, "best.pt"))
             print(f"step {step} stage {stage} loss {run_avg['loss']:.4f} | val same-lab PE {same['pe_cm']:.1f} EEE {same['eee_cm']:.1f} | "
-                  f"other-lab PE {other['pe_cm']:.1f} EEE {other['eee_cm']:.1f} cm | same-lab jerk {same['jerk_km_s3']:.2f} (truth {same['jerk_truth_km_s3']:.2f}) km/s3 | {time.time() - start:.0f} s", flush=True)
+                  f"other-lab PE {other['pe_cm']:.1f} EEE {other['eee_cm']:.1f} cm | "
+                  + (f"σ: same-lab NLL {same['nll']:.3f} z² {same['z2']:.2f}, other-lab NLL {other['nll']:.3f} z² {other['z2']:.2f} | " if "nll" in same else "")
+                  + f"same-lab jerk {same['jerk_km_s3']:.2f} (truth {same['jerk_truth_km_s3']:.2f}) km/s3 | {time.time() - start:.0f} s", flush=True)
         if step % cfg["log_every"] == 0 or evaluated:
             log.writerow([step, stage, f"{run_avg['loss']:.5f}", f"{run_avg['pd']:.5f}", f"{run_avg['pos']:.5f}",
                           f"{evaluated[0]['pe_cm']:.2f}" if evaluated else "", f"{evaluated[1]['pe_cm']:.2f}" if evaluated else "",
-                          f"{evaluated[1]['eee_cm']:.2f}" if evaluated else "", f"{time.time() - start:.0f}"])
+                          f"{evaluated[1]['eee_cm']:.2f}" if evaluated else "", f"{time.time() - start:.0f}",
+                          f"{run_avg['nll']:.4f}" if "nll" in run_avg else ""])
             logf.flush()
             torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "cfg": cfg, "step": step, "stage": stage, "best": best}, ckpt_path)
         if args.max_minutes and time.time() - start > 60 * args.max_minutes:

@@ -6,7 +6,10 @@ use crate::solve::multilateration::Multilateration;
 use std::collections::BTreeMap;
 
 /// The contract versions this runtime understands.
-pub const SUPPORTED_CONTRACT_VERSIONS: &[u32] = &[2];
+pub const SUPPORTED_CONTRACT_VERSIONS: &[u32] = &[2, 3];
+
+/// The contract version from which a graph may output `sigma`, each node's uncertainty.
+pub const SIGMA_SINCE_VERSION: u32 = 3;
 
 /// Which network a model is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -42,6 +45,9 @@ pub struct Contract {
     pub nearest_site: Vec<usize>,
     /// `measured_prior`: how the runtime computes the graph inputs `meas_pos` and `meas_avail`.
     pub prior: Multilateration,
+    /// Whether the graph outputs `sigma` (version 3 on): each node's position uncertainty, normalised,
+    /// one standard deviation per axis.
+    pub has_sigma: bool,
     /// Every metadata entry, for reports (training data, licence, revision).
     pub metadata: BTreeMap<String, String>,
 }
@@ -266,10 +272,23 @@ impl Contract {
             seed_body_pwd,
             nearest_site,
             prior,
+            has_sigma: false,
             metadata: meta.clone(),
         };
         contract.check_graph(file, path)?;
-        Ok(contract)
+        let has_sigma = file.outputs.iter().any(|t| t.name == "sigma");
+        if has_sigma && version < SIGMA_SINCE_VERSION {
+            return Err(ContractError::Graph {
+                path: path.into(),
+                what: format!(
+                    "has an output `sigma`, which contract version {version} does not define (from version {SIGMA_SINCE_VERSION} on)"
+                ),
+            });
+        }
+        Ok(Self {
+            has_sigma,
+            ..contract
+        })
     }
 
     fn check_graph(&self, file: &ModelFile, path: &str) -> Result<(), ContractError> {
@@ -341,6 +360,9 @@ impl Contract {
         for (name, tail) in want_out {
             check(&find(&file.outputs, name, "output")?, tail, false)?;
         }
+        if let Some(sigma) = file.outputs.iter().find(|t| t.name == "sigma") {
+            check(sigma, &[n], false)?;
+        }
         Ok(())
     }
 }
@@ -394,6 +416,26 @@ mod tests {
         assert_eq!(c.seed_body_pwd.len(), 24 * 24);
         assert_eq!(c.layout, "feet");
         assert_eq!(c.prior.site_weight, 0.5);
+        assert!(c.version >= SIGMA_SINCE_VERSION && c.has_sigma);
+    }
+
+    #[test]
+    fn sigma_is_checked_and_version_2_files_without_it_still_load() {
+        let file = read_model(&fixture()).unwrap();
+        let mut f = file.clone();
+        f.outputs.retain(|t| t.name != "sigma");
+        f.metadata.insert("wip_contract_version".into(), "2".into());
+        let c = Contract::from_model(&f, "m.onnx").unwrap();
+        assert!(!c.has_sigma);
+        let mut f = file.clone();
+        f.metadata.insert("wip_contract_version".into(), "2".into());
+        let e = Contract::from_model(&f, "m.onnx").unwrap_err().to_string();
+        assert!(e.contains("`sigma`") && e.contains("version 2"), "{e}");
+        let mut f = file;
+        let sigma = f.outputs.iter_mut().find(|t| t.name == "sigma").unwrap();
+        sigma.shape.push(Dim::Fixed(3));
+        let e = Contract::from_model(&f, "m.onnx").unwrap_err().to_string();
+        assert!(e.contains("`sigma` has shape"), "{e}");
     }
 
     #[test]

@@ -56,6 +56,9 @@ struct SubjectState {
     smoother: PoseSmoother,
     /// Site fusion's running estimate of the model's site error.
     network_error: NetworkError,
+    /// The model's own σ per output node (metres) of its recent raw poses, oldest first, by frame time:
+    /// fusion of a smoothed pose takes the σ of the frame it shows (models with a `sigma` output).
+    sigmas: std::collections::VecDeque<(f64, Vec<f64>)>,
     last: Option<Pose>,
     last_t: Option<f64>,
 }
@@ -72,6 +75,7 @@ impl SubjectState {
             avail: Vec::new(),
             smoother: PoseSmoother::default(),
             network_error: NetworkError::default(),
+            sigmas: std::collections::VecDeque::new(),
             last: None,
             last_t: None,
         }
@@ -640,7 +644,14 @@ impl Solver for WipSolver {
                 if let Some((_, e)) = held.iter().find(|(t, _)| (t - p.t).abs() < SAME_FRAME_S) {
                     let measured: MeasuredSites =
                         e.iter().map(SiteEstimate::as_measurement).collect();
-                    self.fuse(&mut p.joints, &measured, &mut state.network_error, p.t);
+                    let sigmas = sigmas_at(&state.sigmas, p.t);
+                    self.fuse(
+                        &mut p.joints,
+                        &measured,
+                        &mut state.network_error,
+                        p.t,
+                        sigmas,
+                    );
                 }
                 self.make_pose(&p.joints, p.t, p.confidence)
             })
@@ -713,6 +724,7 @@ impl Solver for WipSolver {
             let t0 = Instant::now();
             let out = run_session(
                 &mut self.session,
+                self.contract.has_sigma,
                 b,
                 [w, n, m],
                 [
@@ -731,11 +743,12 @@ impl Solver for WipSolver {
                         results[p.slot] = Some(Err(SolveError::Runtime(message.clone())));
                     }
                 }
-                Ok((poses, pwds)) => {
+                Ok((poses, pwds, sigmas)) => {
                     for (k, p) in batch.iter().enumerate() {
                         let pose = &poses[k * n * 3..(k + 1) * n * 3];
                         let pwd = &pwds[k * n * n..(k + 1) * n * n];
-                        results[p.slot] = Some(self.finish(p, pose, pwd));
+                        let sigma = sigmas.as_ref().map(|v| &v[k * n..(k + 1) * n]);
+                        results[p.slot] = Some(self.finish(p, pose, pwd, sigma));
                     }
                 }
             }
@@ -754,16 +767,20 @@ impl Solver for WipSolver {
 
 impl WipSolver {
     /// Site fusion of anchor-frame nodes (metres, showing time `t`) with `measured`, when fusion is on;
-    /// `error` is the subject's running estimate of the model's site error.
+    /// `error` is the subject's running estimate of the model's site error, `node_sigmas` the model's own
+    /// σ per output node for the frame shown (metres; `None` for a model without a `sigma` output).
     fn fuse(
         &self,
         nodes: &mut [DVec3],
         measured: &[Option<MeasuredSite>],
         error: &mut NetworkError,
         t: f64,
+        node_sigmas: Option<&[f64]>,
     ) {
         if let Some(fusion) = &self.opts.site_fusion {
             let body = self.contract.body_nodes();
+            let site_sigmas: Option<Vec<f64>> =
+                node_sigmas.map(|s| self.site_nodes.iter().map(|&n| s[n]).collect());
             fusion.fuse(
                 nodes,
                 body,
@@ -772,16 +789,35 @@ impl WipSolver {
                 &self.site_limbs,
                 error,
                 t,
+                site_sigmas.as_deref(),
             );
         }
     }
 
-    /// Step 5 for one subject of the batch.
-    fn finish(&mut self, p: &Prepared, pose: &[f32], pwd: &[f32]) -> Result<Pose, SolveError> {
+    /// The model's σ per output node (metres, one standard deviation per axis) for the subject's most
+    /// recent raw pose: how far the model itself expects each joint to be off. `None` for a model without
+    /// a `sigma` output (contract version 2) or a subject with no pose yet.
+    pub fn node_sigmas(&self, subject: SubjectId) -> Option<&[f64]> {
+        self.subjects
+            .get(&subject)?
+            .sigmas
+            .back()
+            .map(|(_, s)| s.as_slice())
+    }
+
+    /// Step 5 for one subject of the batch (`sigma`: the model's normalised σ per node, if it has them).
+    fn finish(
+        &mut self,
+        p: &Prepared,
+        pose: &[f32],
+        pwd: &[f32],
+        sigma: Option<&[f32]>,
+    ) -> Result<Pose, SolveError> {
         let n = self.contract.nodes();
         let shown_t = self.shown_t(p.t);
         let state = self.subjects.get_mut(&p.subject).expect("prepared subject");
-        if pose.iter().chain(pwd).any(|v| !v.is_finite()) {
+        let sigma_ok = sigma.is_none_or(|s| s.iter().all(|v| v.is_finite() && *v > 0.0));
+        if !sigma_ok || pose.iter().chain(pwd).any(|v| !v.is_finite()) {
             // Never feed a NaN back: start this subject afresh and hold its last pose.
             let last = state.last.take();
             *state = SubjectState::new();
@@ -795,6 +831,15 @@ impl WipSolver {
         }
         shift_in(&mut state.prev, pwd);
         let s = state.scale();
+        if let Some(sigma) = sigma {
+            // Kept as long as a fixed-lag pose can lag behind its frame, plus a margin.
+            let keep_s = self.opts.smoothing.map_or(0.0, |m| m.delay_s()) + 0.5;
+            while state.sigmas.front().is_some_and(|(t, _)| *t < p.t - keep_s) {
+                state.sigmas.pop_front();
+            }
+            let metres = sigma.iter().map(|&v| f64::from(v) * s).collect();
+            state.sigmas.push_back((p.t, metres));
+        }
         let mut raw: Vec<DVec3> = (0..n)
             .map(|i| {
                 DVec3::new(
@@ -808,9 +853,16 @@ impl WipSolver {
         // smooth already, with the pose that smoothing shows, when they show the same frame (always, with
         // regular frames; fixed-lag, both show the frame `delay_s` old).
         let mut error = std::mem::take(&mut state.network_error);
+        let sigmas = std::mem::take(&mut state.sigmas);
         let tracked = self.tracker.is_some();
         if !tracked {
-            self.fuse(&mut raw, &p.measured, &mut error, p.t);
+            self.fuse(
+                &mut raw,
+                &p.measured,
+                &mut error,
+                p.t,
+                sigmas_at(&sigmas, p.t),
+            );
         }
         let state = self.subjects.get_mut(&p.subject).expect("prepared subject");
         let mut shown = match self.opts.smoothing {
@@ -829,25 +881,39 @@ impl WipSolver {
             && tracked
             && (*t - p.measured_t).abs() < SAME_FRAME_S
         {
-            self.fuse(nodes, &p.measured, &mut error, *t);
+            self.fuse(nodes, &p.measured, &mut error, *t, sigmas_at(&sigmas, *t));
         }
         let out = shown.map(|(nodes, t, confidence)| self.make_pose(&nodes, t, confidence));
         let state = self.subjects.get_mut(&p.subject).expect("prepared subject");
         state.network_error = error;
+        state.sigmas = sigmas;
         let out = out?;
         state.last = Some(out.clone());
         Ok(out)
     }
 }
 
+/// The model's σ per node for the frame at time `t`, from a subject's recent ones.
+fn sigmas_at(history: &std::collections::VecDeque<(f64, Vec<f64>)>, t: f64) -> Option<&[f64]> {
+    history
+        .iter()
+        .rev()
+        .find(|(at, _)| (at - t).abs() < SAME_FRAME_S)
+        .map(|(_, s)| s.as_slice())
+}
+
+/// Pose [B·N·3], pwd [B·N·N] and, for a graph that has it, sigma [B·N].
+type SessionOutputs = (Vec<f32>, Vec<f32>, Option<Vec<f32>>);
+
 /// One batched `Session::run` over the contract's five inputs (prev_pwd, meas_pwd, meas_mask, meas_pos,
-/// meas_avail); returns pose [B·N·3] and pwd [B·N·N].
+/// meas_avail); returns pose, pwd and (with `has_sigma`) sigma.
 fn run_session(
     session: &mut Session,
+    has_sigma: bool,
     b: usize,
     [w, n, m]: [usize; 3],
     [prev, meas, mask, pos, avail]: [&[f32]; 5],
-) -> Result<(Vec<f32>, Vec<f32>), String> {
+) -> Result<SessionOutputs, String> {
     let e = |x: ort::Error| format!("inference failed: {x}");
     let inputs = ort::inputs![
         "prev_pwd" => TensorRef::from_array_view(([b, w, n, n], prev)).map_err(e)?,
@@ -870,5 +936,10 @@ fn run_session(
         }
         Ok(data.to_vec())
     };
-    Ok((take("pose", b * n * 3)?, take("pwd", b * n * n)?))
+    let sigma = if has_sigma {
+        Some(take("sigma", b * n)?)
+    } else {
+        None
+    };
+    Ok((take("pose", b * n * 3)?, take("pwd", b * n * n)?, sigma))
 }
