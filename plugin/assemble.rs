@@ -4,7 +4,8 @@
 //! Each pair keeps its latest sample. A frame at time `t` takes, for every pair, the latest sample with a
 //! time stamp in `(t − timeout, t]`; older or missing pairs are masked. Samples that cannot be right
 //! (unknown node, NaN, infinite or negative distance, longer than the pair can span: [`RangeBounds`]) are
-//! rejected and counted, never stored.
+//! rejected and counted, never stored; so are samples beyond a pair's rate limit
+//! ([`RangeBounds::max_link_rate_hz`]), so that a flood on one link cannot drown the real samples of it.
 
 use crate::pwd::PwdFrame;
 use crate::sim::RangeSample;
@@ -41,6 +42,20 @@ pub enum SampleError {
         /// The pair's bound, metres.
         bound: f64,
     },
+    /// More samples for this pair than its rate limit lets through ([`RangeBounds::max_link_rate_hz`]).
+    #[error(
+        "sample at t={t} for pair ({a}, {b}): over the pair's limit of {limit_hz} samples per second"
+    )]
+    RateLimited {
+        /// Time stamp of the sample.
+        t: f64,
+        /// First node.
+        a: u16,
+        /// Second node.
+        b: u16,
+        /// The pair's limit, samples per second.
+        limit_hz: f64,
+    },
     /// A distance that is NaN, infinite or negative, or a non-finite time stamp.
     #[error("sample at t={t} for pair ({a}, {b}): invalid distance {d}")]
     BadValue {
@@ -63,13 +78,20 @@ pub struct RangeBounds {
     pub max_body_m: f64,
     /// Between a site and an anchor, metres (the space's span; [`crate::pwd::MAX_RANGE_M`] by default).
     pub max_range_m: f64,
+    /// The most samples per second one pair may deliver, on the samples' own time stamps, with bursts
+    /// of up to [`LINK_BURST`] samples (1,000 Hz by default: ten times the fastest UWB ranging rate).
+    pub max_link_rate_hz: f64,
 }
+
+/// How many samples a pair may deliver at once before its rate limit applies.
+pub const LINK_BURST: f64 = 32.0;
 
 impl Default for RangeBounds {
     fn default() -> Self {
         Self {
             max_body_m: 5.0,
             max_range_m: crate::pwd::MAX_RANGE_M,
+            max_link_rate_hz: 1000.0,
         }
     }
 }
@@ -85,7 +107,10 @@ pub struct FrameAssembler {
     received: Vec<u64>,
     // Exponential moving average of each pair's sample interval, seconds.
     interval: Vec<Option<f64>>,
+    // Each pair's rate-limit bucket: samples it may still deliver, and the time stamp it was filled at.
+    bucket: Vec<(f64, f64)>,
     rejected: u64,
+    rate_limited: u64,
 }
 
 /// Rate and age of one pair at a given time.
@@ -115,7 +140,9 @@ impl FrameAssembler {
             latest: vec![None; n * n],
             received: vec![0; n * n],
             interval: vec![None; n * n],
+            bucket: vec![(LINK_BURST, f64::NEG_INFINITY); n * n],
             rejected: 0,
+            rate_limited: 0,
         }
     }
 
@@ -163,6 +190,27 @@ impl FrameAssembler {
             });
         }
         let k = a.min(b) * n + a.max(b);
+        let (tokens, filled) = &mut self.bucket[k];
+        if s.t > *filled {
+            let refill = if filled.is_finite() {
+                (s.t - *filled) * self.bounds.max_link_rate_hz
+            } else {
+                LINK_BURST
+            };
+            *tokens = (*tokens + refill).min(LINK_BURST);
+            *filled = s.t;
+        }
+        if *tokens < 1.0 {
+            self.rejected += 1;
+            self.rate_limited += 1;
+            return Err(SampleError::RateLimited {
+                t: s.t,
+                a: s.node_a,
+                b: s.node_b,
+                limit_hz: self.bounds.max_link_rate_hz,
+            });
+        }
+        *tokens -= 1.0;
         self.received[k] += 1;
         if let Some((last, _)) = self.latest[k]
             && s.t > last
@@ -212,9 +260,14 @@ impl FrameAssembler {
         v
     }
 
-    /// Samples rejected so far.
+    /// Samples rejected so far, for any reason (rate-limited ones included).
     pub fn rejected(&self) -> u64 {
         self.rejected
+    }
+
+    /// Samples rejected so far because their pair was over its rate limit.
+    pub fn rate_limited(&self) -> u64 {
+        self.rate_limited
     }
 
     /// Samples accepted so far for pair `(i, j)`.
@@ -295,6 +348,27 @@ mod tests {
     }
 
     #[test]
+    fn a_flooded_link_is_rate_limited_and_the_others_are_not() {
+        let mut fa = FrameAssembler::new(2, Anchors::square(3.0), 0.1);
+        // 10,000 samples in 1 s on pair (0, 1): the burst, then 1,000 per second.
+        let mut ok = 0;
+        for k in 0..10_000 {
+            ok += u64::from(fa.push(&s(k as f64 * 1e-4, 0, 1, 0.5)).is_ok());
+        }
+        assert!((1000..=1000 + LINK_BURST as u64 + 1).contains(&ok), "{ok}");
+        assert_eq!(fa.rate_limited(), 10_000 - ok);
+        assert!(matches!(
+            fa.push(&s(0.99995, 0, 1, 0.5)),
+            Err(SampleError::RateLimited { a: 0, b: 1, .. })
+        ));
+        // A pair at 100 Hz on the same time line loses nothing.
+        for k in 0..100 {
+            fa.push(&s(k as f64 * 0.01, 0, 2, 1.0)).unwrap();
+        }
+        assert_eq!(fa.received(0, 2), 100);
+    }
+
+    #[test]
     fn latest_fresh_sample_wins_and_stale_pairs_are_masked() {
         let mut fa = FrameAssembler::new(2, Anchors::square(3.0), 0.1);
         fa.push(&s(0.00, 0, 1, 1.0)).unwrap();
@@ -356,6 +430,7 @@ mod tests {
         let mut fa = FrameAssembler::new(2, Anchors::square(3.0), 0.5).with_bounds(RangeBounds {
             max_body_m: 2.5,
             max_range_m: 20.0,
+            ..RangeBounds::default()
         });
         assert!(fa.push(&s(0.0, 0, 1, 2.5)).is_ok());
         assert!(fa.push(&s(0.0, 0, 2, 20.0)).is_ok());

@@ -248,6 +248,17 @@ fn cdp_over_multicast_loopback_when_the_kernel_allows_it() {
         (got[0].a.as_str(), got[0].b.as_str()),
         ("00:00:0001", "00:00:0002")
     );
+    // Bound to the group, the source never reads a datagram sent to the port by unicast.
+    let mut unicast = build::header(2, 0x0100);
+    build::distance_v2(&mut unicast, 1, 2, 4321, 0);
+    for _ in 0..5 {
+        let _ = tx.send_to(&unicast, (Ipv4Addr::LOCALHOST, port));
+    }
+    let after = samples(&collect(&h, Duration::from_millis(300), |_| false));
+    assert!(
+        after.iter().all(|s| s.distance_m != 4.321),
+        "a unicast datagram reached the multicast source"
+    );
 }
 
 #[test]

@@ -129,6 +129,12 @@ pub struct MocapSubjectStatus {
     pub frames_dropped: u64,
     /// Frames that gave no pose (not enough data yet, solver errors).
     pub frames_failed: u64,
+    /// Samples rejected before assembly: unknown pair, invalid or implausible distance
+    /// ([`crate::assemble::SampleError`]), rate-limited ones apart.
+    pub samples_rejected: u64,
+    /// Samples rejected because their pair delivered more than its rate limit
+    /// ([`crate::assemble::RangeBounds::max_link_rate_hz`]).
+    pub samples_rate_limited: u64,
     /// The newest solver error.
     pub last_error: Option<String>,
     /// The solver's name, once it answered.
@@ -533,8 +539,14 @@ fn submit_frames(
                         restart(&mut rt, &settings, workers); // the data clock jumped back
                     }
                     rt.newest_t = Some(rt.newest_t.map_or(s.t, |t: f64| t.max(s.t)));
-                    // Out-of-range samples are counted by the assembler and skipped.
-                    let _ = rt.assembler.push(&s);
+                    // Samples that cannot be right are skipped and counted by kind.
+                    match rt.assembler.push(&s) {
+                        Ok(()) => {}
+                        Err(crate::assemble::SampleError::RateLimited { .. }) => {
+                            status.samples_rate_limited += 1
+                        }
+                        Err(_) => status.samples_rejected += 1,
+                    }
                     heard = true;
                 }
             }

@@ -114,6 +114,12 @@ fn mocap_panels(
                         "frames submitted {}   dropped {}   failed {}",
                         status.frames_submitted, status.frames_dropped, status.frames_failed
                     ));
+                    if status.samples_rejected + status.samples_rate_limited > 0 {
+                        ui.label(format!(
+                            "samples rejected {}   rate-limited {}",
+                            status.samples_rejected, status.samples_rate_limited
+                        ));
+                    }
                     if status.lost {
                         ui.colored_label(egui::Color32::RED, "lost");
                     }

@@ -251,9 +251,19 @@ pub struct CdpConfig {
 }
 
 /// Opens the UDP socket (binding, and joining the group for a multicast address).
+///
+/// A multicast socket is bound to the group address itself where the system allows it (Unix), so that
+/// it reads only datagrams sent to that group, not every datagram to the port (unicast, or another
+/// group some other program joined); elsewhere it binds the port on every address and relies on the
+/// group membership and the sender allow-list.
 pub fn bind(cfg: &CdpConfig) -> std::io::Result<UdpSocket> {
     let sock = if cfg.addr.ip().is_multicast() {
-        let s = UdpSocket::bind(SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, cfg.addr.port()))?;
+        let local = if cfg!(unix) {
+            cfg.addr
+        } else {
+            SocketAddrV4::new(Ipv4Addr::UNSPECIFIED, cfg.addr.port())
+        };
+        let s = UdpSocket::bind(local)?;
         s.join_multicast_v4(cfg.addr.ip(), &cfg.iface)?;
         s
     } else {

@@ -310,6 +310,7 @@ impl CaptureSetup {
                 .get(k)
                 .map_or(RangeBounds::default().max_body_m, |s| s.max_body_m),
             max_range_m: self.max_range_m,
+            ..RangeBounds::default()
         }
     }
 
@@ -345,7 +346,8 @@ pub struct Router {
     sites: Vec<u16>,
     /// Samples with a device id the setup does not know, by id (the first [`MAX_UNKNOWN_IDS`] ids).
     pub unknown: BTreeMap<String, u64>,
-    /// Samples with an unknown device id beyond the first [`MAX_UNKNOWN_IDS`].
+    /// Sightings of unknown device ids beyond the first [`MAX_UNKNOWN_IDS`] (one per id and sample: a
+    /// sample between two unknown devices counts twice).
     pub unknown_other: u64,
 }
 
@@ -579,11 +581,13 @@ sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee
             (
                 RangeBounds {
                     max_body_m: 5.0,
-                    max_range_m: 25.0
+                    max_range_m: 25.0,
+                    ..RangeBounds::default()
                 },
                 RangeBounds {
                     max_body_m: 2.4,
-                    max_range_m: 25.0
+                    max_range_m: 25.0,
+                    ..RangeBounds::default()
                 }
             )
         );

@@ -31,38 +31,55 @@ pub(crate) fn run_record(
             .map_err(|e| format!("cannot install the signal handler: {e}"))?;
     }
     let mut source = device::open_source(uri, device::DEFAULT_CAPACITY)?;
-    // A take is never replaced by accident: the file must be new unless --force says otherwise.
-    let file = if force {
-        std::fs::File::create(out)
-    } else {
-        std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(out)
-    }
-    .map_err(|e| match e.kind() {
-        std::io::ErrorKind::AlreadyExists => format!(
-            "{} exists; pass --force to replace it, or choose another --out",
-            out.display()
-        ),
-        _ => format!("{}: {e}", out.display()),
-    })?;
+    // A take is never replaced by accident: the file must be new unless --force says otherwise, and even
+    // then the new take goes to a sibling `.part` file that replaces the old one only once it holds a
+    // sample (a dead source, or a crash, leaves the old take as it was).
+    let replacing = force && out.exists();
+    let part = replacing.then(|| {
+        let mut name = out.file_name().unwrap_or_default().to_os_string();
+        name.push(".part");
+        out.with_file_name(name)
+    });
+    let written = part.as_deref().unwrap_or(out);
+    let file = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(written)
+        .map_err(|e| match e.kind() {
+            std::io::ErrorKind::AlreadyExists if replacing => format!(
+                "{} exists (a take that was cut short?); move it away before replacing {}",
+                written.display(),
+                out.display()
+            ),
+            std::io::ErrorKind::AlreadyExists => format!(
+                "{} exists; pass --force to replace it, or choose another --out",
+                out.display()
+            ),
+            _ => format!("{}: {e}", written.display()),
+        })?;
     let meta = vec![("source".to_string(), uri.to_string())];
     let stop = recorder::StopWhen {
         seconds,
         samples,
         flag: Some(flag),
     };
-    eprintln!(
-        "recording {uri} to {} (Ctrl-C stops and flushes)",
-        out.display()
-    );
+    match &part {
+        Some(part) => eprintln!(
+            "recording {uri} to {} (Ctrl-C stops and flushes; it replaces {} when the take holds a sample)",
+            part.display(),
+            out.display()
+        ),
+        None => eprintln!(
+            "recording {uri} to {} (Ctrl-C stops and flushes)",
+            out.display()
+        ),
+    }
     let sum = recorder::record(&mut source, setup.as_ref(), file, &stop, &meta, |event| {
         if !event.starts_with("Connected") && !event.starts_with("Finished") {
             eprintln!("event: {event}");
         }
     })
-    .map_err(|e| format!("{}: {e}", out.display()))?;
+    .map_err(|e| format!("{}: {e}", written.display()))?;
     let c = source.counters.snapshot();
     eprintln!(
         "wrote {} samples to {} (stopped by {}); source: {} packets, {} malformed, {} unknown items, {} dropped by overflow, {} reconnects, {} lost in transit, {} from senders not allowed",
@@ -85,11 +102,25 @@ pub(crate) fn run_record(
     }
     if sum.samples == 0 {
         // A header without a sample is not a take: say so, and do not leave it behind.
-        let _ = std::fs::remove_file(out);
+        let _ = std::fs::remove_file(written);
         return Err(format!(
-            "{uri} delivered no sample (stopped by {}); nothing was written",
-            sum.stopped_by
+            "{uri} delivered no sample (stopped by {}); nothing was written{}",
+            sum.stopped_by,
+            if replacing {
+                format!(" and {} is as it was", out.display())
+            } else {
+                String::new()
+            }
         ));
+    }
+    if let Some(part) = &part {
+        std::fs::rename(part, out).map_err(|e| {
+            format!(
+                "the take is in {}, but it could not replace {}: {e}",
+                part.display(),
+                out.display()
+            )
+        })?;
     }
     Ok(())
 }
