@@ -13,8 +13,8 @@
 //! ```
 //!
 //! The layers, lowest first; each imports only those before it (tests aside): `linalg`, `skeleton` → `pwd`,
-//! `motion`, `metrics` → `sim`, `recording` → `assemble` → `solve`, `ik` → `rig` → `animal` → `device` →
-//! `pipeline` → `bevy`. `docs/architecture.md` draws them.
+//! `motion`, `metrics` → `sim`, `recording` → `assemble` → `solve`, `ik`, `calibrate` → `rig` → `animal` →
+//! `device` → `pipeline` → `bevy`. `docs/architecture.md` draws them.
 //!
 //! The Bevy layer ([`crate::bevy`], feature `bevy`) wraps it as `WipMocapPlugin`: sources as a resource,
 //! subjects as entities, inference on worker threads, poses as components. The smallest app that moves:
@@ -53,6 +53,7 @@
 //! - [`animal`]: quadruped layouts, foot contacts and locking, gait cycles, procedural gaits, and quadruped
 //!   retargeting ([`animal::retarget`]).
 //! - [`pipeline`]: the offline pipelines behind `wip-mocap eval`, `drive` and `bench`.
+//! - [`calibrate`]: setup from the ranges themselves: the anchors' self-survey.
 //! - [`device`]: UWB sources (CDP over UDP, NLink and text over serial, replays, the simulator), the
 //!   capture setup (which device sits where), and the recorder.
 //!
@@ -76,6 +77,7 @@ pub mod animal;
 pub mod assemble;
 #[cfg(feature = "bevy")]
 pub mod bevy;
+pub mod calibrate;
 pub mod device;
 pub mod ik;
 pub mod linalg;

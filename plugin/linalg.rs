@@ -1,4 +1,5 @@
-//! Small dense linear algebra the solvers need: a symmetric eigensolver and rigid point-set alignment.
+//! Small dense linear algebra the solvers need: a symmetric eigensolver, a symmetric positive-definite
+//! solve and rigid point-set alignment.
 //!
 //! Matrices here are tiny (a PWD over 6–30 nodes), so cyclic Jacobi is both simple and accurate.
 
@@ -195,6 +196,42 @@ pub fn fit_proper(
     Some(fit)
 }
 
+/// Solves `a x = b` for a symmetric positive-definite `n × n` matrix `a` (row-major) by Cholesky
+/// factorisation. `None` when `a` is not positive definite (or not finite).
+pub fn solve_spd(a: &[f64], b: &[f64], n: usize) -> Option<Vec<f64>> {
+    assert!(
+        a.len() == n * n && b.len() == n,
+        "solve_spd: sizes do not match n = {n}"
+    );
+    let mut l = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..=i {
+            let dot: f64 = (0..j).map(|k| l[i * n + k] * l[j * n + k]).sum();
+            if i == j {
+                let d = a[i * n + i] - dot;
+                if !(d > 0.0 && d.is_finite()) {
+                    return None;
+                }
+                l[i * n + i] = d.sqrt();
+            } else {
+                l[i * n + j] = (a[i * n + j] - dot) / l[j * n + j];
+            }
+        }
+    }
+    // L y = b, then Lᵀ x = y.
+    let mut y = vec![0.0; n];
+    for i in 0..n {
+        let dot: f64 = (0..i).map(|k| l[i * n + k] * y[k]).sum();
+        y[i] = (b[i] - dot) / l[i * n + i];
+    }
+    let mut x = vec![0.0; n];
+    for i in (0..n).rev() {
+        let dot: f64 = (i + 1..n).map(|k| l[k * n + i] * x[k]).sum();
+        x[i] = (y[i] - dot) / l[i * n + i];
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
 /// Slerp along the shorter arc: `b` and `-b` are the same rotation, so `b` is flipped into `a`'s hemisphere
 /// first (keyframes and averaged cycles may store either sign).
 pub fn slerp_short(a: glam::DQuat, b: glam::DQuat, t: f64) -> glam::DQuat {
@@ -208,6 +245,21 @@ pub fn slerp_short(a: glam::DQuat, b: glam::DQuat, t: f64) -> glam::DQuat {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn solve_spd_solves_and_refuses_what_is_not_positive_definite() {
+        let a = [4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 2.0];
+        let x = [1.0, -2.0, 0.5];
+        let b: Vec<f64> = (0..3)
+            .map(|i| (0..3).map(|j| a[i * 3 + j] * x[j]).sum())
+            .collect();
+        let got = solve_spd(&a, &b, 3).unwrap();
+        for (g, w) in got.iter().zip(x) {
+            assert!((g - w).abs() < 1e-12);
+        }
+        assert_eq!(solve_spd(&[1.0, 2.0, 2.0, 1.0], &[1.0, 1.0], 2), None);
+        assert_eq!(solve_spd(&[f64::NAN], &[1.0], 1), None);
+    }
 
     #[test]
     fn eigen_of_a_known_matrix() {

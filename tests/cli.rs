@@ -576,6 +576,23 @@ fn record_from_the_simulator_and_from_a_replay_with_limits() {
         stderr(&o)
     );
     assert!(!d.exists());
+    // --force with a source that delivers nothing keeps the take it would have replaced.
+    let kept = std::fs::read(&c).unwrap();
+    let o = run(&[
+        "record",
+        "--source",
+        &format!("replay://{}?speed=max", empty.display()),
+        "--out",
+        c.to_str().unwrap(),
+        "--force",
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("is as it was"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(std::fs::read(&c).unwrap(), kept);
+    assert!(!dir.path().join("c.csv.part").exists());
 
     let rig = dir.path().join("rig.toml");
     let bad_rig = include_str!("../assets/config/setup.example.toml")
@@ -969,4 +986,134 @@ fn eval_takes_any_anchor_triangle_and_a_wide_area_that_keeps_the_clips_path() {
         let (ok, err, _) = eval(&bad);
         assert!(!ok && err.contains(why), "{bad:?}: {err}");
     }
+}
+
+#[test]
+fn survey_and_assign_fill_in_a_setup_from_the_simulator_and_keep_the_rest() {
+    let dir = tempfile::tempdir().unwrap();
+    let setup = dir.path().join("studio.toml");
+    let original = "# my studio\n[anchors]\nanchor_o = { id = \"anchor_o\" }   # by the door\nanchor_x = { id = \"anchor_x\" }\nanchor_z = { id = \"anchor_z\" }\n\n[[subject]]\nname = \"performer\"\nlayout = \"feet\"\n";
+    std::fs::write(&setup, original).unwrap();
+    let s = setup.to_str().unwrap();
+
+    // Assignment needs the anchors' positions first, and says so.
+    let o = run(&["assign", "--source", "sim://demo?speed=5", "--out", s]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("anchor `anchor_o` needs `position = [x, y, z]`"),
+        "{}",
+        stderr(&o)
+    );
+
+    // Survey: the simulator's anchors range each other; positions written, the comments kept.
+    let o = run(&[
+        "survey",
+        "--source",
+        "sim://demo?anchor_ranges=1&speed=5",
+        "--out",
+        s,
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&setup).unwrap();
+    assert!(
+        text.contains("# my studio") && text.contains("# by the door"),
+        "{text}"
+    );
+    let doc: toml::Table = text.parse().unwrap();
+    let position = |name: &str| -> Vec<f64> {
+        doc["anchors"][name]["position"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_float().unwrap())
+            .collect()
+    };
+    assert_eq!(position("anchor_o"), [0.0, 0.0, 0.0]);
+    let (x, z) = (position("anchor_x"), position("anchor_z"));
+    assert!(
+        (x[0] - 3.0).abs() < 0.05 && x[1] == 0.0 && x[2] == 0.0,
+        "{x:?}"
+    );
+    assert!(
+        z[0].abs() < 0.05 && z[1] == 0.0 && (z[2] - 3.0).abs() < 0.05,
+        "{z:?}"
+    );
+    // Without anchor–anchor ranges there is nothing to survey, and the file stays as it was.
+    let o = run(&[
+        "survey",
+        "--source",
+        "sim://demo?speed=5",
+        "--out",
+        s,
+        "--seconds",
+        "2",
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("anchors `anchor_o` and `anchor_x`: 0 range samples"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(std::fs::read_to_string(&setup).unwrap(), text);
+
+    // Assignment: the built-in walk's tags. Less sure than asked, the file is left alone.
+    let o = run(&[
+        "assign",
+        "--source",
+        "sim://demo?speed=5",
+        "--out",
+        s,
+        "--min-confidence",
+        "1",
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("below --min-confidence 1"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(std::fs::read_to_string(&setup).unwrap(), text);
+    // Taken as it is, the assignment is right and the subject's sites are written.
+    let o = run(&[
+        "assign",
+        "--source",
+        "sim://demo?speed=5",
+        "--out",
+        s,
+        "--min-confidence",
+        "0",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let setup_now = wip_mocap::device::setup::CaptureSetup::read(
+        &setup,
+        &wip_mocap::skeleton::LayoutRegistry::default(),
+    )
+    .unwrap();
+    assert_eq!(
+        setup_now.subjects[0].site_ids,
+        ["pelvis", "head", "l_wrist", "r_wrist", "l_foot", "r_foot"]
+    );
+
+    // The measurements behind the README's figures run and say what they measured.
+    let o = run(&[
+        "survey",
+        "--simulate",
+        "--trials",
+        "5",
+        "--extra-anchor",
+        "3,2,3",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("5 simulated takes of 10 s, paper noise, 4 anchors")
+            && out.contains("anchor_3"),
+        "{out}"
+    );
+    let o = run(&["assign", "--simulate"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stdout)
+            .contains("1 takes of 10 s (paper noise, seed 0): 1 right")
+    );
 }

@@ -39,7 +39,7 @@ pub enum SourceSpec {
         /// Pacing.
         pace: Pace,
     },
-    /// `sim://MOTION.bvh|demo[?noise=paper&seed=0&layout=feet&spacing=3&speed=1]`.
+    /// `sim://MOTION.bvh|demo[?noise=paper&seed=0&layout=feet&spacing=3&speed=1&anchor_ranges=0]`.
     Sim {
         /// The motion, or `None` for the built-in demo walk.
         motion: Option<PathBuf>,
@@ -53,6 +53,9 @@ pub enum SourceSpec {
         spacing: f64,
         /// Pacing.
         pace: Pace,
+        /// Whether the anchors also range each other, as anchors that can survey themselves do
+        /// (`anchor_ranges=1`; [`crate::sim::simulate_anchor_ranges`]).
+        anchor_ranges: bool,
     },
 }
 
@@ -171,7 +174,27 @@ impl SourceSpec {
                 })
             }
             "sim" => {
-                let q = query(uri, q, &["noise", "seed", "layout", "spacing", "speed"])?;
+                let q = query(
+                    uri,
+                    q,
+                    &[
+                        "noise",
+                        "seed",
+                        "layout",
+                        "spacing",
+                        "speed",
+                        "anchor_ranges",
+                    ],
+                )?;
+                let anchor_ranges = match q.get("anchor_ranges").map(String::as_str) {
+                    None | Some("0") => false,
+                    Some("1") => true,
+                    Some(other) => {
+                        return Err(format!(
+                            "{uri}: anchor_ranges must be 0 or 1, got `{other}`"
+                        ));
+                    }
+                };
                 let noise = NoiseModel::parse(q.get("noise").map_or("paper", String::as_str))
                     .map_err(|e| format!("{uri}: {e}"))?;
                 let seed = q
@@ -194,6 +217,7 @@ impl SourceSpec {
                     layout: q.get("layout").cloned().unwrap_or_else(|| "feet".into()),
                     spacing,
                     pace: pace(uri, &q)?,
+                    anchor_ranges,
                 })
             }
             other => Err(format!(
@@ -267,6 +291,7 @@ pub fn open_source(uri: &str, capacity: usize) -> Result<SourceHandle, String> {
             layout,
             spacing,
             pace,
+            anchor_ranges,
         } => {
             let layouts = LayoutRegistry::default();
             let layout = layouts
@@ -285,7 +310,14 @@ pub fn open_source(uri: &str, capacity: usize) -> Result<SourceHandle, String> {
                 noise,
                 seed,
             };
-            Ok(sim_source::spawn(uri, clip, cfg, pace, capacity))
+            Ok(sim_source::spawn(
+                uri,
+                clip,
+                cfg,
+                sim_source::SimExtras { anchor_ranges },
+                pace,
+                capacity,
+            ))
         }
     }
 }
@@ -344,6 +376,14 @@ mod tests {
             SourceSpec::Sim {
                 motion: None,
                 seed: 3,
+                anchor_ranges: false,
+                ..
+            }
+        ));
+        assert!(matches!(
+            SourceSpec::parse("sim://demo?anchor_ranges=1").unwrap(),
+            SourceSpec::Sim {
+                anchor_ranges: true,
                 ..
             }
         ));
@@ -354,6 +394,10 @@ mod tests {
             ("nlink://", "no device path"),
             ("replay://x.csv?speed=-1", "positive number"),
             ("sim://demo?noise=loud", "unknown noise model"),
+            (
+                "sim://demo?anchor_ranges=yes",
+                "anchor_ranges must be 0 or 1",
+            ),
             ("/dev/ttyUSB0", "not a source URI"),
         ] {
             let e = SourceSpec::parse(bad).unwrap_err();

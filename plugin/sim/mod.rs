@@ -1,7 +1,8 @@
 //! UWB simulator: joint trajectories in, timestamped pairwise ranges out.
 //!
 //! Nodes are the layout's sites (in layout order) followed by the anchors. Every pair of sites and
-//! every site–anchor pair is ranged; anchor–anchor distances are fixed by the rig and never simulated.
+//! every site–anchor pair is ranged. Anchor–anchor distances are fixed by the rig and not part of a body's
+//! ranges; [`simulate_anchor_ranges`] simulates them on their own, for the anchors' self-survey.
 //!
 //! Noise models ([`NoiseModel`]), all deterministic for a seed:
 //! - `clean`: exact distances, one sample per pair at every frame time.
@@ -307,6 +308,94 @@ pub fn simulate(clip: &Clip, cfg: &SimConfig) -> Vec<RangeSample> {
             out.sort_by(|x, y| x.t.total_cmp(&y.t));
         }
     }
+    out
+}
+
+/// Simulates the anchors ranging each other for `duration_s` seconds: every anchor pair, under the same noise
+/// model as the body's ranges (clean and paper: one sample per pair at each of `frame_rate_hz` frames; realistic:
+/// its per-pair offsets, line-of-sight σ, gross outliers, dropouts, TDMA rate and latency, with no body in the
+/// way). Node indices are `first_node` + the anchor's index (the sites come first in a body's node table).
+/// Each pair's noise has a stream of its own, apart from the body's pairs'.
+pub fn simulate_anchor_ranges(
+    anchors: &Anchors,
+    noise: &NoiseModel,
+    seed: u64,
+    duration_s: f64,
+    frame_rate_hz: f64,
+    first_node: u16,
+) -> Vec<RangeSample> {
+    let n = anchors.len();
+    let pairs: Vec<(usize, usize)> = (0..n)
+        .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
+        .collect();
+    let node = |a: usize| first_node + a as u16;
+    let true_d = |i: usize, j: usize| (anchors.positions[i] - anchors.positions[j]).length();
+    let mut out = Vec::new();
+    match noise {
+        NoiseModel::Clean | NoiseModel::Paper { .. } => {
+            let (sigma, window) = match *noise {
+                NoiseModel::Paper { sigma, window } => (sigma, window.max(1)),
+                _ => (0.0, 1),
+            };
+            let frames = (duration_s * frame_rate_hz).floor() as usize + 1;
+            for (k, &(i, j)) in pairs.iter().enumerate() {
+                let mut rng = Rng::stream(seed, 9000 + k as u64);
+                let raw: Vec<f64> = (0..frames + window).map(|_| rng.normal() * sigma).collect();
+                for f in 0..frames {
+                    // The paper's centred mean over `window` draws.
+                    let e = raw[f..f + window].iter().sum::<f64>() / window as f64;
+                    out.push(RangeSample {
+                        t: f as f64 / frame_rate_hz,
+                        node_a: node(i),
+                        node_b: node(j),
+                        distance_m: (true_d(i, j) + e).max(0.0),
+                        quality: 1.0,
+                    });
+                }
+            }
+        }
+        NoiseModel::Realistic(p) => {
+            let cycle = 1.0 / p.rate_hz;
+            let slot = cycle / pairs.len().max(1) as f64;
+            let cycles = (duration_s / cycle).floor() as usize + 1;
+            for (k, &(i, j)) in pairs.iter().enumerate() {
+                let mut rng = Rng::stream(seed, 9000 + k as u64);
+                let offset = (rng.normal() * p.offset_sigma)
+                    .clamp(-2.0 * p.offset_sigma, 2.0 * p.offset_sigma);
+                let mut in_burst = false;
+                for c in 0..cycles {
+                    let t_meas =
+                        (c as f64 * cycle + k as f64 * slot + rng.normal() * p.slot_jitter_s)
+                            .max(0.0);
+                    if t_meas > duration_s {
+                        continue;
+                    }
+                    in_burst = if in_burst {
+                        !rng.chance(p.burst_leave_prob)
+                    } else {
+                        rng.chance(p.burst_enter_prob)
+                    };
+                    let lost = in_burst | rng.chance(p.dropout_prob);
+                    let mut err = offset + rng.normal() * p.sigma_clear;
+                    if rng.chance(p.outlier_prob) {
+                        err += rng.range(0.3, 3.0);
+                    }
+                    let quality = (1.0 + rng.normal() * 0.05).clamp(0.0, 1.0) as f32;
+                    let t = t_meas + p.latency_s + rng.uniform() * p.latency_jitter_s;
+                    if !lost {
+                        out.push(RangeSample {
+                            t,
+                            node_a: node(i),
+                            node_b: node(j),
+                            distance_m: (true_d(i, j) + err).max(0.0),
+                            quality,
+                        });
+                    }
+                }
+            }
+        }
+    }
+    out.sort_by(|x, y| x.t.total_cmp(&y.t));
     out
 }
 

@@ -59,18 +59,9 @@ impl AnimalArgs {
     }
 }
 
+/// Where the simulated anchors stand.
 #[derive(Args, Clone)]
-pub(crate) struct SetupArgs {
-    /// Sensor layout: feet or knees (humans), or `quadruped` with optional `+pelvis`, `+tail`, `+knees`
-    /// (animals: found on the motion's own skeleton; WiP-SI measures the six sites of plain `quadruped`).
-    #[arg(long, default_value = "feet")]
-    pub(crate) layout: String,
-    /// Noise model: clean, paper or realistic.
-    #[arg(long, default_value = "paper")]
-    pub(crate) noise: String,
-    /// Seed of the noise.
-    #[arg(long, default_value_t = 0)]
-    pub(crate) seed: u64,
+pub(crate) struct AnchorArgs {
     /// Anchor spacing in metres (anchors at the origin, +X and +Z).
     #[arg(long, default_value_t = 3.0)]
     pub(crate) anchor_spacing: f64,
@@ -83,6 +74,45 @@ pub(crate) struct SetupArgs {
     /// what observes a site's height.
     #[arg(long = "extra-anchor", value_name = "X,Y,Z")]
     pub(crate) extra_anchors: Vec<String>,
+}
+
+impl AnchorArgs {
+    /// The anchors these flags describe (the extra ones named `anchor_3`, `anchor_4`, …).
+    pub(crate) fn anchors(&self) -> Result<Anchors, String> {
+        if !(self.anchor_spacing > 0.2 && self.anchor_spacing.is_finite()) {
+            return Err(format!(
+                "--anchor-spacing must be more than 0.2 m, got {}",
+                self.anchor_spacing
+            ));
+        }
+        let mut anchors = match &self.anchors {
+            None => Anchors::square(self.anchor_spacing),
+            Some(text) => parse_anchor_triangle(text)?,
+        };
+        for (k, text) in self.extra_anchors.iter().enumerate() {
+            let [x, y, z] = three_numbers(text, "--extra-anchor", "X,Y,Z")?;
+            anchors = anchors
+                .with_extra(format!("anchor_{}", k + 3), glam::DVec3::new(x, y, z))
+                .map_err(|e| format!("--extra-anchor `{text}`: {e}"))?;
+        }
+        Ok(anchors)
+    }
+}
+
+#[derive(Args, Clone)]
+pub(crate) struct SetupArgs {
+    /// Sensor layout: feet or knees (humans), or `quadruped` with optional `+pelvis`, `+tail`, `+knees`
+    /// (animals: found on the motion's own skeleton; WiP-SI measures the six sites of plain `quadruped`).
+    #[arg(long, default_value = "feet")]
+    pub(crate) layout: String,
+    /// Noise model: clean, paper or realistic.
+    #[arg(long, default_value = "paper")]
+    pub(crate) noise: String,
+    /// Seed of the noise.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) seed: u64,
+    #[command(flatten)]
+    pub(crate) anchors: AnchorArgs,
     /// `standard`: each clip's mean pelvis over the anchors' centroid; `wide`: its first pelvis there, the
     /// rest of its path as recorded (a roaming take leaves the anchors behind).
     #[arg(long, default_value = "standard")]
@@ -100,11 +130,12 @@ pub(crate) struct RuntimeArgs {
     /// pose against the frame it shows).
     #[arg(long, default_value = "1,3")]
     pub(crate) smoothing: String,
-    /// Measured-site fusion: `adaptive` (the default), `adaptive:FLOOR_M`, a fixed model site
-    /// uncertainty in metres (e.g. 0.025), or off. Each pose's sensor sites are pulled towards where the
-    /// ranges put them (`--fusion-measure`), weighed against the model's uncertainty: adaptive estimates
-    /// it from how far the model's sites have lately been from the measurements (over 1 s, never below
-    /// FLOOR_M, 0.025 by default).
+    /// Measured-site fusion: `adaptive`, `adaptive:FLOOR_M`, a fixed model site uncertainty in metres
+    /// (e.g. 0.025), any of them followed by `+model`, or off; `adaptive` by default. Each pose's
+    /// sensor sites are pulled towards where the ranges put them (`--fusion-measure`), weighed against
+    /// the model's uncertainty: adaptive estimates it from how far the model's sites have lately been
+    /// from the measurements (over 1 s, never below FLOOR_M, 0.025 by default); `+model` raises it to
+    /// the model's own σ for each site and frame, for a model with a `sigma` output.
     #[arg(long)]
     pub(crate) site_fusion: Option<String>,
     /// Where site fusion's measurements come from: `track` (the site tracker, with `--tracker`'s
@@ -157,22 +188,7 @@ pub(crate) fn parse_split(s: &str) -> Result<f64, String> {
 
 pub(crate) fn setup(s: &SetupArgs) -> Result<EvalConfig, String> {
     let layout = LayoutRegistry::default().get(&s.layout)?.clone();
-    if !(s.anchor_spacing > 0.2 && s.anchor_spacing.is_finite()) {
-        return Err(format!(
-            "--anchor-spacing must be more than 0.2 m, got {}",
-            s.anchor_spacing
-        ));
-    }
-    let mut anchors = match &s.anchors {
-        None => Anchors::square(s.anchor_spacing),
-        Some(text) => parse_anchor_triangle(text)?,
-    };
-    for (k, text) in s.extra_anchors.iter().enumerate() {
-        let [x, y, z] = three_numbers(text, "--extra-anchor", "X,Y,Z")?;
-        anchors = anchors
-            .with_extra(format!("anchor_{}", k + 3), glam::DVec3::new(x, y, z))
-            .map_err(|e| format!("--extra-anchor `{text}`: {e}"))?;
-    }
+    let anchors = s.anchors.anchors()?;
     Ok(EvalConfig {
         layout,
         anchors,
@@ -183,7 +199,6 @@ pub(crate) fn setup(s: &SetupArgs) -> Result<EvalConfig, String> {
     })
 }
 
-/// `--anchors X,ZX,ZZ`: a floor triangle with every side at least 0.2 m.
 /// `A,B,C` as three numbers (metres), or an error that names `flag` and the expected `shape`.
 fn three_numbers(text: &str, flag: &str, shape: &str) -> Result<[f64; 3], String> {
     let v: Vec<f64> = text
@@ -199,6 +214,7 @@ fn three_numbers(text: &str, flag: &str, shape: &str) -> Result<[f64; 3], String
     })
 }
 
+/// `--anchors X,ZX,ZZ`: a floor triangle with every side at least 0.2 m.
 fn parse_anchor_triangle(text: &str) -> Result<Anchors, String> {
     let [x, zx, zz] = three_numbers(text, "--anchors", "X,ZX,ZZ")?;
     if !(x.is_finite() && zx.is_finite() && zz.is_finite()) {

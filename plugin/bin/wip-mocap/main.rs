@@ -7,11 +7,14 @@
 //! - `record`: any source URI to a recording; `devices`: what UWB hardware answers.
 //! - `rigs`: writes the project's own glTF rigs (humanoid, camel, donkey).
 //! - `drive`: motion → simulated UWB → solver → retargeting + IK on a glTF rig → an animated `.glb`.
+//! - `survey`: the anchors' positions from their ranges to each other, into a capture setup.
+//! - `assign`: which tag sits on which body site, from a few seconds of movement, into a capture setup.
 //! - `bench`: WiP runtime latency and throughput per backend (median, p99, batched subject-frames/s).
 //!
 //! Without `--motion`, `eval` and `simulate` use the built-in demo walk, so the tool works with no set-up.
 
 mod args;
+mod assign;
 mod bench;
 mod dataset;
 mod devices;
@@ -19,7 +22,9 @@ mod drive;
 mod eval;
 mod record;
 mod rigs;
+mod setup_edit;
 mod simulate;
+mod survey;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -27,6 +32,7 @@ use std::process::ExitCode;
 use wip_mocap::motion::demo::demo_bvh;
 
 use crate::args::ConversionArgs;
+use crate::assign::{AssignArgs, run_assign};
 use crate::bench::{BenchArgs, run_bench};
 use crate::dataset::run_dataset;
 use crate::devices::run_devices;
@@ -35,6 +41,7 @@ use crate::eval::{EvalArgs, run_eval};
 use crate::record::run_record;
 use crate::rigs::run_rigs;
 use crate::simulate::{SimulateArgs, run_simulate};
+use crate::survey::{SurveyArgs, run_survey};
 
 #[derive(Parser)]
 #[command(
@@ -91,6 +98,12 @@ enum Command {
     /// Drive a humanoid glTF rig with a motion: simulated UWB → solver → retargeting with limb IK; writes
     /// the rig with the result as a glTF animation and a report.
     Drive(DriveArgs),
+    /// Survey the anchors from the ranges they measure to each other and write their positions into a
+    /// capture setup (or, with `--simulate`, measure how well that works).
+    Survey(SurveyArgs),
+    /// Decide which tag sits on which body site from a few seconds of movement and write it into a
+    /// capture setup (or, with `--simulate`, measure how often that is right).
+    Assign(AssignArgs),
     /// Write the project's own skinned glTF rigs (humanoid, camel, donkey) as .glb files.
     Rigs {
         /// Output directory.
@@ -155,6 +168,8 @@ fn main() -> ExitCode {
         Command::Devices { listen } => run_devices(listen),
         Command::Bench(a) => run_bench(a),
         Command::Rigs { out } => run_rigs(&out),
+        Command::Survey(a) => run_survey(a),
+        Command::Assign(a) => run_assign(a),
         Command::Drive(a) => run_drive(a),
         Command::Demo { out, seconds } => {
             if !(seconds > 0.0 && seconds.is_finite()) {

@@ -1,0 +1,282 @@
+//! `wip-mocap assign`: which tag sits on which body site, from a few seconds of ordinary movement, written
+//! into a capture setup; or, with `--simulate`, how often that is right on motion capture.
+
+use crate::args::{ConversionArgs, SetupArgs, bar, clip_options, demo_clip, setup};
+use crate::setup_edit::{Check, SetupDoc, anchors_with_ids};
+use clap::Args;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use wip_mocap::calibrate::assign::{Assignment, TagAssigner};
+use wip_mocap::device::{self, SourceMessage, SourceStatus};
+use wip_mocap::motion::dataset::find_bvh_files;
+use wip_mocap::motion::load_clip;
+use wip_mocap::pipeline::calibrate::evaluate_assignment;
+use wip_mocap::skeleton::LayoutRegistry;
+
+/// Flags of `wip-mocap assign`.
+#[derive(Args)]
+pub(crate) struct AssignArgs {
+    /// Source URI of the subject's tags ranging the anchors.
+    #[arg(
+        long,
+        required_unless_present = "simulate",
+        conflicts_with = "simulate"
+    )]
+    source: Option<String>,
+    /// The capture setup: its anchors (positions measured, or surveyed with `wip-mocap survey`) and the
+    /// `[[subject]]` whose `sites` this fills in; the rest of the file is kept as written.
+    #[arg(
+        long,
+        required_unless_present = "simulate",
+        conflicts_with = "simulate"
+    )]
+    out: Option<PathBuf>,
+    /// The subject's `name` in the setup (the first `[[subject]]` when absent).
+    #[arg(long)]
+    subject: Option<String>,
+    /// Seconds of movement to decide from (walk a few steps: that is what tells left from right).
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// Print the assignment without writing `--out`.
+    #[arg(long)]
+    dry_run: bool,
+    /// An assignment less sure than this is not written (it is printed, with what to do).
+    #[arg(long, default_value_t = 0.9)]
+    min_confidence: f64,
+    /// Instead of a source, simulate every take under `--motion` with shuffled tag ids and report how
+    /// often the assignment is right, and how sure the wrong ones were.
+    #[arg(long)]
+    simulate: bool,
+    /// With `--simulate`: a BVH file or a directory of them; the built-in demo walk when absent.
+    #[arg(long)]
+    motion: Option<PathBuf>,
+    #[command(flatten)]
+    setup: SetupArgs,
+    #[command(flatten)]
+    conv: ConversionArgs,
+}
+
+/// Seconds the raised-hand prompt reads.
+const PROMPT_S: f64 = 3.0;
+
+/// Less than this between the wrists' heights, metres, and no hand was raised.
+const RAISED_MIN_M: f64 = 0.2;
+
+/// How far the raised hand must stand above the other for a confidence of 1, metres.
+const RAISED_MARGIN_M: f64 = 0.4;
+
+/// Feeds `assigner` with `seconds` of the source's samples (by their time stamps), or until it ends or
+/// falls silent.
+fn collect(source: &device::SourceHandle, seconds: f64, assigner: &mut TagAssigner) {
+    let started = Instant::now();
+    let limit = Duration::from_secs_f64(seconds) + Duration::from_secs(10);
+    let mut first_t = None;
+    while started.elapsed() < limit {
+        match source.rx.recv_timeout(Duration::from_millis(100)) {
+            Ok(SourceMessage::Sample(s)) => {
+                let t0 = *first_t.get_or_insert(s.t);
+                if s.t - t0 > seconds {
+                    break;
+                }
+                assigner.add(s.t, &s.a, &s.b, s.distance_m);
+            }
+            Ok(SourceMessage::Status(SourceStatus::Finished)) => break,
+            Ok(SourceMessage::Status(status)) => eprintln!("event: {status:?}"),
+            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
+            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
+        }
+    }
+}
+
+pub(crate) fn run_assign(a: AssignArgs) -> Result<(), String> {
+    if !(a.seconds > 0.0 && a.seconds.is_finite()) {
+        return Err(format!("--seconds must be positive, got {}", a.seconds));
+    }
+    if !(0.0..=1.0).contains(&a.min_confidence) {
+        return Err(format!(
+            "--min-confidence must be within 0..1, got {}",
+            a.min_confidence
+        ));
+    }
+    if a.simulate {
+        return run_simulated(&a);
+    }
+    let (Some(uri), Some(out)) = (a.source.as_deref(), a.out.as_deref()) else {
+        return Err("assign needs --source and --out (or --simulate)".into());
+    };
+    let mut doc = SetupDoc::read(out)?;
+    let (anchors, anchor_ids) = anchors_with_ids(&doc)?;
+    let subjects = doc
+        .doc
+        .get_mut("subject")
+        .and_then(|s| s.as_array_of_tables_mut())
+        .ok_or_else(|| {
+            format!(
+                "{}: no [[subject]]; add one with its name and layout, and run assign again",
+                out.display()
+            )
+        })?;
+    let index = match &a.subject {
+        None => 0,
+        Some(name) => subjects
+            .iter()
+            .position(|s| s.get("name").and_then(|n| n.as_str()) == Some(name.as_str()))
+            .ok_or_else(|| format!("{}: no [[subject]] named `{name}`", out.display()))?,
+    };
+    let subject = subjects
+        .get_mut(index)
+        .ok_or_else(|| format!("{}: no [[subject]]", out.display()))?;
+    let layout_name = subject
+        .get("layout")
+        .and_then(|l| l.as_str())
+        .unwrap_or("feet")
+        .to_string();
+    let layout = LayoutRegistry::default().get(&layout_name)?.clone();
+
+    let source = device::open_source(uri, device::DEFAULT_CAPACITY)?;
+    eprintln!(
+        "move naturally and walk a few steps forwards: reading {} s of {uri}",
+        a.seconds
+    );
+    let mut assigner = TagAssigner::new(anchors.clone(), anchor_ids.clone());
+    collect(&source, a.seconds, &mut assigner);
+    let mut result = assigner
+        .assign(&layout)
+        .map_err(|e| format!("{uri}: {e}"))?;
+    print_assignment(&result);
+    // Only the sides in doubt: a raised right hand settles them.
+    let doubtful: Vec<&str> = result
+        .decisions
+        .iter()
+        .filter(|d| d.confidence < a.min_confidence)
+        .map(|d| d.what.as_str())
+        .collect();
+    if doubtful.len() == 1 && doubtful[0].starts_with("left and right") {
+        eprintln!(
+            "left and right are in doubt: raise your right hand above your head and hold it there for {PROMPT_S} s, now"
+        );
+        let mut raised = TagAssigner::new(anchors, anchor_ids);
+        collect(&source, PROMPT_S, &mut raised);
+        let wrists = [result.tag_of("l_wrist"), result.tag_of("r_wrist")];
+        if let [Some(l), Some(r)] = wrists
+            && let Some((tag, margin)) = raised.raised_tag(&[l, r])
+        {
+            if margin < RAISED_MIN_M {
+                eprintln!(
+                    "no hand was raised (the wrists' tags stood {margin:.2} m apart in height)"
+                );
+            } else {
+                // A hand above the head stands half a metre over the other.
+                let confidence = (margin / RAISED_MARGIN_M).clamp(0.0, 1.0);
+                eprintln!("the raised hand's tag is {tag}, {margin:.2} m above the other");
+                result = result.with_right_wrist(&tag, confidence)?;
+                print_assignment(&result);
+            }
+        }
+    }
+    if result.confidence < a.min_confidence {
+        return Err(format!(
+            "the assignment's confidence {:.2} is below --min-confidence {}: {} was left as it was; walk a few steps forwards in a straight line and run it again",
+            result.confidence,
+            a.min_confidence,
+            out.display()
+        ));
+    }
+    if a.dry_run {
+        return Ok(());
+    }
+    let mut sites = toml_edit::InlineTable::new();
+    for s in &result.sites {
+        sites.insert(&s.site, s.tag.as_str().into());
+    }
+    subject["sites"] = toml_edit::value(sites);
+    doc.save("assigned", Check::Setup)?;
+    eprintln!("wrote the subject's sites to {}", out.display());
+    Ok(())
+}
+
+fn print_assignment(a: &Assignment) {
+    println!("site       tag");
+    for s in &a.sites {
+        println!("{:<10} {}", s.site, s.tag);
+    }
+    for d in &a.decisions {
+        println!("  {:.2}  {}", d.confidence, d.what);
+    }
+    println!(
+        "confidence {:.2} from {} moments of {} s, {} of them walking",
+        a.confidence,
+        a.bins,
+        wip_mocap::calibrate::assign::BIN_S,
+        a.walking_bins
+    );
+}
+
+/// `--simulate`: every take under `--motion` (or the demo walk), its tags shuffled.
+fn run_simulated(a: &AssignArgs) -> Result<(), String> {
+    let opts = clip_options(&a.conv)?;
+    let cfg = setup(&a.setup)?;
+    let clips: Vec<(String, Result<wip_mocap::motion::Clip, String>)> = match &a.motion {
+        None => vec![("demo walk".into(), Ok(demo_clip(&opts)))],
+        Some(path) => find_bvh_files(path)
+            .map_err(|e| e.to_string())?
+            .into_iter()
+            .map(|f| {
+                let clip = load_clip(&f, &opts).map_err(|e| e.to_string());
+                (f.display().to_string(), clip)
+            })
+            .collect(),
+    };
+    let (mut right, mut right_sure, mut wrong, mut wrong_sure, mut none) = (0, 0, 0, 0, 0);
+    let mut notes = Vec::new();
+    let pb = bar(clips.len(), "takes");
+    for (k, (name, clip)) in clips.iter().enumerate() {
+        pb.inc(1);
+        let clip = match clip {
+            Ok(c) => c,
+            Err(e) => {
+                pb.suspend(|| eprintln!("warning: skipping {e}"));
+                continue;
+            }
+        };
+        let mut c = cfg.clone();
+        c.seed = cfg.seed.wrapping_add(k as u64);
+        let o = evaluate_assignment(clip, &c, a.seconds, c.seed);
+        let sure = o.confidence >= a.min_confidence;
+        match o.right {
+            Some(true) => {
+                right += 1;
+                right_sure += usize::from(sure);
+            }
+            Some(false) => {
+                wrong += 1;
+                wrong_sure += usize::from(sure);
+                notes.push(format!(
+                    "wrong, confidence {:.2}, walking {:.0} %: {name}: {}",
+                    o.confidence,
+                    o.walking_share * 100.0,
+                    o.note
+                ));
+            }
+            None => {
+                none += 1;
+                notes.push(format!("not assigned: {name}: {}", o.note));
+            }
+        }
+    }
+    pb.finish_and_clear();
+    for n in &notes {
+        println!("{n}");
+    }
+    let takes = right + wrong + none;
+    println!(
+        "{takes} takes of {} s ({} noise, seed {}): {right} right ({:.1} %), {right_sure} of them at confidence ≥ {}; {wrong} wrong, {wrong_sure} of them at confidence ≥ {}; {none} not assigned",
+        a.seconds,
+        cfg.noise.name(),
+        cfg.seed,
+        100.0 * right as f64 / takes.max(1) as f64,
+        a.min_confidence,
+        a.min_confidence
+    );
+    Ok(())
+}

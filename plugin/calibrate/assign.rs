@@ -1,0 +1,695 @@
+//! Tag-to-site assignment: which tag is the pelvis, the head, each wrist and each foot (or knee), from a
+//! few seconds of ordinary movement, with a confidence for every decision.
+//!
+//! Every 0.1 s the tags are placed from their binned ranges ([`crate::solve::multilateration::place_sites`],
+//! identities unneeded). Then, in turn:
+//! - **head**: the highest tag on average; **feet** (or knees): the two lowest;
+//! - **pelvis**: of the three left, the one nearest the body's axis (head to the feet's midpoint); the
+//!   wrists hang or reach beside it;
+//! - **sides**: each wrist goes with the foot on its side (their offsets across the body point the same
+//!   way in most moments);
+//! - **left and right**: the body's forward is the pelvis's direction of travel where it walks (over 0.3
+//!   m/s), its left is up × forward, and the side further to that left is the left one. Where the
+//!   performer never walks, nothing in the ranges tells left from right, and the confidence says so:
+//!   [`TagAssigner::raised_tag`] settles it from a prompt ("raise your right hand").
+//!
+//! Each decision's confidence is a logistic of its margin (the height gap, the ratio of the distances to
+//! the axis, the lateral offset and how consistently the moments agree on it); the assignment's is the
+//! least of them. A wrong assignment comes with a low confidence.
+
+use crate::skeleton::{Anchors, SensorLayout};
+use crate::solve::multilateration::{Multilateration, place_sites};
+use glam::DVec3;
+use std::collections::BTreeMap;
+
+/// How the decision between left and right begins ([`Decision::what`]).
+const LEFT_AND_RIGHT: &str = "left and right";
+
+/// Feet and hands further behind the pelvis than this along the direction of travel, metres (summed),
+/// cast doubt on the direction: forward walks mostly put them ahead (0–15 cm on simulated Bandai Namco
+/// walks), backward ones 10–35 cm behind; but so does the built-in demo walk, forwards.
+const BACKWARDS_M: f64 = -0.06;
+
+/// Above this mean walking speed, m/s, the travel is taken as forwards whatever the feet say.
+const RUNNING_SPEED_M_S: f64 = 1.6;
+
+/// Width of a time bin, seconds.
+pub const BIN_S: f64 = 0.1;
+
+/// Below this pelvis speed, m/s, a bin says nothing about where the body faces.
+pub const WALKING_SPEED_M_S: f64 = 0.3;
+
+/// Why tags cannot be assigned.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum AssignError {
+    /// The layout is not one whose sites this can tell apart.
+    #[error(
+        "cannot decide the sites of layout `{0}`: only the human layouts `feet` and `knees` (pelvis, head, wrists, feet or knees) are told apart from their ranges"
+    )]
+    UnsupportedLayout(String),
+    /// Another number of tags than the layout has sites.
+    #[error("the layout has {expected} sites but {} tags ranged the anchors: {}", found.len(), found.join(", "))]
+    TagCount {
+        /// Sites in the layout.
+        expected: usize,
+        /// The tags seen.
+        found: Vec<String>,
+    },
+    /// Too few moments where every tag ranged three reference anchors.
+    #[error(
+        "{bins} moments (of {BIN_S} s) had every tag ranged by the three reference anchors; at least {needed} are needed"
+    )]
+    TooLittle {
+        /// Usable bins.
+        bins: usize,
+        /// Bins needed.
+        needed: usize,
+    },
+}
+
+/// One site's tag.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SiteTag {
+    /// The site (a layout site name).
+    pub site: String,
+    /// The tag's device id.
+    pub tag: String,
+}
+
+/// One decision and how sure it is.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Decision {
+    /// What was decided, in words.
+    pub what: String,
+    /// Confidence in [0, 1].
+    pub confidence: f64,
+}
+
+/// An assignment of tags to sites.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Assignment {
+    /// Every site with its tag, in layout order.
+    pub sites: Vec<SiteTag>,
+    /// The decisions, in the order they were taken.
+    pub decisions: Vec<Decision>,
+    /// The least of the decisions' confidences.
+    pub confidence: f64,
+    /// Bins (of [`BIN_S`]) the decision rests on, and how many of them had the pelvis walking.
+    pub bins: usize,
+    /// Bins with the pelvis over [`WALKING_SPEED_M_S`].
+    pub walking_bins: usize,
+}
+
+impl Assignment {
+    /// Settles left and right from the tag known to be the right wrist (after a prompt to raise the right
+    /// hand, [`TagAssigner::raised_tag`]): where it was taken for the left wrist, every left site swaps
+    /// tags with its right one. The sides' decision then rests on the prompt, with `confidence`. An error
+    /// when `tag` is neither wrist's.
+    pub fn with_right_wrist(mut self, tag: &str, confidence: f64) -> Result<Self, String> {
+        let wrists = [self.tag_of("l_wrist"), self.tag_of("r_wrist")];
+        if !wrists.contains(&Some(tag)) {
+            return Err(format!(
+                "`{tag}` is not one of the wrists' tags ({wrists:?})"
+            ));
+        }
+        if self.tag_of("l_wrist") == Some(tag) {
+            let tags: BTreeMap<String, String> = self
+                .sites
+                .iter()
+                .map(|s| (s.site.clone(), s.tag.clone()))
+                .collect();
+            for s in &mut self.sites {
+                let mirror = if let Some(rest) = s.site.strip_prefix("l_") {
+                    format!("r_{rest}")
+                } else if let Some(rest) = s.site.strip_prefix("r_") {
+                    format!("l_{rest}")
+                } else {
+                    continue;
+                };
+                if let Some(t) = tags.get(&mirror) {
+                    s.tag = t.clone();
+                }
+            }
+        }
+        if let Some(d) = self
+            .decisions
+            .iter_mut()
+            .find(|d| d.what.starts_with(LEFT_AND_RIGHT))
+        {
+            *d = Decision {
+                what: format!("{LEFT_AND_RIGHT}: the raised right hand"),
+                confidence,
+            };
+        }
+        self.confidence = self
+            .decisions
+            .iter()
+            .map(|d| d.confidence)
+            .fold(1.0, f64::min);
+        Ok(self)
+    }
+
+    /// The tag on `site`.
+    pub fn tag_of(&self, site: &str) -> Option<&str> {
+        self.sites
+            .iter()
+            .find(|s| s.site == site)
+            .map(|s| s.tag.as_str())
+    }
+}
+
+/// Collects the samples of tags (any device that is not a named anchor) and assigns them to sites.
+#[derive(Clone, Debug)]
+pub struct TagAssigner {
+    anchors: Anchors,
+    anchor_ids: Vec<String>,
+    tags: Vec<String>,
+    // (bin, node a, node b) → (sum, count); nodes are tags then anchors, a < b.
+    bins: BTreeMap<(i64, usize, usize), (f64, u32)>,
+    t0: Option<f64>,
+}
+
+impl TagAssigner {
+    /// An assigner for a capture setup's anchors and their device ids (in the anchors' order).
+    pub fn new(anchors: Anchors, anchor_ids: Vec<String>) -> Self {
+        Self {
+            anchors,
+            anchor_ids,
+            tags: Vec::new(),
+            bins: BTreeMap::new(),
+            t0: None,
+        }
+    }
+
+    /// The tags seen so far, in order of appearance.
+    pub fn tags(&self) -> &[String] {
+        &self.tags
+    }
+
+    /// Adds a range sample at time `t`, seconds. Anchor–anchor and non-finite samples are ignored.
+    pub fn add(&mut self, t: f64, a: &str, b: &str, distance_m: f64) {
+        if !(distance_m.is_finite() && distance_m > 0.0 && t.is_finite()) || a == b {
+            return;
+        }
+        let (na, nb) = (self.node(a), self.node(b));
+        if na >= self.tags.len() && nb >= self.tags.len() {
+            return; // two anchors
+        }
+        let t0 = *self.t0.get_or_insert(t);
+        let bin = ((t - t0) / BIN_S).floor() as i64;
+        let e = self.bins.entry((bin, na.min(nb), na.max(nb))).or_default();
+        e.0 += distance_m;
+        e.1 += 1;
+    }
+
+    /// The node of a device: a tag (added when first seen) or an anchor, numbered after the tags. Anchor
+    /// numbers shift as tags appear, so they are kept as `usize::MAX - k` until [`Self::assign`].
+    fn node(&mut self, id: &str) -> usize {
+        if let Some(k) = self.anchor_ids.iter().position(|a| a == id) {
+            return usize::MAX - k;
+        }
+        if let Some(k) = self.tags.iter().position(|t| t == id) {
+            return k;
+        }
+        self.tags.push(id.to_string());
+        self.tags.len() - 1
+    }
+
+    /// Assigns the tags to the layout's sites.
+    pub fn assign(&self, layout: &SensorLayout) -> Result<Assignment, AssignError> {
+        let names = layout.site_names();
+        let lower = match layout.name.as_str() {
+            "feet" => ["l_foot", "r_foot"],
+            "knees" => ["l_knee", "r_knee"],
+            other => return Err(AssignError::UnsupportedLayout(other.to_string())),
+        };
+        let n = self.tags.len();
+        if n != names.len() {
+            return Err(AssignError::TagCount {
+                expected: names.len(),
+                found: self.tags.clone(),
+            });
+        }
+        let track = self.track();
+        let needed = (2.0 / BIN_S) as usize;
+        if track.len() < needed {
+            return Err(AssignError::TooLittle {
+                bins: track.len(),
+                needed,
+            });
+        }
+        let mut decisions = Vec::new();
+
+        // Heights.
+        let mean_y: Vec<f64> = (0..n)
+            .map(|k| track.iter().map(|b| b.pos[k].y).sum::<f64>() / track.len() as f64)
+            .collect();
+        let mut by_height: Vec<usize> = (0..n).collect();
+        by_height.sort_by(|&a, &b| mean_y[b].total_cmp(&mean_y[a]));
+        let head = by_height[0];
+        let low = [by_height[n - 1], by_height[n - 2]];
+        let middle: Vec<usize> = by_height[1..n - 2].to_vec();
+        decisions.push(Decision {
+            what: format!(
+                "head: the highest tag, {:.2} m on average, {:.2} m above the next",
+                mean_y[head],
+                mean_y[head] - mean_y[by_height[1]]
+            ),
+            confidence: logistic(mean_y[head] - mean_y[by_height[1]], 0.15, 0.04),
+        });
+        let low_gap = mean_y[by_height[n - 3]] - mean_y[by_height[n - 2]];
+        decisions.push(Decision {
+            what: format!(
+                "{} and {}: the two lowest tags, {low_gap:.2} m below the next",
+                lower[0], lower[1]
+            ),
+            confidence: logistic(low_gap, 0.15, 0.04),
+        });
+
+        // Pelvis: on the body's axis (head to the feet's midpoint), where the wrists hang beside it.
+        let off_axis: Vec<(usize, f64)> = middle
+            .iter()
+            .map(|&k| {
+                let d: f64 = track
+                    .iter()
+                    .map(|b| {
+                        let foot = 0.5 * (b.pos[low[0]] + b.pos[low[1]]);
+                        distance_to_segment(b.pos[k], b.pos[head], foot)
+                    })
+                    .sum::<f64>()
+                    / track.len() as f64;
+                (k, d)
+            })
+            .collect();
+        let mut sorted = off_axis.clone();
+        sorted.sort_by(|a, b| a.1.total_cmp(&b.1));
+        let pelvis = sorted[0].0;
+        let ratio = sorted[1].1 / sorted[0].1.max(1e-3);
+        decisions.push(Decision {
+            what: format!(
+                "pelvis: {:.1} cm off the body's axis, the next tag {:.1} cm",
+                sorted[0].1 * 100.0,
+                sorted[1].1 * 100.0
+            ),
+            confidence: logistic(ratio, 1.6, 0.15),
+        });
+        let wrists: Vec<usize> = middle.iter().copied().filter(|&k| k != pelvis).collect();
+
+        // Which wrist is on the same side as which foot: across the body, their offsets point the same way.
+        // Means over two seconds cancel the swing along the body (arms swing against the legs) and keep
+        // the offsets across it.
+        let flat = |v: DVec3| DVec3::new(v.x, 0.0, v.z);
+        let wrist_offsets: Vec<DVec3> = track
+            .iter()
+            .map(|b| flat(b.pos[wrists[0]] - b.pos[wrists[1]]))
+            .collect();
+        let low_offsets: Vec<DVec3> = track
+            .iter()
+            .map(|b| flat(b.pos[low[0]] - b.pos[low[1]]))
+            .collect();
+        let half = (1.0 / BIN_S).round() as usize;
+        let (wrist_offsets, low_offsets) = (
+            moving_mean(&wrist_offsets, half),
+            moving_mean(&low_offsets, half),
+        );
+        let across: Vec<f64> = wrist_offsets
+            .iter()
+            .zip(&low_offsets)
+            .map(|(w, f)| w.dot(*f))
+            .collect();
+        let (paired, pairing) = sign_evidence(&across);
+        // `side_a` is one side of the body (a wrist and the foot beside it), `side_b` the other.
+        let side_a = [wrists[0], if paired { low[0] } else { low[1] }];
+        let side_b = [wrists[1], if paired { low[1] } else { low[0] }];
+        decisions.push(Decision {
+            what: format!(
+                "each wrist with the {} on its side: {:.0} % of the moments agree",
+                lower[0].trim_start_matches("l_"),
+                pairing.agree * 100.0
+            ),
+            confidence: logistic(pairing.agree, 0.7, 0.04),
+        });
+
+        // Which side is left: up × the direction of travel, wherever the pelvis walks.
+        let (lefts, walking_bins, speed) = lefts(&track, pelvis);
+        let lateral: Vec<f64> = track
+            .iter()
+            .zip(&lefts)
+            .filter_map(|(b, l)| {
+                l.map(|l| {
+                    (b.pos[side_a[0]] - b.pos[side_b[0]] + b.pos[side_a[1]] - b.pos[side_b[1]])
+                        .dot(l)
+                })
+            })
+            .collect();
+        let (a_is_left, chirality) = sign_evidence(&lateral);
+        // Walking backwards turns the direction of travel against the body, and left and right with it.
+        // The feet sites (on the forefoot) and the hands mostly stay ahead of the pelvis: where they trail it
+        // at a walk, the performer may be walking backwards, and the decision is doubted (not reversed: the
+        // cue is too weak to act on). Running leaves the feet behind a leaning body, and nobody runs
+        // backwards: at a run the cue is ignored.
+        let facing: Vec<f64> = track
+            .iter()
+            .zip(&lefts)
+            .filter_map(|(b, l)| {
+                l.map(|l| {
+                    let travel = DVec3::new(-l.z, 0.0, l.x);
+                    let p = b.pos[pelvis];
+                    (0.5 * (b.pos[low[0]] + b.pos[low[1]]) - p
+                        + 0.5 * (b.pos[wrists[0]] + b.pos[wrists[1]])
+                        - p)
+                        .dot(travel)
+                })
+            })
+            .collect();
+        let facing = facing.iter().sum::<f64>() / facing.len().max(1) as f64;
+        let backwards = facing < BACKWARDS_M && speed < RUNNING_SPEED_M_S;
+        decisions.push(Decision {
+            what: format!(
+                "{LEFT_AND_RIGHT}: wrist and foot offsets of {:.1} cm across the direction of travel over {} walking moments, {:.0} % of them agreeing; feet and hands {:.1} cm ahead of the pelvis along it ({})",
+                chirality.mean.abs() * 100.0,
+                lateral.len(),
+                chirality.agree * 100.0,
+                facing * 100.0,
+                if backwards { "walking backwards?" } else { "walking forwards" }
+            ),
+            confidence: if lateral.len() < 10 {
+                0.0
+            } else {
+                let facing_margin = if speed < RUNNING_SPEED_M_S {
+                    logistic(facing - BACKWARDS_M, 0.03, 0.01)
+                } else {
+                    1.0
+                };
+                logistic(chirality.mean.abs(), 0.06, 0.02)
+                    * logistic(chirality.agree, 0.6, 0.04)
+                    * facing_margin
+            },
+        });
+        let (left, right) = if a_is_left {
+            (side_a, side_b)
+        } else {
+            (side_b, side_a)
+        };
+        let [l_wrist, l_low] = left;
+        let [r_wrist, r_low] = right;
+
+        let tag_for = |site: &str| -> usize {
+            match site {
+                "pelvis" => pelvis,
+                "head" => head,
+                "l_wrist" => l_wrist,
+                "r_wrist" => r_wrist,
+                s if s == lower[0] => l_low,
+                _ => r_low,
+            }
+        };
+        let sites = names
+            .iter()
+            .map(|s| SiteTag {
+                site: s.clone(),
+                tag: self.tags[tag_for(s)].clone(),
+            })
+            .collect();
+        let confidence = decisions.iter().map(|d| d.confidence).fold(1.0, f64::min);
+        Ok(Assignment {
+            sites,
+            decisions,
+            confidence,
+            bins: track.len(),
+            walking_bins,
+        })
+    }
+
+    /// Of `candidates` (tag ids), the one that stood highest on average over the samples collected, and by
+    /// how much it stood above the next (metres): after a prompt to raise one hand, that hand's wrist.
+    /// `None` when no moment placed every tag, or a candidate is not a tag seen.
+    pub fn raised_tag(&self, candidates: &[&str]) -> Option<(String, f64)> {
+        let index: Vec<usize> = candidates
+            .iter()
+            .map(|c| self.tags.iter().position(|t| t == c))
+            .collect::<Option<_>>()?;
+        let track = self.track();
+        if track.is_empty() {
+            return None;
+        }
+        let mut heights: Vec<(usize, f64)> = index
+            .iter()
+            .map(|&k| {
+                (
+                    k,
+                    track.iter().map(|b| b.pos[k].y).sum::<f64>() / track.len() as f64,
+                )
+            })
+            .collect();
+        heights.sort_by(|a, b| b.1.total_cmp(&a.1));
+        let margin = heights.get(1).map_or(0.0, |next| heights[0].1 - next.1);
+        Some((self.tags[heights[0].0].clone(), margin))
+    }
+
+    /// The tags' places per bin, where every tag ranged the three reference anchors.
+    fn track(&self) -> Vec<Bin> {
+        let n = self.tags.len();
+        let m = n + self.anchors.len();
+        let node = |raw: usize| {
+            if raw >= n && raw > usize::MAX / 2 {
+                n + (usize::MAX - raw)
+            } else {
+                raw
+            }
+        };
+        let mut out = Vec::new();
+        let mut d = vec![0.0; m * m];
+        let mut ok = vec![false; m * m];
+        let mut flush = |bin: Option<i64>, d: &mut Vec<f64>, ok: &mut Vec<bool>| {
+            if bin.is_some() {
+                let placed = place_sites(d, ok, n, &self.anchors, &Multilateration::default());
+                if placed.ranged.iter().all(|&r| r) {
+                    out.push(Bin {
+                        index: bin.unwrap_or_default(),
+                        pos: placed.sites,
+                    });
+                }
+            }
+            d.iter_mut().for_each(|v| *v = 0.0);
+            ok.iter_mut().for_each(|v| *v = false);
+        };
+        let mut current = None;
+        for (&(bin, a, b), &(sum, count)) in &self.bins {
+            if current != Some(bin) {
+                flush(current, &mut d, &mut ok);
+                current = Some(bin);
+            }
+            let (i, j) = (node(a), node(b));
+            if i >= m || j >= m {
+                continue;
+            }
+            let v = sum / count as f64;
+            d[i * m + j] = v;
+            d[j * m + i] = v;
+            ok[i * m + j] = true;
+            ok[j * m + i] = true;
+        }
+        flush(current, &mut d, &mut ok);
+        out
+    }
+}
+
+/// One bin's tag places.
+struct Bin {
+    index: i64,
+    pos: Vec<DVec3>,
+}
+
+/// Per bin, the body's left (a horizontal unit vector) where the pelvis walks: up × its direction of
+/// travel over a second centred on the bin; how many bins walk, and their mean speed (m/s).
+fn lefts(track: &[Bin], pelvis: usize) -> (Vec<Option<DVec3>>, usize, f64) {
+    let half = (0.5 / BIN_S).round() as usize;
+    let mut speeds = 0.0;
+    let lefts: Vec<Option<DVec3>> = (0..track.len())
+        .map(|k| {
+            let (early, late) = (&track[k.checked_sub(half)?], track.get(k + half)?);
+            let mut v = late.pos[pelvis] - early.pos[pelvis];
+            v.y = 0.0;
+            let speed = v.length() / ((late.index - early.index) as f64 * BIN_S);
+            (speed > WALKING_SPEED_M_S).then(|| {
+                speeds += speed;
+                let f = v.normalize();
+                DVec3::new(f.z, 0.0, -f.x)
+            })
+        })
+        .collect();
+    let walking = lefts.iter().filter(|l| l.is_some()).count();
+    (lefts, walking, speeds / walking.max(1) as f64)
+}
+
+/// Each value's mean with up to `half` neighbours on either side.
+fn moving_mean(v: &[DVec3], half: usize) -> Vec<DVec3> {
+    (0..v.len())
+        .map(|k| {
+            let window = &v[k.saturating_sub(half)..(k + half + 1).min(v.len())];
+            window.iter().sum::<DVec3>() / window.len() as f64
+        })
+        .collect()
+}
+
+/// The mean of some per-moment evidence and the share of moments whose sign agrees with it.
+struct Evidence {
+    mean: f64,
+    agree: f64,
+}
+
+/// Whether the evidence says "positive", and how strongly.
+fn sign_evidence(v: &[f64]) -> (bool, Evidence) {
+    let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let agree = v
+        .iter()
+        .filter(|x| x.signum() == mean.signum() && **x != 0.0)
+        .count() as f64
+        / v.len().max(1) as f64;
+    (mean >= 0.0, Evidence { mean, agree })
+}
+
+/// Distance from `p` to the segment from `a` to `b`.
+fn distance_to_segment(p: DVec3, a: DVec3, b: DVec3) -> f64 {
+    let ab = b - a;
+    let t = ((p - a).dot(ab) / ab.length_squared().max(1e-12)).clamp(0.0, 1.0);
+    (p - (a + ab * t)).length()
+}
+
+/// 0.5 at `mid`, rising with slope set by `scale`.
+fn logistic(x: f64, mid: f64, scale: f64) -> f64 {
+    1.0 / (1.0 + (-(x - mid) / scale).exp())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::{ClipOptions, clip_from_bvh, demo::demo_bvh};
+    use crate::sim::{NoiseModel, SimConfig, simulate};
+
+    /// The demo walk (or, `standing`, a still standing pose with the right hand `raised` by that many
+    /// metres) simulated under paper noise, the tags given shuffled ids: returns the assigner and the true
+    /// tag of each site.
+    fn take(standing: bool, raised: f64, seed: u64) -> (TagAssigner, Vec<String>) {
+        let mut clip =
+            clip_from_bvh(&demo_bvh(12.0), "demo", "<demo>", &ClipOptions::default()).unwrap();
+        if standing {
+            // Standing facing +Z (left is +X), arms down, feet side by side.
+            use crate::skeleton::smpl;
+            let mut pose = clip.frame(0).to_vec();
+            let p = DVec3::new(pose[smpl::PELVIS].x, 0.0, pose[smpl::PELVIS].z);
+            for (joint, at) in [
+                (smpl::PELVIS, DVec3::new(0.0, 0.95, 0.0)),
+                (smpl::HEAD, DVec3::new(0.0, 1.6, 0.02)),
+                (smpl::L_WRIST, DVec3::new(0.22, 0.85, 0.03)),
+                (smpl::R_WRIST, DVec3::new(-0.22, 0.85 + raised, 0.03)),
+                (smpl::L_FOOT, DVec3::new(0.1, 0.05, 0.12)),
+                (smpl::R_FOOT, DVec3::new(-0.1, 0.05, 0.12)),
+            ] {
+                pose[joint] = p + at;
+            }
+            for chunk in clip.joints.chunks_mut(pose.len()) {
+                chunk.copy_from_slice(&pose);
+            }
+        }
+        clip.center_at(1.5, 1.5);
+        let cfg = SimConfig {
+            layout: SensorLayout::feet(),
+            anchors: Anchors::square(3.0),
+            noise: NoiseModel::paper(),
+            seed,
+        };
+        let sites = cfg.layout.sites.len();
+        // Site k wears tag `T{(k * 5 + seed) % 6}`: a different shuffle per seed.
+        let tag = |k: usize| format!("T{}", (k * 5 + seed as usize) % sites);
+        let ids: Vec<String> = (0..sites + 3)
+            .map(|k| {
+                if k < sites {
+                    tag(k)
+                } else {
+                    format!("A{}", k - sites)
+                }
+            })
+            .collect();
+        let mut assigner = TagAssigner::new(cfg.anchors.clone(), ids[sites..].to_vec());
+        for s in simulate(&clip, &cfg) {
+            assigner.add(
+                s.t,
+                &ids[s.node_a as usize],
+                &ids[s.node_b as usize],
+                s.distance_m,
+            );
+        }
+        (assigner, (0..sites).map(tag).collect())
+    }
+
+    #[test]
+    fn a_walk_is_assigned_rightly() {
+        for seed in 0..3 {
+            let (assigner, truth) = take(false, 0.0, seed);
+            let a = assigner.assign(&SensorLayout::feet()).unwrap();
+            let got: Vec<&str> = a.sites.iter().map(|s| s.tag.as_str()).collect();
+            assert_eq!(got, truth, "seed {seed}: {:#?}", a.decisions);
+            assert_eq!(a.tag_of("head"), Some(truth[1].as_str()));
+            assert!(
+                a.walking_bins > a.bins / 2,
+                "{} of {}",
+                a.walking_bins,
+                a.bins
+            );
+            // Head, feet, pelvis and sides are sure; which side is left rests on the walk.
+            for d in a
+                .decisions
+                .iter()
+                .filter(|d| !d.what.starts_with(LEFT_AND_RIGHT))
+            {
+                assert!(d.confidence > 0.9, "seed {seed}: {d:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn standing_still_cannot_tell_left_from_right_and_a_raised_hand_can() {
+        let (assigner, truth) = take(true, 0.0, 1);
+        let a = assigner.assign(&SensorLayout::feet()).unwrap();
+        assert_eq!(a.walking_bins, 0);
+        assert!(a.confidence < 0.1, "{:#?}", a.decisions);
+        // The prompt: the right hand 60 cm up.
+        let (raised, _) = take(true, 0.6, 1);
+        let wrists = [truth[2].as_str(), truth[3].as_str()];
+        let (tag, margin) = raised.raised_tag(&wrists).unwrap();
+        assert_eq!(tag, truth[3]);
+        assert!(margin > 0.4, "{margin}");
+        let settled = a.with_right_wrist(&tag, 1.0).unwrap();
+        assert_eq!(settled.tag_of("r_wrist"), Some(truth[3].as_str()));
+        assert_eq!(settled.tag_of("l_wrist"), Some(truth[2].as_str()));
+        // Each foot went with its wrist.
+        assert_eq!(settled.tag_of("r_foot"), Some(truth[5].as_str()));
+        assert_eq!(settled.tag_of("l_foot"), Some(truth[4].as_str()));
+        assert!(settled.with_right_wrist("nobody", 1.0).is_err());
+        assert_eq!(raised.raised_tag(&["nobody"]), None);
+    }
+
+    #[test]
+    fn what_cannot_be_assigned_says_why() {
+        let (assigner, _) = take(false, 0.0, 0);
+        let mut other = SensorLayout::feet();
+        other.name = "quadruped".into();
+        assert!(matches!(
+            assigner.assign(&other),
+            Err(AssignError::UnsupportedLayout(_))
+        ));
+        let mut few = TagAssigner::new(
+            Anchors::square(3.0),
+            vec!["A0".into(), "A1".into(), "A2".into()],
+        );
+        few.add(0.0, "T0", "A0", 1.0);
+        let e = few.assign(&SensorLayout::feet()).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("6 sites but 1 tags ranged the anchors: T0"),
+            "{e}"
+        );
+    }
+}

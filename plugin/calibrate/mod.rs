@@ -1,0 +1,15 @@
+//! Setup without a tape measure: what the capture setup can learn from its own ranges.
+//!
+//! - [`survey`]: the anchors' positions from the ranges they measure to each other
+//!   (`wip-mocap survey`).
+//! - [`assign`]: which tag sits on which body site, from a few seconds of ordinary movement
+//!   (`wip-mocap assign`).
+//!
+//! Engine-agnostic and below the device layer: it takes (device id, device id, range) triples, whatever
+//! delivered them, and answers with positions and the evidence for them.
+
+pub mod assign;
+pub mod survey;
+
+pub use assign::{AssignError, Assignment, TagAssigner};
+pub use survey::{AnchorSurvey, SurveyError, SurveyOptions, SurveyResult};
