@@ -1038,41 +1038,39 @@ fn survey_and_assign_fill_in_a_setup_from_the_simulator_and_keep_the_rest() {
         z[0].abs() < 0.05 && z[1] == 0.0 && (z[2] - 3.0).abs() < 0.05,
         "{z:?}"
     );
-    // Without anchor–anchor ranges there is nothing to survey, and the file stays as it was.
-    let o = run(&[
-        "survey",
-        "--source",
-        "sim://demo?speed=5",
-        "--out",
-        s,
-        "--seconds",
-        "2",
-    ]);
-    assert!(!o.status.success());
-    assert!(
-        stderr(&o).contains("anchors `anchor_o` and `anchor_x`: 0 range samples"),
-        "{}",
-        stderr(&o)
+    // A command that cannot finish says why and leaves the file as it was.
+    let fails_leaving_the_file = |args: &[&str], why: &str| {
+        let o = run(args);
+        assert!(!o.status.success(), "{args:?}");
+        assert!(stderr(&o).contains(why), "{args:?}: {}", stderr(&o));
+        assert_eq!(std::fs::read_to_string(&setup).unwrap(), text);
+    };
+    // No anchor–anchor ranges, nothing to survey.
+    fails_leaving_the_file(
+        &[
+            "survey",
+            "--source",
+            "sim://demo?speed=5",
+            "--out",
+            s,
+            "--seconds",
+            "2",
+        ],
+        "anchors `anchor_o` and `anchor_x`: 0 range samples",
     );
-    assert_eq!(std::fs::read_to_string(&setup).unwrap(), text);
-
-    // Assignment: the built-in walk's tags. Less sure than asked, the file is left alone.
-    let o = run(&[
-        "assign",
-        "--source",
-        "sim://demo?speed=5",
-        "--out",
-        s,
-        "--min-confidence",
-        "1",
-    ]);
-    assert!(!o.status.success());
-    assert!(
-        stderr(&o).contains("below --min-confidence 1"),
-        "{}",
-        stderr(&o)
+    // An assignment less sure than asked.
+    fails_leaving_the_file(
+        &[
+            "assign",
+            "--source",
+            "sim://demo?speed=5",
+            "--out",
+            s,
+            "--min-confidence",
+            "1",
+        ],
+        "below --min-confidence 1",
     );
-    assert_eq!(std::fs::read_to_string(&setup).unwrap(), text);
     // Taken as it is, the assignment is right and the subject's sites are written.
     let o = run(&[
         "assign",

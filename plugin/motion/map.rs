@@ -23,7 +23,7 @@
 //! | l/r_wrist | `wrist`, `hand` |
 //! | l/r_hand | `hand` (when `wrist` exists), `mid1`, `middle1`, `handmiddle1`, `fingerbase`, `fingers` |
 //! | neck | the joint nearest the pelvis on the path to the head whose name contains `neck` |
-//! | head | `head` |
+//! | head | `head`, `face` |
 //!
 //! # Rules for SMPL joints a source lacks (and for the spine, always)
 //!
@@ -33,7 +33,7 @@
 //! - `neck` missing: halfway between the top spine joint and the head.
 //! - `l/r_collar` missing: 45 % of the way from the midpoint of `spine3` and `neck` to the shoulder.
 //! - `l/r_wrist` missing: the forearm's first child joint (rigs that go from the forearm straight to the
-//!   palm or the fingers).
+//!   palm or the fingers), or, where it has none, its End Site (exports that drop the hands).
 //! - `l/r_hand` missing: the forearm extended beyond the wrist by 32 % of its length.
 //! - `l/r_foot` missing and no End Site below the ankle: an error (the feet carry sensors).
 //!
@@ -442,7 +442,8 @@ fn match_by_name(joints: &[BvhJoint]) -> [Option<usize>; 24] {
             found[collar] = None;
         }
     }
-    found[smpl::HEAD] = find(None, &["head"], &[]);
+    // Rigify's exports may name the head bone `face` (the parent of the face rig).
+    found[smpl::HEAD] = find(None, &["head", "face"], &[]);
     found[smpl::PELVIS] = find(None, &["hips", "pelvis", "hip"], &[]);
     if found[smpl::PELVIS].is_none()
         && let (Some(l), Some(r)) = (found[smpl::L_HIP], found[smpl::R_HIP])
@@ -499,7 +500,7 @@ fn explicit_entries(
 }
 
 /// Wrists missing (rigs that go straight from the forearm to the palm or fingers): the forearm's first
-/// child joint.
+/// child joint, or its End Site where it has no child (exports without hands).
 fn fill_wrists(
     joints: &[BvhJoint],
     names: &[&str],
@@ -514,12 +515,24 @@ fn fill_wrists(
             && let Some(e) = combo[elbow]
                 .as_ref()
                 .and_then(|c| (c.len() == 1).then_some(c[0].0))
-            && let Some(child) = joints
-                .iter()
-                .position(|j| j.parent == Some(e) && !j.end_site)
         {
+            let joint_child = joints
+                .iter()
+                .position(|j| j.parent == Some(e) && !j.end_site);
+            let end_site = || {
+                joints
+                    .iter()
+                    .position(|j| j.parent == Some(e) && j.end_site && j.offset.length() > 0.0)
+            };
+            let (child, what) = match joint_child {
+                Some(c) => (c, "the first child"),
+                None => match end_site() {
+                    Some(c) => (c, "the End Site"),
+                    None => continue,
+                },
+            };
             notes.push(format!(
-                "{} = {} (the first child of {})",
+                "{} = {} ({what} of {})",
                 SMPL24_NAMES[wrist], names[child], names[e]
             ));
             combo[wrist] = Some(vec![(child, 1.0)]);
@@ -891,6 +904,51 @@ mod tests {
         assert_eq!(one(smpl::R_WRIST), vec![(12, 1.0)]);
         assert_eq!(one(smpl::NECK), vec![(3, 1.0)]);
         assert_eq!(one(smpl::HEAD), vec![(4, 1.0)]);
+    }
+
+    #[test]
+    fn a_rigify_export_with_a_face_bone_and_no_hands_maps() {
+        // Blender's BVH export of a Rigify deform skeleton: the head bone is `face`, the forearms end in
+        // End Sites.
+        let names: [(&str, Option<usize>, [f64; 3]); 19] = [
+            ("DEF-spine", None, [0., 1., 0.]),
+            ("DEF-spine.001", Some(0), [0., 0.12, 0.]),
+            ("DEF-spine.002", Some(1), [0., 0.12, 0.]),
+            ("DEF-neck", Some(2), [0., 0.25, 0.]),
+            ("DEF-face", Some(3), [0., 0.1, 0.]),
+            ("DEF-shoulder.L", Some(2), [0.03, 0.2, 0.]),
+            ("DEF-upper_arm.L", Some(5), [0.15, 0., 0.]),
+            ("DEF-forearm.L", Some(6), [0.28, 0., 0.]),
+            ("DEF-forearm.L.end", Some(7), [0.25, 0., 0.]),
+            ("DEF-shoulder.R", Some(2), [-0.03, 0.2, 0.]),
+            ("DEF-upper_arm.R", Some(9), [-0.15, 0., 0.]),
+            ("DEF-forearm.R", Some(10), [-0.28, 0., 0.]),
+            ("DEF-forearm.R.end", Some(11), [-0.25, 0., 0.]),
+            ("DEF-thigh.L", Some(0), [0.09, -0.05, 0.]),
+            ("DEF-shin.L", Some(13), [0., -0.42, 0.]),
+            ("DEF-foot.L", Some(14), [0., -0.42, 0.]),
+            ("DEF-thigh.R", Some(0), [-0.09, -0.05, 0.]),
+            ("DEF-shin.R", Some(16), [0., -0.42, 0.]),
+            ("DEF-foot.R", Some(17), [0., -0.42, 0.]),
+        ];
+        let mut j: Vec<BvhJoint> = names.iter().map(|(n, p, o)| joint(n, *p, *o)).collect();
+        // The feet end in End Sites too.
+        j.push(joint("DEF-foot.L.end", Some(15), [0., -0.05, 0.12]));
+        j.push(joint("DEF-foot.R.end", Some(18), [0., -0.05, 0.12]));
+        let m = build_map(&j, None, "rigify.bvh").unwrap();
+        assert_eq!(m.joints[smpl::HEAD], vec![(4, 1.0)]);
+        assert_eq!(m.joints[smpl::L_WRIST], vec![(8, 1.0)]);
+        assert_eq!(m.joints[smpl::R_WRIST], vec![(12, 1.0)]);
+        assert_eq!(m.joints[smpl::L_FOOT], vec![(19, 1.0)]);
+        // The hands extend the forearms beyond the wrists.
+        assert_eq!(m.joints[smpl::L_HAND].len(), 2);
+        // End Sites of no length mark no wrist: the wrists are missing, and the error says so.
+        let mut cut = j.clone();
+        for k in [8, 12] {
+            cut[k].offset = DVec3::ZERO;
+        }
+        let e = build_map(&cut, None, "rigify.bvh").unwrap_err().to_string();
+        assert!(e.contains("l_wrist, r_wrist"), "{e}");
     }
 
     #[test]

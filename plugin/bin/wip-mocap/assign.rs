@@ -2,12 +2,11 @@
 //! into a capture setup; or, with `--simulate`, how often that is right on motion capture.
 
 use crate::args::{ConversionArgs, SetupArgs, bar, clip_options, demo_clip, setup};
-use crate::setup_edit::{Check, SetupDoc, anchors_with_ids};
+use crate::setup_edit::{Check, SetupDoc, anchors_with_ids, read_for};
 use clap::Args;
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
 use wip_mocap::calibrate::assign::{Assignment, TagAssigner};
-use wip_mocap::device::{self, SourceMessage, SourceStatus};
+use wip_mocap::device;
 use wip_mocap::motion::dataset::find_bvh_files;
 use wip_mocap::motion::load_clip;
 use wip_mocap::pipeline::calibrate::evaluate_assignment;
@@ -65,29 +64,6 @@ const RAISED_MIN_M: f64 = 0.2;
 /// How far the raised hand must stand above the other for a confidence of 1, metres.
 const RAISED_MARGIN_M: f64 = 0.4;
 
-/// Feeds `assigner` with `seconds` of the source's samples (by their time stamps), or until it ends or
-/// falls silent.
-fn collect(source: &device::SourceHandle, seconds: f64, assigner: &mut TagAssigner) {
-    let started = Instant::now();
-    let limit = Duration::from_secs_f64(seconds) + Duration::from_secs(10);
-    let mut first_t = None;
-    while started.elapsed() < limit {
-        match source.rx.recv_timeout(Duration::from_millis(100)) {
-            Ok(SourceMessage::Sample(s)) => {
-                let t0 = *first_t.get_or_insert(s.t);
-                if s.t - t0 > seconds {
-                    break;
-                }
-                assigner.add(s.t, &s.a, &s.b, s.distance_m);
-            }
-            Ok(SourceMessage::Status(SourceStatus::Finished)) => break,
-            Ok(SourceMessage::Status(status)) => eprintln!("event: {status:?}"),
-            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
-            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
-        }
-    }
-}
-
 pub(crate) fn run_assign(a: AssignArgs) -> Result<(), String> {
     if !(a.seconds > 0.0 && a.seconds.is_finite()) {
         return Err(format!("--seconds must be positive, got {}", a.seconds));
@@ -139,7 +115,9 @@ pub(crate) fn run_assign(a: AssignArgs) -> Result<(), String> {
         a.seconds
     );
     let mut assigner = TagAssigner::new(anchors.clone(), anchor_ids.clone());
-    collect(&source, a.seconds, &mut assigner);
+    read_for(&source, a.seconds, |s| {
+        assigner.add(s.t, &s.a, &s.b, s.distance_m)
+    });
     let mut result = assigner
         .assign(&layout)
         .map_err(|e| format!("{uri}: {e}"))?;
@@ -156,7 +134,9 @@ pub(crate) fn run_assign(a: AssignArgs) -> Result<(), String> {
             "left and right are in doubt: raise your right hand above your head and hold it there for {PROMPT_S} s, now"
         );
         let mut raised = TagAssigner::new(anchors, anchor_ids);
-        collect(&source, PROMPT_S, &mut raised);
+        read_for(&source, PROMPT_S, |s| {
+            raised.add(s.t, &s.a, &s.b, s.distance_m)
+        });
         let wrists = [result.tag_of("l_wrist"), result.tag_of("r_wrist")];
         if let [Some(l), Some(r)] = wrists
             && let Some((tag, margin)) = raised.raised_tag(&[l, r])

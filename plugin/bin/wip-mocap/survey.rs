@@ -2,12 +2,11 @@
 //! capture setup; or, with `--simulate`, how well that works on simulated anchors.
 
 use crate::args::AnchorArgs;
-use crate::setup_edit::{Check, SetupDoc, anchor_ids};
+use crate::setup_edit::{Check, SetupDoc, anchor_ids, read_for};
 use clap::Args;
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
 use wip_mocap::calibrate::survey::{AnchorSurvey, SurveyOptions, SurveyResult};
-use wip_mocap::device::{self, SourceMessage, SourceStatus};
+use wip_mocap::device;
 use wip_mocap::sim::{NoiseModel, simulate_anchor_ranges};
 
 /// Flags of `wip-mocap survey`.
@@ -52,9 +51,6 @@ pub(crate) struct SurveyArgs {
     anchors: AnchorArgs,
 }
 
-/// How long a silent source may keep the survey waiting beyond `--seconds`.
-const GRACE: Duration = Duration::from_secs(10);
-
 pub(crate) fn run_survey(a: SurveyArgs) -> Result<(), String> {
     if !(a.seconds > 0.0 && a.seconds.is_finite()) {
         return Err(format!("--seconds must be positive, got {}", a.seconds));
@@ -75,30 +71,9 @@ pub(crate) fn run_survey(a: SurveyArgs) -> Result<(), String> {
         anchors.len(),
         a.seconds
     );
-    let started = Instant::now();
-    let limit = Duration::from_secs_f64(a.seconds) + GRACE;
-    let mut first_t = None;
-    let mut samples = 0u64;
-    loop {
-        if started.elapsed() > limit {
-            eprintln!("stopped: no more ranges within {} s", limit.as_secs());
-            break;
-        }
-        match source.rx.recv_timeout(Duration::from_millis(100)) {
-            Ok(SourceMessage::Sample(s)) => {
-                samples += 1;
-                let t0 = *first_t.get_or_insert(s.t);
-                if s.t - t0 > a.seconds {
-                    break;
-                }
-                survey.add(&s.a, &s.b, s.distance_m);
-            }
-            Ok(SourceMessage::Status(SourceStatus::Finished)) => break,
-            Ok(SourceMessage::Status(status)) => eprintln!("event: {status:?}"),
-            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
-            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
-        }
-    }
+    let samples = read_for(&source, a.seconds, |s| {
+        survey.add(&s.a, &s.b, s.distance_m);
+    });
     eprintln!(
         "{samples} samples read, {} of them not between two of the setup's anchors",
         survey.ignored()
