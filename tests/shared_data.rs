@@ -364,8 +364,9 @@ fn the_dog_is_a_quadruped_and_its_true_contacts_and_gait_are_found() {
         t.withers_height
     );
     assert!(r.contact_accuracy > 0.8, "{r:?}");
-    assert!(r.cycles_accepted >= 5, "{r:?}");
-    // Locking takes out the skate that averaging adds and some of the capture's own.
+    // Only the steady runs of one gait are averaged (4 of the clip's 14 cycles).
+    assert!(r.cycles_accepted >= 4, "{r:?}");
+    // Averaging leaves true sites where they are; locking takes out some of the capture's own skate.
     assert!(
         r.foot_skate_locked_cm_s < 0.6 * r.foot_skate_raw_cm_s,
         "{r:?}"

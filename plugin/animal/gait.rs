@@ -1,11 +1,20 @@
 //! Gait cycles: strikes, phase, cycle averaging, and the gait pattern.
 //!
 //! A *strike* is the frame a foot plants. One cycle runs from a strike of the reference foot to its next
-//! strike; a frame's phase is its position in the cycle (0 to 1). Cycles whose length is far from the median
-//! are rejected, and so are cycles whose shape (after resampling to a fixed number of phase bins) lies far
-//! from the others (median + k·MAD of the distance to the per-bin mean). The accepted cycles are averaged bin
-//! by bin: positions by their mean, rotations by a sign-aligned quaternion mean. The average cycle then
-//! denoises each frame (a blend towards the template at its phase) and fills what was not measured.
+//! strike; a frame's phase is its position in the cycle (0 to 1), warped piecewise linearly so that the
+//! reference foot lifts at the same phase in every cycle (its mean duty factor): a cycle whose stance is
+//! longer than the others is not compared bin by bin with their swing. Only a steady run of one gait is
+//! averaged: cycles whose length is far from the median are rejected, so are cycles in which another foot
+//! strikes at a phase far from its usual one (a transition, a stumble), and so are cycles whose shape (after
+//! resampling to a fixed number of phase bins) lies far from the others (median + k·MAD of the distance to
+//! the per-bin mean). The accepted cycles are averaged bin by bin: positions by their mean, rotations by a
+//! sign-aligned quaternion mean.
+//!
+//! The average then denoises each frame by shrinkage: a channel moves towards the template by
+//! σ²ₙ / (V + σ²ₙ/K), where σ²ₙ is the variance of its measurement noise ([`noise_variance`]), V the variance
+//! of its cycles about the template (the motion's own variation plus that noise) and K the number of cycles.
+//! Consistent cycles under heavy noise are pulled far; noise-free positions, whose σ²ₙ is zero, are left as
+//! they are. A channel not measured takes the template's value.
 //!
 //! The pattern — which feet move together — comes from each foot's mean strike phase relative to the
 //! reference foot (circular means).
@@ -27,6 +36,9 @@ pub struct GaitParams {
     pub outlier_k: f64,
     /// Fewer accepted cycles than this give no template.
     pub min_cycles: usize,
+    /// A cycle in which another foot strikes farther than this (in phase) from its mean strike phase is
+    /// not part of the steady run and is rejected.
+    pub phase_tolerance: f64,
 }
 
 impl Default for GaitParams {
@@ -37,6 +49,7 @@ impl Default for GaitParams {
             duration_tolerance: 0.4,
             outlier_k: 3.0,
             min_cycles: 3,
+            phase_tolerance: 0.25,
         }
     }
 }
@@ -48,8 +61,44 @@ pub struct Cycle {
     pub start: usize,
     /// One past the last frame (the next strike).
     pub end: usize,
+    /// The reference foot's lift-off within the cycle (`None` when it stands throughout).
+    pub lift: Option<usize>,
     /// Kept for the average.
     pub accepted: bool,
+}
+
+impl Cycle {
+    /// The phase (0 to 1) of frame `f` of this cycle, with the lift-off at phase `duty` when both are known.
+    fn phase_of(&self, f: f64, duty: Option<f64>) -> f64 {
+        let (start, end) = (self.start as f64, self.end as f64);
+        match (self.lift, duty) {
+            (Some(l), Some(d)) => {
+                let l = l as f64;
+                if f < l {
+                    d * (f - start) / (l - start)
+                } else {
+                    d + (1.0 - d) * (f - l) / (end - l)
+                }
+            }
+            _ => (f - start) / (end - start),
+        }
+    }
+
+    /// The (fractional) frame at `phase`, the inverse of [`Cycle::phase_of`].
+    fn frame_at(&self, phase: f64, duty: Option<f64>) -> f64 {
+        let (start, end) = (self.start as f64, self.end as f64);
+        match (self.lift, duty) {
+            (Some(l), Some(d)) => {
+                let l = l as f64;
+                if phase < d {
+                    start + phase / d * (l - start)
+                } else {
+                    l + (phase - d) / (1.0 - d) * (end - l)
+                }
+            }
+            _ => start + phase * (end - start),
+        }
+    }
 }
 
 /// Which feet move together.
@@ -99,6 +148,9 @@ pub struct GaitAnalysis {
     pub pattern: GaitPattern,
     /// Median cycle length, seconds.
     pub period_s: Option<f64>,
+    /// The reference foot's mean duty factor (stance share of a cycle) over the accepted cycles: the phase
+    /// it lifts at once cycles are warped.
+    pub duty: Option<f64>,
     params: GaitParams,
 }
 
@@ -127,6 +179,7 @@ impl GaitAnalysis {
             .map(|w| Cycle {
                 start: w[0],
                 end: w[1],
+                lift: (w[0] + 1..w[1]).find(|&f| !contacts[f][r]),
                 accepted: true,
             })
             .collect();
@@ -139,6 +192,44 @@ impl GaitAnalysis {
                 c.accepted = (l - m as f64).abs() <= params.duration_tolerance * m as f64;
             }
         }
+        let offsets = Self::mean_offsets(&strikes, &cycles);
+        // The steady run: every other foot strikes in the cycle near its mean phase (a flicker of the
+        // contacts may add strikes; the one nearest its phase counts).
+        for c in cycles.iter_mut().filter(|c| c.accepted) {
+            for (k, mean) in offsets.iter().enumerate().filter(|&(k, _)| k != r) {
+                let Some(mean) = mean else { continue };
+                let nearest = strikes[k]
+                    .iter()
+                    .filter(|&&t| t >= c.start && t < c.end)
+                    .map(|&t| circ_dist((t - c.start) as f64 / (c.end - c.start) as f64, *mean))
+                    .fold(f64::INFINITY, f64::min);
+                c.accepted &= nearest <= params.phase_tolerance;
+            }
+        }
+        let offsets = Self::mean_offsets(&strikes, &cycles);
+        let pattern = Self::classify(&offsets);
+        let duties: Vec<f64> = cycles
+            .iter()
+            .filter(|c| c.accepted)
+            .filter_map(|c| {
+                c.lift
+                    .map(|l| (l - c.start) as f64 / (c.end - c.start) as f64)
+            })
+            .collect();
+        let duty = (!duties.is_empty()).then(|| duties.iter().sum::<f64>() / duties.len() as f64);
+        Self {
+            strikes,
+            cycles,
+            offsets,
+            pattern,
+            period_s: median.map(|m| m as f64 / fps),
+            duty,
+            params,
+        }
+    }
+
+    /// Each foot's circular mean strike phase within the accepted cycles (unwarped).
+    fn mean_offsets(strikes: &[Vec<usize>; 4], cycles: &[Cycle]) -> [Option<f64>; 4] {
         let mut offsets = [None; 4];
         for (k, off) in offsets.iter_mut().enumerate() {
             let (mut s, mut c, mut n) = (0.0, 0.0, 0);
@@ -154,15 +245,7 @@ impl GaitAnalysis {
                 *off = Some((s.atan2(c) / TAU).rem_euclid(1.0));
             }
         }
-        let pattern = Self::classify(&offsets);
-        Self {
-            strikes,
-            cycles,
-            offsets,
-            pattern,
-            period_s: median.map(|m| m as f64 / fps),
-            params,
-        }
+        offsets
     }
 
     fn classify(offsets: &[Option<f64>; 4]) -> GaitPattern {
@@ -186,12 +269,12 @@ impl GaitAnalysis {
         }
     }
 
-    /// The phase of frame `f` (0 to 1) when it lies in an accepted cycle.
+    /// The (warped) phase of frame `f` (0 to 1) when it lies in an accepted cycle.
     pub fn phase(&self, f: usize) -> Option<f64> {
         self.cycles
             .iter()
             .find(|c| c.accepted && f >= c.start && f < c.end)
-            .map(|c| (f - c.start) as f64 / (c.end - c.start) as f64)
+            .map(|c| c.phase_of(f as f64, self.duty))
     }
 
     /// Accepted cycles.
@@ -208,8 +291,9 @@ impl GaitAnalysis {
         rotations: &[Vec<DQuat>],
     ) -> Option<GaitTemplate> {
         let bins = self.params.bins.max(2);
+        let duty = self.duty;
         let sample = |c: &Cycle, b: usize| -> (Vec<DVec3>, Vec<DQuat>) {
-            let x = c.start as f64 + (b as f64 + 0.5) / bins as f64 * (c.end - c.start) as f64;
+            let x = c.frame_at((b as f64 + 0.5) / bins as f64, duty);
             let i = (x.floor() as usize).min(c.end - 1);
             let j = (i + 1).min(positions.len() - 1);
             let a = x - i as f64;
@@ -284,6 +368,19 @@ impl GaitAnalysis {
             return None;
         }
         let positions = mean_of(&kept);
+        // Each channel's variance about the template, over every bin and kept cycle (unbiased).
+        let channels = positions.first().map_or(0, Vec::len);
+        let spread = (0..channels)
+            .map(|c| {
+                let mut s = 0.0;
+                for cy in &kept {
+                    for (b, mean) in positions.iter().enumerate() {
+                        s += (cy[b].0[c] - mean[c]).length_squared();
+                    }
+                }
+                s / (bins * (kept.len() - 1).max(1)) as f64
+            })
+            .collect();
         let rotations = (0..bins)
             .map(|b| {
                 let ch = kept[0][b].1.len();
@@ -295,6 +392,7 @@ impl GaitAnalysis {
         Some(GaitTemplate {
             positions,
             rotations,
+            spread,
             cycles: kept.len(),
         })
     }
@@ -334,6 +432,9 @@ pub struct GaitTemplate {
     pub positions: Vec<Vec<DVec3>>,
     /// `rotations[bin][channel]` (empty channels when none were given).
     pub rotations: Vec<Vec<DQuat>>,
+    /// Per position channel, the variance of the averaged cycles about the template (m², summed over the
+    /// three axes): the motion's own variation from cycle to cycle plus the measurement noise.
+    pub spread: Vec<f64>,
     /// Cycles averaged.
     pub cycles: usize,
 }
@@ -359,15 +460,75 @@ impl GaitTemplate {
             .collect()
     }
 
-    /// Denoises one frame's body-frame positions: each moves `weight` of the way to the template at `phase`;
-    /// a channel not measured (`valid[c]` false) takes the template's value.
-    pub fn apply(&self, observed: &[DVec3], valid: &[bool], phase: f64, weight: f64) -> Vec<DVec3> {
+    /// How far channel `c` moves towards the template for a noise variance `noise` (m², summed over the
+    /// axes, as [`noise_variance`] gives it): σ²ₙ / (V + σ²ₙ/K), at most `cap` (see the module docs).
+    pub fn weight(&self, c: usize, noise: f64, cap: f64) -> f64 {
+        let v = self.spread.get(c).copied().unwrap_or(0.0);
+        let k = self.cycles.max(1) as f64;
+        let denominator = v + noise / k;
+        if noise <= 0.0 || denominator <= 0.0 {
+            return 0.0;
+        }
+        (noise / denominator).clamp(0.0, cap.clamp(0.0, 1.0))
+    }
+
+    /// Denoises one frame's body-frame positions: channel `c` moves [`GaitTemplate::weight`]`(c, noise[c],
+    /// cap)` of the way to the template at `phase`; a channel not measured (`valid[c]` false) takes the
+    /// template's value.
+    pub fn apply(
+        &self,
+        observed: &[DVec3],
+        valid: &[bool],
+        phase: f64,
+        noise: &[f64],
+        cap: f64,
+    ) -> Vec<DVec3> {
         self.positions_at(phase)
             .into_iter()
             .zip(observed.iter().zip(valid))
-            .map(|(t, (o, v))| if *v { o.lerp(t, weight) } else { t })
+            .enumerate()
+            .map(|(c, (t, (o, v)))| {
+                if *v {
+                    o.lerp(t, self.weight(c, noise.get(c).copied().unwrap_or(0.0), cap))
+                } else {
+                    t
+                }
+            })
             .collect()
     }
+}
+
+/// Per channel of `positions` (frames × channels), the variance of its white measurement noise (m², summed
+/// over the three axes), from the residual of a 7-frame cubic Savitzky–Golay fit: for white noise of
+/// variance σ² per axis that residual has variance (1 − 1/3)·σ² (the fit's centre weight is 1/3), and smooth
+/// motion leaves almost none (only its fourth and higher derivatives pass). Robust to outliers: the median
+/// of the squared residuals over χ²₃'s median. Frames where `valid` (when given) marks the channel or a
+/// neighbour unmeasured are skipped; a channel with fewer than 8 usable frames gets 0 (no shrinkage).
+pub fn noise_variance(positions: &[Vec<DVec3>], valid: &[Vec<bool>]) -> Vec<f64> {
+    const SG7: [f64; 7] = [-2.0, 3.0, 6.0, 7.0, 6.0, 3.0, -2.0];
+    const CHI2_3_MEDIAN: f64 = 2.366;
+    let channels = positions.first().map_or(0, Vec::len);
+    let ok = |f: usize, c: usize| valid.get(f).and_then(|v| v.get(c)).copied().unwrap_or(true);
+    (0..channels)
+        .map(|c| {
+            let mut r2: Vec<f64> = positions
+                .windows(7)
+                .enumerate()
+                .filter(|(f, w)| (0..7).all(|k| ok(f + k, c) && w[k].len() > c))
+                .map(|(_, w)| {
+                    let fit: DVec3 = w.iter().zip(SG7).map(|(p, k)| p[c] * k).sum::<DVec3>() / 21.0;
+                    (w[3][c] - fit).length_squared()
+                })
+                .collect();
+            if r2.len() < 8 {
+                return 0.0;
+            }
+            let mid = r2.len() / 2;
+            let median = *r2.select_nth_unstable_by(mid, f64::total_cmp).1;
+            // Per axis σ² = median / (χ²₃ median · 2/3); summed over the axes, three times that.
+            3.0 * median / (CHI2_3_MEDIAN * 2.0 / 3.0)
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -436,10 +597,13 @@ mod tests {
             g.cycles
         );
         assert_eq!(t.cycles, g.accepted());
+        // The noise estimate finds the added noise (σ 0.1 per axis: 0.03 m² over three).
+        let noise = noise_variance(&noisy, &[]);
+        assert!((noise[0] / 0.03 - 1.0).abs() < 0.25, "{noise:?}");
         let (mut before, mut after, mut n) = (0.0, 0.0, 0);
         for (f, obs) in noisy.iter().enumerate().skip(period) {
             if let Some(ph) = g.phase(f) {
-                let out = t.apply(obs, &[true], ph, 1.0);
+                let out = t.apply(obs, &[true], ph, &noise, 1.0);
                 before += (obs[0] - clean(f)[0]).length();
                 after += (out[0] - clean(f)[0]).length();
                 n += 1;
@@ -452,7 +616,7 @@ mod tests {
             before / n as f64
         );
         // A channel not measured comes from the template.
-        let filled = t.apply(&[DVec3::splat(9.0)], &[false], 0.25, 0.0);
+        let filled = t.apply(&[DVec3::splat(9.0)], &[false], 0.25, &[0.0], 0.0);
         assert!((filled[0] - clean(period / 4)[0]).length() < 0.15);
         // Sign-aligned rotation mean: q and −q alternate but the mean is the rotation (0.05 rad at mid-cycle).
         let r = t.rotations_at(0.5)[0];
@@ -460,5 +624,70 @@ mod tests {
             r.angle_between(DQuat::from_rotation_y(0.05)) < 0.005,
             "{r:?}"
         );
+    }
+
+    #[test]
+    fn noise_free_cycles_that_vary_are_left_alone_and_cycles_are_warped_to_one_duty() {
+        // Stride lengths that vary from cycle to cycle, measured without noise, and a reference foot whose
+        // stance lasts 40 % or 60 % of alternate cycles.
+        let period = 30;
+        let mut contacts = Vec::new();
+        for cycle in 0..10 {
+            let duty = if cycle % 2 == 0 { 0.4 } else { 0.6 };
+            for f in 0..period {
+                let ph = f as f64 / period as f64;
+                let on = |o: f64| (ph - o).rem_euclid(1.0) < 0.5;
+                contacts.push([ph < duty, on(0.5), on(0.5), on(0.0)]);
+            }
+        }
+        let positions: Vec<Vec<DVec3>> = (0..contacts.len())
+            .map(|f| {
+                let stride = 1.0 + 0.2 * ((f / period) % 3) as f64;
+                let ph = (f % period) as f64 / period as f64;
+                vec![DVec3::new(stride * (TAU * ph).sin(), 0.0, 0.0)]
+            })
+            .collect();
+        let mut g = GaitAnalysis::new(&contacts, 30.0, GaitParams::default());
+        assert!((g.duty.unwrap() - 0.5).abs() < 0.05, "{:?}", g.duty);
+        // The lift-off of a 40 % stance and of a 60 % one sit at the same warped phase.
+        let lift_phases: Vec<f64> = g
+            .cycles
+            .iter()
+            .filter_map(|c| c.lift)
+            .filter_map(|l| g.phase(l))
+            .collect();
+        assert!(
+            lift_phases
+                .iter()
+                .all(|p| (p - g.duty.unwrap()).abs() < 1e-9),
+            "{lift_phases:?}"
+        );
+        let t = g.average(&positions, &[]).unwrap();
+        let noise = noise_variance(&positions, &[]);
+        assert!(t.spread[0] > 0.01, "{:?}", t.spread);
+        for (f, p) in positions.iter().enumerate() {
+            if let Some(ph) = g.phase(f) {
+                let out = t.apply(p, &[true], ph, &noise, 1.0);
+                assert!(
+                    (out[0] - p[0]).length() < 3e-3,
+                    "frame {f}: {out:?} vs {p:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_cycle_in_which_another_foot_strikes_off_its_phase_is_not_steady() {
+        let period = 30;
+        let mut c = gait([0.0, 0.5, 0.5, 0.0], period, 0.5, 8);
+        // In the 4th cycle the front right foot strikes a quarter cycle late.
+        for (f, frame) in c.iter_mut().enumerate().skip(3 * period).take(period) {
+            let ph = (f % period) as f64 / period as f64;
+            frame[1] = (ph - 0.75).rem_euclid(1.0) < 0.5;
+        }
+        let g = GaitAnalysis::new(&c, 30.0, GaitParams::default());
+        let odd = g.cycles.iter().find(|cy| cy.start == 3 * period).unwrap();
+        assert!(!odd.accepted, "{:?}", g.cycles);
+        assert!(g.accepted() >= 4, "{:?}", g.cycles);
     }
 }

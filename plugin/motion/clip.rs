@@ -190,6 +190,40 @@ impl Clip {
         }
     }
 
+    /// The same motion on a body `size` times as large, by dynamic similarity (equal Froude number): every
+    /// length `size` times, every duration `√size` times (a camel's stride is slower than a dog's), resampled
+    /// at the same frame rate. `size` must be positive and finite.
+    pub fn scaled(&self, size: f64) -> Result<Clip, String> {
+        if !(size.is_finite() && size > 0.0) {
+            return Err(format!("a clip's scale must be positive, got {size}"));
+        }
+        let nj = self.skeleton.len();
+        let n = self.frame_count();
+        let stretch = size.sqrt();
+        let frames = if n == 0 {
+            0
+        } else {
+            ((n - 1) as f64 * stretch).round() as usize + 1
+        };
+        let mut joints = vec![DVec3::ZERO; frames * nj];
+        for (f, out) in joints.chunks_mut(nj.max(1)).enumerate() {
+            self.sample(f as f64 / self.fps / stretch, out);
+            out.iter_mut().for_each(|p| *p *= size);
+        }
+        let mut notes = self.notes.clone();
+        notes.push(format!(
+            "scaled ×{size} (lengths), ×{stretch:.3} (durations)"
+        ));
+        Ok(Clip {
+            name: self.name.clone(),
+            source: self.source.clone(),
+            fps: self.fps,
+            skeleton: self.skeleton.clone(),
+            joints,
+            notes,
+        })
+    }
+
     /// Shifts the whole clip horizontally so its first root (pelvis) position sits at `(x, z)`.
     pub fn start_at(&mut self, x: f64, z: f64) {
         if self.frame_count() == 0 {

@@ -6,7 +6,7 @@
 
 use super::eval::{EvalConfig, reconstruct_clip};
 use crate::animal::contact::{ContactDetector, ContactParams, FootLock, foot_skate, true_contacts};
-use crate::animal::gait::{GaitAnalysis, GaitParams, GaitTemplate};
+use crate::animal::gait::{GaitAnalysis, GaitParams, GaitTemplate, noise_variance};
 use crate::animal::{BodyFrame, QuadrupedSetup, withers_height};
 use crate::motion::Clip;
 use crate::solve::Solver;
@@ -20,7 +20,9 @@ pub struct AnimalOptions {
     pub lock: bool,
     /// Frames over which a lock blends in and out.
     pub blend_frames: usize,
-    /// How far each frame moves towards the averaged cycle (0: no averaging, 1: the template).
+    /// The most any frame moves towards the averaged cycle (0: no averaging, 1: up to the template); within
+    /// it, each site moves by how noisy it is against how consistent its cycles are
+    /// ([`GaitTemplate::weight`]).
     pub gait_weight: f64,
     /// Cycle analysis settings.
     pub gait: GaitParams,
@@ -31,7 +33,7 @@ impl Default for AnimalOptions {
         Self {
             lock: true,
             blend_frames: 3,
-            gait_weight: 0.5,
+            gait_weight: 1.0,
             gait: GaitParams::default(),
         }
     }
@@ -82,6 +84,8 @@ pub fn track(
         ));
     }
     let sites = setup.layout.site_joints();
+    // Contacts the solver itself found (the site tracker's stance test), per frame and foot.
+    let mut solver_contacts: Vec<Option<[bool; 4]>> = Vec::new();
     let (placed, raw, valid, missing, solver_name) = match solver {
         None => {
             let raw: Vec<Vec<DVec3>> = (0..clip.frame_count())
@@ -103,6 +107,12 @@ pub fn track(
                     Ok(p) => {
                         raw.push(sites.iter().map(|&j| p.joints[j]).collect());
                         valid.push(sites.iter().map(|&j| p.valid[j]).collect());
+                        let foot = |k: usize| p.stance.get(2 + k).copied().flatten();
+                        solver_contacts.push(
+                            (0..4)
+                                .all(|k| foot(k).is_some())
+                                .then(|| [0, 1, 2, 3].map(|k| foot(k).is_some_and(|s| s.planted))),
+                        );
                     }
                     Err(_) => {
                         missing += 1;
@@ -112,6 +122,7 @@ pub fn track(
                             .unwrap_or_else(|| sites.iter().map(|&j| placed.frame(f)[j]).collect());
                         raw.push(held);
                         valid.push(vec![false; sites.len()]);
+                        solver_contacts.push(None);
                     }
                 }
             }
@@ -123,17 +134,31 @@ pub fn track(
         .collect();
     let fps = clip.fps;
     let h = withers_height(&raw).max(0.05);
-    let mut det = ContactDetector::new(ContactParams::for_height(h), 4);
-    let contacts: Vec<[bool; 4]> = raw
-        .iter()
-        .zip(&valid)
-        .enumerate()
-        .map(|(f, (s, v))| {
-            let feet: Vec<Option<DVec3>> = (0..4).map(|k| v[2 + k].then_some(s[2 + k])).collect();
-            let c = det.update(f as f64 / fps, &feet);
-            [c[0], c[1], c[2], c[3]]
-        })
-        .collect();
+    // The solver's own stance test where it has one (it sees each foot's velocity and its uncertainty),
+    // else the detector on the reconstructed positions; a frame the solver says nothing about keeps the
+    // previous frame's contacts.
+    let contacts: Vec<[bool; 4]> = if solver_contacts.iter().any(Option::is_some) {
+        let mut last = [false; 4];
+        solver_contacts
+            .iter()
+            .map(|c| {
+                last = c.unwrap_or(last);
+                last
+            })
+            .collect()
+    } else {
+        let mut det = ContactDetector::new(ContactParams::for_height(h), 4);
+        raw.iter()
+            .zip(&valid)
+            .enumerate()
+            .map(|(f, (s, v))| {
+                let feet: Vec<Option<DVec3>> =
+                    (0..4).map(|k| v[2 + k].then_some(s[2 + k])).collect();
+                let c = det.update(f as f64 / fps, &feet);
+                [c[0], c[1], c[2], c[3]]
+            })
+            .collect()
+    };
     let mut gait = GaitAnalysis::new(&contacts, fps, opts.gait);
     let frames_bf: Vec<BodyFrame> = raw.iter().map(|s| BodyFrame::from_sites(s)).collect();
     let body: Vec<Vec<DVec3>> = raw
@@ -146,11 +171,18 @@ pub fn track(
     } else {
         None
     };
+    let noise = noise_variance(&body, &valid);
     let phase: Vec<Option<f64>> = (0..raw.len()).map(|f| gait.phase(f)).collect();
     let averaged: Vec<Vec<DVec3>> = (0..raw.len())
         .map(|f| match (&template, phase[f]) {
             (Some(t), Some(ph)) => t
-                .apply(&body[f], &valid[f], ph, opts.gait_weight)
+                .apply(
+                    &body[f],
+                    &valid[f],
+                    ph,
+                    &standing_still(&noise, &contacts[f]),
+                    opts.gait_weight,
+                )
                 .into_iter()
                 .map(|b| frames_bf[f].to_world(b))
                 .collect(),
@@ -187,6 +219,18 @@ pub fn track(
         frames_without_pose: missing,
         withers_height: h,
     })
+}
+
+/// The noise variances of one frame's sites with the planted feet's set to zero: a foot that stands is
+/// not pulled towards the template (that would move it in the world; locking holds it instead).
+fn standing_still(noise: &[f64], contacts: &[bool; 4]) -> Vec<f64> {
+    let mut n = noise.to_vec();
+    for (k, _) in contacts.iter().enumerate().filter(|(_, c)| **c) {
+        if let Some(v) = n.get_mut(2 + k) {
+            *v = 0.0;
+        }
+    }
+    n
 }
 
 /// What the evaluation measured on one clip, or on several (frame-weighted means).
@@ -351,8 +395,8 @@ mod tests {
         assert!(r.contact_accuracy > 0.85, "{r:?}");
         assert!(r.pattern.starts_with("trot"), "{r:?}");
         assert!(r.cycles_accepted >= 15, "{r:?}");
-        // Averaging moves true sites a little (phase is known to a frame); locking takes the skate out.
-        assert!(r.sensor_error_averaged_cm < 1.5, "{r:?}");
+        // Averaging leaves true sites (almost) where they are: their noise estimate is near zero.
+        assert!(r.sensor_error_averaged_cm < 0.3, "{r:?}");
         assert!(
             r.foot_skate_locked_cm_s < 0.5 * r.foot_skate_averaged_cm_s,
             "{r:?}"

@@ -9,6 +9,7 @@ pub mod multilateration;
 pub mod site_fusion;
 pub mod site_tracker;
 pub mod smoothing;
+pub mod stance;
 pub mod trilateration;
 pub mod wip;
 pub mod worker;
@@ -16,6 +17,7 @@ pub mod worker;
 pub use mds::MdsProcrustes;
 pub use multilateration::MultilaterationSolver;
 pub use site_tracker::{SiteTracker, TrackerMode, TrackerSettings};
+pub use stance::{Stance, StanceSettings};
 pub use worker::{SolverWorker, WorkerOutput, WorkerStats};
 
 use crate::pwd::PwdFrame;
@@ -47,6 +49,9 @@ pub struct Pose {
     pub confidence: f32,
     /// True when the pose is placed in the anchors' frame; false when only its shape is known.
     pub world_anchored: bool,
+    /// Per sensor site (layout order), whether it stands on the ground, for the sites the solver tests
+    /// (the site tracker's feet: [`SiteTracker::with_feet`]); empty when it tests none.
+    pub stance: Vec<Option<Stance>>,
 }
 
 impl Pose {
@@ -75,6 +80,7 @@ impl Pose {
             valid,
             confidence,
             world_anchored,
+            stance: Vec::new(),
         })
     }
 }

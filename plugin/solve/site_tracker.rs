@@ -30,6 +30,13 @@
 //! (a wrong solution the ranges cannot tell apart: a head mirrored below the pelvis, a height the floor
 //! anchors barely see) — is placed afresh.
 //!
+//! **Feet that stand** ([`SiteTracker::with_feet`]): a declared foot is tested for stance on its tracked
+//! horizontal speed ([`super::stance`]); while it stands, its process noise drops to
+//! [`StanceSettings::stance_accel_m_s2`] and its velocity is measured as zero, so its position averages
+//! every range since it landed and the sites ranged against it gain from that. An unconstrained twin of
+//! its filter takes the same ranges meanwhile: its speed is what tells when the foot lifts (the
+//! constrained one's is held at zero), and the lifting foot leaves with the twin's velocity.
+//!
 //! Two modes ([`TrackerMode`]): live (causal, the filter's own estimate at each frame) and fixed-lag (a
 //! Rauch–Tung–Striebel smoother over the last `delay_s` of filter steps, showing each frame `delay_s`
 //! late).
@@ -39,6 +46,7 @@
 //! fixed-lag mode sees both sides of each frame and removes more of the noise.
 
 use super::multilateration::{Multilateration, place_sites};
+use super::stance::{Stance, StanceDetector, StanceSettings};
 use super::{Pose, Reconstructs, SolveError, Solver, SubjectId};
 use crate::pwd::PwdFrame;
 use crate::skeleton::{Anchors, SensorLayout};
@@ -328,6 +336,8 @@ pub struct SiteEstimate {
     pub covariance: DMat3,
     /// Whether it is followed.
     pub status: SiteStatus,
+    /// For a foot ([`SiteTracker::with_feet`]): whether it stands, and how sure that is.
+    pub stance: Option<Stance>,
 }
 
 impl SiteEstimate {
@@ -422,6 +432,51 @@ impl SiteFilter {
         DVec3::new(self.x[0], self.x[1], self.x[2])
     }
 
+    /// Propagates the state through `fm` with process noise `q`.
+    fn predict(&mut self, fm: &M6, q: &M6) {
+        self.x = mat_vec(fm, &self.x);
+        self.p = add(&mat_mul(&mat_mul(fm, &self.p), &transpose(fm)), q);
+        symmetrise(&mut self.p);
+    }
+
+    /// The horizontal (X, Z) speed and its σ (from the velocity covariance's horizontal trace), m/s.
+    fn horizontal_speed(&self) -> (f64, f64) {
+        let speed = self.x[3].hypot(self.x[5]);
+        let var = 0.5 * (self.p[3][3] + self.p[5][5]);
+        (speed, var.max(0.0).sqrt())
+    }
+
+    /// Measures the velocity as zero with σ `sigma` (m/s) on each axis: a planted foot.
+    fn hold_still(&mut self, sigma: f64) {
+        let r = sigma * sigma;
+        for axis in 3..6 {
+            let ph: V6 = std::array::from_fn(|i| self.p[i][axis]);
+            let sv = ph[axis] + r;
+            let innovation = -self.x[axis];
+            let k: V6 = std::array::from_fn(|i| ph[i] / sv);
+            for ((x, row), &ki) in self.x.iter_mut().zip(self.p.iter_mut()).zip(&k) {
+                *x += ki * innovation;
+                for (pij, &phj) in row.iter_mut().zip(&ph) {
+                    *pij -= ki * phj;
+                }
+            }
+        }
+        symmetrise(&mut self.p);
+    }
+
+    /// A lifting foot: the velocity and its covariance of `free`, the unconstrained twin, with this
+    /// filter's position (the one the stance averaged); position and velocity start uncorrelated.
+    fn take_velocity_of(&mut self, free: &SiteFilter) {
+        for i in 3..6 {
+            self.x[i] = free.x[i];
+            for j in 0..6 {
+                let v = if j >= 3 { free.p[i][j] } else { 0.0 };
+                self.p[i][j] = v;
+                self.p[j][i] = v;
+            }
+        }
+    }
+
     fn position_cov(&self) -> DMat3 {
         position_block(&self.p)
     }
@@ -479,6 +534,26 @@ struct StepRecord {
     /// site was (re)placed in this frame, which starts a new chain.
     predicted: Option<(V6, M6, M6)>,
     status: SiteStatus,
+    stance: Option<Stance>,
+}
+
+/// A foot's stance and, while it is planted, its filter without the zero-velocity constraint: the
+/// estimate that tells when it lifts again (the constrained one's velocity is held at zero).
+#[derive(Clone, Copy, Debug)]
+struct FootTrack {
+    detector: StanceDetector,
+    free: Option<SiteFilter>,
+    stance: Option<Stance>,
+}
+
+impl FootTrack {
+    fn new(t: f64) -> Self {
+        Self {
+            detector: StanceDetector::new(t),
+            free: None,
+            stance: None,
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -499,6 +574,8 @@ struct SubjectTrack {
     /// The previous frame's distances and mask, to recognise held values.
     previous: Option<(Vec<f64>, Vec<bool>)>,
     history: VecDeque<FrameRecord>,
+    /// One per foot ([`SiteTracker::with_feet`]), in that order.
+    feet: Vec<FootTrack>,
     /// The estimates of the latest pose returned.
     shown: Vec<SiteEstimate>,
     stats: TrackerStats,
@@ -510,6 +587,9 @@ pub struct SiteTracker {
     layout: SensorLayout,
     anchors: Anchors,
     settings: TrackerSettings,
+    /// The feet's site indices and their stance test (empty: no site is tested).
+    feet: Vec<usize>,
+    stance: StanceSettings,
     subjects: HashMap<SubjectId, SubjectTrack>,
 }
 
@@ -525,8 +605,43 @@ impl SiteTracker {
             layout,
             anchors,
             settings,
+            feet: Vec::new(),
+            stance: StanceSettings::for_height(0.9),
             subjects: HashMap::new(),
         })
+    }
+
+    /// Declares the layout's foot sites (indices in layout order): each is tested for stance
+    /// ([`super::stance`]) and, while it stands, held still — its velocity measured as zero, its process
+    /// noise `stance.stance_accel_m_s2` — which averages its ranges over the whole stance. Each estimate
+    /// then carries its [`Stance`]. Forgets every subject.
+    pub fn with_feet(mut self, feet: &[usize], stance: StanceSettings) -> Result<Self, String> {
+        stance.validate()?;
+        let ns = self.layout.sites.len();
+        if let Some(&bad) = feet.iter().find(|&&f| f >= ns) {
+            return Err(format!(
+                "foot site {bad} is not a site of layout `{}` ({ns} sites)",
+                self.layout.name
+            ));
+        }
+        if feet.contains(&0) {
+            return Err("the root site cannot be a foot".into());
+        }
+        let mut sorted = feet.to_vec();
+        sorted.sort_unstable();
+        sorted.dedup();
+        if sorted.len() != feet.len() {
+            return Err("a foot site is listed twice".into());
+        }
+        self.feet = feet.to_vec();
+        self.stance = stance;
+        self.subjects.clear();
+        Ok(self)
+    }
+
+    /// The foot sites and their stance settings (see [`SiteTracker::with_feet`]).
+    pub fn feet(&self) -> (&[usize], &StanceSettings) {
+        (&self.feet, &self.stance)
     }
 
     /// The settings.
@@ -582,18 +697,25 @@ impl SiteTracker {
                 s.site_accel_m_s2
             }
         };
+        let t = frame.t;
+        let feet = &self.feet;
+        let stance = self.stance;
         let track = self.subjects.entry(subject).or_default();
         if track.sites.len() != ns {
             track.sites = vec![None; ns];
             track.candidates = vec![None; ns];
         }
-        let t = frame.t;
+        if track.feet.len() != feet.len() {
+            track.feet = vec![FootTrack::new(t); feet.len()];
+        }
+        let foot_of = |site: usize| feet.iter().position(|&f| f == site);
         let dt = match track.last_t {
             Some(prev) if t > prev && t - prev <= MAX_FRAME_GAP_S => t - prev,
             Some(prev) if t <= prev => 0.0,
             Some(_) => {
                 // A long gap: nothing carried over is worth predicting.
                 track.sites.iter_mut().for_each(|f| *f = None);
+                track.feet.iter_mut().for_each(|f| *f = FootTrack::new(t));
                 track.history.clear();
                 track.first_t = None;
                 track.started = false;
@@ -662,10 +784,19 @@ impl SiteTracker {
                 1.0
             };
             let fm = transition(dt, decay);
-            let q = process_noise(dt, accel(i) * f.agility(&s));
-            f.x = mat_vec(&fm, &f.x);
-            f.p = add(&mat_mul(&mat_mul(&fm, &f.p), &transpose(&fm)), &q);
-            symmetrise(&mut f.p);
+            let free_accel = accel(i) * f.agility(&s);
+            let foot = foot_of(i).map(|k| &mut track.feet[k]);
+            // A planted foot barely moves; its unconstrained twin follows as any site would.
+            let accel = match foot {
+                Some(FootTrack {
+                    free: Some(free), ..
+                }) => {
+                    free.predict(&fm, &process_noise(dt, free_accel));
+                    stance.stance_accel_m_s2
+                }
+                _ => free_accel,
+            };
+            f.predict(&fm, &process_noise(dt, accel));
             predicted[i] = Some((f.x, f.p, fm));
         }
 
@@ -683,6 +814,9 @@ impl SiteTracker {
                         used[i] += 1;
                     } else {
                         rejected[i] += 1;
+                    }
+                    if let Some(free) = foot_of(i).and_then(|k| track.feet[k].free.as_mut()) {
+                        free.update_range(anchor, r, var, &s);
                     }
                 }
             }
@@ -704,8 +838,38 @@ impl SiteTracker {
                     } else {
                         rejected[me] += 1;
                     }
+                    if let Some(free) = foot_of(me).and_then(|k| track.feet[k].free.as_mut()) {
+                        free.update_range(other.position(), r, var, &s);
+                    }
                 }
             }
+        }
+
+        // Stance: each foot's unconstrained velocity says whether it stands; a standing foot's velocity is
+        // measured as zero.
+        for (k, &site) in feet.iter().enumerate() {
+            let foot = &mut track.feet[k];
+            let Some(f) = track.sites[site].as_mut() else {
+                *foot = FootTrack::new(t);
+                continue;
+            };
+            let unconstrained = foot.free.as_ref().unwrap_or(f);
+            let (speed, speed_sigma) = unconstrained.horizontal_speed();
+            let was_planted = foot.detector.planted();
+            let st = foot.detector.update(t, speed, speed_sigma, &stance);
+            match (was_planted, st.planted) {
+                (false, true) => foot.free = Some(*f),
+                (true, false) => {
+                    if let Some(free) = foot.free.take() {
+                        f.take_velocity_of(&free);
+                    }
+                }
+                _ => {}
+            }
+            if st.planted {
+                f.hold_still(stance.zero_velocity_sigma_m_s);
+            }
+            foot.stance = Some(st);
         }
 
         let alpha = 1.0 - (-dt / s.adapt_tau_s).exp();
@@ -772,6 +936,9 @@ impl SiteTracker {
                 }
                 track.sites[i] = Some(SiteFilter::placed_at(p, t));
                 predicted[i] = None;
+                if let Some(k) = foot_of(i) {
+                    track.feet[k] = FootTrack::new(t);
+                }
             }
             let Some(f) = track.sites[i].as_mut() else {
                 continue;
@@ -792,9 +959,18 @@ impl SiteTracker {
                 f.x[1] = 0.0;
                 f.x[4] = f.x[4].max(0.0);
             }
+            if let Some(free) = foot_of(i).and_then(|k| track.feet[k].free.as_mut())
+                && free.x[1] < 0.0
+            {
+                free.x[1] = 0.0;
+                free.x[4] = free.x[4].max(0.0);
+            }
             if t - f.last_update_t > s.lost_after_s {
                 track.sites[i] = None;
                 track.stats.sites_lost += 1;
+                if let Some(k) = foot_of(i) {
+                    track.feet[k] = FootTrack::new(t);
+                }
                 continue;
             }
             let status = if used[i] > 0 || needs_place[i] {
@@ -806,6 +982,7 @@ impl SiteTracker {
                 filtered: *f,
                 predicted: predicted[i],
                 status,
+                stance: foot_of(i).and_then(|k| track.feet[k].stance),
             });
         }
         track.history.push_back(record);
@@ -863,7 +1040,11 @@ impl SiteTracker {
             .collect();
         let confidence = estimates.iter().map(SiteEstimate::confidence).sum::<f32>()
             / estimates.len().max(1) as f32;
-        Pose::of_sites(t, &self.layout, &sites, confidence, true)
+        let mut pose = Pose::of_sites(t, &self.layout, &sites, confidence, true)?;
+        if !self.feet.is_empty() {
+            pose.stance = estimates.iter().map(|e| e.stance).collect();
+        }
+        Some(pose)
     }
 }
 
@@ -873,6 +1054,7 @@ fn lost_estimate() -> SiteEstimate {
         velocity: DVec3::ZERO,
         covariance: DMat3::from_diagonal(DVec3::splat(f64::MAX / 4.0)),
         status: SiteStatus::Lost,
+        stance: None,
     }
 }
 
@@ -883,6 +1065,7 @@ fn estimate_of(rec: &StepRecord) -> SiteEstimate {
         velocity: DVec3::new(x[3], x[4], x[5]),
         covariance: rec.filtered.position_cov(),
         status: rec.status,
+        stance: rec.stance,
     }
 }
 
@@ -1388,6 +1571,118 @@ mod tests {
         // Every site–site and site–anchor pair of the last frame repeats the one before.
         assert_eq!(t.stats(0).held_repeats - before, 15 + 18);
         assert_eq!(t.estimates(0).unwrap()[0].status, SiteStatus::Coasting);
+    }
+
+    /// A body standing still for `count` frames, its feet at `feet_x` forwards, every range with σ 5 cm.
+    fn standing_frames(count: usize, seed: u64) -> Vec<(PwdFrame, Vec<DVec3>)> {
+        let anchors = Anchors::square(3.0);
+        let mut rng = crate::sim::rng::Rng::stream(seed, 0);
+        let sites = body_sites();
+        (0..count)
+            .map(|f| {
+                let mut frame = PwdFrame::from_positions(f as f64 / 30.0, &sites, &anchors);
+                let n = frame.sites + frame.anchors;
+                for i in 0..frame.sites {
+                    for j in i + 1..n {
+                        let d = (frame.distances[i * n + j] + 0.05 * rng.normal()).max(0.01);
+                        frame.distances[i * n + j] = d;
+                        frame.distances[j * n + i] = d;
+                    }
+                }
+                (frame, sites.clone())
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_standing_foot_is_planted_and_held_still_and_a_walking_one_is_not() {
+        let feet = [4, 5];
+        let with_stance = || {
+            tracker(TrackerMode::Live)
+                .with_feet(&feet, StanceSettings::for_height(0.9))
+                .unwrap()
+        };
+        let frames = standing_frames(240, 3);
+        // Mean foot error and frame-to-frame foot motion over the last 5 s.
+        let run = |mut t: SiteTracker| {
+            let (mut err, mut motion, mut n, mut planted) = (0.0, 0.0, 0, 0);
+            let mut last: Option<Pose> = None;
+            for (f, (frame, truth)) in frames.iter().enumerate() {
+                let Ok(pose) = t.step(0, frame) else { continue };
+                if f >= 90 {
+                    for &k in &feet {
+                        let j = SensorLayout::feet().sites[k].joint;
+                        err += (pose.joints[j] - truth[k]).length();
+                        if let Some(prev) = &last {
+                            motion += (pose.joints[j] - prev.joints[j]).length();
+                        }
+                        planted += usize::from(
+                            pose.stance
+                                .get(k)
+                                .copied()
+                                .flatten()
+                                .is_some_and(|s| s.planted),
+                        );
+                        n += 1;
+                    }
+                }
+                last = Some(pose);
+            }
+            (err / n as f64, motion / n as f64, planted as f64 / n as f64)
+        };
+        let (err_off, motion_off, planted_off) = run(tracker(TrackerMode::Live));
+        let (err_on, motion_on, planted_on) = run(with_stance());
+        assert_eq!(planted_off, 0.0, "no feet declared: no stance");
+        assert!(planted_on > 0.95, "standing feet planted {planted_on}");
+        assert!(
+            err_on < 0.7 * err_off,
+            "foot error {err_on} with stance vs {err_off}"
+        );
+        assert!(
+            motion_on < 0.3 * motion_off,
+            "foot jitter {motion_on} with stance vs {motion_off}"
+        );
+
+        // Feet gliding at 2.5 m/s (a swing's speed) never plant, and exact ranges are still followed to the
+        // millimetre.
+        let anchors = Anchors::square(3.0);
+        let gliding: Vec<(PwdFrame, Vec<DVec3>)> = (0..90)
+            .map(|f| {
+                let t = f as f64 / 30.0;
+                let sites: Vec<DVec3> = body_sites()
+                    .into_iter()
+                    .map(|p| p + DVec3::new(2.5 * t - 3.0, 0.0, 0.0))
+                    .collect();
+                (PwdFrame::from_positions(t, &sites, &anchors), sites)
+            })
+            .collect();
+        let mut t = with_stance();
+        for (f, (frame, truth)) in gliding.iter().enumerate() {
+            let Ok(pose) = t.step(0, frame) else { continue };
+            if f >= 30 {
+                assert!(max_error(&pose, truth) < 0.005, "frame {f}");
+                assert!(
+                    feet.iter()
+                        .all(|&k| pose.stance[k].is_some_and(|s| !s.planted))
+                );
+                assert!(pose.stance[0].is_none(), "the pelvis is no foot");
+            }
+        }
+        assert!(
+            tracker(TrackerMode::Live)
+                .with_feet(&[0], StanceSettings::for_height(0.9))
+                .is_err()
+        );
+        assert!(
+            tracker(TrackerMode::Live)
+                .with_feet(&[9], StanceSettings::for_height(0.9))
+                .is_err()
+        );
+        assert!(
+            tracker(TrackerMode::Live)
+                .with_feet(&[4, 4], StanceSettings::for_height(0.9))
+                .is_err()
+        );
     }
 
     #[test]

@@ -12,7 +12,8 @@ use wip_mocap::pipeline::eval::EvalConfig;
 use wip_mocap::sim::NoiseModel;
 use wip_mocap::skeleton::{Anchors, LayoutRegistry, SensorLayout};
 use wip_mocap::solve::{
-    MdsProcrustes, MultilaterationSolver, SiteTracker, Solver, TrackerMode, TrackerSettings,
+    MdsProcrustes, MultilaterationSolver, SiteTracker, Solver, StanceSettings, TrackerMode,
+    TrackerSettings,
 };
 
 #[derive(Args, Clone)]
@@ -37,13 +38,25 @@ pub(crate) struct AnimalArgs {
     /// Quadrupeds: do not lock planted feet.
     #[arg(long)]
     pub(crate) no_foot_lock: bool,
-    /// Quadrupeds: how far each frame moves towards the averaged gait cycle (0 = no averaging, 1 = the
-    /// average).
-    #[arg(long, default_value_t = 0.5)]
+    /// Quadrupeds: the most any frame moves towards the averaged gait cycle (0 = no averaging, 1 = up to
+    /// the average); within it each site moves by its noise against its cycles' consistency.
+    #[arg(long, default_value_t = 1.0)]
     pub(crate) gait_weight: f64,
+    /// Quadrupeds: the animal `SCALE` times as large (lengths ×SCALE, durations ×√SCALE: a dog's clip as a
+    /// donkey's at 2.5, a camel's at 4.5); space the anchors to match.
+    #[arg(long, default_value_t = 1.0)]
+    pub(crate) scale: f64,
 }
 
 impl AnimalArgs {
+    /// `clip` at `--scale` (unchanged at 1).
+    pub(crate) fn resize(&self, clip: Clip) -> Result<Clip, String> {
+        if self.scale == 1.0 {
+            return Ok(clip);
+        }
+        clip.scaled(self.scale).map_err(|e| format!("--scale: {e}"))
+    }
+
     pub(crate) fn options(&self) -> Result<wip_mocap::pipeline::animal::AnimalOptions, String> {
         if !(0.0..=1.0).contains(&self.gait_weight) {
             return Err(format!(
@@ -149,6 +162,57 @@ pub(crate) struct RuntimeArgs {
     /// is live unless `--smoothing fixed-lag[:S]`.
     #[arg(long, default_value = "")]
     pub(crate) tracker: String,
+    /// `--solver track`: the stance test on the feet (a planted foot is held still): `auto` (on for
+    /// quadrupeds, off for humans, whose EEE it raises), `on`, `off`, or `KEY=VALUE,...` over the settings
+    /// scaled to the body: on, off (m/s), min_stance, min_swing (s), zero_sigma (m/s), accel (m/s²).
+    #[arg(long, default_value = "auto")]
+    pub(crate) stance: String,
+}
+
+/// The feet the site tracker tests for stance (site indices in layout order), and the height of the body
+/// its thresholds scale with (hips or withers, metres).
+pub(crate) struct Feet {
+    pub(crate) sites: Vec<usize>,
+    pub(crate) height_m: f64,
+    /// Whether `--stance auto` tests them.
+    pub(crate) by_default: bool,
+}
+
+impl Feet {
+    /// A human layout's sites on the ankles or feet; hips 0.9 m high.
+    pub(crate) fn human(layout: &SensorLayout) -> Self {
+        use wip_mocap::skeleton::smpl;
+        let sites = layout
+            .sites
+            .iter()
+            .enumerate()
+            .filter(|(_, site)| {
+                [smpl::L_FOOT, smpl::R_FOOT, smpl::L_ANKLE, smpl::R_ANKLE].contains(&site.joint)
+            })
+            .map(|(k, _)| k)
+            .collect();
+        Self {
+            sites,
+            height_m: 0.9,
+            by_default: false,
+        }
+    }
+
+    /// A quadruped layout's four feet; the withers' height over the lowest foot in the clip's first frame.
+    pub(crate) fn quadruped(setup: &wip_mocap::animal::QuadrupedSetup, clip: &Clip) -> Self {
+        let sites = (2..6).collect();
+        let joints = setup.layout.site_joints();
+        let frame = clip.frame(0);
+        let lowest = joints[2..6]
+            .iter()
+            .map(|&j| frame[j].y)
+            .fold(f64::INFINITY, f64::min);
+        Self {
+            sites,
+            height_m: (frame[joints[0]].y - lowest).max(0.1),
+            by_default: true,
+        }
+    }
 }
 
 /// An explicit skeleton or bone map file (`--map`), if one is given.
@@ -230,6 +294,7 @@ pub(crate) fn make_solver(
     name: &str,
     cfg: &EvalConfig,
     rt: &RuntimeArgs,
+    feet: &Feet,
 ) -> Result<Box<dyn Solver>, String> {
     match name {
         "mds" => Ok(Box::new(MdsProcrustes::new(
@@ -248,11 +313,14 @@ pub(crate) fn make_solver(
             } else {
                 TrackerMode::Live
             };
-            Ok(Box::new(SiteTracker::new(
-                cfg.layout.clone(),
-                cfg.anchors.clone(),
-                settings,
-            )?))
+            let tracker = SiteTracker::new(cfg.layout.clone(), cfg.anchors.clone(), settings)?;
+            let stance = StanceSettings::for_height(feet.height_m);
+            Ok(Box::new(match rt.stance.trim() {
+                "auto" if feet.by_default => tracker.with_feet(&feet.sites, stance)?,
+                "off" | "auto" => tracker,
+                "on" => tracker.with_feet(&feet.sites, stance)?,
+                overrides => tracker.with_feet(&feet.sites, stance.with_overrides(overrides)?)?,
+            }))
         }
         "wip" | "wip-h" | "wip-si" => make_wip(name, cfg, rt),
         other if other.ends_with(".onnx") => make_wip(name, cfg, rt),

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use wip_mocap::motion::load_clip;
 
 use crate::args::{
-    AnimalArgs, ConversionArgs, RuntimeArgs, SetupArgs, animal_clip, clip_options, demo_clip,
+    AnimalArgs, ConversionArgs, Feet, RuntimeArgs, SetupArgs, animal_clip, clip_options, demo_clip,
     make_solver, read_map, setup, setup_for_layout,
 };
 
@@ -62,7 +62,7 @@ pub(crate) fn run_drive(a: DriveArgs) -> Result<(), String> {
             );
         }
         let clip = match &a.motion {
-            Some(p) => animal_clip(p, &conv)?,
+            Some(p) => a.animal.resize(animal_clip(p, &conv)?)?,
             None => {
                 // The project's own procedural trot, on the rig itself.
                 let sk = wip_mocap::rig::RigSkeleton::from_gltf(&rig, &rig_name)
@@ -84,7 +84,8 @@ pub(crate) fn run_drive(a: DriveArgs) -> Result<(), String> {
         } else {
             let setup = QuadrupedSetup::for_clip(&clip, &a.setup.layout)?;
             let cfg = setup_for_layout(&a.setup, setup.layout.clone())?;
-            let mut solver = make_solver(&a.solver, &cfg, &a.runtime)?;
+            let feet = Feet::quadruped(&setup, &clip);
+            let mut solver = make_solver(&a.solver, &cfg, &a.runtime, &feet)?;
             wip_mocap::pipeline::drive::drive_quadruped(
                 &rig,
                 &rig_name,
@@ -96,6 +97,9 @@ pub(crate) fn run_drive(a: DriveArgs) -> Result<(), String> {
         };
         return write_driven(&a, driven);
     }
+    if a.animal.scale != 1.0 {
+        return Err("--scale applies to quadruped layouts (--layout quadruped…)".into());
+    }
     let opts = clip_options(&conv)?;
     let clip = match &a.motion {
         None => demo_clip(&opts),
@@ -106,7 +110,7 @@ pub(crate) fn run_drive(a: DriveArgs) -> Result<(), String> {
         wip_mocap::pipeline::drive::drive(&rig, &rig_name, map.as_ref(), &clip, None)?
     } else {
         let cfg = setup(&a.setup)?;
-        let mut solver = make_solver(&a.solver, &cfg, &a.runtime)?;
+        let mut solver = make_solver(&a.solver, &cfg, &a.runtime, &Feet::human(&cfg.layout))?;
         wip_mocap::pipeline::drive::drive(
             &rig,
             &rig_name,

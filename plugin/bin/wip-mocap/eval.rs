@@ -7,8 +7,8 @@ use wip_mocap::motion::load_clip;
 use wip_mocap::pipeline::eval::{ReportBuilder, evaluate_clip, joints_evaluated};
 
 use crate::args::{
-    AnimalArgs, ConversionArgs, RuntimeArgs, SetupArgs, animal_clip, bar, clip_options, demo_clip,
-    make_solver, parse_split, setup, setup_for_layout,
+    AnimalArgs, ConversionArgs, Feet, RuntimeArgs, SetupArgs, animal_clip, bar, clip_options,
+    demo_clip, make_solver, parse_split, setup, setup_for_layout,
 };
 
 #[derive(Args)]
@@ -49,9 +49,12 @@ pub(crate) fn run_eval(a: EvalArgs) -> Result<(), String> {
     if a.setup.layout.starts_with("quadruped") {
         return run_eval_quadruped(a);
     }
+    if a.animal.scale != 1.0 {
+        return Err("--scale applies to quadruped layouts (--layout quadruped…)".into());
+    }
     let opts = clip_options(&a.conv)?;
     let cfg = setup(&a.setup)?;
-    let mut solver = make_solver(&a.solver, &cfg, &a.runtime)?;
+    let mut solver = make_solver(&a.solver, &cfg, &a.runtime, &Feet::human(&cfg.layout))?;
     let mut report = ReportBuilder::default();
     let mut skipped = 0usize;
     let mut source = "built-in demo walk (60 s)".to_string();
@@ -64,35 +67,7 @@ pub(crate) fn run_eval(a: EvalArgs) -> Result<(), String> {
             report.add(evaluate_clip(&clip, solver.as_mut(), 0, &cfg), clip.fps);
         }
         Some(path) => {
-            let mut files = find_bvh_files(path).map_err(|e| e.to_string())?;
-            if let Some(which) = &a.only_split {
-                let want_val = match which.as_str() {
-                    "val" => true,
-                    "train" => false,
-                    other => {
-                        return Err(format!(
-                            "--only-split must be `val` or `train`, got `{other}`"
-                        ));
-                    }
-                };
-                let val = split_files(
-                    &relative_paths(path, &files),
-                    parse_split(&a.split)?,
-                    a.split_seed,
-                );
-                files = files
-                    .into_iter()
-                    .zip(val)
-                    .filter(|(_, v)| *v == want_val)
-                    .map(|(f, _)| f)
-                    .collect();
-                if files.is_empty() {
-                    return Err(format!(
-                        "no files in the `{which}` split of {}",
-                        path.display()
-                    ));
-                }
-            }
+            let files = split_side(&a, path)?;
             source = format!("{} ({} files)", path.display(), files.len());
             let pb = bar(files.len(), "files");
             for (k, f) in files.iter().enumerate() {
@@ -142,6 +117,42 @@ pub(crate) fn run_eval(a: EvalArgs) -> Result<(), String> {
     Ok(())
 }
 
+/// The BVH files under `path`, only those on the `--only-split` side when it is given (the rule of
+/// `dataset build --split val=F --seed S`).
+fn split_side(a: &EvalArgs, path: &std::path::Path) -> Result<Vec<PathBuf>, String> {
+    let files = find_bvh_files(path).map_err(|e| e.to_string())?;
+    let Some(which) = &a.only_split else {
+        return Ok(files);
+    };
+    let want_val = match which.as_str() {
+        "val" => true,
+        "train" => false,
+        other => {
+            return Err(format!(
+                "--only-split must be `val` or `train`, got `{other}`"
+            ));
+        }
+    };
+    let val = split_files(
+        &relative_paths(path, &files),
+        parse_split(&a.split)?,
+        a.split_seed,
+    );
+    let files: Vec<PathBuf> = files
+        .into_iter()
+        .zip(val)
+        .filter(|(_, v)| *v == want_val)
+        .map(|(f, _)| f)
+        .collect();
+    if files.is_empty() {
+        return Err(format!(
+            "no files in the `{which}` split of {}",
+            path.display()
+        ));
+    }
+    Ok(files)
+}
+
 /// `eval --layout quadruped…`: the animal pipeline on each clip (sites, contacts, gait, locking).
 pub(crate) fn run_eval_quadruped(a: EvalArgs) -> Result<(), String> {
     use wip_mocap::animal::QuadrupedSetup;
@@ -150,12 +161,12 @@ pub(crate) fn run_eval_quadruped(a: EvalArgs) -> Result<(), String> {
         .motion
         .as_ref()
         .ok_or("--layout quadruped needs --motion (a quadruped BVH file or a directory of them)")?;
-    let files = find_bvh_files(path).map_err(|e| e.to_string())?;
+    let files = split_side(&a, path)?;
     let opts = a.animal.options()?;
     let mut reports = Vec::new();
     let pb = bar(files.len(), "files");
     for (k, f) in files.iter().enumerate() {
-        let clip = match animal_clip(f, &a.conv) {
+        let clip = match animal_clip(f, &a.conv).and_then(|c| a.animal.resize(c)) {
             Ok(c) => c,
             Err(e) => {
                 pb.suspend(|| eprintln!("warning: skipping {e}"));
@@ -168,7 +179,8 @@ pub(crate) fn run_eval_quadruped(a: EvalArgs) -> Result<(), String> {
         let t = if a.solver == "truth" {
             track(&clip, &setup, None, &opts)?
         } else {
-            let mut solver = make_solver(&a.solver, &cfg, &a.runtime)?;
+            let feet = Feet::quadruped(&setup, &clip);
+            let mut solver = make_solver(&a.solver, &cfg, &a.runtime, &feet)?;
             track(&clip, &setup, Some((solver.as_mut(), &cfg)), &opts)?
         };
         let r = AnimalReport::measure(&clip.name, &t);

@@ -575,6 +575,7 @@ impl WipSolver {
                 valid: vec![true; nj],
                 confidence,
                 world_anchored: true,
+                stance: Vec::new(),
             },
             Variant::ShapeInvariant => {
                 let site_joints = self.layout.site_joints();
@@ -591,6 +592,7 @@ impl WipSolver {
                     valid,
                     confidence,
                     world_anchored: true,
+                    stance: Vec::new(),
                 }
             }
         }

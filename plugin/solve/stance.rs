@@ -1,0 +1,252 @@
+//! Stance: when a foot stands still on the ground, from the site tracker's own velocity estimate.
+//!
+//! A zero-velocity detector as foot-mounted inertial navigation uses one, on the tracker's estimate instead of
+//! an IMU: a foot whose tracked horizontal speed (the filter's, unconstrained: see
+//! [`super::site_tracker::SiteTracker::with_feet`]) stays below [`StanceSettings::speed_on_m_s`] plants; a planted foot
+//! lifts once that speed exceeds [`StanceSettings::speed_off_m_s`]. Hysteresis and minimum stance and swing
+//! times keep range noise from flickering the state. While a foot is planted the tracker holds its velocity
+//! at zero (a pseudo-measurement), so its position becomes the mean of every range since it landed rather
+//! than of the last few, and the sites ranged against it gain from that.
+//!
+//! Horizontal speed only: with the anchors on the floor a site's height is its least observed coordinate,
+//! and its vertical velocity the noisiest.
+
+/// Thresholds of the stance test. [`StanceSettings::for_height`] scales them to a body.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StanceSettings {
+    /// A swinging foot plants once its tracked horizontal speed falls below this, m/s.
+    pub speed_on_m_s: f64,
+    /// A planted foot lifts once its unconstrained tracked horizontal speed exceeds this, m/s.
+    pub speed_off_m_s: f64,
+    /// A plant lasts at least this long, seconds.
+    pub min_stance_s: f64,
+    /// A swing lasts at least this long, seconds.
+    pub min_swing_s: f64,
+    /// σ of the zero-velocity pseudo-measurement of a planted foot, m/s (a foot rolls over its sole: it is
+    /// not a point pinned to the floor).
+    pub zero_velocity_sigma_m_s: f64,
+    /// White-acceleration process noise of a planted foot, m/s² per √Hz.
+    pub stance_accel_m_s2: f64,
+}
+
+impl StanceSettings {
+    /// Settings for a body whose hips (a human's) or withers (an animal's) stand `height` metres high:
+    /// the minimum times scale with the square root of the height (a pendulum's period; dynamic
+    /// similarity). The speeds do not: they separate a swing from what UWB range noise makes of a foot
+    /// that stands, and that noise does not shrink or grow with the animal. What they give is measured by
+    /// `wip-mocap eval` (figures in `docs/measurements.md`).
+    pub fn for_height(height: f64) -> Self {
+        let scale = (height.max(0.1) / 0.9).sqrt();
+        Self {
+            speed_on_m_s: 0.8,
+            speed_off_m_s: 1.2,
+            min_stance_s: 0.2 * scale,
+            min_swing_s: 0.1 * scale,
+            zero_velocity_sigma_m_s: 0.02,
+            stance_accel_m_s2: 0.3,
+        }
+    }
+
+    /// These settings with `KEY=VALUE` overrides separated by commas (the CLI's `--stance`): `on`, `off`
+    /// (m/s), `min_stance`, `min_swing` (s), `zero_sigma` (m/s), `accel` (m/s²).
+    pub fn with_overrides(self, text: &str) -> Result<Self, String> {
+        let mut s = self;
+        for item in text.split(',').map(str::trim).filter(|i| !i.is_empty()) {
+            let (key, value) = item
+                .split_once('=')
+                .ok_or_else(|| format!("stance setting `{item}`: expected KEY=VALUE"))?;
+            let v: f64 = value
+                .trim()
+                .parse()
+                .map_err(|e| format!("stance setting `{item}`: {e}"))?;
+            let slot = match key.trim() {
+                "on" => &mut s.speed_on_m_s,
+                "off" => &mut s.speed_off_m_s,
+                "min_stance" => &mut s.min_stance_s,
+                "min_swing" => &mut s.min_swing_s,
+                "zero_sigma" => &mut s.zero_velocity_sigma_m_s,
+                "accel" => &mut s.stance_accel_m_s2,
+                other => {
+                    return Err(format!(
+                        "unknown stance setting `{other}`: expected on, off, min_stance, min_swing, zero_sigma or accel"
+                    ));
+                }
+            };
+            *slot = v;
+        }
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Checks that every value is finite and positive (the minimum times may be zero) and that a foot
+    /// lifts at a higher speed than it plants.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("speed_on_m_s", self.speed_on_m_s),
+            ("speed_off_m_s", self.speed_off_m_s),
+            ("zero_velocity_sigma_m_s", self.zero_velocity_sigma_m_s),
+            ("stance_accel_m_s2", self.stance_accel_m_s2),
+        ];
+        if let Some((name, v)) = positive.iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
+            return Err(format!(
+                "stance setting `{name}` = {v} must be finite and above 0"
+            ));
+        }
+        for (name, v) in [
+            ("min_stance_s", self.min_stance_s),
+            ("min_swing_s", self.min_swing_s),
+        ] {
+            if !(v.is_finite() && (0.0..=10.0).contains(&v)) {
+                return Err(format!(
+                    "stance setting `{name}` = {v} must be between 0 and 10 s"
+                ));
+            }
+        }
+        if self.speed_off_m_s < self.speed_on_m_s {
+            return Err(format!(
+                "stance setting `off` = {} must not be below `on` = {}",
+                self.speed_off_m_s, self.speed_on_m_s
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A foot's stance at one frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Stance {
+    /// Whether the foot is planted (the hysteresis' state: what the tracker constrains and what foot
+    /// locking should follow).
+    pub planted: bool,
+    /// The probability that the foot's true horizontal speed is below the current threshold (`on` while
+    /// it swings, `off` while it stands), given the tracked speed and its σ: how sure the state is.
+    pub probability: f32,
+}
+
+/// One foot's stance state.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct StanceDetector {
+    planted: bool,
+    /// Time the current state began.
+    since: f64,
+}
+
+impl StanceDetector {
+    /// A detector that starts in swing.
+    pub(crate) fn new(t: f64) -> Self {
+        Self {
+            planted: false,
+            since: t,
+        }
+    }
+
+    pub(crate) fn planted(&self) -> bool {
+        self.planted
+    }
+
+    /// Feeds one frame: the foot's unconstrained horizontal speed and its σ (m/s). Returns the new stance.
+    pub(crate) fn update(
+        &mut self,
+        t: f64,
+        speed: f64,
+        speed_sigma: f64,
+        s: &StanceSettings,
+    ) -> Stance {
+        let held = t - self.since;
+        let threshold = if self.planted {
+            s.speed_off_m_s
+        } else {
+            s.speed_on_m_s
+        };
+        let switch = if self.planted {
+            speed > threshold && held >= s.min_stance_s
+        } else {
+            speed < threshold && held >= s.min_swing_s
+        };
+        if switch {
+            self.planted = !self.planted;
+            self.since = t;
+        }
+        // Φ(z) by its logistic approximation (within 0.01 everywhere).
+        let z = (threshold - speed) / speed_sigma.max(1e-3);
+        let probability = (1.0 / (1.0 + (-1.702 * z).exp())) as f32;
+        Stance {
+            planted: self.planted,
+            probability,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn feet_plant_when_slow_lift_when_fast_and_keep_each_state_its_minimum_time() {
+        let s = StanceSettings::for_height(0.9);
+        let mut d = StanceDetector::new(0.0);
+        let dt = 1.0 / 30.0;
+        let mut t = 0.0;
+        // Fast: swing. Slow: planted after the minimum swing time.
+        for _ in 0..5 {
+            t += dt;
+            assert!(!d.update(t, 2.0, 0.1, &s).planted);
+        }
+        t += dt;
+        let st = d.update(t, 0.05, 0.1, &s);
+        assert!(st.planted && st.probability > 0.9, "{st:?}");
+        // A burst of speed right after landing does not lift it before the minimum stance time...
+        t += dt;
+        assert!(d.update(t, 2.0, 0.1, &s).planted);
+        // ...and a speed between the thresholds keeps it planted (hysteresis).
+        for _ in 0..10 {
+            t += dt;
+            assert!(
+                d.update(t, 0.5 * (s.speed_on_m_s + s.speed_off_m_s), 0.05, &s)
+                    .planted
+            );
+        }
+        t += dt;
+        let st = d.update(t, 2.0, 0.1, &s);
+        assert!(!st.planted && st.probability < 0.1, "{st:?}");
+    }
+
+    #[test]
+    fn settings_scale_with_the_body_and_are_checked() {
+        let human = StanceSettings::for_height(0.9);
+        let camel = StanceSettings::for_height(0.9 * 4.0);
+        assert!((camel.min_stance_s / human.min_stance_s - 2.0).abs() < 1e-9);
+        assert_eq!(camel.speed_on_m_s, human.speed_on_m_s);
+        let o = human
+            .with_overrides("on=0.2, off=0.5,min_stance=0")
+            .unwrap();
+        assert_eq!(
+            (o.speed_on_m_s, o.speed_off_m_s, o.min_stance_s),
+            (0.2, 0.5, 0.0)
+        );
+        assert!(
+            human
+                .with_overrides("on=0.9,off=0.5")
+                .unwrap_err()
+                .contains("`off`")
+        );
+        assert!(
+            human
+                .with_overrides("zero_sigma=-1")
+                .unwrap_err()
+                .contains("zero_velocity")
+        );
+        assert!(
+            human
+                .with_overrides("speed=1")
+                .unwrap_err()
+                .contains("unknown")
+        );
+        assert!(
+            human
+                .with_overrides("on")
+                .unwrap_err()
+                .contains("KEY=VALUE")
+        );
+    }
+}
