@@ -395,12 +395,11 @@ mod tests {
         assert!(r.contact_accuracy > 0.85, "{r:?}");
         assert!(r.pattern.starts_with("trot"), "{r:?}");
         assert!(r.cycles_accepted >= 15, "{r:?}");
-        // Averaging leaves true sites (almost) where they are: their noise estimate is near zero.
+        // Averaging leaves true sites (almost) where they are: their noise estimate is near zero, and a
+        // planted foot is not pulled at all, so the feet that do not slide still do not.
         assert!(r.sensor_error_averaged_cm < 0.3, "{r:?}");
-        assert!(
-            r.foot_skate_locked_cm_s < 0.5 * r.foot_skate_averaged_cm_s,
-            "{r:?}"
-        );
+        assert!(r.foot_skate_averaged_cm_s < 0.5, "{r:?}");
+        assert!(r.foot_skate_locked_cm_s < 0.5, "{r:?}");
     }
 
     #[test]
