@@ -206,7 +206,7 @@ impl GaitAnalysis {
                 c.accepted &= nearest <= params.phase_tolerance;
             }
         }
-        let offsets = Self::mean_offsets(&strikes, &cycles);
+        // The pattern describes the whole run (every cycle of a plausible length), not the steady part.
         let pattern = Self::classify(&offsets);
         let duties: Vec<f64> = cycles
             .iter()
