@@ -220,15 +220,8 @@ impl TrackerSettings {
     /// `max_range`, `lost_after`, `coast_decay`, `reinit_after`. An empty text changes nothing.
     pub fn with_overrides(self, text: &str) -> Result<Self, String> {
         let mut s = self;
-        for item in text.split(',').map(str::trim).filter(|i| !i.is_empty()) {
-            let (key, value) = item
-                .split_once('=')
-                .ok_or_else(|| format!("tracker setting `{item}`: expected KEY=VALUE"))?;
-            let v: f64 = value
-                .trim()
-                .parse()
-                .map_err(|e| format!("tracker setting `{item}`: {e}"))?;
-            let slot = match key.trim() {
+        for (item, key, v) in super::numeric_overrides(text, "tracker")? {
+            let slot = match key {
                 "anchor_sigma" => &mut s.anchor_range_sigma_m,
                 "site_sigma" => &mut s.site_range_sigma_m,
                 "root_accel" => &mut s.root_accel_m_s2,

@@ -51,15 +51,8 @@ impl StanceSettings {
     /// (m/s), `min_stance`, `min_swing` (s), `zero_sigma` (m/s), `accel` (m/s²).
     pub fn with_overrides(self, text: &str) -> Result<Self, String> {
         let mut s = self;
-        for item in text.split(',').map(str::trim).filter(|i| !i.is_empty()) {
-            let (key, value) = item
-                .split_once('=')
-                .ok_or_else(|| format!("stance setting `{item}`: expected KEY=VALUE"))?;
-            let v: f64 = value
-                .trim()
-                .parse()
-                .map_err(|e| format!("stance setting `{item}`: {e}"))?;
-            let slot = match key.trim() {
+        for (_, key, v) in super::numeric_overrides(text, "stance")? {
+            let slot = match key {
                 "on" => &mut s.speed_on_m_s,
                 "off" => &mut s.speed_off_m_s,
                 "min_stance" => &mut s.min_stance_s,
