@@ -13,8 +13,8 @@
 //! ```
 //!
 //! The layers, lowest first; each imports only those before it (tests aside): `linalg`, `skeleton` → `pwd`,
-//! `motion`, `metrics` → `sim`, `recording` → `assemble` → `solve`, `ik`, `calibrate` → `rig` → `animal` →
-//! `device` → `pipeline` → `bevy`. `docs/architecture.md` draws them.
+//! `motion`, `metrics` → `sim`, `recording` → `assemble` → `solve`, `ik`, `calibrate` → `rig` → `animal`,
+//! `stream` → `device` → `pipeline` → `bevy`. `docs/architecture.md` draws them.
 //!
 //! The Bevy layer ([`crate::bevy`], feature `bevy`) wraps it as `WipMocapPlugin`: sources as a resource,
 //! subjects as entities, inference on worker threads, poses as components. The smallest app that moves:
@@ -52,6 +52,8 @@
 //!   animation and BVH export.
 //! - [`animal`]: quadruped layouts, foot contacts and locking, gait cycles, procedural gaits, and quadruped
 //!   retargeting ([`animal::retarget`]).
+//! - [`stream`]: live poses out of the process, as VMC and as VRChat's OSC trackers, with bone rotations
+//!   from the same retargeting and IK as every rig.
 //! - [`pipeline`]: the offline pipelines behind `wip-mocap eval`, `drive` and `bench`.
 //! - [`calibrate`]: setup from the ranges themselves: the anchors' self-survey.
 //! - [`device`]: UWB sources (CDP over UDP, NLink and text over serial, replays, the simulator), the
@@ -90,5 +92,26 @@ pub mod rig;
 pub mod sim;
 pub mod skeleton;
 pub mod solve;
+pub mod stream;
 #[cfg(test)]
 mod test_support;
+
+/// What most users of the crate need, in one import: `use wip_mocap::prelude::*;`.
+///
+/// With the `bevy` feature it holds the plugin group, its sub-plugins and sets, and every component,
+/// resource and message a game uses; always the core types a pose, a solver and a stream are made of.
+pub mod prelude {
+    #[cfg(feature = "bevy")]
+    pub use crate::bevy::{
+        DeviceConnected, DeviceDisconnected, DeviceError, MocapDevicesPlugin, MocapGait,
+        MocapGizmos, MocapGizmosPlugin, MocapJoint, MocapJointsPlugin, MocapPose, MocapQuadruped,
+        MocapQuadrupedPlugin, MocapReconstructionPlugin, MocapRig, MocapRigPlugin, MocapSettings,
+        MocapStream, MocapStreamPlugin, MocapStreamStatus, MocapSubject, MocapSubjectStatus,
+        MocapSystems, SourceId, SubjectFound, SubjectLost, SubjectSolver, UwbDevices,
+        WipMocapPlugin,
+    };
+    pub use crate::device::setup::CaptureSetup;
+    pub use crate::skeleton::{Anchors, SensorLayout};
+    pub use crate::solve::{Pose, SiteTracker, Solver, TrackerSettings};
+    pub use crate::stream::{StreamSettings, VrchatTracker, VrchatTrackers};
+}

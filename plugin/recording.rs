@@ -21,7 +21,7 @@
 //! before it is kept.
 
 use crate::sim::RangeSample;
-use crate::skeleton::Anchors;
+use crate::skeleton::{Anchors, LayoutRegistry, SensorLayout};
 use glam::DVec3;
 use std::io::{BufRead, Write};
 
@@ -46,6 +46,74 @@ pub struct Recording {
     /// A last data row cut off before its newline (a recorder killed while writing), which the reader
     /// dropped: its line number and length in bytes. Every complete row before it is kept.
     pub torn_tail: Option<TornTail>,
+}
+
+impl Recording {
+    /// The registry's layout whose sites are this recording's `# sites:` (in any order), and for each
+    /// recorded node its node in that layout's frames (sites in layout order, then the anchors as
+    /// recorded). `origin` names the file in errors.
+    pub fn layout(
+        &self,
+        layouts: &LayoutRegistry,
+        origin: &str,
+    ) -> Result<(SensorLayout, Vec<u16>), String> {
+        let recorded: Vec<&str> = self.nodes[..self.sites]
+            .iter()
+            .map(String::as_str)
+            .collect();
+        if recorded.is_empty() {
+            return Err(format!(
+                "{origin}: a raw recording (no `# sites:` header) says nothing of which tag is where; record it with --setup"
+            ));
+        }
+        let mut sorted = recorded.clone();
+        sorted.sort_unstable();
+        for name in layouts.names() {
+            let layout = layouts.get(&name)?;
+            let names = layout.site_names();
+            let mut theirs: Vec<&str> = names.iter().map(String::as_str).collect();
+            theirs.sort_unstable();
+            if theirs == sorted {
+                let remap = (0..self.nodes.len())
+                    .map(|k| match names.iter().position(|n| n == &self.nodes[k]) {
+                        Some(site) if k < self.sites => site as u16,
+                        _ => k as u16,
+                    })
+                    .collect();
+                return Ok((layout.clone(), remap));
+            }
+        }
+        Err(format!(
+            "{origin}: no sensor layout has the sites {} (known layouts: {})",
+            recorded.join(", "),
+            layouts.names().join(", ")
+        ))
+    }
+}
+
+/// Reads a recording's header only (everything before its first data row): nodes, sites, anchors and
+/// metadata, no samples.
+pub fn read_recording_header(
+    mut input: impl BufRead,
+    origin: &str,
+) -> Result<Recording, RecordingError> {
+    let mut header = Vec::new();
+    let mut line = Vec::new();
+    loop {
+        line.clear();
+        let read = input
+            .read_until(b'\n', &mut line)
+            .map_err(|e| RecordingError {
+                path: origin.into(),
+                line: 0,
+                message: format!("cannot read: {e}"),
+            })?;
+        header.extend_from_slice(&line);
+        if read == 0 || line.trim_ascii() == COLUMNS.as_bytes() {
+            break;
+        }
+    }
+    read_recording(header.as_slice(), origin)
 }
 
 /// The cut-off last row of a recording (see [`Recording::torn_tail`]).

@@ -892,3 +892,173 @@ fn a_quadruped_rig_follows_simulated_sites_with_contacts_and_the_gait_pattern() 
         );
     }
 }
+
+/// A full-body solver that answers each frame with the true pose at its time (the streaming test needs
+/// full bodies without waiting on a debug build's WiP).
+struct TruthSolver {
+    truth: Clip,
+}
+
+impl Solver for TruthSolver {
+    fn name(&self) -> String {
+        "truth".into()
+    }
+    fn reconstructs(&self) -> Reconstructs {
+        Reconstructs::FullBody
+    }
+    fn step(&mut self, _: SubjectId, f: &PwdFrame) -> Result<Pose, SolveError> {
+        let mut joints = vec![glam::DVec3::ZERO; 24];
+        self.truth.sample(f.t, &mut joints);
+        Ok(Pose {
+            t: f.t,
+            joints,
+            valid: vec![true; 24],
+            confidence: 1.0,
+            world_anchored: true,
+            stance: Vec::new(),
+        })
+    }
+    fn reset(&mut self, _: SubjectId) {}
+}
+
+#[test]
+fn a_subject_streams_vmc_and_vrchat_and_stops_when_told() {
+    use std::net::UdpSocket;
+    use wip_mocap::stream::StreamSettings;
+    let clip = demo(4.0);
+    let mut app = app();
+    let cfg = sim(6);
+    let truth = placed(&clip, &cfg);
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_simulated(&clip, &cfg);
+    let solver = SubjectSolver::Custom {
+        name: "truth".into(),
+        make: std::sync::Arc::new(move |_: &SensorLayout, _: &Anchors| {
+            Ok(Box::new(TruthSolver {
+                truth: truth.clone(),
+            }) as Box<dyn Solver>)
+        }),
+    };
+    let vmc = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let vrchat = UdpSocket::bind("127.0.0.1:0").unwrap();
+    for s in [&vmc, &vrchat] {
+        s.set_nonblocking(true).unwrap();
+    }
+    let subject = app
+        .world_mut()
+        .spawn((
+            MocapSubject::new(source, "subject").with_solver(solver),
+            MocapStream::new(StreamSettings {
+                vmc: Some(vmc.local_addr().unwrap()),
+                vrchat: Some(vrchat.local_addr().unwrap()),
+                ..Default::default()
+            }),
+        ))
+        .id();
+    // Read between updates, so no datagram waits in a full socket buffer.
+    let take = |s: &UdpSocket, needle: &[u8]| {
+        let mut buf = [0u8; 65536];
+        let mut n = 0;
+        while let Ok(len) = s.recv(&mut buf) {
+            assert!(
+                buf[..len].windows(needle.len()).any(|w| w == needle),
+                "a datagram without {:?}",
+                String::from_utf8_lossy(needle)
+            );
+            n += 1;
+        }
+        n
+    };
+    let (mut bundles, mut trackers) = (0u64, 0u64);
+    let mut poses = 0;
+    let mut last = 0;
+    for _ in 0..120 {
+        app.update();
+        std::thread::sleep(Duration::from_millis(3));
+        bundles += take(&vmc, b"/VMC/Ext/Bone/Pos");
+        trackers += take(&vrchat, b"/tracking/trackers/");
+        let u = app.world().get::<MocapPose>(subject).unwrap().updates;
+        if u > last {
+            poses += 1;
+            last = u;
+        }
+    }
+    std::thread::sleep(Duration::from_millis(50));
+    bundles += take(&vmc, b"/VMC/Ext/Bone/Pos");
+    trackers += take(&vrchat, b"/tracking/trackers/");
+    let status = app
+        .world()
+        .get::<MocapStreamStatus>(subject)
+        .unwrap()
+        .clone();
+    assert_eq!(status.error, None);
+    assert!(poses >= 20, "only {poses} poses");
+    // Every applied pose went out (the first may have been applied before the stream opened).
+    assert!(
+        status.stats.frames_sent + 1 >= poses && status.stats.frames_sent > 0,
+        "{poses} poses, {status:?}"
+    );
+    assert_eq!(bundles, status.stats.frames_sent, "{status:?}");
+    // Hip, two feet and the head, a position and a rotation each.
+    assert_eq!(trackers, 8 * status.stats.frames_sent);
+
+    // Disabled: nothing more is sent.
+    app.world_mut()
+        .get_mut::<MocapStream>(subject)
+        .unwrap()
+        .enabled = false;
+    for _ in 0..30 {
+        app.update();
+        std::thread::sleep(Duration::from_millis(3));
+    }
+    std::thread::sleep(Duration::from_millis(50));
+    assert_eq!(take(&vmc, b"/VMC/"), 0);
+    assert_eq!(take(&vrchat, b"/tracking/"), 0);
+}
+
+#[test]
+fn changed_settings_apply_to_a_running_subject() {
+    let clip = demo(8.0);
+    let mut app = app();
+    let cfg = sim(7);
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_simulated(&clip, &cfg);
+    let subject = app
+        .world_mut()
+        .spawn(MocapSubject::new(source, "subject").with_solver(SubjectSolver::Mds))
+        .id();
+    // The time step between consecutive poses, over `updates` app updates.
+    let steps = |app: &mut App, updates: usize| {
+        let (mut last_t, mut last_u, mut dts) = (None, 0, Vec::new());
+        for _ in 0..updates {
+            app.update();
+            std::thread::sleep(Duration::from_millis(3));
+            let pose = app.world().get::<MocapPose>(subject).unwrap();
+            if pose.updates > last_u {
+                if let Some(t) = last_t
+                    && pose.updates == last_u + 1
+                {
+                    dts.push(pose.t - t);
+                }
+                last_u = pose.updates;
+                last_t = Some(pose.t);
+            }
+        }
+        dts.sort_by(f64::total_cmp);
+        dts.get(dts.len() / 2).copied()
+    };
+    let before = steps(&mut app, 120).expect("poses at 30 Hz");
+    assert!((before - 1.0 / 30.0).abs() < 1e-3, "{before}");
+    app.world_mut()
+        .resource_mut::<MocapSettings>()
+        .frame_rate_hz = 10.0;
+    let after = steps(&mut app, 180).expect("poses at 10 Hz");
+    assert!(
+        (after - 0.1).abs() < 1e-3,
+        "the new rate did not apply: {after}"
+    );
+}

@@ -855,6 +855,95 @@ fn drive_writes_an_animated_rig_a_bvh_and_the_documented_report() {
 }
 
 #[test]
+#[cfg_attr(
+    not(feature = "wip-runtime"),
+    ignore = "drives with the CLI's default WiP solver: needs the `wip-runtime` feature"
+)]
+fn drive_turns_a_recorded_take_into_an_animation() {
+    let dir = tempfile::tempdir().unwrap();
+    let walk = dir.path().join("walk.bvh");
+    assert!(
+        run(&["demo", "--out", walk.to_str().unwrap(), "--seconds", "4"])
+            .status
+            .success()
+    );
+    let take = dir.path().join("take.csv");
+    let o = run(&[
+        "simulate",
+        "--motion",
+        walk.to_str().unwrap(),
+        "--noise",
+        "paper",
+        "--out",
+        take.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rig = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/rigs/humanoid.glb");
+    let (out, rep) = (dir.path().join("take.glb"), dir.path().join("r.json"));
+    // No --solver: a take is solved by the built-in WiP-H; its header gives the sites and the anchors.
+    let o = run(&[
+        "drive",
+        "--rig",
+        rig,
+        "--recording",
+        take.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+        rep.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = json(&rep);
+    // 4 s of ranges at 30 fps from the first sample to the last.
+    let frames = r["frames"].as_u64().unwrap();
+    assert!((118..=121).contains(&frames), "{r}");
+    assert!(r["solver"].as_str().unwrap().contains("wip"), "{r}");
+    assert!(r["foot_skate_cm_s"].is_null(), "no truth, no skate: {r}");
+    assert!(r["effector_error_cm"].as_f64().unwrap() < 2.0, "{r}");
+    assert!(r["frames_without_pose"].as_u64().unwrap() < 10, "{r}");
+    validate_glb("drive_turns_a_recorded_take_into_an_animation", &out);
+    let doc = gltf::Gltf::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!(doc.animations().count(), 1);
+    // A take cannot be driven by its truth, and a raw take names what it lacks.
+    let o = run(&[
+        "drive",
+        "--rig",
+        rig,
+        "--recording",
+        take.to_str().unwrap(),
+        "--solver",
+        "truth",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("no truth"),
+        "{}",
+        stderr(&o)
+    );
+    let raw = dir.path().join("raw.csv");
+    std::fs::write(
+        &raw,
+        "# wip_mocap recording v1\nt,node_a,node_b,distance_m,quality\n0.0,A1,A2,1.0,1.0\n",
+    )
+    .unwrap();
+    let o = run(&[
+        "drive",
+        "--rig",
+        rig,
+        "--recording",
+        raw.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("raw.csv") && stderr(&o).contains("--setup"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
 fn the_site_tracker_is_a_solver_of_its_own_and_its_settings_are_checked() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("r.json");
@@ -1114,4 +1203,84 @@ fn survey_and_assign_fill_in_a_setup_from_the_simulator_and_keep_the_rest() {
         String::from_utf8_lossy(&o.stdout)
             .contains("1 takes of 10 s (paper noise, seed 0): 1 right")
     );
+}
+
+#[test]
+fn check_passes_a_right_setup_and_names_a_swapped_pair() {
+    use wip_mocap::pipeline::eval::{EvalConfig, Placement};
+    use wip_mocap::recording::RecordingWriter;
+    use wip_mocap::sim::{NoiseModel, rng::Rng, simulate};
+    use wip_mocap::skeleton::{Anchors, SensorLayout};
+    let dir = tempfile::tempdir().unwrap();
+    // A simulated standing check, recorded as a take whose node names are the devices' ids.
+    let cfg = EvalConfig {
+        layout: SensorLayout::feet(),
+        anchors: Anchors::square(3.0),
+        placement: Placement::Centred,
+        noise: NoiseModel::parse("paper").unwrap(),
+        seed: 2,
+        pair_timeout_s: 0.2,
+    };
+    let clip = cfg.place(&wip_mocap::pipeline::calibrate::standing_clip(
+        5.0,
+        30.0,
+        &mut Rng::new(8),
+    ));
+    let take = dir.path().join("standing.csv");
+    let ids: Vec<String> = ["T1", "T2", "T3", "T4", "T5", "T6", "A0", "A1", "A2"]
+        .map(String::from)
+        .to_vec();
+    let mut w = RecordingWriter::new(
+        std::fs::File::create(&take).unwrap(),
+        ids.clone(),
+        0,
+        None,
+        &[],
+    )
+    .unwrap();
+    for s in simulate(&clip, &cfg.sim_config()) {
+        w.write(&s).unwrap();
+    }
+    w.finish().unwrap();
+    let setup = |sites: [&str; 6]| {
+        let path = dir.path().join("setup.toml");
+        std::fs::write(
+            &path,
+            format!(
+                "[anchors]\nanchor_o = {{ id = \"A0\", position = [0.0, 0.0, 0.0] }}\nanchor_x = {{ id = \"A1\", position = [3.0, 0.0, 0.0] }}\nanchor_z = {{ id = \"A2\", position = [0.0, 0.0, 3.0] }}\n[[subject]]\nname = \"p\"\nlayout = \"feet\"\nsites = {{ pelvis = \"{}\", head = \"{}\", l_wrist = \"{}\", r_wrist = \"{}\", l_foot = \"{}\", r_foot = \"{}\" }}\n",
+                sites[0], sites[1], sites[2], sites[3], sites[4], sites[5]
+            ),
+        )
+        .unwrap();
+        path
+    };
+    let uri = format!("replay://{}?speed=max", take.display());
+    let right = setup(["T1", "T2", "T3", "T4", "T5", "T6"]);
+    let o = run(&[
+        "check",
+        "--source",
+        &uri,
+        "--setup",
+        right.to_str().unwrap(),
+    ]);
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    assert!(out.contains("the tags sit where the setup says"), "{out}");
+    // Head and pelvis exchanged in the setup: named, and the command fails.
+    let wrong = setup(["T2", "T1", "T3", "T4", "T5", "T6"]);
+    let o = run(&[
+        "check",
+        "--source",
+        &uri,
+        "--setup",
+        wrong.to_str().unwrap(),
+    ]);
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(!o.status.success(), "{out}");
+    assert!(out.contains("head and pelvis look swapped"), "{out}");
+    // The simulated measurement runs and prints its table.
+    let o = run(&["check", "--simulate", "--trials", "3", "--fault", "moved"]);
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.contains("| Moved | 3 of 3 | 3 of 3 |"), "{out}");
 }

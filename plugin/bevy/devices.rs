@@ -135,8 +135,9 @@ pub struct UwbDevices {
 }
 
 impl UwbDevices {
-    /// Opens a source URI (see [`crate::device`] for the schemes). The simulator implies its capture setup; other
-    /// sources need [`UwbDevices::add_with_setup`].
+    /// Opens a source URI (see [`crate::device`] for the schemes). The simulator implies its capture setup, and
+    /// so does a recording whose header names its sites and anchors; other sources need
+    /// [`UwbDevices::add_with_setup`].
     pub fn add(&mut self, uri: &str) -> Result<SourceId, String> {
         let spec = crate::device::SourceSpec::parse(uri)?;
         let setup = spec.implied_setup(&LayoutRegistry::default()).ok_or_else(|| {

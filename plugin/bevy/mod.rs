@@ -29,6 +29,7 @@
 //! | [`MocapJointsPlugin`] | the IK hook: [`MocapJoint`] entities follow their subject's joints |
 //! | [`MocapRigPlugin`] | [`MocapRig`]: a spawned humanoid glTF rig follows its subject (retargeting + limb IK) |
 //! | [`MocapQuadrupedPlugin`] | [`MocapQuadruped`]: a spawned quadruped glTF rig follows its subject's sites (contacts, foot locking, gait phase in [`MocapGait`], quadruped IK) |
+//! | [`MocapStreamPlugin`] | [`MocapStream`]: a subject's poses sent out as VMC and VRChat OSC trackers over UDP, [`MocapStreamStatus`] |
 //! | [`MocapGizmosPlugin`] | debug gizmos: bones, sites, anchors, links coloured by quality and age |
 //! | `MocapUiPlugin` (feature `egui`) | egui panels: devices (status, per-link rate, age, quality) and subjects (solver, latency, dropped frames) |
 //!
@@ -39,7 +40,8 @@
 //! | `open_startup_sources` | `Startup` | — | opens the sources and spawns the subjects the plugin was configured with |
 //! | `read_devices` | `PreUpdate` | [`MocapSystems::ReadDevices`] | drains every source, routes samples to subjects, updates link stats, writes [`DeviceConnected`] / [`DeviceDisconnected`] / [`DeviceError`] |
 //! | `collect_poses` | `PreUpdate` | [`MocapSystems::Reconstruct`] | applies the newest finished reconstruction to [`MocapPose`], writes [`SubjectFound`] |
-//! | `submit_frames` | `PreUpdate` | [`MocapSystems::Reconstruct`] (after `collect_poses`) | assembles due frames and hands them to the solver workers without waiting; writes [`SubjectLost`] |
+//! | `submit_frames` | `PreUpdate` | [`MocapSystems::Reconstruct`] (after `collect_poses`) | forgets despawned subjects, applies changed [`MocapSettings`] to running subjects (assembly restarts, solvers are rebuilt), assembles due frames and hands them to the solver workers without waiting; writes [`SubjectLost`] |
+//! | `send_streams` | `PreUpdate` | [`MocapSystems::Stream`] | (re)opens each changed [`MocapStream`], sends each new pose (or "tracking lost"), updates [`MocapStreamStatus`] |
 //! | `drive_joints` | `PostUpdate` | [`MocapSystems::SolveIk`] | writes the `Transform` of every [`MocapJoint`] |
 //! | `drive_rigs` | `PostUpdate` | [`MocapSystems::SolveIk`] (after `AnimationSystems`) | binds each [`MocapRig`]'s joints by `Name`, pauses its `AnimationPlayer`s, writes its joints' `Transform`s |
 //! | `quadruped_gait` | `PostUpdate` | [`MocapSystems::Gait`] | foot contacts, locking, strikes, phase and pattern of each [`MocapQuadruped`] into its [`MocapGait`] |
@@ -47,7 +49,7 @@
 //! | `draw_mocap_gizmos` | `PostUpdate` | [`MocapSystems::Gizmos`] | draws the debug gizmos |
 //! | `mocap_panels` (feature `egui`) | `EguiPrimaryContextPass` | — | draws the egui panels |
 //!
-//! Set order: `ReadDevices` → `Reconstruct` in `PreUpdate` (so `Update` systems see this frame's pose);
+//! Set order: `ReadDevices` → `Reconstruct` → `Stream` in `PreUpdate` (so `Update` systems see this frame's pose);
 //! `Gait` → `SolveIk` → `Gizmos` in `PostUpdate`, all before `TransformSystems::Propagate`. `Gait` is where
 //! foot contacts and gait phase are computed, before IK uses them.
 //!
@@ -66,6 +68,7 @@ mod joints;
 mod quadruped;
 mod reconstruction;
 mod rig;
+mod stream;
 #[cfg(feature = "egui")]
 mod ui;
 
@@ -82,6 +85,7 @@ pub use reconstruction::{
     SolverFactory, SubjectFound, SubjectLost, SubjectSolver,
 };
 pub use rig::{MocapRig, MocapRigPlugin};
+pub use stream::{MocapStream, MocapStreamPlugin, MocapStreamStatus};
 #[cfg(feature = "egui")]
 pub use ui::MocapUiPlugin;
 
@@ -97,6 +101,8 @@ pub enum MocapSystems {
     ReadDevices,
     /// `PreUpdate`, after `ReadDevices`: apply finished poses, submit new frames to the solvers.
     Reconstruct,
+    /// `PreUpdate`, after `Reconstruct`: send new poses out (VMC, VRChat OSC).
+    Stream,
     /// `PostUpdate`, before `SolveIk`: foot contacts and gait (an ordering point for such systems).
     Gait,
     /// `PostUpdate`, before `TransformSystems::Propagate`: write joint `Transform`s from poses.
@@ -117,7 +123,12 @@ pub(crate) fn ensure_sets(app: &mut App) {
     app.insert_resource(MocapSetsConfigured);
     app.configure_sets(
         PreUpdate,
-        (MocapSystems::ReadDevices, MocapSystems::Reconstruct).chain(),
+        (
+            MocapSystems::ReadDevices,
+            MocapSystems::Reconstruct,
+            MocapSystems::Stream,
+        )
+            .chain(),
     );
     app.configure_sets(
         PostUpdate,
@@ -220,6 +231,7 @@ impl PluginGroup for WipMocapPlugin {
             .add(MocapJointsPlugin)
             .add(MocapRigPlugin)
             .add(MocapQuadrupedPlugin)
+            .add(MocapStreamPlugin)
             .add(MocapGizmosPlugin);
         #[cfg(feature = "egui")]
         let group = group.add(MocapUiPlugin);

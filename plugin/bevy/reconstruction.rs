@@ -8,7 +8,7 @@ use crate::pwd::PwdFrame;
 use crate::skeleton::{Anchors, SensorLayout};
 use crate::solve::{MdsProcrustes, Reconstructs, SolveError, Solver, SolverWorker, SubjectId};
 use bevy::prelude::*;
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
 /// Builds a solver for a layout and anchors (for custom solvers; runs on the worker thread).
@@ -471,21 +471,59 @@ fn submit_frames(
         &mut MocapSubjectStatus,
     )>,
     mut lost: MessageWriter<SubjectLost>,
+    mut warned: Local<HashSet<Entity>>,
+    mut despawned: RemovedComponents<MocapSubject>,
 ) {
     let now = time.elapsed_secs_f64();
     let workers = &mut *workers;
+    // A subject that is gone: its solvers forget its state, the plugin its id.
+    for entity in despawned.read() {
+        warned.remove(&entity);
+        let ids: Vec<SubjectId> = workers
+            .subject_entities
+            .iter()
+            .filter(|(_, e)| **e == entity)
+            .map(|(id, _)| *id)
+            .collect();
+        for id in ids {
+            workers.subject_entities.remove(&id);
+            for w in workers.workers.values() {
+                w.reset(id);
+            }
+        }
+    }
+    // Changed settings apply to running subjects: assembly restarts at the new rate and timeout, and the
+    // solvers are built again with the new options for the next frames.
+    if settings.is_changed() && !settings.is_added() {
+        workers.workers.clear();
+        workers.last_batch.clear();
+        for (_, _, mut rt, _) in &mut subjects {
+            restart(&mut rt, &settings, workers);
+        }
+    }
     // Register new subjects once their sources' rig is known.
     for (entity, subject) in &new_subjects {
         let Some(src) = subject.sources.first().and_then(|id| devices.get(*id)) else {
             continue;
         };
         let Some(k) = src.setup_subject(&subject.setup_subject) else {
-            error!(
-                "wip_mocap: subject `{}` is not in the rig of {}",
-                subject.setup_subject, src.uri
-            );
+            // Said once per entity, not every frame while it waits.
+            if warned.insert(entity) {
+                error!(
+                    "wip_mocap: subject `{}` is not in the capture setup of {} (it has {})",
+                    subject.setup_subject,
+                    src.uri,
+                    src.setup
+                        .subjects
+                        .iter()
+                        .map(|s| format!("`{}`", s.name))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                );
+            }
             continue;
         };
+        warned.remove(&entity);
         let layout = src.setup.subjects[k].layout.clone();
         let anchors = src.setup.anchors.clone();
         let bounds = src.setup.bounds(k);

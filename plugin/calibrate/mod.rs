@@ -4,12 +4,16 @@
 //!   (`wip-mocap survey`).
 //! - [`assign`]: which tag sits on which body site, from a few seconds of ordinary movement
 //!   (`wip-mocap assign`).
+//! - [`placement`]: whether the tags sit where the setup says, from a few seconds of standing still
+//!   (`wip-mocap check`).
 //!
 //! Engine-agnostic and below the device layer: it takes (device id, device id, range) triples, whatever
 //! delivered them, and answers with positions and the evidence for them.
 
 pub mod assign;
+pub mod placement;
 pub mod survey;
 
 pub use assign::{AssignError, Assignment, TagAssigner};
+pub use placement::{Finding, PlacementCheck, PlacementError, PlacementOptions, PlacementReport};
 pub use survey::{AnchorSurvey, SurveyError, SurveyOptions, SurveyResult};

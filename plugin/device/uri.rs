@@ -226,7 +226,8 @@ impl SourceSpec {
         }
     }
 
-    /// The capture setup a source implies when none is given: the simulator names its nodes itself.
+    /// The capture setup a source implies when none is given: the simulator names its nodes itself, and a
+    /// recording whose header names its sites (a layout's) and anchors is replayed under those names.
     pub fn implied_setup(&self, layouts: &LayoutRegistry) -> Option<CaptureSetup> {
         match self {
             Self::Sim {
@@ -235,6 +236,15 @@ impl SourceSpec {
                 layouts.get(layout).ok()?.clone(),
                 Anchors::square(*spacing),
             )),
+            Self::Replay { path, .. } if path.extension().is_none_or(|e| e != "cdplog") => {
+                let file = std::fs::File::open(path).ok()?;
+                let origin = path.display().to_string();
+                let rec =
+                    crate::recording::read_recording_header(std::io::BufReader::new(file), &origin)
+                        .ok()?;
+                let (layout, _) = rec.layout(layouts, &origin).ok()?;
+                Some(CaptureSetup::by_name(layout, rec.anchors?))
+            }
             _ => None,
         }
     }
@@ -325,6 +335,38 @@ pub fn open_source(uri: &str, capacity: usize) -> Result<SourceHandle, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_recording_with_sites_and_anchors_implies_its_setup() {
+        let dir = tempfile::tempdir().unwrap();
+        let layouts = LayoutRegistry::default();
+        // Sites in another order than the layout's: the set decides.
+        let take = dir.path().join("take.csv");
+        std::fs::write(
+            &take,
+            "# wip_mocap recording v1\n# sites: head,pelvis,l_wrist,r_wrist,l_foot,r_foot\n\
+             # anchors: anchor_o=0,0,0;anchor_x=4,0,0;anchor_z=0,0,4\n\
+             t,node_a,node_b,distance_m,quality\n0.0,pelvis,anchor_o,1.5,1.0\n",
+        )
+        .unwrap();
+        let spec = SourceSpec::parse(&format!("replay://{}", take.display())).unwrap();
+        let setup = spec.implied_setup(&layouts).expect("implied by the header");
+        assert_eq!(setup.subjects[0].layout.name, "feet");
+        assert_eq!(
+            setup.anchors.reference()[1],
+            glam::DVec3::new(4.0, 0.0, 0.0)
+        );
+        assert_eq!(setup.anchor_ids, vec!["anchor_o", "anchor_x", "anchor_z"]);
+        // A raw recording implies nothing.
+        let raw = dir.path().join("raw.csv");
+        std::fs::write(
+            &raw,
+            "# wip_mocap recording v1\nt,node_a,node_b,distance_m,quality\n0.0,A,B,1.0,1.0\n",
+        )
+        .unwrap();
+        let spec = SourceSpec::parse(&format!("replay://{}", raw.display())).unwrap();
+        assert_eq!(spec.implied_setup(&layouts), None);
+    }
 
     #[test]
     fn uris_parse_with_defaults_and_bad_ones_say_why() {

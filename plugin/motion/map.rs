@@ -291,6 +291,8 @@ fn detect_family(names: &[&str]) -> &'static str {
         "reallusion-cc"
     } else if names.iter().any(|n| n.contains("LeftUpLeg")) {
         "mixamo-like"
+    } else if has("pelvis") && has("thigh_l") && has("calf_l") {
+        "unreal-mannequin"
     } else if names.iter().any(|n| n.ends_with(".L") || n.ends_with(".R")) {
         "rigify-like"
     } else {

@@ -1,10 +1,12 @@
 //! Measuring the setup calibration ([`crate::calibrate`]) on simulated takes: motion → simulated UWB with
-//! shuffled tag ids → tag assignment → right or wrong, and how sure.
+//! shuffled tag ids → tag assignment → right or wrong, and how sure ([`evaluate_assignment`]); a standing
+//! body with a fault → the placement check → flagged and named or not ([`evaluate_placement`]).
 
 use super::eval::EvalConfig;
 use crate::calibrate::assign::TagAssigner;
 use crate::motion::Clip;
 use crate::sim::{rng::Rng, simulate};
+use glam::DVec3;
 
 /// What one simulated take's assignment came to.
 #[derive(Clone, Debug, PartialEq)]
@@ -75,5 +77,366 @@ pub fn evaluate_assignment(
             walking_share: 0.0,
             note: e.to_string(),
         },
+    }
+}
+
+/// What is wrong with a simulated standing check ([`evaluate_placement`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PlacementFault {
+    /// Nothing: the tags sit where the setup says.
+    None,
+    /// Two tags' ids are exchanged in the setup (a pair drawn at random).
+    Swapped,
+    /// One wrist or foot tag sits 15 cm up its limb (towards the elbow or the knee).
+    Moved,
+    /// One tag hangs loose: it swings about its place by up to 8 cm at 0.5–1 Hz.
+    Loose,
+    /// One tag–anchor pair never ranges.
+    DeadLink,
+}
+
+impl PlacementFault {
+    /// Parses `none`, `swapped`, `moved`, `loose` or `dead-link`.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        Ok(match s {
+            "none" => Self::None,
+            "swapped" => Self::Swapped,
+            "moved" => Self::Moved,
+            "loose" => Self::Loose,
+            "dead-link" => Self::DeadLink,
+            other => {
+                return Err(format!(
+                    "unknown fault `{other}`: expected none, swapped, moved, loose or dead-link"
+                ));
+            }
+        })
+    }
+}
+
+/// A person standing still for `seconds` at `fps`, as a standing check asks: upright, arms hanging at the
+/// sides, feet about hip-width apart, facing anywhere. Drawn from `rng`: the body's size (0.85–1.15 of a
+/// 1.75 m body), each arm's abduction (3–15°), forward swing (−5–10°) and elbow bend (0–20°), each foot's
+/// width (8–15 cm from the middle) and toe-out, a slow sway of the body (0.5–1.5 cm) and breathing.
+pub fn standing_clip(seconds: f64, fps: f64, rng: &mut Rng) -> Clip {
+    use crate::skeleton::{JointSet, smpl};
+    let s = rng.range(0.85, 1.15);
+    let yaw = rng.range(0.0, std::f64::consts::TAU);
+    let turn = glam::DQuat::from_rotation_y(yaw);
+    let hip_h = 0.95 * s;
+    // Body frame: x to the left, y up, z forward.
+    let mut rest = [DVec3::ZERO; 24];
+    rest[smpl::PELVIS] = DVec3::new(0.0, hip_h, 0.0);
+    let spine = [0.11, 0.13, 0.06, 0.21, 0.10];
+    let chain = [
+        smpl::SPINE1,
+        smpl::SPINE2,
+        smpl::SPINE3,
+        smpl::NECK,
+        smpl::HEAD,
+    ];
+    let mut y = hip_h;
+    for (len, j) in spine.iter().zip(chain) {
+        y += len * s;
+        rest[j] = DVec3::new(0.0, y, 0.0);
+    }
+    let (upper_arm, forearm, hand) = (0.27 * s, 0.25 * s, 0.08 * s);
+    for (side, hip, knee, ankle, foot, collar, shoulder, elbow, wrist, hand_j) in [
+        (
+            1.0,
+            smpl::L_HIP,
+            smpl::L_KNEE,
+            smpl::L_ANKLE,
+            smpl::L_FOOT,
+            smpl::L_COLLAR,
+            smpl::L_SHOULDER,
+            smpl::L_ELBOW,
+            smpl::L_WRIST,
+            smpl::L_HAND,
+        ),
+        (
+            -1.0,
+            smpl::R_HIP,
+            smpl::R_KNEE,
+            smpl::R_ANKLE,
+            smpl::R_FOOT,
+            smpl::R_COLLAR,
+            smpl::R_SHOULDER,
+            smpl::R_ELBOW,
+            smpl::R_WRIST,
+            smpl::R_HAND,
+        ),
+    ] {
+        let width = rng.range(0.08, 0.15) * s;
+        let toe_out = rng.range(0.0, 0.25) * side;
+        rest[hip] = DVec3::new(side * 0.09 * s, hip_h - 0.08 * s, 0.0);
+        let ankle_p = DVec3::new(side * width, 0.09 * s, -0.02 * s);
+        rest[ankle] = ankle_p;
+        rest[knee] = rest[hip].lerp(ankle_p, 0.49);
+        rest[foot] =
+            ankle_p + glam::DQuat::from_rotation_y(toe_out) * DVec3::new(0.0, -0.05 * s, 0.13 * s);
+        rest[collar] = DVec3::new(side * 0.07 * s, rest[smpl::SPINE3].y + 0.12 * s, -0.01 * s);
+        rest[shoulder] = rest[collar] + DVec3::new(side * 0.11 * s, 0.02 * s, 0.0);
+        let abduct = rng.range(3f64, 15.0).to_radians();
+        let swing = rng.range(-5f64, 10.0).to_radians();
+        let bend = rng.range(0f64, 20.0).to_radians();
+        let arm =
+            glam::DQuat::from_rotation_x(-swing) * glam::DQuat::from_rotation_z(side * abduct);
+        rest[elbow] = rest[shoulder] + arm * DVec3::new(0.0, -upper_arm, 0.0);
+        let lower = arm * glam::DQuat::from_rotation_x(-bend);
+        rest[wrist] = rest[elbow] + lower * DVec3::new(0.0, -forearm, 0.0);
+        rest[hand_j] = rest[wrist] + lower * DVec3::new(0.0, -hand, 0.0);
+    }
+    let frames = (seconds * fps).round().max(2.0) as usize;
+    let (sway_hz, sway_m) = (rng.range(0.15, 0.4), rng.range(0.005, 0.015));
+    let (phase_x, phase_z) = (rng.range(0.0, 6.3), rng.range(0.0, 6.3));
+    let breath_hz = rng.range(0.2, 0.35);
+    let mut joints = Vec::with_capacity(frames * 24);
+    for f in 0..frames {
+        let t = f as f64 / fps;
+        let w = std::f64::consts::TAU * sway_hz * t;
+        // Sway pivots at the ankles: everything moves in proportion to its height.
+        let lean = DVec3::new(
+            sway_m * (w + phase_x).sin(),
+            0.0,
+            sway_m * (0.7 * w + phase_z).sin(),
+        );
+        let breath = 0.004 * (std::f64::consts::TAU * breath_hz * t).sin();
+        for (j, p) in rest.iter().enumerate() {
+            let mut q = *p + lean * (p.y / hip_h);
+            if p.y > hip_h {
+                q.y += breath * (p.y - hip_h);
+            }
+            let _ = j;
+            joints.push(turn * q);
+        }
+    }
+    Clip {
+        name: "standing".into(),
+        source: "<standing>".into(),
+        fps,
+        skeleton: JointSet::smpl24(),
+        joints,
+        notes: Vec::new(),
+    }
+}
+
+/// What one simulated standing check came to.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlacementOutcome {
+    /// Whether the check flagged anything.
+    pub flagged: bool,
+    /// Whether what it flagged names the fault (for [`PlacementFault::None`]: nothing flagged).
+    pub named: bool,
+    /// The findings, in words (or why the check could not be made).
+    pub note: String,
+}
+
+/// Simulates a standing check of `seconds` for a body drawn with `seed` ([`standing_clip`]) under `cfg`
+/// (layout `feet` or `knees`; its seed and `seed` give the noise), with `fault`, and checks it.
+pub fn evaluate_placement(
+    cfg: &EvalConfig,
+    seconds: f64,
+    fault: PlacementFault,
+    seed: u64,
+) -> PlacementOutcome {
+    use crate::calibrate::placement::{Finding, PlacementCheck, PlacementOptions};
+    use crate::skeleton::smpl;
+    let mut rng = Rng::stream(seed, 91);
+    let mut clip = cfg.place(&standing_clip(seconds, 30.0, &mut rng));
+    let sites = cfg.layout.sites.len();
+    let names = cfg.layout.site_names();
+    let mut ids: Vec<String> = names.iter().map(|n| format!("tag-{n}")).collect();
+    let anchor_ids: Vec<String> = cfg.anchors.names.clone();
+    let site_joints = cfg.layout.site_joints();
+    // The fault, and the sites a right answer names.
+    let mut expect: Vec<String> = Vec::new();
+    let mut dead: Option<(usize, usize)> = None;
+    match fault {
+        PlacementFault::None => {}
+        PlacementFault::Swapped => {
+            let a = (rng.next_u64() % sites as u64) as usize;
+            let b = (a + 1 + (rng.next_u64() % (sites as u64 - 1)) as usize) % sites;
+            ids.swap(a, b);
+            expect = vec![names[a].clone(), names[b].clone()];
+        }
+        PlacementFault::Moved | PlacementFault::Loose => {
+            // A wrist or a lower tag (Moved); any tag (Loose).
+            let k = match fault {
+                PlacementFault::Moved => 2 + (rng.next_u64() % 4) as usize,
+                _ => (rng.next_u64() % sites as u64) as usize,
+            };
+            let j = site_joints[k];
+            // Up the limb: towards the elbow from a wrist, the knee from a foot, the hip from a knee.
+            let up = match j {
+                smpl::L_WRIST => smpl::L_ELBOW,
+                smpl::R_WRIST => smpl::R_ELBOW,
+                smpl::L_FOOT | smpl::L_ANKLE => smpl::L_KNEE,
+                smpl::R_FOOT | smpl::R_ANKLE => smpl::R_KNEE,
+                smpl::L_KNEE => smpl::L_HIP,
+                smpl::R_KNEE => smpl::R_HIP,
+                _ => smpl::SPINE1,
+            };
+            let (hz, phase) = (rng.range(0.5, 1.0), rng.range(0.0, 6.3));
+            let dir = DVec3::new(rng.normal(), rng.normal(), rng.normal()).normalize();
+            let n = clip.skeleton.len();
+            for f in 0..clip.frame_count() {
+                let t = f as f64 / clip.fps;
+                let (p, q) = (clip.joints[f * n + j], clip.joints[f * n + up]);
+                clip.joints[f * n + j] = match fault {
+                    PlacementFault::Moved => p + (q - p).normalize() * 0.15,
+                    _ => p + dir * 0.08 * (std::f64::consts::TAU * hz * t + phase).sin(),
+                };
+            }
+            expect = vec![names[k].clone()];
+        }
+        PlacementFault::DeadLink => {
+            let k = (rng.next_u64() % sites as u64) as usize;
+            let a = (rng.next_u64() % cfg.anchors.len() as u64) as usize;
+            dead = Some((k, sites + a));
+            expect = vec![ids[k].clone(), anchor_ids[a].clone()];
+        }
+    }
+    let mut check = match PlacementCheck::new(&cfg.layout, &ids, cfg.anchors.clone(), &anchor_ids) {
+        Ok(c) => c,
+        Err(e) => {
+            return PlacementOutcome {
+                flagged: false,
+                named: false,
+                note: e.to_string(),
+            };
+        }
+    };
+    // Samples carry the true site's node; the setup's ids say which tag the check thinks it is.
+    let true_ids: Vec<String> = names
+        .iter()
+        .map(|n| format!("tag-{n}"))
+        .chain(anchor_ids.iter().cloned())
+        .collect();
+    // Each check its own noise, too.
+    let mut sim = cfg.sim_config();
+    sim.seed = cfg.seed.wrapping_mul(1_000_003).wrapping_add(seed);
+    for s in simulate(&clip, &sim) {
+        let (a, b) = (s.node_a as usize, s.node_b as usize);
+        if dead.is_some_and(|(x, y)| (a, b) == (x, y) || (b, a) == (x, y)) {
+            continue;
+        }
+        check.add(s.t, &true_ids[a], &true_ids[b], s.distance_m);
+    }
+    match check.check(&PlacementOptions::default()) {
+        Ok(report) => {
+            let flagged = !report.findings.is_empty();
+            let names_it = |f: &Finding| {
+                let text = f.to_string();
+                !expect.is_empty() && expect.iter().all(|e| text.contains(e.as_str()))
+            };
+            let named = match fault {
+                PlacementFault::None => !flagged,
+                PlacementFault::Moved => report.findings.iter().any(
+                    |f| matches!(f, Finding::OffPlace { pair, .. } if pair.contains(&expect[0])),
+                ),
+                PlacementFault::Swapped => report.findings.iter().any(|f| match f {
+                    Finding::SidesCrossed { pairs } => pairs
+                        .iter()
+                        .any(|p| expect.iter().all(|e| p.contains(e.as_str()))),
+                    other => names_it(other),
+                }),
+                PlacementFault::Loose => report
+                    .findings
+                    .iter()
+                    .any(|f| matches!(f, Finding::Loose { site, .. } if *site == expect[0])),
+                PlacementFault::DeadLink => report
+                    .findings
+                    .iter()
+                    .any(|f| matches!(f, Finding::DeadLink { .. }) && names_it(f)),
+            };
+            PlacementOutcome {
+                flagged,
+                named,
+                note: report
+                    .findings
+                    .iter()
+                    .map(|f| f.to_string())
+                    .collect::<Vec<_>>()
+                    .join("; "),
+            }
+        }
+        Err(e) => PlacementOutcome {
+            flagged: false,
+            named: false,
+            note: e.to_string(),
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::eval::Placement;
+    use crate::sim::NoiseModel;
+    use crate::skeleton::{Anchors, SensorLayout};
+
+    fn cfg(layout: SensorLayout) -> EvalConfig {
+        EvalConfig {
+            layout,
+            anchors: Anchors::square(3.0),
+            placement: Placement::Centred,
+            noise: NoiseModel::parse("paper").unwrap(),
+            seed: 3,
+            pair_timeout_s: 0.2,
+        }
+    }
+
+    #[test]
+    fn a_standing_body_is_upright_and_still() {
+        let clip = standing_clip(5.0, 30.0, &mut Rng::new(4));
+        use crate::skeleton::smpl;
+        let f0 = clip.frame(0);
+        assert!(f0[smpl::HEAD].y > 1.3 && f0[smpl::L_FOOT].y < 0.1);
+        // The wrists hang near the pelvis's height.
+        assert!((f0[smpl::L_WRIST].y - f0[smpl::PELVIS].y).abs() < 0.25);
+        let last = clip.frame(clip.frame_count() - 1);
+        for j in 0..24 {
+            assert!((last[j] - f0[j]).length() < 0.05, "joint {j} moved");
+        }
+    }
+
+    #[test]
+    fn each_fault_is_flagged_and_named_and_a_clean_check_is_quiet() {
+        for layout in [SensorLayout::feet(), SensorLayout::knees()] {
+            let cfg = cfg(layout);
+            for fault in [
+                PlacementFault::None,
+                PlacementFault::Swapped,
+                PlacementFault::Moved,
+                PlacementFault::DeadLink,
+            ] {
+                for seed in 0..6 {
+                    let o = evaluate_placement(&cfg, 5.0, fault, seed);
+                    eprintln!("{} {fault:?} {seed}: {o:?}", cfg.layout.name);
+                    assert!(
+                        o.named,
+                        "{} {fault:?} seed {seed}: {}",
+                        cfg.layout.name, o.note
+                    );
+                    assert_eq!(o.flagged, fault != PlacementFault::None, "{o:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_swinging_tag_is_found_where_the_noise_allows() {
+        // Ranging noise of 5 cm (the paper's model at a third of its σ): a tag swinging by 8 cm stands out.
+        let mut c = cfg(SensorLayout::feet());
+        c.noise = NoiseModel::parse("paper:0.05").unwrap();
+        let mut found = 0;
+        for seed in 0..8 {
+            let o = evaluate_placement(&c, 5.0, PlacementFault::Loose, seed);
+            eprintln!("loose {seed}: {o:?}");
+            found += usize::from(o.named);
+            let clean = evaluate_placement(&c, 5.0, PlacementFault::None, seed);
+            assert!(!clean.flagged, "{clean:?}");
+        }
+        assert!(found >= 6, "{found} of 8 swinging tags found");
     }
 }

@@ -1,19 +1,24 @@
 //! The offline pipeline behind `wip-mocap drive`: motion → (simulated UWB → solver, or the truth) →
 //! retargeting with limb IK on a rig → the rig with a glTF animation, and a report. Humanoids go through
-//! [`drive`]; quadrupeds through [`drive_quadruped`] (effectors: the four feet and the head).
+//! [`drive`], recorded takes through [`drive_recording`]; quadrupeds through [`drive_quadruped`]
+//! (effectors: the four feet and the head).
 
 use super::animal::{self as animal_eval, AnimalOptions};
 use super::eval::{EvalConfig, reconstruct_clip};
 use crate::animal::QuadrupedSetup;
 use crate::animal::contact::{foot_skate, true_contacts};
 use crate::animal::retarget::{QuadrupedRetargeter, SiteMapping};
+use crate::assemble::FrameAssembler;
 use crate::metrics::{self, Track};
 use crate::motion::{Clip, MapFile};
+use crate::recording::Recording;
 use crate::rig::RigSkeleton;
 use crate::rig::animate::animated_glb;
 use crate::rig::retarget::{HumanoidMap, Retargeter};
+use crate::sim::RangeSample;
+use crate::skeleton::Anchors;
 use crate::skeleton::smpl;
-use crate::solve::{Reconstructs, Solver};
+use crate::solve::{Pose, Reconstructs, Solver};
 use glam::DVec3;
 use serde::Serialize;
 use std::time::Instant;
@@ -109,13 +114,147 @@ pub fn drive(
             (placed, out, missing, name)
         }
     };
+    retarget_and_export(
+        rig,
+        rig_name,
+        &sk,
+        &rt,
+        &joints,
+        Some(&truth_clip),
+        missing,
+        clip.fps,
+        &clip.name,
+        solver_name,
+    )
+}
+
+/// The poses of a recorded take, one per frame at `fps` from its first sample: the samples (nodes
+/// remapped by `remap`, see [`Recording::layout`]) assembled as they arrived and solved by `solver`. A frame
+/// the solver gave no pose for is `None`; the second value counts the samples the assembler rejected.
+pub fn solve_recording(
+    rec: &Recording,
+    remap: &[u16],
+    anchors: &Anchors,
+    solver: &mut dyn Solver,
+    fps: f64,
+) -> (Vec<Option<Pose>>, u64) {
+    let mut samples: Vec<RangeSample> = rec
+        .samples
+        .iter()
+        .map(|s| RangeSample {
+            node_a: remap[s.node_a as usize],
+            node_b: remap[s.node_b as usize],
+            ..*s
+        })
+        .collect();
+    samples.sort_by(|a, b| a.t.total_cmp(&b.t));
+    let (Some(first), Some(last)) = (samples.first(), samples.last()) else {
+        return (Vec::new(), 0);
+    };
+    let (t0, t1) = (first.t, last.t);
+    let count = ((t1 - t0) * fps).floor() as usize + 1;
+    let mut asm = FrameAssembler::new(rec.sites, anchors.clone(), 0.2);
+    let mut poses: Vec<Option<Pose>> = vec![None; count];
+    let mut rejected = 0;
+    let mut next = 0;
+    let place = |p: Pose, poses: &mut Vec<Option<Pose>>| {
+        let k = ((p.t - t0) * fps).round();
+        if k >= 0.0 && (k as usize) < count {
+            poses[k as usize] = Some(p);
+        }
+    };
+    for k in 0..count {
+        let t = t0 + k as f64 / fps;
+        while next < samples.len() && samples[next].t <= t + 1e-9 {
+            if asm.push(&samples[next]).is_err() {
+                rejected += 1;
+            }
+            next += 1;
+        }
+        if let Ok(p) = solver.step(0, &asm.frame_at(t + 1e-9)) {
+            place(p, &mut poses);
+        }
+    }
+    for p in solver.flush(0) {
+        place(p, &mut poses);
+    }
+    (poses, rejected)
+}
+
+/// Drives a humanoid `rig` (GLB bytes) with a recorded take: [`solve_recording`] through `solver` (a
+/// full-body solver built for the take's layout and anchors, see [`Recording::layout`]), then retargeting as
+/// in [`drive`]. A frame without a pose holds the nearest earlier one (the first pose before it, at the
+/// start). There is no truth, so the report has no foot skate.
+#[allow(clippy::too_many_arguments)]
+pub fn drive_recording(
+    rig: &[u8],
+    rig_name: &str,
+    map_file: Option<&MapFile>,
+    rec: &Recording,
+    remap: &[u16],
+    take: &str,
+    solver: &mut dyn Solver,
+    fps: f64,
+) -> Result<Driven, String> {
+    if solver.reconstructs() != Reconstructs::FullBody {
+        return Err(format!(
+            "{} reconstructs the sensor sites only; driving a humanoid needs all 24 joints (use a WiP-H model)",
+            solver.name()
+        ));
+    }
+    let anchors = rec.anchors.clone().ok_or_else(|| {
+        format!("{take}: the recording has no `# anchors:` header, so its ranges cannot be placed")
+    })?;
+    let sk = RigSkeleton::from_gltf(rig, rig_name).map_err(|e| e.to_string())?;
+    let map = HumanoidMap::for_rig(&sk, map_file, rig_name)?;
+    let rt = Retargeter::new(sk.clone(), map);
+    let name = solver.name();
+    let (poses, _) = solve_recording(rec, remap, &anchors, solver, fps);
+    let first = poses
+        .iter()
+        .flatten()
+        .next()
+        .ok_or_else(|| format!("{take}: {name} gave no pose for any frame"))?
+        .joints
+        .clone();
+    let missing = poses.iter().filter(|p| p.is_none()).count();
+    let mut held = first;
+    let joints: Vec<Vec<DVec3>> = poses
+        .into_iter()
+        .map(|p| {
+            if let Some(p) = p {
+                held = p.joints;
+            }
+            held.clone()
+        })
+        .collect();
+    retarget_and_export(
+        rig, rig_name, &sk, &rt, &joints, None, missing, fps, take, name,
+    )
+}
+
+/// Retargets per-frame SMPL joints onto a humanoid rig and writes the animation; `truth` (the same frames'
+/// true joints) gives the foot skate, which is `None` without it.
+#[allow(clippy::too_many_arguments)]
+fn retarget_and_export(
+    rig: &[u8],
+    rig_name: &str,
+    sk: &RigSkeleton,
+    rt: &Retargeter,
+    joints: &[Vec<DVec3>],
+    truth: Option<&Clip>,
+    missing: usize,
+    fps: f64,
+    take: &str,
+    solver_name: String,
+) -> Result<Driven, String> {
+    let map = rt.map();
     let scale = rt.scale_for(&joints[0]);
     let effectors = [smpl::L_WRIST, smpl::R_WRIST, smpl::L_ANKLE, smpl::R_ANKLE];
     let (mut frames, mut times) = (Vec::new(), Vec::new());
     let (mut sum_e, mut n_e, mut max_e, mut max_l) = (0.0f64, 0usize, 0.0f64, 0.0f64);
     let mut sum_shift = 0.0f64;
     let (mut rig_track, mut truth_track) = (Vec::new(), Vec::new());
-    let truth_pose = |f: usize| -> Vec<DVec3> { truth_clip.frame(f).to_vec() };
     for (f, j) in joints.iter().enumerate() {
         let t0 = Instant::now();
         let p = rt.retarget(j, scale);
@@ -131,25 +270,36 @@ pub fn drive(
         }
         max_l = max_l.max(f64::from(rt.bone_length_change_pct(&p.world)));
         // Foot skate: the rig's feet (mapped toe, else ankle) against the scaled truth's contacts.
-        let scaled = |q: DVec3| q * f64::from(scale);
-        let tp = truth_pose(f);
-        let mut rig24: Vec<DVec3> = tp.iter().map(|q| scaled(*q)).collect();
-        for (jj, b) in map.bone.iter().enumerate() {
-            if let Some(b) = b {
-                rig24[jj] = p.world[*b].as_dvec3();
+        if let Some(truth) = truth {
+            let scaled = |q: DVec3| q * f64::from(scale);
+            let tp = truth.frame(f);
+            let mut rig24: Vec<DVec3> = tp.iter().map(|q| scaled(*q)).collect();
+            for (jj, b) in map.bone.iter().enumerate() {
+                if let Some(b) = b {
+                    rig24[jj] = p.world[*b].as_dvec3();
+                }
             }
-        }
-        for (foot, ankle) in [(smpl::L_FOOT, smpl::L_ANKLE), (smpl::R_FOOT, smpl::R_ANKLE)] {
-            if map.bone[foot].is_none() {
-                rig24[foot] = p.world[map.bone[ankle].expect("required")].as_dvec3();
+            for (foot, ankle) in [(smpl::L_FOOT, smpl::L_ANKLE), (smpl::R_FOOT, smpl::R_ANKLE)] {
+                if map.bone[foot].is_none() {
+                    rig24[foot] = p.world[map.bone[ankle].expect("required")].as_dvec3();
+                }
             }
+            rig_track.extend(rig24);
+            truth_track.extend(tp.iter().map(|q| scaled(*q)));
         }
-        rig_track.extend(rig24);
-        truth_track.extend(tp.iter().map(|q| scaled(*q)));
         frames.push(p.local);
     }
     let translated: Vec<bool> = (0..sk.len()).map(|k| rt.moves_translation(k)).collect();
-    let (glb, bvh) = export(rig, rig_name, &sk, &frames, &translated, clip, &solver_name)?;
+    let (glb, bvh) = export(
+        rig,
+        rig_name,
+        sk,
+        &frames,
+        &translated,
+        fps,
+        take,
+        &solver_name,
+    )?;
     let report = DriveReport {
         rig: rig_name.into(),
         rig_family: map.family.clone(),
@@ -160,12 +310,15 @@ pub fn drive(
         effector_error_max_cm: max_e,
         effector_shift_cm: sum_shift / n_e.max(1) as f64,
         bone_length_change_pct: max_l,
-        foot_skate_cm_s: metrics::foot_skate(
-            Track::new(&rig_track, smpl::COUNT),
-            Track::new(&truth_track, smpl::COUNT),
-            clip.fps,
-        )
-        .map(|v| v * 100.0),
+        foot_skate_cm_s: truth
+            .and_then(|_| {
+                metrics::foot_skate(
+                    Track::new(&rig_track, smpl::COUNT),
+                    Track::new(&truth_track, smpl::COUNT),
+                    fps,
+                )
+            })
+            .map(|v| v * 100.0),
         ik_ms_per_frame: median(times),
         scale: f64::from(scale),
         rig_height_m: {
@@ -242,7 +395,16 @@ pub fn drive_quadruped(
         .collect();
     let translated: Vec<bool> = (0..sk.len()).map(|k| rt.moves_translation(k)).collect();
     let solver_name = track.solver.clone();
-    let (glb, bvh) = export(rig, rig_name, &sk, &frames, &translated, clip, &solver_name)?;
+    let (glb, bvh) = export(
+        rig,
+        rig_name,
+        &sk,
+        &frames,
+        &translated,
+        clip.fps,
+        &clip.name,
+        &solver_name,
+    )?;
     let report = DriveReport {
         rig: rig_name.into(),
         rig_family: format!("quadruped, layout {layout}"),
@@ -263,19 +425,20 @@ pub fn drive_quadruped(
 }
 
 /// The driven frames as the rig with one glTF animation, and as BVH.
-#[allow(clippy::type_complexity)]
+#[allow(clippy::type_complexity, clippy::too_many_arguments)]
 fn export(
     rig: &[u8],
     rig_name: &str,
     sk: &RigSkeleton,
     frames: &[Vec<crate::rig::LocalTransform>],
     translated: &[bool],
-    clip: &Clip,
+    fps: f64,
+    take: &str,
     solver_name: &str,
 ) -> Result<(Vec<u8>, Result<crate::motion::bvh::Bvh, String>), String> {
-    let title = format!("{} ({solver_name})", clip.name);
-    let glb = animated_glb(rig, rig_name, sk, frames, translated, clip.fps, &title)?;
-    let bvh = crate::rig::bvh_export::to_bvh(sk, frames, translated, clip.fps);
+    let title = format!("{take} ({solver_name})");
+    let glb = animated_glb(rig, rig_name, sk, frames, translated, fps, &title)?;
+    let bvh = crate::rig::bvh_export::to_bvh(sk, frames, translated, fps);
     Ok((glb, bvh))
 }
 

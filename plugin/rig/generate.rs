@@ -404,6 +404,27 @@ pub fn all() -> Vec<RigSpec> {
 }
 
 impl RigSpec {
+    /// The rig's skeleton, as [`super::RigSkeleton::from_gltf`] reads it from [`Self::to_glb`]'s file
+    /// (joint `k` is bone `k`; rest rotations identity, translations the offsets from the parent).
+    pub fn skeleton(&self) -> super::RigSkeleton {
+        super::RigSkeleton {
+            names: self.bones.iter().map(|b| b.name.to_string()).collect(),
+            parents: self.bones.iter().map(|b| b.parent).collect(),
+            rest: self
+                .bones
+                .iter()
+                .map(|b| super::LocalTransform {
+                    translation: b.head - b.parent.map_or(Vec3::ZERO, |p| self.bones[p].head),
+                    rotation: glam::Quat::IDENTITY,
+                    scale: Vec3::ONE,
+                })
+                .collect(),
+            nodes: (0..self.bones.len()).collect(),
+            prefix: vec![Mat4::IDENTITY; self.bones.len()],
+            vrm: None,
+        }
+    }
+
     /// Where each bone's box ends.
     fn tails(&self) -> Vec<Vec3> {
         let mut sum: BTreeMap<usize, (Vec3, u32)> = BTreeMap::new();
@@ -428,6 +449,14 @@ impl RigSpec {
 
     /// The rig as GLB bytes.
     pub fn to_glb(&self) -> Result<Vec<u8>, String> {
+        self.to_glb_with(serde_json::Map::new())
+    }
+
+    /// The rig as GLB bytes with top-level glTF extensions (name → JSON; a VRM declaration, say).
+    pub fn to_glb_with(
+        &self,
+        extensions: serde_json::Map<String, serde_json::Value>,
+    ) -> Result<Vec<u8>, String> {
         let tails = self.tails();
         let (mut pos, mut nrm, mut col, mut jnt, mut wgt, mut idx) = (
             Vec::new(),
@@ -488,6 +517,7 @@ impl RigSpec {
             ));
         }
         let mut g = GlbBuilder::new();
+        g.extensions = extensions;
         use json::accessor::Type;
         use json::buffer::Target;
         let a_pos = g.floats(&pos, Type::Vec3, true, Some(Target::ArrayBuffer));
@@ -588,6 +618,25 @@ impl RigSpec {
 mod tests {
     use super::*;
     use crate::rig::RigSkeleton;
+
+    #[test]
+    fn skeleton_is_what_the_file_reads_back_as() {
+        for spec in all() {
+            let read = RigSkeleton::from_gltf(&spec.to_glb().unwrap(), spec.name).unwrap();
+            let direct = spec.skeleton();
+            assert_eq!(direct.names, read.names, "{}", spec.name);
+            assert_eq!(direct.parents, read.parents, "{}", spec.name);
+            assert_eq!(direct.nodes, read.nodes, "{}", spec.name);
+            for (a, b) in direct.rest.iter().zip(&read.rest) {
+                assert!(
+                    (a.translation - b.translation).length() < 1e-6,
+                    "{}",
+                    spec.name
+                );
+                assert!(a.rotation.angle_between(b.rotation) < 1e-6, "{}", spec.name);
+            }
+        }
+    }
 
     #[test]
     fn every_rig_reimports_with_its_joints_and_rest_pose() {

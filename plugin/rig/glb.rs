@@ -7,6 +7,9 @@ use json::validation::{Checked, USize64};
 pub struct GlbBuilder {
     /// The JSON document being built.
     pub root: json::Root,
+    /// Top-level extensions the typed document has no field for (`VRMC_vrm`, …), by name; written into
+    /// `extensions` and listed in `extensionsUsed`.
+    pub extensions: serde_json::Map<String, serde_json::Value>,
     bin: Vec<u8>,
 }
 
@@ -28,13 +31,18 @@ impl GlbBuilder {
         };
         Self {
             root,
+            extensions: serde_json::Map::new(),
             bin: Vec::new(),
         }
     }
 
     /// Continues an existing document whose buffer 0 is `bin` (new data is appended after it).
     pub fn from_parts(root: json::Root, bin: Vec<u8>) -> Self {
-        Self { root, bin }
+        Self {
+            root,
+            extensions: serde_json::Map::new(),
+            bin,
+        }
     }
 
     fn view(
@@ -143,6 +151,28 @@ impl GlbBuilder {
             extras: Default::default(),
         }];
         let mut text = json::serialize::to_vec(&self.root).map_err(|e| e.to_string())?;
+        if !self.extensions.is_empty() {
+            let mut doc: serde_json::Value =
+                serde_json::from_slice(&text).map_err(|e| e.to_string())?;
+            let obj = doc
+                .as_object_mut()
+                .ok_or("the glTF root is not an object")?;
+            let used = obj
+                .entry("extensionsUsed")
+                .or_insert_with(|| serde_json::Value::Array(Vec::new()));
+            if let Some(list) = used.as_array_mut() {
+                for name in self.extensions.keys() {
+                    list.push(name.clone().into());
+                }
+            }
+            let ext = obj
+                .entry("extensions")
+                .or_insert_with(|| serde_json::Value::Object(Default::default()));
+            if let Some(map) = ext.as_object_mut() {
+                map.extend(std::mem::take(&mut self.extensions));
+            }
+            text = serde_json::to_vec(&doc).map_err(|e| e.to_string())?;
+        }
         while !text.len().is_multiple_of(4) {
             text.push(b' ');
         }

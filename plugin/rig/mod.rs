@@ -5,16 +5,21 @@
 //! - [`generate`]: the generator of `assets/rigs/` — a humanoid and two quadrupeds (camel-like,
 //!   donkey-like), low-poly, coloured, skinned — written with the `gltf` crate's JSON types.
 //! - [`glb`]: a small GLB writer (buffers, accessors) shared by the generator and animation export.
+//! - [`conventions`]: the humanoid renamed as Mixamo (namespaced), Rigify, Unreal Mannequin, VRM 0.x and
+//!   1.0 rigs name their bones, to test that each maps.
 //! - [`animate`]: a rig plus a retargeted motion → a `.glb` with one glTF animation.
 //! - [`bvh_export`]: the same motion as BVH.
 //! - [`drive`]: the whole offline pipeline behind `wip-mocap drive`, with its report.
 //! - [`retarget`]: SMPL-24 joint positions → bone rotations of a humanoid rig, with limb IK.
+//! - [`vrm`]: the humanoid bone map a VRM file (0.x or 1.0) declares for itself.
 
 pub mod animate;
 pub mod bvh_export;
+pub mod conventions;
 pub mod generate;
 pub mod glb;
 pub mod retarget;
+pub mod vrm;
 
 use glam::{Mat4, Quat, Vec3};
 
@@ -51,6 +56,8 @@ pub struct RigSkeleton {
     /// The transforms of the non-joint nodes between each joint and its parent joint (identity when the
     /// joint hangs directly below its parent joint): `rest = prefix × the node's own transform`.
     pub prefix: Vec<Mat4>,
+    /// The humanoid bone map the file declares (VRM 0.x or 1.0), which retargeting uses instead of names.
+    pub vrm: Option<vrm::VrmHumanoid>,
 }
 
 /// Why a rig could not be read.
@@ -162,12 +169,14 @@ impl RigSkeleton {
             });
         }
         check_joints(&names, &parents, &rest).map_err(err)?;
+        let vrm = vrm::read_vrm_humanoid(bytes, node_count).map_err(err)?;
         Ok(Self {
             names,
             parents,
             rest,
             nodes: joints,
             prefix,
+            vrm,
         })
     }
 

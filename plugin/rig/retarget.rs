@@ -1,8 +1,10 @@
 //! Humanoid retargeting: SMPL-24 joint positions → bone rotations of a humanoid glTF rig.
 //!
-//! 1. **Bone map** ([`HumanoidMap`]): the rig's joint names go through the same automatic matcher as BVH
-//!    sources ([`crate::motion::build_map`]: Mixamo, Rigify/VRM-like, `…L/R`, `Left…/Right…`, and the
-//!    RobotExpressive names), with an explicit map file as the fallback. Only joints that map to exactly
+//! 1. **Bone map** ([`HumanoidMap`]): a VRM file's own humanoid declaration ([`super::vrm`]) where there is
+//!    one; otherwise the rig's joint names go through the same automatic matcher as BVH sources
+//!    ([`crate::motion::build_map`]: Mixamo with any `mixamorigN:` namespace, Rigify `DEF-`, Unreal
+//!    Mannequin, `…L/R`, `Left…/Right…`, and the RobotExpressive names). An explicit map file overrides
+//!    both. Only joints that map to exactly
 //!    one bone are driven; the rest (fingers, extra spine bones) keep their rest rotation relative to
 //!    their parent.
 //! 2. **Scale**: the targets are scaled by rig leg length / subject leg length, so the motion keeps its
@@ -43,8 +45,64 @@ const LIMBS: [[usize; 3]; 4] = [
 ];
 
 impl HumanoidMap {
-    /// Maps a rig automatically, or with `file` where names are not recognised.
+    /// Maps a rig: through the humanoid a VRM file declares ([`RigSkeleton::vrm`]) unless `file` is
+    /// given, else automatically by name, with `file` for names that are not recognised.
     pub fn for_rig(sk: &RigSkeleton, file: Option<&MapFile>, source: &str) -> Result<Self, String> {
+        match (&sk.vrm, file) {
+            (Some(vrm), None) => Self::from_vrm(sk, vrm, source),
+            _ => Self::by_names(sk, file, source),
+        }
+    }
+
+    /// The map a VRM file declares: each VRM bone's node is a joint of the skin.
+    fn from_vrm(
+        sk: &RigSkeleton,
+        vrm: &super::vrm::VrmHumanoid,
+        source: &str,
+    ) -> Result<Self, String> {
+        let mut bone = [None; 24];
+        for (name, node) in &vrm.bones {
+            if let Some(j) = super::vrm::smpl_joint(name)
+                && let Some(k) = sk.nodes.iter().position(|n| n == node)
+            {
+                bone[j] = Some(k);
+            }
+        }
+        Self::checked(
+            bone,
+            match vrm.version {
+                super::vrm::VrmVersion::V0 => "vrm-0.x",
+                super::vrm::VrmVersion::V1 => "vrm-1.0",
+            }
+            .to_string(),
+            source,
+            "its VRM humanoid declares none that is a joint of the skin",
+        )
+    }
+
+    /// Every required SMPL joint has a bone, or an error names those that have none.
+    fn checked(
+        bone: [Option<usize>; 24],
+        family: String,
+        source: &str,
+        remedy: &str,
+    ) -> Result<Self, String> {
+        let missing: Vec<&str> = REQUIRED_JOINTS
+            .iter()
+            .filter(|&&j| bone[j].is_none())
+            .map(|&j| crate::skeleton::SMPL24_NAMES[j])
+            .collect();
+        if !missing.is_empty() {
+            return Err(format!(
+                "{source}: no rig bone for {} ({remedy})",
+                missing.join(", ")
+            ));
+        }
+        Ok(Self { bone, family })
+    }
+
+    /// Maps a rig by its joint names, with `file` where names are not recognised.
+    fn by_names(sk: &RigSkeleton, file: Option<&MapFile>, source: &str) -> Result<Self, String> {
         // The matcher wants parents before children (BVH order); glTF skins need not be.
         let order = sk.parents_first();
         let mut pos_in_order = vec![0; sk.len()];
@@ -84,21 +142,7 @@ impl HumanoidMap {
         for (j, c) in map.joints.iter().enumerate() {
             bone[j] = single_joint(c).and_then(|i| order.get(i).copied());
         }
-        let missing: Vec<&str> = REQUIRED_JOINTS
-            .iter()
-            .filter(|&&j| bone[j].is_none())
-            .map(|&j| crate::skeleton::SMPL24_NAMES[j])
-            .collect();
-        if !missing.is_empty() {
-            return Err(format!(
-                "{source}: no rig bone for {} (give them in a map file)",
-                missing.join(", ")
-            ));
-        }
-        Ok(Self {
-            bone,
-            family: map.family,
-        })
+        Self::checked(bone, map.family, source, "give them in a map file")
     }
 }
 

@@ -15,15 +15,19 @@ pub(crate) struct DriveArgs {
     #[arg(long)]
     pub(crate) rig: PathBuf,
     /// A BVH file; the built-in demo walk when absent.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "recording")]
     pub(crate) motion: Option<PathBuf>,
+    /// A recorded take (`record`, `simulate`): its ranges, solved at `--fps`, drive the rig instead of a
+    /// motion. Its header says which sites and anchors it holds.
+    #[arg(long)]
+    pub(crate) recording: Option<PathBuf>,
     /// Explicit bone map for the rig (TOML, the skeleton map format) where names are not recognised.
     #[arg(long)]
     pub(crate) map: Option<PathBuf>,
-    /// `truth` (the motion's own joints straight to IK), `wip`, or a WiP-H model `PATH.onnx`; for a
-    /// quadruped layout also `mds` or `wip-si`.
-    #[arg(long, default_value = "truth")]
-    pub(crate) solver: String,
+    /// `truth` (the motion's own joints straight to IK; the default with `--motion`), `wip` (the default
+    /// with `--recording`), or a WiP-H model `PATH.onnx`; for a quadruped layout also `mds` or `wip-si`.
+    #[arg(long)]
+    pub(crate) solver: Option<String>,
     #[command(flatten)]
     pub(crate) runtime: RuntimeArgs,
     #[command(flatten)]
@@ -53,6 +57,10 @@ pub(crate) fn run_drive(a: DriveArgs) -> Result<(), String> {
     };
     let rig = std::fs::read(&a.rig).map_err(|e| format!("{}: {e}", a.rig.display()))?;
     let rig_name = a.rig.display().to_string();
+    if let Some(path) = &a.recording {
+        return drive_take(&a, path, &rig, &rig_name);
+    }
+    let solver_name = a.solver.clone().unwrap_or_else(|| "truth".into());
     if a.setup.layout.starts_with("quadruped") {
         use wip_mocap::animal::QuadrupedSetup;
         use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
@@ -72,7 +80,7 @@ pub(crate) fn run_drive(a: DriveArgs) -> Result<(), String> {
             }
         };
         let opts = a.animal.options()?;
-        let driven = if a.solver == "truth" {
+        let driven = if solver_name == "truth" {
             wip_mocap::pipeline::drive::drive_quadruped(
                 &rig,
                 &rig_name,
@@ -85,7 +93,7 @@ pub(crate) fn run_drive(a: DriveArgs) -> Result<(), String> {
             let setup = QuadrupedSetup::for_clip(&clip, &a.setup.layout)?;
             let cfg = setup_for_layout(&a.setup, setup.layout.clone())?;
             let feet = Feet::quadruped(&setup, &clip);
-            let mut solver = make_solver(&a.solver, &cfg, &a.runtime, &feet)?;
+            let mut solver = make_solver(&solver_name, &cfg, &a.runtime, &feet)?;
             wip_mocap::pipeline::drive::drive_quadruped(
                 &rig,
                 &rig_name,
@@ -106,11 +114,11 @@ pub(crate) fn run_drive(a: DriveArgs) -> Result<(), String> {
         Some(p) => load_clip(p, &opts).map_err(|e| e.to_string())?,
     };
     let map = read_map(a.map.as_deref())?;
-    let driven = if a.solver == "truth" {
+    let driven = if solver_name == "truth" {
         wip_mocap::pipeline::drive::drive(&rig, &rig_name, map.as_ref(), &clip, None)?
     } else {
         let cfg = setup(&a.setup)?;
-        let mut solver = make_solver(&a.solver, &cfg, &a.runtime, &Feet::human(&cfg.layout))?;
+        let mut solver = make_solver(&solver_name, &cfg, &a.runtime, &Feet::human(&cfg.layout))?;
         wip_mocap::pipeline::drive::drive(
             &rig,
             &rig_name,
@@ -120,6 +128,65 @@ pub(crate) fn run_drive(a: DriveArgs) -> Result<(), String> {
         )?
     };
     write_driven(&a, driven)
+}
+
+/// `drive --recording`: a recorded take through a solver onto a humanoid rig.
+fn drive_take(
+    a: &DriveArgs,
+    path: &std::path::Path,
+    rig: &[u8],
+    rig_name: &str,
+) -> Result<(), String> {
+    use wip_mocap::pipeline::drive::drive_recording;
+    use wip_mocap::pipeline::eval::{EvalConfig, Placement};
+    if a.setup.layout.starts_with("quadruped") {
+        return Err("--recording drives humanoid rigs; a quadruped take goes through `eval --layout quadruped`".into());
+    }
+    let origin = path.display().to_string();
+    let file = std::fs::File::open(path).map_err(|e| format!("{origin}: {e}"))?;
+    let rec = wip_mocap::recording::read_recording(std::io::BufReader::new(file), &origin)
+        .map_err(|e| e.to_string())?;
+    if let Some(torn) = rec.torn_tail {
+        eprintln!(
+            "warning: {origin}:{}: the last row was cut off ({} bytes) and is left out",
+            torn.line, torn.bytes
+        );
+    }
+    let (layout, remap) = rec.layout(&wip_mocap::skeleton::LayoutRegistry::default(), &origin)?;
+    let anchors = rec
+        .anchors
+        .clone()
+        .ok_or_else(|| format!("{origin}: the recording has no `# anchors:` header"))?;
+    let cfg = EvalConfig {
+        layout,
+        anchors,
+        placement: Placement::Centred,
+        noise: wip_mocap::sim::NoiseModel::Clean,
+        seed: 0,
+        pair_timeout_s: 0.2,
+    };
+    let solver_name = a.solver.clone().unwrap_or_else(|| "wip".into());
+    if solver_name == "truth" {
+        return Err(
+            "a recording has no truth to drive with: use --solver wip or a WiP-H model file".into(),
+        );
+    }
+    let mut solver = make_solver(&solver_name, &cfg, &a.runtime, &Feet::human(&cfg.layout))?;
+    let take = path
+        .file_stem()
+        .map_or_else(|| origin.clone(), |s| s.to_string_lossy().to_string());
+    let map = read_map(a.map.as_deref())?;
+    let driven = drive_recording(
+        rig,
+        rig_name,
+        map.as_ref(),
+        &rec,
+        &remap,
+        &take,
+        solver.as_mut(),
+        a.fps,
+    )?;
+    write_driven(a, driven)
 }
 
 pub(crate) fn write_driven(

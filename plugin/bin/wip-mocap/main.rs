@@ -9,6 +9,8 @@
 //! - `drive`: motion → simulated UWB → solver → retargeting + IK on a glTF rig → an animated `.glb`.
 //! - `survey`: the anchors' positions from their ranges to each other, into a capture setup.
 //! - `assign`: which tag sits on which body site, from a few seconds of movement, into a capture setup.
+//! - `stream`: a live source → a solver → VMC and VRChat OSC trackers over UDP.
+//! - `check`: a standing check that the tags sit where the capture setup says.
 //! - `bench`: WiP runtime latency and throughput per backend (median, p99, batched subject-frames/s).
 //!
 //! Without `--motion`, `eval` and `simulate` use the built-in demo walk, so the tool works with no set-up.
@@ -16,6 +18,7 @@
 mod args;
 mod assign;
 mod bench;
+mod check;
 mod dataset;
 mod devices;
 mod drive;
@@ -24,6 +27,7 @@ mod record;
 mod rigs;
 mod setup_edit;
 mod simulate;
+mod stream;
 mod survey;
 
 use clap::{Parser, Subcommand};
@@ -34,6 +38,7 @@ use wip_mocap::motion::demo::demo_bvh;
 use crate::args::ConversionArgs;
 use crate::assign::{AssignArgs, run_assign};
 use crate::bench::{BenchArgs, run_bench};
+use crate::check::{CheckArgs, run_check};
 use crate::dataset::run_dataset;
 use crate::devices::run_devices;
 use crate::drive::{DriveArgs, run_drive};
@@ -41,6 +46,7 @@ use crate::eval::{EvalArgs, run_eval};
 use crate::record::run_record;
 use crate::rigs::run_rigs;
 use crate::simulate::{SimulateArgs, run_simulate};
+use crate::stream::{StreamArgs, run_stream};
 use crate::survey::{SurveyArgs, run_survey};
 
 #[derive(Parser)]
@@ -98,6 +104,12 @@ enum Command {
     /// Drive a humanoid glTF rig with a motion: simulated UWB → solver → retargeting with limb IK; writes
     /// the rig with the result as a glTF animation and a report.
     Drive(DriveArgs),
+    /// Check, from a few seconds of standing still, that the tags sit where the capture setup says (a
+    /// swapped pair, a tag off its place, a loose tag, a dead link); or, with `--simulate`, measure it.
+    Check(CheckArgs),
+    /// Stream a live source's poses out as VMC (VTuber tools, engines) and VRChat OSC trackers, printing
+    /// the send rate and the source's health while it runs.
+    Stream(StreamArgs),
     /// Survey the anchors from the ranges they measure to each other and write their positions into a
     /// capture setup (or, with `--simulate`, measure how well that works).
     Survey(SurveyArgs),
@@ -109,6 +121,10 @@ enum Command {
         /// Output directory.
         #[arg(long, default_value = "assets/rigs")]
         out: PathBuf,
+        /// Also write the humanoid named as other tools name their rigs (Mixamo with a namespace, Rigify,
+        /// Unreal Mannequin, VRM 0.x and 1.0), to check a pipeline's bone mapping.
+        #[arg(long)]
+        conventions: bool,
     },
     /// Write the built-in demo motion (a procedural walk) as a BVH file.
     Demo {
@@ -167,8 +183,10 @@ fn main() -> ExitCode {
         } => run_record(&source, setup.as_deref(), &out, seconds, samples, force),
         Command::Devices { listen } => run_devices(listen),
         Command::Bench(a) => run_bench(a),
-        Command::Rigs { out } => run_rigs(&out),
+        Command::Rigs { out, conventions } => run_rigs(&out, conventions),
         Command::Survey(a) => run_survey(a),
+        Command::Stream(a) => run_stream(a),
+        Command::Check(a) => run_check(a),
         Command::Assign(a) => run_assign(a),
         Command::Drive(a) => run_drive(a),
         Command::Demo { out, seconds } => {
