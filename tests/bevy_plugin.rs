@@ -1062,3 +1062,42 @@ fn changed_settings_apply_to_a_running_subject() {
         "the new rate did not apply: {after}"
     );
 }
+
+#[test]
+fn the_public_components_are_reflected_for_inspectors() {
+    use bevy::ecs::reflect::ReflectComponent;
+    use bevy::reflect::GetPath;
+    use std::any::TypeId;
+    let mut app = app();
+    app.update();
+    let registry = app.world().resource::<AppTypeRegistry>().clone();
+    let registry = registry.read();
+    for (name, id) in [
+        ("MocapSubject", TypeId::of::<MocapSubject>()),
+        ("MocapPose", TypeId::of::<MocapPose>()),
+        ("MocapSubjectStatus", TypeId::of::<MocapSubjectStatus>()),
+        ("MocapJoint", TypeId::of::<MocapJoint>()),
+        ("MocapGait", TypeId::of::<MocapGait>()),
+    ] {
+        let reg = registry
+            .get(id)
+            .unwrap_or_else(|| panic!("{name} is not registered"));
+        assert!(
+            reg.data::<ReflectComponent>().is_some(),
+            "{name} is not reflected as a component"
+        );
+    }
+    // A pose and a status read field by field through reflection, as an inspector reads them.
+    let pose = MocapPose {
+        confidence: 0.5,
+        t: 2.0,
+        ..Default::default()
+    };
+    assert_eq!(*pose.path::<f32>("confidence").unwrap(), 0.5);
+    assert_eq!(*pose.path::<f64>("t").unwrap(), 2.0);
+    let status = MocapSubjectStatus {
+        frames_dropped: 3,
+        ..Default::default()
+    };
+    assert_eq!(*status.path::<u64>("frames_dropped").unwrap(), 3);
+}

@@ -13,7 +13,8 @@ use bevy::prelude::*;
 use std::collections::{BTreeMap, HashMap};
 
 /// Identifies a source within [`UwbDevices`] (never reused).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Reflect)]
+#[reflect(Debug, PartialEq, Hash)]
 pub struct SourceId(pub u64);
 
 /// A source's state as the app sees it.

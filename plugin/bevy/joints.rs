@@ -10,7 +10,8 @@ use super::reconstruction::MocapPose;
 use bevy::prelude::*;
 
 /// This entity follows one joint of a subject (world position; rotation left alone).
-#[derive(Component, Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Component, Clone, Copy, Debug, PartialEq, Eq, Reflect)]
+#[reflect(Component, Debug, PartialEq)]
 pub struct MocapJoint {
     /// The subject entity (with [`super::MocapSubject`] and [`MocapPose`]).
     pub subject: Entity,
@@ -24,7 +25,8 @@ pub struct MocapJointsPlugin;
 impl Plugin for MocapJointsPlugin {
     fn build(&self, app: &mut App) {
         super::ensure_sets(app);
-        app.add_systems(PostUpdate, drive_joints.in_set(MocapSystems::SolveIk));
+        app.register_type::<MocapJoint>()
+            .add_systems(PostUpdate, drive_joints.in_set(MocapSystems::SolveIk));
     }
 }
 

@@ -81,7 +81,8 @@ impl MocapQuadruped {
 }
 
 /// What the gait systems know about a quadruped subject (on the [`MocapQuadruped`] entity).
-#[derive(Component, Clone, Debug)]
+#[derive(Component, Clone, Debug, Reflect)]
+#[reflect(Component, Default, Debug, from_reflect = false)]
 pub struct MocapGait {
     /// Contact state of each foot, front left, front right, rear left, rear right.
     pub contacts: [bool; 4],
@@ -91,11 +92,13 @@ pub struct MocapGait {
     pub phase: Option<f64>,
     /// Median of the last cycle lengths, seconds.
     pub period_s: Option<f64>,
-    /// The pattern of the last ten seconds.
+    /// The pattern of the last ten seconds (not reflected: a core type).
+    #[reflect(ignore)]
     pub pattern: GaitPattern,
     /// Each foot's mean strike phase relative to the reference foot, over the last ten seconds.
     pub offsets: [Option<f64>; 4],
-    /// The targets the rig is driven to this frame (rig frame; locked feet included).
+    /// The targets the rig is driven to this frame (rig frame; locked feet included; not reflected).
+    #[reflect(ignore)]
     pub targets: Option<QuadrupedTargets>,
 }
 
@@ -119,7 +122,8 @@ pub struct MocapQuadrupedPlugin;
 impl Plugin for MocapQuadrupedPlugin {
     fn build(&self, app: &mut App) {
         super::ensure_sets(app);
-        app.add_systems(PostUpdate, quadruped_gait.in_set(MocapSystems::Gait))
+        app.register_type::<MocapGait>()
+            .add_systems(PostUpdate, quadruped_gait.in_set(MocapSystems::Gait))
             .add_systems(PostUpdate, drive_quadrupeds.in_set(MocapSystems::SolveIk));
     }
 }

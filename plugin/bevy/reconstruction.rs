@@ -65,14 +65,16 @@ impl SubjectSolver {
 }
 
 /// A person or animal wearing UWB tags: which sources feed it and which solver reconstructs it.
-#[derive(Component, Clone, Debug)]
+#[derive(Component, Clone, Debug, Reflect)]
+#[reflect(Component, Debug, from_reflect = false)]
 #[require(MocapPose, MocapSubjectStatus)]
 pub struct MocapSubject {
     /// The subject's name in its sources' rig (`subject` for the simulator).
     pub setup_subject: String,
     /// The sources whose samples it takes.
     pub sources: Vec<SourceId>,
-    /// The solver.
+    /// The solver (not reflected: it may hold a factory closure).
+    #[reflect(ignore)]
     pub solver: SubjectSolver,
 }
 
@@ -94,7 +96,8 @@ impl MocapSubject {
 }
 
 /// The newest reconstructed pose of a subject (world frame, metres, Y up).
-#[derive(Component, Clone, Debug, Default)]
+#[derive(Component, Clone, Debug, Default, Reflect)]
+#[reflect(Component, Default, Debug)]
 pub struct MocapPose {
     /// One position per joint of the subject's layout's joint set (SMPL-24 for humans).
     pub joints: Vec<Vec3>,
@@ -119,7 +122,8 @@ pub struct MocapPose {
 }
 
 /// Bookkeeping of a subject's reconstruction.
-#[derive(Component, Clone, Debug, Default)]
+#[derive(Component, Clone, Debug, Default, Reflect)]
+#[reflect(Component, Default, Debug)]
 pub struct MocapSubjectStatus {
     /// No samples within [`MocapSettings::lost_after_s`], or a source is gone.
     pub lost: bool,
@@ -250,7 +254,11 @@ impl Plugin for MocapReconstructionPlugin {
         if !app.world().contains_resource::<MocapSettings>() {
             app.insert_resource(self.settings.clone());
         }
-        app.init_asset::<WipModelAsset>()
+        app.register_type::<MocapSubject>()
+            .register_type::<MocapPose>()
+            .register_type::<MocapSubjectStatus>()
+            .register_type::<SourceId>()
+            .init_asset::<WipModelAsset>()
             .init_asset_loader::<WipModelLoader>()
             .init_resource::<Workers>()
             .add_message::<SubjectLost>()
