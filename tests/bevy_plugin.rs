@@ -1101,3 +1101,48 @@ fn the_public_components_are_reflected_for_inspectors() {
     };
     assert_eq!(*status.path::<u64>("frames_dropped").unwrap(), 3);
 }
+
+#[derive(Resource, Default)]
+struct Observed {
+    lost_global: Vec<Entity>,
+    lost_on_subject: usize,
+    found: Vec<Entity>,
+    disconnected: Vec<String>,
+}
+
+#[test]
+fn observers_hear_device_and_subject_events() {
+    let clip = demo(6.0);
+    let mut app = app();
+    app.init_resource::<Observed>()
+        .add_observer(|e: On<SubjectLost>, mut seen: ResMut<Observed>| {
+            seen.lost_global.push(e.subject)
+        })
+        .add_observer(|e: On<SubjectFound>, mut seen: ResMut<Observed>| seen.found.push(e.subject))
+        .add_observer(|e: On<DeviceDisconnected>, mut seen: ResMut<Observed>| {
+            seen.disconnected.push(e.reason.clone())
+        });
+    let cfg = sim(8);
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_simulated(&clip, &cfg);
+    let subject = app
+        .world_mut()
+        .spawn(MocapSubject::new(source, "subject").with_solver(SubjectSolver::Mds))
+        .observe(|_: On<SubjectLost>, mut seen: ResMut<Observed>| seen.lost_on_subject += 1)
+        .id();
+    for _ in 0..60 {
+        app.update();
+        std::thread::sleep(Duration::from_millis(3));
+    }
+    assert_eq!(app.world().resource::<Observed>().found, vec![subject]);
+    app.world_mut().resource_mut::<UwbDevices>().remove(source);
+    for _ in 0..10 {
+        app.update();
+    }
+    let seen = app.world().resource::<Observed>();
+    assert_eq!(seen.disconnected, vec!["removed".to_string()]);
+    assert_eq!(seen.lost_global, vec![subject], "the subject's loss, once");
+    assert_eq!(seen.lost_on_subject, 1, "its own observer heard it too");
+}

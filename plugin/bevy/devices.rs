@@ -241,8 +241,8 @@ impl UwbDevices {
     }
 }
 
-/// A source opened and was heard from.
-#[derive(Message, Debug, Clone, PartialEq)]
+/// A source opened and was heard from. Written as a message and triggered as an event (for observers).
+#[derive(Message, Event, Debug, Clone, PartialEq)]
 pub struct DeviceConnected {
     /// The source.
     pub source: SourceId,
@@ -250,8 +250,9 @@ pub struct DeviceConnected {
     pub uri: String,
 }
 
-/// A source lost its transport (unplugged, closed) or was removed.
-#[derive(Message, Debug, Clone, PartialEq)]
+/// A source lost its transport (unplugged, closed) or was removed. Written as a message and triggered as an
+/// event (for observers).
+#[derive(Message, Event, Debug, Clone, PartialEq)]
 pub struct DeviceDisconnected {
     /// The source.
     pub source: SourceId,
@@ -259,8 +260,9 @@ pub struct DeviceDisconnected {
     pub reason: String,
 }
 
-/// A source reported an error.
-#[derive(Message, Debug, Clone, PartialEq)]
+/// A source reported an error. Written as a message and triggered as an event (for observers); the same
+/// error from the same source is reported at most once a second.
+#[derive(Message, Event, Debug, Clone, PartialEq)]
 pub struct DeviceError {
     /// The source.
     pub source: SourceId,
@@ -295,15 +297,20 @@ fn read_devices(
     mut connected: MessageWriter<DeviceConnected>,
     mut disconnected: MessageWriter<DeviceDisconnected>,
     mut errors: MessageWriter<DeviceError>,
+    mut commands: Commands,
+    mut last_error: Local<HashMap<SourceId, (String, f64)>>,
 ) {
     let now = time.elapsed_secs_f64();
     let devices = &mut *devices;
     devices.inbox.clear();
     for id in devices.removed.drain(..) {
-        disconnected.write(DeviceDisconnected {
+        let e = DeviceDisconnected {
             source: id,
             reason: "removed".into(),
-        });
+        };
+        commands.trigger(e.clone());
+        disconnected.write(e);
+        last_error.remove(&id);
     }
     for (&id, src) in devices.sources.iter_mut() {
         let mut notes = Vec::new();
@@ -353,24 +360,37 @@ fn read_devices(
             match n {
                 Note::Connected => {
                     src.status = DeviceStatus::Connected;
-                    connected.write(DeviceConnected {
+                    let e = DeviceConnected {
                         source: id,
                         uri: src.uri.clone(),
-                    });
+                    };
+                    commands.trigger(e.clone());
+                    connected.write(e);
                 }
                 Note::Disconnected(why) => {
                     src.status = DeviceStatus::Disconnected(why.clone());
-                    disconnected.write(DeviceDisconnected {
+                    let e = DeviceDisconnected {
                         source: id,
                         reason: why,
-                    });
+                    };
+                    commands.trigger(e.clone());
+                    disconnected.write(e);
                 }
                 Note::Error(e) => {
                     src.status = DeviceStatus::Error(e.clone());
-                    errors.write(DeviceError {
-                        source: id,
-                        message: e,
-                    });
+                    // A source repeating one error (a flood of bad packets) is reported once a second.
+                    let repeated = last_error
+                        .get(&id)
+                        .is_some_and(|(m, at)| *m == e && now - at < 1.0);
+                    if !repeated {
+                        last_error.insert(id, (e.clone(), now));
+                        let ev = DeviceError {
+                            source: id,
+                            message: e,
+                        };
+                        commands.trigger(ev.clone());
+                        errors.write(ev);
+                    }
                 }
             }
         }

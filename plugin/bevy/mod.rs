@@ -38,9 +38,9 @@
 //! | system | schedule | set | does |
 //! |---|---|---|---|
 //! | `open_startup_sources` | `Startup` | — | opens the sources and spawns the subjects the plugin was configured with |
-//! | `read_devices` | `PreUpdate` | [`MocapSystems::ReadDevices`] | drains every source, routes samples to subjects, updates link stats, writes [`DeviceConnected`] / [`DeviceDisconnected`] / [`DeviceError`] |
-//! | `collect_poses` | `PreUpdate` | [`MocapSystems::Reconstruct`] | applies the newest finished reconstruction to [`MocapPose`], writes [`SubjectFound`] |
-//! | `submit_frames` | `PreUpdate` | [`MocapSystems::Reconstruct`] (after `collect_poses`) | forgets despawned subjects, applies changed [`MocapSettings`] to running subjects (assembly restarts, solvers are rebuilt), assembles due frames and hands them to the solver workers without waiting; writes [`SubjectLost`] |
+//! | `read_devices` | `PreUpdate` | [`MocapSystems::ReadDevices`] | drains every source, routes samples to subjects, updates link stats, writes and triggers [`DeviceConnected`] / [`DeviceDisconnected`] / [`DeviceError`] (the same error at most once a second per source) |
+//! | `collect_poses` | `PreUpdate` | [`MocapSystems::Reconstruct`] | applies the newest finished reconstruction to [`MocapPose`], writes and triggers [`SubjectFound`] |
+//! | `submit_frames` | `PreUpdate` | [`MocapSystems::Reconstruct`] (after `collect_poses`) | forgets despawned subjects, applies changed [`MocapSettings`] to running subjects (assembly restarts, solvers are rebuilt), assembles due frames and hands them to the solver workers without waiting; writes and triggers [`SubjectLost`] |
 //! | `send_streams` | `PreUpdate` | [`MocapSystems::Stream`] | (re)opens each changed [`MocapStream`], sends each new pose (or "tracking lost"), updates [`MocapStreamStatus`] |
 //! | `drive_joints` | `PostUpdate` | [`MocapSystems::SolveIk`] | writes the `Transform` of every [`MocapJoint`] |
 //! | `drive_rigs` | `PostUpdate` | [`MocapSystems::SolveIk`] (after `AnimationSystems`) | binds each [`MocapRig`]'s joints by `Name`, pauses its `AnimationPlayer`s, writes its joints' `Transform`s |
@@ -52,6 +52,13 @@
 //! Set order: `ReadDevices` → `Reconstruct` → `Stream` in `PreUpdate` (so `Update` systems see this frame's pose);
 //! `Gait` → `SolveIk` → `Gizmos` in `PostUpdate`, all before `TransformSystems::Propagate`. `Gait` is where
 //! foot contacts and gait phase are computed, before IK uses them.
+//!
+//! # Messages and events
+//!
+//! Device and subject changes are written as messages (read them with a `MessageReader`) and triggered
+//! as events for observers: `app.add_observer(|e: On<SubjectLost>| …)`, or on the subject itself with
+//! `commands.entity(subject).observe(|e: On<SubjectLost>| …)` ([`SubjectLost`] and [`SubjectFound`] are
+//! entity events on the subject; the device events are global).
 //!
 //! # Time
 //!

@@ -145,19 +145,23 @@ pub struct MocapSubjectStatus {
     pub solver: String,
 }
 
-/// The subject was lost: its sources went silent or away.
-#[derive(Message, Debug, Clone, PartialEq)]
+/// The subject was lost: its sources went silent or away. Written as a message and triggered as an entity
+/// event on the subject (for global observers and the subject's own).
+#[derive(Message, EntityEvent, Debug, Clone, PartialEq)]
 pub struct SubjectLost {
     /// The subject entity.
+    #[event_target]
     pub subject: Entity,
     /// Why.
     pub reason: String,
 }
 
-/// A lost (or new) subject has a pose again.
-#[derive(Message, Debug, Clone, PartialEq)]
+/// A lost (or new) subject has a pose again. Written as a message and triggered as an entity event on the
+/// subject.
+#[derive(Message, EntityEvent, Debug, Clone, PartialEq)]
 pub struct SubjectFound {
     /// The subject entity.
+    #[event_target]
     pub subject: Entity,
 }
 
@@ -411,6 +415,7 @@ fn collect_poses(
     mut workers: ResMut<Workers>,
     mut subjects: Query<(&mut MocapPose, &mut MocapSubjectStatus, &mut SubjectRuntime)>,
     mut found: MessageWriter<SubjectFound>,
+    mut commands: Commands,
 ) {
     let workers = &mut *workers;
     let mut outputs = Vec::new();
@@ -448,6 +453,7 @@ fn collect_poses(
                     if first || back {
                         status.lost = false;
                         rt.seen_first_pose = true;
+                        commands.trigger(SubjectFound { subject: entity });
                         found.write(SubjectFound { subject: entity });
                     }
                 }
@@ -603,14 +609,16 @@ fn submit_frames(
         let silent = now - rt.last_heard_app_s > settings.lost_after_s;
         if (silent || !missing.is_empty()) && !status.lost && rt.seen_first_pose {
             status.lost = true;
-            lost.write(SubjectLost {
+            let e = SubjectLost {
                 subject: entity,
                 reason: if missing.is_empty() {
                     format!("no samples for {:.1} s", now - rt.last_heard_app_s)
                 } else {
                     format!("source {:?} was removed", missing)
                 },
-            });
+            };
+            commands.trigger(e.clone());
+            lost.write(e);
         }
         let Some(data_now) = rt.newest_t else {
             continue;
