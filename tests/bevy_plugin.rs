@@ -1146,3 +1146,110 @@ fn observers_hear_device_and_subject_events() {
     assert_eq!(seen.lost_global, vec![subject], "the subject's loss, once");
     assert_eq!(seen.lost_on_subject, 1, "its own observer heard it too");
 }
+
+#[test]
+fn a_rig_reads_itself_from_the_spawned_scene_and_says_once_why_it_cannot_move() {
+    use bevy::gltf::GltfAssetLabel;
+    use bevy::world_serialization::WorldAssetRoot;
+    let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
+    let mut app = mocap_gltf_app(assets);
+    let clip = demo(2.0);
+    let frame = clip.frame(9).to_vec();
+    let subject = app
+        .world_mut()
+        .spawn(MocapPose {
+            joints: frame.iter().map(|j| j.as_vec3()).collect(),
+            valid: vec![true; 24],
+            ..Default::default()
+        })
+        .id();
+    let scene = app
+        .world()
+        .resource::<AssetServer>()
+        .load(GltfAssetLabel::Scene(0).from_asset("rigs/humanoid.glb"));
+    // No file bytes: the rig is read from the entities the scene spawns.
+    let root = app
+        .world_mut()
+        .spawn((
+            WorldAssetRoot(scene.clone()),
+            MocapRig::for_subject(subject),
+        ))
+        .id();
+    let t0 = Instant::now();
+    while !app.world().get::<MocapRig>(root).unwrap().is_bound() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the glTF scene never spawned its joints"
+        );
+        app.update();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    app.update();
+    let mut q = app.world_mut().query::<(&Name, &GlobalTransform)>();
+    let hand = q
+        .iter(app.world())
+        .find(|(n, _)| n.as_str() == "LeftHand")
+        .map(|(_, g)| g.translation())
+        .unwrap();
+    // The same as retargeting the pose onto the skeleton read from the file.
+    let bytes = std::fs::read(format!("{assets}/rigs/humanoid.glb")).unwrap();
+    let sk = wip_mocap::rig::RigSkeleton::from_gltf(&bytes, "humanoid.glb").unwrap();
+    let rt = wip_mocap::rig::retarget::Retargeter::new(
+        sk.clone(),
+        wip_mocap::rig::retarget::HumanoidMap::for_rig(&sk, None, "h").unwrap(),
+    );
+    let want = rt.retarget(&frame, rt.scale_for(&frame)).world[sk.index("LeftHand").unwrap()];
+    assert!((hand - want).length() < 1e-3, "{hand} vs {want}");
+    assert_eq!(app.world().get::<MocapRig>(root).unwrap().problem(), None);
+    // A pose of the sensor sites only cannot drive a humanoid: said (once), and the rig holds still.
+    let mut pose = app.world_mut().get_mut::<MocapPose>(subject).unwrap();
+    for (j, v) in pose.valid.iter_mut().enumerate() {
+        *v = [0, 15, 20, 21, 10, 11].contains(&j);
+    }
+    app.update();
+    let problem = app
+        .world()
+        .get::<MocapRig>(root)
+        .unwrap()
+        .problem()
+        .map(str::to_string);
+    let problem = problem.expect("a sites-only pose is reported");
+    assert!(
+        problem.contains("24 joints") && problem.contains("l_elbow"),
+        "{problem}"
+    );
+}
+
+#[test]
+fn a_rig_that_is_not_a_humanoid_says_which_bones_it_lacks() {
+    use bevy::gltf::GltfAssetLabel;
+    use bevy::world_serialization::WorldAssetRoot;
+    let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
+    let mut app = mocap_gltf_app(assets);
+    let subject = app.world_mut().spawn(MocapPose::default()).id();
+    let scene = app
+        .world()
+        .resource::<AssetServer>()
+        .load(GltfAssetLabel::Scene(0).from_asset("rigs/camel.glb"));
+    let root = app
+        .world_mut()
+        .spawn((WorldAssetRoot(scene), MocapRig::for_subject(subject)))
+        .id();
+    let t0 = Instant::now();
+    let problem = loop {
+        app.update();
+        std::thread::sleep(Duration::from_millis(5));
+        if let Some(p) = app.world().get::<MocapRig>(root).unwrap().problem() {
+            break p.to_string();
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no word on the camel"
+        );
+    };
+    assert!(
+        problem.contains("no joint found for") && problem.contains("l_knee"),
+        "{problem}"
+    );
+    assert!(!app.world().get::<MocapRig>(root).unwrap().is_bound());
+}

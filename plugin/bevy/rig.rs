@@ -1,7 +1,8 @@
 //! Humanoid glTF rigs driven by a subject's pose, in [`MocapSystems::SolveIk`].
 //!
 //! Put [`MocapRig`] on the root entity of a spawned rig (for a glTF, the entity with its `WorldAssetRoot`
-//! scene). Once the scene's joint entities exist, `drive_rigs` finds them — through the `SkinnedMesh`
+//! scene): [`MocapRig::for_subject`] reads the rig from the spawned scene itself, [`MocapRig::from_gltf`]
+//! from the file's bytes (which adds a VRM file's own bone map). Once the scene's joint entities exist, `drive_rigs` finds them — through the `SkinnedMesh`
 //! below the root when its joint list matches the skin (glTF skin order), else by `Name` — pauses any `AnimationPlayer` below the root so the glTF's own clips do not fight the
 //! capture, and from then on writes every joint's `Transform` from the subject's [`MocapPose`] through the
 //! core's retargeting with limb IK ([`crate::rig::retarget`]). It runs after Bevy's animation systems and
@@ -17,17 +18,37 @@ use bevy::prelude::*;
 use std::sync::Arc;
 
 /// Drives the rig below this entity from `subject`'s [`MocapPose`] (all 24 joints needed).
+///
+/// [`MocapRig::for_subject`] needs nothing but the subject: once the glTF scene below this entity has
+/// spawned, its skin's joints (names, hierarchy, rest transforms) are read from the entities themselves and
+/// mapped by name ([`HumanoidMap`]). A rig that cannot be mapped, or a pose that cannot drive it, is
+/// warned about once, naming what is missing.
 #[derive(Component, Clone)]
 pub struct MocapRig {
     /// The subject entity.
     pub subject: Entity,
-    retargeter: Arc<Retargeter>,
+    /// `None` until bound from the spawned scene ([`MocapRig::for_subject`]).
+    retargeter: Option<Arc<Retargeter>>,
     joints: Option<Vec<Entity>>,
     scale: Option<f32>,
+    /// Why the rig does not move, once said.
+    warned: Option<String>,
 }
 
 impl MocapRig {
-    /// A rig from its `.glb`/`.gltf` bytes (automatic bone map; see [`HumanoidMap`]).
+    /// A rig read from the scene spawned below this entity once it is there (no file bytes needed).
+    pub fn for_subject(subject: Entity) -> Self {
+        Self {
+            subject,
+            retargeter: None,
+            joints: None,
+            scale: None,
+            warned: None,
+        }
+    }
+
+    /// A rig from its `.glb`/`.gltf` bytes (automatic bone map, or the file's VRM declaration; see
+    /// [`HumanoidMap`]).
     pub fn from_gltf(subject: Entity, bytes: &[u8], name: &str) -> Result<Self, String> {
         let sk = RigSkeleton::from_gltf(bytes, name).map_err(|e| e.to_string())?;
         let map = HumanoidMap::for_rig(&sk, None, name)?;
@@ -37,10 +58,8 @@ impl MocapRig {
     /// A rig from a retargeter.
     pub fn new(subject: Entity, retargeter: Retargeter) -> Self {
         Self {
-            subject,
-            retargeter: Arc::new(retargeter),
-            joints: None,
-            scale: None,
+            retargeter: Some(Arc::new(retargeter)),
+            ..Self::for_subject(subject)
         }
     }
 
@@ -48,6 +67,82 @@ impl MocapRig {
     pub fn is_bound(&self) -> bool {
         self.joints.is_some()
     }
+
+    /// Why the rig does not move (it could not be mapped, or the subject's poses lack joints), if so.
+    pub fn problem(&self) -> Option<&str> {
+        self.warned.as_deref()
+    }
+
+    fn warn_once(&mut self, root: Entity, why: String) {
+        if self.warned.as_deref() != Some(why.as_str()) {
+            warn!("wip_mocap: the rig of {root} does not move: {why}");
+            self.warned = Some(why);
+        }
+    }
+}
+
+/// The skeleton of the first skin below `root`, read from its spawned entities: names, the hierarchy
+/// between the joints (other nodes folded into the joint below them) and their current transforms as the
+/// rest pose. `None` while the scene has not spawned.
+fn skeleton_from_scene(
+    root: Entity,
+    children: &Query<&Children>,
+    skins: &Query<&SkinnedMesh>,
+    names: &Query<&Name>,
+    parents: &Query<&ChildOf>,
+    transforms: &Query<&mut Transform>,
+) -> Option<(RigSkeleton, Vec<Entity>)> {
+    let skin = children
+        .iter_descendants(root)
+        .find_map(|e| skins.get(e).ok())?;
+    let joints = skin.joints.clone();
+    if joints.is_empty() {
+        return None;
+    }
+    let matrix = |e: Entity| transforms.get(e).ok().map(|t| t.to_matrix());
+    let (mut out_names, mut out_parents, mut rest, mut prefix) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (k, &j) in joints.iter().enumerate() {
+        out_names.push(
+            names
+                .get(j)
+                .map_or_else(|_| format!("joint{k}"), |n| n.as_str().to_string()),
+        );
+        let own = matrix(j)?;
+        // Up to the nearest joint (or the rig's root), folding the nodes in between.
+        let (mut m, mut up, mut parent) = (own, parents.get(j).ok().map(ChildOf::parent), None);
+        while let Some(p) = up {
+            if p == root {
+                break;
+            }
+            if let Some(pj) = joints.iter().position(|&x| x == p) {
+                parent = Some(pj);
+                break;
+            }
+            m = matrix(p)? * m;
+            up = parents.get(p).ok().map(ChildOf::parent);
+        }
+        let (scale, rotation, translation) = m.to_scale_rotation_translation();
+        prefix.push(m * own.inverse());
+        out_parents.push(parent);
+        rest.push(crate::rig::LocalTransform {
+            translation,
+            rotation,
+            scale,
+        });
+    }
+    let n = joints.len();
+    Some((
+        RigSkeleton {
+            names: out_names,
+            parents: out_parents,
+            rest,
+            nodes: (0..n).collect(),
+            prefix,
+            vrm: None,
+        },
+        joints,
+    ))
 }
 
 /// Adds `drive_rigs`.
@@ -64,36 +159,93 @@ impl Plugin for MocapRigPlugin {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn drive_rigs(
     mut rigs: Query<(Entity, &mut MocapRig)>,
     poses: Query<&MocapPose>,
     children: Query<&Children>,
     names: Query<&Name>,
     skins: Query<&SkinnedMesh>,
+    parents: Query<&ChildOf>,
     mut transforms: Query<&mut Transform>,
     mut players: Query<&mut AnimationPlayer>,
 ) {
     for (root, mut rig) in &mut rigs {
+        if rig.retargeter.is_none() {
+            // Bound from the spawned scene: wait for it, then map it once.
+            if rig.warned.is_some() {
+                continue;
+            }
+            let Some((sk, joints)) =
+                skeleton_from_scene(root, &children, &skins, &names, &parents, &transforms)
+            else {
+                continue;
+            };
+            let name = names
+                .get(root)
+                .map_or_else(|_| format!("{root}"), |n| n.as_str().to_string());
+            match HumanoidMap::for_rig(&sk, None, &name) {
+                Ok(map) => {
+                    rig.retargeter = Some(Arc::new(Retargeter::new(sk, map)));
+                    for e in children.iter_descendants(root).chain([root]) {
+                        if let Ok(mut p) = players.get_mut(e) {
+                            p.pause_all();
+                        }
+                    }
+                    rig.joints = Some(joints);
+                }
+                Err(e) => {
+                    rig.warn_once(root, e);
+                    continue;
+                }
+            }
+        }
+        let Some(retargeter) = rig.retargeter.clone() else {
+            continue;
+        };
         if rig.joints.is_none() {
-            let sk = rig.retargeter.skeleton();
-            let Some(found) = bind_joints(root, sk, &children, &names, &skins, &mut players) else {
+            let Some(found) = bind_joints(
+                root,
+                retargeter.skeleton(),
+                &children,
+                &names,
+                &skins,
+                &mut players,
+            ) else {
                 continue;
             };
             rig.joints = Some(found);
         }
         let Ok(pose) = poses.get(rig.subject) else {
+            let subject = rig.subject;
+            rig.warn_once(root, format!("its subject {subject} has no pose"));
             continue;
         };
+        if pose.joints.is_empty() {
+            continue; // no pose yet
+        }
         if pose.joints.len() != 24 || pose.valid.iter().any(|v| !v) {
+            let missing: Vec<&str> = (0..pose.joints.len().max(24))
+                .filter(|&j| pose.joints.len() != 24 || !pose.valid[j])
+                .filter_map(|j| crate::skeleton::SMPL24_NAMES.get(j).copied())
+                .collect();
+            rig.warn_once(
+                root,
+                format!(
+                    "a humanoid needs all 24 joints; the subject's solver gives {} (it lacks {})",
+                    pose.valid.iter().filter(|v| **v).count(),
+                    missing.join(", ")
+                ),
+            );
             continue; // a sites-only pose cannot drive a humanoid
         }
+        rig.warned = None;
         let joints: Vec<glam::DVec3> = pose.joints.iter().map(|j| j.as_dvec3()).collect();
-        let retargeter = rig.retargeter.clone();
         let scale = *rig
             .scale
             .get_or_insert_with(|| retargeter.scale_for(&joints));
-        let out = rig.retargeter.retarget(&joints, scale);
-        let sk = rig.retargeter.skeleton();
+        let out = retargeter.retarget(&joints, scale);
+        let sk = retargeter.skeleton();
         let Some(bound) = rig.joints.as_ref() else {
             continue;
         };
