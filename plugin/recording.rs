@@ -184,6 +184,11 @@ impl<W: Write> RecordingWriter<W> {
         )
     }
 
+    /// Flushes what was written so far to the underlying writer.
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+
     /// Flushes and returns the writer.
     pub fn finish(mut self) -> std::io::Result<W> {
         self.out.flush()?;

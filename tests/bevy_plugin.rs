@@ -1253,3 +1253,49 @@ fn a_rig_that_is_not_a_humanoid_says_which_bones_it_lacks() {
     );
     assert!(!app.world().get::<MocapRig>(root).unwrap().is_bound());
 }
+
+#[test]
+fn a_live_take_is_recorded_from_the_app_and_replays_without_a_setup() {
+    let dir = tempfile::tempdir().unwrap();
+    let take = dir.path().join("take.csv");
+    let clip = demo(4.0);
+    let mut app = app();
+    let cfg = sim(9);
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_simulated(&clip, &cfg);
+    app.world_mut()
+        .spawn(MocapSubject::new(source, "subject").with_solver(SubjectSolver::Mds));
+    {
+        let mut d = app.world_mut().resource_mut::<UwbDevices>();
+        d.start_recording(source, "subject", &take).unwrap();
+        // One take at a time, a subject the setup has, and never over an existing file.
+        assert!(d.start_recording(source, "subject", &take).is_err());
+    }
+    for _ in 0..120 {
+        app.update();
+    }
+    let mut d = app.world_mut().resource_mut::<UwbDevices>();
+    let so_far = d.recording(source).unwrap().1;
+    let (path, samples) = d.stop_recording(source).unwrap().unwrap();
+    assert_eq!(samples, so_far);
+    assert!(d.stop_recording(source).is_none());
+    // 2 s of the simulator's 33 pairs at 30 Hz.
+    assert!(samples > 1500, "{samples}");
+    let rec = wip_mocap::recording::read_recording(
+        std::io::BufReader::new(std::fs::File::open(&path).unwrap()),
+        "take.csv",
+    )
+    .unwrap();
+    assert_eq!(rec.samples.len() as u64, samples);
+    assert_eq!(rec.sites, 6);
+    assert_eq!(rec.anchors.as_ref().unwrap().len(), 3);
+    // The take implies its own setup: it opens as a source with no setup given.
+    let uri = format!("replay://{}?speed=max", path.display());
+    assert!(d.add(&uri).is_ok());
+    let e = d
+        .start_recording(source, "nobody", &dir.path().join("other.csv"))
+        .unwrap_err();
+    assert!(e.contains("nobody"), "{e}");
+}

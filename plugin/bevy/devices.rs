@@ -100,6 +100,46 @@ pub struct DeviceSource {
     pub counters: CounterSnapshot,
     feed: Feed,
     router: Router,
+    recorder: Option<TakeRecorder>,
+}
+
+/// A take being recorded from a source: one subject's routed ranges.
+struct TakeRecorder {
+    subject: usize,
+    path: std::path::PathBuf,
+    writer: Option<crate::recording::RecordingWriter<std::io::BufWriter<std::fs::File>>>,
+    samples: u64,
+    error: Option<String>,
+    flushed_at_s: f64,
+}
+
+impl TakeRecorder {
+    fn write(&mut self, s: &RangeSample, now: f64) {
+        let Some(w) = self.writer.as_mut() else {
+            return;
+        };
+        let mut r = w.write(s).map(|_| self.samples += 1);
+        // What was recorded reaches the file within a second, whatever happens to the app after.
+        if r.is_ok() && now - self.flushed_at_s >= 1.0 {
+            self.flushed_at_s = now;
+            r = w.flush();
+        }
+        if let Err(e) = r {
+            self.error = Some(format!("{}: {e}", self.path.display()));
+            self.writer = None;
+        }
+    }
+
+    fn finish(mut self) -> Result<(std::path::PathBuf, u64), String> {
+        if let Some(e) = self.error.take() {
+            return Err(e);
+        }
+        if let Some(w) = self.writer.take() {
+            w.finish()
+                .map_err(|e| format!("{}: {e}", self.path.display()))?;
+        }
+        Ok((self.path, self.samples))
+    }
 }
 
 impl DeviceSource {
@@ -206,6 +246,7 @@ impl UwbDevices {
                 counters: CounterSnapshot::default(),
                 feed,
                 router,
+                recorder: None,
             },
         );
         id
@@ -218,6 +259,78 @@ impl UwbDevices {
             self.removed.push(id);
         }
         gone
+    }
+
+    /// Starts recording the ranges of `subject` (a subject of the source's capture setup) from `source` into
+    /// a new recording at `path` (an existing file is never replaced). Its header names the subject's sites
+    /// and the setup's anchors, so the take replays (`replay://`) and drives a rig (`wip-mocap drive
+    /// --recording`) without a setup. What was recorded reaches the file within a second.
+    pub fn start_recording(
+        &mut self,
+        source: SourceId,
+        subject: &str,
+        path: &std::path::Path,
+    ) -> Result<(), String> {
+        let src = self
+            .sources
+            .get_mut(&source)
+            .ok_or_else(|| format!("no source {source:?}"))?;
+        if let Some(rec) = &src.recorder {
+            return Err(format!(
+                "{} is already recording to {}",
+                src.uri,
+                rec.path.display()
+            ));
+        }
+        let k = src.setup_subject(subject).ok_or_else(|| {
+            format!(
+                "subject `{subject}` is not in the capture setup of {}",
+                src.uri
+            )
+        })?;
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        let layout = &src.setup.subjects[k].layout;
+        let nodes = node_names(&layout.site_names(), &src.setup.anchors);
+        let writer = crate::recording::RecordingWriter::new(
+            std::io::BufWriter::new(file),
+            nodes,
+            layout.sites.len(),
+            Some(&src.setup.anchors),
+            &[
+                ("source".to_string(), src.uri.clone()),
+                ("subject".to_string(), subject.to_string()),
+            ],
+        )
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+        src.recorder = Some(TakeRecorder {
+            subject: k,
+            path: path.to_path_buf(),
+            writer: Some(writer),
+            samples: 0,
+            error: None,
+            flushed_at_s: f64::NEG_INFINITY,
+        });
+        Ok(())
+    }
+
+    /// Stops a source's recording and closes the file: its path and how many samples it holds, or the
+    /// error that stopped the writing (the rows before it are in the file). `None` when it was not recording.
+    pub fn stop_recording(
+        &mut self,
+        source: SourceId,
+    ) -> Option<Result<(std::path::PathBuf, u64), String>> {
+        let rec = self.sources.get_mut(&source)?.recorder.take()?;
+        Some(rec.finish())
+    }
+
+    /// Where a source is recording to and how many samples are in the take so far.
+    pub fn recording(&self, source: SourceId) -> Option<(&std::path::Path, u64)> {
+        let rec = self.sources.get(&source)?.recorder.as_ref()?;
+        Some((rec.path.as_path(), rec.samples))
     }
 
     /// A source.
@@ -422,7 +535,13 @@ fn read_devices(
                     .observe(s);
             }
             let inbox = &mut devices.inbox;
+            let recorder = &mut src.recorder;
             src.router.route(s, |subject, r| {
+                if let Some(rec) = recorder.as_mut()
+                    && rec.subject == subject
+                {
+                    rec.write(&r, now);
+                }
                 inbox.entry((id, subject)).or_default().push(r)
             });
         }

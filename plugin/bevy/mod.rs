@@ -31,7 +31,7 @@
 //! | [`MocapQuadrupedPlugin`] | [`MocapQuadruped`]: a spawned quadruped glTF rig follows its subject's sites (contacts, foot locking, gait phase in [`MocapGait`], quadruped IK) |
 //! | [`MocapStreamPlugin`] | [`MocapStream`]: a subject's poses sent out as VMC and VRChat OSC trackers over UDP, [`MocapStreamStatus`] |
 //! | [`MocapGizmosPlugin`] | debug gizmos: bones, sites, anchors, links coloured by quality and age |
-//! | `MocapUiPlugin` (feature `egui`) | egui panels: devices (status, per-link rate, age, quality) and subjects (solver, latency, dropped frames) |
+//! | `MocapUiPlugin` (feature `egui`) | egui panels: devices (status, per-link rate, age, quality, a button that records a take) and subjects (solver, latency, dropped frames) |
 //!
 //! # Systems, schedules and sets
 //!

@@ -1,7 +1,8 @@
-//! egui panels (feature `egui`): the devices (URI, status, per-link rate, age and quality) and the subjects
-//! (solver, latency, confidence, dropped frames, lost or not).
+//! egui panels (feature `egui`): the devices (URI, status, per-link rate, age and quality, and a button
+//! that records a take of the source's first subject into the working directory) and the subjects (solver,
+//! latency, confidence, dropped frames, lost or not).
 
-use super::devices::{DeviceStatus, UwbDevices};
+use super::devices::{DeviceStatus, SourceId, UwbDevices};
 use super::reconstruction::{MocapPose, MocapSubject, MocapSubjectStatus};
 use bevy::prelude::*;
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
@@ -36,7 +37,8 @@ fn status_text(s: &DeviceStatus) -> String {
 
 fn mocap_panels(
     mut contexts: EguiContexts,
-    devices: Option<Res<UwbDevices>>,
+    mut devices: Option<ResMut<UwbDevices>>,
+    mut last_take: Local<Option<String>>,
     subjects: Query<(
         Option<&Name>,
         &MocapSubject,
@@ -45,6 +47,8 @@ fn mocap_panels(
     )>,
 ) -> Result {
     let ctx = contexts.ctx_mut()?;
+    // Record / stop presses, applied once the panel is drawn: (source, first subject or None to stop).
+    let mut take_actions: Vec<(SourceId, Option<String>)> = Vec::new();
     egui::Window::new("wip_mocap")
         .default_pos([8.0, 8.0])
         .show(ctx, |ui| {
@@ -60,6 +64,26 @@ fn mocap_panels(
                     for (id, src) in d.iter() {
                         ui.collapsing(format!("#{} {}", id.0, src.uri), |ui| {
                             ui.label(status_text(&src.status));
+                            match d.recording(id) {
+                                Some((path, samples)) => {
+                                    ui.horizontal(|ui| {
+                                        ui.label(format!(
+                                            "recording {} ({samples} samples)",
+                                            path.display()
+                                        ));
+                                        if ui.button("Stop").clicked() {
+                                            take_actions.push((id, None));
+                                        }
+                                    });
+                                }
+                                None => {
+                                    if let Some(first) = src.setup.subjects.first()
+                                        && ui.button("Record take").clicked()
+                                    {
+                                        take_actions.push((id, Some(first.name.clone())));
+                                    }
+                                }
+                            }
                             ui.label(format!(
                                 "samples {}  malformed {}  dropped {}  reconnects {}  lost {}  foreign {}",
                                 src.counters.samples,
@@ -98,6 +122,9 @@ fn mocap_panels(
                     }
                 }
             }
+            if let Some(note) = last_take.as_ref() {
+                ui.label(note);
+            }
             ui.separator();
             ui.heading("Subjects");
             for (name, subject, pose, status) in &subjects {
@@ -129,5 +156,26 @@ fn mocap_panels(
                 });
             }
         });
+    if let Some(d) = devices.as_mut() {
+        for (id, action) in take_actions {
+            *last_take = Some(match action {
+                Some(subject) => {
+                    let stamp = std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0, |t| t.as_secs());
+                    let path = std::path::PathBuf::from(format!("take-{}-{stamp}.csv", id.0));
+                    match d.start_recording(id, &subject, &path) {
+                        Ok(()) => format!("recording `{subject}` to {}", path.display()),
+                        Err(e) => format!("could not record: {e}"),
+                    }
+                }
+                None => match d.stop_recording(id) {
+                    Some(Ok((path, n))) => format!("wrote {n} samples to {}", path.display()),
+                    Some(Err(e)) => format!("the take stopped with an error: {e}"),
+                    None => "nothing was recording".into(),
+                },
+            });
+        }
+    }
     Ok(())
 }
