@@ -668,3 +668,90 @@ mod serial {
         assert_eq!(h.counters.snapshot().reconnects, 1);
     }
 }
+
+#[test]
+fn a_replay_pauses_seeks_changes_speed_and_loops() {
+    use wip_mocap::recording::RecordingWriter;
+    use wip_mocap::sim::RangeSample;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("take.csv");
+    // 4 s of one pair at 50 Hz, distance = recorded time (so each sample says where it was).
+    let mut w = RecordingWriter::new(
+        std::fs::File::create(&path).unwrap(),
+        vec!["a".into(), "b".into()],
+        0,
+        None,
+        &[],
+    )
+    .unwrap();
+    for k in 0..200 {
+        let t = k as f64 * 0.02;
+        w.write(&RangeSample {
+            t,
+            node_a: 0,
+            node_b: 1,
+            distance_m: 1.0 + t,
+            quality: 1.0,
+        })
+        .unwrap();
+    }
+    w.finish().unwrap();
+    let src = open_source(&format!("replay://{}?speed=1", path.display()), 10_000).unwrap();
+    let ctrl = src
+        .replay
+        .clone()
+        .expect("a recording's replay has controls");
+    assert!((ctrl.duration_s() - 3.98).abs() < 1e-9);
+    let next = |limit_ms: u64| -> Option<f64> {
+        let end = Instant::now() + Duration::from_millis(limit_ms);
+        while Instant::now() < end {
+            if let Ok(SourceMessage::Sample(s)) = src.rx.recv_timeout(Duration::from_millis(10)) {
+                return Some(s.distance_m - 1.0);
+            }
+        }
+        None
+    };
+    assert!(next(1000).is_some());
+    // Paused: nothing arrives.
+    ctrl.set_paused(true);
+    std::thread::sleep(Duration::from_millis(50));
+    while src.rx.try_recv().is_ok() {}
+    assert_eq!(next(300), None, "a paused replay sent a sample");
+    // Seek to 3 s and resume: the next sample is the one recorded at 3 s. (Looping from here on, so the end
+    // below starts the take over instead of finishing it.)
+    ctrl.set_looping(true);
+    ctrl.seek(3.0);
+    ctrl.set_paused(false);
+    let t = next(1000).unwrap();
+    assert!((t - 3.0).abs() < 1e-6, "resumed at {t}");
+    // Faster: the last second passes in about a quarter of it.
+    ctrl.set_speed(4.0);
+    let started = Instant::now();
+    let mut last = t;
+    while let Some(t) = next(1000) {
+        last = t;
+        if t > 3.9 {
+            break;
+        }
+    }
+    assert!(last > 3.9);
+    assert!(
+        started.elapsed() < Duration::from_millis(700),
+        "{:?}",
+        started.elapsed()
+    );
+    // Looping: after the end it starts over instead of finishing.
+    assert!(ctrl.is_looping());
+    let mut wrapped = false;
+    for _ in 0..400 {
+        match next(1000) {
+            Some(t) if t < 0.5 => {
+                wrapped = true;
+                break;
+            }
+            Some(_) => {}
+            None => break,
+        }
+    }
+    assert!(wrapped, "the replay did not start over");
+}

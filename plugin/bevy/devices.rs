@@ -333,6 +333,14 @@ impl UwbDevices {
         Some((rec.path.as_path(), rec.samples))
     }
 
+    /// Pause, speed, seek and loop of a source that replays a recording (`replay://TAKE.csv`).
+    pub fn replay(&self, id: SourceId) -> Option<&crate::device::replay::ReplayControl> {
+        match &self.sources.get(&id)?.feed {
+            Feed::Thread(h) => h.replay.as_deref(),
+            Feed::Lockstep { .. } => None,
+        }
+    }
+
     /// A source.
     pub fn get(&self, id: SourceId) -> Option<&DeviceSource> {
         self.sources.get(&id)

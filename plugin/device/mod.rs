@@ -215,6 +215,8 @@ pub struct SourceHandle {
     pub counters: Arc<SourceCounters>,
     /// The URI or description it was opened with.
     pub name: String,
+    /// Pause, speed, seek and loop, for a replay of a recording (`None` for every other source).
+    pub replay: Option<Arc<replay::ReplayControl>>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
@@ -239,6 +241,7 @@ impl SourceHandle {
             rx,
             counters,
             name: name.to_string(),
+            replay: None,
             stop,
             thread: Some(thread),
         }
