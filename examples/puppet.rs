@@ -9,8 +9,8 @@
 //! With no hardware it runs on the simulator: the project's own demo walk, looping, with the noise model
 //! chosen in the panel; the panel then also shows the error against the truth. With `--rig-file` it opens
 //! that setup file's sources (serial, UDP, replays) and drives its first subject. The panels: devices (from
-//! `MocapUiPlugin`), and "Puppet": solver (built-in WiP-H or MDS), noise, record (the take so far, to a
-//! recording file) and replay (that file as a source), metrics against the truth, and frame timing.
+//! `MocapUiPlugin`), and "Puppet": solver (built-in WiP-H or MDS), noise, record (the live stream, to a
+//! recording file, until stopped) and replay (that file as a source), metrics against the truth, and frame timing.
 //!
 //! For automation, `--frames N --screenshot PATH` renders N frames, saves the last one as PNG, prints the
 //! frame timing (median frame time and the share spent in the mocap systems) and exits.
@@ -26,8 +26,7 @@ use wip_mocap::bevy::{
     UwbDevices, WipMocapPlugin,
 };
 use wip_mocap::motion::{Clip, ClipOptions, clip_from_bvh, demo::demo_bvh};
-use wip_mocap::recording::RecordingWriter;
-use wip_mocap::sim::{NoiseModel, SimConfig, simulate};
+use wip_mocap::sim::{NoiseModel, SimConfig};
 use wip_mocap::skeleton::{Anchors, SensorLayout};
 
 /// Command-line options.
@@ -72,7 +71,7 @@ struct Simulated {
     clip: Clip,
     noise: String,
     source: SourceId,
-    /// Recording written by the last "Record" press.
+    /// The take the last "Stop recording" press closed.
     recorded: Option<PathBuf>,
 }
 
@@ -429,10 +428,27 @@ fn puppet_panel(
                     ));
                 }
                 ui.horizontal(|ui| {
-                    if ui.button("Record take").clicked() {
-                        match record_take(sim, &devices) {
-                            Ok(p) => sim.recorded = Some(p),
-                            Err(e) => error!("record: {e}"),
+                    // Records the live stream (the simulated source's ranges as they arrive).
+                    let recording = devices.recording(sim.source).is_some();
+                    let label = if recording {
+                        "Stop recording"
+                    } else {
+                        "Record take"
+                    };
+                    if ui.button(label).clicked() {
+                        if recording {
+                            match devices.stop_recording(sim.source) {
+                                Some(Ok((p, _))) => sim.recorded = Some(p),
+                                Some(Err(e)) => error!("record: {e}"),
+                                None => {}
+                            }
+                        } else {
+                            let path = PathBuf::from("puppet-take.csv");
+                            // This example's own take file, replaced on each press.
+                            let _ = std::fs::remove_file(&path);
+                            if let Err(e) = devices.start_recording(sim.source, "subject", &path) {
+                                error!("record: {e}");
+                            }
                         }
                     }
                     if let Some(p) = sim.recorded.clone() {
@@ -461,34 +477,6 @@ fn puppet_panel(
             ));
         });
     Ok(())
-}
-
-/// Writes what the simulated source has played so far to `puppet-take.csv` (the working directory).
-fn record_take(sim: &Simulated, devices: &UwbDevices) -> Result<PathBuf, String> {
-    let cfg = sim_config(&sim.noise);
-    let upto = devices
-        .get(sim.source)
-        .and_then(|s| s.newest_t)
-        .ok_or("nothing played yet")?;
-    let nodes = wip_mocap::pwd::node_names(&cfg.layout.site_names(), &cfg.anchors);
-    let path = PathBuf::from("puppet-take.csv");
-    let file = std::fs::File::create(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut w = RecordingWriter::new(
-        std::io::BufWriter::new(file),
-        nodes,
-        cfg.layout.sites.len(),
-        Some(&cfg.anchors),
-        &[(
-            "source".into(),
-            format!("puppet simulator, noise {}", sim.noise),
-        )],
-    )
-    .map_err(|e| e.to_string())?;
-    for s in simulate(&sim.clip, &cfg).iter().filter(|s| s.t <= upto) {
-        w.write(s).map_err(|e| e.to_string())?;
-    }
-    w.finish().map_err(|e| e.to_string())?;
-    Ok(path)
 }
 
 /// `--frames N --screenshot PATH`: save frame N, then print the timing and exit.
