@@ -1299,3 +1299,93 @@ fn a_live_take_is_recorded_from_the_app_and_replays_without_a_setup() {
         .unwrap_err();
     assert!(e.contains("nobody"), "{e}");
 }
+
+#[test]
+fn a_rig_with_unknown_names_binds_with_a_bone_map() {
+    use bevy::gltf::GltfAssetLabel;
+    use bevy::world_serialization::WorldAssetRoot;
+    use wip_mocap::rig::conventions::Convention;
+    // The humanoid with opaque bone names (the VRM test rig: its declaration is in the file, not in the
+    // spawned entities, so the scene-read rig needs a map).
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("opaque.glb"),
+        Convention::Vrm1.to_glb().unwrap(),
+    )
+    .unwrap();
+    let mut app = mocap_gltf_app(&dir.path().display().to_string());
+    let clip = demo(2.0);
+    let subject = app
+        .world_mut()
+        .spawn(MocapPose {
+            joints: clip.frame(5).iter().map(|j| j.as_vec3()).collect(),
+            valid: vec![true; 24],
+            ..Default::default()
+        })
+        .id();
+    let map: wip_mocap::motion::MapFile = toml::from_str(
+        r#"[joints]
+pelvis = "bone_00"
+neck = "bone_04"
+head = "bone_05"
+l_collar = "bone_06"
+l_shoulder = "bone_07"
+l_elbow = "bone_08"
+l_wrist = "bone_09"
+l_hip = "bone_10"
+l_knee = "bone_11"
+l_ankle = "bone_12"
+l_foot = "bone_13"
+r_collar = "bone_14"
+r_shoulder = "bone_15"
+r_elbow = "bone_16"
+r_wrist = "bone_17"
+r_hip = "bone_18"
+r_knee = "bone_19"
+r_ankle = "bone_20"
+r_foot = "bone_21"
+"#,
+    )
+    .unwrap();
+    let load = |app: &mut App| {
+        app.world()
+            .resource::<AssetServer>()
+            .load(GltfAssetLabel::Scene(0).from_asset("opaque.glb"))
+    };
+    let (s1, s2) = (load(&mut app), load(&mut app));
+    let mapped = app
+        .world_mut()
+        .spawn((
+            WorldAssetRoot(s1),
+            MocapRig::for_subject(subject).with_map(map).unwrap(),
+        ))
+        .id();
+    let unmapped = app
+        .world_mut()
+        .spawn((WorldAssetRoot(s2), MocapRig::for_subject(subject)))
+        .id();
+    let t0 = Instant::now();
+    loop {
+        app.update();
+        std::thread::sleep(Duration::from_millis(5));
+        let w = app.world();
+        if w.get::<MocapRig>(mapped).unwrap().is_bound()
+            && w.get::<MocapRig>(unmapped).unwrap().problem().is_some()
+        {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the scenes never bound"
+        );
+    }
+    let problem = app
+        .world()
+        .get::<MocapRig>(unmapped)
+        .unwrap()
+        .problem()
+        .unwrap()
+        .to_string();
+    assert!(problem.contains("no joint found for"), "{problem}");
+    assert_eq!(app.world().get::<MocapRig>(mapped).unwrap().problem(), None);
+}

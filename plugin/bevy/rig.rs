@@ -33,6 +33,8 @@ pub struct MocapRig {
     scale: Option<f32>,
     /// Why the rig does not move, once said.
     warned: Option<String>,
+    /// A bone map for names the matcher does not know (a rig read from its scene).
+    map: Option<Arc<crate::motion::MapFile>>,
 }
 
 impl MocapRig {
@@ -44,7 +46,21 @@ impl MocapRig {
             joints: None,
             scale: None,
             warned: None,
+            map: None,
         }
+    }
+
+    /// The same rig with an explicit bone map (the skeleton map format, `assets/maps/example.toml`) for
+    /// names the automatic matcher does not know; entries it leaves out are still matched by name. For a
+    /// rig made from its file or a retargeter, the map is applied at once and its error returned.
+    pub fn with_map(mut self, map: crate::motion::MapFile) -> Result<Self, String> {
+        if let Some(rt) = &self.retargeter {
+            let sk = rt.skeleton().clone();
+            let hm = HumanoidMap::for_rig(&sk, Some(&map), "the rig")?;
+            self.retargeter = Some(Arc::new(Retargeter::new(sk, hm)));
+        }
+        self.map = Some(Arc::new(map));
+        Ok(self)
     }
 
     /// A rig from its `.glb`/`.gltf` bytes (automatic bone map, or the file's VRM declaration; see
@@ -184,7 +200,7 @@ fn drive_rigs(
             let name = names
                 .get(root)
                 .map_or_else(|_| format!("{root}"), |n| n.as_str().to_string());
-            match HumanoidMap::for_rig(&sk, None, &name) {
+            match HumanoidMap::for_rig(&sk, rig.map.as_deref(), &name) {
                 Ok(map) => {
                     rig.retargeter = Some(Arc::new(Retargeter::new(sk, map)));
                     for e in children.iter_descendants(root).chain([root]) {
