@@ -1389,3 +1389,56 @@ r_foot = "bone_21"
     assert!(problem.contains("no joint found for"), "{problem}");
     assert_eq!(app.world().get::<MocapRig>(mapped).unwrap().problem(), None);
 }
+
+#[test]
+fn a_source_repeating_one_error_is_reported_once_a_second() {
+    use wip_mocap::device::{SourceHandle, SourceStatus};
+    let mut app = app();
+    #[derive(Resource, Default)]
+    struct Errors(Vec<String>);
+    app.init_resource::<Errors>()
+        .add_observer(|e: On<DeviceError>, mut seen: ResMut<Errors>| {
+            seen.0.push(e.message.clone())
+        });
+    // A source that floods the same error, then another one, then waits to be told to repeat.
+    let (go, wait) = crossbeam_channel::bounded::<()>(1);
+    let handle = SourceHandle::spawn("flood", 1024, move |out| {
+        for _ in 0..50 {
+            out.status(SourceStatus::Error("bad checksum".into()));
+        }
+        out.status(SourceStatus::Error("unplugged".into()));
+        let _ = wait.recv();
+        out.status(SourceStatus::Error("unplugged".into()));
+        out.status(SourceStatus::Error("unplugged".into()));
+    });
+    let setup =
+        wip_mocap::device::setup::CaptureSetup::by_name(SensorLayout::feet(), Anchors::square(3.0));
+    app.world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_handle(handle, setup);
+    for _ in 0..10 {
+        app.update();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert_eq!(
+        app.world().resource::<Errors>().0,
+        vec!["bad checksum".to_string(), "unplugged".to_string()]
+    );
+    // Over a second of app time later the same error is news again, once.
+    for _ in 0..70 {
+        app.update();
+    }
+    go.send(()).unwrap();
+    for _ in 0..10 {
+        app.update();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert_eq!(
+        app.world().resource::<Errors>().0,
+        vec![
+            "bad checksum".to_string(),
+            "unplugged".to_string(),
+            "unplugged".to_string()
+        ]
+    );
+}
