@@ -255,7 +255,10 @@ fn drive_rigs(
             );
             continue; // a sites-only pose cannot drive a humanoid
         }
-        rig.warned = None;
+        // (Guarded: writing through `Mut` marks the component changed.)
+        if rig.warned.is_some() {
+            rig.warned = None;
+        }
         let joints: Vec<glam::DVec3> = pose.joints.iter().map(|j| j.as_dvec3()).collect();
         let scale = *rig
             .scale

@@ -4,7 +4,7 @@
 //! (effectors: the four feet and the head).
 
 use super::animal::{self as animal_eval, AnimalOptions};
-use super::eval::{EvalConfig, reconstruct_clip};
+use super::eval::{EvalConfig, reconstruct_clip, solve_frames};
 use crate::animal::QuadrupedSetup;
 use crate::animal::contact::{foot_skate, true_contacts};
 use crate::animal::retarget::{QuadrupedRetargeter, SiteMapping};
@@ -129,8 +129,9 @@ pub fn drive(
 }
 
 /// The poses of a recorded take, one per frame at `fps` from its first sample: the samples (nodes
-/// remapped by `remap`, see [`Recording::layout`]) assembled as they arrived and solved by `solver`. A frame
-/// the solver gave no pose for is `None`; the second value counts the samples the assembler rejected.
+/// remapped by `remap`, see [`Recording::layout`]) assembled as they arrived and solved by `solver`
+/// ([`solve_frames`]). A frame the solver gave no pose for is `None`; the second value counts the samples
+/// the assembler rejected.
 pub fn solve_recording(
     rec: &Recording,
     remap: &[u16],
@@ -154,31 +155,11 @@ pub fn solve_recording(
     let (t0, t1) = (first.t, last.t);
     let count = ((t1 - t0) * fps).floor() as usize + 1;
     let mut asm = FrameAssembler::new(rec.sites, anchors.clone(), 0.2);
-    let mut poses: Vec<Option<Pose>> = vec![None; count];
-    let mut rejected = 0;
-    let mut next = 0;
-    let place = |p: Pose, poses: &mut Vec<Option<Pose>>| {
-        let k = ((p.t - t0) * fps).round();
-        if k >= 0.0 && (k as usize) < count {
-            poses[k as usize] = Some(p);
-        }
-    };
-    for k in 0..count {
-        let t = t0 + k as f64 / fps;
-        while next < samples.len() && samples[next].t <= t + 1e-9 {
-            if asm.push(&samples[next]).is_err() {
-                rejected += 1;
-            }
-            next += 1;
-        }
-        if let Ok(p) = solver.step(0, &asm.frame_at(t + 1e-9)) {
-            place(p, &mut poses);
-        }
-    }
-    for p in solver.flush(0) {
-        place(p, &mut poses);
-    }
-    (poses, rejected)
+    let (poses, rejected) = solve_frames(&samples, &mut asm, t0, fps, count, solver, 0, |_, _| {});
+    (
+        poses.into_iter().map(|p| p.and_then(Result::ok)).collect(),
+        rejected,
+    )
 }
 
 /// Drives a humanoid `rig` (GLB bytes) with a recorded take: [`solve_recording`] through `solver` (a

@@ -7,7 +7,7 @@
 use crate::assemble::FrameAssembler;
 use crate::metrics::{self, Track};
 use crate::motion::Clip;
-use crate::sim::{NoiseModel, SimConfig, simulate};
+use crate::sim::{NoiseModel, RangeSample, SimConfig, simulate};
 use crate::skeleton::{Anchors, SMPL24_NAMES, SensorLayout, smpl};
 use crate::solve::{Reconstructs, Solver, SubjectId};
 use serde::Serialize;
@@ -130,35 +130,83 @@ pub fn reconstruct_clip(
     solver: &mut dyn Solver,
     subject: SubjectId,
     cfg: &EvalConfig,
-    mut on_frame: impl FnMut(usize, &crate::pwd::PwdFrame),
+    on_frame: impl FnMut(usize, &crate::pwd::PwdFrame),
 ) -> (
     Clip,
     Vec<Result<crate::solve::Pose, crate::solve::SolveError>>,
 ) {
     let clip = cfg.place(clip);
     let samples = simulate(&clip, &cfg.sim_config());
-    let ns = cfg.layout.sites.len();
-    let mut asm = FrameAssembler::new(ns, cfg.anchors.clone(), cfg.pair_timeout_s);
+    let mut asm = FrameAssembler::new(
+        cfg.layout.sites.len(),
+        cfg.anchors.clone(),
+        cfg.pair_timeout_s,
+    );
+    let (out, rejected) = solve_frames(
+        &samples,
+        &mut asm,
+        0.0,
+        clip.fps,
+        clip.frame_count(),
+        solver,
+        subject,
+        on_frame,
+    );
+    // Simulated samples are always valid; a rejection here would be a simulator bug worth seeing.
+    assert_eq!(rejected, 0, "simulated samples are valid");
+    let skipped = |f: usize| {
+        crate::solve::SolveError::Runtime(format!(
+            "no pose shows frame {f}: the solver's poses skipped it"
+        ))
+    };
+    let out = out
+        .into_iter()
+        .enumerate()
+        .map(|(f, r)| r.unwrap_or_else(|| Err(skipped(f))))
+        .collect();
+    (clip, out)
+}
+
+/// Assembles time-ordered `samples` into `frames` frames at `fps` from `t0` (each frame holds the samples up
+/// to its time) and solves them with `solver`; `on_frame` sees every assembled frame. Each pose goes to the
+/// frame whose time it shows (`Pose::t`; later poses must show later frames), so a solver that shows poses
+/// late (fixed-lag smoothing) lands on the frame it reconstructs; at the end the solver is flushed for the
+/// poses it still holds back. A frame no pose shows keeps that step's error, or `None`. The second value
+/// counts the samples the assembler rejected.
+#[allow(clippy::too_many_arguments)]
+pub fn solve_frames(
+    samples: &[RangeSample],
+    asm: &mut FrameAssembler,
+    t0: f64,
+    fps: f64,
+    frames: usize,
+    solver: &mut dyn Solver,
+    subject: SubjectId,
+    mut on_frame: impl FnMut(usize, &crate::pwd::PwdFrame),
+) -> (
+    Vec<Option<Result<crate::solve::Pose, crate::solve::SolveError>>>,
+    u64,
+) {
     solver.reset(subject);
     let mut next = 0;
-    let frames = clip.frame_count();
+    let mut rejected = 0;
     let mut out: Vec<Option<Result<crate::solve::Pose, crate::solve::SolveError>>> =
         vec![None; frames];
     // The latest frame a pose was placed on: later poses must show later frames.
     let mut placed: Option<usize> = None;
     let mut place = |out: &mut Vec<Option<_>>, pose: crate::solve::Pose| {
-        let g = (pose.t * clip.fps).round();
+        let g = ((pose.t - t0) * fps).round();
         if g >= 0.0 && (g as usize) < frames && placed.is_none_or(|p| g as usize > p) {
             placed = Some(g as usize);
             out[g as usize] = Some(Ok(pose));
         }
     };
     for f in 0..frames {
-        let t = f as f64 / clip.fps;
+        let t = t0 + f as f64 / fps;
         while next < samples.len() && samples[next].t <= t + 1e-9 {
-            // Simulated samples are always valid; a rejection here would be a simulator bug worth seeing.
-            asm.push(&samples[next])
-                .expect("simulated samples are valid");
+            if asm.push(&samples[next]).is_err() {
+                rejected += 1;
+            }
             next += 1;
         }
         let frame = asm.frame_at(t + 1e-9);
@@ -173,17 +221,7 @@ pub fn reconstruct_clip(
     for pose in solver.flush(subject) {
         place(&mut out, pose);
     }
-    let skipped = |f: usize| {
-        crate::solve::SolveError::Runtime(format!(
-            "no pose shows frame {f}: the solver's poses skipped it"
-        ))
-    };
-    let out = out
-        .into_iter()
-        .enumerate()
-        .map(|(f, r)| r.unwrap_or_else(|| Err(skipped(f))))
-        .collect();
-    (clip, out)
+    (out, rejected)
 }
 
 /// Runs one clip through the simulator and `solver` and measures it against the clip.

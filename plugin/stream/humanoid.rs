@@ -13,7 +13,7 @@ use crate::rig::generate;
 use crate::rig::retarget::{HumanoidMap, Retargeter};
 use crate::skeleton::{SMPL24_NAMES, smpl};
 use crate::solve::Pose;
-use glam::{DVec3, Quat, Vec3};
+use glam::{Quat, Vec3};
 
 /// The humanoid bones a streamed pose drives, named as Unity's `HumanBodyBones` (the names VMC sends).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -296,11 +296,11 @@ impl ReferenceHumanoid {
         if !missing.is_empty() {
             return Err(StreamError::MissingJoints { joints: missing });
         }
-        let joints: Vec<DVec3> = pose.joints.clone();
+        let joints = &pose.joints;
         let scale = *self
             .scale
-            .get_or_insert_with(|| self.retargeter.scale_for(&joints));
-        let out = self.retargeter.retarget(&joints, scale);
+            .get_or_insert_with(|| self.retargeter.scale_for(joints));
+        let out = self.retargeter.retarget(joints, scale);
         let world_m = self.retargeter.skeleton().world(&out.local);
         let world = std::array::from_fn(|i| {
             let (_, r, p) = world_m[self.joint[i]].to_scale_rotation_translation();
@@ -350,6 +350,7 @@ mod tests {
     use super::*;
     use crate::motion::demo::demo_bvh;
     use crate::motion::{ClipOptions, clip_from_bvh};
+    use glam::DVec3;
 
     fn pose_of(joints: &[DVec3], t: f64) -> Pose {
         Pose {

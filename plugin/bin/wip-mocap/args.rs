@@ -290,6 +290,19 @@ fn parse_anchor_triangle(text: &str) -> Result<Anchors, String> {
     Ok(a)
 }
 
+/// The solver setup for measured ranges (a live source or a recorded take): the layout and anchors; nothing
+/// is simulated, so placement and noise are unused.
+pub(crate) fn measured_config(layout: SensorLayout, anchors: Anchors) -> EvalConfig {
+    EvalConfig {
+        layout,
+        anchors,
+        placement: wip_mocap::pipeline::eval::Placement::Centred,
+        noise: wip_mocap::sim::NoiseModel::Clean,
+        seed: 0,
+        pair_timeout_s: 0.2,
+    }
+}
+
 pub(crate) fn make_solver(
     name: &str,
     cfg: &EvalConfig,

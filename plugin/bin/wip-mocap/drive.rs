@@ -138,7 +138,6 @@ fn drive_take(
     rig_name: &str,
 ) -> Result<(), String> {
     use wip_mocap::pipeline::drive::drive_recording;
-    use wip_mocap::pipeline::eval::{EvalConfig, Placement};
     if a.setup.layout.starts_with("quadruped") {
         return Err("--recording drives humanoid rigs; a quadruped take goes through `eval --layout quadruped`".into());
     }
@@ -157,14 +156,7 @@ fn drive_take(
         .anchors
         .clone()
         .ok_or_else(|| format!("{origin}: the recording has no `# anchors:` header"))?;
-    let cfg = EvalConfig {
-        layout,
-        anchors,
-        placement: Placement::Centred,
-        noise: wip_mocap::sim::NoiseModel::Clean,
-        seed: 0,
-        pair_timeout_s: 0.2,
-    };
+    let cfg = crate::args::measured_config(layout, anchors);
     let solver_name = a.solver.clone().unwrap_or_else(|| "wip".into());
     if solver_name == "truth" {
         return Err(

@@ -1,7 +1,7 @@
 //! `wip-mocap stream`: a live source → a solver → VMC and VRChat OSC over UDP, with the send rate and the
 //! source's health printed while it runs.
 
-use crate::args::{Feet, RuntimeArgs, make_solver};
+use crate::args::{Feet, RuntimeArgs, make_solver, measured_config};
 use clap::Args;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -10,8 +10,6 @@ use std::time::{Duration, Instant};
 use wip_mocap::assemble::{FrameAssembler, FrameClock, SampleError};
 use wip_mocap::device::setup::{CaptureSetup, Router};
 use wip_mocap::device::{self, SourceMessage, SourceSpec, SourceStatus};
-use wip_mocap::pipeline::eval::{EvalConfig, Placement};
-use wip_mocap::sim::NoiseModel;
 use wip_mocap::skeleton::LayoutRegistry;
 use wip_mocap::solve::{Reconstructs, SolveError};
 use wip_mocap::stream::{
@@ -131,14 +129,7 @@ pub(crate) fn run_stream(a: StreamArgs) -> Result<(), String> {
         None => 0,
     };
     let subject = &setup.subjects[k];
-    let cfg = EvalConfig {
-        layout: subject.layout.clone(),
-        anchors: setup.anchors.clone(),
-        placement: Placement::Centred,
-        noise: NoiseModel::Clean,
-        seed: 0,
-        pair_timeout_s: 0.2,
-    };
+    let cfg = measured_config(subject.layout.clone(), setup.anchors.clone());
     let mut solver = make_solver(&a.solver, &cfg, &a.runtime, &Feet::human(&cfg.layout))?;
     if solver.reconstructs() != Reconstructs::FullBody {
         return Err(format!(
