@@ -31,9 +31,9 @@ use wip_mocap::bevy::{
     WipMocapPlugin,
 };
 use wip_mocap::device::setup::CaptureSetup;
-use wip_mocap::recording::RecordingWriter;
+use wip_mocap::recording::write_simulated;
 use wip_mocap::rig::RigSkeleton;
-use wip_mocap::sim::{NoiseModel, SimConfig, simulate};
+use wip_mocap::sim::{NoiseModel, SimConfig};
 use wip_mocap::skeleton::Anchors;
 
 const RIG_PATH: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/rigs/camel.glb");
@@ -104,23 +104,8 @@ fn make_recording(rt: &QuadrupedRetargeter, setup: &QuadrupedSetup) -> Result<Pa
         seed: 7,
     };
     let path = std::env::temp_dir().join("wip_mocap-camel-trot.csv");
-    let file = std::fs::File::create(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let nodes = wip_mocap::pwd::node_names(&cfg.layout.site_names(), &cfg.anchors);
-    let mut w = RecordingWriter::new(
-        std::io::BufWriter::new(file),
-        nodes,
-        cfg.layout.sites.len(),
-        Some(&cfg.anchors),
-        &[(
-            "source".into(),
-            "wip_mocap field_replay: procedural camel trot, realistic noise".into(),
-        )],
-    )
-    .map_err(|e| e.to_string())?;
-    for s in simulate(&clip, &cfg) {
-        w.write(&s).map_err(|e| e.to_string())?;
-    }
-    w.finish().map_err(|e| e.to_string())?;
+    let source = "wip_mocap field_replay: procedural camel trot, realistic noise";
+    write_simulated(&path, &clip, &cfg, &[("source".into(), source.into())])?;
     Ok(path)
 }
 
@@ -162,6 +147,7 @@ struct Replay {
     rig: Entity,
     subject: Entity,
     source: String,
+    source_id: wip_mocap::bevy::SourceId,
 }
 
 fn setup(
@@ -211,6 +197,10 @@ fn setup(
     } else {
         SubjectSolver::Mds
     };
+    // A field take loops, and the panel pauses, seeks and changes its speed.
+    if let Some(control) = devices.replay(source) {
+        control.set_looping(true);
+    }
     let subject = commands
         .spawn((
             Name::new("camel"),
@@ -227,6 +217,7 @@ fn setup(
         rig,
         subject,
         source: uri,
+        source_id: source,
     });
     let c = anchors().centroid().as_vec3();
     commands.spawn((
@@ -296,6 +287,7 @@ fn gait_panel(
     replay: Option<Res<Replay>>,
     mut rigs: Query<(&mut MocapQuadruped, &MocapGait)>,
     statuses: Query<&MocapSubjectStatus>,
+    devices: Res<UwbDevices>,
 ) -> Result {
     let ctx = contexts.ctx_mut()?;
     let Some(r) = replay else { return Ok(()) };
@@ -310,6 +302,36 @@ fn gait_panel(
                 ui.label(format!(
                     "solver {}  frames {}  failed {}",
                     s.solver, s.frames_submitted, s.frames_failed
+                ));
+            }
+            if let Some(c) = devices.replay(r.source_id) {
+                ui.horizontal(|ui| {
+                    let paused = c.is_paused();
+                    if ui.button(if paused { "play" } else { "pause" }).clicked() {
+                        c.set_paused(!paused);
+                    }
+                    if ui.button("-5 s").clicked() {
+                        c.seek((c.position_s() - 5.0).max(0.0));
+                    }
+                    if ui.button("+5 s").clicked() {
+                        c.seek(c.position_s() + 5.0);
+                    }
+                    let mut looping = c.is_looping();
+                    if ui.checkbox(&mut looping, "loop").changed() {
+                        c.set_looping(looping);
+                    }
+                });
+                let mut speed = c.speed().unwrap_or(1.0);
+                if ui
+                    .add(egui::Slider::new(&mut speed, 0.25..=4.0).text("speed"))
+                    .changed()
+                {
+                    c.set_speed(speed);
+                }
+                ui.label(format!(
+                    "{:.1} / {:.1} s",
+                    c.position_s(),
+                    c.duration_s()
                 ));
             }
             ui.separator();

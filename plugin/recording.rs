@@ -395,6 +395,35 @@ pub fn read_recording(input: impl BufRead, origin: &str) -> Result<Recording, Re
     Ok(rec)
 }
 
+/// Simulates `clip` under `cfg` (as [`crate::sim::simulate`] does) and writes the ranges as a recording
+/// at `path`, with the layout's sites and the anchors in its header and `metadata` after them: a take that
+/// `replay://` and `wip-mocap drive --recording` read without a setup. Returns the samples written; errors
+/// name the file.
+pub fn write_simulated(
+    path: &std::path::Path,
+    clip: &crate::motion::Clip,
+    cfg: &crate::sim::SimConfig,
+    metadata: &[(String, String)],
+) -> Result<usize, String> {
+    let io = |e: std::io::Error| format!("{}: {e}", path.display());
+    let samples = crate::sim::simulate(clip, cfg);
+    let nodes = crate::pwd::node_names(&cfg.layout.site_names(), &cfg.anchors);
+    let file = std::fs::File::create(path).map_err(io)?;
+    let mut w = RecordingWriter::new(
+        std::io::BufWriter::new(file),
+        nodes,
+        cfg.layout.sites.len(),
+        Some(&cfg.anchors),
+        metadata,
+    )
+    .map_err(io)?;
+    for s in &samples {
+        w.write(s).map_err(io)?;
+    }
+    w.finish().map_err(io)?;
+    Ok(samples.len())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -213,6 +213,28 @@ impl SensorLayout {
         }
     }
 
+    /// A layout of bare sites, nothing known of the body between them: each site is a joint of its own,
+    /// the first the root and the parent of the others. What a recording of an unknown body (an animal's
+    /// withers, head and paws, named as its recorder named them) replays as; only sites-only solvers
+    /// (the site tracker, MDS, WiP-SI for six sites) can reconstruct it.
+    pub fn sites_only(name: &str, site_names: &[String]) -> Result<Self, String> {
+        if site_names.len() < 2 {
+            return Err(format!(
+                "layout `{name}` needs at least two sites, got {}",
+                site_names.len()
+            ));
+        }
+        let joints = JointSet {
+            name: "sites".into(),
+            names: site_names.to_vec(),
+            parents: (0..site_names.len())
+                .map(|k| (k > 0).then_some(0))
+                .collect(),
+        };
+        let names: Vec<&str> = site_names.iter().map(String::as_str).collect();
+        Self::new(name, joints, &names)
+    }
+
     /// Declares a layout on any joint set, sites given by joint name; the first site is the root site.
     pub fn new(name: &str, joints: JointSet, site_joints: &[&str]) -> Result<Self, String> {
         if site_joints.len() < 2 {

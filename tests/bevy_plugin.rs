@@ -268,6 +268,65 @@ impl Solver for Gated {
     }
 }
 
+/// MDS that notes how many pairs each frame it gets has measured.
+struct CountingPairs {
+    inner: MdsProcrustes,
+    measured: std::sync::Arc<std::sync::Mutex<Vec<usize>>>,
+}
+
+impl Solver for CountingPairs {
+    fn name(&self) -> String {
+        "counting-mds".into()
+    }
+    fn reconstructs(&self) -> Reconstructs {
+        Reconstructs::SitesOnly
+    }
+    fn step(&mut self, s: SubjectId, f: &PwdFrame) -> Result<Pose, SolveError> {
+        self.measured.lock().unwrap().push(f.measured_pairs());
+        self.inner.step(s, f)
+    }
+    fn reset(&mut self, s: SubjectId) {
+        self.inner.reset(s)
+    }
+}
+
+#[test]
+fn a_slow_app_frame_that_brings_several_frames_of_samples_gives_each_frame_its_own() {
+    // Ten app frames a second, thirty pose frames: each update brings three frames' samples at once.
+    let clip = demo(3.0);
+    let mut app = App::new();
+    app.add_plugins((MinimalPlugins, AssetPlugin::default(), TransformPlugin))
+        .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_millis(100)))
+        .add_plugins(WipMocapPlugin::new().build().disable::<MocapGizmosPlugin>());
+    let cfg = sim(0);
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_simulated(&clip, &cfg);
+    let measured = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let counts = measured.clone();
+    let solver = SubjectSolver::Custom {
+        name: "counting".into(),
+        make: std::sync::Arc::new(move |layout: &SensorLayout, anchors: &Anchors| {
+            Ok(Box::new(CountingPairs {
+                inner: MdsProcrustes::new(layout.clone(), anchors.clone()),
+                measured: counts.clone(),
+            }) as Box<dyn Solver>)
+        }),
+    };
+    app.world_mut()
+        .spawn(MocapSubject::new(source, "subject").with_solver(solver));
+    let t0 = Instant::now();
+    while measured.lock().unwrap().len() < 60 {
+        app.update();
+        std::thread::sleep(Duration::from_millis(5));
+        assert!(t0.elapsed() < Duration::from_secs(20), "frames never came");
+    }
+    let m = measured.lock().unwrap().clone();
+    // The first frame may come before every pair has spoken once; every later one has all 33.
+    assert!(m[5..].iter().all(|&n| n == 33), "{m:?}");
+}
+
 #[test]
 fn a_slow_solver_never_stalls_the_frame_loop_and_drops_are_counted() {
     let clip = demo(6.0);
@@ -817,6 +876,16 @@ fn a_driven_rig_reimports_in_bevy_with_one_animation_of_the_right_length() {
 
 #[test]
 fn a_quadruped_rig_follows_simulated_sites_with_contacts_and_the_gait_pattern() {
+    quadruped_follows_a_trot(false);
+}
+
+#[test]
+fn a_quadruped_rig_read_from_its_spawned_scene_follows_the_same_trot() {
+    quadruped_follows_a_trot(true);
+}
+
+/// A camel rig (made from its file's bytes, or read from the spawned scene) driven by a simulated trot.
+fn quadruped_follows_a_trot(from_scene: bool) {
     use bevy::gltf::GltfAssetLabel;
     use bevy::world_serialization::WorldAssetRoot;
     use wip_mocap::animal::QuadrupedSetup;
@@ -853,7 +922,11 @@ fn a_quadruped_rig_follows_simulated_sites_with_contacts_and_the_gait_pattern() 
         .world_mut()
         .spawn((
             WorldAssetRoot(scene),
-            MocapQuadruped::from_gltf(subject, &bytes, "camel.glb").unwrap(),
+            if from_scene {
+                MocapQuadruped::for_subject(subject)
+            } else {
+                MocapQuadruped::from_gltf(subject, &bytes, "camel.glb").unwrap()
+            },
         ))
         .id();
     let steps = (13.0 / STEP) as usize;
@@ -861,7 +934,9 @@ fn a_quadruped_rig_follows_simulated_sites_with_contacts_and_the_gait_pattern() 
         app.update();
         std::thread::sleep(Duration::from_millis(2));
     }
-    assert!(app.world().get::<MocapQuadruped>(root).unwrap().is_bound());
+    let rig = app.world().get::<MocapQuadruped>(root).unwrap();
+    assert!(rig.is_bound() && rig.problem().is_none());
+    assert!(rig.retargeter().is_some());
     let gait = app.world().get::<MocapGait>(root).unwrap().clone();
     assert_eq!(gait.pattern, GaitPattern::Trot, "{gait:?}");
     assert!(gait.strikes.iter().all(|&s| s >= 6), "{gait:?}");
@@ -1252,6 +1327,69 @@ fn a_rig_that_is_not_a_humanoid_says_which_bones_it_lacks() {
         "{problem}"
     );
     assert!(!app.world().get::<MocapRig>(root).unwrap().is_bound());
+}
+
+#[test]
+fn a_quadruped_take_replays_without_a_setup_onto_a_rig_read_from_its_scene() {
+    use bevy::gltf::GltfAssetLabel;
+    use bevy::world_serialization::WorldAssetRoot;
+    use wip_mocap::animal::QuadrupedSetup;
+    use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
+    let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
+    let bytes = std::fs::read(format!("{assets}/rigs/camel.glb")).unwrap();
+    let rt = wip_mocap::animal::retarget::QuadrupedRetargeter::new(
+        wip_mocap::rig::RigSkeleton::from_gltf(&bytes, "camel.glb").unwrap(),
+    )
+    .unwrap();
+    // The take: a procedural trot, its sites named after the camel's joints (no layout has them).
+    let mut clip = procedural_clip(&rt, ProceduralGait::Trot, 8.0, 30.0);
+    let anchors = Anchors::square(10.0);
+    clip.center_at(anchors.centroid().x, anchors.centroid().z);
+    let cfg = SimConfig {
+        layout: QuadrupedSetup::for_clip(&clip, "quadruped").unwrap().layout,
+        anchors,
+        noise: NoiseModel::Clean,
+        seed: 0,
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let take = dir.path().join("trot.csv");
+    wip_mocap::recording::write_simulated(&take, &clip, &cfg, &[]).unwrap();
+    let mut app = mocap_gltf_app(assets);
+    // In real time: the tracker's motion model expects the animal's own pace.
+    let uri = format!("replay://{}", take.display());
+    let source = app.world_mut().resource_mut::<UwbDevices>().add(&uri).unwrap();
+    let solver = SubjectSolver::Track(wip_mocap::solve::TrackerSettings::default());
+    let subject = app
+        .world_mut()
+        .spawn(MocapSubject::new(source, "subject").with_solver(solver))
+        .id();
+    let scene = app
+        .world()
+        .resource::<AssetServer>()
+        .load(GltfAssetLabel::Scene(0).from_asset("rigs/camel.glb"));
+    let root = app
+        .world_mut()
+        .spawn((WorldAssetRoot(scene), MocapQuadruped::for_subject(subject)))
+        .id();
+    let t0 = Instant::now();
+    loop {
+        app.update();
+        std::thread::sleep(Duration::from_millis(2));
+        let gait = app.world().get::<MocapGait>(root).unwrap();
+        if gait.strikes.iter().all(|&s| s >= 3) {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the trot never drove the rig: {gait:?}, {:?}",
+            app.world().get::<MocapSubjectStatus>(subject)
+        );
+    }
+    let pose = app.world().get::<MocapPose>(subject).unwrap();
+    assert_eq!(pose.joint_names[0], cfg.layout.site_names()[0]);
+    let rig = app.world().get::<MocapQuadruped>(root).unwrap();
+    assert!(rig.is_bound() && rig.problem().is_none());
+    assert!(app.world().get::<MocapGait>(root).unwrap().targets.is_some());
 }
 
 #[test]

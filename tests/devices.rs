@@ -725,7 +725,10 @@ fn a_replay_pauses_seeks_changes_speed_and_loops() {
     let t = next(1000).unwrap();
     assert!((t - 3.0).abs() < 1e-6, "resumed at {t}");
     // Faster: the last second passes in about a quarter of it.
+    assert_eq!(ctrl.speed(), None, "the URI's pace until one is set");
     ctrl.set_speed(4.0);
+    ctrl.set_speed(-1.0); // ignored
+    assert_eq!(ctrl.speed(), Some(4.0));
     let started = Instant::now();
     let mut last = t;
     while let Some(t) = next(1000) {

@@ -7,11 +7,12 @@
 //! [`FootLock`]; the reference foot's strikes give the phase and period, and the last ten seconds of
 //! contacts the gait pattern, all in the [`MocapGait`] component. The subject's proportions (withers height,
 //! body length) are measured over its first three seconds and mapped onto the rig
-//! ([`crate::animal::retarget::SiteMapping`]).
+//! ([`crate::animal::retarget::SiteMapping`]). [`MocapQuadruped::for_subject`] reads the rig from the
+//! spawned scene (no file bytes); a rig whose legs, spine or head cannot be found is warned about once.
 
 use super::MocapSystems;
 use super::reconstruction::MocapPose;
-use super::rig::{bind_joints, write_joints};
+use super::rig::{bind_joints, skeleton_from_scene, write_joints};
 use crate::animal::contact::{ContactDetector, ContactParams, FootLock};
 use crate::animal::gait::{GaitAnalysis, GaitParams, GaitPattern};
 use crate::animal::retarget::{QuadrupedRetargeter, QuadrupedTargets, SiteMapping};
@@ -36,9 +37,12 @@ pub struct MocapQuadruped {
     pub subject: Entity,
     /// Keep planted feet where they landed.
     pub lock_feet: bool,
-    retargeter: Arc<QuadrupedRetargeter>,
+    /// `None` until bound from the spawned scene ([`MocapQuadruped::for_subject`]).
+    retargeter: Option<Arc<QuadrupedRetargeter>>,
     joints: Option<Vec<Entity>>,
     state: Option<Box<GaitState>>,
+    /// Why the rig does not move, once said.
+    warned: Option<String>,
 }
 
 /// Per-subject pipeline state.
@@ -55,17 +59,27 @@ struct GaitState {
 }
 
 impl MocapQuadruped {
+    /// A rig read from the scene spawned below this entity once it is there (parts found by shape and
+    /// names, as [`crate::animal::QuadrupedParts::detect`] does; no file bytes needed).
+    pub fn for_subject(subject: Entity) -> Self {
+        Self {
+            subject,
+            lock_feet: true,
+            retargeter: None,
+            joints: None,
+            state: None,
+            warned: None,
+        }
+    }
+
     /// A rig from its `.glb`/`.gltf` bytes (parts found by shape and names; see
     /// [`crate::animal::QuadrupedParts::detect`]).
     pub fn from_gltf(subject: Entity, bytes: &[u8], name: &str) -> Result<Self, String> {
         let sk = RigSkeleton::from_gltf(bytes, name).map_err(|e| e.to_string())?;
         let rt = QuadrupedRetargeter::new(sk).map_err(|e| format!("{name}: {e}"))?;
         Ok(Self {
-            subject,
-            lock_feet: true,
-            retargeter: Arc::new(rt),
-            joints: None,
-            state: None,
+            retargeter: Some(Arc::new(rt)),
+            ..Self::for_subject(subject)
         })
     }
 
@@ -74,9 +88,14 @@ impl MocapQuadruped {
         self.joints.is_some()
     }
 
-    /// The retargeter (rig parts and proportions).
-    pub fn retargeter(&self) -> &QuadrupedRetargeter {
-        &self.retargeter
+    /// The retargeter (rig parts and proportions); `None` while a rig read from its scene waits for it.
+    pub fn retargeter(&self) -> Option<&QuadrupedRetargeter> {
+        self.retargeter.as_deref()
+    }
+
+    /// Why the rig does not move (its scene has no quadruped the parts detector recognises), if so.
+    pub fn problem(&self) -> Option<&str> {
+        self.warned.as_deref()
     }
 }
 
@@ -116,14 +135,20 @@ impl Default for MocapGait {
     }
 }
 
-/// Adds `quadruped_gait` (in [`MocapSystems::Gait`]) and `drive_quadrupeds` (in [`MocapSystems::SolveIk`]).
+/// Adds `bind_quadrupeds` and then `quadruped_gait` (in [`MocapSystems::Gait`]) and `drive_quadrupeds` (in
+/// [`MocapSystems::SolveIk`]).
 pub struct MocapQuadrupedPlugin;
 
 impl Plugin for MocapQuadrupedPlugin {
     fn build(&self, app: &mut App) {
         super::ensure_sets(app);
         app.register_type::<MocapGait>()
-            .add_systems(PostUpdate, quadruped_gait.in_set(MocapSystems::Gait))
+            .add_systems(
+                PostUpdate,
+                (bind_quadrupeds, quadruped_gait)
+                    .chain()
+                    .in_set(MocapSystems::Gait),
+            )
             .add_systems(PostUpdate, drive_quadrupeds.in_set(MocapSystems::SolveIk));
     }
 }
@@ -132,6 +157,44 @@ fn median(v: impl Iterator<Item = f64>) -> Option<f64> {
     let mut s: Vec<f64> = v.collect();
     s.sort_by(f64::total_cmp);
     s.get(s.len() / 2).copied()
+}
+
+/// Reads each rig made by [`MocapQuadruped::for_subject`] from its spawned scene, once it is there.
+fn bind_quadrupeds(
+    mut rigs: Query<(Entity, &mut MocapQuadruped)>,
+    children: Query<&Children>,
+    skins: Query<&SkinnedMesh>,
+    names: Query<&Name>,
+    parents: Query<&ChildOf>,
+    transforms: Query<&mut Transform>,
+    mut players: Query<&mut AnimationPlayer>,
+) {
+    for (root, mut q) in &mut rigs {
+        if q.retargeter.is_some() || q.warned.is_some() {
+            continue;
+        }
+        let Some((sk, joints)) =
+            skeleton_from_scene(root, &children, &skins, &names, &parents, &transforms)
+        else {
+            continue;
+        };
+        match QuadrupedRetargeter::new(sk) {
+            Ok(rt) => {
+                q.retargeter = Some(Arc::new(rt));
+                q.joints = Some(joints);
+                for e in children.iter_descendants(root).chain([root]) {
+                    if let Ok(mut p) = players.get_mut(e) {
+                        p.pause_all();
+                    }
+                }
+            }
+            Err(e) => {
+                let why = format!("its scene is no quadruped rig: {e}");
+                warn!("wip_mocap: the quadruped rig of {root} does not move: {why}");
+                q.warned = Some(why);
+            }
+        }
+    }
 }
 
 fn quadruped_gait(
@@ -152,7 +215,9 @@ fn quadruped_gait(
             .collect();
         let valid: Vec<bool> = pose.site_joints.iter().map(|&j| pose.valid[j]).collect();
         let lock_feet = q.lock_feet;
-        let rt = q.retargeter.clone();
+        let Some(rt) = q.retargeter.clone() else {
+            continue; // the scene has not spawned yet
+        };
         let st = q.state.get_or_insert_with(|| {
             // Thresholds scale with the subject's height, taken from its first pose.
             let h = crate::animal::withers_height(std::slice::from_ref(&sites));
@@ -238,9 +303,13 @@ fn drive_quadrupeds(
     mut players: Query<&mut AnimationPlayer>,
 ) {
     for (root, mut q, gait) in &mut rigs {
+        let Some(rt) = q.retargeter.clone() else {
+            continue;
+        };
         if q.joints.is_none() {
-            let sk = q.retargeter.skeleton();
-            let Some(found) = bind_joints(root, sk, &children, &names, &skins, &mut players) else {
+            let Some(found) =
+                bind_joints(root, rt.skeleton(), &children, &names, &skins, &mut players)
+            else {
                 continue;
             };
             q.joints = Some(found);
@@ -248,7 +317,7 @@ fn drive_quadrupeds(
         let (Some(targets), Some(bound)) = (gait.targets, q.joints.as_ref()) else {
             continue;
         };
-        let pose = q.retargeter.solve(&targets);
-        write_joints(bound, q.retargeter.skeleton(), &pose.local, &mut transforms);
+        let pose = rt.solve(&targets);
+        write_joints(bound, rt.skeleton(), &pose.local, &mut transforms);
     }
 }

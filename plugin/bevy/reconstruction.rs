@@ -577,6 +577,8 @@ fn submit_frames(
         }
         let mut heard = false;
         let mut missing = Vec::new();
+        let mut frames = Vec::new();
+        let mut pending: Vec<crate::sim::RangeSample> = Vec::new();
         for &sid in &subject.sources {
             let Some(src) = devices.get(sid) else {
                 missing.push(sid);
@@ -588,21 +590,17 @@ fn submit_frames(
             if let Some(samples) = devices.inbox.remove(&(sid, k)) {
                 for s in samples {
                     if rt.newest_t.is_some_and(|t| s.t < t - 1.0) {
-                        restart(&mut rt, &settings, workers); // the data clock jumped back
+                        // The data clock jumped back: the frames before the jump, then a new take.
+                        assemble_due(&mut rt, &mut pending, &mut status, &settings, &mut frames);
+                        restart(&mut rt, &settings, workers);
                     }
                     rt.newest_t = Some(rt.newest_t.map_or(s.t, |t: f64| t.max(s.t)));
-                    // Samples that cannot be right are skipped and counted by kind.
-                    match rt.assembler.push(&s) {
-                        Ok(()) => {}
-                        Err(crate::assemble::SampleError::RateLimited { .. }) => {
-                            status.samples_rate_limited += 1
-                        }
-                        Err(_) => status.samples_rejected += 1,
-                    }
+                    pending.push(s);
                     heard = true;
                 }
             }
         }
+        assemble_due(&mut rt, &mut pending, &mut status, &settings, &mut frames);
         if heard {
             rt.last_heard_app_s = now;
         }
@@ -620,18 +618,7 @@ fn submit_frames(
             commands.trigger(e.clone());
             lost.write(e);
         }
-        let Some(data_now) = rt.newest_t else {
-            continue;
-        };
-        let (due, skipped) = rt
-            .clock
-            .due(data_now, settings.max_frames_per_update.max(1));
-        status.frames_dropped += skipped;
-        if !heard {
-            continue; // nothing new: do not resubmit frames of stale data
-        }
-        for t in due {
-            let frame = rt.assembler.frame_at(t + 1e-9);
+        for frame in frames {
             batches
                 .entry(rt.worker.clone())
                 .or_default()
@@ -662,6 +649,53 @@ fn submit_frames(
         for sid in dropped {
             count_drop(workers.subject_entities.get(&sid).copied(), &mut subjects);
         }
+    }
+}
+
+/// Assembles the frames that `pending` (samples in arrival order, none yet pushed) brings due: samples go
+/// into the assembler in time order, each frame after the samples up to its own time — an update that
+/// brings several frames' samples at once (a slow app frame, a burst from the radio) would otherwise give
+/// the earlier frames only samples from their future, which they leave out. Nothing new, no frames: stale
+/// data is not resubmitted.
+fn assemble_due(
+    rt: &mut SubjectRuntime,
+    pending: &mut Vec<crate::sim::RangeSample>,
+    status: &mut MocapSubjectStatus,
+    settings: &MocapSettings,
+    frames: &mut Vec<PwdFrame>,
+) {
+    let (Some(data_now), false) = (rt.newest_t, pending.is_empty()) else {
+        return;
+    };
+    pending.sort_by(|a, b| a.t.total_cmp(&b.t));
+    let (due, skipped) = rt
+        .clock
+        .due(data_now, settings.max_frames_per_update.max(1));
+    status.frames_dropped += skipped;
+    let mut next = 0;
+    for t in due {
+        while next < pending.len() && pending[next].t <= t + 1e-9 {
+            push_sample(&mut rt.assembler, &pending[next], status);
+            next += 1;
+        }
+        frames.push(rt.assembler.frame_at(t + 1e-9));
+    }
+    for s in &pending[next..] {
+        push_sample(&mut rt.assembler, s, status);
+    }
+    pending.clear();
+}
+
+/// One sample into the assembler; one that cannot be right is skipped and counted by kind.
+fn push_sample(
+    assembler: &mut FrameAssembler,
+    s: &crate::sim::RangeSample,
+    status: &mut MocapSubjectStatus,
+) {
+    match assembler.push(s) {
+        Ok(()) => {}
+        Err(crate::assemble::SampleError::RateLimited { .. }) => status.samples_rate_limited += 1,
+        Err(_) => status.samples_rejected += 1,
     }
 }
 

@@ -100,7 +100,7 @@ impl MocapRig {
 /// The skeleton of the first skin below `root`, read from its spawned entities: names, the hierarchy
 /// between the joints (other nodes folded into the joint below them) and their current transforms as the
 /// rest pose. `None` while the scene has not spawned.
-fn skeleton_from_scene(
+pub(crate) fn skeleton_from_scene(
     root: Entity,
     children: &Query<&Children>,
     skins: &Query<&SkinnedMesh>,

@@ -116,6 +116,13 @@ impl ReplayControl {
         }
     }
 
+    /// The speed last set with [`ReplayControl::set_speed`]; `None` while the source's own pace holds
+    /// (`?speed=` in its URI, or as fast as possible).
+    pub fn speed(&self) -> Option<f64> {
+        let s = f64::from_bits(self.speed.load(Ordering::Relaxed));
+        (s > 0.0).then_some(s)
+    }
+
     /// Jumps to `seconds` from the take's start (clamped to the take).
     pub fn seek(&self, seconds: f64) {
         if seconds.is_finite() {

@@ -6,7 +6,7 @@ use super::setup::CaptureSetup;
 use super::{SourceHandle, sim_source};
 use crate::motion::{ClipOptions, clip_from_bvh, demo::demo_bvh, load_clip};
 use crate::sim::{NoiseModel, SimConfig};
-use crate::skeleton::{Anchors, LayoutRegistry};
+use crate::skeleton::{Anchors, LayoutRegistry, SensorLayout};
 use std::collections::BTreeMap;
 use std::net::{Ipv4Addr, SocketAddrV4};
 use std::path::PathBuf;
@@ -227,7 +227,9 @@ impl SourceSpec {
     }
 
     /// The capture setup a source implies when none is given: the simulator names its nodes itself, and a
-    /// recording whose header names its sites (a layout's) and anchors is replayed under those names.
+    /// recording whose header names its sites and anchors is replayed under those names — as the registered
+    /// layout with those sites, or as bare sites ([`SensorLayout::sites_only`], layout `recorded`) when
+    /// none has them.
     pub fn implied_setup(&self, layouts: &LayoutRegistry) -> Option<CaptureSetup> {
         match self {
             Self::Sim {
@@ -242,7 +244,11 @@ impl SourceSpec {
                 let rec =
                     crate::recording::read_recording_header(std::io::BufReader::new(file), &origin)
                         .ok()?;
-                let (layout, _) = rec.layout(layouts, &origin).ok()?;
+                // A body no registered layout describes (an animal) replays as its bare sites.
+                let layout = match rec.layout(layouts, &origin) {
+                    Ok((layout, _)) => layout,
+                    Err(_) => SensorLayout::sites_only("recorded", &rec.nodes[..rec.sites]).ok()?,
+                };
                 Some(CaptureSetup::by_name(layout, rec.anchors?))
             }
             _ => None,
@@ -357,6 +363,22 @@ mod tests {
             glam::DVec3::new(4.0, 0.0, 0.0)
         );
         assert_eq!(setup.anchor_ids, vec!["anchor_o", "anchor_x", "anchor_z"]);
+        // Sites no layout has (an animal's) replay as bare sites, in the recorded order.
+        let dog = dir.path().join("dog.csv");
+        std::fs::write(
+            &dog,
+            "# wip_mocap recording v1\n# sites: Spine2,Head,LeftPaw,RightPaw,LeftFoot,RightFoot\n\
+             # anchors: anchor_o=0,0,0;anchor_x=4,0,0;anchor_z=0,0,4\n\
+             t,node_a,node_b,distance_m,quality\n0.0,Spine2,anchor_o,1.5,1.0\n",
+        )
+        .unwrap();
+        let spec = SourceSpec::parse(&format!("replay://{}", dog.display())).unwrap();
+        let setup = spec.implied_setup(&layouts).expect("implied by the header");
+        let layout = &setup.subjects[0].layout;
+        assert_eq!(layout.name, "recorded");
+        assert_eq!(layout.site_names()[0], "Spine2");
+        assert_eq!(layout.site_joints(), vec![0, 1, 2, 3, 4, 5]);
+        assert_eq!(layout.joints.parents[3], Some(0));
         // A raw recording implies nothing.
         let raw = dir.path().join("raw.csv");
         std::fs::write(

@@ -1,6 +1,7 @@
 //! The offline pipeline behind `wip-mocap drive`: motion → (simulated UWB → solver, or the truth) →
 //! retargeting with limb IK on a rig → the rig with a glTF animation, and a report. Humanoids go through
-//! [`drive`], recorded takes through [`drive_recording`]; quadrupeds through [`drive_quadruped`]
+//! [`drive`], recorded takes through [`drive_recording`] (from their file, writing glTF and BVH:
+//! [`export_take`]); quadrupeds through [`drive_quadruped`]
 //! (effectors: the four feet and the head).
 
 use super::animal::{self as animal_eval, AnimalOptions};
@@ -212,6 +213,64 @@ pub fn drive_recording(
     retarget_and_export(
         rig, rig_name, &sk, &rt, &joints, None, missing, fps, take, name,
     )
+}
+
+/// A recorded take exported from its file: what [`export_take`] wrote and measured.
+#[derive(Clone, Debug)]
+pub struct ExportedTake {
+    /// The report of the drive.
+    pub report: DriveReport,
+    /// The last data row, cut off before its newline (a recorder killed while writing), which was left out.
+    pub torn_tail: Option<crate::recording::TornTail>,
+}
+
+/// Exports the take recorded at `take` (a recording with a `# sites:` and an `# anchors:` header, as
+/// `wip-mocap record --setup` and `UwbDevices::start_recording` write) onto a humanoid `rig` (GLB bytes):
+/// the rig with the motion as one glTF animation at `glb_out`, and the motion as BVH at `bvh_out` if given.
+/// `solver` is built for the take's layout and anchors (a full-body solver, e.g. WiP-H with fixed-lag
+/// smoothing: the take is complete, so waiting for later frames costs nothing). Errors name the file.
+#[allow(clippy::too_many_arguments)]
+pub fn export_take(
+    take: &std::path::Path,
+    rig: &[u8],
+    rig_name: &str,
+    map_file: Option<&MapFile>,
+    solver: impl FnOnce(&crate::skeleton::SensorLayout, &Anchors) -> Result<Box<dyn Solver>, String>,
+    fps: f64,
+    glb_out: &std::path::Path,
+    bvh_out: Option<&std::path::Path>,
+) -> Result<ExportedTake, String> {
+    let origin = take.display().to_string();
+    let file = std::fs::File::open(take).map_err(|e| format!("{origin}: {e}"))?;
+    let rec = crate::recording::read_recording(std::io::BufReader::new(file), &origin)
+        .map_err(|e| e.to_string())?;
+    let (layout, remap) = rec.layout(&crate::skeleton::LayoutRegistry::default(), &origin)?;
+    let anchors = rec
+        .anchors
+        .clone()
+        .ok_or_else(|| format!("{origin}: the recording has no `# anchors:` header"))?;
+    let mut solver = solver(&layout, &anchors)?;
+    let name = take
+        .file_stem()
+        .map_or_else(|| origin.clone(), |s| s.to_string_lossy().to_string());
+    let driven = drive_recording(
+        rig,
+        rig_name,
+        map_file,
+        &rec,
+        &remap,
+        &name,
+        solver.as_mut(),
+        fps,
+    )?;
+    std::fs::write(glb_out, &driven.glb).map_err(|e| format!("{}: {e}", glb_out.display()))?;
+    if let Some(path) = bvh_out {
+        driven.bvh?.write(path).map_err(|e| e.to_string())?;
+    }
+    Ok(ExportedTake {
+        report: driven.report,
+        torn_tail: rec.torn_tail,
+    })
 }
 
 /// Retargets per-frame SMPL joints onto a humanoid rig and writes the animation; `truth` (the same frames'

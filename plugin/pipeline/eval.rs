@@ -117,6 +117,23 @@ pub struct ClipMetrics {
     pub pelvis_from_anchors_mean: f64,
     /// Largest horizontal distance of the true pelvis from the anchors' centroid, metres.
     pub pelvis_from_anchors_max: f64,
+    /// Each evaluated sensor site's error, in layout order (where the error sits).
+    pub sites: Vec<SiteError>,
+}
+
+/// One sensor site's mean error over a clip or a report, metres.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct SiteError {
+    /// The site's joint (SMPL name).
+    pub joint: String,
+    /// With the root aligned, as EEE measures it (0 for the root itself).
+    pub aligned: f64,
+    /// In the anchor frame, without alignment.
+    pub world: f64,
+    /// The vertical part of the world error (the height, which floor anchors observe worst).
+    pub vertical: f64,
+    /// The mean signed height error: above zero, the site is placed too high.
+    pub height_bias: f64,
 }
 
 /// Runs one clip through the simulator, frame assembly and `solver`: the clip as placed by
@@ -285,6 +302,7 @@ pub fn evaluate_clip(
     out.eee = (!ee.is_empty() && valid[root]).then(|| metrics::pe(p, tr, &ee, root));
     out.gte = valid[root].then(|| metrics::gte(p, tr, root));
     out.gse = (evaluated.len() >= 2).then(|| metrics::gse(p, tr, &evaluated));
+    out.sites = site_errors(p, tr, &cfg.layout, &valid, root);
     out.jerk = metrics::jerk(p, &evaluated, clip.fps);
     out.jerk_truth = metrics::jerk(tr, &evaluated, clip.fps);
     let has = |js: &[usize]| js.iter().all(|&j| valid[j]);
@@ -331,6 +349,8 @@ pub struct Report {
     pub foot_contact: Option<f64>,
     /// Foot skate, cm/s.
     pub foot_skate_cm_s: Option<f64>,
+    /// Each sensor site's error, cm, frame-weighted over the clips that evaluate it.
+    pub sites_cm: Vec<SiteError>,
     /// Mean CEV(3) of the solver's input PWDs.
     pub input_cev: Option<f64>,
     /// Mean TIS of the solver's input PWDs.
@@ -382,6 +402,45 @@ impl ReportBuilder {
         (w > 0.0).then(|| s / w)
     }
 
+    /// Each site's error over every clip that evaluates it, frame-weighted, in centimetres.
+    fn site_errors_cm(&self) -> Vec<SiteError> {
+        let mut out: Vec<(SiteError, f64)> = Vec::new();
+        for c in self.clips.iter().filter(|c| c.frames > 0) {
+            let w = c.frames as f64;
+            for e in &c.sites {
+                let at = match out.iter().position(|(o, _)| o.joint == e.joint) {
+                    Some(k) => k,
+                    None => {
+                        out.push((
+                            SiteError {
+                                joint: e.joint.clone(),
+                                ..SiteError::default()
+                            },
+                            0.0,
+                        ));
+                        out.len() - 1
+                    }
+                };
+                let (o, total) = &mut out[at];
+                o.aligned += e.aligned * w;
+                o.world += e.world * w;
+                o.vertical += e.vertical * w;
+                o.height_bias += e.height_bias * w;
+                *total += w;
+            }
+        }
+        out.into_iter()
+            .map(|(mut e, w)| {
+                let k = 100.0 / w;
+                e.aligned *= k;
+                e.world *= k;
+                e.vertical *= k;
+                e.height_bias *= k;
+                e
+            })
+            .collect()
+    }
+
     /// Builds the report.
     pub fn finish(
         &self,
@@ -412,6 +471,7 @@ impl ReportBuilder {
             aje_km_s3: jerk.zip(jerk_truth).map(|(a, b)| (a - b).abs() / 1000.0),
             foot_contact: self.weighted(|c| c.foot_contact),
             foot_skate_cm_s: self.weighted(|c| c.foot_skate).map(|v| v * 100.0),
+            sites_cm: self.site_errors_cm(),
             input_cev: self.weighted(|c| c.input_cev),
             input_tis: self.weighted(|c| c.input_tis),
             area: cfg.placement.name().into(),
@@ -434,6 +494,42 @@ impl ReportBuilder {
             fps: self.fps,
         }
     }
+}
+
+/// Each valid site's mean aligned, world and vertical error over the frames of `pred` and `truth`.
+fn site_errors(
+    pred: Track,
+    truth: Track,
+    layout: &SensorLayout,
+    valid: &[bool],
+    root: usize,
+) -> Vec<SiteError> {
+    let n = truth.frames().max(1) as f64;
+    layout
+        .site_joints()
+        .into_iter()
+        .filter(|&j| valid[j])
+        .map(|j| {
+            let mut e = SiteError {
+                joint: SMPL24_NAMES[j].to_string(),
+                ..SiteError::default()
+            };
+            for f in 0..truth.frames() {
+                let d = pred.at(f, j) - truth.at(f, j);
+                e.world += d.length();
+                e.vertical += d.y.abs();
+                e.height_bias += d.y;
+                if valid[root] {
+                    e.aligned += (d - (pred.at(f, root) - truth.at(f, root))).length();
+                }
+            }
+            e.aligned /= n;
+            e.world /= n;
+            e.vertical /= n;
+            e.height_bias /= n;
+            e
+        })
+        .collect()
 }
 
 /// The joints a solver's poses cover for a layout (all 24, or the sites).

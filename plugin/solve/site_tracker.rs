@@ -78,8 +78,9 @@ const PLACEMENT: Multilateration = Multilateration {
 /// A tracked site further than this (plus three times its own σ) from the frame's multilateration is
 /// suspect, metres; suspect for `reinit_after_frames` frames in a row, it is placed afresh.
 const DIVERGED_M: f64 = 0.4;
-/// A site is first placed once this many frames in a row place it within [`CONFIRM_M`] of each other: one
-/// frame's multilateration can be a wrong solution that no later range corrects.
+/// A site is first placed once this many frames that range it (frames without its ranges do not count)
+/// place it within [`CONFIRM_M`] of each other: one frame's multilateration can be a wrong solution that
+/// no later range corrects.
 const CONFIRM_FRAMES: usize = 3;
 /// How close the confirming placements must lie, metres.
 const CONFIRM_M: f64 = 0.3;
@@ -897,21 +898,29 @@ impl SiteTracker {
                 rejected[i] > used[i] || diverged
             })
             .collect();
-        // Unplaced sites wait for placements that agree.
+        // Unplaced sites wait for placements that agree; a frame that does not range a site (a burst of
+        // dropouts, a frame between two radio cycles) neither confirms nor breaks its run.
         for (i, slot) in track.candidates.iter_mut().enumerate() {
+            if track.sites[i].is_some() {
+                *slot = None;
+                continue;
+            }
             let candidate = placement
                 .as_ref()
-                .filter(|_| fully_ranged[i] && track.sites[i].is_none())
+                .filter(|_| fully_ranged[i])
                 .map(|pl| pl.sites[i]);
             *slot = match (candidate, *slot) {
-                (None, _) => None,
+                (None, kept) => kept,
                 (Some(p), Some((q, k))) if (p - q).length() <= CONFIRM_M => Some((p, k + 1)),
                 (Some(p), _) => Some((p, 1)),
             };
         }
         let needs_place: Vec<bool> = (0..ns)
             .map(|i| match &track.sites[i] {
-                None => track.candidates[i].is_some_and(|(_, k)| k >= CONFIRM_FRAMES),
+                None => {
+                    fully_ranged[i]
+                        && track.candidates[i].is_some_and(|(_, k)| k >= CONFIRM_FRAMES)
+                }
                 Some(f) => {
                     fully_ranged[i] && suspect[i] && f.rejected_run + 1 >= s.reinit_after_frames
                 }
@@ -1306,6 +1315,28 @@ mod tests {
             .zip(sites)
             .map(|(&j, s)| (pose.joints[j] - *s).length())
             .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn frames_without_ranges_between_ranged_ones_do_not_keep_sites_from_being_placed() {
+        // Every second and third frame empty, as when an update brings several frames' samples at once.
+        let mut t = tracker(TrackerMode::Live);
+        let frames = walking_frames(60);
+        let mut posed = 0;
+        for (f, (frame, truth)) in frames.iter().enumerate() {
+            let mut frame = frame.clone();
+            if f % 3 != 0 {
+                frame.mask.iter_mut().for_each(|m| *m = false);
+            }
+            if let Ok(pose) = t.step(0, &frame)
+                && f % 3 == 0
+                && f >= 30
+            {
+                assert!(max_error(&pose, truth) < 0.05, "frame {f}");
+                posed += 1;
+            }
+        }
+        assert_eq!(posed, 10, "every ranged frame after the first second has a pose");
     }
 
     #[test]

@@ -137,59 +137,53 @@ fn drive_take(
     rig: &[u8],
     rig_name: &str,
 ) -> Result<(), String> {
-    use wip_mocap::pipeline::drive::drive_recording;
     if a.setup.layout.starts_with("quadruped") {
         return Err("--recording drives humanoid rigs; a quadruped take goes through `eval --layout quadruped`".into());
     }
-    let origin = path.display().to_string();
-    let file = std::fs::File::open(path).map_err(|e| format!("{origin}: {e}"))?;
-    let rec = wip_mocap::recording::read_recording(std::io::BufReader::new(file), &origin)
-        .map_err(|e| e.to_string())?;
-    if let Some(torn) = rec.torn_tail {
-        eprintln!(
-            "warning: {origin}:{}: the last row was cut off ({} bytes) and is left out",
-            torn.line, torn.bytes
-        );
-    }
-    let (layout, remap) = rec.layout(&wip_mocap::skeleton::LayoutRegistry::default(), &origin)?;
-    let anchors = rec
-        .anchors
-        .clone()
-        .ok_or_else(|| format!("{origin}: the recording has no `# anchors:` header"))?;
-    let cfg = crate::args::measured_config(layout, anchors);
     let solver_name = a.solver.clone().unwrap_or_else(|| "wip".into());
     if solver_name == "truth" {
         return Err(
             "a recording has no truth to drive with: use --solver wip or a WiP-H model file".into(),
         );
     }
-    let mut solver = make_solver(&solver_name, &cfg, &a.runtime, &Feet::human(&cfg.layout))?;
-    let take = path
-        .file_stem()
-        .map_or_else(|| origin.clone(), |s| s.to_string_lossy().to_string());
     let map = read_map(a.map.as_deref())?;
-    let driven = drive_recording(
+    let exported = wip_mocap::pipeline::drive::export_take(
+        path,
         rig,
         rig_name,
         map.as_ref(),
-        &rec,
-        &remap,
-        &take,
-        solver.as_mut(),
+        |layout, anchors| {
+            let cfg = crate::args::measured_config(layout.clone(), anchors.clone());
+            make_solver(&solver_name, &cfg, &a.runtime, &Feet::human(&cfg.layout))
+        },
         a.fps,
+        &a.out,
+        a.bvh.as_deref(),
     )?;
-    write_driven(a, driven)
+    if let Some(torn) = exported.torn_tail {
+        eprintln!(
+            "warning: {}:{}: the last row was cut off ({} bytes) and is left out",
+            path.display(),
+            torn.line,
+            torn.bytes
+        );
+    }
+    print_report(a, &exported.report)
 }
 
 pub(crate) fn write_driven(
     a: &DriveArgs,
     driven: wip_mocap::pipeline::drive::Driven,
 ) -> Result<(), String> {
-    let report = driven.report;
     std::fs::write(&a.out, &driven.glb).map_err(|e| format!("{}: {e}", a.out.display()))?;
     if let Some(p) = &a.bvh {
         driven.bvh?.write(p).map_err(|e| e.to_string())?;
     }
+    print_report(a, &driven.report)
+}
+
+/// Prints the drive's report and writes it as JSON where `--json` asks.
+fn print_report(a: &DriveArgs, report: &wip_mocap::pipeline::drive::DriveReport) -> Result<(), String> {
     println!(
         "{}: {} frames on {} ({}, height {:.2}), solver {}: effector error {:.2} cm (max {:.2}; shift {:.2} cm), bone length change {:.4} %, foot skate {}, IK {:.4} ms/frame",
         a.out.display(),
@@ -208,7 +202,7 @@ pub(crate) fn write_driven(
         report.ik_ms_per_frame
     );
     if let Some(out) = &a.json {
-        let text = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+        let text = serde_json::to_string_pretty(report).map_err(|e| e.to_string())?;
         std::fs::write(out, text + "\n").map_err(|e| format!("{}: {e}", out.display()))?;
     }
     Ok(())

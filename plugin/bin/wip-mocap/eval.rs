@@ -272,6 +272,19 @@ pub(crate) fn print_report(r: &wip_mocap::pipeline::eval::Report, source: &str) 
     println!("AJE          {}", f(r.aje_km_s3, "km/s³", 3));
     println!("foot contact {}", f(r.foot_contact, "", 3));
     println!("foot skate   {}", f(r.foot_skate_cm_s, "cm/s", 2));
+    if !r.sites_cm.is_empty() {
+        let sites: Vec<String> = r
+            .sites_cm
+            .iter()
+            .map(|e| {
+                format!(
+                    "{} {:.1}/{:.1}/{:.1}/{:+.1}",
+                    e.joint, e.aligned, e.world, e.vertical, e.height_bias
+                )
+            })
+            .collect();
+        println!("by site      {} (aligned/world/height/height bias cm)", sites.join(", "));
+    }
     println!(
         "input PWD    CEV {}  TIS {}",
         f(r.input_cev, "", 3),
