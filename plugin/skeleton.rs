@@ -235,6 +235,23 @@ impl SensorLayout {
         Self::new(name, joints, &names)
     }
 
+    /// The six sites of a quadruped as a capture setup names them (`layout = "quadruped"`): `withers`,
+    /// `head`, `front_left`, `front_right`, `rear_left`, `rear_right` — the order the quadruped pipeline and
+    /// `MocapQuadruped` read them in — as bare sites ([`SensorLayout::sites_only`]).
+    pub fn quadruped_sites() -> Self {
+        let names: Vec<String> = [
+            "withers",
+            "head",
+            "front_left",
+            "front_right",
+            "rear_left",
+            "rear_right",
+        ]
+        .map(String::from)
+        .to_vec();
+        Self::sites_only("quadruped", &names).expect("six sites")
+    }
+
     /// Declares a layout on any joint set, sites given by joint name; the first site is the root site.
     pub fn new(name: &str, joints: JointSet, site_joints: &[&str]) -> Result<Self, String> {
         if site_joints.len() < 2 {

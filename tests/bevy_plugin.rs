@@ -1139,8 +1139,8 @@ fn changed_settings_apply_to_a_running_subject() {
 }
 
 #[test]
-fn the_public_components_are_reflected_for_inspectors() {
-    use bevy::ecs::reflect::ReflectComponent;
+fn the_public_components_and_resources_are_reflected_for_inspectors() {
+    use bevy::ecs::reflect::{ReflectComponent, ReflectResource};
     use bevy::reflect::GetPath;
     use std::any::TypeId;
     let mut app = app();
@@ -1153,6 +1153,10 @@ fn the_public_components_are_reflected_for_inspectors() {
         ("MocapSubjectStatus", TypeId::of::<MocapSubjectStatus>()),
         ("MocapJoint", TypeId::of::<MocapJoint>()),
         ("MocapGait", TypeId::of::<MocapGait>()),
+        ("MocapRig", TypeId::of::<MocapRig>()),
+        ("MocapQuadruped", TypeId::of::<MocapQuadruped>()),
+        ("MocapStream", TypeId::of::<MocapStream>()),
+        ("MocapStreamStatus", TypeId::of::<MocapStreamStatus>()),
     ] {
         let reg = registry
             .get(id)
@@ -1162,6 +1166,21 @@ fn the_public_components_are_reflected_for_inspectors() {
             "{name} is not reflected as a component"
         );
     }
+    for (name, id) in [
+        ("MocapSettings", TypeId::of::<MocapSettings>()),
+        ("UwbDevices", TypeId::of::<UwbDevices>()),
+        ("MocapGizmos", TypeId::of::<MocapGizmos>()),
+    ] {
+        let reg = registry
+            .get(id)
+            .unwrap_or_else(|| panic!("{name} is not registered"));
+        assert!(
+            reg.data::<ReflectResource>().is_some(),
+            "{name} is not reflected as a resource"
+        );
+    }
+    let settings = MocapSettings::default();
+    assert_eq!(*settings.path::<f64>("frame_rate_hz").unwrap(), 30.0);
     // A pose and a status read field by field through reflection, as an inspector reads them.
     let pose = MocapPose {
         confidence: 0.5,
@@ -1327,6 +1346,57 @@ fn a_rig_that_is_not_a_humanoid_says_which_bones_it_lacks() {
         "{problem}"
     );
     assert!(!app.world().get::<MocapRig>(root).unwrap().is_bound());
+}
+
+#[test]
+fn a_quadruped_under_noise_is_averaged_towards_its_steady_gait_unless_turned_off() {
+    use bevy::gltf::GltfAssetLabel;
+    use bevy::world_serialization::WorldAssetRoot;
+    use wip_mocap::animal::QuadrupedSetup;
+    use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
+    let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
+    let bytes = std::fs::read(format!("{assets}/rigs/camel.glb")).unwrap();
+    let rt = wip_mocap::animal::retarget::QuadrupedRetargeter::new(
+        wip_mocap::rig::RigSkeleton::from_gltf(&bytes, "camel.glb").unwrap(),
+    )
+    .unwrap();
+    let clip = procedural_clip(&rt, ProceduralGait::Trot, 16.0, 30.0);
+    let setup = QuadrupedSetup::for_clip(&clip, "quadruped").unwrap();
+    let mut app = mocap_gltf_app(assets);
+    let cfg = SimConfig {
+        layout: setup.layout.clone(),
+        anchors: Anchors::square(10.0),
+        noise: NoiseModel::parse("paper").unwrap(),
+        seed: 5,
+    };
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_simulated(&clip, &cfg);
+    // MDS: each frame's own geometry, whose errors are white enough for the noise estimate to see.
+    let subject = app
+        .world_mut()
+        .spawn(MocapSubject::new(source, "subject").with_solver(SubjectSolver::Mds))
+        .id();
+    let mut rig = |weight: f64| {
+        let scene = app
+            .world()
+            .resource::<AssetServer>()
+            .load(GltfAssetLabel::Scene(0).from_asset("rigs/camel.glb"));
+        let mut q = MocapQuadruped::for_subject(subject);
+        q.gait_weight = weight;
+        app.world_mut().spawn((WorldAssetRoot(scene), q)).id()
+    };
+    let (averaged, off) = (rig(1.0), rig(0.0));
+    let mut most = 0.0f64;
+    for _ in 0..(15.0 / STEP) as usize {
+        app.update();
+        std::thread::sleep(Duration::from_millis(1));
+        most = most.max(app.world().get::<MocapGait>(averaged).unwrap().averaging);
+        assert_eq!(app.world().get::<MocapGait>(off).unwrap().averaging, 0.0);
+    }
+    assert!(most > 0.05, "never averaged: {most}");
+    assert!(most <= 1.0);
 }
 
 #[test]

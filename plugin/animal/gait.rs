@@ -498,6 +498,179 @@ impl GaitTemplate {
     }
 }
 
+/// Gait averaging while the animal moves: the offline averaging ([`GaitAnalysis::average`], shrinkage by
+/// [`GaitTemplate::apply`]) over a sliding window of the latest frames, for a live subject.
+///
+/// Each frame's sites (withers, head, four feet first; any frame of reference, they are averaged in the
+/// body frame [`super::BodyFrame`] makes of them) and contacts go into the window; every `refresh` frames
+/// the window's cycles are analysed again and, when a steady run of one gait gives a template, its
+/// measurement noise is estimated. A frame is then moved towards the template at its phase — the time since
+/// the reference foot's last strike, warped at its lift-off as the template's cycles are — by the
+/// template's shrinkage weights, planted feet not at all. Nothing moves while there is no template, when
+/// the reference foot has not struck for two periods (a stop, a change of gait: its next analysis decides
+/// again), or for noise-free sites, whose estimated noise is zero.
+#[derive(Clone, Debug)]
+pub struct OnlineGaitAverage {
+    fps: f64,
+    params: GaitParams,
+    cap: f64,
+    window: usize,
+    refresh: usize,
+    frames: std::collections::VecDeque<WindowFrame>,
+    since_refresh: usize,
+    template: Option<ActiveTemplate>,
+    /// The reference foot's last strike and, after it, its lift-off (times, seconds).
+    strike: Option<f64>,
+    lift: Option<f64>,
+    last_weight: f64,
+}
+
+impl OnlineGaitAverage {
+    /// Averaging over the last `window_s` seconds at `fps`, analysed again every `refresh_s`; `cap` bounds
+    /// how far any frame moves towards the template (1 = all the way, 0 = off).
+    pub fn new(fps: f64, window_s: f64, refresh_s: f64, params: GaitParams, cap: f64) -> Self {
+        Self {
+            fps,
+            params,
+            cap,
+            window: ((window_s * fps).round() as usize).max(8),
+            refresh: ((refresh_s * fps).round() as usize).max(1),
+            frames: std::collections::VecDeque::new(),
+            since_refresh: 0,
+            template: None,
+            strike: None,
+            lift: None,
+            last_weight: 0.0,
+        }
+    }
+
+    /// Adds the frame at time `t` and returns its sites after averaging (as given where nothing moves).
+    pub fn push(
+        &mut self,
+        t: f64,
+        sites: &[DVec3],
+        valid: &[bool],
+        contacts: [bool; 4],
+    ) -> Vec<DVec3> {
+        let reference = self.params.reference_foot.min(3);
+        let before = self.frames.back().map(|f| f.contacts[reference]);
+        match (before, contacts[reference]) {
+            (Some(false), true) => {
+                self.strike = Some(t);
+                self.lift = None;
+            }
+            (Some(true), false) if self.strike.is_some() => self.lift = Some(t),
+            _ => {}
+        }
+        self.frames.push_back(WindowFrame {
+            sites: sites.to_vec(),
+            valid: valid.to_vec(),
+            contacts,
+        });
+        while self.frames.len() > self.window {
+            self.frames.pop_front();
+        }
+        self.since_refresh += 1;
+        if self.since_refresh >= self.refresh {
+            self.since_refresh = 0;
+            self.analyse();
+        }
+        self.last_weight = 0.0;
+        let Some(ActiveTemplate {
+            template,
+            noise,
+            duty,
+            period,
+        }) = &self.template
+        else {
+            return sites.to_vec();
+        };
+        let Some(strike) = self.strike.filter(|s| t - s < 2.0 * period) else {
+            return sites.to_vec();
+        };
+        // The phase as the template's cycles are warped: the lift-off at the mean duty factor.
+        let phase = match (duty, self.lift) {
+            (Some(d), Some(l)) => d + (t - l) / period,
+            _ => (t - strike) / period,
+        }
+        .clamp(0.0, 0.999);
+        let mut noise = noise.clone();
+        for (k, planted) in contacts.iter().enumerate() {
+            if *planted && let Some(v) = noise.get_mut(2 + k) {
+                *v = 0.0; // a standing foot stays where it stands
+            }
+        }
+        let frame = super::BodyFrame::from_sites(sites);
+        let body: Vec<DVec3> = sites.iter().map(|p| frame.to_body(*p)).collect();
+        let averaged = template.apply(&body, valid, phase, &noise, self.cap);
+        let n = noise.len().max(1) as f64;
+        self.last_weight = (0..noise.len())
+            .map(|c| template.weight(c, noise[c], self.cap))
+            .sum::<f64>()
+            / n;
+        averaged.into_iter().map(|b| frame.to_world(b)).collect()
+    }
+
+    /// Changes the cap (0 turns averaging off from the next frame; a template forms again at the next
+    /// analysis once it is above 0).
+    pub fn set_cap(&mut self, cap: f64) {
+        self.cap = cap;
+    }
+
+    /// The mean shrinkage weight the last frame was averaged with (0: not averaged).
+    pub fn weight(&self) -> f64 {
+        self.last_weight
+    }
+
+    /// Cycles in the current template (0: none).
+    pub fn cycles(&self) -> usize {
+        self.template.as_ref().map_or(0, |t| t.template.cycles)
+    }
+
+    fn analyse(&mut self) {
+        let contacts: Vec<[bool; 4]> = self.frames.iter().map(|f| f.contacts).collect();
+        let mut gait = GaitAnalysis::new(&contacts, self.fps, self.params);
+        let body: Vec<Vec<DVec3>> = self
+            .frames
+            .iter()
+            .map(|f| {
+                let frame = super::BodyFrame::from_sites(&f.sites);
+                f.sites.iter().map(|p| frame.to_body(*p)).collect()
+            })
+            .collect();
+        let valid: Vec<Vec<bool>> = self.frames.iter().map(|f| f.valid.clone()).collect();
+        self.template = match (gait.average(&body, &[]), gait.period_s) {
+            (Some(template), Some(period)) if self.cap > 0.0 => Some(ActiveTemplate {
+                template,
+                noise: noise_variance(&body, &valid),
+                duty: gait.duty,
+                period,
+            }),
+            _ => None,
+        };
+    }
+}
+
+/// One frame in [`OnlineGaitAverage`]'s window.
+#[derive(Clone, Debug)]
+struct WindowFrame {
+    sites: Vec<DVec3>,
+    valid: Vec<bool>,
+    contacts: [bool; 4],
+}
+
+/// The template [`OnlineGaitAverage`] averages towards, with what its window measured.
+#[derive(Clone, Debug)]
+struct ActiveTemplate {
+    template: GaitTemplate,
+    /// Per channel, the measurement noise variance ([`noise_variance`]).
+    noise: Vec<f64>,
+    /// The reference foot's duty factor (the lift-off phase).
+    duty: Option<f64>,
+    /// The cycle's length, seconds.
+    period: f64,
+}
+
 /// Per channel of `positions` (frames × channels), the variance of its white measurement noise (m², summed
 /// over the three axes), from the residual of a 7-frame cubic Savitzky–Golay fit: for white noise of
 /// variance σ² per axis that residual has variance (1 − 1/3)·σ² (the fit's centre weight is 1/3), and smooth

@@ -166,12 +166,17 @@ impl DeviceSource {
 }
 
 /// The UWB sources of the app. Add and remove them at any time; [`super::MocapSubject`]s name them.
-#[derive(Resource, Default)]
+/// Reflected as a resource with nothing to inspect inside (its sources hold threads and channels).
+#[derive(Resource, Default, Reflect)]
+#[reflect(Resource)]
 pub struct UwbDevices {
+    #[reflect(ignore)]
     sources: BTreeMap<SourceId, DeviceSource>,
     next_id: u64,
     /// Routed samples of this frame, per (source, setup subject), for the reconstruction to take.
+    #[reflect(ignore)]
     pub(crate) inbox: HashMap<(SourceId, usize), Vec<RangeSample>>,
+    #[reflect(ignore)]
     removed: Vec<SourceId>,
 }
 
@@ -398,6 +403,7 @@ impl Plugin for MocapDevicesPlugin {
     fn build(&self, app: &mut App) {
         super::ensure_sets(app);
         app.init_resource::<UwbDevices>()
+            .register_type::<UwbDevices>()
             .add_message::<DeviceConnected>()
             .add_message::<DeviceDisconnected>()
             .add_message::<DeviceError>()

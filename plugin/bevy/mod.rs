@@ -44,7 +44,8 @@
 //! | `send_streams` | `PreUpdate` | [`MocapSystems::Stream`] | (re)opens each changed [`MocapStream`], sends each new pose (or "tracking lost"), updates [`MocapStreamStatus`] |
 //! | `drive_joints` | `PostUpdate` | [`MocapSystems::SolveIk`] | writes the `Transform` of every [`MocapJoint`] |
 //! | `drive_rigs` | `PostUpdate` | [`MocapSystems::SolveIk`] (after `AnimationSystems`) | binds each [`MocapRig`]'s joints by `Name`, pauses its `AnimationPlayer`s, writes its joints' `Transform`s |
-//! | `quadruped_gait` | `PostUpdate` | [`MocapSystems::Gait`] | foot contacts, locking, strikes, phase and pattern of each [`MocapQuadruped`] into its [`MocapGait`] |
+//! | `bind_quadrupeds` | `PostUpdate` | [`MocapSystems::Gait`] (before `quadruped_gait`) | reads each [`MocapQuadruped`] made by `for_subject` from its spawned scene, once |
+//! | `quadruped_gait` | `PostUpdate` | [`MocapSystems::Gait`] | foot contacts, gait averaging, locking, strikes, phase and pattern of each [`MocapQuadruped`] into its [`MocapGait`] |
 //! | `drive_quadrupeds` | `PostUpdate` | [`MocapSystems::SolveIk`] | binds each [`MocapQuadruped`]'s joints, writes them from quadruped IK |
 //! | `draw_mocap_gizmos` | `PostUpdate` | [`MocapSystems::Gizmos`] | draws the debug gizmos |
 //! | `mocap_panels` (feature `egui`) | `EguiPrimaryContextPass` | — | draws the egui panels |

@@ -3,7 +3,8 @@
 //!
 //! Put [`MocapQuadruped`] on the root entity of a spawned quadruped rig. The subject's pose must carry the
 //! quadruped layout's sites (withers, head, four feet first: [`crate::animal::quadruped_layout`]), from
-//! WiP-SI or the geometric solver. Each new pose goes through the core's [`ContactDetector`] and
+//! WiP-SI or the geometric solvers. Each new pose goes through the core's [`ContactDetector`], gait
+//! averaging ([`OnlineGaitAverage`]: towards the averaged cycle of the last ten seconds' steady gait) and
 //! [`FootLock`]; the reference foot's strikes give the phase and period, and the last ten seconds of
 //! contacts the gait pattern, all in the [`MocapGait`] component. The subject's proportions (withers height,
 //! body length) are measured over its first three seconds and mapped onto the rig
@@ -14,7 +15,7 @@ use super::MocapSystems;
 use super::reconstruction::MocapPose;
 use super::rig::{bind_joints, skeleton_from_scene, write_joints};
 use crate::animal::contact::{ContactDetector, ContactParams, FootLock};
-use crate::animal::gait::{GaitAnalysis, GaitParams, GaitPattern};
+use crate::animal::gait::{GaitAnalysis, GaitParams, GaitPattern, OnlineGaitAverage};
 use crate::animal::retarget::{QuadrupedRetargeter, QuadrupedTargets, SiteMapping};
 use crate::rig::RigSkeleton;
 use bevy::animation::AnimationPlayer;
@@ -30,16 +31,23 @@ const MEASURE_FRAMES: usize = 90;
 const HISTORY_FRAMES: usize = 300;
 
 /// Drives the quadruped rig below this entity from `subject`'s sites.
-#[derive(Component, Clone)]
+#[derive(Component, Clone, Reflect)]
+#[reflect(Component, from_reflect = false)]
 #[require(MocapGait)]
 pub struct MocapQuadruped {
     /// The subject entity.
     pub subject: Entity,
     /// Keep planted feet where they landed.
     pub lock_feet: bool,
+    /// Gait averaging while the animal moves ([`OnlineGaitAverage`] over the last ten seconds): the most any
+    /// frame moves towards the averaged cycle of a steady gait (0 = off, 1 = up to the average; within it
+    /// each site moves by its noise against its cycles' consistency, a planted foot not at all).
+    pub gait_weight: f64,
     /// `None` until bound from the spawned scene ([`MocapQuadruped::for_subject`]).
+    #[reflect(ignore)]
     retargeter: Option<Arc<QuadrupedRetargeter>>,
     joints: Option<Vec<Entity>>,
+    #[reflect(ignore)]
     state: Option<Box<GaitState>>,
     /// Why the rig does not move, once said.
     warned: Option<String>,
@@ -50,6 +58,7 @@ pub struct MocapQuadruped {
 struct GaitState {
     detector: ContactDetector,
     lock: FootLock,
+    average: OnlineGaitAverage,
     measured: Vec<Vec<DVec3>>,
     mapping: Option<SiteMapping>,
     history: VecDeque<[bool; 4]>,
@@ -65,6 +74,7 @@ impl MocapQuadruped {
         Self {
             subject,
             lock_feet: true,
+            gait_weight: 1.0,
             retargeter: None,
             joints: None,
             state: None,
@@ -116,6 +126,9 @@ pub struct MocapGait {
     pub pattern: GaitPattern,
     /// Each foot's mean strike phase relative to the reference foot, over the last ten seconds.
     pub offsets: [Option<f64>; 4],
+    /// The mean weight this frame's sites moved towards the averaged gait cycle with (0: not averaged —
+    /// no steady gait yet, a stop, noise-free sites, or [`MocapQuadruped::gait_weight`] 0).
+    pub averaging: f64,
     /// The targets the rig is driven to this frame (rig frame; locked feet included; not reflected).
     #[reflect(ignore)]
     pub targets: Option<QuadrupedTargets>,
@@ -130,6 +143,7 @@ impl Default for MocapGait {
             period_s: None,
             pattern: GaitPattern::Unknown,
             offsets: [None; 4],
+            averaging: 0.0,
             targets: None,
         }
     }
@@ -143,6 +157,7 @@ impl Plugin for MocapQuadrupedPlugin {
     fn build(&self, app: &mut App) {
         super::ensure_sets(app);
         app.register_type::<MocapGait>()
+            .register_type::<MocapQuadruped>()
             .add_systems(
                 PostUpdate,
                 (bind_quadrupeds, quadruped_gait)
@@ -200,7 +215,9 @@ fn bind_quadrupeds(
 fn quadruped_gait(
     mut rigs: Query<(&mut MocapQuadruped, &mut MocapGait)>,
     poses: Query<&MocapPose>,
+    settings: Option<Res<super::MocapSettings>>,
 ) {
+    let fps = settings.map_or(30.0, |s| s.frame_rate_hz);
     for (mut q, mut gait) in &mut rigs {
         let Ok(pose) = poses.get(q.subject) else {
             continue;
@@ -214,7 +231,7 @@ fn quadruped_gait(
             .map(|&j| pose.joints[j].as_dvec3())
             .collect();
         let valid: Vec<bool> = pose.site_joints.iter().map(|&j| pose.valid[j]).collect();
-        let lock_feet = q.lock_feet;
+        let (lock_feet, gait_weight) = (q.lock_feet, q.gait_weight);
         let Some(rt) = q.retargeter.clone() else {
             continue; // the scene has not spawned yet
         };
@@ -224,6 +241,7 @@ fn quadruped_gait(
             Box::new(GaitState {
                 detector: ContactDetector::new(ContactParams::for_height(h), 4),
                 lock: FootLock::new(4, 3),
+                average: OnlineGaitAverage::new(fps, 10.0, 1.0, GaitParams::default(), gait_weight),
                 measured: Vec::new(),
                 mapping: None,
                 history: VecDeque::new(),
@@ -284,9 +302,12 @@ fn quadruped_gait(
             gait.pattern = g.pattern;
             gait.offsets = g.offsets;
         }
-        let mut out = sites.clone();
+        st.average.set_cap(gait_weight);
+        let mut out = st.average.push(pose.t, &sites, &valid, contacts);
+        gait.averaging = st.average.weight();
         if lock_feet {
-            for (k, p) in st.lock.update(&sites[2..6], &c).into_iter().enumerate() {
+            let averaged = out[2..6].to_vec();
+            for (k, p) in st.lock.update(&averaged, &c).into_iter().enumerate() {
                 out[2 + k] = p;
             }
         }

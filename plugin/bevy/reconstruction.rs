@@ -53,12 +53,14 @@ impl std::fmt::Debug for SubjectSolver {
 }
 
 impl SubjectSolver {
-    /// `wip` / `wip-h`, `wip-si`, `mds`, or a model path loaded through the asset server.
+    /// `wip` / `wip-h`, `wip-si`, `mds`, `track` (the site tracker, default settings), or a model path loaded
+    /// through the asset server.
     pub fn parse(name: &str, assets: &AssetServer) -> Self {
         match name {
             "wip" | "wip-h" => Self::BuiltinWip,
             "wip-si" => Self::BuiltinWipSi,
             "mds" => Self::Mds,
+            "track" => Self::Track(crate::solve::TrackerSettings::default()),
             path => Self::Wip(assets.load(path.to_string())),
         }
     }
@@ -165,8 +167,10 @@ pub struct SubjectFound {
     pub subject: Entity,
 }
 
-/// Reconstruction settings.
-#[derive(Resource, Clone, Debug)]
+/// Reconstruction settings (reflected: the rates and timeouts; the solver options are core types, which
+/// settings built through reflection take from [`MocapSettings::default`]).
+#[derive(Resource, Clone, Debug, Reflect)]
+#[reflect(Resource, Default, Debug)]
 pub struct MocapSettings {
     /// Frame rate of assembly and reconstruction (the models are trained at 30 Hz).
     pub frame_rate_hz: f64,
@@ -177,16 +181,20 @@ pub struct MocapSettings {
     /// At most this many due frames are submitted per update; older ones are dropped and counted.
     pub max_frames_per_update: usize,
     /// WiP backend.
+    #[reflect(ignore)]
     pub backend: crate::solve::wip::Backend,
     /// WiP pose smoothing: live One-Euro (the default), or fixed-lag (the character shows each pose a fixed
     /// delay late, much smoother); `None` = off.
+    #[reflect(ignore)]
     pub smoothing: Option<crate::solve::smoothing::Smoothing>,
     /// WiP measured-site fusion (each pose's sensor sites pulled towards where the ranges put them,
     /// weighed against the model's running site error); `None` = off.
+    #[reflect(ignore)]
     pub site_fusion: Option<crate::solve::site_fusion::SiteFusion>,
     /// Where WiP's site fusion measures the sites: the site tracker with these settings (by default
     /// [`crate::solve::TrackerSettings::for_fusion`]; its mode follows `smoothing`), or, with `None`,
     /// each frame's own multilateration.
+    #[reflect(ignore)]
     pub site_tracker: Option<crate::solve::TrackerSettings>,
 }
 
@@ -259,6 +267,7 @@ impl Plugin for MocapReconstructionPlugin {
             app.insert_resource(self.settings.clone());
         }
         app.register_type::<MocapSubject>()
+            .register_type::<MocapSettings>()
             .register_type::<MocapPose>()
             .register_type::<MocapSubjectStatus>()
             .register_type::<SourceId>()

@@ -23,17 +23,20 @@ use std::sync::Arc;
 /// spawned, its skin's joints (names, hierarchy, rest transforms) are read from the entities themselves and
 /// mapped by name ([`HumanoidMap`]). A rig that cannot be mapped, or a pose that cannot drive it, is
 /// warned about once, naming what is missing.
-#[derive(Component, Clone)]
+#[derive(Component, Clone, Reflect)]
+#[reflect(Component, from_reflect = false)]
 pub struct MocapRig {
     /// The subject entity.
     pub subject: Entity,
     /// `None` until bound from the spawned scene ([`MocapRig::for_subject`]).
+    #[reflect(ignore)]
     retargeter: Option<Arc<Retargeter>>,
     joints: Option<Vec<Entity>>,
     scale: Option<f32>,
     /// Why the rig does not move, once said.
     warned: Option<String>,
     /// A bone map for names the matcher does not know (a rig read from its scene).
+    #[reflect(ignore)]
     map: Option<Arc<crate::motion::MapFile>>,
 }
 
@@ -171,6 +174,7 @@ impl Plugin for MocapRigPlugin {
             PostUpdate,
             MocapSystems::SolveIk.after(bevy::app::AnimationSystems),
         )
+        .register_type::<MocapRig>()
         .add_systems(PostUpdate, drive_rigs.in_set(MocapSystems::SolveIk));
     }
 }

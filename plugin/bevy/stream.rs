@@ -9,9 +9,11 @@ use bevy::prelude::*;
 
 /// Streams this subject's poses: put it on an entity with [`super::MocapSubject`]. Changing it (targets,
 /// trackers, rate, `enabled`) re-opens the stream on the next update; removing it stops the stream.
-#[derive(Component, Clone, Debug, PartialEq)]
+#[derive(Component, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Component, Debug, PartialEq, from_reflect = false)]
 pub struct MocapStream {
-    /// Where to, which trackers, how often.
+    /// Where to, which trackers, how often (not reflected: a core type).
+    #[reflect(ignore)]
     pub settings: StreamSettings,
     /// Off: nothing is sent (the sockets close).
     pub enabled: bool,
@@ -28,9 +30,12 @@ impl MocapStream {
 }
 
 /// What a [`MocapStream`] has sent, written by `send_streams`.
-#[derive(Component, Clone, Debug, Default, PartialEq)]
+#[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
+#[reflect(Component, Default, Debug, PartialEq, from_reflect = false)]
 pub struct MocapStreamStatus {
-    /// Frames, datagrams and failures so far (since the stream was last opened).
+    /// Frames, datagrams and failures so far (since the stream was last opened; not reflected: a core
+    /// type).
+    #[reflect(ignore)]
     pub stats: StreamStats,
     /// Why the stream could not open (a bad address, no socket), if it could not.
     pub error: Option<String>,
@@ -52,7 +57,9 @@ pub struct MocapStreamPlugin;
 impl Plugin for MocapStreamPlugin {
     fn build(&self, app: &mut App) {
         super::ensure_sets(app);
-        app.add_systems(PreUpdate, send_streams.in_set(MocapSystems::Stream));
+        app.register_type::<MocapStream>()
+            .register_type::<MocapStreamStatus>()
+            .add_systems(PreUpdate, send_streams.in_set(MocapSystems::Stream));
     }
 }
 

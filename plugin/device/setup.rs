@@ -18,8 +18,10 @@
 //! ```
 //!
 //! Optional: `sources = ["cdp://239.255.76.67:7667"]` at the top lists the sources to open (the Bevy plugin
-//! opens them at start-up), and `solver = "wip" | "wip-si" | "mds" | "PATH.onnx"` on a subject picks its
-//! solver.
+//! opens them at start-up), and `solver = "wip" | "wip-si" | "mds" | "track" | "PATH.onnx"` on a subject
+//! picks its solver. An animal is `layout = "quadruped"` with the sites `withers`, `head`, `front_left`,
+//! `front_right`, `rear_left` and `rear_right` ([`SensorLayout::quadruped_sites`]; a sites-only solver:
+//! `track`, `mds` or `wip-si`).
 //!
 //! Device ids are strings: a CDP serial as printed (`4E:21:0001`), an NLink id with its role (`T1`, `A0`),
 //! or a text board's label. Several subjects share the anchors. Every error names the file and line.
@@ -230,10 +232,12 @@ impl CaptureSetup {
                     format!("subject `{}` is declared twice", s.name),
                 ));
             }
-            let layout = layouts
-                .get(&s.layout)
-                .map_err(|m| err(line_of(&s.layout), m))?
-                .clone();
+            // An animal's six tags, unless the registry declares a layout of that name.
+            let layout = match layouts.get(&s.layout) {
+                Ok(layout) => layout.clone(),
+                Err(_) if s.layout == "quadruped" => SensorLayout::quadruped_sites(),
+                Err(m) => return Err(err(line_of(&s.layout), m)),
+            };
             for k in s.sites.keys() {
                 if !layout.sites.iter().any(|x| &x.name == k) {
                     return Err(err(
@@ -532,6 +536,29 @@ sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee
         .unwrap();
         assert_eq!(rig.subjects[0].site_ids[0], "4E:21:0001");
         assert_eq!(rig.anchor_ids[2], "4E:21:0102");
+    }
+
+    #[test]
+    fn a_quadruped_subject_names_its_six_tags() {
+        let text = "[anchors]\n\
+            anchor_o = { id = \"A0\", position = [0.0, 0.0, 0.0] }\n\
+            anchor_x = { id = \"A1\", position = [8.0, 0.0, 0.0] }\n\
+            anchor_z = { id = \"A2\", position = [0.0, 0.0, 8.0] }\n\
+            [[subject]]\nname = \"dog\"\nlayout = \"quadruped\"\nsolver = \"track\"\n\
+            sites = { withers = \"T1\", head = \"T2\", front_left = \"T3\", front_right = \"T4\", \
+                      rear_left = \"T5\", rear_right = \"T6\" }\n";
+        let setup = CaptureSetup::parse(text, "dog.toml", &LayoutRegistry::default()).unwrap();
+        let dog = &setup.subjects[0];
+        assert_eq!(dog.layout, SensorLayout::quadruped_sites());
+        assert_eq!(dog.site_ids, vec!["T1", "T2", "T3", "T4", "T5", "T6"]);
+        let e = CaptureSetup::parse(
+            &text.replace("front_left", "paw"),
+            "dog.toml",
+            &LayoutRegistry::default(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("`paw` is not a site of layout `quadruped`"), "{e}");
     }
 
     #[test]

@@ -386,6 +386,79 @@ mod tests {
         procedural_clip(&rig, ProceduralGait::Trot, seconds, 30.0)
     }
 
+    /// The trot's true sites and contacts, frame by frame.
+    fn trot_sites(seconds: f64) -> (Vec<Vec<DVec3>>, Vec<[bool; 4]>) {
+        let clip = camel_walk(seconds);
+        let setup = QuadrupedSetup::for_clip(&clip, "quadruped").unwrap();
+        let joints = setup.layout.site_joints();
+        let sites: Vec<Vec<DVec3>> = (0..clip.frame_count())
+            .map(|f| joints.iter().map(|&j| clip.frame(f)[j]).collect())
+            .collect();
+        let h = withers_height(&sites);
+        let per_foot: Vec<Vec<bool>> = (0..4)
+            .map(|k| {
+                let p: Vec<DVec3> = sites.iter().map(|s| s[2 + k]).collect();
+                true_contacts(&p, 30.0, h)
+            })
+            .collect();
+        let contacts = (0..sites.len())
+            .map(|f| [0, 1, 2, 3].map(|k| per_foot[k][f]))
+            .collect();
+        (sites, contacts)
+    }
+
+    #[test]
+    fn online_gait_averaging_leaves_true_sites_and_removes_noise_once_the_trot_is_steady() {
+        use crate::animal::gait::{GaitParams, OnlineGaitAverage};
+        let (sites, contacts) = trot_sites(24.0);
+        let valid = vec![true; 6];
+        let mean_error = |out: &[Vec<DVec3>], from: usize| -> f64 {
+            let (mut s, mut n) = (0.0, 0);
+            for (o, t) in out.iter().zip(&sites).skip(from) {
+                for (p, q) in o.iter().zip(t) {
+                    s += (*p - *q).length();
+                    n += 1;
+                }
+            }
+            s / n as f64
+        };
+        // True sites: nothing measurable changes.
+        let mut avg = OnlineGaitAverage::new(30.0, 10.0, 1.0, GaitParams::default(), 1.0);
+        let out: Vec<Vec<DVec3>> = (0..sites.len())
+            .map(|f| avg.push(f as f64 / 30.0, &sites[f], &valid, contacts[f]))
+            .collect();
+        assert!(avg.cycles() >= 3, "no template from a steady trot");
+        assert!(mean_error(&out, 0) < 0.003, "{}", mean_error(&out, 0));
+        // 5 cm of white noise per axis: the averaged sites are nearer the truth than the noisy ones.
+        let mut rng = crate::sim::rng::Rng::new(3);
+        let noisy: Vec<Vec<DVec3>> = sites
+            .iter()
+            .map(|s| {
+                s.iter()
+                    .map(|p| *p + DVec3::new(rng.normal(), rng.normal(), rng.normal()) * 0.05)
+                    .collect()
+            })
+            .collect();
+        let mut avg = OnlineGaitAverage::new(30.0, 10.0, 1.0, GaitParams::default(), 1.0);
+        let mut weights = Vec::new();
+        let out: Vec<Vec<DVec3>> = (0..noisy.len())
+            .map(|f| {
+                let o = avg.push(f as f64 / 30.0, &noisy[f], &valid, contacts[f]);
+                weights.push(avg.weight());
+                o
+            })
+            .collect();
+        let from = 12 * 30; // once the window holds a steady run
+        assert!(weights[from..].iter().any(|w| *w > 0.1), "never averaged");
+        let (raw, averaged) = (mean_error(&noisy, from), mean_error(&out, from));
+        assert!(averaged < 0.97 * raw, "averaged {averaged} vs raw {raw}");
+        // Off: the frames pass through.
+        let mut off = OnlineGaitAverage::new(30.0, 10.0, 1.0, GaitParams::default(), 0.0);
+        for f in 0..noisy.len() {
+            assert_eq!(off.push(f as f64 / 30.0, &noisy[f], &valid, contacts[f]), noisy[f]);
+        }
+    }
+
     #[test]
     fn the_truth_pipeline_finds_the_trot_and_locking_removes_skate() {
         let clip = camel_walk(20.0);
