@@ -80,7 +80,10 @@ fn start(
         Camera3d::default(),
         Transform::from_xyz(5.0, 6.0, 18.0).looking_at(Vec3::new(5.0, 1.0, 5.0), Vec3::Y),
     ));
-    commands.spawn((DirectionalLight::default(), Transform::from_xyz(3.0, 8.0, 4.0)));
+    commands.spawn((
+        DirectionalLight::default(),
+        Transform::from_xyz(3.0, 8.0, 4.0),
+    ));
 }
 
 /// A 60 s procedural trot on `rig`, simulated with realistic noise, written to the temporary directory.

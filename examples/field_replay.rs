@@ -328,11 +328,7 @@ fn gait_panel(
                 {
                     c.set_speed(speed);
                 }
-                ui.label(format!(
-                    "{:.1} / {:.1} s",
-                    c.position_s(),
-                    c.duration_s()
-                ));
+                ui.label(format!("{:.1} / {:.1} s", c.position_s(), c.duration_s()));
             }
             ui.separator();
             for (k, name) in FEET.iter().enumerate() {

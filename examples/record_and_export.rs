@@ -90,10 +90,22 @@ fn export(take: &std::path::Path, plan: &Plan) -> Result<(), String> {
     let (glb, bvh) = (plan.out.join("take.glb"), plan.out.join("take.bvh"));
     let name = plan.rig.display().to_string();
     let exported = wip_mocap::pipeline::drive::export_take(
-        take, &rig, &name, None, wip_h, 30.0, &glb, Some(&bvh),
+        take,
+        &rig,
+        &name,
+        None,
+        wip_h,
+        30.0,
+        &glb,
+        Some(&bvh),
     )?;
     let r = exported.report;
-    println!("wrote {} and {}: {} frames", glb.display(), bvh.display(), r.frames);
+    println!(
+        "wrote {} and {}: {} frames",
+        glb.display(),
+        bvh.display(),
+        r.frames
+    );
     Ok(())
 }
 

@@ -103,7 +103,7 @@ pub struct FrameAssembler {
     anchors: Anchors,
     bounds: RangeBounds,
     timeout: f64,
-    latest: Vec<Option<(f64, f64)>>,
+    latest: Vec<Option<(f64, f64, f32)>>,
     received: Vec<u64>,
     // Exponential moving average of each pair's sample interval, seconds.
     interval: Vec<Option<f64>>,
@@ -212,14 +212,14 @@ impl FrameAssembler {
         }
         *tokens -= 1.0;
         self.received[k] += 1;
-        if let Some((last, _)) = self.latest[k]
+        if let Some((last, _, _)) = self.latest[k]
             && s.t > last
         {
             let dt = s.t - last;
             self.interval[k] = Some(self.interval[k].map_or(dt, |e| 0.9 * e + 0.1 * dt));
         }
-        if self.latest[k].is_none_or(|(t, _)| s.t >= t) {
-            self.latest[k] = Some((s.t, s.distance_m));
+        if self.latest[k].is_none_or(|(t, _, _)| s.t >= t) {
+            self.latest[k] = Some((s.t, s.distance_m, s.quality));
         }
         Ok(())
     }
@@ -230,11 +230,12 @@ impl FrameAssembler {
         let mut f = PwdFrame::new(t, self.sites, &self.anchors);
         for i in 0..self.sites {
             for j in i + 1..n {
-                if let Some((ts, d)) = self.latest[i * n + j]
+                if let Some((ts, d, q)) = self.latest[i * n + j]
                     && ts <= t
                     && t - ts < self.timeout
                 {
                     f.set(i, j, d);
+                    f.set_quality(i, j, q);
                 }
             }
         }
@@ -253,7 +254,7 @@ impl FrameAssembler {
                     b,
                     received: self.received[k],
                     rate_hz: self.interval[k].filter(|i| *i > 0.0).map(|i| 1.0 / i),
-                    age_s: self.latest[k].map(|(t, _)| (now - t).max(0.0)),
+                    age_s: self.latest[k].map(|(t, _, _)| (now - t).max(0.0)),
                 });
             }
         }
@@ -345,6 +346,21 @@ mod tests {
             distance_m: d,
             quality: 1.0,
         }
+    }
+
+    #[test]
+    fn each_pair_keeps_the_quality_of_its_latest_sample() {
+        let mut fa = FrameAssembler::new(2, Anchors::square(3.0), 0.2);
+        fa.push(&RangeSample {
+            quality: 0.4,
+            ..s(0.0, 0, 2, 1.0)
+        })
+        .unwrap();
+        fa.push(&s(0.01, 0, 3, 1.0)).unwrap();
+        let f = fa.frame_at(0.05);
+        assert_eq!((f.quality(0, 2), f.quality(0, 3)), (0.4, 1.0));
+        fa.push(&s(0.06, 0, 2, 1.1)).unwrap();
+        assert_eq!(fa.frame_at(0.07).quality(0, 2), 1.0, "the newer sample's");
     }
 
     #[test]

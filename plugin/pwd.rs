@@ -29,6 +29,10 @@ pub struct PwdFrame {
     pub distances: Vec<f64>,
     /// Row-major `n × n`; `true` where the distance is valid.
     pub mask: Vec<bool>,
+    /// Row-major `n × n` link quality in [0, 1] as the radios reported it (a low value: the first path
+    /// was weak, the range likely non-line-of-sight); empty when no sample carried one, which reads as 1
+    /// everywhere ([`PwdFrame::quality`]).
+    pub quality: Vec<f32>,
 }
 
 impl PwdFrame {
@@ -42,6 +46,7 @@ impl PwdFrame {
             anchors: anchors.len(),
             distances: vec![0.0; n * n],
             mask: vec![false; n * n],
+            quality: Vec::new(),
         };
         for i in 0..n {
             f.mask[i * n + i] = true;
@@ -94,11 +99,19 @@ impl PwdFrame {
             anchors: 3,
             distances: vec![0.0; m * m],
             mask: vec![false; m * m],
+            quality: if self.quality.is_empty() {
+                Vec::new()
+            } else {
+                vec![1.0; m * m]
+            },
         };
         for i in 0..m {
             for j in 0..m {
                 f.distances[i * m + j] = self.distances[i * n + j];
                 f.mask[i * m + j] = self.mask[i * n + j];
+                if !self.quality.is_empty() {
+                    f.quality[i * m + j] = self.quality[i * n + j];
+                }
             }
         }
         std::borrow::Cow::Owned(f)
@@ -111,6 +124,32 @@ impl PwdFrame {
         self.distances[j * n + i] = d;
         self.mask[i * n + j] = true;
         self.mask[j * n + i] = true;
+    }
+
+    /// Sets a pair's link quality (clamped to [0, 1]) on both triangles.
+    pub fn set_quality(&mut self, i: usize, j: usize, quality: f32) {
+        let n = self.nodes();
+        if self.quality.is_empty() {
+            if quality >= 1.0 {
+                return; // still "1 everywhere"
+            }
+            self.quality = vec![1.0; n * n];
+        }
+        let q = if quality.is_nan() {
+            1.0
+        } else {
+            quality.clamp(0.0, 1.0)
+        };
+        self.quality[i * n + j] = q;
+        self.quality[j * n + i] = q;
+    }
+
+    /// A pair's link quality (1 where none was reported).
+    pub fn quality(&self, i: usize, j: usize) -> f32 {
+        self.quality
+            .get(i * self.nodes() + j)
+            .copied()
+            .unwrap_or(1.0)
     }
 
     /// Masks an entry on both triangles.
@@ -149,6 +188,24 @@ pub fn node_names(sites: &[String], anchors: &Anchors) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn link_quality_reads_one_until_set_and_follows_the_reference_frame() {
+        let anchors = Anchors::square(3.0)
+            .with_extra("wall", DVec3::new(3.0, 2.0, 3.0))
+            .unwrap();
+        let mut f = PwdFrame::new(0.0, 2, &anchors);
+        assert!(f.quality.is_empty());
+        f.set_quality(0, 1, 1.0);
+        assert!(f.quality.is_empty(), "a clear link allocates nothing");
+        f.set_quality(0, 2, 0.3);
+        f.set_quality(1, 5, f32::NAN);
+        assert_eq!((f.quality(0, 2), f.quality(2, 0)), (0.3, 0.3));
+        assert_eq!((f.quality(0, 1), f.quality(1, 5)), (1.0, 1.0));
+        let r = f.reference_frame();
+        assert_eq!(r.quality(0, 2), 0.3);
+        assert_eq!(r.quality.len(), 25);
+    }
 
     #[test]
     fn frames_from_positions_are_symmetric_and_fully_valid() {

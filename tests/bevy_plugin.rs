@@ -296,7 +296,9 @@ fn a_slow_app_frame_that_brings_several_frames_of_samples_gives_each_frame_its_o
     let clip = demo(3.0);
     let mut app = App::new();
     app.add_plugins((MinimalPlugins, AssetPlugin::default(), TransformPlugin))
-        .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_millis(100)))
+        .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_millis(
+            100,
+        )))
         .add_plugins(WipMocapPlugin::new().build().disable::<MocapGizmosPlugin>());
     let cfg = sim(0);
     let source = app
@@ -1427,7 +1429,11 @@ fn a_quadruped_take_replays_without_a_setup_onto_a_rig_read_from_its_scene() {
     let mut app = mocap_gltf_app(assets);
     // In real time: the tracker's motion model expects the animal's own pace.
     let uri = format!("replay://{}", take.display());
-    let source = app.world_mut().resource_mut::<UwbDevices>().add(&uri).unwrap();
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add(&uri)
+        .unwrap();
     let solver = SubjectSolver::Track(wip_mocap::solve::TrackerSettings::default());
     let subject = app
         .world_mut()
@@ -1459,7 +1465,13 @@ fn a_quadruped_take_replays_without_a_setup_onto_a_rig_read_from_its_scene() {
     assert_eq!(pose.joint_names[0], cfg.layout.site_names()[0]);
     let rig = app.world().get::<MocapQuadruped>(root).unwrap();
     assert!(rig.is_bound() && rig.problem().is_none());
-    assert!(app.world().get::<MocapGait>(root).unwrap().targets.is_some());
+    assert!(
+        app.world()
+            .get::<MocapGait>(root)
+            .unwrap()
+            .targets
+            .is_some()
+    );
 }
 
 #[test]

@@ -70,6 +70,7 @@ fn read_stream(name: &str) -> Stream {
                 anchors: 3,
                 distances,
                 mask,
+                quality: Vec::new(),
             }
         })
         .collect();

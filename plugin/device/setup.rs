@@ -558,7 +558,10 @@ sites = { pelvis = "T10", head = "T11", l_wrist = "T12", r_wrist = "T13", l_knee
         )
         .unwrap_err()
         .to_string();
-        assert!(e.contains("`paw` is not a site of layout `quadruped`"), "{e}");
+        assert!(
+            e.contains("`paw` is not a site of layout `quadruped`"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -455,7 +455,10 @@ mod tests {
         // Off: the frames pass through.
         let mut off = OnlineGaitAverage::new(30.0, 10.0, 1.0, GaitParams::default(), 0.0);
         for f in 0..noisy.len() {
-            assert_eq!(off.push(f as f64 / 30.0, &noisy[f], &valid, contacts[f]), noisy[f]);
+            assert_eq!(
+                off.push(f as f64 / 30.0, &noisy[f], &valid, contacts[f]),
+                noisy[f]
+            );
         }
     }
 

@@ -159,7 +159,9 @@ pub fn reconstruct_clip(
         cfg.anchors.clone(),
         cfg.pair_timeout_s,
     );
-    let (out, rejected) = solve_frames(
+    // The assembler may reject a simulated sample as a real one would be: a gross outlier (the realistic
+    // noise adds up to 3 m) that makes a pair on the body longer than a body can span.
+    let (out, _rejected) = solve_frames(
         &samples,
         &mut asm,
         0.0,
@@ -169,8 +171,6 @@ pub fn reconstruct_clip(
         subject,
         on_frame,
     );
-    // Simulated samples are always valid; a rejection here would be a simulator bug worth seeing.
-    assert_eq!(rejected, 0, "simulated samples are valid");
     let skipped = |f: usize| {
         crate::solve::SolveError::Runtime(format!(
             "no pose shows frame {f}: the solver's poses skipped it"

@@ -87,6 +87,9 @@ const CONFIRM_M: f64 = 0.3;
 /// A subject's first pose waits until every site is placed, or this long after its first frame (seconds):
 /// a pose that lacks a site only because the tracker has not placed it yet says less than no pose.
 const STARTUP_S: f64 = 1.0;
+/// Link quality at and above which a range counts as clear ([`TrackerSettings::quality_sigma_m`]): radios
+/// report a little below 1 even on an open path.
+pub const QUALITY_CLEAR: f32 = 0.95;
 /// A gap between frames longer than this restarts every site (seconds).
 const MAX_FRAME_GAP_S: f64 = 1.0;
 
@@ -137,7 +140,8 @@ impl TrackerMode {
 }
 
 /// The tracker's settings. The defaults were swept on simulated Bandai Namco dataset 1 (the WiP models'
-/// training lab) under the paper's and the realistic noise; `nlos_huber` and the adaptive process noise
+/// training lab) under the paper's and the realistic noise (`quality_sigma_m` too: live EEE 20.00 cm
+/// without it, 16.52 / 16.00 / 16.14 cm at 1 / 2 / 3 m); `nlos_huber` and the adaptive process noise
 /// (`site_accel`, `adapt_max`, `adapt_ref`) were then set between what that lab's walks and CMU's dances
 /// favoured. The range σ exceed the paper noise's per-frame 6.7 cm because its errors are correlated over
 /// five frames: each frame carries less new information than an independent range would.
@@ -157,6 +161,11 @@ pub struct TrackerSettings {
     pub nlos_huber: f64,
     /// Normalised innovation beyond which a range is rejected.
     pub gate: f64,
+    /// How much a weak link (the radios' reported quality below [`QUALITY_CLEAR`]: a weak first path, the
+    /// signal likely through the body) loses weight: its range σ grows by this many metres per unit of
+    /// quality below that, added in quadrature (0 turns it off; links without a reported quality read as
+    /// clear).
+    pub quality_sigma_m: f64,
     /// Longest range any radio reports, metres; longer ones are rejected as corrupt.
     pub max_range_m: f64,
     /// A site no accepted range has reached for this long is reported lost, seconds.
@@ -190,6 +199,7 @@ impl Default for TrackerSettings {
             huber: 1.5,
             nlos_huber: 1.0,
             gate: 4.0,
+            quality_sigma_m: 2.0,
             max_range_m: crate::pwd::MAX_RANGE_M,
             lost_after_s: 0.5,
             coast_decay_s: 0.3,
@@ -212,13 +222,18 @@ impl TrackerSettings {
             root_accel_m_s2: 2.0,
             site_accel_m_s2: 12.0,
             adapt_max: 1.0,
+            // Weak links raise the tracker's σ, so fusion leans on the network, whose global position is
+            // worse under realistic noise (CMU sampler, live: EEE 20.45 → 19.29 cm but GTE 19.24 → 21.65
+            // cm with 2 m): off until a model is trained with it.
+            quality_sigma_m: 0.0,
             ..Self::default()
         }
     }
 
     /// These settings with `KEY=VALUE` overrides separated by commas (the CLI's `--tracker`):
     /// `anchor_sigma`, `site_sigma`, `root_accel`, `site_accel`, `huber`, `nlos_huber`, `gate`,
-    /// `max_range`, `lost_after`, `coast_decay`, `reinit_after`. An empty text changes nothing.
+    /// `quality_sigma`, `max_range`, `lost_after`, `coast_decay`, `reinit_after`, `adapt_max`, `adapt_tau`,
+    /// `adapt_ref`. An empty text changes nothing.
     pub fn with_overrides(self, text: &str) -> Result<Self, String> {
         let mut s = self;
         for (item, key, v) in super::numeric_overrides(text, "tracker")? {
@@ -230,6 +245,7 @@ impl TrackerSettings {
                 "huber" => &mut s.huber,
                 "nlos_huber" => &mut s.nlos_huber,
                 "gate" => &mut s.gate,
+                "quality_sigma" => &mut s.quality_sigma_m,
                 "max_range" => &mut s.max_range_m,
                 "lost_after" => &mut s.lost_after_s,
                 "coast_decay" => &mut s.coast_decay_s,
@@ -247,7 +263,7 @@ impl TrackerSettings {
                 }
                 other => {
                     return Err(format!(
-                        "unknown tracker setting `{other}`: expected anchor_sigma, site_sigma, root_accel, site_accel, huber, nlos_huber, gate, max_range, lost_after, coast_decay, reinit_after, adapt_max or adapt_tau"
+                        "unknown tracker setting `{other}`: expected anchor_sigma, site_sigma, root_accel, site_accel, huber, nlos_huber, gate, quality_sigma, max_range, lost_after, coast_decay, reinit_after, adapt_max, adapt_tau or adapt_ref"
                     ));
                 }
             };
@@ -282,6 +298,12 @@ impl TrackerSettings {
             return Err(format!(
                 "tracker setting `gate` = {} must exceed `huber` = {} and `nlos_huber` = {}",
                 self.gate, self.huber, self.nlos_huber
+            ));
+        }
+        if !(self.quality_sigma_m.is_finite() && self.quality_sigma_m >= 0.0) {
+            return Err(format!(
+                "tracker setting `quality_sigma_m` = {} must be finite and 0 or above",
+                self.quality_sigma_m
             ));
         }
         if self.reinit_after_frames == 0 {
@@ -763,6 +785,11 @@ impl SiteTracker {
             None => track.previous = Some((frame.distances.clone(), frame.mask.clone())),
         }
         let range = |i: usize, j: usize| usable[i * n + j].then(|| frame.distances[i * n + j]);
+        // A weak link's extra variance (see `quality_sigma_m`).
+        let weak = |i: usize, j: usize| {
+            let below = f64::from((QUALITY_CLEAR - frame.quality(i, j)).max(0.0));
+            (s.quality_sigma_m * below).powi(2)
+        };
 
         // Predict.
         let mut predicted: Vec<Option<(V6, M6, M6)>> = vec![None; ns];
@@ -803,7 +830,7 @@ impl SiteTracker {
             };
             for (a, &anchor) in anchors.iter().enumerate() {
                 if let Some(r) = range(i, ns + a) {
-                    let var = s.anchor_range_sigma_m * s.anchor_range_sigma_m;
+                    let var = s.anchor_range_sigma_m * s.anchor_range_sigma_m + weak(i, ns + a);
                     if f.update_range(anchor, r, var, &s) {
                         used[i] += 1;
                     } else {
@@ -825,6 +852,7 @@ impl SiteTracker {
                 for (me, other, mine) in [(i, fj, fi), (j, fi, fj)] {
                     let u = (mine.position() - other.position()).normalize_or_zero();
                     let var = s.site_range_sigma_m * s.site_range_sigma_m
+                        + weak(i, j)
                         + u.dot(other.position_cov() * u);
                     let f = track.sites[me].as_mut().expect("checked above");
                     if f.update_range(other.position(), r, var, &s) {
@@ -918,8 +946,7 @@ impl SiteTracker {
         let needs_place: Vec<bool> = (0..ns)
             .map(|i| match &track.sites[i] {
                 None => {
-                    fully_ranged[i]
-                        && track.candidates[i].is_some_and(|(_, k)| k >= CONFIRM_FRAMES)
+                    fully_ranged[i] && track.candidates[i].is_some_and(|(_, k)| k >= CONFIRM_FRAMES)
                 }
                 Some(f) => {
                     fully_ranged[i] && suspect[i] && f.rejected_run + 1 >= s.reinit_after_frames
@@ -1318,6 +1345,42 @@ mod tests {
     }
 
     #[test]
+    fn a_link_the_radios_call_weak_loses_its_pull() {
+        // The head's range to one anchor runs 40 cm long (through the body); the radios report that link's
+        // quality as 0.4. With quality weighting the head stays nearer its true place.
+        let head = 1;
+        let error = |quality_sigma_m: f64| {
+            let settings = TrackerSettings {
+                quality_sigma_m,
+                ..TrackerSettings::default()
+            };
+            let mut t =
+                SiteTracker::new(SensorLayout::feet(), Anchors::square(3.0), settings).unwrap();
+            let (mut sum, mut n) = (0.0, 0);
+            for (f, (frame, truth)) in walking_frames(90).into_iter().enumerate() {
+                let mut frame = frame;
+                let a = frame.sites; // anchor_o
+                let d = frame.get(head, a).unwrap();
+                frame.set(head, a, d + 0.4);
+                frame.set_quality(head, a, 0.4);
+                if let Ok(pose) = t.step(0, &frame)
+                    && f >= 30
+                {
+                    let j = SensorLayout::feet().site_joints()[head];
+                    sum += (pose.joints[j] - truth[head]).length();
+                    n += 1;
+                }
+            }
+            sum / n as f64
+        };
+        let (plain, weighted) = (error(0.0), error(2.0));
+        assert!(
+            weighted < 0.5 * plain,
+            "weighted {weighted} m vs plain {plain} m"
+        );
+    }
+
+    #[test]
     fn frames_without_ranges_between_ranged_ones_do_not_keep_sites_from_being_placed() {
         // Every second and third frame empty, as when an update brings several frames' samples at once.
         let mut t = tracker(TrackerMode::Live);
@@ -1336,7 +1399,10 @@ mod tests {
                 posed += 1;
             }
         }
-        assert_eq!(posed, 10, "every ranged frame after the first second has a pose");
+        assert_eq!(
+            posed, 10,
+            "every ranged frame after the first second has a pose"
+        );
     }
 
     #[test]

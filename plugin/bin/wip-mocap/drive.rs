@@ -183,7 +183,10 @@ pub(crate) fn write_driven(
 }
 
 /// Prints the drive's report and writes it as JSON where `--json` asks.
-fn print_report(a: &DriveArgs, report: &wip_mocap::pipeline::drive::DriveReport) -> Result<(), String> {
+fn print_report(
+    a: &DriveArgs,
+    report: &wip_mocap::pipeline::drive::DriveReport,
+) -> Result<(), String> {
     println!(
         "{}: {} frames on {} ({}, height {:.2}), solver {}: effector error {:.2} cm (max {:.2}; shift {:.2} cm), bone length change {:.4} %, foot skate {}, IK {:.4} ms/frame",
         a.out.display(),

@@ -283,7 +283,10 @@ pub(crate) fn print_report(r: &wip_mocap::pipeline::eval::Report, source: &str) 
                 )
             })
             .collect();
-        println!("by site      {} (aligned/world/height/height bias cm)", sites.join(", "));
+        println!(
+            "by site      {} (aligned/world/height/height bias cm)",
+            sites.join(", ")
+        );
     }
     println!(
         "input PWD    CEV {}  TIS {}",
