@@ -190,7 +190,7 @@ fn setup(
         .add_with_setup(&uri, CaptureSetup::by_name(setup.layout.clone(), anchors()))
     {
         Ok(s) => s,
-        Err(e) => return fail(e, &mut exit),
+        Err(e) => return fail(e.to_string(), &mut exit),
     };
     let solver = if opts.solver == "wip-si" {
         SubjectSolver::BuiltinWipSi
@@ -209,7 +209,7 @@ fn setup(
         .id();
     let rig = match MocapQuadruped::from_gltf(subject, &bytes, "camel.glb") {
         Ok(r) => r,
-        Err(e) => return fail(e, &mut exit),
+        Err(e) => return fail(e.to_string(), &mut exit),
     };
     let scene = assets.load(GltfAssetLabel::Scene(0).from_asset("rigs/camel.glb"));
     let rig = commands.spawn((WorldAssetRoot(scene), rig)).id();

@@ -55,7 +55,7 @@ fn record_then_export(
         let take = plan.out.join("take.csv");
         match devices.start_recording(source, &subject.setup_subject, &take) {
             Ok(()) => *started = Some((source, time.elapsed_secs_f64())),
-            Err(e) => fail(&mut exit, e),
+            Err(e) => fail(&mut exit, e.to_string()),
         }
         return;
     };
@@ -67,7 +67,7 @@ fn record_then_export(
             println!("recorded {samples} ranges to {}", take.display());
             export(&take, &plan)
         }
-        Some(Err(e)) => Err(e),
+        Some(Err(e)) => Err(e.to_string()),
         None => Err("the recording had stopped".into()),
     };
     match result {

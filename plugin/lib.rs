@@ -103,12 +103,12 @@ mod test_support;
 pub mod prelude {
     #[cfg(feature = "bevy")]
     pub use crate::bevy::{
-        DeviceConnected, DeviceDisconnected, DeviceError, MocapDevicesPlugin, MocapGait,
-        MocapGizmos, MocapGizmosPlugin, MocapJoint, MocapJointsPlugin, MocapPose, MocapQuadruped,
-        MocapQuadrupedPlugin, MocapReconstructionPlugin, MocapRig, MocapRigPlugin, MocapSettings,
-        MocapStream, MocapStreamPlugin, MocapStreamStatus, MocapSubject, MocapSubjectStatus,
-        MocapSystems, SourceId, SubjectFound, SubjectLost, SubjectSolver, UwbDevices,
-        WipMocapPlugin,
+        DeviceConnected, DeviceDisconnected, DeviceError, MocapDevicesPlugin, MocapError,
+        MocapGait, MocapGizmos, MocapGizmosPlugin, MocapJoint, MocapJointsPlugin, MocapPose,
+        MocapQuadruped, MocapQuadrupedPlugin, MocapReconstructionPlugin, MocapRig, MocapRigPlugin,
+        MocapSettings, MocapStream, MocapStreamPlugin, MocapStreamStatus, MocapSubject,
+        MocapSubjectStatus, MocapSystems, SourceId, SubjectFound, SubjectLost, SubjectSolver,
+        UwbDevices, WipMocapPlugin,
     };
     pub use crate::device::setup::CaptureSetup;
     pub use crate::skeleton::{Anchors, SensorLayout};

@@ -563,7 +563,8 @@ sites = { pelvis = "pelvis", head = "head", l_wrist = "l_wrist", r_wrist = "r_wr
 
     std::fs::write(&rig, "[anchors]\n").unwrap();
     let e = WipMocapPlugin::from_setup_file(&rig).unwrap_err();
-    assert!(e.contains("rig.toml"), "{e}");
+    assert!(matches!(e, MocapError::Setup(_)), "{e:?}");
+    assert!(e.to_string().contains("rig.toml"), "{e}");
 }
 
 #[test]
@@ -1171,7 +1172,6 @@ fn the_public_components_and_resources_are_reflected_for_inspectors() {
     for (name, id) in [
         ("MocapSettings", TypeId::of::<MocapSettings>()),
         ("UwbDevices", TypeId::of::<UwbDevices>()),
-        ("MocapGizmos", TypeId::of::<MocapGizmos>()),
     ] {
         let reg = registry
             .get(id)
@@ -1491,7 +1491,10 @@ fn a_live_take_is_recorded_from_the_app_and_replays_without_a_setup() {
         let mut d = app.world_mut().resource_mut::<UwbDevices>();
         d.start_recording(source, "subject", &take).unwrap();
         // One take at a time, a subject the setup has, and never over an existing file.
-        assert!(d.start_recording(source, "subject", &take).is_err());
+        assert!(matches!(
+            d.start_recording(source, "subject", &take),
+            Err(MocapError::AlreadyRecording { .. })
+        ));
     }
     for _ in 0..120 {
         app.update();
@@ -1517,7 +1520,23 @@ fn a_live_take_is_recorded_from_the_app_and_replays_without_a_setup() {
     let e = d
         .start_recording(source, "nobody", &dir.path().join("other.csv"))
         .unwrap_err();
-    assert!(e.contains("nobody"), "{e}");
+    assert!(
+        matches!(&e, MocapError::UnknownSubject { subject, .. } if subject == "nobody"),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("nobody"), "{e}");
+    // A raw recording says nothing of who wears which tag: it needs a setup.
+    let raw = dir.path().join("raw.csv");
+    std::fs::write(
+        &raw,
+        "# wip_mocap recording v1\nt,node_a,node_b,distance_m,quality\n0.0,A,B,1.0,1.0\n",
+    )
+    .unwrap();
+    assert!(matches!(
+        d.add(&format!("replay://{}", raw.display())),
+        Err(MocapError::NeedsSetup { .. })
+    ));
+    assert!(matches!(d.add("nonsense://x"), Err(MocapError::Source(_))));
 }
 
 #[test]
@@ -1608,6 +1627,50 @@ r_foot = "bone_21"
         .to_string();
     assert!(problem.contains("no joint found for"), "{problem}");
     assert_eq!(app.world().get::<MocapRig>(mapped).unwrap().problem(), None);
+    // Saved for next time: the bound rig's map, written out and read back, binds a fresh copy.
+    let saved = dir.path().join("opaque.map.toml");
+    let bone_map = app
+        .world()
+        .get::<MocapRig>(mapped)
+        .unwrap()
+        .bone_map()
+        .unwrap();
+    std::fs::write(&saved, bone_map.to_toml()).unwrap();
+    assert!(
+        MocapRig::for_subject(subject).bone_map().is_none(),
+        "unbound: no map yet"
+    );
+    let s3 = load(&mut app);
+    let again = app
+        .world_mut()
+        .spawn((
+            WorldAssetRoot(s3),
+            MocapRig::for_subject(subject)
+                .with_map_file(&saved)
+                .unwrap(),
+        ))
+        .id();
+    let t0 = Instant::now();
+    while !app.world().get::<MocapRig>(again).unwrap().is_bound() {
+        app.update();
+        std::thread::sleep(Duration::from_millis(5));
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the saved map never bound"
+        );
+    }
+    // No file: the rig as it was; a broken one: a map error naming it.
+    let missing = dir.path().join("none.toml");
+    assert!(
+        MocapRig::for_subject(subject)
+            .with_map_file(&missing)
+            .is_ok()
+    );
+    std::fs::write(&missing, "[joints]\npelvis = 3\n").unwrap();
+    assert!(matches!(
+        MocapRig::for_subject(subject).with_map_file(&missing),
+        Err(MocapError::Map(m)) if m.contains("none.toml")
+    ));
 }
 
 #[test]

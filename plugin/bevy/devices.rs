@@ -1,6 +1,6 @@
 //! [`UwbDevices`]: the UWB sources as an ECS resource, and the system that drains them.
 
-use super::MocapSystems;
+use super::{MocapError, MocapSystems};
 use crate::device::setup::{CaptureSetup, Router};
 use crate::device::{
     CounterSnapshot, DEFAULT_CAPACITY, DeviceSample, SourceHandle, SourceMessage, SourceStatus,
@@ -109,7 +109,7 @@ struct TakeRecorder {
     path: std::path::PathBuf,
     writer: Option<crate::recording::RecordingWriter<std::io::BufWriter<std::fs::File>>>,
     samples: u64,
-    error: Option<String>,
+    error: Option<std::io::Error>,
     flushed_at_s: f64,
 }
 
@@ -125,20 +125,24 @@ impl TakeRecorder {
             r = w.flush();
         }
         if let Err(e) = r {
-            self.error = Some(format!("{}: {e}", self.path.display()));
+            self.error = Some(e);
             self.writer = None;
         }
     }
 
-    fn finish(mut self) -> Result<(std::path::PathBuf, u64), String> {
-        if let Some(e) = self.error.take() {
-            return Err(e);
+    fn finish(mut self) -> Result<(std::path::PathBuf, u64), MocapError> {
+        let failed = match (self.error.take(), self.writer.take()) {
+            (Some(e), _) => Some(e),
+            (None, Some(w)) => w.finish().err(),
+            (None, None) => None,
+        };
+        match failed {
+            Some(source) => Err(MocapError::Io {
+                path: self.path,
+                source,
+            }),
+            None => Ok((self.path, self.samples)),
         }
-        if let Some(w) = self.writer.take() {
-            w.finish()
-                .map_err(|e| format!("{}: {e}", self.path.display()))?;
-        }
-        Ok((self.path, self.samples))
     }
 }
 
@@ -184,17 +188,22 @@ impl UwbDevices {
     /// Opens a source URI (see [`crate::device`] for the schemes). The simulator implies its capture setup, and
     /// so does a recording whose header names its sites and anchors; other sources need
     /// [`UwbDevices::add_with_setup`].
-    pub fn add(&mut self, uri: &str) -> Result<SourceId, String> {
-        let spec = crate::device::SourceSpec::parse(uri)?;
-        let setup = spec.implied_setup(&LayoutRegistry::default()).ok_or_else(|| {
-            format!("{uri}: this source needs a capture setup (which device sits where): use add_with_setup or a setup file")
-        })?;
+    pub fn add(&mut self, uri: &str) -> Result<SourceId, MocapError> {
+        let spec = crate::device::SourceSpec::parse(uri).map_err(MocapError::Source)?;
+        let setup = spec
+            .implied_setup(&LayoutRegistry::default())
+            .ok_or_else(|| MocapError::NeedsSetup { uri: uri.into() })?;
         self.add_with_setup(uri, setup)
     }
 
     /// Opens a source URI with a capture setup.
-    pub fn add_with_setup(&mut self, uri: &str, setup: CaptureSetup) -> Result<SourceId, String> {
-        let handle = crate::device::open_source(uri, DEFAULT_CAPACITY)?;
+    pub fn add_with_setup(
+        &mut self,
+        uri: &str,
+        setup: CaptureSetup,
+    ) -> Result<SourceId, MocapError> {
+        let handle =
+            crate::device::open_source(uri, DEFAULT_CAPACITY).map_err(MocapError::Source)?;
         Ok(self.add_handle(handle, setup))
     }
 
@@ -275,29 +284,32 @@ impl UwbDevices {
         source: SourceId,
         subject: &str,
         path: &std::path::Path,
-    ) -> Result<(), String> {
+    ) -> Result<(), MocapError> {
         let src = self
             .sources
             .get_mut(&source)
-            .ok_or_else(|| format!("no source {source:?}"))?;
+            .ok_or(MocapError::UnknownSource(source))?;
         if let Some(rec) = &src.recorder {
-            return Err(format!(
-                "{} is already recording to {}",
-                src.uri,
-                rec.path.display()
-            ));
+            return Err(MocapError::AlreadyRecording {
+                uri: src.uri.clone(),
+                path: rec.path.clone(),
+            });
         }
-        let k = src.setup_subject(subject).ok_or_else(|| {
-            format!(
-                "subject `{subject}` is not in the capture setup of {}",
-                src.uri
-            )
-        })?;
+        let k = src
+            .setup_subject(subject)
+            .ok_or_else(|| MocapError::UnknownSubject {
+                subject: subject.into(),
+                uri: src.uri.clone(),
+            })?;
+        let io = |source| MocapError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
         let file = std::fs::OpenOptions::new()
             .write(true)
             .create_new(true)
             .open(path)
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+            .map_err(io)?;
         let layout = &src.setup.subjects[k].layout;
         let nodes = node_names(&layout.site_names(), &src.setup.anchors);
         let writer = crate::recording::RecordingWriter::new(
@@ -310,7 +322,7 @@ impl UwbDevices {
                 ("subject".to_string(), subject.to_string()),
             ],
         )
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+        .map_err(io)?;
         src.recorder = Some(TakeRecorder {
             subject: k,
             path: path.to_path_buf(),
@@ -327,7 +339,7 @@ impl UwbDevices {
     pub fn stop_recording(
         &mut self,
         source: SourceId,
-    ) -> Option<Result<(std::path::PathBuf, u64), String>> {
+    ) -> Option<Result<(std::path::PathBuf, u64), MocapError>> {
         let rec = self.sources.get_mut(&source)?.recorder.take()?;
         Some(rec.finish())
     }

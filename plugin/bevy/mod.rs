@@ -71,6 +71,7 @@
 
 mod asset;
 mod devices;
+mod error;
 mod gizmos;
 mod joints;
 mod quadruped;
@@ -85,6 +86,7 @@ pub use devices::{
     DeviceConnected, DeviceDisconnected, DeviceError, DeviceSource, DeviceStatus, LinkStats,
     MAX_OTHER_LINKS, MocapDevicesPlugin, SourceId, UwbDevices,
 };
+pub use error::MocapError;
 pub use gizmos::{MocapGizmos, MocapGizmosPlugin};
 pub use joints::{MocapJoint, MocapJointsPlugin, spawn_joint_proxies};
 pub use quadruped::{MocapGait, MocapQuadruped, MocapQuadrupedPlugin};
@@ -198,17 +200,15 @@ impl WipMocapPlugin {
 
     /// Reads a capture setup file (see `assets/config/setup.example.toml`): its `sources` are opened at start-up and
     /// its subjects spawned with the solvers it names.
-    pub fn from_setup_file(path: impl AsRef<Path>) -> Result<Self, String> {
+    pub fn from_setup_file(path: impl AsRef<Path>) -> Result<Self, MocapError> {
         let setup = crate::device::setup::CaptureSetup::read(
             path.as_ref(),
             &crate::skeleton::LayoutRegistry::default(),
-        )
-        .map_err(|e| e.to_string())?;
+        )?;
         if setup.sources.is_empty() {
-            return Err(format!(
-                "{}: the setup lists no `sources = [...]` to open",
-                path.as_ref().display()
-            ));
+            return Err(MocapError::NoSources {
+                path: path.as_ref().to_path_buf(),
+            });
         }
         let mut plugin = Self::new();
         for uri in &setup.sources {

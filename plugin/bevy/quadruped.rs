@@ -84,9 +84,10 @@ impl MocapQuadruped {
 
     /// A rig from its `.glb`/`.gltf` bytes (parts found by shape and names; see
     /// [`crate::animal::QuadrupedParts::detect`]).
-    pub fn from_gltf(subject: Entity, bytes: &[u8], name: &str) -> Result<Self, String> {
-        let sk = RigSkeleton::from_gltf(bytes, name).map_err(|e| e.to_string())?;
-        let rt = QuadrupedRetargeter::new(sk).map_err(|e| format!("{name}: {e}"))?;
+    pub fn from_gltf(subject: Entity, bytes: &[u8], name: &str) -> Result<Self, super::MocapError> {
+        let rig = super::MocapError::Rig;
+        let sk = RigSkeleton::from_gltf(bytes, name).map_err(|e| rig(e.to_string()))?;
+        let rt = QuadrupedRetargeter::new(sk).map_err(|e| rig(format!("{name}: {e}")))?;
         Ok(Self {
             retargeter: Some(Arc::new(rt)),
             ..Self::for_subject(subject)

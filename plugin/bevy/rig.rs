@@ -56,10 +56,11 @@ impl MocapRig {
     /// The same rig with an explicit bone map (the skeleton map format, `assets/maps/example.toml`) for
     /// names the automatic matcher does not know; entries it leaves out are still matched by name. For a
     /// rig made from its file or a retargeter, the map is applied at once and its error returned.
-    pub fn with_map(mut self, map: crate::motion::MapFile) -> Result<Self, String> {
+    pub fn with_map(mut self, map: crate::motion::MapFile) -> Result<Self, super::MocapError> {
         if let Some(rt) = &self.retargeter {
             let sk = rt.skeleton().clone();
-            let hm = HumanoidMap::for_rig(&sk, Some(&map), "the rig")?;
+            let hm =
+                HumanoidMap::for_rig(&sk, Some(&map), "the rig").map_err(super::MocapError::Map)?;
             self.retargeter = Some(Arc::new(Retargeter::new(sk, hm)));
         }
         self.map = Some(Arc::new(map));
@@ -68,9 +69,10 @@ impl MocapRig {
 
     /// A rig from its `.glb`/`.gltf` bytes (automatic bone map, or the file's VRM declaration; see
     /// [`HumanoidMap`]).
-    pub fn from_gltf(subject: Entity, bytes: &[u8], name: &str) -> Result<Self, String> {
-        let sk = RigSkeleton::from_gltf(bytes, name).map_err(|e| e.to_string())?;
-        let map = HumanoidMap::for_rig(&sk, None, name)?;
+    pub fn from_gltf(subject: Entity, bytes: &[u8], name: &str) -> Result<Self, super::MocapError> {
+        let rig = |e: String| super::MocapError::Rig(e);
+        let sk = RigSkeleton::from_gltf(bytes, name).map_err(|e| rig(e.to_string()))?;
+        let map = HumanoidMap::for_rig(&sk, None, name).map_err(rig)?;
         Ok(Self::new(subject, Retargeter::new(sk, map)))
     }
 
@@ -80,6 +82,25 @@ impl MocapRig {
             retargeter: Some(Arc::new(retargeter)),
             ..Self::for_subject(subject)
         }
+    }
+
+    /// The same rig with the bone map saved at `path` (by [`MocapRig::bone_map`]'s caller, or written by
+    /// hand) when that file exists; as it is when it does not. A file that exists must be a valid map.
+    pub fn with_map_file(self, path: &std::path::Path) -> Result<Self, super::MocapError> {
+        if !path.exists() {
+            return Ok(self);
+        }
+        let map = crate::motion::MapFile::read(path)
+            .map_err(|e| super::MocapError::Map(e.to_string()))?;
+        self.with_map(map)
+    }
+
+    /// The bone map the rig is driven through, once bound (what the matcher found, or what a map gave):
+    /// save it with `std::fs::write(path, map.to_toml())`, correct it by hand if need be, and give it back
+    /// next time with [`MocapRig::with_map_file`].
+    pub fn bone_map(&self) -> Option<crate::motion::MapFile> {
+        let rt = self.retargeter.as_ref()?;
+        Some(rt.map().to_map_file(rt.skeleton()))
     }
 
     /// True once the joint entities were found.

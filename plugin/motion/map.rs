@@ -82,12 +82,14 @@ impl SmplMap {
 /// pelvis = "Hips"
 /// l_foot = { between = ["LeftFoot", "LeftFoot.end"], t = 0.7 }   # a + t (b - a)
 /// ```
-#[derive(Clone, Debug, Default, Deserialize)]
+#[derive(Clone, Debug, Default, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct MapFile {
     /// Source units, if the file wants to fix them.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub units: Option<String>,
     /// Source up axis, if the file wants to fix it.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub up: Option<String>,
     /// SMPL joint name → source joint.
     #[serde(default)]
@@ -95,7 +97,7 @@ pub struct MapFile {
 }
 
 /// One explicit entry of a [`MapFile`].
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize, serde::Serialize)]
 #[serde(untagged)]
 pub enum MapEntry {
     /// A source joint by name (End Sites are `<parent>.end`).
@@ -110,6 +112,11 @@ pub enum MapEntry {
 }
 
 impl MapFile {
+    /// The map as the TOML text [`MapFile::read`] reads back: what a user edits and keeps beside a rig.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a map is plain strings and numbers")
+    }
+
     /// Reads and validates a map file; errors name the file and the offending entry.
     pub fn read(path: &std::path::Path) -> Result<Self, MotionError> {
         let text = std::fs::read_to_string(path).map_err(|e| MotionError::Io {

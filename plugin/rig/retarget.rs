@@ -45,6 +45,28 @@ const LIMBS: [[usize; 3]; 4] = [
 ];
 
 impl HumanoidMap {
+    /// This map as an explicit bone map file over `sk`'s joint names (SMPL joint → rig bone): the map the
+    /// matcher found, written out so that it can be checked, edited and given again
+    /// ([`HumanoidMap::for_rig`]'s `file`) next time.
+    pub fn to_map_file(&self, sk: &RigSkeleton) -> MapFile {
+        let joints = self
+            .bone
+            .iter()
+            .enumerate()
+            .filter_map(|(j, b)| {
+                let name = sk.names.get((*b)?)?;
+                Some((
+                    crate::skeleton::SMPL24_NAMES[j].to_string(),
+                    crate::motion::map::MapEntry::Joint(name.clone()),
+                ))
+            })
+            .collect();
+        MapFile {
+            joints,
+            ..MapFile::default()
+        }
+    }
+
     /// Maps a rig: through the humanoid a VRM file declares ([`RigSkeleton::vrm`]) unless `file` is
     /// given, else automatically by name, with `file` for names that are not recognised.
     pub fn for_rig(sk: &RigSkeleton, file: Option<&MapFile>, source: &str) -> Result<Self, String> {
