@@ -18,12 +18,9 @@ use wip_mocap::animal::{QuadrupedSetup, retarget::QuadrupedRetargeter};
 use wip_mocap::prelude::*;
 use wip_mocap::sim::{NoiseModel, SimConfig};
 
-/// What to replay and the rig's file name inside its folder.
+/// What to replay, and the rig's file name inside its folder.
 #[derive(Resource)]
-struct Take {
-    uri: String,
-    rig: PathBuf,
-}
+struct Take(String, PathBuf);
 
 fn main() -> AppExit {
     let mut args = std::env::args().skip(1);
@@ -31,15 +28,11 @@ fn main() -> AppExit {
     let camel = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/rigs/camel.glb");
     let rig = PathBuf::from(args.next().unwrap_or_else(|| camel.into()));
     let (Some(folder), Some(file)) = (rig.parent(), rig.file_name()) else {
-        eprintln!("error: {} is not a file", rig.display());
-        return AppExit::error();
+        return error_exit(format!("{} is not a file", rig.display()));
     };
     let take = match take.map_or_else(|| make_take(&rig), Ok) {
         Ok(t) => t,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return AppExit::error();
-        }
+        Err(e) => return error_exit(e),
     };
     App::new()
         .add_plugins(DefaultPlugins.set(AssetPlugin {
@@ -47,10 +40,7 @@ fn main() -> AppExit {
             ..default()
         }))
         .add_plugins(WipMocapPlugin::new())
-        .insert_resource(Take {
-            uri: format!("replay://{}", take.display()),
-            rig: file.into(),
-        })
+        .insert_resource(Take(format!("replay://{}", take.display()), file.into()))
         .add_systems(Startup, start)
         .run()
 }
@@ -62,9 +52,8 @@ fn start(
     assets: Res<AssetServer>,
     take: Res<Take>,
 ) {
-    let source = match devices.add(&take.uri) {
-        Ok(s) => s,
-        Err(e) => return error!("{e}"),
+    let Ok(source) = devices.add(&take.0).inspect_err(|e| error!("{e}")) else {
+        return;
     };
     if let Some(replay) = devices.replay(source) {
         replay.set_looping(true);
@@ -74,16 +63,18 @@ fn start(
     let subject = commands
         .spawn(MocapSubject::new(source, "subject").with_solver(solver))
         .id();
-    let scene = assets.load(GltfAssetLabel::Scene(0).from_asset(take.rig.clone()));
+    let scene = assets.load(GltfAssetLabel::Scene(0).from_asset(take.1.clone()));
     commands.spawn((WorldAssetRoot(scene), MocapQuadruped::for_subject(subject)));
     commands.spawn((
         Camera3d::default(),
         Transform::from_xyz(5.0, 6.0, 18.0).looking_at(Vec3::new(5.0, 1.0, 5.0), Vec3::Y),
     ));
-    commands.spawn((
-        DirectionalLight::default(),
-        Transform::from_xyz(3.0, 8.0, 4.0),
-    ));
+    commands.spawn(DirectionalLight::default());
+}
+
+fn error_exit(e: String) -> AppExit {
+    eprintln!("error: {e}");
+    AppExit::error()
 }
 
 /// A 60 s procedural trot on `rig`, simulated with realistic noise, written to the temporary directory.

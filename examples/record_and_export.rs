@@ -4,15 +4,18 @@
 //! cargo run --release --example record_and_export -- [SOURCE] [SECONDS] [OUT_DIR] [RIG.glb]
 //! ```
 //!
-//! Headless (no window): `SOURCE` (`sim://demo` by default) feeds a subject for `SECONDS` (5), recorded
-//! with `UwbDevices::start_recording` to `OUT_DIR/take.csv` (the temporary directory by default); then the
-//! take is solved again by WiP-H with fixed-lag smoothing — the take is complete, so each pose may wait for
-//! the frames after it — and written onto `RIG.glb` (the project's humanoid) as `take.glb` and `take.bvh`.
+//! Headless: `SOURCE` (`sim://demo`) feeds a subject for `SECONDS` (5), recorded to `OUT_DIR/take.csv`
+//! (the temporary directory); WiP-H then solves the take again with fixed-lag smoothing (it is complete:
+//! a pose may wait for the frames after it) onto `RIG.glb` (the humanoid): `take.glb` and `take.bvh`.
 
 use bevy::prelude::*;
 use std::path::PathBuf;
+use wip_mocap::pipeline::drive::export_take;
 use wip_mocap::prelude::*;
-use wip_mocap::solve::wip::{WipModel, WipOptions, WipSolver};
+use wip_mocap::solve::{
+    smoothing::Smoothing,
+    wip::{WipModel, WipOptions, WipSolver},
+};
 
 /// How long to record, and where.
 #[derive(Resource)]
@@ -55,7 +58,7 @@ fn record_then_export(
         let take = plan.out.join("take.csv");
         match devices.start_recording(source, &subject.setup_subject, &take) {
             Ok(()) => *started = Some((source, time.elapsed_secs_f64())),
-            Err(e) => fail(&mut exit, e.to_string()),
+            Err(e) => _ = exit.write(fail(e.to_string())),
         }
         return;
     };
@@ -70,12 +73,7 @@ fn record_then_export(
         Some(Err(e)) => Err(e.to_string()),
         None => Err("the recording had stopped".into()),
     };
-    match result {
-        Ok(()) => {
-            exit.write(AppExit::Success);
-        }
-        Err(e) => fail(&mut exit, e),
-    }
+    exit.write(result.map_or_else(fail, |()| AppExit::Success));
 }
 
 /// The take through WiP-H (fixed-lag) onto the rig, as `take.glb` and `take.bvh` beside it.
@@ -83,33 +81,19 @@ fn export(take: &std::path::Path, plan: &Plan) -> Result<(), String> {
     let rig = std::fs::read(&plan.rig).map_err(|e| format!("{}: {e}", plan.rig.display()))?;
     let wip_h = |layout: &SensorLayout, anchors: &Anchors| {
         let mut opts = WipOptions::new(anchors.clone());
-        opts.smoothing = wip_mocap::solve::smoothing::Smoothing::parse("fixed-lag")?;
+        opts.smoothing = Smoothing::parse("fixed-lag")?;
         let solver = WipSolver::new(&WipModel::builtin_human(), layout.clone(), opts);
         Ok(Box::new(solver.map_err(|e| e.to_string())?) as Box<dyn Solver>)
     };
     let (glb, bvh) = (plan.out.join("take.glb"), plan.out.join("take.bvh"));
-    let name = plan.rig.display().to_string();
-    let exported = wip_mocap::pipeline::drive::export_take(
-        take,
-        &rig,
-        &name,
-        None,
-        wip_h,
-        30.0,
-        &glb,
-        Some(&bvh),
-    )?;
-    let r = exported.report;
-    println!(
-        "wrote {} and {}: {} frames",
-        glb.display(),
-        bvh.display(),
-        r.frames
-    );
+    let name = &plan.rig.display().to_string();
+    let done = export_take(take, &rig, name, None, wip_h, 30.0, &glb, Some(&bvh))?;
+    let (glb, bvh, frames) = (glb.display(), bvh.display(), done.report.frames);
+    println!("wrote {glb} and {bvh}: {frames} frames");
     Ok(())
 }
 
-fn fail(exit: &mut MessageWriter<AppExit>, why: String) {
+fn fail(why: String) -> AppExit {
     eprintln!("error: {why}");
-    exit.write(AppExit::error());
+    AppExit::error()
 }

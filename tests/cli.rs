@@ -944,6 +944,83 @@ fn drive_turns_a_recorded_take_into_an_animation() {
 }
 
 #[test]
+fn drive_turns_an_animals_recorded_take_into_a_quadruped_animation() {
+    use wip_mocap::animal::QuadrupedSetup;
+    use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
+    let dir = tempfile::tempdir().unwrap();
+    let rig = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/rigs/camel.glb");
+    let rt = wip_mocap::animal::retarget::QuadrupedRetargeter::new(
+        wip_mocap::rig::RigSkeleton::from_gltf(&std::fs::read(rig).unwrap(), "camel").unwrap(),
+    )
+    .unwrap();
+    // A field take: the camel's trot, its tags named after its joints, paper noise, anchors 10 m apart.
+    let mut clip = procedural_clip(&rt, ProceduralGait::Trot, 12.0, 30.0);
+    let anchors = wip_mocap::skeleton::Anchors::square(10.0);
+    clip.center_at(anchors.centroid().x, anchors.centroid().z);
+    let cfg = wip_mocap::sim::SimConfig {
+        layout: QuadrupedSetup::for_clip(&clip, "quadruped").unwrap().layout,
+        anchors,
+        noise: wip_mocap::sim::NoiseModel::parse("paper").unwrap(),
+        seed: 2,
+    };
+    let take = dir.path().join("trot.csv");
+    wip_mocap::recording::write_simulated(&take, &clip, &cfg, &[]).unwrap();
+    let (out, rep, bvh) = (
+        dir.path().join("trot.glb"),
+        dir.path().join("r.json"),
+        dir.path().join("trot.bvh"),
+    );
+    let o = run(&[
+        "drive",
+        "--rig",
+        rig,
+        "--recording",
+        take.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--bvh",
+        bvh.to_str().unwrap(),
+        "--json",
+        rep.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = json(&rep);
+    assert_eq!(r["solver"].as_str().unwrap(), "track", "{r}");
+    assert!(
+        r["rig_family"].as_str().unwrap().contains("quadruped"),
+        "{r}"
+    );
+    let frames = r["frames"].as_u64().unwrap();
+    assert!((355..=361).contains(&frames), "{r}");
+    assert!(r["foot_skate_cm_s"].is_null(), "no truth, no skate: {r}");
+    assert!(r["bone_length_change_pct"].as_f64().unwrap() < 0.1, "{r}");
+    validate_glb(
+        "drive_turns_an_animals_recorded_take_into_a_quadruped_animation",
+        &out,
+    );
+    let doc = gltf::Gltf::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!(doc.animations().count(), 1);
+    assert!(std::fs::metadata(&bvh).unwrap().len() > 1000);
+    // A full-body solver cannot reconstruct an animal.
+    let o = run(&[
+        "drive",
+        "--rig",
+        rig,
+        "--recording",
+        take.to_str().unwrap(),
+        "--solver",
+        "wip",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("sites-only"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
 fn the_site_tracker_is_a_solver_of_its_own_and_its_settings_are_checked() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("r.json");

@@ -599,8 +599,10 @@ fn submit_frames(
             if let Some(samples) = devices.inbox.remove(&(sid, k)) {
                 for s in samples {
                     if rt.newest_t.is_some_and(|t| s.t < t - 1.0) {
-                        // The data clock jumped back: the frames before the jump, then a new take.
-                        assemble_due(&mut rt, &mut pending, &mut status, &settings, &mut frames);
+                        // The data clock jumped back: a new take; what came before it is dropped
+                        // with the old solver state.
+                        pending.clear();
+                        frames.clear();
                         restart(&mut rt, &settings, workers);
                     }
                     rt.newest_t = Some(rt.newest_t.map_or(s.t, |t: f64| t.max(s.t)));

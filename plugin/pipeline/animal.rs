@@ -46,7 +46,7 @@ pub struct AnimalTrack {
     pub fps: f64,
     /// The solver's name (`truth` without one).
     pub solver: String,
-    /// True sites (the clip as placed over the anchors).
+    /// True sites (the clip as placed over the anchors; empty for a recorded take, which has none).
     pub truth: Vec<Vec<DVec3>>,
     /// Reconstructed sites.
     pub raw: Vec<Vec<DVec3>>,
@@ -132,7 +132,24 @@ pub fn track(
     let truth: Vec<Vec<DVec3>> = (0..placed.frame_count())
         .map(|f| sites.iter().map(|&j| placed.frame(f)[j]).collect())
         .collect();
-    let fps = clip.fps;
+    let mut track = after_solver(raw, valid, &solver_contacts, clip.fps, opts);
+    track.solver = solver_name;
+    track.truth = truth;
+    track.frames_without_pose = missing;
+    Ok(track)
+}
+
+/// The pipeline after the solver, on reconstructed sites (layout order: withers, head, four feet first),
+/// which sites each frame measured, and the contacts the solver itself found (the site tracker's stance
+/// test; `None` for a frame it said nothing about): contacts, gait cycles and their average, foot locking.
+/// The result's `solver`, `truth` and `frames_without_pose` are left for the caller.
+pub fn after_solver(
+    raw: Vec<Vec<DVec3>>,
+    valid: Vec<Vec<bool>>,
+    solver_contacts: &[Option<[bool; 4]>],
+    fps: f64,
+    opts: &AnimalOptions,
+) -> AnimalTrack {
     let h = withers_height(&raw).max(0.05);
     // The solver's own stance test where it has one (it sees each foot's velocity and its uncertainty),
     // else the detector on the reconstructed positions; a frame the solver says nothing about keeps the
@@ -204,10 +221,10 @@ pub fn track(
             out
         })
         .collect();
-    Ok(AnimalTrack {
+    AnimalTrack {
         fps,
-        solver: solver_name,
-        truth,
+        solver: String::new(),
+        truth: Vec::new(),
         raw,
         valid,
         averaged,
@@ -216,9 +233,9 @@ pub fn track(
         phase,
         gait,
         template,
-        frames_without_pose: missing,
+        frames_without_pose: 0,
         withers_height: h,
-    })
+    }
 }
 
 /// The noise variances of one frame's sites with the planted feet's set to zero: a foot that stands is

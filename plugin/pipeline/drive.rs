@@ -394,15 +394,109 @@ pub fn drive_quadruped(
     let site_of = |joint: usize| setup.layout.sites.iter().position(|s| s.joint == joint);
     let pelvis_site = site_of(setup.parts.pelvis());
     let tail_site = setup.parts.tail.last().and_then(|&t| site_of(t));
-    let mapping = SiteMapping::new(&rt, &track.output, pelvis_site, tail_site);
-    let truth_mapping = SiteMapping::new(&rt, &track.truth, pelvis_site, tail_site);
+    animate_quadruped(
+        rig,
+        rig_name,
+        &rt,
+        &track,
+        (pelvis_site, tail_site),
+        &clip.name,
+        &format!("quadruped, layout {layout}"),
+    )
+}
+
+/// Drives a quadruped `rig` (GLB bytes) with a recorded take of an animal's six tags (withers, head, then
+/// the front left, front right, rear left and rear right feet, in the take's site order): the take through
+/// `solver` (a sites-only solver built for its layout and anchors: the site tracker, MDS or WiP-SI), then
+/// the quadruped pipeline after the solver ([`animal_eval::after_solver`]: contacts, gait averaging, foot
+/// locking) and [`QuadrupedRetargeter`]. There is no truth, so the report has no foot skate.
+#[allow(clippy::too_many_arguments)]
+pub fn drive_quadruped_recording(
+    rig: &[u8],
+    rig_name: &str,
+    rec: &Recording,
+    remap: &[u16],
+    take: &str,
+    solver: &mut dyn Solver,
+    fps: f64,
+    opts: &AnimalOptions,
+) -> Result<Driven, String> {
+    if rec.sites < 6 {
+        return Err(format!(
+            "{take}: a quadruped take needs six sites (withers, head, four feet), it has {}",
+            rec.sites
+        ));
+    }
+    let anchors = rec.anchors.clone().ok_or_else(|| {
+        format!("{take}: the recording has no `# anchors:` header, so its ranges cannot be placed")
+    })?;
+    let sk = RigSkeleton::from_gltf(rig, rig_name).map_err(|e| e.to_string())?;
+    let rt = QuadrupedRetargeter::new(sk).map_err(|e| format!("{rig_name}: {e}"))?;
+    let name = solver.name();
+    let (poses, _) = solve_recording(rec, remap, &anchors, solver, fps);
+    let first = poses
+        .iter()
+        .flatten()
+        .next()
+        .ok_or_else(|| format!("{take}: {name} gave no pose for any frame"))?
+        .clone();
+    // Sites in the take's order (the pose's first joints); a frame without a pose holds the last one.
+    let (mut raw, mut valid, mut contacts) = (Vec::new(), Vec::new(), Vec::new());
+    let mut held = first;
+    let mut missing = 0;
+    for p in poses {
+        let measured = p.is_some();
+        if let Some(p) = p {
+            held = p;
+        } else {
+            missing += 1;
+        }
+        let sites: Vec<usize> = (0..rec.sites).collect();
+        raw.push(sites.iter().map(|&j| held.joints[j]).collect());
+        valid.push(sites.iter().map(|&j| measured && held.valid[j]).collect());
+        let foot = |k: usize| held.stance.get(2 + k).copied().flatten();
+        contacts.push(
+            (measured && (0..4).all(|k| foot(k).is_some()))
+                .then(|| [0, 1, 2, 3].map(|k| foot(k).is_some_and(|s| s.planted))),
+        );
+    }
+    let mut track = animal_eval::after_solver(raw, valid, &contacts, fps, opts);
+    track.solver = name;
+    track.frames_without_pose = missing;
+    animate_quadruped(
+        rig,
+        rig_name,
+        &rt,
+        &track,
+        (None, None),
+        take,
+        "quadruped, recorded take",
+    )
+}
+
+/// A quadruped pipeline's output sites onto the rig (mapped at its proportions, solved by quadruped IK),
+/// exported, with the report; foot skate where the track has its truth. `extra_sites` are the pelvis and
+/// tail-tip sites' indices, when the layout has them.
+fn animate_quadruped(
+    rig: &[u8],
+    rig_name: &str,
+    rt: &QuadrupedRetargeter,
+    track: &animal_eval::AnimalTrack,
+    (pelvis_site, tail_site): (Option<usize>, Option<usize>),
+    take: &str,
+    family: &str,
+) -> Result<Driven, String> {
+    let sk = rt.skeleton();
+    let mapping = SiteMapping::new(rt, &track.output, pelvis_site, tail_site);
+    let truth_mapping = (!track.truth.is_empty())
+        .then(|| SiteMapping::new(rt, &track.truth, pelvis_site, tail_site));
     let feet = rt.parts().feet();
     let (mut frames, mut times) = (Vec::new(), Vec::new());
     let (mut sum_e, mut n_e, mut max_e, mut max_l, mut sum_shift) =
         (0.0f64, 0usize, 0.0f64, 0.0f64, 0.0f64);
     let mut rig_feet: [Vec<DVec3>; 4] = Default::default();
     let mut truth_feet: [Vec<DVec3>; 4] = Default::default();
-    for (sites, truth) in track.output.iter().zip(&track.truth) {
+    for (f, sites) in track.output.iter().enumerate() {
         let targets = mapping.targets(sites);
         let t0 = Instant::now();
         let pose = rt.solve(&targets);
@@ -418,10 +512,12 @@ pub fn drive_quadruped(
         }
         sum_shift += f64::from(pose.root_shift) * 100.0;
         max_l = max_l.max(f64::from(rt.bone_length_change_pct(&pose.world)));
-        let truth_targets = truth_mapping.targets(truth);
-        for k in 0..4 {
-            rig_feet[k].push(pose.world[feet[k]].as_dvec3());
-            truth_feet[k].push(truth_targets.feet[k].as_dvec3());
+        if let Some(tm) = &truth_mapping {
+            let truth_targets = tm.targets(&track.truth[f]);
+            for k in 0..4 {
+                rig_feet[k].push(pose.world[feet[k]].as_dvec3());
+                truth_feet[k].push(truth_targets.feet[k].as_dvec3());
+            }
         }
         frames.push(pose.local);
     }
@@ -429,8 +525,8 @@ pub fn drive_quadruped(
     let h = f64::from(rt.withers_height);
     let skate: Vec<f64> = (0..4)
         .filter_map(|k| {
-            let planted = true_contacts(&truth_feet[k], clip.fps, h);
-            foot_skate(&rig_feet[k], &planted, clip.fps)
+            let planted = true_contacts(&truth_feet[k], track.fps, h);
+            foot_skate(&rig_feet[k], &planted, track.fps)
         })
         .collect();
     let translated: Vec<bool> = (0..sk.len()).map(|k| rt.moves_translation(k)).collect();
@@ -438,16 +534,16 @@ pub fn drive_quadruped(
     let (glb, bvh) = export(
         rig,
         rig_name,
-        &sk,
+        sk,
         &frames,
         &translated,
-        clip.fps,
-        &clip.name,
+        track.fps,
+        take,
         &solver_name,
     )?;
     let report = DriveReport {
         rig: rig_name.into(),
-        rig_family: format!("quadruped, layout {layout}"),
+        rig_family: family.into(),
         solver: solver_name,
         frames: frames.len(),
         frames_without_pose: track.frames_without_pose,

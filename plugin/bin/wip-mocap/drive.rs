@@ -18,14 +18,17 @@ pub(crate) struct DriveArgs {
     #[arg(long, conflicts_with = "recording")]
     pub(crate) motion: Option<PathBuf>,
     /// A recorded take (`record`, `simulate`): its ranges, solved at `--fps`, drive the rig instead of a
-    /// motion. Its header says which sites and anchors it holds.
+    /// motion. Its header says which sites and anchors it holds: a human layout's drive a humanoid rig,
+    /// an animal's six (withers, head, front left, front right, rear left, rear right foot) a quadruped.
     #[arg(long)]
     pub(crate) recording: Option<PathBuf>,
     /// Explicit bone map for the rig (TOML, the skeleton map format) where names are not recognised.
     #[arg(long)]
     pub(crate) map: Option<PathBuf>,
     /// `truth` (the motion's own joints straight to IK; the default with `--motion`), `wip` (the default
-    /// with `--recording`), or a WiP-H model `PATH.onnx`; for a quadruped layout also `mds` or `wip-si`.
+    /// with a human `--recording`), or a WiP-H model `PATH.onnx`; for a quadruped layout also `mds` or
+    /// `wip-si`, and for an animal's take (six sites no human layout has) `track` (its default), `mds` or
+    /// `wip-si`.
     #[arg(long)]
     pub(crate) solver: Option<String>,
     #[command(flatten)]
@@ -137,8 +140,9 @@ fn drive_take(
     rig: &[u8],
     rig_name: &str,
 ) -> Result<(), String> {
-    if a.setup.layout.starts_with("quadruped") {
-        return Err("--recording drives humanoid rigs; a quadruped take goes through `eval --layout quadruped`".into());
+    let human = a.setup.layout != "quadruped" && is_human_take(path)?;
+    if !human {
+        return drive_animal_take(a, path, rig, rig_name);
     }
     let solver_name = a.solver.clone().unwrap_or_else(|| "wip".into());
     if solver_name == "truth" {
@@ -169,6 +173,88 @@ fn drive_take(
         );
     }
     print_report(a, &exported.report)
+}
+
+/// Whether a take's sites are a human layout's (else it is an animal's six tags).
+fn is_human_take(path: &std::path::Path) -> Result<bool, String> {
+    let origin = path.display().to_string();
+    let file = std::fs::File::open(path).map_err(|e| format!("{origin}: {e}"))?;
+    let rec = wip_mocap::recording::read_recording_header(std::io::BufReader::new(file), &origin)
+        .map_err(|e| e.to_string())?;
+    match rec.layout(&wip_mocap::skeleton::LayoutRegistry::default(), &origin) {
+        Ok(_) => Ok(true),
+        Err(e) if rec.sites == 0 => Err(e), // a raw take: which tag is where is not known
+        Err(_) => Ok(false),
+    }
+}
+
+/// `drive --recording` of an animal's take (sites no human layout has: withers, head, four feet): the
+/// site tracker (or `--solver mds|wip-si`), the quadruped pipeline and quadruped IK. The tracker's stance
+/// test scales with the body, which a first pass without it measures.
+fn drive_animal_take(
+    a: &DriveArgs,
+    path: &std::path::Path,
+    rig: &[u8],
+    rig_name: &str,
+) -> Result<(), String> {
+    use wip_mocap::pipeline::drive::{drive_quadruped_recording, solve_recording};
+    use wip_mocap::skeleton::SensorLayout;
+    let origin = path.display().to_string();
+    let file = std::fs::File::open(path).map_err(|e| format!("{origin}: {e}"))?;
+    let rec = wip_mocap::recording::read_recording(std::io::BufReader::new(file), &origin)
+        .map_err(|e| e.to_string())?;
+    if rec.sites != 6 {
+        return Err(format!(
+            "{origin}: its {} sites are no human layout's, and an animal's take has six (withers, head, front left, front right, rear left, rear right foot)",
+            rec.sites
+        ));
+    }
+    let layout = SensorLayout::sites_only("recorded", &rec.nodes[..rec.sites])?;
+    let anchors = rec
+        .anchors
+        .clone()
+        .ok_or_else(|| format!("{origin}: the recording has no `# anchors:` header"))?;
+    let cfg = crate::args::measured_config(layout, anchors.clone());
+    let remap: Vec<u16> = (0..rec.nodes.len() as u16).collect();
+    let solver_name = a.solver.clone().unwrap_or_else(|| "track".into());
+    if matches!(solver_name.as_str(), "truth" | "wip" | "wip-h") {
+        return Err(format!(
+            "an animal's take goes through a sites-only solver: track, mds or wip-si, not {solver_name}"
+        ));
+    }
+    // The body's height for the stance test: the withers over the feet, from a first pass.
+    let mut first = make_solver("multilateration", &cfg, &a.runtime, &no_feet())?;
+    let (poses, _) = solve_recording(&rec, &remap, &anchors, first.as_mut(), a.fps);
+    let sites: Vec<Vec<glam::DVec3>> = poses.into_iter().flatten().map(|p| p.joints).collect();
+    let feet = Feet {
+        sites: (2..6).collect(),
+        height_m: wip_mocap::animal::withers_height(&sites).max(0.1),
+        by_default: true,
+    };
+    let mut solver = make_solver(&solver_name, &cfg, &a.runtime, &feet)?;
+    let take = path
+        .file_stem()
+        .map_or_else(|| origin.clone(), |s| s.to_string_lossy().to_string());
+    let driven = drive_quadruped_recording(
+        rig,
+        rig_name,
+        &rec,
+        &remap,
+        &take,
+        solver.as_mut(),
+        a.fps,
+        &a.animal.options()?,
+    )?;
+    write_driven(a, driven)
+}
+
+/// No feet to test for stance.
+fn no_feet() -> Feet {
+    Feet {
+        sites: Vec::new(),
+        height_m: 1.0,
+        by_default: false,
+    }
 }
 
 pub(crate) fn write_driven(
