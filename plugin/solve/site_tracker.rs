@@ -90,6 +90,8 @@ const STARTUP_S: f64 = 1.0;
 /// Link quality at and above which a range counts as clear ([`TrackerSettings::quality_sigma_m`]): radios
 /// report a little below 1 even on an open path.
 pub const QUALITY_CLEAR: f32 = 0.95;
+/// Clear pelvis–head ranges the torso's length is the median of (10 s at 30 Hz).
+const TORSO_WINDOW: usize = 300;
 /// A gap between frames longer than this restarts every site (seconds).
 const MAX_FRAME_GAP_S: f64 = 1.0;
 
@@ -166,6 +168,11 @@ pub struct TrackerSettings {
     /// quality below that, added in quadrature (0 turns it off; links without a reported quality read as
     /// clear).
     pub quality_sigma_m: f64,
+    /// A human's pelvis–head distance barely changes (the spine's length): with this σ (metres; 0 turns it
+    /// off) it is held near the median of its clear measured ranges (quality at least [`QUALITY_CLEAR`])
+    /// over the last 300, one more range between the two sites each frame. Only for layouts on the SMPL
+    /// skeleton with a head site.
+    pub torso_sigma_m: f64,
     /// Longest range any radio reports, metres; longer ones are rejected as corrupt.
     pub max_range_m: f64,
     /// A site no accepted range has reached for this long is reported lost, seconds.
@@ -200,6 +207,7 @@ impl Default for TrackerSettings {
             nlos_huber: 1.0,
             gate: 4.0,
             quality_sigma_m: 2.0,
+            torso_sigma_m: 0.05,
             max_range_m: crate::pwd::MAX_RANGE_M,
             lost_after_s: 0.5,
             coast_decay_s: 0.3,
@@ -226,6 +234,8 @@ impl TrackerSettings {
             // worse under realistic noise (CMU sampler, live: EEE 20.45 → 19.29 cm but GTE 19.24 → 21.65
             // cm with 2 m): off until a model is trained with it.
             quality_sigma_m: 0.0,
+            // The shipped figures of WiP-H were measured without it.
+            torso_sigma_m: 0.0,
             ..Self::default()
         }
     }
@@ -246,6 +256,7 @@ impl TrackerSettings {
                 "nlos_huber" => &mut s.nlos_huber,
                 "gate" => &mut s.gate,
                 "quality_sigma" => &mut s.quality_sigma_m,
+                "torso_sigma" => &mut s.torso_sigma_m,
                 "max_range" => &mut s.max_range_m,
                 "lost_after" => &mut s.lost_after_s,
                 "coast_decay" => &mut s.coast_decay_s,
@@ -595,6 +606,10 @@ struct SubjectTrack {
     /// The estimates of the latest pose returned.
     shown: Vec<SiteEstimate>,
     stats: TrackerStats,
+    /// The latest clear pelvis–head ranges (see [`TrackerSettings::torso_sigma_m`]), and a buffer their
+    /// median is taken in.
+    torso: VecDeque<f64>,
+    torso_scratch: Vec<f64>,
 }
 
 /// The site tracker as a [`Solver`] of the sensor sites (see the module docs).
@@ -607,6 +622,8 @@ pub struct SiteTracker {
     feet: Vec<usize>,
     stance: StanceSettings,
     subjects: HashMap<SubjectId, SubjectTrack>,
+    /// The head's site on a human layout (see [`TrackerSettings::torso_sigma_m`]).
+    head_site: Option<usize>,
 }
 
 impl SiteTracker {
@@ -617,7 +634,17 @@ impl SiteTracker {
         settings: TrackerSettings,
     ) -> Result<Self, String> {
         settings.validate()?;
+        let head_site = (layout.joints == crate::skeleton::JointSet::smpl24())
+            .then(|| {
+                layout
+                    .sites
+                    .iter()
+                    .position(|s| s.joint == crate::skeleton::smpl::HEAD)
+            })
+            .flatten()
+            .filter(|&k| k > 0);
         Ok(Self {
+            head_site,
             layout,
             anchors,
             settings,
@@ -863,6 +890,32 @@ impl SiteTracker {
                     if let Some(free) = foot_of(me).and_then(|k| track.feet[k].free.as_mut()) {
                         free.update_range(other.position(), r, var, &s);
                     }
+                }
+            }
+        }
+
+        // The torso's length: the pelvis–head distance held near its recent median.
+        if let Some(head) = self.head_site.filter(|_| s.torso_sigma_m > 0.0) {
+            // Only clear links: a path through the body reads long, and would stretch the torso.
+            if let Some(r) = range(0, head).filter(|_| frame.quality(0, head) >= QUALITY_CLEAR) {
+                track.torso.push_back(r);
+                if track.torso.len() > TORSO_WINDOW {
+                    track.torso.pop_front();
+                }
+            }
+            if track.torso.len() >= TORSO_WINDOW / 10
+                && let (Some(fi), Some(fj)) = (track.sites[0], track.sites[head])
+            {
+                let scratch = &mut track.torso_scratch;
+                scratch.clear();
+                scratch.extend(track.torso.iter().copied());
+                let mid = scratch.len() / 2;
+                let length = *scratch.select_nth_unstable_by(mid, f64::total_cmp).1;
+                for (me, other, mine) in [(0, fj, fi), (head, fi, fj)] {
+                    let u = (mine.position() - other.position()).normalize_or_zero();
+                    let var = s.torso_sigma_m * s.torso_sigma_m + u.dot(other.position_cov() * u);
+                    let f = track.sites[me].as_mut().expect("checked above");
+                    f.update_range(other.position(), length, var, &s);
                 }
             }
         }
@@ -1342,6 +1395,41 @@ mod tests {
             .zip(sites)
             .map(|(&j, s)| (pose.joints[j] - *s).length())
             .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn the_torsos_length_steadies_a_noisy_pelvis_head_range_unless_the_link_is_weak() {
+        // The pelvis–head range carries 10 cm of white noise (the walking body's torso does not change
+        // length): held near its median, the head follows the other ranges.
+        let head = 1;
+        let error = |torso_sigma_m: f64, quality: f32| {
+            let settings = TrackerSettings {
+                torso_sigma_m,
+                ..TrackerSettings::default()
+            };
+            let mut t =
+                SiteTracker::new(SensorLayout::feet(), Anchors::square(3.0), settings).unwrap();
+            let (mut sum, mut n) = (0.0, 0);
+            let mut rng = crate::sim::rng::Rng::new(11);
+            for (f, (frame, truth)) in walking_frames(150).into_iter().enumerate() {
+                let mut frame = frame;
+                let d = frame.get(0, head).unwrap();
+                frame.set(0, head, d + 0.1 * rng.normal());
+                frame.set_quality(0, head, quality);
+                if let Ok(pose) = t.step(0, &frame)
+                    && f >= 60
+                {
+                    let j = SensorLayout::feet().site_joints()[head];
+                    sum += (pose.joints[j] - truth[head]).length();
+                    n += 1;
+                }
+            }
+            sum / n as f64
+        };
+        let (off, on) = (error(0.0, 1.0), error(0.05, 1.0));
+        assert!(on < 0.8 * off, "with the torso {on} m, without {off} m");
+        // A weak link never enters the median: the constraint stays out of it.
+        assert_eq!(error(0.05, 0.5), error(0.0, 0.5));
     }
 
     #[test]

@@ -158,8 +158,9 @@ pub(crate) struct RuntimeArgs {
     /// Site tracker settings, as `KEY=VALUE,...` over the tracker's defaults (`--solver track`) or over
     /// site fusion's faster-following ones (`TrackerSettings::for_fusion`, with a WiP solver): anchor_sigma,
     /// site_sigma (metres), root_accel, site_accel (m/s²), huber, nlos_huber, gate (normalised
-    /// innovations), max_range (m), lost_after, coast_decay (s), reinit_after (frames). `--solver track`
-    /// is live unless `--smoothing fixed-lag[:S]`.
+    /// innovations), quality_sigma (m per unit of link quality below 0.95), torso_sigma (m; 0 = off),
+    /// max_range (m), lost_after, coast_decay (s), reinit_after (frames), adapt_max, adapt_tau (s),
+    /// adapt_ref. `--solver track` is live unless `--smoothing fixed-lag[:S]`.
     #[arg(long, default_value = "")]
     pub(crate) tracker: String,
     /// `--solver track`: the stance test on the feet (a planted foot is held still): `auto` (on for
