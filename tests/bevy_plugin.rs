@@ -1674,6 +1674,45 @@ r_foot = "bone_21"
 }
 
 #[test]
+fn a_placement_check_listens_to_a_standing_performer_and_says_what_it_found() {
+    let mut rng = wip_mocap::sim::rng::Rng::new(4);
+    let clip = wip_mocap::pipeline::calibrate::standing_clip(6.0, 30.0, &mut rng);
+    let mut app = app();
+    let mut cfg = sim(3);
+    cfg.noise = NoiseModel::parse("paper").unwrap();
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_simulated(&clip, &cfg);
+    {
+        let mut d = app.world_mut().resource_mut::<UwbDevices>();
+        assert!(d.placement_check(source).is_none());
+        assert!(matches!(
+            d.start_placement_check(source, "nobody", 3.0),
+            Err(MocapError::UnknownSubject { .. })
+        ));
+        d.start_placement_check(source, "subject", 3.0).unwrap();
+    }
+    let mut saw_progress = false;
+    for _ in 0..(5.0 / STEP) as usize {
+        app.update();
+        let d = app.world().resource::<UwbDevices>();
+        match d.placement_check(source).unwrap() {
+            PlacementStatus::Running { progress, .. } => saw_progress |= progress > 0.2,
+            PlacementStatus::Done { subject, result } => {
+                assert_eq!(subject, "subject");
+                let report = result.as_ref().unwrap();
+                assert!(report.findings.is_empty(), "{:?}", report.findings);
+                assert!(report.seconds > 2.5, "{}", report.seconds);
+                assert!(saw_progress);
+                return;
+            }
+        }
+    }
+    panic!("the check never finished");
+}
+
+#[test]
 fn a_source_repeating_one_error_is_reported_once_a_second() {
     use wip_mocap::device::{SourceHandle, SourceStatus};
     let mut app = app();

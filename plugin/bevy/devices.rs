@@ -101,6 +101,44 @@ pub struct DeviceSource {
     feed: Feed,
     router: Router,
     recorder: Option<TakeRecorder>,
+    placement: Option<PlacementRun>,
+}
+
+/// A standing placement check running on a source's samples ([`UwbDevices::start_placement_check`]).
+struct PlacementRun {
+    subject: String,
+    seconds: f64,
+    /// The sample time the check started at (its first sample's).
+    started_t: Option<f64>,
+    check: Option<Box<crate::calibrate::placement::PlacementCheck>>,
+    result: Option<
+        Result<
+            crate::calibrate::placement::PlacementReport,
+            crate::calibrate::placement::PlacementError,
+        >,
+    >,
+}
+
+/// Where a source's placement check stands ([`UwbDevices::placement_check`]).
+#[derive(Clone, Debug, PartialEq)]
+pub enum PlacementStatus<'a> {
+    /// Collecting ranges: the share of the check's seconds heard so far (0 to 1).
+    Running {
+        /// The subject checked.
+        subject: &'a str,
+        /// Share of the check's duration heard.
+        progress: f64,
+    },
+    /// Done: what it found, or why it could not check.
+    Done {
+        /// The subject checked.
+        subject: &'a str,
+        /// The report (empty findings: the tags sit where the setup says).
+        result: &'a Result<
+            crate::calibrate::placement::PlacementReport,
+            crate::calibrate::placement::PlacementError,
+        >,
+    },
 }
 
 /// A take being recorded from a source: one subject's routed ranges.
@@ -261,6 +299,7 @@ impl UwbDevices {
                 feed,
                 router,
                 recorder: None,
+                placement: None,
             },
         );
         id
@@ -342,6 +381,66 @@ impl UwbDevices {
     ) -> Option<Result<(std::path::PathBuf, u64), MocapError>> {
         let rec = self.sources.get_mut(&source)?.recorder.take()?;
         Some(rec.finish())
+    }
+
+    /// Starts a standing placement check of `subject` (a subject of the source's capture setup, a human
+    /// layout) over the next `seconds` of the source's ranges: the performer stands still, upright, arms
+    /// hanging; the check ([`crate::calibrate::placement`]) then says whether a pair of tags is swapped, a
+    /// tag sits off its place or loose, or a link is dead. Poll [`UwbDevices::placement_check`]; a new
+    /// check replaces a finished one.
+    pub fn start_placement_check(
+        &mut self,
+        source: SourceId,
+        subject: &str,
+        seconds: f64,
+    ) -> Result<(), MocapError> {
+        let src = self
+            .sources
+            .get_mut(&source)
+            .ok_or(MocapError::UnknownSource(source))?;
+        let k = src
+            .setup_subject(subject)
+            .ok_or_else(|| MocapError::UnknownSubject {
+                subject: subject.into(),
+                uri: src.uri.clone(),
+            })?;
+        let s = &src.setup.subjects[k];
+        let check = crate::calibrate::placement::PlacementCheck::new(
+            &s.layout,
+            &s.site_ids,
+            src.setup.anchors.clone(),
+            &src.setup.anchor_ids,
+        )?;
+        src.placement = Some(PlacementRun {
+            subject: subject.into(),
+            seconds: if seconds.is_finite() {
+                seconds.max(0.5)
+            } else {
+                5.0
+            },
+            started_t: None,
+            check: Some(Box::new(check)),
+            result: None,
+        });
+        Ok(())
+    }
+
+    /// The placement check of a source, running or done; `None` when none was started.
+    pub fn placement_check(&self, source: SourceId) -> Option<PlacementStatus<'_>> {
+        let run = self.sources.get(&source)?.placement.as_ref()?;
+        Some(match &run.result {
+            Some(result) => PlacementStatus::Done {
+                subject: &run.subject,
+                result,
+            },
+            None => PlacementStatus::Running {
+                subject: &run.subject,
+                progress: match (run.started_t, self.sources.get(&source)?.newest_t) {
+                    (Some(a), Some(b)) => ((b - a) / run.seconds).clamp(0.0, 1.0),
+                    _ => 0.0,
+                },
+            },
+        })
     }
 
     /// Where a source is recording to and how many samples are in the take so far.
@@ -428,6 +527,23 @@ enum Note {
     Connected,
     Disconnected(String),
     Error(String),
+}
+
+/// Feeds a running placement check with a source's new samples and checks once its seconds have passed.
+fn feed_placement(run: &mut PlacementRun, batch: &[DeviceSample]) {
+    let Some(check) = run.check.as_mut() else {
+        return;
+    };
+    for s in batch {
+        let start = *run.started_t.get_or_insert(s.t);
+        if s.t - start > run.seconds {
+            run.result =
+                Some(check.check(&crate::calibrate::placement::PlacementOptions::default()));
+            run.check = None;
+            return;
+        }
+        check.add(s.t, &s.a, &s.b, s.distance_m);
+    }
 }
 
 fn read_devices(
@@ -537,6 +653,9 @@ fn read_devices(
             continue;
         }
         src.last_heard_app_s = Some(now);
+        if let Some(run) = src.placement.as_mut() {
+            feed_placement(run, &batch);
+        }
         for s in &batch {
             src.newest_t = Some(src.newest_t.map_or(s.t, |t: f64| t.max(s.t)));
             let key = if s.a <= s.b {

@@ -62,4 +62,7 @@ pub enum MocapError {
     /// A bone map that does not fit the rig (a bone it names is not there).
     #[error("{0}")]
     Map(String),
+    /// A placement check that cannot be made (a layout it does not know, a tag count that does not fit).
+    #[error(transparent)]
+    Placement(#[from] crate::calibrate::placement::PlacementError),
 }

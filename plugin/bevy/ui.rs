@@ -2,7 +2,7 @@
 //! that records a take of the source's first subject into the working directory) and the subjects (solver,
 //! latency, confidence, dropped frames, lost or not).
 
-use super::devices::{DeviceStatus, SourceId, UwbDevices};
+use super::devices::{DeviceSource, DeviceStatus, PlacementStatus, SourceId, UwbDevices};
 use super::reconstruction::{MocapPose, MocapSubject, MocapSubjectStatus};
 use bevy::prelude::*;
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
@@ -49,6 +49,8 @@ fn mocap_panels(
     let ctx = contexts.ctx_mut()?;
     // Record / stop presses, applied once the panel is drawn: (source, first subject or None to stop).
     let mut take_actions: Vec<(SourceId, Option<String>)> = Vec::new();
+    // Placement-check presses: (source, subject).
+    let mut check_actions: Vec<(SourceId, String)> = Vec::new();
     egui::Window::new("wip_mocap")
         .default_pos([8.0, 8.0])
         .show(ctx, |ui| {
@@ -84,6 +86,7 @@ fn mocap_panels(
                                     }
                                 }
                             }
+                            placement_row(ui, d, id, src, &mut check_actions);
                             ui.label(format!(
                                 "samples {}  malformed {}  dropped {}  reconnects {}  lost {}  foreign {}",
                                 src.counters.samples,
@@ -157,6 +160,11 @@ fn mocap_panels(
             }
         });
     if let Some(d) = devices.as_mut() {
+        for (id, subject) in check_actions {
+            if let Err(e) = d.start_placement_check(id, &subject, PLACEMENT_CHECK_S) {
+                *last_take = Some(format!("could not check the placement: {e}"));
+            }
+        }
         for (id, action) in take_actions {
             *last_take = Some(match action {
                 Some(subject) => {
@@ -178,4 +186,59 @@ fn mocap_panels(
         }
     }
     Ok(())
+}
+
+/// Seconds of standing still a placement check listens to.
+const PLACEMENT_CHECK_S: f64 = 5.0;
+
+/// A source's placement check: its button, its progress, or what it found.
+fn placement_row(
+    ui: &mut egui::Ui,
+    devices: &UwbDevices,
+    id: SourceId,
+    src: &DeviceSource,
+    actions: &mut Vec<(SourceId, String)>,
+) {
+    let Some(first) = src
+        .setup
+        .subjects
+        .first()
+        .filter(|s| matches!(s.layout.name.as_str(), "feet" | "knees"))
+    else {
+        return; // the check knows the human layouts only
+    };
+    let again = match devices.placement_check(id) {
+        Some(PlacementStatus::Running { subject, progress }) => {
+            ui.add(
+                egui::ProgressBar::new(progress as f32)
+                    .text(format!("checking `{subject}`: stand still, arms hanging")),
+            );
+            return;
+        }
+        Some(PlacementStatus::Done { subject, result }) => {
+            match result {
+                Ok(r) if r.findings.is_empty() => {
+                    ui.label(format!("`{subject}`: the tags sit where the setup says"));
+                }
+                Ok(r) => {
+                    for f in &r.findings {
+                        ui.colored_label(egui::Color32::from_rgb(230, 80, 60), f.to_string());
+                    }
+                }
+                Err(e) => {
+                    ui.label(format!("could not check `{subject}`: {e}"));
+                }
+            }
+            true
+        }
+        None => false,
+    };
+    let label = if again {
+        "Check again"
+    } else {
+        "Check placement"
+    };
+    if ui.button(label).clicked() {
+        actions.push((id, first.name.clone()));
+    }
 }
