@@ -1713,6 +1713,45 @@ fn a_placement_check_listens_to_a_standing_performer_and_says_what_it_found() {
 }
 
 #[test]
+fn the_anchors_survey_themselves_from_a_source_that_ranges_them() {
+    let mut app = app();
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add("sim://demo?anchor_ranges=1&speed=max&noise=paper")
+        .unwrap();
+    app.world_mut()
+        .resource_mut::<UwbDevices>()
+        .start_anchor_survey(source, 5.0)
+        .unwrap();
+    let t0 = Instant::now();
+    loop {
+        app.update();
+        std::thread::sleep(Duration::from_millis(2));
+        let d = app.world().resource::<UwbDevices>();
+        if let SurveyStatus::Done { result, .. } = d.anchor_survey(source).unwrap() {
+            let r = result.as_ref().unwrap();
+            // The setup's anchors (a 3 m square) within 5 cm.
+            let truth = &d.get(source).unwrap().setup.anchors.positions;
+            for (a, t) in r.anchors.iter().zip(truth) {
+                assert!((a.position - *t).length() < 0.05, "{a:?} vs {t}");
+            }
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the survey never finished"
+        );
+    }
+    assert!(matches!(
+        app.world_mut()
+            .resource_mut::<UwbDevices>()
+            .start_anchor_survey(SourceId(999), 5.0),
+        Err(MocapError::UnknownSource(_))
+    ));
+}
+
+#[test]
 fn a_source_repeating_one_error_is_reported_once_a_second() {
     use wip_mocap::device::{SourceHandle, SourceStatus};
     let mut app = app();

@@ -102,44 +102,123 @@ pub struct DeviceSource {
     router: Router,
     recorder: Option<TakeRecorder>,
     placement: Option<PlacementRun>,
+    survey: Option<SurveyRun>,
 }
 
-/// A standing placement check running on a source's samples ([`UwbDevices::start_placement_check`]).
-struct PlacementRun {
+/// A calibration listening to a source's samples for a while, then solved: the placement check
+/// ([`UwbDevices::start_placement_check`]) or the anchors' survey ([`UwbDevices::start_anchor_survey`]).
+struct Calibration<C, R> {
+    /// The subject checked (empty for a survey).
     subject: String,
     seconds: f64,
-    /// The sample time the check started at (its first sample's).
+    /// The sample time it started at (its first sample's).
     started_t: Option<f64>,
-    check: Option<Box<crate::calibrate::placement::PlacementCheck>>,
-    result: Option<
-        Result<
-            crate::calibrate::placement::PlacementReport,
-            crate::calibrate::placement::PlacementError,
-        >,
-    >,
+    /// Collecting: the samples so far; `None` once solved.
+    collecting: Option<Box<C>>,
+    result: Option<R>,
 }
 
-/// Where a source's placement check stands ([`UwbDevices::placement_check`]).
+impl<C, R> Calibration<C, R> {
+    fn new(subject: &str, seconds: f64, collector: C) -> Self {
+        Self {
+            subject: subject.into(),
+            seconds: if seconds.is_finite() {
+                seconds.max(0.5)
+            } else {
+                5.0
+            },
+            started_t: None,
+            collecting: Some(Box::new(collector)),
+            result: None,
+        }
+    }
+
+    /// Feeds new samples with `add`, and solves with `solve` once its seconds have passed.
+    fn feed(
+        &mut self,
+        batch: &[DeviceSample],
+        add: impl Fn(&mut C, &DeviceSample),
+        solve: impl FnOnce(&C) -> R,
+    ) {
+        let Some(c) = self.collecting.as_mut() else {
+            return;
+        };
+        for s in batch {
+            let start = *self.started_t.get_or_insert(s.t);
+            if s.t - start > self.seconds {
+                self.result = Some(solve(c));
+                self.collecting = None;
+                return;
+            }
+            add(c, s);
+        }
+    }
+
+    /// Running (with its progress at sample time `newest_t`) or done.
+    fn status(&self, newest_t: Option<f64>) -> CalibrationStatus<'_, R> {
+        match &self.result {
+            Some(result) => CalibrationStatus::Done {
+                subject: &self.subject,
+                result,
+            },
+            None => CalibrationStatus::Running {
+                subject: &self.subject,
+                progress: match (self.started_t, newest_t) {
+                    (Some(a), Some(b)) => ((b - a) / self.seconds).clamp(0.0, 1.0),
+                    _ => 0.0,
+                },
+            },
+        }
+    }
+}
+
+type PlacementRun = Calibration<
+    crate::calibrate::placement::PlacementCheck,
+    Result<
+        crate::calibrate::placement::PlacementReport,
+        crate::calibrate::placement::PlacementError,
+    >,
+>;
+type SurveyRun = Calibration<
+    crate::calibrate::survey::AnchorSurvey,
+    Result<crate::calibrate::survey::SurveyResult, crate::calibrate::survey::SurveyError>,
+>;
+
+/// Where a calibration of a source stands ([`UwbDevices::placement_check`], [`UwbDevices::anchor_survey`]).
 #[derive(Clone, Debug, PartialEq)]
-pub enum PlacementStatus<'a> {
-    /// Collecting ranges: the share of the check's seconds heard so far (0 to 1).
+pub enum CalibrationStatus<'a, R> {
+    /// Collecting ranges.
     Running {
-        /// The subject checked.
+        /// The subject checked (empty for the anchors' survey).
         subject: &'a str,
-        /// Share of the check's duration heard.
+        /// Share of its duration heard so far, 0 to 1.
         progress: f64,
     },
-    /// Done: what it found, or why it could not check.
+    /// Done: what it found, or why it could not.
     Done {
-        /// The subject checked.
+        /// The subject checked (empty for the anchors' survey).
         subject: &'a str,
-        /// The report (empty findings: the tags sit where the setup says).
-        result: &'a Result<
-            crate::calibrate::placement::PlacementReport,
-            crate::calibrate::placement::PlacementError,
-        >,
+        /// The result.
+        result: &'a R,
     },
 }
+
+/// Where a source's placement check stands: its result is the report (no findings: the tags sit where
+/// the setup says) or why the check could not be made.
+pub type PlacementStatus<'a> = CalibrationStatus<
+    'a,
+    Result<
+        crate::calibrate::placement::PlacementReport,
+        crate::calibrate::placement::PlacementError,
+    >,
+>;
+
+/// Where a source's anchor survey stands: its result is the anchors' positions with their residuals, or
+/// why they could not be solved.
+pub type SurveyStatus<'a> = CalibrationStatus<
+    'a,
+    Result<crate::calibrate::survey::SurveyResult, crate::calibrate::survey::SurveyError>,
+>;
 
 /// A take being recorded from a source: one subject's routed ranges.
 struct TakeRecorder {
@@ -300,6 +379,7 @@ impl UwbDevices {
                 router,
                 recorder: None,
                 placement: None,
+                survey: None,
             },
         );
         id
@@ -411,36 +491,39 @@ impl UwbDevices {
             src.setup.anchors.clone(),
             &src.setup.anchor_ids,
         )?;
-        src.placement = Some(PlacementRun {
-            subject: subject.into(),
-            seconds: if seconds.is_finite() {
-                seconds.max(0.5)
-            } else {
-                5.0
-            },
-            started_t: None,
-            check: Some(Box::new(check)),
-            result: None,
-        });
+        src.placement = Some(Calibration::new(subject, seconds, check));
         Ok(())
     }
 
     /// The placement check of a source, running or done; `None` when none was started.
     pub fn placement_check(&self, source: SourceId) -> Option<PlacementStatus<'_>> {
-        let run = self.sources.get(&source)?.placement.as_ref()?;
-        Some(match &run.result {
-            Some(result) => PlacementStatus::Done {
-                subject: &run.subject,
-                result,
-            },
-            None => PlacementStatus::Running {
-                subject: &run.subject,
-                progress: match (run.started_t, self.sources.get(&source)?.newest_t) {
-                    (Some(a), Some(b)) => ((b - a) / run.seconds).clamp(0.0, 1.0),
-                    _ => 0.0,
-                },
-            },
-        })
+        let src = self.sources.get(&source)?;
+        Some(src.placement.as_ref()?.status(src.newest_t))
+    }
+
+    /// Starts surveying the source's anchors from the ranges they measure to each other over the next
+    /// `seconds` ([`crate::calibrate::survey`]: anchor 0 at the origin, +X towards anchor 1, the floor
+    /// through the first three; with four or more, every further anchor's height solved). The anchors
+    /// must range each other (CDP and NLink anchors can; the simulator with `anchor_ranges=1`). Poll
+    /// [`UwbDevices::anchor_survey`]; a new survey replaces a finished one.
+    pub fn start_anchor_survey(
+        &mut self,
+        source: SourceId,
+        seconds: f64,
+    ) -> Result<(), MocapError> {
+        let src = self
+            .sources
+            .get_mut(&source)
+            .ok_or(MocapError::UnknownSource(source))?;
+        let survey = crate::calibrate::survey::AnchorSurvey::new(src.setup.anchor_ids.clone());
+        src.survey = Some(Calibration::new("", seconds, survey));
+        Ok(())
+    }
+
+    /// The anchor survey of a source, running or done; `None` when none was started.
+    pub fn anchor_survey(&self, source: SourceId) -> Option<SurveyStatus<'_>> {
+        let src = self.sources.get(&source)?;
+        Some(src.survey.as_ref()?.status(src.newest_t))
     }
 
     /// Where a source is recording to and how many samples are in the take so far.
@@ -527,23 +610,6 @@ enum Note {
     Connected,
     Disconnected(String),
     Error(String),
-}
-
-/// Feeds a running placement check with a source's new samples and checks once its seconds have passed.
-fn feed_placement(run: &mut PlacementRun, batch: &[DeviceSample]) {
-    let Some(check) = run.check.as_mut() else {
-        return;
-    };
-    for s in batch {
-        let start = *run.started_t.get_or_insert(s.t);
-        if s.t - start > run.seconds {
-            run.result =
-                Some(check.check(&crate::calibrate::placement::PlacementOptions::default()));
-            run.check = None;
-            return;
-        }
-        check.add(s.t, &s.a, &s.b, s.distance_m);
-    }
 }
 
 fn read_devices(
@@ -654,7 +720,20 @@ fn read_devices(
         }
         src.last_heard_app_s = Some(now);
         if let Some(run) = src.placement.as_mut() {
-            feed_placement(run, &batch);
+            run.feed(
+                &batch,
+                |c, s| c.add(s.t, &s.a, &s.b, s.distance_m),
+                |c| c.check(&crate::calibrate::placement::PlacementOptions::default()),
+            );
+        }
+        if let Some(run) = src.survey.as_mut() {
+            run.feed(
+                &batch,
+                |c, s| {
+                    c.add(&s.a, &s.b, s.distance_m);
+                },
+                |c| c.solve(&crate::calibrate::survey::SurveyOptions::default()),
+            );
         }
         for s in &batch {
             src.newest_t = Some(src.newest_t.map_or(s.t, |t: f64| t.max(s.t)));

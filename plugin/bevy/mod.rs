@@ -31,14 +31,14 @@
 //! | [`MocapQuadrupedPlugin`] | [`MocapQuadruped`]: a spawned quadruped glTF rig follows its subject's sites (contacts, foot locking, gait phase in [`MocapGait`], quadruped IK) |
 //! | [`MocapStreamPlugin`] | [`MocapStream`]: a subject's poses sent out as VMC and VRChat OSC trackers over UDP, [`MocapStreamStatus`] |
 //! | [`MocapGizmosPlugin`] | debug gizmos: bones, sites, anchors, links coloured by quality and age |
-//! | `MocapUiPlugin` (feature `egui`) | egui panels: devices (status, per-link rate, age, quality, buttons that record a take and check the tags' placement) and subjects (solver, latency, dropped frames) |
+//! | `MocapUiPlugin` (feature `egui`) | egui panels: devices (status, per-link rate, age, quality, buttons that record a take, check the tags' placement and survey the anchors) and subjects (solver, latency, dropped frames) |
 //!
 //! # Systems, schedules and sets
 //!
 //! | system | schedule | set | does |
 //! |---|---|---|---|
 //! | `open_startup_sources` | `Startup` | — | opens the sources and spawns the subjects the plugin was configured with |
-//! | `read_devices` | `PreUpdate` | [`MocapSystems::ReadDevices`] | drains every source, routes samples to subjects (and to a running recording or placement check), updates link stats, writes and triggers [`DeviceConnected`] / [`DeviceDisconnected`] / [`DeviceError`] (the same error at most once a second per source) |
+//! | `read_devices` | `PreUpdate` | [`MocapSystems::ReadDevices`] | drains every source, routes samples to subjects (and to a running recording, placement check or anchor survey), updates link stats, writes and triggers [`DeviceConnected`] / [`DeviceDisconnected`] / [`DeviceError`] (the same error at most once a second per source) |
 //! | `collect_poses` | `PreUpdate` | [`MocapSystems::Reconstruct`] | applies the newest finished reconstruction to [`MocapPose`], writes and triggers [`SubjectFound`] |
 //! | `submit_frames` | `PreUpdate` | [`MocapSystems::Reconstruct`] (after `collect_poses`) | forgets despawned subjects, applies changed [`MocapSettings`] to running subjects (assembly restarts, solvers are rebuilt), assembles due frames and hands them to the solver workers without waiting; writes and triggers [`SubjectLost`] |
 //! | `send_streams` | `PreUpdate` | [`MocapSystems::Stream`] | (re)opens each changed [`MocapStream`], sends each new pose (or "tracking lost"), updates [`MocapStreamStatus`] |
@@ -83,8 +83,9 @@ mod ui;
 
 pub use asset::{WipModelAsset, WipModelLoader};
 pub use devices::{
-    DeviceConnected, DeviceDisconnected, DeviceError, DeviceSource, DeviceStatus, LinkStats,
-    MAX_OTHER_LINKS, MocapDevicesPlugin, PlacementStatus, SourceId, UwbDevices,
+    CalibrationStatus, DeviceConnected, DeviceDisconnected, DeviceError, DeviceSource,
+    DeviceStatus, LinkStats, MAX_OTHER_LINKS, MocapDevicesPlugin, PlacementStatus, SourceId,
+    SurveyStatus, UwbDevices,
 };
 pub use error::MocapError;
 pub use gizmos::{MocapGizmos, MocapGizmosPlugin};

@@ -2,7 +2,9 @@
 //! that records a take of the source's first subject into the working directory) and the subjects (solver,
 //! latency, confidence, dropped frames, lost or not).
 
-use super::devices::{DeviceSource, DeviceStatus, PlacementStatus, SourceId, UwbDevices};
+use super::devices::{
+    DeviceSource, DeviceStatus, PlacementStatus, SourceId, SurveyStatus, UwbDevices,
+};
 use super::reconstruction::{MocapPose, MocapSubject, MocapSubjectStatus};
 use bevy::prelude::*;
 use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
@@ -49,8 +51,9 @@ fn mocap_panels(
     let ctx = contexts.ctx_mut()?;
     // Record / stop presses, applied once the panel is drawn: (source, first subject or None to stop).
     let mut take_actions: Vec<(SourceId, Option<String>)> = Vec::new();
-    // Placement-check presses: (source, subject).
+    // Placement-check presses: (source, subject); anchor-survey presses.
     let mut check_actions: Vec<(SourceId, String)> = Vec::new();
+    let mut survey_actions: Vec<SourceId> = Vec::new();
     egui::Window::new("wip_mocap")
         .default_pos([8.0, 8.0])
         .show(ctx, |ui| {
@@ -87,6 +90,7 @@ fn mocap_panels(
                                 }
                             }
                             placement_row(ui, d, id, src, &mut check_actions);
+                            survey_row(ui, d, id, src, &mut survey_actions);
                             ui.label(format!(
                                 "samples {}  malformed {}  dropped {}  reconnects {}  lost {}  foreign {}",
                                 src.counters.samples,
@@ -160,6 +164,11 @@ fn mocap_panels(
             }
         });
     if let Some(d) = devices.as_mut() {
+        for id in survey_actions {
+            if let Err(e) = d.start_anchor_survey(id, SURVEY_S) {
+                *last_take = Some(format!("could not survey the anchors: {e}"));
+            }
+        }
         for (id, subject) in check_actions {
             if let Err(e) = d.start_placement_check(id, &subject, PLACEMENT_CHECK_S) {
                 *last_take = Some(format!("could not check the placement: {e}"));
@@ -190,6 +199,65 @@ fn mocap_panels(
 
 /// Seconds of standing still a placement check listens to.
 const PLACEMENT_CHECK_S: f64 = 5.0;
+/// Seconds of anchor–anchor ranges a survey listens to.
+const SURVEY_S: f64 = 10.0;
+
+/// A source's anchor survey: its button, its progress, or where it put the anchors (positions to copy into
+/// the capture setup; `wip-mocap survey` writes them into the file).
+fn survey_row(
+    ui: &mut egui::Ui,
+    devices: &UwbDevices,
+    id: SourceId,
+    src: &DeviceSource,
+    actions: &mut Vec<SourceId>,
+) {
+    let again = match devices.anchor_survey(id) {
+        Some(SurveyStatus::Running { progress, .. }) => {
+            ui.add(egui::ProgressBar::new(progress as f32).text("surveying the anchors"));
+            return;
+        }
+        Some(SurveyStatus::Done { result, .. }) => {
+            match result {
+                Ok(r) => {
+                    for (a, name) in r.anchors.iter().zip(&src.setup.anchors.names) {
+                        let p = a.position;
+                        ui.label(format!(
+                            "{name}: ({:.3}, {:.3}, {:.3}) m, residual {:.1} cm",
+                            p.x,
+                            p.y,
+                            p.z,
+                            a.residual_m * 100.0
+                        ));
+                    }
+                    for o in &r.outliers {
+                        ui.colored_label(
+                            egui::Color32::from_rgb(230, 80, 60),
+                            format!(
+                                "{} – {}: measured {:.2} m, fitted {:.2} m",
+                                o.a, o.b, o.measured_m, o.fitted_m
+                            ),
+                        );
+                    }
+                }
+                Err(e) => {
+                    ui.label(format!("could not survey: {e}"));
+                }
+            }
+            true
+        }
+        None => false,
+    };
+    if ui
+        .button(if again {
+            "Survey again"
+        } else {
+            "Survey anchors"
+        })
+        .clicked()
+    {
+        actions.push(id);
+    }
+}
 
 /// A source's placement check: its button, its progress, or what it found.
 fn placement_row(
