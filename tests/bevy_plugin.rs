@@ -1713,6 +1713,39 @@ fn a_placement_check_listens_to_a_standing_performer_and_says_what_it_found() {
 }
 
 #[test]
+fn the_tags_find_their_sites_from_a_walk() {
+    let clip = demo(12.0);
+    let mut app = app();
+    let mut cfg = sim(6);
+    cfg.noise = NoiseModel::parse("paper").unwrap();
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_simulated(&clip, &cfg);
+    app.world_mut()
+        .resource_mut::<UwbDevices>()
+        .start_tag_assignment(source, "subject", 10.0)
+        .unwrap();
+    for _ in 0..(12.0 / STEP) as usize {
+        app.update();
+        let d = app.world().resource::<UwbDevices>();
+        if let AssignStatus::Done { result, .. } = d.tag_assignment(source).unwrap() {
+            let a = result.as_ref().unwrap();
+            // The simulator's tags are named after their sites.
+            for s in &a.sites {
+                assert_eq!(s.site, s.tag, "{a:?}");
+            }
+            // The built-in walk swings its hands and feet behind the pelvis, which the sides' decision
+            // reads as doubt: right, but with a low confidence (a raised hand settles it).
+            assert!((0.0..=1.0).contains(&a.confidence), "{a:?}");
+            assert_eq!(a.decisions.len(), 5, "{a:?}");
+            return;
+        }
+    }
+    panic!("the assignment never finished");
+}
+
+#[test]
 fn the_anchors_survey_themselves_from_a_source_that_ranges_them() {
     let mut app = app();
     let source = app

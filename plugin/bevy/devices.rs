@@ -103,6 +103,7 @@ pub struct DeviceSource {
     recorder: Option<TakeRecorder>,
     placement: Option<PlacementRun>,
     survey: Option<SurveyRun>,
+    assignment: Option<AssignRun>,
 }
 
 /// A calibration listening to a source's samples for a while, then solved: the placement check
@@ -179,6 +180,13 @@ type PlacementRun = Calibration<
         crate::calibrate::placement::PlacementError,
     >,
 >;
+type AssignRun = Calibration<
+    (
+        crate::calibrate::assign::TagAssigner,
+        crate::skeleton::SensorLayout,
+    ),
+    Result<crate::calibrate::assign::Assignment, crate::calibrate::assign::AssignError>,
+>;
 type SurveyRun = Calibration<
     crate::calibrate::survey::AnchorSurvey,
     Result<crate::calibrate::survey::SurveyResult, crate::calibrate::survey::SurveyError>,
@@ -211,6 +219,13 @@ pub type PlacementStatus<'a> = CalibrationStatus<
         crate::calibrate::placement::PlacementReport,
         crate::calibrate::placement::PlacementError,
     >,
+>;
+
+/// Where a source's tag assignment stands: its result says which tag sits on which site, each decision
+/// with its confidence, or why it could not decide.
+pub type AssignStatus<'a> = CalibrationStatus<
+    'a,
+    Result<crate::calibrate::assign::Assignment, crate::calibrate::assign::AssignError>,
 >;
 
 /// Where a source's anchor survey stands: its result is the anchors' positions with their residuals, or
@@ -380,6 +395,7 @@ impl UwbDevices {
                 recorder: None,
                 placement: None,
                 survey: None,
+                assignment: None,
             },
         );
         id
@@ -518,6 +534,41 @@ impl UwbDevices {
         let survey = crate::calibrate::survey::AnchorSurvey::new(src.setup.anchor_ids.clone());
         src.survey = Some(Calibration::new("", seconds, survey));
         Ok(())
+    }
+
+    /// Starts deciding which of the source's tags sits on which site of `subject` (a subject of its capture
+    /// setup, whose `layout` is `feet` or `knees`; its device ids may be unknown yet) from the next
+    /// `seconds` of ordinary movement with a few steps forwards ([`crate::calibrate::assign`]). Every tag
+    /// that ranges the setup's anchors takes part. Poll [`UwbDevices::tag_assignment`].
+    pub fn start_tag_assignment(
+        &mut self,
+        source: SourceId,
+        subject: &str,
+        seconds: f64,
+    ) -> Result<(), MocapError> {
+        let src = self
+            .sources
+            .get_mut(&source)
+            .ok_or(MocapError::UnknownSource(source))?;
+        let k = src
+            .setup_subject(subject)
+            .ok_or_else(|| MocapError::UnknownSubject {
+                subject: subject.into(),
+                uri: src.uri.clone(),
+            })?;
+        let assigner = crate::calibrate::assign::TagAssigner::new(
+            src.setup.anchors.clone(),
+            src.setup.anchor_ids.clone(),
+        );
+        let layout = src.setup.subjects[k].layout.clone();
+        src.assignment = Some(Calibration::new(subject, seconds, (assigner, layout)));
+        Ok(())
+    }
+
+    /// The tag assignment of a source, running or done; `None` when none was started.
+    pub fn tag_assignment(&self, source: SourceId) -> Option<AssignStatus<'_>> {
+        let src = self.sources.get(&source)?;
+        Some(src.assignment.as_ref()?.status(src.newest_t))
     }
 
     /// The anchor survey of a source, running or done; `None` when none was started.
@@ -724,6 +775,13 @@ fn read_devices(
                 &batch,
                 |c, s| c.add(s.t, &s.a, &s.b, s.distance_m),
                 |c| c.check(&crate::calibrate::placement::PlacementOptions::default()),
+            );
+        }
+        if let Some(run) = src.assignment.as_mut() {
+            run.feed(
+                &batch,
+                |(c, _), s| c.add(s.t, &s.a, &s.b, s.distance_m),
+                |(c, layout)| c.assign(layout),
             );
         }
         if let Some(run) = src.survey.as_mut() {

@@ -38,7 +38,7 @@
 //! | system | schedule | set | does |
 //! |---|---|---|---|
 //! | `open_startup_sources` | `Startup` | — | opens the sources and spawns the subjects the plugin was configured with |
-//! | `read_devices` | `PreUpdate` | [`MocapSystems::ReadDevices`] | drains every source, routes samples to subjects (and to a running recording, placement check or anchor survey), updates link stats, writes and triggers [`DeviceConnected`] / [`DeviceDisconnected`] / [`DeviceError`] (the same error at most once a second per source) |
+//! | `read_devices` | `PreUpdate` | [`MocapSystems::ReadDevices`] | drains every source, routes samples to subjects (and to a running recording, placement check, tag assignment or anchor survey), updates link stats, writes and triggers [`DeviceConnected`] / [`DeviceDisconnected`] / [`DeviceError`] (the same error at most once a second per source) |
 //! | `collect_poses` | `PreUpdate` | [`MocapSystems::Reconstruct`] | applies the newest finished reconstruction to [`MocapPose`], writes and triggers [`SubjectFound`] |
 //! | `submit_frames` | `PreUpdate` | [`MocapSystems::Reconstruct`] (after `collect_poses`) | forgets despawned subjects, applies changed [`MocapSettings`] to running subjects (assembly restarts, solvers are rebuilt), assembles due frames and hands them to the solver workers without waiting; writes and triggers [`SubjectLost`] |
 //! | `send_streams` | `PreUpdate` | [`MocapSystems::Stream`] | (re)opens each changed [`MocapStream`], sends each new pose (or "tracking lost"), updates [`MocapStreamStatus`] |
@@ -83,9 +83,9 @@ mod ui;
 
 pub use asset::{WipModelAsset, WipModelLoader};
 pub use devices::{
-    CalibrationStatus, DeviceConnected, DeviceDisconnected, DeviceError, DeviceSource,
-    DeviceStatus, LinkStats, MAX_OTHER_LINKS, MocapDevicesPlugin, PlacementStatus, SourceId,
-    SurveyStatus, UwbDevices,
+    AssignStatus, CalibrationStatus, DeviceConnected, DeviceDisconnected, DeviceError,
+    DeviceSource, DeviceStatus, LinkStats, MAX_OTHER_LINKS, MocapDevicesPlugin, PlacementStatus,
+    SourceId, SurveyStatus, UwbDevices,
 };
 pub use error::MocapError;
 pub use gizmos::{MocapGizmos, MocapGizmosPlugin};

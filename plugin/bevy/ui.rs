@@ -3,7 +3,7 @@
 //! latency, confidence, dropped frames, lost or not).
 
 use super::devices::{
-    DeviceSource, DeviceStatus, PlacementStatus, SourceId, SurveyStatus, UwbDevices,
+    AssignStatus, DeviceSource, DeviceStatus, PlacementStatus, SourceId, SurveyStatus, UwbDevices,
 };
 use super::reconstruction::{MocapPose, MocapSubject, MocapSubjectStatus};
 use bevy::prelude::*;
@@ -54,6 +54,7 @@ fn mocap_panels(
     // Placement-check presses: (source, subject); anchor-survey presses.
     let mut check_actions: Vec<(SourceId, String)> = Vec::new();
     let mut survey_actions: Vec<SourceId> = Vec::new();
+    let mut assign_actions: Vec<(SourceId, String)> = Vec::new();
     egui::Window::new("wip_mocap")
         .default_pos([8.0, 8.0])
         .show(ctx, |ui| {
@@ -91,6 +92,7 @@ fn mocap_panels(
                             }
                             placement_row(ui, d, id, src, &mut check_actions);
                             survey_row(ui, d, id, src, &mut survey_actions);
+                            assign_row(ui, d, id, src, &mut assign_actions);
                             ui.label(format!(
                                 "samples {}  malformed {}  dropped {}  reconnects {}  lost {}  foreign {}",
                                 src.counters.samples,
@@ -164,6 +166,11 @@ fn mocap_panels(
             }
         });
     if let Some(d) = devices.as_mut() {
+        for (id, subject) in assign_actions {
+            if let Err(e) = d.start_tag_assignment(id, &subject, ASSIGN_S) {
+                *last_take = Some(format!("could not assign the tags: {e}"));
+            }
+        }
         for id in survey_actions {
             if let Err(e) = d.start_anchor_survey(id, SURVEY_S) {
                 *last_take = Some(format!("could not survey the anchors: {e}"));
@@ -201,6 +208,62 @@ fn mocap_panels(
 const PLACEMENT_CHECK_S: f64 = 5.0;
 /// Seconds of anchor–anchor ranges a survey listens to.
 const SURVEY_S: f64 = 10.0;
+/// Seconds of ordinary movement a tag assignment listens to.
+const ASSIGN_S: f64 = 10.0;
+
+/// A source's tag assignment: its button, its progress, or which tag it put where and how sure it is
+/// (the raised-hand prompt and writing the setup file are `wip-mocap assign`'s).
+fn assign_row(
+    ui: &mut egui::Ui,
+    devices: &UwbDevices,
+    id: SourceId,
+    src: &DeviceSource,
+    actions: &mut Vec<(SourceId, String)>,
+) {
+    let Some(first) = src
+        .setup
+        .subjects
+        .first()
+        .filter(|s| matches!(s.layout.name.as_str(), "feet" | "knees"))
+    else {
+        return;
+    };
+    let again = match devices.tag_assignment(id) {
+        Some(AssignStatus::Running { subject, progress }) => {
+            ui.add(egui::ProgressBar::new(progress as f32).text(format!(
+                "`{subject}`: move naturally, walk a few steps forwards"
+            )));
+            return;
+        }
+        Some(AssignStatus::Done { subject, result }) => {
+            match result {
+                Ok(a) => {
+                    let sites: Vec<String> = a
+                        .sites
+                        .iter()
+                        .map(|s| format!("{} {}", s.site, s.tag))
+                        .collect();
+                    ui.label(format!(
+                        "`{subject}`: {} (confidence {:.2})",
+                        sites.join(", "),
+                        a.confidence
+                    ));
+                }
+                Err(e) => {
+                    ui.label(format!("could not assign `{subject}`'s tags: {e}"));
+                }
+            }
+            true
+        }
+        None => false,
+    };
+    if ui
+        .button(if again { "Assign again" } else { "Assign tags" })
+        .clicked()
+    {
+        actions.push((id, first.name.clone()));
+    }
+}
 
 /// A source's anchor survey: its button, its progress, or where it put the anchors (positions to copy into
 /// the capture setup; `wip-mocap survey` writes them into the file).
