@@ -107,7 +107,9 @@ pub struct DeviceSource {
 }
 
 /// A calibration listening to a source's samples for a while, then solved: the placement check
-/// ([`UwbDevices::start_placement_check`]) or the anchors' survey ([`UwbDevices::start_anchor_survey`]).
+/// ([`UwbDevices::start_placement_check`]), the tag assignment ([`UwbDevices::start_tag_assignment`]) or
+/// the anchors' survey ([`UwbDevices::start_anchor_survey`]). It is solved on the frame whose samples pass
+/// its seconds (in sample time; a source that stops before that leaves it running), once.
 struct Calibration<C, R> {
     /// The subject checked (empty for a survey).
     subject: String,

@@ -242,8 +242,8 @@ impl TrackerSettings {
 
     /// These settings with `KEY=VALUE` overrides separated by commas (the CLI's `--tracker`):
     /// `anchor_sigma`, `site_sigma`, `root_accel`, `site_accel`, `huber`, `nlos_huber`, `gate`,
-    /// `quality_sigma`, `max_range`, `lost_after`, `coast_decay`, `reinit_after`, `adapt_max`, `adapt_tau`,
-    /// `adapt_ref`. An empty text changes nothing.
+    /// `quality_sigma`, `torso_sigma`, `max_range`, `lost_after`, `coast_decay`, `reinit_after`, `adapt_max`,
+    /// `adapt_tau`, `adapt_ref`. An empty text changes nothing.
     pub fn with_overrides(self, text: &str) -> Result<Self, String> {
         let mut s = self;
         for (item, key, v) in super::numeric_overrides(text, "tracker")? {
@@ -274,7 +274,7 @@ impl TrackerSettings {
                 }
                 other => {
                     return Err(format!(
-                        "unknown tracker setting `{other}`: expected anchor_sigma, site_sigma, root_accel, site_accel, huber, nlos_huber, gate, quality_sigma, max_range, lost_after, coast_decay, reinit_after, adapt_max, adapt_tau or adapt_ref"
+                        "unknown tracker setting `{other}`: expected anchor_sigma, site_sigma, root_accel, site_accel, huber, nlos_huber, gate, quality_sigma, torso_sigma, max_range, lost_after, coast_decay, reinit_after, adapt_max, adapt_tau or adapt_ref"
                     ));
                 }
             };
@@ -311,11 +311,15 @@ impl TrackerSettings {
                 self.gate, self.huber, self.nlos_huber
             ));
         }
-        if !(self.quality_sigma_m.is_finite() && self.quality_sigma_m >= 0.0) {
-            return Err(format!(
-                "tracker setting `quality_sigma_m` = {} must be finite and 0 or above",
-                self.quality_sigma_m
-            ));
+        for (name, v) in [
+            ("quality_sigma_m", self.quality_sigma_m),
+            ("torso_sigma_m", self.torso_sigma_m),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!(
+                    "tracker setting `{name}` = {v} must be finite and 0 or above"
+                ));
+            }
         }
         if self.reinit_after_frames == 0 {
             return Err("tracker setting `reinit_after_frames` must be at least 1".into());
@@ -1877,9 +1881,10 @@ mod tests {
         );
         assert!(TrackerMode::parse("smooth").is_err());
         let s = TrackerSettings::default()
-            .with_overrides("gate=8, site_accel=20")
+            .with_overrides("gate=8, site_accel=20, torso_sigma=0, quality_sigma=1")
             .unwrap();
         assert_eq!((s.gate, s.site_accel_m_s2), (8.0, 20.0));
+        assert_eq!((s.torso_sigma_m, s.quality_sigma_m), (0.0, 1.0));
         // Overrides apply to the settings they are given, not to the defaults.
         let f = TrackerSettings::for_fusion()
             .with_overrides("gate=8")
@@ -1893,6 +1898,8 @@ mod tests {
             ("speed=1", "unknown"),
             ("huber", "KEY=VALUE"),
             ("root_accel=nan", "root_accel"),
+            ("torso_sigma=-0.1", "torso_sigma_m"),
+            ("quality_sigma=-1", "quality_sigma_m"),
         ] {
             let err = TrackerSettings::default().with_overrides(bad).unwrap_err();
             assert!(err.contains(says), "{bad}: {err}");
