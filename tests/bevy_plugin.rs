@@ -877,6 +877,24 @@ fn a_driven_rig_reimports_in_bevy_with_one_animation_of_the_right_length() {
     );
 }
 
+/// The project's procedural trot on the camel rig, `seconds` long at 30 fps, and its quadruped layout.
+fn camel_trot(seconds: f64) -> (Clip, SensorLayout) {
+    use wip_mocap::animal::QuadrupedSetup;
+    use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
+    let bytes = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/assets/rigs/camel.glb"
+    ))
+    .unwrap();
+    let rt = wip_mocap::animal::retarget::QuadrupedRetargeter::new(
+        wip_mocap::rig::RigSkeleton::from_gltf(&bytes, "camel.glb").unwrap(),
+    )
+    .unwrap();
+    let clip = procedural_clip(&rt, ProceduralGait::Trot, seconds, 30.0);
+    let layout = QuadrupedSetup::for_clip(&clip, "quadruped").unwrap().layout;
+    (clip, layout)
+}
+
 #[test]
 fn a_quadruped_rig_follows_simulated_sites_with_contacts_and_the_gait_pattern() {
     quadruped_follows_a_trot(false);
@@ -891,20 +909,13 @@ fn a_quadruped_rig_read_from_its_spawned_scene_follows_the_same_trot() {
 fn quadruped_follows_a_trot(from_scene: bool) {
     use bevy::gltf::GltfAssetLabel;
     use bevy::world_serialization::WorldAssetRoot;
-    use wip_mocap::animal::QuadrupedSetup;
     use wip_mocap::animal::gait::GaitPattern;
-    use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
     let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
     let bytes = std::fs::read(format!("{assets}/rigs/camel.glb")).unwrap();
-    let rt = wip_mocap::animal::retarget::QuadrupedRetargeter::new(
-        wip_mocap::rig::RigSkeleton::from_gltf(&bytes, "camel.glb").unwrap(),
-    )
-    .unwrap();
-    let clip = procedural_clip(&rt, ProceduralGait::Trot, 14.0, 30.0);
-    let setup = QuadrupedSetup::for_clip(&clip, "quadruped").unwrap();
+    let (clip, layout) = camel_trot(14.0);
     let mut app = mocap_gltf_app(assets);
     let cfg = SimConfig {
-        layout: setup.layout.clone(),
+        layout,
         anchors: Anchors::square(10.0),
         noise: NoiseModel::Clean,
         seed: 0,
@@ -1354,19 +1365,11 @@ fn a_rig_that_is_not_a_humanoid_says_which_bones_it_lacks() {
 fn a_quadruped_under_noise_is_averaged_towards_its_steady_gait_unless_turned_off() {
     use bevy::gltf::GltfAssetLabel;
     use bevy::world_serialization::WorldAssetRoot;
-    use wip_mocap::animal::QuadrupedSetup;
-    use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
     let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
-    let bytes = std::fs::read(format!("{assets}/rigs/camel.glb")).unwrap();
-    let rt = wip_mocap::animal::retarget::QuadrupedRetargeter::new(
-        wip_mocap::rig::RigSkeleton::from_gltf(&bytes, "camel.glb").unwrap(),
-    )
-    .unwrap();
-    let clip = procedural_clip(&rt, ProceduralGait::Trot, 16.0, 30.0);
-    let setup = QuadrupedSetup::for_clip(&clip, "quadruped").unwrap();
+    let (clip, layout) = camel_trot(16.0);
     let mut app = mocap_gltf_app(assets);
     let cfg = SimConfig {
-        layout: setup.layout.clone(),
+        layout,
         anchors: Anchors::square(10.0),
         noise: NoiseModel::parse("paper").unwrap(),
         seed: 5,
@@ -1405,20 +1408,13 @@ fn a_quadruped_under_noise_is_averaged_towards_its_steady_gait_unless_turned_off
 fn a_quadruped_take_replays_without_a_setup_onto_a_rig_read_from_its_scene() {
     use bevy::gltf::GltfAssetLabel;
     use bevy::world_serialization::WorldAssetRoot;
-    use wip_mocap::animal::QuadrupedSetup;
-    use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
     let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
-    let bytes = std::fs::read(format!("{assets}/rigs/camel.glb")).unwrap();
-    let rt = wip_mocap::animal::retarget::QuadrupedRetargeter::new(
-        wip_mocap::rig::RigSkeleton::from_gltf(&bytes, "camel.glb").unwrap(),
-    )
-    .unwrap();
     // The take: a procedural trot, its sites named after the camel's joints (no layout has them).
-    let mut clip = procedural_clip(&rt, ProceduralGait::Trot, 8.0, 30.0);
+    let (mut clip, layout) = camel_trot(8.0);
     let anchors = Anchors::square(10.0);
     clip.center_at(anchors.centroid().x, anchors.centroid().z);
     let cfg = SimConfig {
-        layout: QuadrupedSetup::for_clip(&clip, "quadruped").unwrap().layout,
+        layout,
         anchors,
         noise: NoiseModel::Clean,
         seed: 0,
@@ -1751,11 +1747,14 @@ fn the_anchors_survey_themselves_from_a_source_that_ranges_them() {
     let source = app
         .world_mut()
         .resource_mut::<UwbDevices>()
-        .add("sim://demo?anchor_ranges=1&speed=max&noise=paper")
+        // Paced at ten times real time (`speed=max` could overflow the source's channel on a slow test
+        // machine); a paced source stamps its samples on the live clock, so 1 s of them holds 10 s of
+        // ranges, what the survey's target is stated for.
+        .add("sim://demo?anchor_ranges=1&speed=10&noise=paper")
         .unwrap();
     app.world_mut()
         .resource_mut::<UwbDevices>()
-        .start_anchor_survey(source, 5.0)
+        .start_anchor_survey(source, 1.0)
         .unwrap();
     let t0 = Instant::now();
     loop {

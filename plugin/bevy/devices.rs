@@ -286,6 +286,15 @@ impl DeviceSource {
         self.newest_t.map_or(0.0, |n| (n - link.last_t).max(0.0))
     }
 
+    /// The index of `subject` in the source's capture setup, or the error naming both.
+    fn subject_index(&self, subject: &str) -> Result<usize, MocapError> {
+        self.setup_subject(subject)
+            .ok_or_else(|| MocapError::UnknownSubject {
+                subject: subject.into(),
+                uri: self.uri.clone(),
+            })
+    }
+
     /// Samples whose device ids the setup does not know, by id (the first
     /// [`crate::device::setup::MAX_UNKNOWN_IDS`] ids; the rest in [`DeviceSource::unknown_other`]).
     pub fn unknown_ids(&self) -> &BTreeMap<String, u64> {
@@ -412,6 +421,13 @@ impl UwbDevices {
         gone
     }
 
+    /// The source with this id, or the error naming it.
+    fn source_mut(&mut self, id: SourceId) -> Result<&mut DeviceSource, MocapError> {
+        self.sources
+            .get_mut(&id)
+            .ok_or(MocapError::UnknownSource(id))
+    }
+
     /// Starts recording the ranges of `subject` (a subject of the source's capture setup) from `source` into
     /// a new recording at `path` (an existing file is never replaced). Its header names the subject's sites
     /// and the setup's anchors, so the take replays (`replay://`) and drives a rig (`wip-mocap drive
@@ -422,22 +438,14 @@ impl UwbDevices {
         subject: &str,
         path: &std::path::Path,
     ) -> Result<(), MocapError> {
-        let src = self
-            .sources
-            .get_mut(&source)
-            .ok_or(MocapError::UnknownSource(source))?;
+        let src = self.source_mut(source)?;
         if let Some(rec) = &src.recorder {
             return Err(MocapError::AlreadyRecording {
                 uri: src.uri.clone(),
                 path: rec.path.clone(),
             });
         }
-        let k = src
-            .setup_subject(subject)
-            .ok_or_else(|| MocapError::UnknownSubject {
-                subject: subject.into(),
-                uri: src.uri.clone(),
-            })?;
+        let k = src.subject_index(subject)?;
         let io = |source| MocapError::Io {
             path: path.to_path_buf(),
             source,
@@ -492,16 +500,8 @@ impl UwbDevices {
         subject: &str,
         seconds: f64,
     ) -> Result<(), MocapError> {
-        let src = self
-            .sources
-            .get_mut(&source)
-            .ok_or(MocapError::UnknownSource(source))?;
-        let k = src
-            .setup_subject(subject)
-            .ok_or_else(|| MocapError::UnknownSubject {
-                subject: subject.into(),
-                uri: src.uri.clone(),
-            })?;
+        let src = self.source_mut(source)?;
+        let k = src.subject_index(subject)?;
         let s = &src.setup.subjects[k];
         let check = crate::calibrate::placement::PlacementCheck::new(
             &s.layout,
@@ -529,10 +529,7 @@ impl UwbDevices {
         source: SourceId,
         seconds: f64,
     ) -> Result<(), MocapError> {
-        let src = self
-            .sources
-            .get_mut(&source)
-            .ok_or(MocapError::UnknownSource(source))?;
+        let src = self.source_mut(source)?;
         let survey = crate::calibrate::survey::AnchorSurvey::new(src.setup.anchor_ids.clone());
         src.survey = Some(Calibration::new("", seconds, survey));
         Ok(())
@@ -548,16 +545,8 @@ impl UwbDevices {
         subject: &str,
         seconds: f64,
     ) -> Result<(), MocapError> {
-        let src = self
-            .sources
-            .get_mut(&source)
-            .ok_or(MocapError::UnknownSource(source))?;
-        let k = src
-            .setup_subject(subject)
-            .ok_or_else(|| MocapError::UnknownSubject {
-                subject: subject.into(),
-                uri: src.uri.clone(),
-            })?;
+        let src = self.source_mut(source)?;
+        let k = src.subject_index(subject)?;
         let assigner = crate::calibrate::assign::TagAssigner::new(
             src.setup.anchors.clone(),
             src.setup.anchor_ids.clone(),

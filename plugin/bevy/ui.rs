@@ -204,6 +204,15 @@ fn mocap_panels(
     Ok(())
 }
 
+/// The source's first subject when it wears a human layout (`feet`, `knees`): what the placement check and
+/// the tag assignment know.
+fn first_human_subject(src: &DeviceSource) -> Option<&crate::device::setup::SetupSubject> {
+    src.setup
+        .subjects
+        .first()
+        .filter(|s| matches!(s.layout.name.as_str(), "feet" | "knees"))
+}
+
 /// Seconds of standing still a placement check listens to.
 const PLACEMENT_CHECK_S: f64 = 5.0;
 /// Seconds of anchor–anchor ranges a survey listens to.
@@ -220,12 +229,7 @@ fn assign_row(
     src: &DeviceSource,
     actions: &mut Vec<(SourceId, String)>,
 ) {
-    let Some(first) = src
-        .setup
-        .subjects
-        .first()
-        .filter(|s| matches!(s.layout.name.as_str(), "feet" | "knees"))
-    else {
+    let Some(first) = first_human_subject(src) else {
         return;
     };
     let again = match devices.tag_assignment(id) {
@@ -330,13 +334,8 @@ fn placement_row(
     src: &DeviceSource,
     actions: &mut Vec<(SourceId, String)>,
 ) {
-    let Some(first) = src
-        .setup
-        .subjects
-        .first()
-        .filter(|s| matches!(s.layout.name.as_str(), "feet" | "knees"))
-    else {
-        return; // the check knows the human layouts only
+    let Some(first) = first_human_subject(src) else {
+        return;
     };
     let again = match devices.placement_check(id) {
         Some(PlacementStatus::Running { subject, progress }) => {

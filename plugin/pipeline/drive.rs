@@ -163,6 +163,29 @@ pub fn solve_recording(
     )
 }
 
+/// A take's poses ([`solve_recording`] at its header's anchors) and its first pose; errors say that the
+/// take has no anchors, or that the solver gave no pose at all. `take` names it.
+fn solve_take(
+    rec: &Recording,
+    remap: &[u16],
+    take: &str,
+    solver: &mut dyn Solver,
+    fps: f64,
+) -> Result<(Vec<Option<Pose>>, Pose), String> {
+    let anchors = rec.anchors.clone().ok_or_else(|| {
+        format!("{take}: the recording has no `# anchors:` header, so its ranges cannot be placed")
+    })?;
+    let name = solver.name();
+    let (poses, _) = solve_recording(rec, remap, &anchors, solver, fps);
+    let first = poses
+        .iter()
+        .flatten()
+        .next()
+        .cloned()
+        .ok_or_else(|| format!("{take}: {name} gave no pose for any frame"))?;
+    Ok((poses, first))
+}
+
 /// Drives a humanoid `rig` (GLB bytes) with a recorded take: [`solve_recording`] through `solver` (a
 /// full-body solver built for the take's layout and anchors, see [`Recording::layout`]), then retargeting as
 /// in [`drive`]. A frame without a pose holds the nearest earlier one (the first pose before it, at the
@@ -184,21 +207,12 @@ pub fn drive_recording(
             solver.name()
         ));
     }
-    let anchors = rec.anchors.clone().ok_or_else(|| {
-        format!("{take}: the recording has no `# anchors:` header, so its ranges cannot be placed")
-    })?;
     let sk = RigSkeleton::from_gltf(rig, rig_name).map_err(|e| e.to_string())?;
     let map = HumanoidMap::for_rig(&sk, map_file, rig_name)?;
     let rt = Retargeter::new(sk.clone(), map);
     let name = solver.name();
-    let (poses, _) = solve_recording(rec, remap, &anchors, solver, fps);
-    let first = poses
-        .iter()
-        .flatten()
-        .next()
-        .ok_or_else(|| format!("{take}: {name} gave no pose for any frame"))?
-        .joints
-        .clone();
+    let (poses, first) = solve_take(rec, remap, take, solver, fps)?;
+    let first = first.joints;
     let missing = poses.iter().filter(|p| p.is_none()).count();
     let mut held = first;
     let joints: Vec<Vec<DVec3>> = poses
@@ -427,19 +441,10 @@ pub fn drive_quadruped_recording(
             rec.sites
         ));
     }
-    let anchors = rec.anchors.clone().ok_or_else(|| {
-        format!("{take}: the recording has no `# anchors:` header, so its ranges cannot be placed")
-    })?;
     let sk = RigSkeleton::from_gltf(rig, rig_name).map_err(|e| e.to_string())?;
     let rt = QuadrupedRetargeter::new(sk).map_err(|e| format!("{rig_name}: {e}"))?;
     let name = solver.name();
-    let (poses, _) = solve_recording(rec, remap, &anchors, solver, fps);
-    let first = poses
-        .iter()
-        .flatten()
-        .next()
-        .ok_or_else(|| format!("{take}: {name} gave no pose for any frame"))?
-        .clone();
+    let (poses, first) = solve_take(rec, remap, take, solver, fps)?;
     // Sites in the take's order (the pose's first joints); a frame without a pose holds the last one.
     let (mut raw, mut valid, mut contacts) = (Vec::new(), Vec::new(), Vec::new());
     let mut held = first;

@@ -1405,30 +1405,17 @@ mod tests {
     fn the_torsos_length_steadies_a_noisy_pelvis_head_range_unless_the_link_is_weak() {
         // The pelvis–head range carries 10 cm of white noise (the walking body's torso does not change
         // length): held near its median, the head follows the other ranges.
-        let head = 1;
         let error = |torso_sigma_m: f64, quality: f32| {
             let settings = TrackerSettings {
                 torso_sigma_m,
                 ..TrackerSettings::default()
             };
-            let mut t =
-                SiteTracker::new(SensorLayout::feet(), Anchors::square(3.0), settings).unwrap();
-            let (mut sum, mut n) = (0.0, 0);
             let mut rng = crate::sim::rng::Rng::new(11);
-            for (f, (frame, truth)) in walking_frames(150).into_iter().enumerate() {
-                let mut frame = frame;
-                let d = frame.get(0, head).unwrap();
-                frame.set(0, head, d + 0.1 * rng.normal());
-                frame.set_quality(0, head, quality);
-                if let Ok(pose) = t.step(0, &frame)
-                    && f >= 60
-                {
-                    let j = SensorLayout::feet().site_joints()[head];
-                    sum += (pose.joints[j] - truth[head]).length();
-                    n += 1;
-                }
-            }
-            sum / n as f64
+            mean_head_error(settings, 150, 60, |frame| {
+                let d = frame.get(0, HEAD).unwrap();
+                frame.set(0, HEAD, d + 0.1 * rng.normal());
+                frame.set_quality(0, HEAD, quality);
+            })
         };
         let (off, on) = (error(0.0, 1.0), error(0.05, 1.0));
         assert!(on < 0.8 * off, "with the torso {on} m, without {off} m");
@@ -1440,36 +1427,49 @@ mod tests {
     fn a_link_the_radios_call_weak_loses_its_pull() {
         // The head's range to one anchor runs 40 cm long (through the body); the radios report that link's
         // quality as 0.4. With quality weighting the head stays nearer its true place.
-        let head = 1;
         let error = |quality_sigma_m: f64| {
             let settings = TrackerSettings {
                 quality_sigma_m,
                 ..TrackerSettings::default()
             };
-            let mut t =
-                SiteTracker::new(SensorLayout::feet(), Anchors::square(3.0), settings).unwrap();
-            let (mut sum, mut n) = (0.0, 0);
-            for (f, (frame, truth)) in walking_frames(90).into_iter().enumerate() {
-                let mut frame = frame;
+            mean_head_error(settings, 90, 30, |frame| {
                 let a = frame.sites; // anchor_o
-                let d = frame.get(head, a).unwrap();
-                frame.set(head, a, d + 0.4);
-                frame.set_quality(head, a, 0.4);
-                if let Ok(pose) = t.step(0, &frame)
-                    && f >= 30
-                {
-                    let j = SensorLayout::feet().site_joints()[head];
-                    sum += (pose.joints[j] - truth[head]).length();
-                    n += 1;
-                }
-            }
-            sum / n as f64
+                let d = frame.get(HEAD, a).unwrap();
+                frame.set(HEAD, a, d + 0.4);
+                frame.set_quality(HEAD, a, 0.4);
+            })
         };
         let (plain, weighted) = (error(0.0), error(2.0));
         assert!(
             weighted < 0.5 * plain,
             "weighted {weighted} m vs plain {plain} m"
         );
+    }
+
+    /// The head's site in the `feet` layout.
+    const HEAD: usize = 1;
+
+    /// The head's mean distance from its true place over `frames` of the walk after the first `from`, each
+    /// frame changed by `edit` before the tracker sees it.
+    fn mean_head_error(
+        settings: TrackerSettings,
+        frames: usize,
+        from: usize,
+        mut edit: impl FnMut(&mut PwdFrame),
+    ) -> f64 {
+        let mut t = SiteTracker::new(SensorLayout::feet(), Anchors::square(3.0), settings).unwrap();
+        let j = SensorLayout::feet().site_joints()[HEAD];
+        let (mut sum, mut n) = (0.0, 0);
+        for (f, (mut frame, truth)) in walking_frames(frames).into_iter().enumerate() {
+            edit(&mut frame);
+            if let Ok(pose) = t.step(0, &frame)
+                && f >= from
+            {
+                sum += (pose.joints[j] - truth[HEAD]).length();
+                n += 1;
+            }
+        }
+        sum / n as f64
     }
 
     #[test]
