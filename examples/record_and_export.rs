@@ -5,17 +5,13 @@
 //! ```
 //!
 //! Headless: `SOURCE` (`sim://demo`) feeds a subject for `SECONDS` (5), recorded to `OUT_DIR/take.csv`
-//! (the temporary directory); WiP-H then solves the take again with fixed-lag smoothing (it is complete:
-//! a pose may wait for the frames after it) onto `RIG.glb` (the humanoid): `take.glb` and `take.bvh`.
+//! (the temporary directory); `TakeExport` then has WiP-H solve the take again with fixed-lag smoothing (it
+//! is complete: a pose may wait for the frames after it) onto `RIG.glb` (the humanoid): `take.glb` and
+//! `take.bvh`.
 
 use bevy::prelude::*;
 use std::path::PathBuf;
-use wip_mocap::pipeline::drive::export_take;
 use wip_mocap::prelude::*;
-use wip_mocap::solve::{
-    smoothing::Smoothing,
-    wip::{WipModel, WipOptions, WipSolver},
-};
 
 /// How long to record, and where.
 #[derive(Resource)]
@@ -79,17 +75,11 @@ fn record_then_export(
 /// The take through WiP-H (fixed-lag) onto the rig, as `take.glb` and `take.bvh` beside it.
 fn export(take: &std::path::Path, plan: &Plan) -> Result<(), String> {
     let rig = std::fs::read(&plan.rig).map_err(|e| format!("{}: {e}", plan.rig.display()))?;
-    let wip_h = |layout: &SensorLayout, anchors: &Anchors| {
-        let mut opts = WipOptions::new(anchors.clone());
-        opts.smoothing = Smoothing::parse("fixed-lag")?;
-        let solver = WipSolver::new(&WipModel::builtin_human(), layout.clone(), opts);
-        Ok(Box::new(solver.map_err(|e| e.to_string())?) as Box<dyn Solver>)
-    };
-    let (glb, bvh) = (plan.out.join("take.glb"), plan.out.join("take.bvh"));
-    let name = &plan.rig.display().to_string();
-    let done = export_take(take, &rig, name, None, wip_h, 30.0, &glb, Some(&bvh))?;
-    let (glb, bvh, frames) = (glb.display(), bvh.display(), done.report.frames);
-    println!("wrote {glb} and {bvh}: {frames} frames");
+    let export = TakeExport::start(take, Some((rig, plan.rig.display().to_string())));
+    let (glb, bvh) = export.outputs();
+    let (glb, bvh) = (glb.display().to_string(), bvh.display().to_string());
+    let done = export.wait().map_err(|e| e.to_string())?;
+    println!("wrote {glb} and {bvh}: {} frames", done.report.frames);
     Ok(())
 }
 

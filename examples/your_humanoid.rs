@@ -1,29 +1,35 @@
 //! Your humanoid character, driven live by your hardware.
 //!
 //! ```text
-//! cargo run --release --example your_humanoid --features egui -- [SOURCE | SETUP.toml] [CHARACTER.glb]
+//! cargo run --release --example your_humanoid --features egui -- [SOURCE | SETUP.toml] [CHARACTER.glb] [SUBJECT]
 //! ```
 //!
 //! `SOURCE` is a source URI (`cdp://…`, `nlink:///dev/ttyUSB0`, `replay://take.csv`; `sim://demo`, the
 //! built-in walk through the simulator, by default) or a capture setup file saying which device id sits
 //! where. `CHARACTER.glb` is any humanoid glTF whose bones the matcher knows (Mixamo, Rigify, Unreal, VRM,
 //! the project's own `assets/rigs/humanoid.glb` by default); if it cannot be mapped, the warning names the
-//! bones it could not find.
+//! bones it could not find. `SUBJECT` is the subject the character follows: `subject` (the one a source URI
+//! implies) by default, or a name from the setup file.
 
 use bevy::prelude::*;
 use bevy::world_serialization::WorldAssetRoot;
 use std::path::PathBuf;
 use wip_mocap::prelude::*;
 
-/// The character's file name, inside the asset folder it was found in.
+/// The character's file name, inside the asset folder it was found in, and the subject it follows.
 #[derive(Resource)]
-struct Character(PathBuf);
+struct Character {
+    file: PathBuf,
+    subject: String,
+}
 
 fn main() -> AppExit {
     let mut args = std::env::args().skip(1);
     let source = args.next().unwrap_or_else(|| "sim://demo".into());
     let default_character = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/rigs/humanoid.glb");
     let character = PathBuf::from(args.next().unwrap_or_else(|| default_character.into()));
+    // A source URI implies one subject named `subject`; a setup file names its own.
+    let subject = args.next().unwrap_or_else(|| "subject".into());
     let (Some(folder), Some(file)) = (character.parent(), character.file_name()) else {
         eprintln!("error: {} is not a file", character.display());
         return AppExit::error();
@@ -40,33 +46,24 @@ fn main() -> AppExit {
     } else {
         WipMocapPlugin::new().with_source(&source)
     };
+    let file = file.into();
     App::new()
         .add_plugins(DefaultPlugins.set(AssetPlugin {
             file_path: folder.to_string_lossy().into_owned(),
             ..default()
         }))
         .add_plugins(mocap)
-        .insert_resource(Character(file.into()))
-        .add_systems(Startup, stage)
-        .add_systems(Update, attach_character)
+        .insert_resource(Character { file, subject })
+        .add_systems(Startup, (stage, spawn_character))
         .run()
 }
 
-/// The first subject the plugin spawns gets the character.
-fn attach_character(
-    mut commands: Commands,
-    subjects: Query<Entity, Added<MocapSubject>>,
-    assets: Res<AssetServer>,
-    character: Res<Character>,
-    mut attached: Local<bool>,
-) {
-    let Some(subject) = subjects.iter().next().filter(|_| !*attached) else {
-        return;
-    };
-    *attached = true;
-    let scene = assets.load(GltfAssetLabel::Scene(0).from_asset(character.0.clone()));
+/// The character follows its subject by name, whenever the plugin has spawned it.
+fn spawn_character(mut commands: Commands, assets: Res<AssetServer>, character: Res<Character>) {
+    let scene = assets.load(GltfAssetLabel::Scene(0).from_asset(character.file.clone()));
     // The rig is read from the spawned scene; MocapRig::problem() says why, if it cannot move.
-    commands.spawn((WorldAssetRoot(scene), MocapRig::for_subject(subject)));
+    let rig = MocapRig::following(character.subject.clone());
+    commands.spawn((WorldAssetRoot(scene), rig));
 }
 
 /// A camera over the default 3 m anchor square, a light and a floor.

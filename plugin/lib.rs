@@ -101,6 +101,8 @@ mod test_support;
 /// With the `bevy` feature it holds the plugin group, its sub-plugins and sets, and every component,
 /// resource and message a game uses; always the core types a pose, a solver and a stream are made of.
 pub mod prelude {
+    #[cfg(all(feature = "bevy", feature = "wip-runtime"))]
+    pub use crate::bevy::TakeExport;
     #[cfg(feature = "bevy")]
     pub use crate::bevy::{
         DeviceConnected, DeviceDisconnected, DeviceError, MocapDevicesPlugin, MocapError,

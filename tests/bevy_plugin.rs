@@ -1328,6 +1328,98 @@ fn a_rig_reads_itself_from_the_spawned_scene_and_says_once_why_it_cannot_move() 
 }
 
 #[test]
+fn a_rig_follows_its_subject_by_name_spawned_before_it_and_again_when_it_is_replaced() {
+    use bevy::gltf::GltfAssetLabel;
+    use bevy::world_serialization::WorldAssetRoot;
+    let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
+    let mut app = mocap_gltf_app(assets);
+    let clip = demo(2.0);
+    let scene = app
+        .world()
+        .resource::<AssetServer>()
+        .load(GltfAssetLabel::Scene(0).from_asset("rigs/humanoid.glb"));
+    // The rigs come first; the subjects do not exist yet, so nothing is said.
+    let root = app
+        .world_mut()
+        .spawn((
+            WorldAssetRoot(scene.clone()),
+            MocapRig::following("performer"),
+        ))
+        .id();
+    let typo = app
+        .world_mut()
+        .spawn((WorldAssetRoot(scene), MocapRig::following("performr")))
+        .id();
+    for _ in 0..3 {
+        app.update();
+    }
+    let rig = |app: &App, e: Entity| app.world().get::<MocapRig>(e).unwrap().clone();
+    assert_eq!(rig(&app, root).problem(), None);
+    assert_eq!(rig(&app, root).subject, Entity::PLACEHOLDER);
+    // A subject (fed by no source here: its pose is scripted) named as a setup file would name it.
+    let pose_at = |k: usize| MocapPose {
+        joints: clip.frame(k).iter().map(|j| j.as_vec3()).collect(),
+        valid: vec![true; 24],
+        ..Default::default()
+    };
+    let subject = |app: &mut App, k: usize| {
+        app.world_mut()
+            .spawn((
+                Name::new("performer"),
+                MocapSubject::new(SourceId(77), "performer"),
+                pose_at(k),
+            ))
+            .id()
+    };
+    let first = subject(&mut app, 9);
+    let left_hand = |app: &mut App| {
+        let mut q = app
+            .world_mut()
+            .query::<(&Name, &GlobalTransform, &ChildOf)>();
+        q.iter(app.world())
+            .filter(|(n, _, _)| n.as_str() == "LeftHand")
+            .map(|(_, g, _)| g.translation())
+            .collect::<Vec<_>>()
+    };
+    let t0 = Instant::now();
+    while !rig(&app, root).is_bound() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the scene never spawned"
+        );
+        app.update();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    app.update();
+    assert_eq!(rig(&app, root).subject, first);
+    assert_eq!(rig(&app, root).problem(), None);
+    let before = left_hand(&mut app);
+    // The misspelt name is said once, naming the subjects there are.
+    let problem = rig(&app, typo).problem().map(str::to_string);
+    let problem = problem.expect("a name no subject has is reported");
+    assert!(
+        problem.contains("`performr`") && problem.contains("performer"),
+        "{problem}"
+    );
+    // The subject is replaced (a source re-opened): the rig follows the new one, which is elsewhere.
+    app.world_mut().despawn(first);
+    let second = subject(&mut app, 45);
+    app.update();
+    app.update();
+    assert_eq!(rig(&app, root).subject, second);
+    let after = left_hand(&mut app);
+    let moved = before
+        .iter()
+        .zip(&after)
+        .map(|(a, b)| (*a - *b).length())
+        .fold(0.0f32, f32::max);
+    assert!(
+        moved > 0.05,
+        "the hands did not follow the new subject ({moved} m)"
+    );
+}
+
+#[test]
 fn a_rig_that_is_not_a_humanoid_says_which_bones_it_lacks() {
     use bevy::gltf::GltfAssetLabel;
     use bevy::world_serialization::WorldAssetRoot;
@@ -1533,6 +1625,49 @@ fn a_live_take_is_recorded_from_the_app_and_replays_without_a_setup() {
         Err(MocapError::NeedsSetup { .. })
     ));
     assert!(matches!(d.add("nonsense://x"), Err(MocapError::Source(_))));
+    drop(d);
+    exported_onto_the_humanoid(&path, &raw);
+}
+
+/// The take exported off the frame loop (WiP-H, fixed-lag) as an animated glTF and BVH beside it; a take
+/// without anchors is refused, naming its file.
+#[cfg(feature = "wip-runtime")]
+fn exported_onto_the_humanoid(take: &std::path::Path, raw: &std::path::Path) {
+    let mut export = TakeExport::start(take, None);
+    let t0 = Instant::now();
+    let done = loop {
+        if let Some(done) = export.poll() {
+            break done.unwrap();
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "the export never finished"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(export.poll().is_none(), "the outcome is given once");
+    let (glb, bvh) = export.outputs();
+    assert_eq!(glb, take.with_extension("glb"));
+    // 2 s recorded: ~60 frames at 30 Hz, each with a pose after the start-up.
+    assert!(done.report.frames >= 50, "{:?}", done.report);
+    assert!(done.report.frames_without_pose < 10, "{:?}", done.report);
+    let doc = gltf::Gltf::from_slice(&std::fs::read(glb).unwrap()).unwrap();
+    assert_eq!(doc.animations().count(), 1);
+    let text = std::fs::read_to_string(bvh).unwrap();
+    let frames: usize = text
+        .lines()
+        .find_map(|l| l.strip_prefix("Frames:"))
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap();
+    assert_eq!(frames, done.report.frames);
+    let e = TakeExport::start(raw, None).wait().unwrap_err();
+    assert!(matches!(e, MocapError::Export(_)), "{e:?}");
+    assert!(e.to_string().contains("raw.csv"), "{e}");
+}
+
+#[cfg(not(feature = "wip-runtime"))]
+fn exported_onto_the_humanoid(_: &std::path::Path, _: &std::path::Path) {
+    eprintln!("skipped: exporting a take needs the wip-runtime feature (WiP-H)");
 }
 
 #[test]

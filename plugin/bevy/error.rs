@@ -62,6 +62,10 @@ pub enum MocapError {
     /// A bone map that does not fit the rig (a bone it names is not there).
     #[error("{0}")]
     Map(String),
+    /// A recorded take that could not be exported (unreadable, no anchors in its header, a rig that cannot
+    /// be driven, an output that cannot be written); the text names the file.
+    #[error("{0}")]
+    Export(String),
     /// A placement check that cannot be made (a layout it does not know, a tag count that does not fit).
     #[error(transparent)]
     Placement(#[from] crate::calibrate::placement::PlacementError),

@@ -31,7 +31,7 @@
 //! | [`MocapQuadrupedPlugin`] | [`MocapQuadruped`]: a spawned quadruped glTF rig follows its subject's sites (contacts, foot locking, gait phase in [`MocapGait`], quadruped IK) |
 //! | [`MocapStreamPlugin`] | [`MocapStream`]: a subject's poses sent out as VMC and VRChat OSC trackers over UDP, [`MocapStreamStatus`] |
 //! | [`MocapGizmosPlugin`] | debug gizmos: bones, sites, anchors, links coloured by quality and age |
-//! | `MocapUiPlugin` (feature `egui`) | egui panels: devices (status, per-link rate, age, quality, buttons that record a take, check the tags' placement and survey the anchors) and subjects (solver, latency, dropped frames) |
+//! | `MocapUiPlugin` (feature `egui`) | egui panels: devices (status, per-link rate, age, quality, buttons that record a take and export it to glTF and BVH, check the tags' placement, assign the tags and survey the anchors) and subjects (solver, latency, dropped frames) |
 //!
 //! # Systems, schedules and sets
 //!
@@ -43,7 +43,9 @@
 //! | `submit_frames` | `PreUpdate` | [`MocapSystems::Reconstruct`] (after `collect_poses`) | forgets despawned subjects, applies changed [`MocapSettings`] to running subjects (assembly restarts, solvers are rebuilt), assembles due frames and hands them to the solver workers without waiting; writes and triggers [`SubjectLost`] |
 //! | `send_streams` | `PreUpdate` | [`MocapSystems::Stream`] | (re)opens each changed [`MocapStream`], sends each new pose (or "tracking lost"), updates [`MocapStreamStatus`] |
 //! | `drive_joints` | `PostUpdate` | [`MocapSystems::SolveIk`] | writes the `Transform` of every [`MocapJoint`] |
+//! | `follow_named_subjects::<MocapRig>` | `PostUpdate` | [`MocapSystems::SolveIk`] (before `drive_rigs`) | points each [`MocapRig::following`] a name at the subject of that name, again when it is replaced |
 //! | `drive_rigs` | `PostUpdate` | [`MocapSystems::SolveIk`] (after `AnimationSystems`) | binds each [`MocapRig`]'s joints by `Name`, pauses its `AnimationPlayer`s, writes its joints' `Transform`s |
+//! | `follow_named_subjects::<MocapQuadruped>` | `PostUpdate` | [`MocapSystems::Gait`] (before `bind_quadrupeds`) | the same for each [`MocapQuadruped::following`] a name |
 //! | `bind_quadrupeds` | `PostUpdate` | [`MocapSystems::Gait`] (before `quadruped_gait`) | reads each [`MocapQuadruped`] made by `for_subject` from its spawned scene, once |
 //! | `quadruped_gait` | `PostUpdate` | [`MocapSystems::Gait`] | foot contacts, gait averaging, locking, strikes, phase and pattern of each [`MocapQuadruped`] into its [`MocapGait`] |
 //! | `drive_quadrupeds` | `PostUpdate` | [`MocapSystems::SolveIk`] | binds each [`MocapQuadruped`]'s joints, writes them from quadruped IK |
@@ -72,6 +74,9 @@
 mod asset;
 mod devices;
 mod error;
+#[cfg(feature = "wip-runtime")]
+mod export;
+mod follow;
 mod gizmos;
 mod joints;
 mod quadruped;
@@ -88,6 +93,8 @@ pub use devices::{
     SourceId, SurveyStatus, UwbDevices,
 };
 pub use error::MocapError;
+#[cfg(feature = "wip-runtime")]
+pub use export::{RigBytes, TakeExport};
 pub use gizmos::{MocapGizmos, MocapGizmosPlugin};
 pub use joints::{MocapJoint, MocapJointsPlugin, spawn_joint_proxies};
 pub use quadruped::{MocapGait, MocapQuadruped, MocapQuadrupedPlugin};

@@ -12,6 +12,7 @@
 //! spawned scene (no file bytes); a rig whose legs, spine or head cannot be found is warned about once.
 
 use super::MocapSystems;
+use super::follow::{FollowsSubject, follow_named_subjects};
 use super::reconstruction::MocapPose;
 use super::rig::{bind_joints, skeleton_from_scene, write_joints};
 use crate::animal::contact::{ContactDetector, ContactParams, FootLock};
@@ -51,6 +52,10 @@ pub struct MocapQuadruped {
     state: Option<Box<GaitState>>,
     /// Why the rig does not move, once said.
     warned: Option<String>,
+    /// The subject's name, for a rig made by [`MocapQuadruped::following`].
+    subject_name: Option<String>,
+    /// Why no subject of that name is followed, once said.
+    follow_problem: Option<String>,
 }
 
 /// Per-subject pipeline state.
@@ -79,6 +84,18 @@ impl MocapQuadruped {
             joints: None,
             state: None,
             warned: None,
+            subject_name: None,
+            follow_problem: None,
+        }
+    }
+
+    /// A rig read from the scene spawned below this entity, following the subject named `name` (a capture
+    /// setup's subject name, `subject` for a source URI's one subject, or the subject entity's `Name`),
+    /// whenever it exists; see [`MocapRig::following`](super::MocapRig::following).
+    pub fn following(name: impl Into<String>) -> Self {
+        Self {
+            subject_name: Some(name.into()),
+            ..Self::for_subject(Entity::PLACEHOLDER)
         }
     }
 
@@ -104,9 +121,29 @@ impl MocapQuadruped {
         self.retargeter.as_deref()
     }
 
-    /// Why the rig does not move (its scene has no quadruped the parts detector recognises), if so.
+    /// Why the rig does not move (no subject has the name it follows, or its scene has no quadruped the
+    /// parts detector recognises), if so.
     pub fn problem(&self) -> Option<&str> {
-        self.warned.as_deref()
+        self.follow_problem.as_deref().or(self.warned.as_deref())
+    }
+}
+
+impl FollowsSubject for MocapQuadruped {
+    fn subject_name(&self) -> Option<&str> {
+        self.subject_name.as_deref()
+    }
+    fn subject(&self) -> Entity {
+        self.subject
+    }
+    fn set_followed(&mut self, subject: Entity, problem: Option<String>) {
+        if subject != self.subject {
+            self.state = None; // another subject's contacts and gait are not this one's
+        }
+        self.subject = subject;
+        self.follow_problem = problem;
+    }
+    fn follow_problem(&self) -> Option<&str> {
+        self.follow_problem.as_deref()
     }
 }
 
@@ -150,7 +187,7 @@ impl Default for MocapGait {
     }
 }
 
-/// Adds `bind_quadrupeds` and then `quadruped_gait` (in [`MocapSystems::Gait`]) and `drive_quadrupeds` (in
+/// Adds `follow_named_subjects::<MocapQuadruped>`, `bind_quadrupeds` and then `quadruped_gait` (in [`MocapSystems::Gait`]) and `drive_quadrupeds` (in
 /// [`MocapSystems::SolveIk`]).
 pub struct MocapQuadrupedPlugin;
 
@@ -161,7 +198,11 @@ impl Plugin for MocapQuadrupedPlugin {
             .register_type::<MocapQuadruped>()
             .add_systems(
                 PostUpdate,
-                (bind_quadrupeds, quadruped_gait)
+                (
+                    follow_named_subjects::<MocapQuadruped>,
+                    bind_quadrupeds,
+                    quadruped_gait,
+                )
                     .chain()
                     .in_set(MocapSystems::Gait),
             )

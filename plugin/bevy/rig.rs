@@ -9,6 +9,7 @@
 //! before transform propagation, so `GlobalTransform`s are current in the same frame.
 
 use super::MocapSystems;
+use super::follow::{FollowsSubject, follow_named_subjects};
 use super::reconstruction::MocapPose;
 use crate::rig::RigSkeleton;
 use crate::rig::retarget::{HumanoidMap, Retargeter};
@@ -38,6 +39,10 @@ pub struct MocapRig {
     /// A bone map for names the matcher does not know (a rig read from its scene).
     #[reflect(ignore)]
     map: Option<Arc<crate::motion::MapFile>>,
+    /// The subject's name, for a rig made by [`MocapRig::following`].
+    subject_name: Option<String>,
+    /// Why no subject of that name is followed, once said.
+    follow_problem: Option<String>,
 }
 
 impl MocapRig {
@@ -50,6 +55,20 @@ impl MocapRig {
             scale: None,
             warned: None,
             map: None,
+            subject_name: None,
+            follow_problem: None,
+        }
+    }
+
+    /// A rig read from the scene spawned below this entity, following the subject named `name`: a capture
+    /// setup's subject name (`subject` for the one subject a source URI implies) or the subject entity's
+    /// `Name`. The rig may be spawned before its subject exists (at `Startup`, say), and follows a new subject
+    /// of the same name when the old one is despawned; while none has the name, [`MocapRig::problem`] says so
+    /// and names the subjects there are.
+    pub fn following(name: impl Into<String>) -> Self {
+        Self {
+            subject_name: Some(name.into()),
+            ..Self::for_subject(Entity::PLACEHOLDER)
         }
     }
 
@@ -108,9 +127,10 @@ impl MocapRig {
         self.joints.is_some()
     }
 
-    /// Why the rig does not move (it could not be mapped, or the subject's poses lack joints), if so.
+    /// Why the rig does not move (no subject has the name it follows, it could not be mapped, or the
+    /// subject's poses lack joints), if so.
     pub fn problem(&self) -> Option<&str> {
-        self.warned.as_deref()
+        self.follow_problem.as_deref().or(self.warned.as_deref())
     }
 
     fn warn_once(&mut self, root: Entity, why: String) {
@@ -118,6 +138,22 @@ impl MocapRig {
             warn!("wip_mocap: the rig of {root} does not move: {why}");
             self.warned = Some(why);
         }
+    }
+}
+
+impl FollowsSubject for MocapRig {
+    fn subject_name(&self) -> Option<&str> {
+        self.subject_name.as_deref()
+    }
+    fn subject(&self) -> Entity {
+        self.subject
+    }
+    fn set_followed(&mut self, subject: Entity, problem: Option<String>) {
+        self.subject = subject;
+        self.follow_problem = problem;
+    }
+    fn follow_problem(&self) -> Option<&str> {
+        self.follow_problem.as_deref()
     }
 }
 
@@ -185,7 +221,7 @@ pub(crate) fn skeleton_from_scene(
     ))
 }
 
-/// Adds `drive_rigs`.
+/// Adds `follow_named_subjects::<MocapRig>` and then `drive_rigs`.
 pub struct MocapRigPlugin;
 
 impl Plugin for MocapRigPlugin {
@@ -196,7 +232,12 @@ impl Plugin for MocapRigPlugin {
             MocapSystems::SolveIk.after(bevy::app::AnimationSystems),
         )
         .register_type::<MocapRig>()
-        .add_systems(PostUpdate, drive_rigs.in_set(MocapSystems::SolveIk));
+        .add_systems(
+            PostUpdate,
+            (follow_named_subjects::<MocapRig>, drive_rigs)
+                .chain()
+                .in_set(MocapSystems::SolveIk),
+        );
     }
 }
 
@@ -256,6 +297,9 @@ fn drive_rigs(
                 continue;
             };
             rig.joints = Some(found);
+        }
+        if rig.subject == Entity::PLACEHOLDER {
+            continue; // following a name no subject has (yet)
         }
         let Ok(pose) = poses.get(rig.subject) else {
             let subject = rig.subject;

@@ -1,6 +1,7 @@
 //! egui panels (feature `egui`): the devices (URI, status, per-link rate, age and quality, and a button
-//! that records a take of the source's first subject into the working directory) and the subjects (solver,
-//! latency, confidence, dropped frames, lost or not).
+//! that records a take of the source's first subject into the working directory, then one that exports the
+//! take to an animated glTF and BVH) and the subjects (solver, latency, confidence, dropped frames, lost or
+//! not).
 
 use super::devices::{
     AssignStatus, DeviceSource, DeviceStatus, PlacementStatus, SourceId, SurveyStatus, UwbDevices,
@@ -41,6 +42,7 @@ fn mocap_panels(
     mut contexts: EguiContexts,
     mut devices: Option<ResMut<UwbDevices>>,
     mut last_take: Local<Option<String>>,
+    mut exports: Local<TakeExports>,
     subjects: Query<(
         Option<&Name>,
         &MocapSubject,
@@ -134,6 +136,7 @@ fn mocap_panels(
             if let Some(note) = last_take.as_ref() {
                 ui.label(note);
             }
+            exports.row(ui);
             ui.separator();
             ui.heading("Subjects");
             for (name, subject, pose, status) in &subjects {
@@ -194,7 +197,11 @@ fn mocap_panels(
                     }
                 }
                 None => match d.stop_recording(id) {
-                    Some(Ok((path, n))) => format!("wrote {n} samples to {}", path.display()),
+                    Some(Ok((path, n))) => {
+                        let note = format!("wrote {n} samples to {}", path.display());
+                        exports.recorded(path);
+                        note
+                    }
                     Some(Err(e)) => format!("the take stopped with an error: {e}"),
                     None => "nothing was recording".into(),
                 },
@@ -202,6 +209,57 @@ fn mocap_panels(
         }
     }
     Ok(())
+}
+
+/// The newest take recorded from the panel, and its export to an animation (feature `wip-runtime`: WiP-H
+/// solves it; [`super::TakeExport`]).
+#[derive(Default)]
+struct TakeExports {
+    take: Option<std::path::PathBuf>,
+    #[cfg(feature = "wip-runtime")]
+    running: Option<super::TakeExport>,
+    note: Option<String>,
+}
+
+impl TakeExports {
+    fn recorded(&mut self, take: std::path::PathBuf) {
+        self.take = Some(take);
+        self.note = None;
+    }
+
+    /// An "Export" button for the newest take, its progress and its outcome.
+    fn row(&mut self, ui: &mut egui::Ui) {
+        #[cfg(feature = "wip-runtime")]
+        {
+            if let Some(done) = self.running.as_mut().and_then(super::TakeExport::poll) {
+                let (glb, bvh) = self.running.take().map_or_else(Default::default, |e| {
+                    let (g, b) = e.outputs();
+                    (g.display().to_string(), b.display().to_string())
+                });
+                self.note = Some(match done {
+                    Ok(t) => format!("wrote {glb} and {bvh} ({} frames)", t.report.frames),
+                    Err(e) => format!("could not export: {e}"),
+                });
+            }
+            if let Some(running) = &self.running {
+                ui.label(format!("exporting to {} …", running.outputs().0.display()));
+            } else if let Some(take) = &self.take
+                && ui
+                    .button("Export take (glTF + BVH)")
+                    .on_hover_text("WiP-H solves the take again onto the project's humanoid")
+                    .clicked()
+            {
+                self.running = Some(super::TakeExport::start(take, None));
+            }
+        }
+        #[cfg(not(feature = "wip-runtime"))]
+        if self.take.is_some() {
+            ui.label("(exporting a take needs the `wip-runtime` feature)");
+        }
+        if let Some(note) = &self.note {
+            ui.label(note);
+        }
+    }
 }
 
 /// The source's first subject when it wears a human layout (`feet`, `knees`): what the placement check and
