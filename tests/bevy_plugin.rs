@@ -1625,7 +1625,6 @@ fn a_live_take_is_recorded_from_the_app_and_replays_without_a_setup() {
         Err(MocapError::NeedsSetup { .. })
     ));
     assert!(matches!(d.add("nonsense://x"), Err(MocapError::Source(_))));
-    drop(d);
     exported_onto_the_humanoid(&path, &raw);
 }
 
@@ -1877,6 +1876,148 @@ fn the_tags_find_their_sites_from_a_walk() {
 }
 
 #[test]
+fn a_raised_right_hand_settles_the_sides_and_the_assignment_is_used_and_saved() {
+    use wip_mocap::skeleton::smpl;
+    // 12 s of the walk, then 4 s standing still with the right hand held 60 cm up.
+    let mut clip = demo(12.0);
+    let n = clip.skeleton.len();
+    let mut pose = clip.frame(clip.frame_count() - 1).to_vec();
+    pose[smpl::R_WRIST].y += 0.6;
+    for _ in 0..(4.0 * clip.fps) as usize {
+        clip.joints.extend_from_slice(&pose);
+    }
+    assert_eq!(clip.joints.len() % n, 0);
+    let mut app = app();
+    let mut cfg = sim(6);
+    cfg.noise = NoiseModel::parse("paper").unwrap();
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_simulated(&clip, &cfg);
+    let subject = app
+        .world_mut()
+        .spawn(MocapSubject::new(source, "subject").with_solver(SubjectSolver::Mds))
+        .id();
+    let mut d = app.world_mut().resource_mut::<UwbDevices>();
+    // Nothing to settle, use or save before an assignment has finished.
+    assert!(matches!(
+        d.start_raised_hand(source, 3.0),
+        Err(MocapError::NoResult { .. })
+    ));
+    assert!(matches!(
+        d.use_tag_assignment(source),
+        Err(MocapError::NoResult { .. })
+    ));
+    d.start_tag_assignment(source, "subject", 10.0).unwrap();
+    let step = |app: &mut App| {
+        app.update();
+    };
+    let mut frames = 0;
+    while !matches!(
+        app.world().resource::<UwbDevices>().tag_assignment(source),
+        Some(AssignStatus::Done { .. })
+    ) {
+        step(&mut app);
+        frames += 1;
+        assert!(
+            frames < (13.0 / STEP) as usize,
+            "the assignment never finished"
+        );
+    }
+    // Past the walk, into the standing: the prompt listens while the hand is up.
+    while (frames as f64) * STEP < 12.3 {
+        step(&mut app);
+        frames += 1;
+    }
+    app.world_mut()
+        .resource_mut::<UwbDevices>()
+        .start_raised_hand(source, 3.0)
+        .unwrap();
+    let settled = loop {
+        step(&mut app);
+        frames += 1;
+        assert!(frames < (16.0 / STEP) as usize, "the prompt never finished");
+        let d = app.world().resource::<UwbDevices>();
+        if let Some(AssignStatus::Done { result, .. }) = d.raised_hand(source) {
+            break result.clone().unwrap();
+        }
+    };
+    // The simulator's tags are named after their sites; the sides now rest on the raised hand.
+    for s in &settled.sites {
+        assert_eq!(s.site, s.tag, "{settled:?}");
+    }
+    let sides = settled
+        .decisions
+        .iter()
+        .find(|d| d.what.contains("raised right hand"))
+        .expect("the sides are settled by the prompt");
+    assert!(sides.confidence > 0.9, "{sides:?}");
+    let d = app.world().resource::<UwbDevices>();
+    match d.tag_assignment(source) {
+        Some(AssignStatus::Done { result, .. }) => assert_eq!(result.as_ref().unwrap(), &settled),
+        other => panic!("{other:?}"),
+    }
+    // Saving needs a file: the source's own, or one named.
+    assert!(matches!(
+        d.save_tag_assignment(source, None),
+        Err(MocapError::NoSetupFile { .. })
+    ));
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("studio.toml");
+    let setup = &d.get(source).unwrap().setup;
+    let mut text = String::from("# the studio\n[anchors]\n");
+    for (name, (id, p)) in ["anchor_o", "anchor_x", "anchor_z"]
+        .iter()
+        .zip(setup.anchor_ids.iter().zip(&setup.anchors.positions))
+    {
+        text += &format!(
+            "{name} = {{ id = \"{id}\", position = [{}, {}, {}] }}\n",
+            p.x, p.y, p.z
+        );
+    }
+    text += "\n[[subject]]\nname = \"subject\"\nlayout = \"feet\"\n";
+    std::fs::write(&file, text).unwrap();
+    let mut d = app.world_mut().resource_mut::<UwbDevices>();
+    d.set_setup_file(source, &file).unwrap();
+    assert_eq!(d.save_tag_assignment(source, None).unwrap(), file);
+    let written = std::fs::read_to_string(&file).unwrap();
+    assert!(written.starts_with("# the studio"), "{written}");
+    let parsed = wip_mocap::device::setup::CaptureSetup::parse(
+        &written,
+        "studio.toml",
+        &wip_mocap::skeleton::LayoutRegistry::default(),
+    )
+    .unwrap();
+    assert_eq!(parsed.subjects[0].site_ids, setup_site_ids(&settled));
+    // Used in the app: the subject is set up again and goes on.
+    d.use_tag_assignment(source).unwrap();
+    let before = app.world().get::<MocapPose>(subject).unwrap().updates;
+    for _ in 0..20 {
+        step(&mut app);
+    }
+    let after = app.world().get::<MocapPose>(subject).unwrap().updates;
+    assert!(
+        after > before,
+        "no poses after the setup changed ({before} → {after})"
+    );
+    assert!(matches!(
+        app.world_mut()
+            .resource_mut::<UwbDevices>()
+            .save_anchor_survey(source, None),
+        Err(MocapError::NoResult { .. })
+    ));
+}
+
+/// The assignment's tags in the `feet` layout's site order.
+fn setup_site_ids(a: &wip_mocap::calibrate::assign::Assignment) -> Vec<String> {
+    SensorLayout::feet()
+        .site_names()
+        .iter()
+        .map(|s| a.tag_of(s).unwrap().to_string())
+        .collect()
+}
+
+#[test]
 fn the_anchors_survey_themselves_from_a_source_that_ranges_them() {
     let mut app = app();
     let source = app
@@ -1903,6 +2044,11 @@ fn the_anchors_survey_themselves_from_a_source_that_ranges_them() {
             for (a, t) in r.anchors.iter().zip(truth) {
                 assert!((a.position - *t).length() < 0.05, "{a:?} vs {t}");
             }
+            let surveyed: Vec<_> = r.anchors.iter().map(|a| a.position).collect();
+            let mut d = app.world_mut().resource_mut::<UwbDevices>();
+            // Used from now on: the setup's anchors are the surveyed ones.
+            d.use_anchor_survey(source).unwrap();
+            assert_eq!(d.get(source).unwrap().setup.anchors.positions, surveyed);
             break;
         }
         assert!(

@@ -98,12 +98,20 @@ pub struct DeviceSource {
     pub last_heard_app_s: Option<f64>,
     /// Transport counters (packets, malformed, dropped on overflow, reconnects).
     pub counters: CounterSnapshot,
+    /// The capture setup file the source was opened from ([`super::WipMocapPlugin::from_setup_file`], or
+    /// [`UwbDevices::set_setup_file`]): where [`UwbDevices::save_tag_assignment`] and
+    /// [`UwbDevices::save_anchor_survey`] write by default.
+    pub setup_file: Option<std::path::PathBuf>,
+    /// Bumped whenever the setup changes while the source runs ([`UwbDevices::use_tag_assignment`],
+    /// [`UwbDevices::use_anchor_survey`]): its subjects start afresh with it.
+    pub(crate) setup_revision: u64,
     feed: Feed,
     router: Router,
     recorder: Option<TakeRecorder>,
     placement: Option<PlacementRun>,
     survey: Option<SurveyRun>,
     assignment: Option<AssignRun>,
+    raised_hand: Option<RaisedHandRun>,
 }
 
 /// A calibration listening to a source's samples for a while, then solved: the placement check
@@ -189,6 +197,14 @@ type AssignRun = Calibration<
     ),
     Result<crate::calibrate::assign::Assignment, crate::calibrate::assign::AssignError>,
 >;
+/// The raised-hand prompt: the ranges while the right hand is held up, and the assignment it settles.
+type RaisedHandRun = Calibration<
+    (
+        crate::calibrate::assign::TagAssigner,
+        crate::calibrate::assign::Assignment,
+    ),
+    Result<crate::calibrate::assign::Assignment, crate::calibrate::assign::AssignError>,
+>;
 type SurveyRun = Calibration<
     crate::calibrate::survey::AnchorSurvey,
     Result<crate::calibrate::survey::SurveyResult, crate::calibrate::survey::SurveyError>,
@@ -229,6 +245,48 @@ pub type AssignStatus<'a> = CalibrationStatus<
     'a,
     Result<crate::calibrate::assign::Assignment, crate::calibrate::assign::AssignError>,
 >;
+
+/// A source's finished, successful tag assignment: its subject and result.
+fn finished_assignment(
+    src: &DeviceSource,
+) -> Result<(String, crate::calibrate::assign::Assignment), MocapError> {
+    match src.assignment.as_ref() {
+        Some(Calibration {
+            subject,
+            result: Some(Ok(a)),
+            ..
+        }) => Ok((subject.clone(), a.clone())),
+        _ => Err(MocapError::NoResult {
+            what: "tag assignment",
+            uri: src.uri.clone(),
+        }),
+    }
+}
+
+/// A source's finished, successful anchor survey.
+fn finished_survey(
+    src: &DeviceSource,
+) -> Result<crate::calibrate::survey::SurveyResult, MocapError> {
+    match src.survey.as_ref().and_then(|r| r.result.as_ref()) {
+        Some(Ok(r)) => Ok(r.clone()),
+        _ => Err(MocapError::NoResult {
+            what: "anchor survey",
+            uri: src.uri.clone(),
+        }),
+    }
+}
+
+/// The setup file to save into: the one given, else the source's own.
+fn setup_file_of(
+    src: &DeviceSource,
+    path: Option<&std::path::Path>,
+) -> Result<std::path::PathBuf, MocapError> {
+    path.map(std::path::Path::to_path_buf)
+        .or_else(|| src.setup_file.clone())
+        .ok_or_else(|| MocapError::NoSetupFile {
+            uri: src.uri.clone(),
+        })
+}
 
 /// Where a source's anchor survey stands: its result is the anchors' positions with their residuals, or
 /// why they could not be solved.
@@ -401,12 +459,15 @@ impl UwbDevices {
                 newest_t: None,
                 last_heard_app_s: None,
                 counters: CounterSnapshot::default(),
+                setup_file: None,
+                setup_revision: 0,
                 feed,
                 router,
                 recorder: None,
                 placement: None,
                 survey: None,
                 assignment: None,
+                raised_hand: None,
             },
         );
         id
@@ -422,6 +483,11 @@ impl UwbDevices {
     }
 
     /// The source with this id, or the error naming it.
+    fn source(&self, id: SourceId) -> Result<&DeviceSource, MocapError> {
+        self.sources.get(&id).ok_or(MocapError::UnknownSource(id))
+    }
+
+    /// The same, to change.
     fn source_mut(&mut self, id: SourceId) -> Result<&mut DeviceSource, MocapError> {
         self.sources
             .get_mut(&id)
@@ -553,6 +619,121 @@ impl UwbDevices {
         );
         let layout = src.setup.subjects[k].layout.clone();
         src.assignment = Some(Calibration::new(subject, seconds, (assigner, layout)));
+        Ok(())
+    }
+
+    /// After a tag assignment that could not tell left from right (the performer never walked:
+    /// [`crate::calibrate::assign::Assignment::sides_in_doubt`]), listens for `seconds`
+    /// ([`crate::calibrate::assign::RAISED_HAND_S`] is enough) while the performer holds the right hand above
+    /// the head, and settles the sides by the higher wrist: the assignment's result is replaced by the
+    /// settled one. Poll [`UwbDevices::raised_hand`]; an error when no assignment has finished.
+    pub fn start_raised_hand(&mut self, source: SourceId, seconds: f64) -> Result<(), MocapError> {
+        let src = self.source_mut(source)?;
+        let uri = src.uri.clone();
+        let (subject, assignment) = match src.assignment.as_ref() {
+            Some(Calibration {
+                subject,
+                result: Some(Ok(a)),
+                ..
+            }) => (subject.clone(), a.clone()),
+            _ => {
+                return Err(MocapError::NoResult {
+                    what: "tag assignment",
+                    uri,
+                });
+            }
+        };
+        let raised = crate::calibrate::assign::TagAssigner::new(
+            src.setup.anchors.clone(),
+            src.setup.anchor_ids.clone(),
+        );
+        src.raised_hand = Some(Calibration::new(&subject, seconds, (raised, assignment)));
+        Ok(())
+    }
+
+    /// The raised-hand prompt of a source, running or done (its result: the settled assignment, or why no
+    /// hand was seen raised); `None` when none was started.
+    pub fn raised_hand(&self, source: SourceId) -> Option<AssignStatus<'_>> {
+        let src = self.sources.get(&source)?;
+        Some(src.raised_hand.as_ref()?.status(src.newest_t))
+    }
+
+    /// Uses the source's finished tag assignment from now on: the subject's device ids become the
+    /// assigned ones, and the source's subjects start afresh with them (a swapped pair corrected while the
+    /// app runs). Nothing is written to a file ([`UwbDevices::save_tag_assignment`] does that).
+    pub fn use_tag_assignment(&mut self, source: SourceId) -> Result<(), MocapError> {
+        let src = self.source_mut(source)?;
+        let (subject, assignment) = finished_assignment(src)?;
+        let k = src.subject_index(&subject)?;
+        let s = &mut src.setup.subjects[k];
+        for (site, id) in s.layout.site_names().iter().zip(s.site_ids.iter_mut()) {
+            if let Some(tag) = assignment.tag_of(site) {
+                *id = tag.to_string();
+            }
+        }
+        src.router = Router::new(&src.setup);
+        src.setup_revision += 1;
+        Ok(())
+    }
+
+    /// Uses the source's finished anchor survey from now on: the setup's anchors move to the surveyed
+    /// positions, and the source's subjects start afresh with them.
+    pub fn use_anchor_survey(&mut self, source: SourceId) -> Result<(), MocapError> {
+        let src = self.source_mut(source)?;
+        let result = finished_survey(src)?;
+        let positions: Vec<glam::DVec3> = result.anchors.iter().map(|a| a.position).collect();
+        let mut anchors = src.setup.anchors.clone();
+        anchors.positions = positions;
+        anchors
+            .validate()
+            .map_err(|e| MocapError::Source(format!("{}: the surveyed anchors: {e}", src.uri)))?;
+        src.setup.anchors = anchors;
+        src.router = Router::new(&src.setup);
+        src.setup_revision += 1;
+        Ok(())
+    }
+
+    /// Writes the source's finished tag assignment into a capture setup file as its subject's `sites`
+    /// (`path`, or the file the source was opened from: [`DeviceSource::setup_file`]), keeping the file's
+    /// comments and layout ([`crate::device::setup_file`]). Returns the file written.
+    pub fn save_tag_assignment(
+        &self,
+        source: SourceId,
+        path: Option<&std::path::Path>,
+    ) -> Result<std::path::PathBuf, MocapError> {
+        let src = self.source(source)?;
+        let (subject, assignment) = finished_assignment(src)?;
+        let path = setup_file_of(src, path)?;
+        let mut file = crate::device::setup_file::SetupFile::read(&path)?;
+        file.set_subject_sites(Some(&subject), &assignment)?;
+        file.save("assigned", crate::device::setup_file::SetupCheck::Setup)?;
+        Ok(path)
+    }
+
+    /// Writes the source's finished anchor survey into a capture setup file as its anchors' positions
+    /// (`path`, or [`DeviceSource::setup_file`]), keeping the file's comments and layout. Returns the file
+    /// written.
+    pub fn save_anchor_survey(
+        &self,
+        source: SourceId,
+        path: Option<&std::path::Path>,
+    ) -> Result<std::path::PathBuf, MocapError> {
+        let src = self.source(source)?;
+        let result = finished_survey(src)?;
+        let path = setup_file_of(src, path)?;
+        let mut file = crate::device::setup_file::SetupFile::read(&path)?;
+        file.set_anchor_positions(&result)?;
+        file.save("surveyed", crate::device::setup_file::SetupCheck::Anchors)?;
+        Ok(path)
+    }
+
+    /// Names the capture setup file a source's calibrations are saved into by default.
+    pub fn set_setup_file(
+        &mut self,
+        source: SourceId,
+        path: impl Into<std::path::PathBuf>,
+    ) -> Result<(), MocapError> {
+        self.source_mut(source)?.setup_file = Some(path.into());
         Ok(())
     }
 
@@ -774,6 +955,26 @@ fn read_devices(
                 |(c, _), s| c.add(s.t, &s.a, &s.b, s.distance_m),
                 |(c, layout)| c.assign(layout),
             );
+        }
+        if let Some(run) = src.raised_hand.as_mut() {
+            run.feed(
+                &batch,
+                |(c, _), s| c.add(s.t, &s.a, &s.b, s.distance_m),
+                |(c, before)| before.clone().settle_by_raised_hand(c).map(|(a, _)| a),
+            );
+            // A settled assignment replaces the one in doubt.
+            if let Some(CalibrationStatus::Done {
+                result: Ok(settled),
+                ..
+            }) = src.raised_hand.as_ref().map(|r| r.status(None))
+                && let Some(run) = src.assignment.as_mut()
+                && run
+                    .result
+                    .as_ref()
+                    .is_some_and(|r| r.as_ref() != Ok(settled))
+            {
+                run.result = Some(Ok(settled.clone()));
+            }
         }
         if let Some(run) = src.survey.as_mut() {
             run.feed(

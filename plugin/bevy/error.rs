@@ -66,6 +66,23 @@ pub enum MocapError {
     /// be driven, an output that cannot be written); the text names the file.
     #[error("{0}")]
     Export(String),
+    /// A calibration's result asked for before it finished, or after it failed.
+    #[error("{uri} has no finished {what}: run it first, and wait for its result")]
+    NoResult {
+        /// Which calibration (`tag assignment`, `anchor survey`).
+        what: &'static str,
+        /// The source.
+        uri: String,
+    },
+    /// A calibration to save with no file given and none the source was opened from.
+    #[error("{uri} was not opened from a capture setup file: name the file to save into")]
+    NoSetupFile {
+        /// The source.
+        uri: String,
+    },
+    /// A capture setup file that cannot be read, edited or written.
+    #[error(transparent)]
+    SetupFile(#[from] crate::device::setup_file::SetupFileError),
     /// A placement check that cannot be made (a layout it does not know, a tag count that does not fit).
     #[error(transparent)]
     Placement(#[from] crate::calibrate::placement::PlacementError),

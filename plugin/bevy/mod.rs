@@ -165,6 +165,8 @@ pub(crate) fn ensure_sets(app: &mut App) {
 pub(crate) struct StartupSource {
     pub(crate) uri: String,
     pub(crate) setup: Option<crate::device::setup::CaptureSetup>,
+    /// The setup file it came from, where calibrations are saved.
+    pub(crate) setup_file: Option<std::path::PathBuf>,
     /// Sources of one group (one setup file) feed the same subjects.
     pub(crate) group: usize,
 }
@@ -190,6 +192,7 @@ impl WipMocapPlugin {
         self.startup.push(StartupSource {
             uri: uri.into(),
             setup: None,
+            setup_file: None,
             group,
         });
         self
@@ -201,6 +204,7 @@ impl WipMocapPlugin {
         self.startup.push(StartupSource {
             uri: uri.into(),
             setup: Some(setup),
+            setup_file: None,
             group,
         });
         self
@@ -223,6 +227,7 @@ impl WipMocapPlugin {
             plugin.startup.push(StartupSource {
                 uri: uri.clone(),
                 setup: Some(setup.clone()),
+                setup_file: Some(path.as_ref().to_path_buf()),
                 group: 0,
             });
         }

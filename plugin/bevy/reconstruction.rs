@@ -229,6 +229,9 @@ struct SubjectRuntime {
     last_heard_app_s: f64,
     worker: WorkerKey,
     seen_first_pose: bool,
+    /// Its sources' setup revisions when it was set up: a changed setup (tags or anchors in use anew)
+    /// sets it up again.
+    setup_revision: u64,
 }
 
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
@@ -300,6 +303,10 @@ fn open_startup_sources(
             Some(setup) => devices.add_with_setup(&s.uri, setup.clone()),
             None => devices.add(&s.uri),
         };
+        if let (Ok(id), Some(path)) = (&result, &s.setup_file) {
+            // Calibrations done in the app are saved into the file the source came from.
+            _ = devices.set_setup_file(*id, path.clone());
+        }
         match result {
             Ok(id) => match groups.iter_mut().find(|(g, _)| *g == s.group) {
                 Some((_, ids)) => ids.push(id),
@@ -547,6 +554,7 @@ fn submit_frames(
             continue;
         };
         warned.remove(&entity);
+        let setup_revision = setup_revision(&devices, &subject.sources);
         let layout = src.setup.subjects[k].layout.clone();
         let anchors = src.setup.anchors.clone();
         let bounds = src.setup.bounds(k);
@@ -574,11 +582,21 @@ fn submit_frames(
             newest_t: None,
             last_heard_app_s: now,
             seen_first_pose: false,
+            setup_revision,
         });
     }
 
     let mut batches: HashMap<WorkerKey, Vec<(SubjectId, PwdFrame)>> = HashMap::new();
     for (entity, subject, mut rt, mut status) in &mut subjects {
+        if setup_revision(&devices, &subject.sources) != rt.setup_revision {
+            // Its tags or anchors changed: set up again (next frame) from the new setup.
+            workers.subject_entities.remove(&rt.id);
+            if let Some(w) = workers.workers.get(&rt.worker) {
+                w.reset(rt.id);
+            }
+            commands.entity(entity).remove::<SubjectRuntime>();
+            continue;
+        }
         if subject.sources != rt.sources {
             // Other sources (one re-added, a replay restarted): their clock is not the old one.
             rt.sources = subject.sources.clone();
@@ -711,6 +729,15 @@ fn push_sample(
 }
 
 /// Starts a subject's assembly, frame clock and solver state afresh.
+/// The sum of the sources' setup revisions: changes whenever one of their setups does.
+fn setup_revision(devices: &UwbDevices, sources: &[SourceId]) -> u64 {
+    sources
+        .iter()
+        .filter_map(|id| devices.get(*id))
+        .map(|s| s.setup_revision)
+        .sum()
+}
+
 fn restart(rt: &mut SubjectRuntime, settings: &MocapSettings, workers: &Workers) {
     rt.assembler = FrameAssembler::new(
         rt.layout.sites.len(),

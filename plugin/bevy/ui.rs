@@ -51,12 +51,8 @@ fn mocap_panels(
     )>,
 ) -> Result {
     let ctx = contexts.ctx_mut()?;
-    // Record / stop presses, applied once the panel is drawn: (source, first subject or None to stop).
-    let mut take_actions: Vec<(SourceId, Option<String>)> = Vec::new();
-    // Placement-check presses: (source, subject); anchor-survey presses.
-    let mut check_actions: Vec<(SourceId, String)> = Vec::new();
-    let mut survey_actions: Vec<SourceId> = Vec::new();
-    let mut assign_actions: Vec<(SourceId, String)> = Vec::new();
+    // Presses, applied once the panel is drawn.
+    let mut actions: Vec<Action> = Vec::new();
     egui::Window::new("wip_mocap")
         .default_pos([8.0, 8.0])
         .show(ctx, |ui| {
@@ -80,7 +76,7 @@ fn mocap_panels(
                                             path.display()
                                         ));
                                         if ui.button("Stop").clicked() {
-                                            take_actions.push((id, None));
+                                            actions.push(Action::StopRecording(id));
                                         }
                                     });
                                 }
@@ -88,13 +84,13 @@ fn mocap_panels(
                                     if let Some(first) = src.setup.subjects.first()
                                         && ui.button("Record take").clicked()
                                     {
-                                        take_actions.push((id, Some(first.name.clone())));
+                                        actions.push(Action::Record(id, first.name.clone()));
                                     }
                                 }
                             }
-                            placement_row(ui, d, id, src, &mut check_actions);
-                            survey_row(ui, d, id, src, &mut survey_actions);
-                            assign_row(ui, d, id, src, &mut assign_actions);
+                            placement_row(ui, d, id, src, &mut actions);
+                            survey_row(ui, d, id, src, &mut actions);
+                            assign_row(ui, d, id, src, &mut actions);
                             ui.label(format!(
                                 "samples {}  malformed {}  dropped {}  reconnects {}  lost {}  foreign {}",
                                 src.counters.samples,
@@ -169,46 +165,107 @@ fn mocap_panels(
             }
         });
     if let Some(d) = devices.as_mut() {
-        for (id, subject) in assign_actions {
-            if let Err(e) = d.start_tag_assignment(id, &subject, ASSIGN_S) {
-                *last_take = Some(format!("could not assign the tags: {e}"));
+        for action in actions {
+            if let Some(note) = apply(d, action, &mut exports) {
+                *last_take = Some(note);
             }
-        }
-        for id in survey_actions {
-            if let Err(e) = d.start_anchor_survey(id, SURVEY_S) {
-                *last_take = Some(format!("could not survey the anchors: {e}"));
-            }
-        }
-        for (id, subject) in check_actions {
-            if let Err(e) = d.start_placement_check(id, &subject, PLACEMENT_CHECK_S) {
-                *last_take = Some(format!("could not check the placement: {e}"));
-            }
-        }
-        for (id, action) in take_actions {
-            *last_take = Some(match action {
-                Some(subject) => {
-                    let stamp = std::time::SystemTime::now()
-                        .duration_since(std::time::UNIX_EPOCH)
-                        .map_or(0, |t| t.as_secs());
-                    let path = std::path::PathBuf::from(format!("take-{}-{stamp}.csv", id.0));
-                    match d.start_recording(id, &subject, &path) {
-                        Ok(()) => format!("recording `{subject}` to {}", path.display()),
-                        Err(e) => format!("could not record: {e}"),
-                    }
-                }
-                None => match d.stop_recording(id) {
-                    Some(Ok((path, n))) => {
-                        let note = format!("wrote {n} samples to {}", path.display());
-                        exports.recorded(path);
-                        note
-                    }
-                    Some(Err(e)) => format!("the take stopped with an error: {e}"),
-                    None => "nothing was recording".into(),
-                },
-            });
         }
     }
     Ok(())
+}
+
+/// A press in the panel.
+enum Action {
+    /// Record a take of the subject.
+    Record(SourceId, String),
+    StopRecording(SourceId),
+    CheckPlacement(SourceId, String),
+    Survey(SourceId),
+    UseAnchors(SourceId),
+    SaveAnchors(SourceId),
+    Assign(SourceId, String),
+    RaiseHand(SourceId),
+    UseTags(SourceId),
+    SaveTags(SourceId),
+}
+
+/// Carries out a press; returns what to tell the user, if anything.
+fn apply(d: &mut UwbDevices, action: Action, exports: &mut TakeExports) -> Option<String> {
+    let saved = |what: &str, r: Result<std::path::PathBuf, super::MocapError>| match r {
+        Ok(path) => format!("wrote the {what} to {}", path.display()),
+        Err(e) => format!("could not save the {what}: {e}"),
+    };
+    let failed = |what: &str, r: Result<(), super::MocapError>| {
+        r.err().map(|e| format!("could not {what}: {e}"))
+    };
+    match action {
+        Action::Record(id, subject) => {
+            let stamp = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |t| t.as_secs());
+            let path = std::path::PathBuf::from(format!("take-{}-{stamp}.csv", id.0));
+            Some(match d.start_recording(id, &subject, &path) {
+                Ok(()) => format!("recording `{subject}` to {}", path.display()),
+                Err(e) => format!("could not record: {e}"),
+            })
+        }
+        Action::StopRecording(id) => Some(match d.stop_recording(id) {
+            Some(Ok((path, n))) => {
+                let note = format!("wrote {n} samples to {}", path.display());
+                exports.recorded(path);
+                note
+            }
+            Some(Err(e)) => format!("the take stopped with an error: {e}"),
+            None => "nothing was recording".into(),
+        }),
+        Action::CheckPlacement(id, subject) => failed(
+            "check the placement",
+            d.start_placement_check(id, &subject, PLACEMENT_CHECK_S),
+        ),
+        Action::Survey(id) => failed("survey the anchors", d.start_anchor_survey(id, SURVEY_S)),
+        Action::UseAnchors(id) => failed("use the surveyed anchors", d.use_anchor_survey(id))
+            .or_else(|| Some("using the surveyed anchors".into())),
+        Action::SaveAnchors(id) => Some(saved("surveyed anchors", d.save_anchor_survey(id, None))),
+        Action::Assign(id, subject) => failed(
+            "assign the tags",
+            d.start_tag_assignment(id, &subject, ASSIGN_S),
+        ),
+        Action::RaiseHand(id) => failed(
+            "listen for the raised hand",
+            d.start_raised_hand(id, crate::calibrate::assign::RAISED_HAND_S),
+        ),
+        Action::UseTags(id) => failed("use the assigned tags", d.use_tag_assignment(id))
+            .or_else(|| Some("using the assigned tags".into())),
+        Action::SaveTags(id) => Some(saved("assigned tags", d.save_tag_assignment(id, None))),
+    }
+}
+
+/// "Use" and "Save" buttons for a finished calibration; "Save" only where the source came from a setup
+/// file.
+fn use_and_save(
+    ui: &mut egui::Ui,
+    src: &DeviceSource,
+    actions: &mut Vec<Action>,
+    use_it: Action,
+    save: Action,
+) {
+    ui.horizontal(|ui| {
+        if ui
+            .button("Use")
+            .on_hover_text("from now on, in this app")
+            .clicked()
+        {
+            actions.push(use_it);
+        }
+        if let Some(file) = &src.setup_file
+            && ui
+                .button("Save")
+                .on_hover_text(format!("into {}", file.display()))
+                .clicked()
+        {
+            actions.push(save);
+        }
+    });
 }
 
 /// The newest take recorded from the panel, and its export to an animation (feature `wip-runtime`: WiP-H
@@ -277,19 +334,34 @@ const PLACEMENT_CHECK_S: f64 = 5.0;
 const SURVEY_S: f64 = 10.0;
 /// Seconds of ordinary movement a tag assignment listens to.
 const ASSIGN_S: f64 = 10.0;
+/// Below this a decision of the tag assignment is in doubt (`wip-mocap assign`'s `--min-confidence`).
+const MIN_CONFIDENCE: f64 = 0.9;
 
-/// A source's tag assignment: its button, its progress, or which tag it put where and how sure it is
-/// (the raised-hand prompt and writing the setup file are `wip-mocap assign`'s).
+/// A source's tag assignment: its button, its progress, which tag it put where and how sure it is; then
+/// "Use" and "Save", and the raised-hand prompt where left and right are in doubt.
 fn assign_row(
     ui: &mut egui::Ui,
     devices: &UwbDevices,
     id: SourceId,
     src: &DeviceSource,
-    actions: &mut Vec<(SourceId, String)>,
+    actions: &mut Vec<Action>,
 ) {
     let Some(first) = first_human_subject(src) else {
         return;
     };
+    match devices.raised_hand(id) {
+        Some(AssignStatus::Running { progress, .. }) => {
+            ui.add(
+                egui::ProgressBar::new(progress as f32)
+                    .text("raise your right hand above your head and hold it there"),
+            );
+            return;
+        }
+        Some(AssignStatus::Done { result: Err(e), .. }) => {
+            ui.label(e.to_string());
+        }
+        _ => {}
+    }
     let again = match devices.tag_assignment(id) {
         Some(AssignStatus::Running { subject, progress }) => {
             ui.add(egui::ProgressBar::new(progress as f32).text(format!(
@@ -310,6 +382,14 @@ fn assign_row(
                         sites.join(", "),
                         a.confidence
                     ));
+                    if a.sides_in_doubt(MIN_CONFIDENCE) {
+                        ui.label("left and right are in doubt (no steps were walked)");
+                        if ui.button("Raise right hand").clicked() {
+                            actions.push(Action::RaiseHand(id));
+                        }
+                    } else {
+                        use_and_save(ui, src, actions, Action::UseTags(id), Action::SaveTags(id));
+                    }
                 }
                 Err(e) => {
                     ui.label(format!("could not assign `{subject}`'s tags: {e}"));
@@ -323,18 +403,18 @@ fn assign_row(
         .button(if again { "Assign again" } else { "Assign tags" })
         .clicked()
     {
-        actions.push((id, first.name.clone()));
+        actions.push(Action::Assign(id, first.name.clone()));
     }
 }
 
-/// A source's anchor survey: its button, its progress, or where it put the anchors (positions to copy into
-/// the capture setup; `wip-mocap survey` writes them into the file).
+/// A source's anchor survey: its button, its progress, or where it put the anchors; then "Use" and
+/// "Save".
 fn survey_row(
     ui: &mut egui::Ui,
     devices: &UwbDevices,
     id: SourceId,
     src: &DeviceSource,
-    actions: &mut Vec<SourceId>,
+    actions: &mut Vec<Action>,
 ) {
     let again = match devices.anchor_survey(id) {
         Some(SurveyStatus::Running { progress, .. }) => {
@@ -363,6 +443,13 @@ fn survey_row(
                             ),
                         );
                     }
+                    use_and_save(
+                        ui,
+                        src,
+                        actions,
+                        Action::UseAnchors(id),
+                        Action::SaveAnchors(id),
+                    );
                 }
                 Err(e) => {
                     ui.label(format!("could not survey: {e}"));
@@ -380,7 +467,7 @@ fn survey_row(
         })
         .clicked()
     {
-        actions.push(id);
+        actions.push(Action::Survey(id));
     }
 }
 
@@ -390,7 +477,7 @@ fn placement_row(
     devices: &UwbDevices,
     id: SourceId,
     src: &DeviceSource,
-    actions: &mut Vec<(SourceId, String)>,
+    actions: &mut Vec<Action>,
 ) {
     let Some(first) = first_human_subject(src) else {
         return;
@@ -427,6 +514,6 @@ fn placement_row(
         "Check placement"
     };
     if ui.button(label).clicked() {
-        actions.push((id, first.name.clone()));
+        actions.push(Action::CheckPlacement(id, first.name.clone()));
     }
 }

@@ -39,6 +39,16 @@ pub const BIN_S: f64 = 0.1;
 /// Below this pelvis speed, m/s, a bin says nothing about where the body faces.
 pub const WALKING_SPEED_M_S: f64 = 0.3;
 
+/// Seconds of ranges the raised-hand prompt listens to ([`Assignment::settle_by_raised_hand`]).
+pub const RAISED_HAND_S: f64 = 3.0;
+
+/// Less than this between the wrists' heights, metres, and no hand was raised.
+pub const RAISED_MIN_M: f64 = 0.2;
+
+/// How far the raised hand must stand above the other for a confidence of 1, metres (a hand above the
+/// head stands about half a metre over the other).
+pub const RAISED_MARGIN_M: f64 = 0.4;
+
 /// Why tags cannot be assigned.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum AssignError {
@@ -54,6 +64,22 @@ pub enum AssignError {
         expected: usize,
         /// The tags seen.
         found: Vec<String>,
+    },
+    /// A tag that is neither wrist's, given as the right wrist.
+    #[error("`{tag}` is not one of the wrists' tags ({wrists})")]
+    NotAWrist {
+        /// The tag given.
+        tag: String,
+        /// The wrists' tags.
+        wrists: String,
+    },
+    /// The raised-hand prompt heard no hand raised.
+    #[error(
+        "no hand was raised (the wrists' tags stood {margin_m:.2} m apart in height; raise the right hand above the head and hold it)"
+    )]
+    NoHandRaised {
+        /// How far the higher wrist stood above the other, metres.
+        margin_m: f64,
     },
     /// Too few moments where every tag ranged three reference anchors.
     #[error(
@@ -105,12 +131,17 @@ impl Assignment {
     /// hand, [`TagAssigner::raised_tag`]): where it was taken for the left wrist, every left site swaps
     /// tags with its right one. The sides' decision then rests on the prompt, with `confidence`. An error
     /// when `tag` is neither wrist's.
-    pub fn with_right_wrist(mut self, tag: &str, confidence: f64) -> Result<Self, String> {
+    pub fn with_right_wrist(mut self, tag: &str, confidence: f64) -> Result<Self, AssignError> {
         let wrists = [self.tag_of("l_wrist"), self.tag_of("r_wrist")];
         if !wrists.contains(&Some(tag)) {
-            return Err(format!(
-                "`{tag}` is not one of the wrists' tags ({wrists:?})"
-            ));
+            return Err(AssignError::NotAWrist {
+                tag: tag.into(),
+                wrists: wrists
+                    .iter()
+                    .map(|w| w.unwrap_or("none"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            });
         }
         if self.tag_of("l_wrist") == Some(tag) {
             let tags: BTreeMap<String, String> = self
@@ -147,6 +178,38 @@ impl Assignment {
             .map(|d| d.confidence)
             .fold(1.0, f64::min);
         Ok(self)
+    }
+
+    /// Whether left and right are the one decision less sure than `min_confidence`: what the raised-hand
+    /// prompt settles ([`Assignment::settle_by_raised_hand`]). A performer who never walked leaves only
+    /// that in doubt.
+    pub fn sides_in_doubt(&self, min_confidence: f64) -> bool {
+        let mut doubtful = self
+            .decisions
+            .iter()
+            .filter(|d| d.confidence < min_confidence);
+        matches!((doubtful.next(), doubtful.next()), (Some(d), None) if d.what.starts_with(LEFT_AND_RIGHT))
+    }
+
+    /// Settles left and right from [`RAISED_HAND_S`] seconds of ranges (`raised`, a [`TagAssigner`] fed
+    /// them) while the performer held the right hand above the head: the higher wrist is the right one,
+    /// with a confidence that grows with how far it stood above the other (1 at [`RAISED_MARGIN_M`]).
+    /// Returns the settled assignment and that height margin, metres; an error when no hand stood
+    /// [`RAISED_MIN_M`] above the other or the wrists' tags were not heard.
+    pub fn settle_by_raised_hand(self, raised: &TagAssigner) -> Result<(Self, f64), AssignError> {
+        let (Some(l), Some(r)) = (self.tag_of("l_wrist"), self.tag_of("r_wrist")) else {
+            return Err(AssignError::UnsupportedLayout(
+                "(a layout without wrists)".into(),
+            ));
+        };
+        let Some((tag, margin)) = raised.raised_tag(&[l, r]) else {
+            return Err(AssignError::TooLittle { bins: 0, needed: 1 });
+        };
+        if margin < RAISED_MIN_M {
+            return Err(AssignError::NoHandRaised { margin_m: margin });
+        }
+        let confidence = (margin / RAISED_MARGIN_M).clamp(0.0, 1.0);
+        Ok((self.with_right_wrist(&tag, confidence)?, margin))
     }
 
     /// The tag on `site`.
@@ -661,14 +724,26 @@ mod tests {
         let (tag, margin) = raised.raised_tag(&wrists).unwrap();
         assert_eq!(tag, truth[3]);
         assert!(margin > 0.4, "{margin}");
-        let settled = a.with_right_wrist(&tag, 1.0).unwrap();
+        let settled = a.clone().with_right_wrist(&tag, 1.0).unwrap();
         assert_eq!(settled.tag_of("r_wrist"), Some(truth[3].as_str()));
         assert_eq!(settled.tag_of("l_wrist"), Some(truth[2].as_str()));
         // Each foot went with its wrist.
         assert_eq!(settled.tag_of("r_foot"), Some(truth[5].as_str()));
         assert_eq!(settled.tag_of("l_foot"), Some(truth[4].as_str()));
-        assert!(settled.with_right_wrist("nobody", 1.0).is_err());
+        assert!(matches!(
+            settled.clone().with_right_wrist("nobody", 1.0),
+            Err(AssignError::NotAWrist { .. })
+        ));
         assert_eq!(raised.raised_tag(&["nobody"]), None);
+        // The same through the prompt's own rule; hands that hang say nothing was raised.
+        assert!(a.sides_in_doubt(0.9) && !settled.sides_in_doubt(0.9));
+        let (by_prompt, margin) = a.clone().settle_by_raised_hand(&raised).unwrap();
+        assert_eq!(by_prompt, settled);
+        assert!(margin > 0.4, "{margin}");
+        assert!(matches!(
+            a.settle_by_raised_hand(&assigner),
+            Err(AssignError::NoHandRaised { margin_m }) if margin_m < RAISED_MIN_M
+        ));
     }
 
     #[test]

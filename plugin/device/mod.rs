@@ -29,6 +29,7 @@ pub mod replay;
 #[cfg(feature = "serial")]
 pub mod serial;
 pub mod setup;
+pub mod setup_file;
 pub mod sim_source;
 pub mod text;
 pub mod uri;

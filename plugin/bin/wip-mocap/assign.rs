@@ -2,11 +2,12 @@
 //! into a capture setup; or, with `--simulate`, how often that is right on motion capture.
 
 use crate::args::{ConversionArgs, SetupArgs, bar, clip_options, demo_clip, setup};
-use crate::setup_edit::{Check, SetupDoc, anchors_with_ids, read_for};
+use crate::read_source::read_for;
 use clap::Args;
 use std::path::PathBuf;
-use wip_mocap::calibrate::assign::{Assignment, TagAssigner};
+use wip_mocap::calibrate::assign::{Assignment, RAISED_HAND_S, TagAssigner};
 use wip_mocap::device;
+use wip_mocap::device::setup_file::{SetupCheck, SetupFile};
 use wip_mocap::motion::dataset::find_bvh_files;
 use wip_mocap::motion::load_clip;
 use wip_mocap::pipeline::calibrate::evaluate_assignment;
@@ -55,15 +56,6 @@ pub(crate) struct AssignArgs {
     conv: ConversionArgs,
 }
 
-/// Seconds the raised-hand prompt reads.
-const PROMPT_S: f64 = 3.0;
-
-/// Less than this between the wrists' heights, metres, and no hand was raised.
-const RAISED_MIN_M: f64 = 0.2;
-
-/// How far the raised hand must stand above the other for a confidence of 1, metres.
-const RAISED_MARGIN_M: f64 = 0.4;
-
 pub(crate) fn run_assign(a: AssignArgs) -> Result<(), String> {
     if !(a.seconds > 0.0 && a.seconds.is_finite()) {
         return Err(format!("--seconds must be positive, got {}", a.seconds));
@@ -80,33 +72,11 @@ pub(crate) fn run_assign(a: AssignArgs) -> Result<(), String> {
     let (Some(uri), Some(out)) = (a.source.as_deref(), a.out.as_deref()) else {
         return Err("assign needs --source and --out (or --simulate)".into());
     };
-    let mut doc = SetupDoc::read(out)?;
-    let (anchors, anchor_ids) = anchors_with_ids(&doc)?;
-    let subjects = doc
-        .doc
-        .get_mut("subject")
-        .and_then(|s| s.as_array_of_tables_mut())
-        .ok_or_else(|| {
-            format!(
-                "{}: no [[subject]]; add one with its name and layout, and run assign again",
-                out.display()
-            )
-        })?;
-    let index = match &a.subject {
-        None => 0,
-        Some(name) => subjects
-            .iter()
-            .position(|s| s.get("name").and_then(|n| n.as_str()) == Some(name.as_str()))
-            .ok_or_else(|| format!("{}: no [[subject]] named `{name}`", out.display()))?,
-    };
-    let subject = subjects
-        .get_mut(index)
-        .ok_or_else(|| format!("{}: no [[subject]]", out.display()))?;
-    let layout_name = subject
-        .get("layout")
-        .and_then(|l| l.as_str())
-        .unwrap_or("feet")
-        .to_string();
+    let mut file = SetupFile::read(out).map_err(|e| e.to_string())?;
+    let (anchors, anchor_ids) = file.anchors().map_err(|e| e.to_string())?;
+    let (_, layout_name) = file
+        .subject(a.subject.as_deref())
+        .map_err(|e| e.to_string())?;
     let layout = LayoutRegistry::default().get(&layout_name)?.clone();
 
     let source = device::open_source(uri, device::DEFAULT_CAPACITY)?;
@@ -123,35 +93,24 @@ pub(crate) fn run_assign(a: AssignArgs) -> Result<(), String> {
         .map_err(|e| format!("{uri}: {e}"))?;
     print_assignment(&result);
     // Only the sides in doubt: a raised right hand settles them.
-    let doubtful: Vec<&str> = result
-        .decisions
-        .iter()
-        .filter(|d| d.confidence < a.min_confidence)
-        .map(|d| d.what.as_str())
-        .collect();
-    if doubtful.len() == 1 && doubtful[0].starts_with("left and right") {
+    if result.sides_in_doubt(a.min_confidence) {
         eprintln!(
-            "left and right are in doubt: raise your right hand above your head and hold it there for {PROMPT_S} s, now"
+            "left and right are in doubt: raise your right hand above your head and hold it there for {RAISED_HAND_S} s, now"
         );
         let mut raised = TagAssigner::new(anchors, anchor_ids);
-        read_for(&source, PROMPT_S, |s| {
+        read_for(&source, RAISED_HAND_S, |s| {
             raised.add(s.t, &s.a, &s.b, s.distance_m)
         });
-        let wrists = [result.tag_of("l_wrist"), result.tag_of("r_wrist")];
-        if let [Some(l), Some(r)] = wrists
-            && let Some((tag, margin)) = raised.raised_tag(&[l, r])
-        {
-            if margin < RAISED_MIN_M {
+        match result.clone().settle_by_raised_hand(&raised) {
+            Ok((settled, margin)) => {
                 eprintln!(
-                    "no hand was raised (the wrists' tags stood {margin:.2} m apart in height)"
+                    "the raised hand's tag is {}, {margin:.2} m above the other",
+                    settled.tag_of("r_wrist").unwrap_or("?")
                 );
-            } else {
-                // A hand above the head stands half a metre over the other.
-                let confidence = (margin / RAISED_MARGIN_M).clamp(0.0, 1.0);
-                eprintln!("the raised hand's tag is {tag}, {margin:.2} m above the other");
-                result = result.with_right_wrist(&tag, confidence)?;
+                result = settled;
                 print_assignment(&result);
             }
+            Err(e) => eprintln!("{e}"),
         }
     }
     if result.confidence < a.min_confidence {
@@ -165,12 +124,9 @@ pub(crate) fn run_assign(a: AssignArgs) -> Result<(), String> {
     if a.dry_run {
         return Ok(());
     }
-    let mut sites = toml_edit::InlineTable::new();
-    for s in &result.sites {
-        sites.insert(&s.site, s.tag.as_str().into());
-    }
-    subject["sites"] = toml_edit::value(sites);
-    doc.save("assigned", Check::Setup)?;
+    file.set_subject_sites(a.subject.as_deref(), &result)
+        .and_then(|()| file.save("assigned", SetupCheck::Setup))
+        .map_err(|e| e.to_string())?;
     eprintln!("wrote the subject's sites to {}", out.display());
     Ok(())
 }

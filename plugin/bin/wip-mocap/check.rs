@@ -2,7 +2,7 @@
 //! dead links); or, with `--simulate`, how often it flags simulated faults and how often a clean check.
 
 use crate::args::{SetupArgs, setup};
-use crate::setup_edit::read_for;
+use crate::read_source::read_for;
 use clap::Args;
 use std::path::PathBuf;
 use wip_mocap::calibrate::placement::{PlacementCheck, PlacementOptions};

@@ -2,11 +2,12 @@
 //! capture setup; or, with `--simulate`, how well that works on simulated anchors.
 
 use crate::args::AnchorArgs;
-use crate::setup_edit::{Check, SetupDoc, anchor_ids, read_for};
+use crate::read_source::read_for;
 use clap::Args;
 use std::path::PathBuf;
 use wip_mocap::calibrate::survey::{AnchorSurvey, SurveyOptions, SurveyResult};
 use wip_mocap::device;
+use wip_mocap::device::setup_file::{SetupCheck, SetupFile};
 use wip_mocap::sim::{NoiseModel, simulate_anchor_ranges};
 
 /// Flags of `wip-mocap survey`.
@@ -61,8 +62,8 @@ pub(crate) fn run_survey(a: SurveyArgs) -> Result<(), String> {
     let (Some(uri), Some(out)) = (a.source.as_deref(), a.out.as_deref()) else {
         return Err("survey needs --source and --out (or --simulate)".into());
     };
-    let mut setup = SetupDoc::read(out)?;
-    let anchors = anchor_ids(&setup)?;
+    let mut setup = SetupFile::read(out).map_err(|e| e.to_string())?;
+    let anchors = setup.anchor_ids().map_err(|e| e.to_string())?;
     let mut survey = AnchorSurvey::new(anchors.iter().map(|(_, id)| id.clone()).collect());
 
     let source = device::open_source(uri, device::DEFAULT_CAPACITY)?;
@@ -86,16 +87,10 @@ pub(crate) fn run_survey(a: SurveyArgs) -> Result<(), String> {
     if a.dry_run {
         return Ok(());
     }
-    for ((name, _), surveyed) in anchors.iter().zip(&result.anchors) {
-        let p = surveyed.position;
-        let mut position = toml_edit::Array::new();
-        for v in [p.x, p.y, p.z] {
-            // Millimetres: what a survey by ranges can resolve, and a file a person can read.
-            position.push((v * 1000.0).round() / 1000.0 + 0.0);
-        }
-        setup.doc["anchors"][name.as_str()]["position"] = toml_edit::value(position);
-    }
-    setup.save("surveyed", Check::Anchors)?;
+    setup
+        .set_anchor_positions(&result)
+        .and_then(|()| setup.save("surveyed", SetupCheck::Anchors))
+        .map_err(|e| e.to_string())?;
     eprintln!("wrote the surveyed anchor positions to {}", out.display());
     Ok(())
 }
