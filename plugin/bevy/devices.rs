@@ -602,8 +602,9 @@ impl UwbDevices {
     }
 
     /// Starts deciding which of the source's tags sits on which site of `subject` (a subject of its capture
-    /// setup, whose `layout` is `feet` or `knees`; its device ids may be unknown yet) from the next
-    /// `seconds` of ordinary movement with a few steps forwards ([`crate::calibrate::assign`]). Every tag
+    /// setup, whose `layout` is `feet`, `knees` or a quadruped's six tags; its device ids may be unknown yet)
+    /// from the next `seconds` of ordinary movement with a few steps forwards ([`crate::calibrate::assign`]).
+    /// Every tag
     /// that ranges the setup's anchors takes part. Poll [`UwbDevices::tag_assignment`].
     pub fn start_tag_assignment(
         &mut self,

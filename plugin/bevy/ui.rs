@@ -319,8 +319,8 @@ impl TakeExports {
     }
 }
 
-/// The source's first subject when it wears a human layout (`feet`, `knees`): what the placement check and
-/// the tag assignment know.
+/// The source's first subject when it wears a human layout (`feet`, `knees`): what the placement check
+/// knows.
 fn first_human_subject(src: &DeviceSource) -> Option<&crate::device::setup::SetupSubject> {
     src.setup
         .subjects
@@ -346,7 +346,11 @@ fn assign_row(
     src: &DeviceSource,
     actions: &mut Vec<Action>,
 ) {
-    let Some(first) = first_human_subject(src) else {
+    // The tags of a human layout, or of a quadruped's six.
+    let Some(first) = src.setup.subjects.first().filter(|s| {
+        matches!(s.layout.name.as_str(), "feet" | "knees")
+            || (s.layout.name == "quadruped" && s.layout.sites.len() == 6)
+    }) else {
         return;
     };
     match devices.raised_hand(id) {

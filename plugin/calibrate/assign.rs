@@ -1,5 +1,6 @@
-//! Tag-to-site assignment: which tag is the pelvis, the head, each wrist and each foot (or knee), from a
-//! few seconds of ordinary movement, with a confidence for every decision.
+//! Tag-to-site assignment: which tag is the pelvis, the head, each wrist and each foot (or knee), or a
+//! quadruped's withers, head and feet, from a few seconds of ordinary movement, with a confidence for every
+//! decision.
 //!
 //! Every 0.1 s the tags are placed from their binned ranges ([`crate::solve::multilateration::place_sites`],
 //! identities unneeded). Then, in turn:
@@ -12,6 +13,12 @@
 //!   m/s), its left is up × forward, and the side further to that left is the left one. Where the
 //!   performer never walks, nothing in the ranges tells left from right, and the confidence says so:
 //!   [`TagAssigner::raised_tag`] settles it from a prompt ("raise your right hand").
+//!
+//! A quadruped's six tags (withers, head, four feet) are told apart by [`TagAssigner::assign`] too: the
+//! feet are the four lowest, the head the upper tag further from the feet's centre (held no lower than the
+//! withers, leading where the animal walks), the front feet ahead of the rear along the body, left from
+//! up × the body's axis. A sitting or lying animal, or a head held at the feet's height, leaves it
+//! undecided, and the confidence says so.
 //!
 //! Each decision's confidence is a logistic of its margin (the height gap, the ratio of the distances to
 //! the axis, the lateral offset and how consistently the moments agree on it); the assignment's is the
@@ -54,7 +61,7 @@ pub const RAISED_MARGIN_M: f64 = 0.4;
 pub enum AssignError {
     /// The layout is not one whose sites this can tell apart.
     #[error(
-        "cannot decide the sites of layout `{0}`: only the human layouts `feet` and `knees` (pelvis, head, wrists, feet or knees) are told apart from their ranges"
+        "cannot decide the sites of layout `{0}`: only the human layouts `feet` and `knees` (pelvis, head, wrists, feet or knees) and the six tags of `quadruped` (withers, head, four feet) are told apart from their ranges"
     )]
     UnsupportedLayout(String),
     /// Another number of tags than the layout has sites.
@@ -281,9 +288,13 @@ impl TagAssigner {
     /// Assigns the tags to the layout's sites.
     pub fn assign(&self, layout: &SensorLayout) -> Result<Assignment, AssignError> {
         let names = layout.site_names();
+        // A quadruped's six tags (withers, head, four feet: `animal::quadruped_layout`'s order); its
+        // layouts with extra tags are not told apart.
+        let quadruped = layout.name == "quadruped" && names.len() == 6;
         let lower = match layout.name.as_str() {
             "feet" => ["l_foot", "r_foot"],
             "knees" => ["l_knee", "r_knee"],
+            _ if quadruped => ["", ""],
             other => return Err(AssignError::UnsupportedLayout(other.to_string())),
         };
         let n = self.tags.len();
@@ -300,6 +311,9 @@ impl TagAssigner {
                 bins: track.len(),
                 needed,
             });
+        }
+        if quadruped {
+            return Ok(self.assign_quadruped(&names, &track));
         }
         let mut decisions = Vec::new();
 
@@ -482,6 +496,135 @@ impl TagAssigner {
             bins: track.len(),
             walking_bins,
         })
+    }
+
+    /// A quadruped's tags onto `names` (withers, head, front left, front right, rear left, rear right):
+    /// - **feet**: the four lowest tags;
+    /// - **withers and head**: the withers stand over the front legs and the head beyond them, so the head
+    ///   is the upper tag further (across the floor) from the feet's centroid; where the animal walks its
+    ///   head leads, and a walk that says otherwise makes the decision doubtful;
+    /// - **front and rear**: along the body's axis (withers to head) the front feet stand ahead;
+    /// - **left and right** in each pair: left is up × that axis (no walk needed: an animal's body points
+    ///   where it faces).
+    fn assign_quadruped(&self, names: &[String], track: &[Bin]) -> Assignment {
+        let n = names.len();
+        let bins = track.len() as f64;
+        let mean = |f: &dyn Fn(&Bin) -> f64| track.iter().map(f).sum::<f64>() / bins;
+        let flat = |v: DVec3| DVec3::new(v.x, 0.0, v.z);
+        let mut decisions = Vec::new();
+
+        let mean_y: Vec<f64> = (0..n).map(|k| mean(&|b: &Bin| b.pos[k].y)).collect();
+        let mut by_height: Vec<usize> = (0..n).collect();
+        by_height.sort_by(|&a, &b| mean_y[b].total_cmp(&mean_y[a]));
+        let upper = [by_height[0], by_height[1]];
+        let feet = [by_height[2], by_height[3], by_height[4], by_height[5]];
+        let gap = mean_y[upper[1]] - mean_y[feet[0]];
+        decisions.push(Decision {
+            what: format!("feet: the four lowest tags, {gap:.2} m below the next"),
+            confidence: logistic(gap, 0.12, 0.03),
+        });
+
+        // The withers stand over the legs, the head beyond them: the head is the upper tag further (across
+        // the floor) from the feet's centre.
+        let centroid = |b: &Bin| feet.iter().map(|&f| b.pos[f]).sum::<DVec3>() / 4.0;
+        let reach = |k: usize| mean(&|b: &Bin| flat(b.pos[k] - centroid(b)).length());
+        let (r0, r1) = (reach(upper[0]), reach(upper[1]));
+        let (withers, head) = if r0 <= r1 {
+            (upper[0], upper[1])
+        } else {
+            (upper[1], upper[0])
+        };
+        // Where the animal walks (its withers over 0.3 m/s across a second), does the head lead?
+        let half = (0.5 / BIN_S).round() as usize;
+        let (ahead, walking) = (0..track.len()).fold((0usize, 0usize), |(ahead, walking), k| {
+            let (Some(early), Some(late)) =
+                (k.checked_sub(half).map(|e| &track[e]), track.get(k + half))
+            else {
+                return (ahead, walking);
+            };
+            let dt = (late.index - early.index) as f64 * BIN_S;
+            let v = flat(late.pos[withers] - early.pos[withers]) / dt.max(BIN_S);
+            if v.length() < WALKING_SPEED_M_S {
+                return (ahead, walking);
+            }
+            let leads = flat(track[k].pos[head] - track[k].pos[withers]).dot(v) > 0.0;
+            (ahead + usize::from(leads), walking + 1)
+        });
+        let leading = ahead as f64 / walking.max(1) as f64;
+        // Three cues, which must agree: the reach; a head held no lower than the withers; a head that
+        // leads the walk (where there is one).
+        let rise = mean_y[head] - mean_y[withers];
+        let lead_factor = if walking >= 20 {
+            logistic(leading, 0.5, 0.08)
+        } else {
+            1.0
+        };
+        decisions.push(Decision {
+            what: format!(
+                "withers and head: the head {:.0} cm further from the feet's centre across the floor and {:.0} cm higher; it led in {:.0} % of {walking} walking moments",
+                (r0 - r1).abs() * 100.0,
+                rise * 100.0,
+                leading * 100.0
+            ),
+            confidence: logistic((r0 - r1).abs(), 0.06, 0.015)
+                * logistic(rise, -0.05, 0.02)
+                * lead_factor,
+        });
+
+        // Along and across the body's axis, each foot's place relative to the withers.
+        let axis = |b: &Bin| flat(b.pos[head] - b.pos[withers]).normalize_or_zero();
+        let along = |f: usize| mean(&|b: &Bin| flat(b.pos[f] - b.pos[withers]).dot(axis(b)));
+        let across = |f: usize| {
+            mean(&|b: &Bin| flat(b.pos[f] - b.pos[withers]).dot(DVec3::Y.cross(axis(b))))
+        };
+        let mut by_along = feet;
+        by_along.sort_by(|&a, &b| along(b).total_cmp(&along(a)));
+        let margin = along(by_along[1]) - along(by_along[2]);
+        decisions.push(Decision {
+            what: format!(
+                "front and rear feet: the front pair {:.0} cm ahead of the rear along the body",
+                margin * 100.0
+            ),
+            confidence: logistic(margin, 0.12, 0.03),
+        });
+        let sides = |pair: [usize; 2], what: &str, decisions: &mut Vec<Decision>| {
+            let (a, b) = (across(pair[0]), across(pair[1]));
+            decisions.push(Decision {
+                what: format!(
+                    "the {what} feet's left and right: {:.0} cm apart across the body",
+                    (a - b).abs() * 100.0
+                ),
+                confidence: logistic((a - b).abs(), 0.04, 0.01),
+            });
+            if a >= b { pair } else { [pair[1], pair[0]] }
+        };
+        let [front_left, front_right] = sides([by_along[0], by_along[1]], "front", &mut decisions);
+        let [rear_left, rear_right] = sides([by_along[2], by_along[3]], "rear", &mut decisions);
+
+        let order = [
+            withers,
+            head,
+            front_left,
+            front_right,
+            rear_left,
+            rear_right,
+        ];
+        let sites = names
+            .iter()
+            .zip(order)
+            .map(|(site, k)| SiteTag {
+                site: site.clone(),
+                tag: self.tags[k].clone(),
+            })
+            .collect();
+        let confidence = decisions.iter().map(|d| d.confidence).fold(1.0, f64::min);
+        Assignment {
+            sites,
+            decisions,
+            confidence,
+            bins: track.len(),
+            walking_bins: walking,
+        }
     }
 
     /// Of `candidates` (tag ids), the one that stood highest on average over the samples collected, and by
@@ -750,7 +893,7 @@ mod tests {
     fn what_cannot_be_assigned_says_why() {
         let (assigner, _) = take(false, 0.0, 0);
         let mut other = SensorLayout::feet();
-        other.name = "quadruped".into();
+        other.name = "spider".into();
         assert!(matches!(
             assigner.assign(&other),
             Err(AssignError::UnsupportedLayout(_))

@@ -58,12 +58,27 @@ pub fn evaluate_assignment(
     match assigner.assign(&cfg.layout) {
         Ok(a) => {
             let right = a.sites.iter().enumerate().all(|(k, s)| s.tag == ids[k]);
-            let least = a
+            let mut least = a
                 .decisions
                 .iter()
                 .min_by(|x, y| x.confidence.total_cmp(&y.confidence))
                 .map(|d| format!("{} (confidence {:.2})", d.what, d.confidence))
                 .unwrap_or_default();
+            // Which sites got another's tag.
+            let names = cfg.layout.site_names();
+            let swaps: Vec<String> = a
+                .sites
+                .iter()
+                .enumerate()
+                .filter(|(k, s)| s.tag != ids[*k])
+                .filter_map(|(k, s)| {
+                    let owner = ids.iter().position(|id| *id == s.tag)?;
+                    Some(format!("{} took {}'s tag", names[k], names.get(owner)?))
+                })
+                .collect();
+            if !swaps.is_empty() {
+                least = format!("{}; least sure: {least}", swaps.join(", "));
+            }
             AssignOutcome {
                 right: Some(right),
                 confidence: a.confidence,
@@ -384,6 +399,38 @@ mod tests {
             seed: 3,
             pair_timeout_s: 0.2,
         }
+    }
+
+    /// A trot on the project's camel, 10 m squares of anchors.
+    fn camel_trot() -> (Clip, EvalConfig) {
+        use crate::animal::procedural::{ProceduralGait, procedural_clip};
+        use crate::animal::{QuadrupedSetup, retarget::QuadrupedRetargeter};
+        let rt = QuadrupedRetargeter::new(crate::rig::generate::camel().skeleton()).unwrap();
+        let clip = procedural_clip(&rt, ProceduralGait::Trot, 12.0, 30.0);
+        let layout = QuadrupedSetup::for_clip(&clip, "quadruped").unwrap().layout;
+        let mut c = cfg(layout);
+        c.anchors = Anchors::square(10.0);
+        (clip, c)
+    }
+
+    #[test]
+    fn a_trotting_animals_tags_are_assigned_and_a_head_on_the_ground_leaves_it_undecided() {
+        let (clip, c) = camel_trot();
+        for seed in 0..3 {
+            let o = evaluate_assignment(&clip, &c, 10.0, seed);
+            assert_eq!(o.right, Some(true), "seed {seed}: {}", o.note);
+            assert!(o.confidence > 0.9, "seed {seed}: {o:?}");
+        }
+        // The head grazing at the feet's height: which four tags are the feet is not known.
+        let mut grazing = clip.clone();
+        let head = c.layout.sites[1].joint;
+        let n = grazing.skeleton.len();
+        for f in 0..grazing.frame_count() {
+            let foot = grazing.joints[f * n + c.layout.sites[2].joint];
+            grazing.joints[f * n + head].y = foot.y;
+        }
+        let o = evaluate_assignment(&grazing, &c, 10.0, 0);
+        assert!(o.confidence < 0.5, "{o:?}");
     }
 
     #[test]

@@ -1,7 +1,9 @@
 //! `wip-mocap assign`: which tag sits on which body site, from a few seconds of ordinary movement, written
 //! into a capture setup; or, with `--simulate`, how often that is right on motion capture.
 
-use crate::args::{ConversionArgs, SetupArgs, bar, clip_options, demo_clip, setup};
+use crate::args::{
+    ConversionArgs, SetupArgs, animal_clip, bar, clip_options, demo_clip, setup, setup_for_layout,
+};
 use crate::read_source::read_for;
 use clap::Args;
 use std::path::PathBuf;
@@ -47,6 +49,10 @@ pub(crate) struct AssignArgs {
     /// often the assignment is right, and how sure the wrong ones were.
     #[arg(long)]
     simulate: bool,
+    /// With `--simulate --layout quadruped`: the animal `SCALE` times as large (lengths ×SCALE, durations
+    /// ×√SCALE: a dog's clip as a donkey's at 2.5); space the anchors to match.
+    #[arg(long, default_value_t = 1.0)]
+    scale: f64,
     /// With `--simulate`: a BVH file or a directory of them; the built-in demo walk when absent.
     #[arg(long)]
     motion: Option<PathBuf>,
@@ -148,17 +154,38 @@ fn print_assignment(a: &Assignment) {
     );
 }
 
-/// `--simulate`: every take under `--motion` (or the demo walk), its tags shuffled.
+/// `--simulate`: every take under `--motion` (or the demo walk), its tags shuffled. With `--layout
+/// quadruped` the takes are quadruped clips, each tagged on its own skeleton.
 fn run_simulated(a: &AssignArgs) -> Result<(), String> {
     let opts = clip_options(&a.conv)?;
-    let cfg = setup(&a.setup)?;
+    let quadruped = a.setup.layout.starts_with("quadruped");
+    let cfg = if quadruped {
+        setup_for_layout(
+            &a.setup,
+            wip_mocap::skeleton::SensorLayout::quadruped_sites(),
+        )?
+    } else {
+        setup(&a.setup)?
+    };
     let clips: Vec<(String, Result<wip_mocap::motion::Clip, String>)> = match &a.motion {
+        None if quadruped => {
+            return Err(
+                "--simulate --layout quadruped needs --motion (quadruped BVH files)".into(),
+            );
+        }
         None => vec![("demo walk".into(), Ok(demo_clip(&opts)))],
         Some(path) => find_bvh_files(path)
             .map_err(|e| e.to_string())?
             .into_iter()
             .map(|f| {
-                let clip = load_clip(&f, &opts).map_err(|e| e.to_string());
+                let clip = if quadruped {
+                    animal_clip(&f, &a.conv).and_then(|c| match a.scale {
+                        1.0 => Ok(c),
+                        s => c.scaled(s).map_err(|e| format!("--scale: {e}")),
+                    })
+                } else {
+                    load_clip(&f, &opts).map_err(|e| e.to_string())
+                };
                 (f.display().to_string(), clip)
             })
             .collect(),
@@ -175,7 +202,12 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
                 continue;
             }
         };
-        let mut c = cfg.clone();
+        let mut c = if quadruped {
+            let setup = wip_mocap::animal::QuadrupedSetup::for_clip(clip, &a.setup.layout)?;
+            setup_for_layout(&a.setup, setup.layout)?
+        } else {
+            cfg.clone()
+        };
         c.seed = cfg.seed.wrapping_add(k as u64);
         let o = evaluate_assignment(clip, &c, a.seconds, c.seed);
         let sure = o.confidence >= a.min_confidence;
