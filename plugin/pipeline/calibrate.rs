@@ -19,15 +19,22 @@ pub struct AssignOutcome {
     pub walking_share: f64,
     /// Why no assignment was made, or which decisions were least sure, in words.
     pub note: String,
+    /// Whether left and right were in doubt and a simulated raised right hand settled them (see
+    /// [`evaluate_assignment`]'s `prompt`).
+    pub prompted: bool,
 }
 
 /// Simulates the first `seconds` of `clip` (placed by `cfg`), gives the tags ids in an order shuffled by
-/// `shuffle_seed`, assigns them and checks the result against the truth.
+/// `shuffle_seed`, assigns them and checks the result against the truth. With `prompt` = `Some(c)`, an
+/// assignment whose sides alone are less sure than `c` goes on as `wip-mocap assign` does: the performer
+/// then stands as at the take's end with the right hand raised 60 cm, for
+/// [`crate::calibrate::assign::RAISED_HAND_S`], and that settles the sides.
 pub fn evaluate_assignment(
     clip: &Clip,
     cfg: &EvalConfig,
     seconds: f64,
     shuffle_seed: u64,
+    prompt: Option<f64>,
 ) -> AssignOutcome {
     let clip = cfg.place(clip);
     let sites = cfg.layout.sites.len();
@@ -55,8 +62,21 @@ pub fn evaluate_assignment(
             s.distance_m,
         );
     }
-    match assigner.assign(&cfg.layout) {
-        Ok(a) => {
+    let assigned =
+        assigner
+            .assign(&cfg.layout)
+            .map(|a| match prompt.filter(|&c| a.sides_in_doubt(c)) {
+                Some(_) => {
+                    let raised = raised_hand_take(&clip, cfg, seconds, &ids);
+                    match a.clone().settle_by_raised_hand(&raised) {
+                        Ok((settled, _)) => (settled, true),
+                        Err(_) => (a, true),
+                    }
+                }
+                None => (a, false),
+            });
+    match assigned {
+        Ok((a, prompted)) => {
             let right = a.sites.iter().enumerate().all(|(k, s)| s.tag == ids[k]);
             let mut least = a
                 .decisions
@@ -84,6 +104,7 @@ pub fn evaluate_assignment(
                 confidence: a.confidence,
                 walking_share: a.walking_bins as f64 / a.bins.max(1) as f64,
                 note: least,
+                prompted,
             }
         }
         Err(e) => AssignOutcome {
@@ -91,8 +112,37 @@ pub fn evaluate_assignment(
             confidence: 0.0,
             walking_share: 0.0,
             note: e.to_string(),
+            prompted: false,
         },
     }
+}
+
+/// The ranges of the body standing as at `seconds` into `clip` with the right wrist raised 60 cm, for
+/// the raised-hand prompt's seconds, under the tags' `ids`.
+fn raised_hand_take(clip: &Clip, cfg: &EvalConfig, seconds: f64, ids: &[String]) -> TagAssigner {
+    let sites = cfg.layout.sites.len();
+    let f = ((seconds * clip.fps) as usize).min(clip.frame_count().saturating_sub(1));
+    let mut pose = clip.frame(f).to_vec();
+    if let Some(k) = cfg.layout.site_names().iter().position(|n| n == "r_wrist") {
+        pose[cfg.layout.sites[k].joint].y += 0.6;
+    }
+    let frames = ((crate::calibrate::assign::RAISED_HAND_S + 0.5) * clip.fps).ceil() as usize;
+    let still = Clip {
+        joints: pose.repeat(frames),
+        ..clip.clone()
+    };
+    let mut raised = TagAssigner::new(cfg.anchors.clone(), ids[sites..].to_vec());
+    let mut sim = cfg.sim_config();
+    sim.seed = sim.seed.wrapping_add(1);
+    for s in simulate(&still, &sim) {
+        raised.add(
+            s.t,
+            &ids[s.node_a as usize],
+            &ids[s.node_b as usize],
+            s.distance_m,
+        );
+    }
+    raised
 }
 
 /// What is wrong with a simulated standing check ([`evaluate_placement`]).
@@ -417,7 +467,7 @@ mod tests {
     fn a_trotting_animals_tags_are_assigned_and_a_head_on_the_ground_leaves_it_undecided() {
         let (clip, c) = camel_trot();
         for seed in 0..3 {
-            let o = evaluate_assignment(&clip, &c, 10.0, seed);
+            let o = evaluate_assignment(&clip, &c, 10.0, seed, Some(0.9));
             assert_eq!(o.right, Some(true), "seed {seed}: {}", o.note);
             assert!(o.confidence > 0.9, "seed {seed}: {o:?}");
         }
@@ -429,7 +479,7 @@ mod tests {
             let foot = grazing.joints[f * n + c.layout.sites[2].joint];
             grazing.joints[f * n + head].y = foot.y;
         }
-        let o = evaluate_assignment(&grazing, &c, 10.0, 0);
+        let o = evaluate_assignment(&grazing, &c, 10.0, 0, Some(0.9));
         assert!(o.confidence < 0.5, "{o:?}");
     }
 

@@ -49,6 +49,10 @@ pub(crate) struct AssignArgs {
     /// often the assignment is right, and how sure the wrong ones were.
     #[arg(long)]
     simulate: bool,
+    /// With `--simulate`: leave out the raised-hand prompt (by default a take whose sides alone are in
+    /// doubt goes on, as a real one would, with the right hand raised for 3 s).
+    #[arg(long)]
+    no_prompt: bool,
     /// With `--simulate --layout quadruped`: the animal `SCALE` times as large (lengths ×SCALE, durations
     /// ×√SCALE: a dog's clip as a donkey's at 2.5); space the anchors to match.
     #[arg(long, default_value_t = 1.0)]
@@ -191,6 +195,7 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
             .collect(),
     };
     let (mut right, mut right_sure, mut wrong, mut wrong_sure, mut none) = (0, 0, 0, 0, 0);
+    let mut prompted = 0;
     let mut notes = Vec::new();
     let pb = bar(clips.len(), "takes");
     for (k, (name, clip)) in clips.iter().enumerate() {
@@ -209,7 +214,9 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
             cfg.clone()
         };
         c.seed = cfg.seed.wrapping_add(k as u64);
-        let o = evaluate_assignment(clip, &c, a.seconds, c.seed);
+        let prompt = (!a.no_prompt).then_some(a.min_confidence);
+        let o = evaluate_assignment(clip, &c, a.seconds, c.seed, prompt);
+        prompted += usize::from(o.prompted);
         let sure = o.confidence >= a.min_confidence;
         match o.right {
             Some(true) => {
@@ -238,7 +245,7 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
     }
     let takes = right + wrong + none;
     println!(
-        "{takes} takes of {} s ({} noise, seed {}): {right} right ({:.1} %), {right_sure} of them at confidence ≥ {}; {wrong} wrong, {wrong_sure} of them at confidence ≥ {}; {none} not assigned",
+        "{takes} takes of {} s ({} noise, seed {}): {right} right ({:.1} %), {right_sure} of them at confidence ≥ {}; {wrong} wrong, {wrong_sure} of them at confidence ≥ {}; {none} not assigned; {prompted} asked for a raised hand",
         a.seconds,
         cfg.noise.name(),
         cfg.seed,
