@@ -81,6 +81,8 @@ impl SmplMap {
 /// [joints]
 /// pelvis = "Hips"
 /// l_foot = { between = ["LeftFoot", "LeftFoot.end"], t = 0.7 }   # a + t (b - a)
+/// [twist]                 # rigs only: roll a bone about its own axis, degrees
+/// l_elbow = 90
 /// ```
 #[derive(Clone, Debug, Default, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
@@ -94,6 +96,12 @@ pub struct MapFile {
     /// SMPL joint name → source joint.
     #[serde(default)]
     pub joints: BTreeMap<String, MapEntry>,
+    /// Rigs only (BVH loading ignores it): SMPL joint name → degrees to roll that joint's bone about its
+    /// own axis (towards the joint it aims at) after retargeting, for a rig whose rest pose twists a
+    /// limb's mesh (a forearm rolled 90°, say). The bones' directions, and so every joint's place, stay as
+    /// they are.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub twist: BTreeMap<String, f64>,
 }
 
 /// One explicit entry of a [`MapFile`].

@@ -34,6 +34,9 @@ pub struct HumanoidMap {
     pub bone: [Option<usize>; 24],
     /// The naming family the matcher recognised.
     pub family: String,
+    /// Per SMPL joint, how far its bone is rolled about its own axis after retargeting, radians (a map
+    /// file's `[twist]`, in degrees there).
+    pub twist: [f32; 24],
 }
 
 /// Limbs: (root, middle, end) SMPL joints.
@@ -61,8 +64,20 @@ impl HumanoidMap {
                 ))
             })
             .collect();
+        let twist = self
+            .twist
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| **t != 0.0)
+            .map(|(j, t)| {
+                // To a hundredth of a degree: what a person would type.
+                let deg = (f64::from(*t).to_degrees() * 100.0).round() / 100.0;
+                (crate::skeleton::SMPL24_NAMES[j].to_string(), deg)
+            })
+            .collect();
         MapFile {
             joints,
+            twist,
             ..MapFile::default()
         }
     }
@@ -70,10 +85,25 @@ impl HumanoidMap {
     /// Maps a rig: through the humanoid a VRM file declares ([`RigSkeleton::vrm`]) unless `file` is
     /// given, else automatically by name, with `file` for names that are not recognised.
     pub fn for_rig(sk: &RigSkeleton, file: Option<&MapFile>, source: &str) -> Result<Self, String> {
-        match (&sk.vrm, file) {
+        let mut map = match (&sk.vrm, file) {
             (Some(vrm), None) => Self::from_vrm(sk, vrm, source),
             _ => Self::by_names(sk, file, source),
+        }?;
+        for (name, deg) in file.map(|f| &f.twist).into_iter().flatten() {
+            let j = crate::skeleton::SMPL24_NAMES
+                .iter()
+                .position(|n| n == name)
+                .ok_or_else(|| {
+                    format!("{source}: [twist] names `{name}`, which is no SMPL joint")
+                })?;
+            if !(deg.is_finite() && deg.abs() <= 360.0) {
+                return Err(format!(
+                    "{source}: [twist] {name} = {deg} must be within ±360 degrees"
+                ));
+            }
+            map.twist[j] = deg.to_radians() as f32;
         }
+        Ok(map)
     }
 
     /// The map a VRM file declares: each VRM bone's node is a joint of the skin.
@@ -120,7 +150,11 @@ impl HumanoidMap {
                 missing.join(", ")
             ));
         }
-        Ok(Self { bone, family })
+        Ok(Self {
+            bone,
+            family,
+            twist: [0.0; 24],
+        })
     }
 
     /// Maps a rig by its joint names, with `file` where names are not recognised.
@@ -452,6 +486,23 @@ impl Retargeter {
                 };
             }
         }
+        // The map's twist corrections: each bone rolled about its own axis (towards the joint it aims at,
+        // or its first child), which moves no joint.
+        for (j, &angle) in self.map.twist.iter().enumerate() {
+            let Some(k) = bone(j).filter(|_| angle != 0.0) else {
+                continue;
+            };
+            let child = aim[k]
+                .map(|(c, _)| c)
+                .or_else(|| (0..n).find(|&c| sk.parents[c] == Some(k)));
+            let Some(child) = child else { continue };
+            let axis = rest_rot_world[k].inverse() * (self.rest_world[child] - self.rest_world[k]);
+            if axis.length_squared() > 1e-12 {
+                local[k].rotation = (local[k].rotation
+                    * Quat::from_axis_angle(axis.normalize(), angle))
+                .normalize();
+            }
+        }
         let world = self.world_positions(&local);
         RetargetedPose {
             local,
@@ -702,6 +753,54 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_twist_correction_rolls_its_bone_about_its_axis_and_moves_no_joint() {
+        let bytes = generate::humanoid().to_glb().unwrap();
+        let sk = RigSkeleton::from_gltf(&bytes, "humanoid.glb").unwrap();
+        let plain = Retargeter::new(sk.clone(), HumanoidMap::for_rig(&sk, None, "h").unwrap());
+        let mut file = MapFile::default();
+        file.twist.insert("l_elbow".into(), 90.0);
+        let map = HumanoidMap::for_rig(&sk, Some(&file), "h").unwrap();
+        // Saved with the rest of the map, in degrees.
+        assert_eq!(map.to_map_file(&sk).twist.get("l_elbow"), Some(&90.0));
+        let rolled = Retargeter::new(sk.clone(), map);
+        let clip = demo();
+        let s = plain.scale_for(clip.frame(0));
+        let (k, c) = (
+            sk.index("LeftForeArm").unwrap(),
+            sk.index("LeftHand").unwrap(),
+        );
+        for f in (0..clip.frame_count()).step_by(11) {
+            let (a, b) = (
+                plain.retarget(clip.frame(f), s),
+                rolled.retarget(clip.frame(f), s),
+            );
+            for j in 0..sk.len() {
+                assert!(
+                    (a.world[j] - b.world[j]).length() < 1e-4,
+                    "{} moved",
+                    sk.names[j]
+                );
+            }
+            // The forearm turned by 90° about the line to the hand.
+            let rel = a.local[k].rotation.inverse() * b.local[k].rotation;
+            let (axis, angle) = rel.to_axis_angle();
+            let along = sk.rest[c].translation.normalize();
+            assert!(
+                (angle - std::f32::consts::FRAC_PI_2).abs() < 1e-3,
+                "{angle}"
+            );
+            assert!(axis.dot(along).abs() > 0.999, "{axis} vs {along}");
+        }
+        let mut bad = MapFile::default();
+        bad.twist.insert("l_tentacle".into(), 10.0);
+        let e = HumanoidMap::for_rig(&sk, Some(&bad), "h.glb").unwrap_err();
+        assert!(e.contains("l_tentacle") && e.contains("h.glb"), "{e}");
+        bad.twist.clear();
+        bad.twist.insert("l_knee".into(), f64::NAN);
+        assert!(HumanoidMap::for_rig(&sk, Some(&bad), "h.glb").is_err());
     }
 
     #[test]
