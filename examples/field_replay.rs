@@ -169,14 +169,14 @@ fn setup(
     };
     let rt = match RigSkeleton::from_gltf(&bytes, "camel.glb")
         .map_err(|e| e.to_string())
-        .and_then(QuadrupedRetargeter::new)
+        .and_then(|sk| QuadrupedRetargeter::new(sk).map_err(String::from))
     {
         Ok(r) => r,
         Err(e) => return fail(e, &mut exit),
     };
     let setup = match QuadrupedSetup::for_rig(&rt, "quadruped") {
         Ok(s) => s,
-        Err(e) => return fail(e, &mut exit),
+        Err(e) => return fail(e.to_string(), &mut exit),
     };
     let path = match opts.recording.clone() {
         Some(p) => p,

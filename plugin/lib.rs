@@ -81,6 +81,7 @@ pub mod assemble;
 pub mod bevy;
 pub mod calibrate;
 pub mod device;
+mod error;
 pub mod ik;
 pub mod linalg;
 pub mod metrics;
@@ -93,6 +94,8 @@ pub mod sim;
 pub mod skeleton;
 pub mod solve;
 pub mod stream;
+
+pub use error::SettingError;
 #[cfg(test)]
 mod test_support;
 

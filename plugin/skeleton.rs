@@ -100,18 +100,19 @@ impl JointSet {
 
     /// Declares a joint set. Fails when a parent index is out of range or not earlier in the list (which
     /// also rules out cycles), or when names repeat.
-    pub fn new(name: &str, joints: &[(&str, Option<usize>)]) -> Result<Self, String> {
+    pub fn new(name: &str, joints: &[(&str, Option<usize>)]) -> Result<Self, LayoutError> {
         let mut seen = std::collections::HashSet::new();
         for (i, (n, p)) in joints.iter().enumerate() {
             if !seen.insert(*n) {
-                return Err(format!("joint set `{name}`: joint `{n}` is declared twice"));
+                return Err(format!("joint set `{name}`: joint `{n}` is declared twice").into());
             }
             if let Some(p) = p
                 && *p >= i
             {
                 return Err(format!(
                     "joint set `{name}`: parent {p} of joint `{n}` (index {i}) must come before it"
-                ));
+                )
+                .into());
             }
         }
         Ok(Self {
@@ -217,12 +218,13 @@ impl SensorLayout {
     /// the first the root and the parent of the others. What a recording of an unknown body (an animal's
     /// withers, head and paws, named as its recorder named them) replays as; only sites-only solvers
     /// (the site tracker, MDS, WiP-SI for six sites) can reconstruct it.
-    pub fn sites_only(name: &str, site_names: &[String]) -> Result<Self, String> {
+    pub fn sites_only(name: &str, site_names: &[String]) -> Result<Self, LayoutError> {
         if site_names.len() < 2 {
             return Err(format!(
                 "layout `{name}` needs at least two sites, got {}",
                 site_names.len()
-            ));
+            )
+            .into());
         }
         let joints = JointSet {
             name: "sites".into(),
@@ -253,12 +255,13 @@ impl SensorLayout {
     }
 
     /// Declares a layout on any joint set, sites given by joint name; the first site is the root site.
-    pub fn new(name: &str, joints: JointSet, site_joints: &[&str]) -> Result<Self, String> {
+    pub fn new(name: &str, joints: JointSet, site_joints: &[&str]) -> Result<Self, LayoutError> {
         if site_joints.len() < 2 {
             return Err(format!(
                 "layout `{name}` needs at least two sites, got {}",
                 site_joints.len()
-            ));
+            )
+            .into());
         }
         let mut sites = Vec::new();
         for s in site_joints {
@@ -269,7 +272,7 @@ impl SensorLayout {
                 )
             })?;
             if sites.iter().any(|x: &Site| x.joint == joint) {
-                return Err(format!("layout `{name}`: site `{s}` is listed twice"));
+                return Err(format!("layout `{name}`: site `{s}` is listed twice").into());
             }
             sites.push(Site {
                 name: s.to_string(),
@@ -477,18 +480,47 @@ impl LayoutRegistry {
     }
 
     /// Looks a layout up by name; the error lists the known names.
-    pub fn get(&self, name: &str) -> Result<&SensorLayout, String> {
+    pub fn get(&self, name: &str) -> Result<&SensorLayout, LayoutError> {
         self.layouts.get(name).ok_or_else(|| {
             format!(
                 "unknown layout `{name}`; known layouts: {}",
                 self.layouts.keys().cloned().collect::<Vec<_>>().join(", ")
             )
+            .into()
         })
     }
 
     /// Names of all known layouts.
     pub fn names(&self) -> Vec<String> {
         self.layouts.keys().cloned().collect()
+    }
+}
+
+/// A sensor layout that cannot be declared or is not known: its text names the layout and what was wrong
+/// (a site on no joint, too few sites, a name no registry has).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{message}")]
+pub struct LayoutError {
+    /// What was wrong, in words.
+    pub message: String,
+}
+
+impl From<String> for LayoutError {
+    fn from(message: String) -> Self {
+        Self { message }
+    }
+}
+
+impl From<&str> for LayoutError {
+    fn from(message: &str) -> Self {
+        message.to_string().into()
+    }
+}
+
+/// Code that reports errors as text (the CLI) takes it as its message.
+impl From<LayoutError> for String {
+    fn from(e: LayoutError) -> Self {
+        e.message
     }
 }
 
@@ -578,10 +610,14 @@ mod tests {
         reg.declare(layout);
         assert_eq!(reg.get("quadruped").unwrap().sites.len(), 6);
         let err = reg.get("camel").unwrap_err();
-        assert!(err.contains("feet") && err.contains("quadruped"), "{err}");
+        assert!(
+            err.to_string().contains("feet") && err.to_string().contains("quadruped"),
+            "{err}"
+        );
         assert!(
             SensorLayout::new("bad", JointSet::smpl24(), &["pelvis", "tail"])
                 .unwrap_err()
+                .to_string()
                 .contains("tail")
         );
         assert!(JointSet::new("bad", &[("a", Some(0))]).is_err());

@@ -1799,7 +1799,7 @@ r_foot = "bone_21"
     std::fs::write(&missing, "[joints]\npelvis = 3\n").unwrap();
     assert!(matches!(
         MocapRig::for_subject(subject).with_map_file(&missing),
-        Err(MocapError::Map(m)) if m.contains("none.toml")
+        Err(MocapError::Map(m)) if m.to_string().contains("none.toml")
     ));
 }
 

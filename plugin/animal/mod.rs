@@ -45,7 +45,7 @@ impl QuadrupedParts {
         names: &[String],
         parents: &[Option<usize>],
         rest: &[DVec3],
-    ) -> Result<Self, String> {
+    ) -> Result<Self, crate::rig::RigMapError> {
         let n = names.len();
         let mut children = vec![Vec::new(); n];
         for (c, p) in parents.iter().enumerate() {
@@ -75,7 +75,8 @@ impl QuadrupedParts {
             return Err(format!(
                 "a quadruped needs four feet (leaf joints outside the head and tail); found {}",
                 leaves.len()
-            ));
+            )
+            .into());
         }
         let feet = &leaves[..4];
         // Each leg runs up from its foot to where it branches off the body.
@@ -110,7 +111,8 @@ impl QuadrupedParts {
                     .map(|&a| names[a].as_str())
                     .collect::<Vec<_>>()
                     .join(", ")
-            ));
+            )
+            .into());
         }
         // The withers is the attachment nearer the head, the pelvis the other.
         let horiz = |v: DVec3| DVec3::new(v.x, 0.0, v.z);
@@ -150,7 +152,8 @@ impl QuadrupedParts {
                     FEET[slot],
                     names[*legs[slot].last().unwrap()],
                     names[foot]
-                ));
+                )
+                .into());
             }
             legs[slot] = chain;
         }
@@ -222,12 +225,12 @@ pub struct QuadrupedExtras {
 
 impl QuadrupedExtras {
     /// Parses a layout name: `quadruped`, optionally followed by `+pelvis`, `+tail`, `+knees` in any order.
-    pub fn parse(layout: &str) -> Result<Self, String> {
+    pub fn parse(layout: &str) -> Result<Self, crate::SettingError> {
         let mut parts = layout.split('+');
         if parts.next() != Some("quadruped") {
             return Err(format!(
                 "`{layout}` is not a quadruped layout (`quadruped`, `quadruped+pelvis`, `quadruped+tail+knees`, …)"
-            ));
+            ).into());
         }
         let mut x = Self::default();
         for p in parts {
@@ -238,7 +241,8 @@ impl QuadrupedExtras {
                 other => {
                     return Err(format!(
                         "unknown extra `{other}` in layout `{layout}` (known: pelvis, tail, knees)"
-                    ));
+                    )
+                    .into());
                 }
             }
         }
@@ -254,7 +258,7 @@ pub fn quadruped_layout(
     skeleton: &JointSet,
     parts: &QuadrupedParts,
     extras: QuadrupedExtras,
-) -> Result<SensorLayout, String> {
+) -> Result<SensorLayout, crate::rig::RigMapError> {
     let mut sites = vec![parts.withers(), parts.head()];
     sites.extend(parts.feet());
     if extras.pelvis {
@@ -274,13 +278,14 @@ pub fn quadruped_layout(
                     "layout asks for knee tags but the leg ending at `{}` has only {} joints",
                     skeleton.names[*leg.last().unwrap()],
                     leg.len()
-                ));
+                )
+                .into());
             }
             sites.push(leg[leg.len() - 3]);
         }
     }
     let names: Vec<&str> = sites.iter().map(|&j| skeleton.names[j].as_str()).collect();
-    SensorLayout::new(name, skeleton.clone(), &names)
+    Ok(SensorLayout::new(name, skeleton.clone(), &names)?)
 }
 
 /// A quadruped clip's skeleton, parts and layout together (what the evaluation and `drive` need).
@@ -295,7 +300,10 @@ pub struct QuadrupedSetup {
 impl QuadrupedSetup {
     /// Finds the parts on `clip`'s skeleton (from its first frame) and builds the layout named `layout`
     /// (see [`QuadrupedExtras::parse`]).
-    pub fn for_clip(clip: &crate::motion::Clip, layout: &str) -> Result<Self, String> {
+    pub fn for_clip(
+        clip: &crate::motion::Clip,
+        layout: &str,
+    ) -> Result<Self, crate::rig::RigMapError> {
         let extras = QuadrupedExtras::parse(layout)?;
         let parts =
             QuadrupedParts::detect(&clip.skeleton.names, &clip.skeleton.parents, clip.frame(0))
@@ -309,7 +317,7 @@ impl QuadrupedSetup {
     pub fn for_rig(
         rig: &crate::animal::retarget::QuadrupedRetargeter,
         layout: &str,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, crate::rig::RigMapError> {
         let extras = QuadrupedExtras::parse(layout)?;
         let set = rig.skeleton().joint_set("rig");
         let parts = rig.parts().clone();
@@ -423,7 +431,7 @@ mod tests {
         assert!(l.site_names().contains(&"Tail2".to_string()));
         assert!(l.site_names().contains(&"RearLeftStifle".to_string()));
         let e = QuadrupedExtras::parse("quadruped+wings").unwrap_err();
-        assert!(e.contains("wings"), "{e}");
+        assert!(e.to_string().contains("wings"), "{e}");
         assert!(QuadrupedExtras::parse("feet").is_err());
     }
 
@@ -438,7 +446,7 @@ mod tests {
             &[y(0.1), y(0.1), y(0.1)],
         )
         .unwrap_err();
-        assert!(e.contains("four feet"), "{e}");
+        assert!(e.to_string().contains("four feet"), "{e}");
         // Legs but nothing named like a head.
         let e = QuadrupedParts::detect(
             &names(&["Body", "A", "B", "C", "D"]),
@@ -446,7 +454,7 @@ mod tests {
             &[y(1.0), y(0.0), y(0.0), y(0.0), y(0.0)],
         )
         .unwrap_err();
-        assert!(e.contains("head"), "{e}");
+        assert!(e.to_string().contains("head"), "{e}");
     }
 
     #[test]

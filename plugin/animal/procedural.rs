@@ -21,11 +21,11 @@ pub enum ProceduralGait {
 
 impl ProceduralGait {
     /// Parses `walk` or `trot`.
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, crate::SettingError> {
         match s {
             "walk" => Ok(Self::Walk),
             "trot" => Ok(Self::Trot),
-            other => Err(format!("unknown gait `{other}` (walk, trot)")),
+            other => Err(format!("unknown gait `{other}` (walk, trot)").into()),
         }
     }
 

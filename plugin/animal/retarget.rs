@@ -66,7 +66,7 @@ fn frame(axis: Vec3, side: Vec3) -> Mat3 {
 
 impl QuadrupedRetargeter {
     /// Finds the quadruped's parts on `skeleton` (see [`QuadrupedParts::detect`]).
-    pub fn new(skeleton: RigSkeleton) -> Result<Self, String> {
+    pub fn new(skeleton: RigSkeleton) -> Result<Self, crate::rig::RigMapError> {
         let rest_world = skeleton.rest_positions();
         let rest_d: Vec<DVec3> = rest_world.iter().map(|p| p.as_dvec3()).collect();
         let parts = QuadrupedParts::detect(&skeleton.names, &skeleton.parents, &rest_d)?;

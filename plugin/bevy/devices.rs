@@ -390,7 +390,8 @@ impl UwbDevices {
     /// so does a recording whose header names its sites and anchors; other sources need
     /// [`UwbDevices::add_with_setup`].
     pub fn add(&mut self, uri: &str) -> Result<SourceId, MocapError> {
-        let spec = crate::device::SourceSpec::parse(uri).map_err(MocapError::Source)?;
+        let spec =
+            crate::device::SourceSpec::parse(uri).map_err(|e| MocapError::Source(e.message))?;
         let setup = spec
             .implied_setup(&LayoutRegistry::default())
             .ok_or_else(|| MocapError::NeedsSetup { uri: uri.into() })?;

@@ -58,10 +58,10 @@ pub enum MocapError {
     },
     /// A glTF rig that cannot be read, or is not a rig of the kind asked for (no humanoid bones, no legs).
     #[error("{0}")]
-    Rig(String),
+    Rig(crate::rig::RigMapError),
     /// A bone map that does not fit the rig (a bone it names is not there).
     #[error("{0}")]
-    Map(String),
+    Map(crate::rig::RigMapError),
     /// A recorded take that could not be exported (unreadable, no anchors in its header, a rig that cannot
     /// be driven, an output that cannot be written); the text names the file.
     #[error("{0}")]

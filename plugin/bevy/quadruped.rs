@@ -103,8 +103,8 @@ impl MocapQuadruped {
     /// [`crate::animal::QuadrupedParts::detect`]).
     pub fn from_gltf(subject: Entity, bytes: &[u8], name: &str) -> Result<Self, super::MocapError> {
         let rig = super::MocapError::Rig;
-        let sk = RigSkeleton::from_gltf(bytes, name).map_err(|e| rig(e.to_string()))?;
-        let rt = QuadrupedRetargeter::new(sk).map_err(|e| rig(format!("{name}: {e}")))?;
+        let sk = RigSkeleton::from_gltf(bytes, name).map_err(|e| rig(e.to_string().into()))?;
+        let rt = QuadrupedRetargeter::new(sk).map_err(|e| rig(format!("{name}: {e}").into()))?;
         Ok(Self {
             retargeter: Some(Arc::new(rt)),
             ..Self::for_subject(subject)

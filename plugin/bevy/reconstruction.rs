@@ -390,6 +390,7 @@ fn spawn_worker(
             SolverWorker::spawn_with("track", Reconstructs::SitesOnly, move || {
                 crate::solve::SiteTracker::new(layout, anchors, tracker)
                     .map(|s| Box::new(s) as Box<dyn Solver>)
+                    .map_err(String::from)
             })
         }
         SubjectSolver::BuiltinWip => wip(

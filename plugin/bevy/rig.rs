@@ -89,9 +89,9 @@ impl MocapRig {
     /// A rig from its `.glb`/`.gltf` bytes (automatic bone map, or the file's VRM declaration; see
     /// [`HumanoidMap`]).
     pub fn from_gltf(subject: Entity, bytes: &[u8], name: &str) -> Result<Self, super::MocapError> {
-        let rig = |e: String| super::MocapError::Rig(e);
-        let sk = RigSkeleton::from_gltf(bytes, name).map_err(|e| rig(e.to_string()))?;
-        let map = HumanoidMap::for_rig(&sk, None, name).map_err(rig)?;
+        let sk = RigSkeleton::from_gltf(bytes, name)
+            .map_err(|e| super::MocapError::Rig(e.to_string().into()))?;
+        let map = HumanoidMap::for_rig(&sk, None, name).map_err(super::MocapError::Rig)?;
         Ok(Self::new(subject, Retargeter::new(sk, map)))
     }
 
@@ -110,7 +110,7 @@ impl MocapRig {
             return Ok(self);
         }
         let map = crate::motion::MapFile::read(path)
-            .map_err(|e| super::MocapError::Map(e.to_string()))?;
+            .map_err(|e| super::MocapError::Map(e.to_string().into()))?;
         self.with_map(map)
     }
 
@@ -277,7 +277,7 @@ fn drive_rigs(
                     rig.joints = Some(joints);
                 }
                 Err(e) => {
-                    rig.warn_once(root, e);
+                    rig.warn_once(root, e.to_string());
                     continue;
                 }
             }

@@ -236,7 +236,7 @@ impl CaptureSetup {
             let layout = match layouts.get(&s.layout) {
                 Ok(layout) => layout.clone(),
                 Err(_) if s.layout == "quadruped" => SensorLayout::quadruped_sites(),
-                Err(m) => return Err(err(line_of(&s.layout), m)),
+                Err(m) => return Err(err(line_of(&s.layout), m.to_string())),
             };
             for k in s.sites.keys() {
                 if !layout.sites.iter().any(|x| &x.name == k) {

@@ -95,7 +95,7 @@ fn pace(uri: &str, q: &BTreeMap<String, String>) -> Result<Pace, String> {
 
 impl SourceSpec {
     /// Parses a URI; errors name the URI and what is wrong.
-    pub fn parse(uri: &str) -> Result<Self, String> {
+    pub fn parse(uri: &str) -> Result<Self, crate::SettingError> {
         let (scheme, rest) = uri.split_once("://").ok_or_else(|| {
             format!(
                 "`{uri}` is not a source URI (expected scheme://…, e.g. cdp://239.255.76.67:7667)"
@@ -133,9 +133,9 @@ impl SourceSpec {
             }
             "nlink" | "serial" => {
                 if target.is_empty() {
-                    return Err(format!(
-                        "{uri}: no device path (e.g. {scheme}:///dev/ttyUSB0)"
-                    ));
+                    return Err(
+                        format!("{uri}: no device path (e.g. {scheme}:///dev/ttyUSB0)").into(),
+                    );
                 }
                 let q = query(
                     uri,
@@ -190,9 +190,9 @@ impl SourceSpec {
                     None | Some("0") => false,
                     Some("1") => true,
                     Some(other) => {
-                        return Err(format!(
-                            "{uri}: anchor_ranges must be 0 or 1, got `{other}`"
-                        ));
+                        return Err(
+                            format!("{uri}: anchor_ranges must be 0 or 1, got `{other}`").into(),
+                        );
                     }
                 };
                 let noise = NoiseModel::parse(q.get("noise").map_or("paper", String::as_str))
@@ -206,7 +206,7 @@ impl SourceSpec {
                     .map_or(Ok(3.0), |s| s.parse::<f64>())
                     .map_err(|_| format!("{uri}: spacing must be metres"))?;
                 if !(spacing > 0.2 && spacing.is_finite()) {
-                    return Err(format!("{uri}: spacing must be more than 0.2 m"));
+                    return Err(format!("{uri}: spacing must be more than 0.2 m").into());
                 }
                 let motion =
                     (target != "demo" && !target.is_empty()).then(|| PathBuf::from(target));
@@ -222,7 +222,8 @@ impl SourceSpec {
             }
             other => Err(format!(
                 "{uri}: unknown scheme `{other}`; expected cdp, nlink, serial, replay or sim"
-            )),
+            )
+            .into()),
         }
     }
 
@@ -411,6 +412,7 @@ mod tests {
         assert!(
             SourceSpec::parse("cdp://0.0.0.0:7667?from=10.0.0.7,nowhere")
                 .unwrap_err()
+                .to_string()
                 .contains("from `nowhere` is not an IPv4 address")
         );
         assert_eq!(
@@ -465,7 +467,7 @@ mod tests {
             ("/dev/ttyUSB0", "not a source URI"),
         ] {
             let e = SourceSpec::parse(bad).unwrap_err();
-            assert!(e.contains(why), "{bad}: {e}");
+            assert!(e.to_string().contains(why), "{bad}: {e}");
         }
     }
 }

@@ -43,7 +43,7 @@ pub const CMU_UNIT_M: f64 = 0.0254 / 0.45;
 
 impl Units {
     /// Parses `auto`, `m`, `cm`, `in`, `cmu` or a number (metres per unit).
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, crate::SettingError> {
         Ok(match s.to_ascii_lowercase().as_str() {
             "auto" => Self::Auto,
             "m" | "metres" | "meters" => Self::Metres,
@@ -55,7 +55,8 @@ impl Units {
                 _ => {
                     return Err(format!(
                         "unknown units `{s}`: expected auto, m, cm, in, cmu or metres per unit"
-                    ));
+                    )
+                    .into());
                 }
             },
         })
@@ -96,7 +97,7 @@ pub enum UpAxis {
 
 impl UpAxis {
     /// Parses `auto`, `y`, `z`, `x`, `-y`, `-z`, `-x`.
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, crate::SettingError> {
         let v = match s.to_ascii_lowercase().as_str() {
             "auto" => return Ok(Self::Auto),
             "y" | "+y" => DVec3::Y,
@@ -106,9 +107,9 @@ impl UpAxis {
             "-z" => -DVec3::Z,
             "-x" => -DVec3::X,
             _ => {
-                return Err(format!(
-                    "unknown up axis `{s}`: expected auto, x, y, z, -x, -y or -z"
-                ));
+                return Err(
+                    format!("unknown up axis `{s}`: expected auto, x, y, z, -x, -y or -z").into(),
+                );
             }
         };
         Ok(Self::Axis(v))
@@ -341,7 +342,7 @@ pub fn clip_from_bvh(
         .transpose()
         .map_err(|e| MotionError::Map {
             path: source.into(),
-            message: e,
+            message: e.to_string(),
         })?;
     let units = file_units
         .filter(|_| opts.units == Units::Auto)
@@ -396,7 +397,7 @@ pub fn clip_from_bvh(
         .transpose()
         .map_err(|e| MotionError::Map {
             path: source.into(),
-            message: e,
+            message: e.to_string(),
         })?;
     let up = file_up
         .filter(|_| opts.up == UpAxis::Auto)

@@ -162,7 +162,7 @@ pub enum PlacementFault {
 
 impl PlacementFault {
     /// Parses `none`, `swapped`, `moved`, `loose` or `dead-link`.
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, crate::SettingError> {
         Ok(match s {
             "none" => Self::None,
             "swapped" => Self::Swapped,
@@ -172,7 +172,8 @@ impl PlacementFault {
             other => {
                 return Err(format!(
                     "unknown fault `{other}`: expected none, swapped, moved, loose or dead-link"
-                ));
+                )
+                .into());
             }
         })
     }

@@ -67,13 +67,11 @@ pub enum Placement {
 
 impl Placement {
     /// Parses the CLI's `--area` value: `standard` ([`Placement::Centred`]) or `wide` ([`Placement::Start`]).
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, crate::SettingError> {
         match s {
             "standard" => Ok(Self::Centred),
             "wide" => Ok(Self::Start),
-            other => Err(format!(
-                "--area must be `standard` or `wide`, got `{other}`"
-            )),
+            other => Err(format!("--area must be `standard` or `wide`, got `{other}`").into()),
         }
     }
 

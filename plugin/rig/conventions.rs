@@ -268,7 +268,7 @@ mod tests {
             assert!(sk.vrm.is_some());
             sk.vrm = None;
             let e = HumanoidMap::for_rig(&sk, None, c.rig_name()).unwrap_err();
-            assert!(e.contains(c.rig_name()), "{e}");
+            assert!(e.to_string().contains(c.rig_name()), "{e}");
         }
     }
 }

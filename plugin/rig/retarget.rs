@@ -84,7 +84,11 @@ impl HumanoidMap {
 
     /// Maps a rig: through the humanoid a VRM file declares ([`RigSkeleton::vrm`]) unless `file` is
     /// given, else automatically by name, with `file` for names that are not recognised.
-    pub fn for_rig(sk: &RigSkeleton, file: Option<&MapFile>, source: &str) -> Result<Self, String> {
+    pub fn for_rig(
+        sk: &RigSkeleton,
+        file: Option<&MapFile>,
+        source: &str,
+    ) -> Result<Self, crate::rig::RigMapError> {
         let mut map = match (&sk.vrm, file) {
             (Some(vrm), None) => Self::from_vrm(sk, vrm, source),
             _ => Self::by_names(sk, file, source),
@@ -99,7 +103,8 @@ impl HumanoidMap {
             if !(deg.is_finite() && deg.abs() <= 360.0) {
                 return Err(format!(
                     "{source}: [twist] {name} = {deg} must be within ±360 degrees"
-                ));
+                )
+                .into());
             }
             map.twist[j] = deg.to_radians() as f32;
         }
@@ -797,7 +802,10 @@ mod tests {
         let mut bad = MapFile::default();
         bad.twist.insert("l_tentacle".into(), 10.0);
         let e = HumanoidMap::for_rig(&sk, Some(&bad), "h.glb").unwrap_err();
-        assert!(e.contains("l_tentacle") && e.contains("h.glb"), "{e}");
+        assert!(
+            e.to_string().contains("l_tentacle") && e.to_string().contains("h.glb"),
+            "{e}"
+        );
         bad.twist.clear();
         bad.twist.insert("l_knee".into(), f64::NAN);
         assert!(HumanoidMap::for_rig(&sk, Some(&bad), "h.glb").is_err());

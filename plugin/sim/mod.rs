@@ -107,13 +107,13 @@ pub enum NoiseModel {
 impl NoiseModel {
     /// `clean`, `paper` (σ = 0.15 m, w = 5), `paper:SIGMA` (the paper's model with another σ in metres,
     /// for noise sweeps) or `realistic` (defaults).
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, crate::SettingError> {
         if let Some(v) = s.strip_prefix("paper:") {
             let sigma: f64 = v
                 .parse()
                 .map_err(|_| format!("noise `{s}`: `{v}` is not a σ in metres"))?;
             if !(sigma.is_finite() && sigma >= 0.0) {
-                return Err(format!("noise `{s}`: σ must be 0 or more"));
+                return Err(format!("noise `{s}`: σ must be 0 or more").into());
             }
             return Ok(Self::Paper { sigma, window: 5 });
         }
@@ -123,7 +123,8 @@ impl NoiseModel {
             "realistic" => Ok(Self::Realistic(RealisticNoise::default())),
             _ => Err(format!(
                 "unknown noise model `{s}`: expected clean, paper, paper:SIGMA or realistic"
-            )),
+            )
+            .into()),
         }
     }
 

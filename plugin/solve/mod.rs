@@ -40,7 +40,7 @@ pub enum Reconstructs {
 pub(crate) fn numeric_overrides<'a>(
     text: &'a str,
     what: &str,
-) -> Result<Vec<(&'a str, &'a str, f64)>, String> {
+) -> Result<Vec<(&'a str, &'a str, f64)>, crate::SettingError> {
     text.split(',')
         .map(str::trim)
         .filter(|i| !i.is_empty())

@@ -55,7 +55,7 @@ impl Default for Multilateration {
 
 impl Multilateration {
     /// Checks that every setting is finite and not negative, and the steps at most 100.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::SettingError> {
         let values = [
             ("site_weight", self.site_weight),
             ("damping", self.damping),
@@ -64,10 +64,10 @@ impl Multilateration {
             ("root_weight", self.root_weight),
         ];
         if let Some((name, v)) = values.iter().find(|(_, v)| !(v.is_finite() && *v >= 0.0)) {
-            return Err(format!("`{name}` = {v} must be finite and not negative"));
+            return Err(format!("`{name}` = {v} must be finite and not negative").into());
         }
         if self.steps > 100 {
-            return Err(format!("`refine_steps` = {} is above 100", self.steps));
+            return Err(format!("`refine_steps` = {} is above 100", self.steps).into());
         }
         Ok(())
     }
@@ -396,6 +396,7 @@ mod tests {
             }
             .validate()
             .unwrap_err()
+            .to_string()
             .contains("damping")
         );
     }

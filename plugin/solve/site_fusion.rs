@@ -112,7 +112,7 @@ impl SiteFusion {
     /// or a fixed model site uncertainty in metres, e.g. `0.025`; any of these but `off` may end in
     /// `+model` to weigh each site by the model's own σ as well ([`Self::model_sigma`]), e.g.
     /// `adaptive+model` or `0.005+model`.
-    pub fn parse(text: &str) -> Result<Option<Self>, String> {
+    pub fn parse(text: &str) -> Result<Option<Self>, crate::SettingError> {
         let text = text.trim();
         if text.eq_ignore_ascii_case("off") {
             return Ok(None);
@@ -147,11 +147,12 @@ impl SiteFusion {
     }
 
     /// Checks that the uncertainty (and the time constant) is finite and above zero.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::SettingError> {
         if let Some(tau) = self.adapt_s.filter(|t| !(t.is_finite() && *t > 0.0)) {
             return Err(format!(
                 "the model's error estimate needs a time constant above 0 s, got {tau}"
-            ));
+            )
+            .into());
         }
         if self.network_sigma_m.is_finite() && self.network_sigma_m > 0.0 {
             Ok(())
@@ -159,7 +160,8 @@ impl SiteFusion {
             Err(format!(
                 "the model's site uncertainty must be finite and above 0 m, got {}",
                 self.network_sigma_m
-            ))
+            )
+            .into())
         }
     }
 
@@ -573,11 +575,12 @@ mod tests {
         assert!(
             SiteFusion::parse("adaptive:x")
                 .unwrap_err()
+                .to_string()
                 .contains("adaptive")
         );
         for bad in ["0", "-0.1", "nan", "inf", "on", "", "+model", "off+model"] {
             let err = SiteFusion::parse(bad).unwrap_err();
-            assert!(err.contains("site fusion"), "{bad}: {err}");
+            assert!(err.to_string().contains("site fusion"), "{bad}: {err}");
         }
     }
 

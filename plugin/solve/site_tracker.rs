@@ -109,7 +109,7 @@ pub enum TrackerMode {
 
 impl TrackerMode {
     /// Reads `live`, `fixed-lag` (0.2 s) or `fixed-lag:DELAY_S`.
-    pub fn parse(text: &str) -> Result<Self, String> {
+    pub fn parse(text: &str) -> Result<Self, crate::SettingError> {
         let text = text.trim();
         match text {
             "live" => return Ok(Self::Live),
@@ -119,15 +119,16 @@ impl TrackerMode {
         let Some(delay) = text.strip_prefix("fixed-lag:") else {
             return Err(format!(
                 "tracker mode `{text}`: expected `live`, `fixed-lag` or `fixed-lag:DELAY_S`"
-            ));
+            )
+            .into());
         };
         let delay_s: f64 = delay
             .parse()
             .map_err(|e| format!("tracker mode `{text}`: delay `{delay}`: {e}"))?;
         if !(delay_s.is_finite() && (0.0..=5.0).contains(&delay_s)) {
-            return Err(format!(
-                "tracker mode `{text}`: the delay must be between 0 and 5 s"
-            ));
+            return Err(
+                format!("tracker mode `{text}`: the delay must be between 0 and 5 s").into(),
+            );
         }
         Ok(Self::FixedLag { delay_s })
     }
@@ -244,7 +245,7 @@ impl TrackerSettings {
     /// `anchor_sigma`, `site_sigma`, `root_accel`, `site_accel`, `huber`, `nlos_huber`, `gate`,
     /// `quality_sigma`, `torso_sigma`, `max_range`, `lost_after`, `coast_decay`, `reinit_after`, `adapt_max`,
     /// `adapt_tau`, `adapt_ref`. An empty text changes nothing.
-    pub fn with_overrides(self, text: &str) -> Result<Self, String> {
+    pub fn with_overrides(self, text: &str) -> Result<Self, crate::SettingError> {
         let mut s = self;
         for (item, key, v) in super::numeric_overrides(text, "tracker")? {
             let slot = match key {
@@ -267,7 +268,8 @@ impl TrackerSettings {
                     if !(v >= 1.0 && v.fract() == 0.0 && v <= 1e6) {
                         return Err(format!(
                             "tracker setting `{item}`: expected a whole number of frames"
-                        ));
+                        )
+                        .into());
                     }
                     s.reinit_after_frames = v as usize;
                     continue;
@@ -275,7 +277,7 @@ impl TrackerSettings {
                 other => {
                     return Err(format!(
                         "unknown tracker setting `{other}`: expected anchor_sigma, site_sigma, root_accel, site_accel, huber, nlos_huber, gate, quality_sigma, torso_sigma, max_range, lost_after, coast_decay, reinit_after, adapt_max, adapt_tau or adapt_ref"
-                    ));
+                    ).into());
                 }
             };
             *slot = v;
@@ -285,7 +287,7 @@ impl TrackerSettings {
     }
 
     /// Checks that every value is finite and positive, and the gate beyond the Huber threshold.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::SettingError> {
         let values = [
             ("anchor_range_sigma_m", self.anchor_range_sigma_m),
             ("site_range_sigma_m", self.site_range_sigma_m),
@@ -301,15 +303,16 @@ impl TrackerSettings {
             ("adapt_ref", self.adapt_ref),
         ];
         if let Some((name, v)) = values.iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
-            return Err(format!(
-                "tracker setting `{name}` = {v} must be finite and above 0"
-            ));
+            return Err(
+                format!("tracker setting `{name}` = {v} must be finite and above 0").into(),
+            );
         }
         if self.gate <= self.huber.max(self.nlos_huber) {
             return Err(format!(
                 "tracker setting `gate` = {} must exceed `huber` = {} and `nlos_huber` = {}",
                 self.gate, self.huber, self.nlos_huber
-            ));
+            )
+            .into());
         }
         for (name, v) in [
             ("quality_sigma_m", self.quality_sigma_m),
@@ -318,7 +321,8 @@ impl TrackerSettings {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!(
                     "tracker setting `{name}` = {v} must be finite and 0 or above"
-                ));
+                )
+                .into());
             }
         }
         if self.reinit_after_frames == 0 {
@@ -636,7 +640,7 @@ impl SiteTracker {
         layout: SensorLayout,
         anchors: Anchors,
         settings: TrackerSettings,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, crate::SettingError> {
         settings.validate()?;
         let head_site = (layout.joints == crate::skeleton::JointSet::smpl24())
             .then(|| {
@@ -662,14 +666,19 @@ impl SiteTracker {
     /// ([`super::stance`]) and, while it stands, held still — its velocity measured as zero, its process
     /// noise `stance.stance_accel_m_s2` — which averages its ranges over the whole stance. Each estimate
     /// then carries its [`Stance`]. Forgets every subject.
-    pub fn with_feet(mut self, feet: &[usize], stance: StanceSettings) -> Result<Self, String> {
+    pub fn with_feet(
+        mut self,
+        feet: &[usize],
+        stance: StanceSettings,
+    ) -> Result<Self, crate::SettingError> {
         stance.validate()?;
         let ns = self.layout.sites.len();
         if let Some(&bad) = feet.iter().find(|&&f| f >= ns) {
             return Err(format!(
                 "foot site {bad} is not a site of layout `{}` ({ns} sites)",
                 self.layout.name
-            ));
+            )
+            .into());
         }
         if feet.contains(&0) {
             return Err("the root site cannot be a foot".into());
@@ -1877,6 +1886,7 @@ mod tests {
         assert!(
             TrackerMode::parse("fixed-lag:-1")
                 .unwrap_err()
+                .to_string()
                 .contains("between")
         );
         assert!(TrackerMode::parse("smooth").is_err());
@@ -1902,7 +1912,7 @@ mod tests {
             ("quality_sigma=-1", "quality_sigma_m"),
         ] {
             let err = TrackerSettings::default().with_overrides(bad).unwrap_err();
-            assert!(err.contains(says), "{bad}: {err}");
+            assert!(err.to_string().contains(says), "{bad}: {err}");
         }
         let layout = SensorLayout::feet();
         let mut t =

@@ -43,19 +43,21 @@ impl Default for OneEuro {
 
 impl OneEuro {
     /// Checks that every setting is finite and the cut-offs are above zero.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::SettingError> {
         let ok = |v: f64| v.is_finite() && v > 0.0;
         if !ok(self.min_cutoff_hz) || !ok(self.derivative_cutoff_hz) {
             return Err(format!(
                 "One-Euro cut-offs must be finite and above 0 Hz, got min {} and derivative {}",
                 self.min_cutoff_hz, self.derivative_cutoff_hz
-            ));
+            )
+            .into());
         }
         if !(self.beta.is_finite() && self.beta >= 0.0) {
             return Err(format!(
                 "One-Euro beta must be finite and 0 or more, got {}",
                 self.beta
-            ));
+            )
+            .into());
         }
         Ok(())
     }
@@ -87,7 +89,7 @@ impl FixedLag {
     pub const MAX_DELAY_S: f64 = 2.0;
 
     /// Checks that the delay is finite, above zero and at most [`Self::MAX_DELAY_S`].
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::SettingError> {
         if self.delay_s.is_finite() && self.delay_s > 0.0 && self.delay_s <= Self::MAX_DELAY_S {
             Ok(())
         } else {
@@ -95,7 +97,8 @@ impl FixedLag {
                 "fixed-lag delay must be above 0 and at most {} s, got {}",
                 Self::MAX_DELAY_S,
                 self.delay_s
-            ))
+            )
+            .into())
         }
     }
 }
@@ -132,7 +135,7 @@ impl Smoothing {
     /// Reads the CLI's `--smoothing`: `off` (gives `None`); `MIN_CUTOFF_HZ,BETA` or
     /// `MIN_CUTOFF_HZ,BETA,DERIVATIVE_CUTOFF_HZ` for One-Euro (the derivative cut-off defaults to 1 Hz);
     /// `fixed-lag` or `fixed-lag:DELAY_S` for fixed-lag smoothing (the delay defaults to 0.2 s).
-    pub fn parse(text: &str) -> Result<Option<Self>, String> {
+    pub fn parse(text: &str) -> Result<Option<Self>, crate::SettingError> {
         let text = text.trim();
         if text.eq_ignore_ascii_case("off") {
             return Ok(None);
@@ -150,7 +153,9 @@ impl Smoothing {
             let delay_s = match rest.strip_prefix(':') {
                 Some(v) => number(v)?,
                 None if rest.is_empty() => FixedLag::default().delay_s,
-                None => return Err(format!("smoothing `{text}`: expected {SMOOTHING_FORMAT}")),
+                None => {
+                    return Err(format!("smoothing `{text}`: expected {SMOOTHING_FORMAT}").into());
+                }
             };
             Self::FixedLag(FixedLag { delay_s })
         } else {
@@ -166,7 +171,7 @@ impl Smoothing {
                     beta,
                     derivative_cutoff_hz,
                 },
-                _ => return Err(format!("smoothing `{text}`: expected {SMOOTHING_FORMAT}")),
+                _ => return Err(format!("smoothing `{text}`: expected {SMOOTHING_FORMAT}").into()),
             })
         };
         settings
@@ -176,7 +181,7 @@ impl Smoothing {
     }
 
     /// Checks the settings (see [`OneEuro::validate`] and [`FixedLag::validate`]).
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::SettingError> {
         match self {
             Self::OneEuro(s) => s.validate(),
             Self::FixedLag(s) => s.validate(),
@@ -483,7 +488,10 @@ mod tests {
             "fixed-lag:x",
         ] {
             let e = Smoothing::parse(bad).unwrap_err();
-            assert!(e.contains(&format!("`{}`", bad.trim())), "{bad}: {e}");
+            assert!(
+                e.to_string().contains(&format!("`{}`", bad.trim())),
+                "{bad}: {e}"
+            );
         }
     }
 
@@ -592,19 +600,19 @@ mod tests {
         }
         .validate()
         .unwrap_err();
-        assert!(e.contains("min 0"), "{e}");
+        assert!(e.to_string().contains("min 0"), "{e}");
         let e = OneEuro {
             beta: f64::NAN,
             ..OneEuro::default()
         }
         .validate()
         .unwrap_err();
-        assert!(e.contains("beta"), "{e}");
+        assert!(e.to_string().contains("beta"), "{e}");
         let e = Smoothing::FixedLag(FixedLag {
             delay_s: f64::INFINITY,
         })
         .validate()
         .unwrap_err();
-        assert!(e.contains("inf"), "{e}");
+        assert!(e.to_string().contains("inf"), "{e}");
     }
 }

@@ -49,7 +49,7 @@ impl StanceSettings {
 
     /// These settings with `KEY=VALUE` overrides separated by commas (the CLI's `--stance`): `on`, `off`
     /// (m/s), `min_stance`, `min_swing` (s), `zero_sigma` (m/s), `accel` (m/s²).
-    pub fn with_overrides(self, text: &str) -> Result<Self, String> {
+    pub fn with_overrides(self, text: &str) -> Result<Self, crate::SettingError> {
         let mut s = self;
         for (_, key, v) in super::numeric_overrides(text, "stance")? {
             let slot = match key {
@@ -62,7 +62,7 @@ impl StanceSettings {
                 other => {
                     return Err(format!(
                         "unknown stance setting `{other}`: expected on, off, min_stance, min_swing, zero_sigma or accel"
-                    ));
+                    ).into());
                 }
             };
             *slot = v;
@@ -73,7 +73,7 @@ impl StanceSettings {
 
     /// Checks that every value is finite and positive (the minimum times may be zero) and that a foot
     /// lifts at a higher speed than it plants.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::SettingError> {
         let positive = [
             ("speed_on_m_s", self.speed_on_m_s),
             ("speed_off_m_s", self.speed_off_m_s),
@@ -81,25 +81,24 @@ impl StanceSettings {
             ("stance_accel_m_s2", self.stance_accel_m_s2),
         ];
         if let Some((name, v)) = positive.iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
-            return Err(format!(
-                "stance setting `{name}` = {v} must be finite and above 0"
-            ));
+            return Err(format!("stance setting `{name}` = {v} must be finite and above 0").into());
         }
         for (name, v) in [
             ("min_stance_s", self.min_stance_s),
             ("min_swing_s", self.min_swing_s),
         ] {
             if !(v.is_finite() && (0.0..=10.0).contains(&v)) {
-                return Err(format!(
-                    "stance setting `{name}` = {v} must be between 0 and 10 s"
-                ));
+                return Err(
+                    format!("stance setting `{name}` = {v} must be between 0 and 10 s").into(),
+                );
             }
         }
         if self.speed_off_m_s < self.speed_on_m_s {
             return Err(format!(
                 "stance setting `off` = {} must not be below `on` = {}",
                 self.speed_off_m_s, self.speed_on_m_s
-            ));
+            )
+            .into());
         }
         Ok(())
     }
@@ -221,24 +220,28 @@ mod tests {
             human
                 .with_overrides("on=0.9,off=0.5")
                 .unwrap_err()
+                .to_string()
                 .contains("`off`")
         );
         assert!(
             human
                 .with_overrides("zero_sigma=-1")
                 .unwrap_err()
+                .to_string()
                 .contains("zero_velocity")
         );
         assert!(
             human
                 .with_overrides("speed=1")
                 .unwrap_err()
+                .to_string()
                 .contains("unknown")
         );
         assert!(
             human
                 .with_overrides("on")
                 .unwrap_err()
+                .to_string()
                 .contains("KEY=VALUE")
         );
     }

@@ -68,7 +68,7 @@ impl VrchatTracker {
 
     /// Parses a list such as `hip,feet` or `all`: names `hip`, `chest`, `feet`, `knees`, `elbows`, or one
     /// side's `left_foot`, `right_knee`, …
-    pub fn parse_list(text: &str) -> Result<Vec<VrchatTracker>, String> {
+    pub fn parse_list(text: &str) -> Result<Vec<VrchatTracker>, crate::SettingError> {
         use VrchatTracker::*;
         let mut out = Vec::new();
         for item in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {
@@ -88,7 +88,7 @@ impl VrchatTracker {
                 other => {
                     return Err(format!(
                         "unknown VRChat tracker `{other}`: expected all, hip, chest, feet, knees, elbows, or left_/right_ foot, knee, elbow"
-                    ));
+                    ).into());
                 }
             };
             for t in add {
@@ -207,7 +207,7 @@ mod tests {
         );
         assert_eq!(VrchatTracker::parse_list("all").unwrap().len(), 8);
         let e = VrchatTracker::parse_list("hip,tail").unwrap_err();
-        assert!(e.contains("`tail`"), "{e}");
+        assert!(e.to_string().contains("`tail`"), "{e}");
         assert!(VrchatTracker::parse_list(" , ").is_err());
     }
 }

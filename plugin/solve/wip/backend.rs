@@ -28,14 +28,14 @@ pub enum Backend {
 
 impl Backend {
     /// Parses `auto`, `onnxruntime` (or `ort`), `tract`.
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, crate::SettingError> {
         match s {
             "auto" => Ok(Self::Auto),
             "onnxruntime" | "ort" => Ok(Self::OnnxRuntime),
             "tract" => Ok(Self::Tract),
-            other => Err(format!(
-                "unknown backend `{other}`: expected auto, onnxruntime or tract"
-            )),
+            other => Err(
+                format!("unknown backend `{other}`: expected auto, onnxruntime or tract").into(),
+            ),
         }
     }
 }
@@ -334,7 +334,12 @@ mod tests {
         assert_eq!(Backend::parse("auto"), Ok(Backend::Auto));
         assert_eq!(Backend::parse("ort"), Ok(Backend::OnnxRuntime));
         assert_eq!(Backend::parse("tract"), Ok(Backend::Tract));
-        assert!(Backend::parse("cuda").unwrap_err().contains("cuda"));
+        assert!(
+            Backend::parse("cuda")
+                .unwrap_err()
+                .to_string()
+                .contains("cuda")
+        );
     }
 
     #[test]

@@ -202,7 +202,7 @@ pub enum WipError {
     },
     /// The options are unusable.
     #[error("WiP options: {0}")]
-    Options(String),
+    Options(#[from] crate::SettingError),
     /// The model loads but answers a probe input (a subject standing among the anchors, exact ranges) with
     /// NaN or infinite values: its weights are broken, and it would give no pose for any frame.
     #[error("{model}: the model returns non-finite values on a probe input (broken weights?)")]

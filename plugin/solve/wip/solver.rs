@@ -170,16 +170,19 @@ impl WipSolver {
             }
         }
         if let Some(smoothing) = &opts.smoothing {
-            smoothing.validate().map_err(WipError::Options)?;
+            smoothing.validate()?;
         }
         if let Some(fusion) = &opts.site_fusion {
-            fusion.validate().map_err(WipError::Options)?;
+            fusion.validate()?;
         }
         if opts.reset_after_s.is_nan() || opts.reset_after_s <= 0.0 {
-            return Err(WipError::Options(format!(
-                "reset_after_s must be more than 0, got {}",
-                opts.reset_after_s
-            )));
+            return Err(WipError::Options(
+                format!(
+                    "reset_after_s must be more than 0, got {}",
+                    opts.reset_after_s
+                )
+                .into(),
+            ));
         }
         let rt = backend::runtime(opts.backend)?;
         let session_err = |message: String| WipError::Session {
@@ -230,8 +233,7 @@ impl WipSolver {
                     Some(delay_s) if delay_s > 0.0 => TrackerMode::FixedLag { delay_s },
                     _ => TrackerMode::Live,
                 };
-                let t = SiteTracker::new(layout.clone(), frame_anchors.clone(), settings)
-                    .map_err(WipError::Options)?;
+                let t = SiteTracker::new(layout.clone(), frame_anchors.clone(), settings)?;
                 Some(t)
             }
             _ => None,
