@@ -104,6 +104,7 @@ mod test_support;
 /// With the `bevy` feature it holds the plugin group, its sub-plugins and sets, and every component,
 /// resource and message a game uses; always the core types a pose, a solver and a stream are made of.
 pub mod prelude {
+    pub use crate::SettingError;
     #[cfg(all(feature = "bevy", feature = "wip-runtime"))]
     pub use crate::bevy::TakeExport;
     #[cfg(feature = "bevy")]
