@@ -90,7 +90,7 @@ const STARTUP_S: f64 = 1.0;
 /// Link quality at and above which a range counts as clear ([`TrackerSettings::quality_sigma_m`]): radios
 /// report a little below 1 even on an open path.
 pub const QUALITY_CLEAR: f32 = 0.95;
-/// Clear pelvis–head ranges the torso's length is the median of (10 s at 30 Hz).
+/// Clear root–head ranges (pelvis or withers to head) the torso's length is the median of (10 s at 30 Hz).
 const TORSO_WINDOW: usize = 300;
 /// A gap between frames longer than this restarts every site (seconds).
 const MAX_FRAME_GAP_S: f64 = 1.0;
@@ -169,10 +169,11 @@ pub struct TrackerSettings {
     /// quality below that, added in quadrature (0 turns it off; links without a reported quality read as
     /// clear).
     pub quality_sigma_m: f64,
-    /// A human's pelvis–head distance barely changes (the spine's length): with this σ (metres; 0 turns it
-    /// off) it is held near the median of its clear measured ranges (quality at least [`QUALITY_CLEAR`])
-    /// over the last 300, one more range between the two sites each frame. Only for layouts on the SMPL
-    /// skeleton with a head site.
+    /// A human's pelvis–head distance barely changes (the spine's length), nor a quadruped's withers–head
+    /// distance (the neck's): with this σ (metres; 0 turns it off) it is held near the median of its clear
+    /// measured ranges (quality at least [`QUALITY_CLEAR`]) over the last 300, one more range between the
+    /// two sites each frame. For layouts on the SMPL skeleton with a head site, and quadruped layouts
+    /// (`quadruped…`: withers first, head second).
     pub torso_sigma_m: f64,
     /// Longest range any radio reports, metres; longer ones are rejected as corrupt.
     pub max_range_m: f64,
@@ -614,7 +615,7 @@ struct SubjectTrack {
     /// The estimates of the latest pose returned.
     shown: Vec<SiteEstimate>,
     stats: TrackerStats,
-    /// The latest clear pelvis–head ranges (see [`TrackerSettings::torso_sigma_m`]), and a buffer their
+    /// The latest clear root–head ranges (see [`TrackerSettings::torso_sigma_m`]), and a buffer their
     /// median is taken in.
     torso: VecDeque<f64>,
     torso_scratch: Vec<f64>,
@@ -630,7 +631,7 @@ pub struct SiteTracker {
     feet: Vec<usize>,
     stance: StanceSettings,
     subjects: HashMap<SubjectId, SubjectTrack>,
-    /// The head's site on a human layout (see [`TrackerSettings::torso_sigma_m`]).
+    /// The head's site on a human or quadruped layout (see [`TrackerSettings::torso_sigma_m`]).
     head_site: Option<usize>,
 }
 
@@ -642,15 +643,18 @@ impl SiteTracker {
         settings: TrackerSettings,
     ) -> Result<Self, crate::SettingError> {
         settings.validate()?;
-        let head_site = (layout.joints == crate::skeleton::JointSet::smpl24())
-            .then(|| {
-                layout
-                    .sites
-                    .iter()
-                    .position(|s| s.joint == crate::skeleton::smpl::HEAD)
-            })
-            .flatten()
-            .filter(|&k| k > 0);
+        // A human's pelvis–head span (the spine), a quadruped's withers–head span (the neck, which bends
+        // but keeps its length better than the ranges keep theirs): `animal::quadruped_layout` puts the
+        // head second.
+        let head_site = if layout.joints == crate::skeleton::JointSet::smpl24() {
+            layout
+                .sites
+                .iter()
+                .position(|s| s.joint == crate::skeleton::smpl::HEAD)
+                .filter(|&k| k > 0)
+        } else {
+            (layout.name.starts_with("quadruped") && layout.sites.len() >= 2).then_some(1)
+        };
         Ok(Self {
             head_site,
             layout,
@@ -907,7 +911,7 @@ impl SiteTracker {
             }
         }
 
-        // The torso's length: the pelvis–head distance held near its recent median.
+        // The torso's length: the root–head distance (pelvis or withers) held near its recent median.
         if let Some(head) = self.head_site.filter(|_| s.torso_sigma_m > 0.0) {
             // Only clear links: a path through the body reads long, and would stretch the torso.
             if let Some(r) = range(0, head).filter(|_| frame.quality(0, head) >= QUALITY_CLEAR) {
@@ -1433,6 +1437,51 @@ mod tests {
     }
 
     #[test]
+    fn a_quadrupeds_neck_steadies_a_noisy_withers_head_range() {
+        // Withers, head and four feet of a 1 m animal walking along +X over the anchors.
+        let frames: Vec<(PwdFrame, Vec<DVec3>)> = (0..150)
+            .map(|f| {
+                let t = f as f64 / 30.0;
+                let at = DVec3::new(0.5 + 0.6 * t, 0.0, 1.5);
+                let sites: Vec<DVec3> = [
+                    (0.0, 1.0, 0.0),
+                    (0.6, 1.2, 0.0),
+                    (0.2, 0.0, 0.15),
+                    (0.2, 0.0, -0.15),
+                    (-0.5, 0.0, 0.15),
+                    (-0.5, 0.0, -0.15),
+                ]
+                .into_iter()
+                .map(|(x, y, z)| at + DVec3::new(x, y, z))
+                .collect();
+                (
+                    PwdFrame::from_positions(t, &sites, &Anchors::square(3.0)),
+                    sites,
+                )
+            })
+            .collect();
+        let error = |torso_sigma_m: f64| {
+            let settings = TrackerSettings {
+                torso_sigma_m,
+                ..TrackerSettings::default()
+            };
+            let mut rng = crate::sim::rng::Rng::new(5);
+            mean_site_error(
+                SensorLayout::quadruped_sites(),
+                frames.clone(),
+                settings,
+                60,
+                |frame| {
+                    let d = frame.get(0, HEAD).unwrap();
+                    frame.set(0, HEAD, d + 0.1 * rng.normal());
+                },
+            )
+        };
+        let (off, on) = (error(0.0), error(0.05));
+        assert!(on < 0.8 * off, "with the neck {on} m, without {off} m");
+    }
+
+    #[test]
     fn a_link_the_radios_call_weak_loses_its_pull() {
         // The head's range to one anchor runs 40 cm long (through the body); the radios report that link's
         // quality as 0.4. With quality weighting the head stays nearer its true place.
@@ -1455,7 +1504,7 @@ mod tests {
         );
     }
 
-    /// The head's site in the `feet` layout.
+    /// The head's site in the `feet` and the `quadruped` layouts.
     const HEAD: usize = 1;
 
     /// The head's mean distance from its true place over `frames` of the walk after the first `from`, each
@@ -1464,12 +1513,29 @@ mod tests {
         settings: TrackerSettings,
         frames: usize,
         from: usize,
+        edit: impl FnMut(&mut PwdFrame),
+    ) -> f64 {
+        mean_site_error(
+            SensorLayout::feet(),
+            walking_frames(frames),
+            settings,
+            from,
+            edit,
+        )
+    }
+
+    /// The same for any layout's head (its second site) over `frames`.
+    fn mean_site_error(
+        layout: SensorLayout,
+        frames: Vec<(PwdFrame, Vec<DVec3>)>,
+        settings: TrackerSettings,
+        from: usize,
         mut edit: impl FnMut(&mut PwdFrame),
     ) -> f64 {
-        let mut t = SiteTracker::new(SensorLayout::feet(), Anchors::square(3.0), settings).unwrap();
-        let j = SensorLayout::feet().site_joints()[HEAD];
+        let j = layout.site_joints()[HEAD];
+        let mut t = SiteTracker::new(layout, Anchors::square(3.0), settings).unwrap();
         let (mut sum, mut n) = (0.0, 0);
-        for (f, (mut frame, truth)) in walking_frames(frames).into_iter().enumerate() {
+        for (f, (mut frame, truth)) in frames.into_iter().enumerate() {
             edit(&mut frame);
             if let Ok(pose) = t.step(0, &frame)
                 && f >= from
