@@ -555,7 +555,7 @@ fn submit_frames(
             continue;
         };
         warned.remove(&entity);
-        let setup_revision = setup_revision(&devices, &subject.sources);
+        let setup_revision = setup_revision(&devices, &subject.sources).unwrap_or_default();
         let layout = src.setup.subjects[k].layout.clone();
         let anchors = src.setup.anchors.clone();
         let bounds = src.setup.bounds(k);
@@ -589,7 +589,7 @@ fn submit_frames(
 
     let mut batches: HashMap<WorkerKey, Vec<(SubjectId, PwdFrame)>> = HashMap::new();
     for (entity, subject, mut rt, mut status) in &mut subjects {
-        if setup_revision(&devices, &subject.sources) != rt.setup_revision {
+        if setup_revision(&devices, &subject.sources).is_some_and(|r| r != rt.setup_revision) {
             // Its tags or anchors changed: set up again (next frame) from the new setup.
             workers.subject_entities.remove(&rt.id);
             if let Some(w) = workers.workers.get(&rt.worker) {
@@ -729,16 +729,16 @@ fn push_sample(
     }
 }
 
-/// Starts a subject's assembly, frame clock and solver state afresh.
-/// The sum of the sources' setup revisions: changes whenever one of their setups does.
-fn setup_revision(devices: &UwbDevices, sources: &[SourceId]) -> u64 {
+/// The sum of the sources' setup revisions, which changes whenever one of their setups does; `None` while
+/// a source is missing (then the subject is reported lost instead).
+fn setup_revision(devices: &UwbDevices, sources: &[SourceId]) -> Option<u64> {
     sources
         .iter()
-        .filter_map(|id| devices.get(*id))
-        .map(|s| s.setup_revision)
+        .map(|id| devices.get(*id).map(|s| s.setup_revision))
         .sum()
 }
 
+/// Starts a subject's assembly, frame clock and solver state afresh.
 fn restart(rt: &mut SubjectRuntime, settings: &MocapSettings, workers: &Workers) {
     rt.assembler = FrameAssembler::new(
         rt.layout.sites.len(),
