@@ -631,20 +631,7 @@ impl UwbDevices {
     /// settled one. Poll [`UwbDevices::raised_hand`]; an error when no assignment has finished.
     pub fn start_raised_hand(&mut self, source: SourceId, seconds: f64) -> Result<(), MocapError> {
         let src = self.source_mut(source)?;
-        let uri = src.uri.clone();
-        let (subject, assignment) = match src.assignment.as_ref() {
-            Some(Calibration {
-                subject,
-                result: Some(Ok(a)),
-                ..
-            }) => (subject.clone(), a.clone()),
-            _ => {
-                return Err(MocapError::NoResult {
-                    what: "tag assignment",
-                    uri,
-                });
-            }
-        };
+        let (subject, assignment) = finished_assignment(src)?;
         let raised = crate::calibrate::assign::TagAssigner::new(
             src.setup.anchors.clone(),
             src.setup.anchor_ids.clone(),

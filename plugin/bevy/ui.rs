@@ -41,7 +41,7 @@ fn status_text(s: &DeviceStatus) -> String {
 fn mocap_panels(
     mut contexts: EguiContexts,
     mut devices: Option<ResMut<UwbDevices>>,
-    mut last_take: Local<Option<String>>,
+    mut last_note: Local<Option<String>>,
     mut exports: Local<TakeExports>,
     subjects: Query<(
         Option<&Name>,
@@ -129,7 +129,7 @@ fn mocap_panels(
                     }
                 }
             }
-            if let Some(note) = last_take.as_ref() {
+            if let Some(note) = last_note.as_ref() {
                 ui.label(note);
             }
             exports.row(ui);
@@ -167,7 +167,7 @@ fn mocap_panels(
     if let Some(d) = devices.as_mut() {
         for action in actions {
             if let Some(note) = apply(d, action, &mut exports) {
-                *last_take = Some(note);
+                *last_note = Some(note);
             }
         }
     }
@@ -178,14 +178,23 @@ fn mocap_panels(
 enum Action {
     /// Record a take of the subject.
     Record(SourceId, String),
+    /// Stop the source's recording.
     StopRecording(SourceId),
+    /// Check the subject's tags' placement.
     CheckPlacement(SourceId, String),
+    /// Survey the anchors.
     Survey(SourceId),
+    /// Use the finished survey's anchors.
     UseAnchors(SourceId),
+    /// Save them into the setup file.
     SaveAnchors(SourceId),
+    /// Assign the subject's tags.
     Assign(SourceId, String),
+    /// Settle left and right from a raised right hand.
     RaiseHand(SourceId),
+    /// Use the finished assignment's tags.
     UseTags(SourceId),
+    /// Save them into the setup file.
     SaveTags(SourceId),
 }
 
