@@ -496,32 +496,10 @@ impl LayoutRegistry {
     }
 }
 
-/// A sensor layout that cannot be declared or is not known: its text names the layout and what was wrong
-/// (a site on no joint, too few sites, a name no registry has).
-#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
-#[error("{message}")]
-pub struct LayoutError {
-    /// What was wrong, in words.
-    pub message: String,
-}
-
-impl From<String> for LayoutError {
-    fn from(message: String) -> Self {
-        Self { message }
-    }
-}
-
-impl From<&str> for LayoutError {
-    fn from(message: &str) -> Self {
-        message.to_string().into()
-    }
-}
-
-/// Code that reports errors as text (the CLI) takes it as its message.
-impl From<LayoutError> for String {
-    fn from(e: LayoutError) -> Self {
-        e.message
-    }
+crate::error::message_error! {
+    /// A sensor layout that cannot be declared or is not known: its text names the layout and what was wrong
+    /// (a site on no joint, too few sites, a name no registry has).
+    LayoutError
 }
 
 #[cfg(test)]

@@ -339,6 +339,13 @@ impl TakeRecorder {
 }
 
 impl DeviceSource {
+    /// After the setup changed while the source runs: its ids are routed anew, and its subjects set up
+    /// again (the setup revision).
+    fn setup_changed(&mut self) {
+        self.router = Router::new(&self.setup);
+        self.setup_revision += 1;
+    }
+
     /// The age of a link's newest sample relative to the source's newest sample, seconds.
     pub fn link_age_s(&self, link: &LinkStats) -> f64 {
         self.newest_t.map_or(0.0, |n| (n - link.last_t).max(0.0))
@@ -605,8 +612,7 @@ impl UwbDevices {
     /// Starts deciding which of the source's tags sits on which site of `subject` (a subject of its capture
     /// setup, whose `layout` is `feet`, `knees` or a quadruped's six tags; its device ids may be unknown yet)
     /// from the next `seconds` of ordinary movement with a few steps forwards ([`crate::calibrate::assign`]).
-    /// Every tag
-    /// that ranges the setup's anchors takes part. Poll [`UwbDevices::tag_assignment`].
+    /// Every tag that ranges the setup's anchors takes part. Poll [`UwbDevices::tag_assignment`].
     pub fn start_tag_assignment(
         &mut self,
         source: SourceId,
@@ -660,8 +666,7 @@ impl UwbDevices {
                 *id = tag.to_string();
             }
         }
-        src.router = Router::new(&src.setup);
-        src.setup_revision += 1;
+        src.setup_changed();
         Ok(())
     }
 
@@ -677,8 +682,7 @@ impl UwbDevices {
             .validate()
             .map_err(|e| MocapError::Source(format!("{}: the surveyed anchors: {e}", src.uri)))?;
         src.setup.anchors = anchors;
-        src.router = Router::new(&src.setup);
-        src.setup_revision += 1;
+        src.setup_changed();
         Ok(())
     }
 

@@ -186,20 +186,26 @@ impl SetupFile {
         Ok(())
     }
 
-    /// Writes the surveyed anchors' positions (in the order of [`SetupFile::anchor_ids`], as the survey
-    /// was given them), to the millimetre.
+    /// Writes the surveyed anchors' positions, each to the setup's anchor of the same device id (the
+    /// survey names its anchors by their ids), to the millimetre. An anchor the survey did not place is an
+    /// error, and nothing is written.
     pub fn set_anchor_positions(&mut self, survey: &SurveyResult) -> Result<(), SetupFileError> {
         let named = self.anchor_ids()?;
-        if named.len() != survey.anchors.len() {
-            return Err(self.error(format!(
-                "{}: the setup has {} anchors, the survey {}",
-                self.path.display(),
-                named.len(),
-                survey.anchors.len()
-            )));
+        let mut placed = Vec::with_capacity(named.len());
+        for (name, id) in &named {
+            let surveyed = survey
+                .anchors
+                .iter()
+                .find(|a| a.name == *id)
+                .ok_or_else(|| {
+                    self.error(format!(
+                        "{}: the survey did not place anchor `{name}` (device `{id}`)",
+                        self.path.display()
+                    ))
+                })?;
+            placed.push((name, surveyed.position));
         }
-        for ((name, _), surveyed) in named.iter().zip(&survey.anchors) {
-            let p = surveyed.position;
+        for (name, p) in placed {
             let mut position = toml_edit::Array::new();
             for v in [p.x, p.y, p.z] {
                 // Millimetres: what a survey by ranges can resolve, and a file a person can read.
@@ -337,7 +343,7 @@ mod tests {
         assert_eq!(subject.site_ids[r_wrist], "T5");
         assert!((setup.anchors.positions[1].x - 3.123).abs() < 1e-9);
         assert!(!dir.path().join("setup.toml.part").exists());
-        // A survey of another number of anchors is refused, and the file stays.
+        // A survey that did not place one of the setup's anchors is refused, and the file stays.
         let short = SurveyResult {
             anchors: survey.anchors[..2].to_vec(),
             ..survey

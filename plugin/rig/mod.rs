@@ -256,25 +256,10 @@ impl RigSkeleton {
     }
 }
 
-/// A rig or an animal's skeleton that cannot be used as asked: no humanoid bones the matcher knows, no four legs,
-/// a map that names bones it lacks. Its text names the rig and what was missing.
-#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
-#[error("{message}")]
-pub struct RigMapError {
-    /// What was wrong, in words.
-    pub message: String,
-}
-
-impl From<String> for RigMapError {
-    fn from(message: String) -> Self {
-        Self { message }
-    }
-}
-
-impl From<&str> for RigMapError {
-    fn from(message: &str) -> Self {
-        message.to_string().into()
-    }
+crate::error::message_error! {
+    /// A rig or an animal's skeleton that cannot be used as asked: no humanoid bones the matcher knows, no four legs,
+    /// a map that names bones it lacks. Its text names the rig and what was missing.
+    RigMapError
 }
 
 impl From<crate::SettingError> for RigMapError {
@@ -286,13 +271,6 @@ impl From<crate::SettingError> for RigMapError {
 impl From<crate::skeleton::LayoutError> for RigMapError {
     fn from(e: crate::skeleton::LayoutError) -> Self {
         e.message.into()
-    }
-}
-
-/// Code that reports errors as text (the CLI) takes it as its message.
-impl From<RigMapError> for String {
-    fn from(e: RigMapError) -> Self {
-        e.message
     }
 }
 
