@@ -583,6 +583,35 @@ fn fixed_lag_is_smoother_and_no_less_accurate_than_one_euro_on_the_noisy_demo_wa
 }
 
 #[test]
+fn the_trackers_prior_steadies_the_pose_without_costing_accuracy_on_the_noisy_demo_walk() {
+    use wip_mocap::pipeline::eval::evaluate_clip;
+    let (clip, cfg) = demo_walk(wip_mocap::sim::NoiseModel::paper());
+    let run = |tracker_prior: bool| {
+        let mut opts = WipOptions::new(cfg.anchors.clone());
+        opts.tracker_prior = tracker_prior;
+        let mut wip =
+            WipSolver::new(&WipModel::builtin_human(), SensorLayout::feet(), opts).unwrap();
+        evaluate_clip(&clip, &mut wip, 0, &cfg)
+    };
+    let (frame_ls, tracked) = (run(false), run(true));
+    let cm = |v: Option<f64>| v.unwrap() * 100.0;
+    eprintln!(
+        "demo walk, paper noise, live: prior from each frame's least squares PE / EEE {:.2} / {:.2} cm, \
+         jerk {:.0} m/s³; from the site tracker {:.2} / {:.2} cm, jerk {:.0} m/s³",
+        cm(frame_ls.pe),
+        cm(frame_ls.eee),
+        frame_ls.jerk.unwrap(),
+        cm(tracked.pe),
+        cm(tracked.eee),
+        tracked.jerk.unwrap()
+    );
+    assert_eq!(tracked.frames_without_pose, frame_ls.frames_without_pose);
+    assert!(tracked.jerk.unwrap() < 0.85 * frame_ls.jerk.unwrap());
+    assert!(cm(tracked.pe) < cm(frame_ls.pe) + 0.3);
+    assert!(cm(tracked.eee) < cm(frame_ls.eee) + 0.3);
+}
+
+#[test]
 fn site_fusion_puts_the_sites_on_exact_ranges_and_does_not_hurt_realistic_input() {
     use wip_mocap::pipeline::eval::evaluate_clip;
     use wip_mocap::sim::NoiseModel;

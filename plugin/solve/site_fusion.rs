@@ -8,9 +8,9 @@
 //! ([`super::site_tracker::SiteEstimate::as_measurement`]); otherwise each frame's own least-squares
 //! placement ([`super::multilateration`]) with the information [`measure_sites`] gives it (the range
 //! directions, scaled by the frame's range residual). [`SiteFusion::fuse`] combines each site of the
-//! model's pose with its measurement as two Gaussian estimates — the model's isotropic, with the σ that
-//! [`NetworkError`] estimates from how far the model's sites have lately been from the measurements
-//! (or a fixed one) — so firm measurements win, noisy ones move a site only along the directions they
+//! model's pose with its measurement as two Gaussian estimates — the model's with the covariance that
+//! [`NetworkError`] estimates from how far, and in which directions, the model's sites have lately been
+//! from the measurements (or a fixed isotropic σ) — so firm measurements win, noisy ones move a site only along the directions they
 //! constrain well, a model that keeps missing its measurements loses to them, and an unmeasured site keeps
 //! the model's place. The root site's correction moves the whole body; every other site's spreads along
 //! its limb (see [`SiteLimb`]).
@@ -33,13 +33,15 @@ pub struct SiteFusion {
     /// The model's site uncertainty, metres (one standard deviation per axis): smaller trusts the model
     /// more against the ranges. With `adapt_s` it is the floor under the running estimate.
     pub network_sigma_m: f64,
-    /// Time constant, seconds, of a running estimate of how far the model's sites actually lie from the
-    /// measurements, per site and subject ([`NetworkError`]): on motion the model knows it stays near the
-    /// floor and the model's place wins; on motion unlike its training data it grows and the
-    /// measurements win. `None` keeps `network_sigma_m` fixed.
+    /// Time constant, seconds, of a running estimate of how far, and in which directions, the model's
+    /// sites actually lie from the measurements, per site and subject ([`NetworkError`]): on motion the
+    /// model knows it stays near the floor and the model's place wins; on motion unlike its training data
+    /// it grows, along the directions the model misses, and there the measurements win. `None` keeps
+    /// `network_sigma_m` fixed, the same on every axis.
     pub adapt_s: Option<f64>,
     /// Weigh each site by the model's own σ for it, frame by frame, when the model outputs one (a
-    /// `sigma` output, contract version 3): the larger of it and the fixed or running uncertainty. A
+    /// `sigma` output, contract version 3): it raises the floor under that site's fixed or running
+    /// uncertainty (`network_sigma_m`) for the frame. A
     /// model without it is weighed as if this were off. Off by default: on the training lab's held-out
     /// motion the model's σ costs more than it gains on other labs' (see the model card).
     pub model_sigma: bool,
@@ -59,31 +61,65 @@ impl Default for SiteFusion {
 
 /// A subject's running estimate of the model's site error against the measurements (see
 /// [`SiteFusion::adapt_s`]).
+///
+/// The error is kept as a covariance, not one number: where the model is off along one direction only (a
+/// site placed too high under range bias, the direction floor anchors observe worst), it loses to the
+/// measurement along that direction and keeps its place along the others.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct NetworkError {
-    /// Per site: running mean of |model − measurement|², m².
-    squared: Vec<f64>,
-    /// Per site: running mean of the measurement's own variance (trace of its covariance), m².
-    measured_var: Vec<f64>,
+    /// Per site: running mean of (model − measurement)(model − measurement)ᵀ, m².
+    second_moment: Vec<DMat3>,
+    /// Per site: running mean of the measurement's own covariance, m².
+    measured_cov: Vec<DMat3>,
     last_t: Option<f64>,
 }
 
 impl NetworkError {
-    /// The model's current σ per site, metres, never below `floor`.
+    /// The model's current σ per site, metres, never below `floor`: the root mean of its covariance's
+    /// three axes.
     pub fn sigmas(&self, floor: f64) -> Vec<f64> {
-        self.squared
+        self.covariances(&vec![floor; self.second_moment.len()])
             .iter()
-            .zip(&self.measured_var)
-            .map(|(sq, mv)| (((sq - mv) / 3.0).max(0.0)).sqrt().max(floor))
+            .map(|c| ((c.x_axis.x + c.y_axis.y + c.z_axis.z) / 3.0).sqrt())
+            .collect()
+    }
+
+    /// The model's current error covariance per site, m²: the measured disagreement less the
+    /// measurement's own covariance, with every axis's variance at least `floors[k]`² for site `k` (a
+    /// site never seen measured gets its floor² on every axis).
+    pub fn covariances(&self, floors: &[f64]) -> Vec<DMat3> {
+        self.second_moment
+            .iter()
+            .zip(&self.measured_cov)
+            .zip(floors)
+            .map(|((s, c), &floor)| {
+                if !s.is_finite() {
+                    return DMat3::from_diagonal(DVec3::splat(floor * floor));
+                }
+                let d = *s - *c;
+                let flat = [
+                    d.x_axis.x, d.y_axis.x, d.z_axis.x, d.x_axis.y, d.y_axis.y, d.z_axis.y,
+                    d.x_axis.z, d.y_axis.z, d.z_axis.z,
+                ];
+                let (values, vectors) = crate::linalg::symmetric_eigen(&flat, 3);
+                values
+                    .iter()
+                    .zip(&vectors)
+                    .map(|(&l, v)| {
+                        let v = DVec3::new(v[0], v[1], v[2]);
+                        outer(v, v) * l.max(floor * floor)
+                    })
+                    .fold(DMat3::ZERO, |a, b| a + b)
+            })
             .collect()
     }
 
     /// Adds one frame at time `t`: `model[k]` is site `k`'s place in the model's pose, `measured[k]` its
     /// measurement.
     fn update(&mut self, t: f64, tau: f64, model: &[DVec3], measured: &[Option<MeasuredSite>]) {
-        if self.squared.len() != model.len() {
-            self.squared = vec![f64::NAN; model.len()];
-            self.measured_var = vec![0.0; model.len()];
+        if self.second_moment.len() != model.len() {
+            self.second_moment = vec![DMat3::NAN; model.len()];
+            self.measured_cov = vec![DMat3::ZERO; model.len()];
         }
         let dt = self.last_t.map_or(0.0, |l| (t - l).max(0.0));
         self.last_t = Some(t);
@@ -91,17 +127,18 @@ impl NetworkError {
         for (k, (p, m)) in model.iter().zip(measured).enumerate() {
             let Some(m) = m else { continue };
             let cov = m.information.inverse();
-            let var = cov.x_axis.x + cov.y_axis.y + cov.z_axis.z;
-            let sq = (*p - m.position).length_squared();
-            if !(var.is_finite() && sq.is_finite()) {
+            let d = *p - m.position;
+            let sq = outer(d, d);
+            if !(cov.is_finite() && sq.is_finite()) {
                 continue;
             }
-            if self.squared[k].is_nan() {
-                self.squared[k] = sq;
-                self.measured_var[k] = var;
+            if self.second_moment[k].is_nan() {
+                self.second_moment[k] = sq;
+                self.measured_cov[k] = cov;
             } else {
-                self.squared[k] += alpha * (sq - self.squared[k]);
-                self.measured_var[k] += alpha * (var - self.measured_var[k]);
+                let (s, c) = (self.second_moment[k], self.measured_cov[k]);
+                self.second_moment[k] = s + (sq - s) * alpha;
+                self.measured_cov[k] = c + (cov - c) * alpha;
             }
         }
     }
@@ -190,30 +227,37 @@ impl SiteFusion {
         t: f64,
         model_sigmas: Option<&[f64]>,
     ) {
-        let mut sigmas = match self.adapt_s {
+        // The model's own σ (with `model_sigma`) only ever raises a site's floor: a model that says it
+        // does not know lets the measurements win, but it cannot claim more certainty than its track
+        // record.
+        let floors: Vec<f64> = (0..site_nodes.len())
+            .map(|k| {
+                let own = model_sigmas
+                    .filter(|_| self.model_sigma)
+                    .and_then(|o| o.get(k).copied());
+                own.map_or(self.network_sigma_m, |o| o.max(self.network_sigma_m))
+            })
+            .collect();
+        let covs: Vec<DMat3> = match self.adapt_s {
             Some(tau) => {
                 let model: Vec<DVec3> = site_nodes.iter().map(|&n| nodes[n]).collect();
                 error.update(t, tau, &model, measured);
-                error.sigmas(self.network_sigma_m)
+                error.covariances(&floors)
             }
-            None => vec![self.network_sigma_m; site_nodes.len()],
+            None => floors
+                .iter()
+                .map(|f| DMat3::from_diagonal(DVec3::splat(f * f)))
+                .collect(),
         };
-        if let Some(own) = model_sigmas.filter(|_| self.model_sigma) {
-            // The model's σ only ever raises a site's uncertainty: a model that says it does not know
-            // lets the measurements win, but it cannot claim more certainty than its track record.
-            for (s, o) in sigmas.iter_mut().zip(own) {
-                *s = s.max(*o);
-            }
-        }
         let fused: Vec<Option<DVec3>> = site_nodes
             .iter()
             .zip(measured)
-            .zip(&sigmas)
-            .map(|((&node, m), sigma)| {
-                let prior_info = 1.0 / (sigma * sigma);
+            .zip(&covs)
+            .map(|((&node, m), cov)| {
+                let prior_info = cov.inverse();
                 m.as_ref().and_then(|m| {
-                    let a = m.information + DMat3::from_diagonal(DVec3::splat(prior_info));
-                    let b = m.information * m.position + nodes[node] * prior_info;
+                    let a = m.information + prior_info;
+                    let b = m.information * m.position + prior_info * nodes[node];
                     let x = a.inverse() * b;
                     x.is_finite().then_some(x)
                 })
@@ -624,5 +668,52 @@ mod tests {
         assert!(adaptive < 0.04 && adaptive < fixed / 4.0, "{adaptive}");
         let sigma = sigma.expect("the adaptive fusion keeps an estimate");
         assert!((sigma - 0.2 / 3f64.sqrt()).abs() < 0.03, "{sigma}");
+    }
+
+    #[test]
+    fn a_model_off_along_one_axis_loses_along_it_and_keeps_its_place_along_the_others() {
+        // The model puts site 1 20 cm too high, frame after frame, but exactly right across the floor;
+        // the measurement is right in height and jitters ±5 cm along x (its information says 5 cm on
+        // every axis).
+        let sites = vec![0, 1];
+        let truth = DVec3::new(1.0, 1.0, 1.0);
+        let fusion = SiteFusion::default();
+        let mut error = NetworkError::default();
+        let (mut height, mut across, mut jitter) = (0.0, 0.0, 0.0);
+        for f in 0..90 {
+            let sign = if f % 2 == 0 { 1.0 } else { -1.0 };
+            let noise = DVec3::new(0.05 * sign, 0.0, 0.0);
+            let m = MeasuredSite {
+                position: truth + noise,
+                information: DMat3::from_diagonal(DVec3::splat(1.0 / (0.05 * 0.05))),
+            };
+            let mut nodes = vec![DVec3::ZERO, truth + DVec3::new(0.0, 0.2, 0.0)];
+            fusion.fuse(
+                &mut nodes,
+                2,
+                &sites,
+                &[None, Some(m)],
+                &[],
+                &mut error,
+                f as f64 / 30.0,
+                None,
+            );
+            if f >= 60 {
+                let off = nodes[1] - truth;
+                height += off.y.abs() / 30.0;
+                across += DVec3::new(off.x, 0.0, off.z).length() / 30.0;
+                jitter += noise.length() / 30.0;
+            }
+        }
+        // In height the model's 20 cm lose to the measurement; across the floor, where it agrees with
+        // the measurement's mean, it keeps most of its place (one isotropic σ of ~11 cm would have let
+        // the jitter through at 84 %).
+        assert!(height < 0.03, "height {height} m");
+        assert!(
+            across < 0.3 * jitter,
+            "across {across} m of jitter {jitter} m"
+        );
+        let cov = error.covariances(&[0.025, 0.025])[1];
+        assert!(cov.y_axis.y > 20.0 * cov.x_axis.x, "{cov:?}");
     }
 }

@@ -233,7 +233,7 @@ impl TrackerSettings {
             site_accel_m_s2: 12.0,
             adapt_max: 1.0,
             // Weak links raise the tracker's σ, so fusion leans on the network, whose global position is
-            // worse under realistic noise (CMU sampler, live: EEE 20.45 → 19.29 cm but GTE 19.24 → 21.65
+            // worse under realistic noise (CMU sampler, live: EEE 19.17 → 17.47 cm but GTE 17.63 → 18.57
             // cm with 2 m): off until a model is trained with it.
             quality_sigma_m: 0.0,
             // The shipped figures of WiP-H were measured without it.
@@ -716,6 +716,21 @@ impl SiteTracker {
             .get(&subject)
             .map(|s| s.shown.as_slice())
             .filter(|s| !s.is_empty())
+    }
+
+    /// The causal estimates of `subject`'s newest frame: in live mode the same as [`Self::estimates`];
+    /// with a fixed lag, the filter's estimates of the frame just stepped, before any smoothing over later
+    /// frames (what a consumer needs that must not wait, such as WiP's measured prior). `None` before the
+    /// subject's first frame.
+    pub fn newest_estimates(&self, subject: SubjectId) -> Option<Vec<SiteEstimate>> {
+        let record = self.subjects.get(&subject)?.history.back()?;
+        Some(
+            record
+                .sites
+                .iter()
+                .map(|r| r.as_ref().map(estimate_of).unwrap_or_else(lost_estimate))
+                .collect(),
+        )
     }
 
     /// What the tracker did with `subject`'s ranges since its last reset.
@@ -1606,6 +1621,34 @@ mod tests {
                 t.stats(0),
                 TrackerStats::default(),
                 "flush forgets the subject"
+            );
+        }
+    }
+
+    #[test]
+    fn the_newest_estimates_are_the_frame_just_stepped_live_and_fixed_lag() {
+        let frames = walking_frames(60);
+        let mut live = tracker(TrackerMode::Live);
+        let mut lag = tracker(TrackerMode::FixedLag { delay_s: 0.2 });
+        assert!(live.newest_estimates(0).is_none(), "no frame yet");
+        for (f, (frame, truth)) in frames.iter().enumerate() {
+            let _ = live.step(0, frame);
+            let shown = lag.step(0, frame);
+            if f < 30 {
+                continue;
+            }
+            // Live, the newest estimates are the ones shown.
+            let newest = live.newest_estimates(0).expect("stepped");
+            assert_eq!(live.estimates(0).unwrap(), newest.as_slice());
+            // Fixed-lag, they are this frame's (within millimetres of its truth under exact ranges),
+            // while the pose shown is 0.2 s older.
+            for (e, site) in lag.newest_estimates(0).expect("stepped").iter().zip(truth) {
+                assert!((e.position - *site).length() < 0.005, "frame {f}");
+            }
+            let shown_t = shown.expect("a pose after the delay").t;
+            assert!(
+                (frame.t - shown_t - 0.2).abs() < 0.04,
+                "frame {f}: shown {shown_t}"
             );
         }
     }

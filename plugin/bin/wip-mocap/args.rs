@@ -155,6 +155,11 @@ pub(crate) struct RuntimeArgs {
     /// settings) or `multilateration` (each frame's own least squares).
     #[arg(long, default_value = "track")]
     pub(crate) fusion_measure: String,
+    /// Where WiP's measured prior (the geometry its pose corrects) comes from: `track` (the site
+    /// tracker's causal estimates, where site fusion runs the tracker) or `multilateration` (each
+    /// frame's own least squares, as the contract's `measured_prior` block describes).
+    #[arg(long, default_value = "track")]
+    pub(crate) prior: String,
     /// Site tracker settings, as `KEY=VALUE,...` over the tracker's defaults (`--solver track`) or over
     /// site fusion's faster-following ones (`TrackerSettings::for_fusion`, with a WiP solver): anchor_sigma,
     /// site_sigma (metres), root_accel, site_accel (m/s²), huber, nlos_huber, gate (normalised
@@ -364,6 +369,15 @@ pub(crate) fn make_wip(
         other => {
             return Err(format!(
                 "--fusion-measure must be `track` or `multilateration`, got `{other}`"
+            ));
+        }
+    };
+    opts.tracker_prior = match rt.prior.as_str() {
+        "track" => true,
+        "multilateration" => false,
+        other => {
+            return Err(format!(
+                "--prior must be `track` or `multilateration`, got `{other}`"
             ));
         }
     };

@@ -143,6 +143,12 @@ pub struct WipOptions {
     /// the smoothed pose of the frame both show; or, with `None`, each frame's own multilateration, fused
     /// with the raw pose before smoothing.
     pub site_tracker: Option<crate::solve::TrackerSettings>,
+    /// With a site tracker running (`site_fusion` and `site_tracker` set), the graph's measured prior
+    /// takes each ranged site from the tracker's causal estimate instead of the frame's own least squares
+    /// (the contract's `measured_prior` block says how that placement is made; the tracker's is steadier
+    /// and weighs outliers down). On by default: live jerk about halves on the training lab's held-out
+    /// motion at no cost in accuracy (docs/measurements.md).
+    pub tracker_prior: bool,
     /// A subject whose frames stop for longer than this (seconds) starts afresh.
     pub reset_after_s: f64,
     /// Threads one inference may use (1 keeps a game's other cores free).
@@ -159,6 +165,7 @@ impl WipOptions {
             smoothing: Some(Smoothing::default()),
             site_fusion: Some(SiteFusion::default()),
             site_tracker: Some(crate::solve::TrackerSettings::for_fusion()),
+            tracker_prior: true,
             reset_after_s: 0.5,
             threads: 1,
         }

@@ -7,7 +7,7 @@ use crate::pwd::{PwdFrame, plausible_range};
 use crate::skeleton::{Anchors, SMPL24_NAMES, SensorLayout};
 use crate::solve::multilateration::{Multilateration, place_sites};
 use crate::solve::site_fusion::{MeasuredSite, NetworkError, SiteLimb, measure_sites};
-use crate::solve::site_tracker::{SiteEstimate, SiteTracker, TrackerMode};
+use crate::solve::site_tracker::{SiteEstimate, SiteStatus, SiteTracker, TrackerMode};
 use crate::solve::smoothing::PoseSmoother;
 use crate::solve::{Pose, Reconstructs, SolveError, Solver, SubjectId};
 use glam::{DMat3, DVec3};
@@ -373,8 +373,18 @@ impl WipSolver {
 
         // The tracker sees every frame, so its timeline has no holes; its estimates replace the frame's
         // own multilateration as fusion's measurements.
+        let mut live_sites: Option<Vec<Option<DVec3>>> = None;
+        let tracker_prior = self.opts.tracker_prior;
         let tracked: Option<(MeasuredSites, f64)> = self.tracker.as_mut().map(|t| {
             let shown = t.step(subject, frame).map(|p| p.t);
+            live_sites = tracker_prior
+                .then(|| t.newest_estimates(subject))
+                .flatten()
+                .map(|e| {
+                    e.iter()
+                        .map(|e| (e.status != SiteStatus::Lost).then_some(e.position))
+                        .collect()
+                });
             // The tracker's estimates are already smooth: they fuse with the smoothed pose (live: of
             // this frame; fixed-lag: of the frame both show), so smoothing adds no lag to them.
             match (t.estimates(subject), shown) {
@@ -460,7 +470,10 @@ impl WipSolver {
         // 4. Start-up or shift.
         let needs_seed = state.prev.is_empty();
         let seed = needs_seed.then(|| self.seed(&cur, &ok, s));
-        let (pos, avail, sites) = self.measured_prior(&cur, &ok, s);
+        let (mut pos, avail, sites) = self.measured_prior(&cur, &ok, s);
+        if let Some(live) = &live_sites {
+            prior_from_tracker(&mut pos, &avail, live, s);
+        }
         let state = self.subjects.get_mut(&subject).expect("inserted above");
         if let Some(seed) = seed {
             state.prev = seed.repeat(w);
@@ -597,6 +610,21 @@ impl WipSolver {
                     stance: Vec::new(),
                 }
             }
+        }
+    }
+}
+
+/// Puts the site tracker's causal estimates (anchor frame, metres; `None`: lost) into the graph's
+/// measured-prior positions `pos` (normalised by `scale`), for every site the frame's own placement
+/// ranged (`avail`): the tracker has weighed the ranges robustly and over time, so the network starts
+/// from a steadier, less biased geometry than one frame's least squares (live jerk about halved on the
+/// training lab and a third lower on another; docs/measurements.md). A site the placement left unranged
+/// stays unranged, as the network was trained.
+fn prior_from_tracker(pos: &mut [f32], avail: &[f32], live: &[Option<DVec3>], scale: f64) {
+    for (k, p) in live.iter().enumerate() {
+        if let Some(p) = p.filter(|_| avail.get(k).is_some_and(|&a| a > 0.5)) {
+            let n = p / scale;
+            pos[k * 3..k * 3 + 3].copy_from_slice(&[n.x as f32, n.y as f32, n.z as f32]);
         }
     }
 }
