@@ -85,7 +85,7 @@ impl NetworkError {
     }
 
     /// The model's current error covariance per site, m²: the measured disagreement less the
-    /// measurement's own covariance, with every axis's variance at least `floors[k]`² for site `k` (a
+    /// measurement's own covariance (its clear share, [`MeasuredSite::clear_share`]), with every axis's variance at least `floors[k]`² for site `k` (a
     /// site never seen measured gets its floor² on every axis).
     pub fn covariances(&self, floors: &[f64]) -> Vec<DMat3> {
         self.second_moment
@@ -126,7 +126,10 @@ impl NetworkError {
         let alpha = 1.0 - (-dt / tau).exp();
         for (k, (p, m)) in model.iter().zip(measured).enumerate() {
             let Some(m) = m else { continue };
-            let cov = m.information.inverse();
+            // Only the share of the measurement's uncertainty that clear links carry explains the
+            // disagreement: a weak link's range misled the network as much as it would the measurement,
+            // which weighed it down, so there the disagreement is the network's own.
+            let cov = m.information.inverse() * m.clear_share;
             let d = *p - m.position;
             let sq = outer(d, d);
             if !(cov.is_finite() && sq.is_finite()) {
@@ -364,6 +367,11 @@ pub struct MeasuredSite {
     /// Inverse covariance of `position`, 1/m²: the site's weighted range directions Σ w·u·uᵀ divided by
     /// the frame's mean squared range residual.
     pub information: DMat3,
+    /// The share, in [0, 1], of the site's ranges that the radios reported clear (link quality at least
+    /// [`super::site_tracker::QUALITY_CLEAR`]), for a measurement that weighs weak links down (the site
+    /// tracker's); 1 for one that does not, or where no quality was reported. [`NetworkError`] counts
+    /// only this share of the measurement's covariance as the measurement's own error.
+    pub clear_share: f64,
 }
 
 /// The fusion's measurement of every site from one frame's placement ([`place_sites`] with
@@ -406,6 +414,7 @@ pub fn measure_sites(placement: &Placement, scale: f64) -> Vec<Option<MeasuredSi
             Some(MeasuredSite {
                 position: p * scale,
                 information: info * (1.0 / (residual * residual)),
+                clear_share: 1.0,
             })
         })
         .collect()
@@ -506,6 +515,7 @@ mod tests {
                 Some(MeasuredSite {
                     position: target,
                     information: DMat3::from_diagonal(DVec3::splat(1e12)),
+                    clear_share: 1.0,
                 })
             })
             .collect();
@@ -563,6 +573,7 @@ mod tests {
         let m = MeasuredSite {
             position: DVec3::new(1.1, 1.1, 1.0),
             information: DMat3::from_diagonal(DVec3::new(1.0 / (0.03 * 0.03), 0.0, 0.0)),
+            clear_share: 1.0,
         };
         let fusion = SiteFusion {
             network_sigma_m: 0.03,
@@ -636,6 +647,7 @@ mod tests {
         let m = MeasuredSite {
             position: truth,
             information: DMat3::from_diagonal(DVec3::splat(1.0 / (0.05 * 0.05))),
+            clear_share: 1.0,
         };
         let run = |fusion: SiteFusion| {
             let mut error = NetworkError::default();
@@ -686,6 +698,7 @@ mod tests {
             let m = MeasuredSite {
                 position: truth + noise,
                 information: DMat3::from_diagonal(DVec3::splat(1.0 / (0.05 * 0.05))),
+                clear_share: 1.0,
             };
             let mut nodes = vec![DVec3::ZERO, truth + DVec3::new(0.0, 0.2, 0.0)];
             fusion.fuse(
@@ -715,5 +728,42 @@ mod tests {
         );
         let cov = error.covariances(&[0.025, 0.025])[1];
         assert!(cov.y_axis.y > 20.0 * cov.x_axis.x, "{cov:?}");
+    }
+
+    #[test]
+    fn a_disagreement_over_weak_links_is_counted_as_the_models_own() {
+        // The model sits 10 cm from a measurement that claims 10 cm of uncertainty per axis. Over clear
+        // links that claim explains the disagreement and the model keeps its place; over weak links
+        // (clear share 0) the tracker's claim is its down-weighting, not an error the model could not
+        // share, so the model loses half its offset.
+        let sites = vec![0, 1];
+        let truth = DVec3::new(1.0, 1.0, 1.0);
+        let run = |clear_share: f64| {
+            let m = MeasuredSite {
+                position: truth,
+                information: DMat3::from_diagonal(DVec3::splat(1.0 / 0.01)),
+                clear_share,
+            };
+            let mut error = NetworkError::default();
+            let mut last = DVec3::ZERO;
+            for f in 0..90 {
+                let mut nodes = vec![DVec3::ZERO, truth + DVec3::new(0.1, 0.0, 0.0)];
+                SiteFusion::default().fuse(
+                    &mut nodes,
+                    2,
+                    &sites,
+                    &[None, Some(m)],
+                    &[],
+                    &mut error,
+                    f as f64 / 30.0,
+                    None,
+                );
+                last = nodes[1];
+            }
+            (last - truth).length()
+        };
+        let (clear, weak) = (run(1.0), run(0.0));
+        assert!(clear > 0.09, "clear links: {clear} m from the measurement");
+        assert!((weak - 0.05).abs() < 0.01, "weak links: {weak} m");
     }
 }

@@ -226,16 +226,14 @@ impl TrackerSettings {
     /// The settings WiP's site fusion measures with: the defaults, but following faster (process noise
     /// 2 m/s² at the root, 12 m/s² elsewhere). Under a learned model the network's pose and its smoothing
     /// supply the smoothness; fusion's measurements must above all not lag. (Chosen over the defaults on
-    /// CMU motion, where live fusion with them lost to per-frame fusion.)
+    /// CMU motion, where live fusion with them lost to per-frame fusion.) Weak links are weighed down
+    /// (`quality_sigma_m`) as by default; fusion tells that from the tracker's own uncertainty by each
+    /// estimate's [`SiteEstimate::clear_share`].
     pub fn for_fusion() -> Self {
         Self {
             root_accel_m_s2: 2.0,
             site_accel_m_s2: 12.0,
             adapt_max: 1.0,
-            // Weak links raise the tracker's σ, so fusion leans on the network, whose global position is
-            // worse under realistic noise (CMU sampler, live: EEE 19.17 → 17.47 cm but GTE 17.63 → 18.57
-            // cm with 2 m): off until a model is trained with it.
-            quality_sigma_m: 0.0,
             // The shipped figures of WiP-H were measured without it.
             torso_sigma_m: 0.0,
             ..Self::default()
@@ -374,6 +372,11 @@ pub struct SiteEstimate {
     pub status: SiteStatus,
     /// For a foot ([`SiteTracker::with_feet`]): whether it stands, and how sure that is.
     pub stance: Option<Stance>,
+    /// The share, in [0, 1], of the site's ranges used in its frame that the radios reported clear
+    /// (quality at least [`QUALITY_CLEAR`]; 1 with none used). With `quality_sigma_m` the weak ones
+    /// were weighed down, so `covariance` is larger than clear links alone would make it; site fusion
+    /// reads this to tell the two apart ([`super::site_fusion::MeasuredSite::clear_share`]).
+    pub clear_share: f64,
 }
 
 impl SiteEstimate {
@@ -389,6 +392,7 @@ impl SiteEstimate {
             .then_some(super::site_fusion::MeasuredSite {
                 position: self.position,
                 information,
+                clear_share: self.clear_share,
             })
     }
 
@@ -571,6 +575,8 @@ struct StepRecord {
     predicted: Option<(V6, M6, M6)>,
     status: SiteStatus,
     stance: Option<Stance>,
+    /// The share of the site's ranges in this frame that were clear ([`SiteEstimate::clear_share`]).
+    clear_share: f64,
 }
 
 /// A foot's stance and, while it is planted, its filter without the zero-velocity constraint: the
@@ -1092,11 +1098,21 @@ impl SiteTracker {
             } else {
                 SiteStatus::Coasting
             };
+            let (used_links, clear_links) = (0..n)
+                .filter(|&j| j != i && usable[i * n + j])
+                .fold((0u32, 0u32), |(u, c), j| {
+                    (u + 1, c + u32::from(frame.quality(i, j) >= QUALITY_CLEAR))
+                });
             record.sites[i] = Some(StepRecord {
                 filtered: *f,
                 predicted: predicted[i],
                 status,
                 stance: foot_of(i).and_then(|k| track.feet[k].stance),
+                clear_share: if used_links == 0 {
+                    1.0
+                } else {
+                    f64::from(clear_links) / f64::from(used_links)
+                },
             });
         }
         track.history.push_back(record);
@@ -1169,6 +1185,7 @@ fn lost_estimate() -> SiteEstimate {
         covariance: DMat3::from_diagonal(DVec3::splat(f64::MAX / 4.0)),
         status: SiteStatus::Lost,
         stance: None,
+        clear_share: 1.0,
     }
 }
 
@@ -1180,6 +1197,7 @@ fn estimate_of(rec: &StepRecord) -> SiteEstimate {
         covariance: rec.filtered.position_cov(),
         status: rec.status,
         stance: rec.stance,
+        clear_share: rec.clear_share,
     }
 }
 
@@ -1651,6 +1669,40 @@ mod tests {
                 "frame {f}: shown {shown_t}"
             );
         }
+    }
+
+    #[test]
+    fn each_estimate_says_what_share_of_its_ranges_was_clear() {
+        // Every link of the head (site 1) reported weak: the head's share is 0; every other site has one
+        // weak link (to the head) of its eight (five sites, three anchors).
+        // Each site bobs a little on its own, so no site–site range repeats (a held value is not used).
+        let mut t = tracker(TrackerMode::Live);
+        let anchors = Anchors::square(3.0);
+        for f in 0..40 {
+            let time = f as f64 / 30.0;
+            let sites: Vec<DVec3> = body_sites()
+                .into_iter()
+                .enumerate()
+                .map(|(k, p)| p + DVec3::new(time - 1.0, 0.02 * (3.0 * time + k as f64).sin(), 0.0))
+                .collect();
+            let mut frame = PwdFrame::from_positions(time, &sites, &anchors);
+            let n = frame.nodes();
+            frame.quality = vec![1.0; n * n];
+            for j in 0..n {
+                frame.quality[n + j] = 0.5;
+                frame.quality[j * n + 1] = 0.5;
+            }
+            let _ = t.step(0, &frame);
+        }
+        let e = t.estimates(0).expect("tracked");
+        assert_eq!(e[1].clear_share, 0.0);
+        assert!(
+            (e[0].clear_share - 7.0 / 8.0).abs() < 1e-9,
+            "{}",
+            e[0].clear_share
+        );
+        assert_eq!(e[5].clear_share, 7.0 / 8.0);
+        assert_eq!(e[0].as_measurement().unwrap().clear_share, e[0].clear_share);
     }
 
     #[test]
