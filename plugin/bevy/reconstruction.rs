@@ -192,7 +192,8 @@ pub struct MocapSettings {
     #[reflect(ignore)]
     pub site_fusion: Option<crate::solve::site_fusion::SiteFusion>,
     /// Where WiP's site fusion measures the sites: the site tracker with these settings (by default
-    /// [`crate::solve::TrackerSettings::for_fusion`]; its mode follows `smoothing`), or, with `None`,
+    /// [`crate::solve::TrackerSettings::for_fusion`]; its mode follows `smoothing`; it also places the
+    /// geometry the network corrects, [`crate::solve::wip::WipOptions::tracker_prior`]), or, with `None`,
     /// each frame's own multilateration.
     #[reflect(ignore)]
     pub site_tracker: Option<crate::solve::TrackerSettings>,

@@ -10,10 +10,10 @@
 //! directions, scaled by the frame's range residual). [`SiteFusion::fuse`] combines each site of the
 //! model's pose with its measurement as two Gaussian estimates — the model's with the covariance that
 //! [`NetworkError`] estimates from how far, and in which directions, the model's sites have lately been
-//! from the measurements (or a fixed isotropic σ) — so firm measurements win, noisy ones move a site only along the directions they
-//! constrain well, a model that keeps missing its measurements loses to them, and an unmeasured site keeps
-//! the model's place. The root site's correction moves the whole body; every other site's spreads along
-//! its limb (see [`SiteLimb`]).
+//! from the measurements (or a fixed isotropic σ) — so firm measurements win, noisy ones move a site only
+//! along the directions they constrain well, a model that keeps missing its measurements loses to them
+//! (along the directions it misses), and an unmeasured site keeps the model's place. The root site's
+//! correction moves the whole body; every other site's spreads along its limb (see [`SiteLimb`]).
 //!
 //! Per-frame placements fuse with each raw pose, before smoothing (the smoother then removes the
 //! measurement noise the fused sites carry); the tracker's estimates, smooth already, fuse with the
@@ -41,9 +41,9 @@ pub struct SiteFusion {
     pub adapt_s: Option<f64>,
     /// Weigh each site by the model's own σ for it, frame by frame, when the model outputs one (a
     /// `sigma` output, contract version 3): it raises the floor under that site's fixed or running
-    /// uncertainty (`network_sigma_m`) for the frame. A
-    /// model without it is weighed as if this were off. Off by default: on the training lab's held-out
-    /// motion the model's σ costs more than it gains on other labs' (see the model card).
+    /// uncertainty (`network_sigma_m`) for the frame. A model without it is weighed as if this were off.
+    /// Off by default: on the training lab's held-out motion the model's σ costs more than it gains on
+    /// other labs' (see the model card).
     pub model_sigma: bool,
 }
 
@@ -85,8 +85,9 @@ impl NetworkError {
     }
 
     /// The model's current error covariance per site, m²: the measured disagreement less the
-    /// measurement's own covariance (its clear share, [`MeasuredSite::clear_share`]), with every axis's variance at least `floors[k]`² for site `k` (a
-    /// site never seen measured gets its floor² on every axis).
+    /// measurement's own covariance (the share of it that clear links carry,
+    /// [`MeasuredSite::clear_share`]), each principal variance at least `floors[k]`² for site `k` (a site
+    /// never seen measured gets its floor² on every axis).
     pub fn covariances(&self, floors: &[f64]) -> Vec<DMat3> {
         self.second_moment
             .iter()
