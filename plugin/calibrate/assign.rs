@@ -7,8 +7,9 @@
 //! - **head**: the highest tag on average; **feet** (or knees): the two lowest;
 //! - **pelvis**: of the three left, the one nearest the body's axis (head to the feet's midpoint); the
 //!   wrists hang or reach beside it;
-//! - **sides**: each wrist goes with the foot on its side (their offsets across the body point the same
-//!   way in most moments);
+//! - **sides**: each wrist goes with the foot on its side (their offsets across the body, across the
+//!   path where the pelvis travels, point the same way in most moments); where it walks or runs, an arm
+//!   that does not swing against the leg it was paired with casts doubt on the pairing;
 //! - **left and right**: the body's forward is the pelvis's direction of travel where it walks (over 0.3
 //!   m/s), its left is up × forward, and the side further to that left is the left one. Where the
 //!   performer never walks, nothing in the ranges tells left from right, and the confidence says so:
@@ -39,6 +40,14 @@ const BACKWARDS_M: f64 = -0.06;
 
 /// Above this mean walking speed, m/s, the travel is taken as forwards whatever the feet say.
 const RUNNING_SPEED_M_S: f64 = 1.6;
+
+/// The wrist–foot pairing is doubted where, over at least [`MIN_SWING_MOMENTS`] walking moments, fewer
+/// than this share show each arm swinging against the leg on its side (set on the four human sets of
+/// `assign --simulate`, where it leaves no sure and wrong pairing under paper or realistic noise).
+const SWING_DOUBT_BELOW: f64 = 0.4;
+
+/// Walking moments the swing cue needs before it may doubt the pairing.
+const MIN_SWING_MOMENTS: usize = 10;
 
 /// Width of a time bin, seconds.
 pub const BIN_S: f64 = 0.1;
@@ -373,8 +382,10 @@ impl TagAssigner {
         let wrists: Vec<usize> = middle.iter().copied().filter(|&k| k != pelvis).collect();
 
         // Which wrist is on the same side as which foot: across the body, their offsets point the same way.
-        // Means over two seconds cancel the swing along the body (arms swing against the legs) and keep
-        // the offsets across it.
+        // Means over two seconds cancel most of the swing along the body (arms swing against the legs)
+        // and keep the offsets across it; where the pelvis travels, only the offsets across its path
+        // count, because at a run the swing is larger than the body is wide and two seconds do not always
+        // cancel it.
         let flat = |v: DVec3| DVec3::new(v.x, 0.0, v.z);
         let wrist_offsets: Vec<DVec3> = track
             .iter()
@@ -385,30 +396,59 @@ impl TagAssigner {
             .map(|b| flat(b.pos[low[0]] - b.pos[low[1]]))
             .collect();
         let half = (1.0 / BIN_S).round() as usize;
-        let (wrist_offsets, low_offsets) = (
+        let (wrist_means, low_means) = (
             moving_mean(&wrist_offsets, half),
             moving_mean(&low_offsets, half),
         );
-        let across: Vec<f64> = wrist_offsets
+        let (lefts, walking_bins, speed) = lefts(&track, pelvis);
+        let across: Vec<f64> = wrist_means
             .iter()
-            .zip(&low_offsets)
-            .map(|(w, f)| w.dot(*f))
+            .zip(&low_means)
+            .zip(&lefts)
+            .map(|((w, f), l)| match l {
+                Some(l) => w.dot(*l) * f.dot(*l),
+                None => w.dot(*f),
+            })
             .collect();
         let (paired, pairing) = sign_evidence(&across);
+        // A second cue, which a runner who sets each foot across the body's midline cannot fool: at a
+        // walk or a run each arm swings forward with the other leg, so along the path a wrist's offset
+        // runs against the offset of the foot on its side. It only doubts the pairing (dancers travel
+        // without that swing).
+        let swing: Vec<f64> = wrist_offsets
+            .iter()
+            .zip(&low_offsets)
+            .zip(&lefts)
+            .filter_map(|((w, f), l)| {
+                l.map(|l| {
+                    let along = DVec3::new(-l.z, 0.0, l.x);
+                    let same_side = -w.dot(along) * f.dot(along);
+                    if paired { same_side } else { -same_side }
+                })
+            })
+            .collect();
+        let swing_agree =
+            swing.iter().filter(|v| **v > 0.0).count() as f64 / swing.len().max(1) as f64;
+        let swing_doubt = if swing.len() >= MIN_SWING_MOMENTS {
+            logistic(swing_agree, SWING_DOUBT_BELOW, 0.05)
+        } else {
+            1.0
+        };
         // `side_a` is one side of the body (a wrist and the foot beside it), `side_b` the other.
         let side_a = [wrists[0], if paired { low[0] } else { low[1] }];
         let side_b = [wrists[1], if paired { low[1] } else { low[0] }];
         decisions.push(Decision {
             what: format!(
-                "each wrist with the {} on its side: {:.0} % of the moments agree",
+                "each wrist with the {} on its side: {:.0} % of the moments agree, and the arms swing against the legs in {:.0} % of {} walking moments",
                 lower[0].trim_start_matches("l_"),
-                pairing.agree * 100.0
+                pairing.agree * 100.0,
+                swing_agree * 100.0,
+                swing.len()
             ),
-            confidence: logistic(pairing.agree, 0.7, 0.04),
+            confidence: logistic(pairing.agree, 0.7, 0.04) * swing_doubt,
         });
 
         // Which side is left: up × the direction of travel, wherever the pelvis walks.
-        let (lefts, walking_bins, speed) = lefts(&track, pelvis);
         let lateral: Vec<f64> = track
             .iter()
             .zip(&lefts)
@@ -828,6 +868,65 @@ mod tests {
             );
         }
         (assigner, (0..sites).map(tag).collect())
+    }
+
+    /// Exact ranges of a runner along +X (left is −Z) for 10 s: arms and legs swing against each other
+    /// along the path; each foot lands `foot_side` metres to its own side of the midline (negative: across
+    /// it). Tags `T0`…`T5` are pelvis, head, left and right wrist, left and right foot.
+    fn runner(foot_side: f64) -> TagAssigner {
+        let anchors = Anchors::square(3.0);
+        let ids: Vec<String> = (0..3).map(|k| format!("A{k}")).collect();
+        let mut assigner = TagAssigner::new(anchors.clone(), ids.clone());
+        let w = 2.0 * std::f64::consts::PI * 1.4;
+        for f in 0..300 {
+            let t = f as f64 / 30.0;
+            let (swing, left) = ((w * t).sin(), DVec3::new(0.0, 0.0, -1.0));
+            let pelvis = DVec3::new(-2.0 + 1.0 * t, 1.0, 1.5);
+            let along = DVec3::X;
+            let sites = [
+                pelvis,
+                pelvis + DVec3::new(0.0, 0.6, 0.0),
+                pelvis + along * (0.3 * swing) + left * 0.25 - DVec3::Y * 0.2,
+                pelvis - along * (0.3 * swing) - left * 0.25 - DVec3::Y * 0.2,
+                pelvis - along * (0.4 * swing) + left * foot_side - DVec3::Y * 0.95,
+                pelvis + along * (0.4 * swing) - left * foot_side - DVec3::Y * 0.95,
+            ];
+            for (i, a) in sites.iter().enumerate() {
+                for (k, anchor) in anchors.positions.iter().enumerate() {
+                    assigner.add(t, &format!("T{i}"), &ids[k], (*a - *anchor).length());
+                }
+                for (j, b) in sites.iter().enumerate().skip(i + 1) {
+                    assigner.add(t, &format!("T{i}"), &format!("T{j}"), (*a - *b).length());
+                }
+            }
+        }
+        assigner
+    }
+
+    #[test]
+    fn a_runner_whose_feet_cross_the_midline_is_not_paired_surely_and_wrongly() {
+        let pairing = |a: &Assignment| {
+            a.decisions
+                .iter()
+                .find(|d| d.what.starts_with("each wrist with"))
+                .expect("a pairing decision")
+                .clone()
+        };
+        // Feet to their own sides: paired rightly and surely, by both cues.
+        let a = runner(0.1).assign(&SensorLayout::feet()).unwrap();
+        let right =
+            |a: &Assignment| a.tag_of("l_foot") == Some("T4") && a.tag_of("l_wrist") == Some("T2");
+        assert!(right(&a), "{:#?}", a.decisions);
+        assert!(pairing(&a).confidence > 0.9, "{:#?}", a.decisions);
+        // Feet landing across the midline turn the offsets across the path over; the swing does not
+        // turn, so the pairing is doubted instead of being sure and wrong.
+        let a = runner(-0.05).assign(&SensorLayout::feet()).unwrap();
+        assert!(
+            right(&a) || pairing(&a).confidence < 0.5,
+            "{:#?}",
+            a.decisions
+        );
+        assert!(a.confidence < 0.9, "{:#?}", a.decisions);
     }
 
     #[test]
