@@ -25,10 +25,45 @@ fn example(name: &str) -> PathBuf {
 struct Xvfb(Child);
 
 impl Drop for Xvfb {
+    /// Asks the server to stop (SIGTERM), so it removes its lock file and socket; kills it only if it
+    /// has not gone within 2 s. A killed server leaves both behind.
     fn drop(&mut self) {
+        if let Ok(pid) = libc::pid_t::try_from(self.0.id()) {
+            // SAFETY: `kill` only sends a signal to our own child, which has not been reaped yet.
+            unsafe {
+                libc::kill(pid, libc::SIGTERM);
+            }
+            let t0 = Instant::now();
+            while t0.elapsed() < Duration::from_secs(2) {
+                if matches!(self.0.try_wait(), Ok(Some(_))) {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
+}
+
+/// Whether X display `:n` is taken: its lock file names a process that is still alive. A lock (and
+/// socket) left by a server that was killed names a dead process; both are removed so `:n` can be used.
+fn display_taken(n: u32) -> bool {
+    let lock = format!("/tmp/.X{n}-lock");
+    let socket = format!("/tmp/.X11-unix/X{n}");
+    let Ok(text) = std::fs::read_to_string(&lock) else {
+        // No lock: a socket alone is left over (or belongs to a server that keeps no lock: leave it).
+        return Path::new(&socket).exists();
+    };
+    let alive = text
+        .trim()
+        .parse::<u32>()
+        .is_ok_and(|pid| Path::new(&format!("/proc/{pid}")).exists());
+    if !alive {
+        let _ = std::fs::remove_file(&socket);
+        let _ = std::fs::remove_file(&lock);
+    }
+    alive
 }
 
 /// A display to render on: `$DISPLAY`, or a private Xvfb. `Err` says why there is none.
@@ -39,7 +74,7 @@ fn display() -> Result<(String, Option<Xvfb>), String> {
         return Ok((d, None));
     }
     for n in 90..110 {
-        if Path::new(&format!("/tmp/.X11-unix/X{n}")).exists() {
+        if display_taken(n) {
             continue;
         }
         let child = Command::new("Xvfb")

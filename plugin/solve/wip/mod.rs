@@ -147,7 +147,7 @@ pub struct WipOptions {
     /// takes each ranged site from the tracker's causal estimate instead of the frame's own least squares
     /// (the contract's `measured_prior` block says how that placement is made; the tracker's is steadier
     /// and weighs outliers down). On by default: live jerk about halves on the training lab's held-out
-    /// motion at no cost in accuracy (docs/measurements.md).
+    /// motion with EEE within 0.1 cm, for 0.25 cm of GTE on another lab's (the model card).
     pub tracker_prior: bool,
     /// A subject whose frames stop for longer than this (seconds) starts afresh.
     pub reset_after_s: f64,

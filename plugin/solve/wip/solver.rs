@@ -617,8 +617,8 @@ impl WipSolver {
 /// Puts the site tracker's causal estimates (anchor frame, metres; `None`: lost) into the graph's
 /// measured-prior positions `pos` (normalised by `scale`), for every site the frame's own placement
 /// ranged (`avail`): the tracker has weighed the ranges robustly and over time, so the network starts
-/// from a steadier, less biased geometry than one frame's least squares (live jerk about halved on the
-/// training lab and a third lower on another; docs/measurements.md). A site the placement left unranged
+/// from steadier geometry than one frame's least squares (live jerk about halved on the training lab and
+/// a third lower on another; the model card). A site the placement left unranged
 /// stays unranged, as the network was trained.
 fn prior_from_tracker(pos: &mut [f32], avail: &[f32], live: &[Option<DVec3>], scale: f64) {
     for (k, p) in live.iter().enumerate() {
