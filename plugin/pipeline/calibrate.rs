@@ -5,7 +5,7 @@
 use super::eval::EvalConfig;
 use crate::calibrate::assign::TagAssigner;
 use crate::motion::Clip;
-use crate::sim::{rng::Rng, simulate};
+use crate::sim::{RangeSample, rng::Rng, simulate};
 use glam::DVec3;
 
 /// What one simulated take's assignment came to.
@@ -51,17 +51,12 @@ pub fn evaluate_assignment(
         })
         .collect();
     let mut assigner = TagAssigner::new(cfg.anchors.clone(), ids[sites..].to_vec());
-    for s in simulate(&clip, &cfg.sim_config())
-        .into_iter()
-        .take_while(|s| s.t < seconds)
-    {
-        assigner.add(
-            s.t,
-            &ids[s.node_a as usize],
-            &ids[s.node_b as usize],
-            s.distance_m,
-        );
-    }
+    let samples = simulate(&clip, &cfg.sim_config());
+    add_simulated(
+        &mut assigner,
+        samples.iter().take_while(|s| s.t < seconds),
+        &ids,
+    );
     let assigned =
         assigner
             .assign(&cfg.layout)
@@ -134,15 +129,24 @@ fn raised_hand_take(clip: &Clip, cfg: &EvalConfig, seconds: f64, ids: &[String])
     let mut raised = TagAssigner::new(cfg.anchors.clone(), ids[sites..].to_vec());
     let mut sim = cfg.sim_config();
     sim.seed = sim.seed.wrapping_add(1);
-    for s in simulate(&still, &sim) {
-        raised.add(
+    add_simulated(&mut raised, &simulate(&still, &sim), ids);
+    raised
+}
+
+/// Feeds simulated range samples to `assigner`, each node named by its entry in `ids`.
+fn add_simulated<'a>(
+    assigner: &mut TagAssigner,
+    samples: impl IntoIterator<Item = &'a RangeSample>,
+    ids: &[String],
+) {
+    for s in samples {
+        assigner.add(
             s.t,
             &ids[s.node_a as usize],
             &ids[s.node_b as usize],
             s.distance_m,
         );
     }
-    raised
 }
 
 /// What is wrong with a simulated standing check ([`evaluate_placement`]).

@@ -627,6 +627,17 @@ mod tests {
         clip_from_bvh(&demo_bvh(4.0), "demo", "<demo>", &ClipOptions::default()).unwrap()
     }
 
+    /// Every joint of `b` within 0.1 mm of its place in `a` (a correction that turns bones and moves none).
+    fn assert_no_joint_moved(sk: &RigSkeleton, a: &RetargetedPose, b: &RetargetedPose) {
+        for k in 0..sk.len() {
+            assert!(
+                (a.world[k] - b.world[k]).length() < 1e-4,
+                "joint {} moved",
+                sk.names[k]
+            );
+        }
+    }
+
     /// What driving a rig with the demo walk gives.
     struct Driven {
         /// Effector error over frames and hands/feet, cm: mean.
@@ -729,13 +740,7 @@ mod tests {
                 free.retarget(clip.frame(f), s),
                 tight.retarget(clip.frame(f), s),
             );
-            for k in 0..sk.len() {
-                assert!(
-                    (a.world[k] - b.world[k]).length() < 1e-4,
-                    "joint {} moved",
-                    sk.names[k]
-                );
-            }
+            assert_no_joint_moved(&sk, &a, &b);
             // The driven limb and neck bones, each about its axis towards its driven child (the root's
             // turn is the subject's heading, never limited).
             for (bone, child) in [
@@ -782,13 +787,7 @@ mod tests {
                 plain.retarget(clip.frame(f), s),
                 rolled.retarget(clip.frame(f), s),
             );
-            for j in 0..sk.len() {
-                assert!(
-                    (a.world[j] - b.world[j]).length() < 1e-4,
-                    "{} moved",
-                    sk.names[j]
-                );
-            }
+            assert_no_joint_moved(&sk, &a, &b);
             // The forearm turned by 90° about the line to the hand.
             let rel = a.local[k].rotation.inverse() * b.local[k].rotation;
             let (axis, angle) = rel.to_axis_angle();

@@ -640,10 +640,32 @@ mod tests {
         }
     }
 
+    /// One frame at frame number `f` (30 fps) of a two-site body whose root is unmeasured: the model puts
+    /// site 1 at `model`, measured as `m`. Returns where fusion put site 1.
+    fn fuse_site(
+        fusion: &SiteFusion,
+        error: &mut NetworkError,
+        f: usize,
+        model: DVec3,
+        m: MeasuredSite,
+    ) -> DVec3 {
+        let mut nodes = vec![DVec3::ZERO, model];
+        fusion.fuse(
+            &mut nodes,
+            2,
+            &[0, 1],
+            &[None, Some(m)],
+            &[],
+            error,
+            f as f64 / 30.0,
+            None,
+        );
+        nodes[1]
+    }
+
     #[test]
     fn a_model_that_keeps_missing_its_measurements_loses_to_them() {
         // The model puts site 1 20 cm from where firm (5 cm) measurements place it, frame after frame.
-        let sites = vec![0, 1];
         let truth = DVec3::new(1.0, 1.0, 1.0);
         let m = MeasuredSite {
             position: truth,
@@ -654,18 +676,7 @@ mod tests {
             let mut error = NetworkError::default();
             let mut last = DVec3::ZERO;
             for f in 0..90 {
-                let mut nodes = vec![DVec3::ZERO, truth + DVec3::new(0.2, 0.0, 0.0)];
-                fusion.fuse(
-                    &mut nodes,
-                    2,
-                    &sites,
-                    &[None, Some(m)],
-                    &[],
-                    &mut error,
-                    f as f64 / 30.0,
-                    None,
-                );
-                last = nodes[1];
+                last = fuse_site(&fusion, &mut error, f, truth + DVec3::new(0.2, 0.0, 0.0), m);
             }
             let sigma = error.sigmas(fusion.network_sigma_m).get(1).copied();
             ((last - truth).length(), sigma)
@@ -688,7 +699,6 @@ mod tests {
         // The model puts site 1 20 cm too high, frame after frame, but exactly right across the floor;
         // the measurement is right in height and jitters ±5 cm along x (its information says 5 cm on
         // every axis).
-        let sites = vec![0, 1];
         let truth = DVec3::new(1.0, 1.0, 1.0);
         let fusion = SiteFusion::default();
         let mut error = NetworkError::default();
@@ -701,19 +711,9 @@ mod tests {
                 information: DMat3::from_diagonal(DVec3::splat(1.0 / (0.05 * 0.05))),
                 clear_share: 1.0,
             };
-            let mut nodes = vec![DVec3::ZERO, truth + DVec3::new(0.0, 0.2, 0.0)];
-            fusion.fuse(
-                &mut nodes,
-                2,
-                &sites,
-                &[None, Some(m)],
-                &[],
-                &mut error,
-                f as f64 / 30.0,
-                None,
-            );
+            let fused = fuse_site(&fusion, &mut error, f, truth + DVec3::new(0.0, 0.2, 0.0), m);
             if f >= 60 {
-                let off = nodes[1] - truth;
+                let off = fused - truth;
                 height += off.y.abs() / 30.0;
                 across += DVec3::new(off.x, 0.0, off.z).length() / 30.0;
                 jitter += noise.length() / 30.0;
@@ -737,7 +737,6 @@ mod tests {
         // links that claim explains the disagreement and the model keeps its place; over weak links
         // (clear share 0) the tracker's claim is its down-weighting, not an error the model could not
         // share, so the model loses half its offset.
-        let sites = vec![0, 1];
         let truth = DVec3::new(1.0, 1.0, 1.0);
         let run = |clear_share: f64| {
             let m = MeasuredSite {
@@ -748,18 +747,8 @@ mod tests {
             let mut error = NetworkError::default();
             let mut last = DVec3::ZERO;
             for f in 0..90 {
-                let mut nodes = vec![DVec3::ZERO, truth + DVec3::new(0.1, 0.0, 0.0)];
-                SiteFusion::default().fuse(
-                    &mut nodes,
-                    2,
-                    &sites,
-                    &[None, Some(m)],
-                    &[],
-                    &mut error,
-                    f as f64 / 30.0,
-                    None,
-                );
-                last = nodes[1];
+                let model = truth + DVec3::new(0.1, 0.0, 0.0);
+                last = fuse_site(&SiteFusion::default(), &mut error, f, model, m);
             }
             (last - truth).length()
         };

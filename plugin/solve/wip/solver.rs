@@ -373,18 +373,11 @@ impl WipSolver {
 
         // The tracker sees every frame, so its timeline has no holes; its estimates replace the frame's
         // own multilateration as fusion's measurements.
-        let mut live_sites: Option<Vec<Option<DVec3>>> = None;
+        let mut live_sites: Option<Vec<SiteEstimate>> = None;
         let tracker_prior = self.opts.tracker_prior;
         let tracked: Option<(MeasuredSites, f64)> = self.tracker.as_mut().map(|t| {
             let shown = t.step(subject, frame).map(|p| p.t);
-            live_sites = tracker_prior
-                .then(|| t.newest_estimates(subject))
-                .flatten()
-                .map(|e| {
-                    e.iter()
-                        .map(|e| (e.status != SiteStatus::Lost).then_some(e.position))
-                        .collect()
-                });
+            live_sites = tracker_prior.then(|| t.newest_estimates(subject)).flatten();
             // The tracker's estimates are already smooth: they fuse with the smoothed pose (live: of
             // this frame; fixed-lag: of the frame both show), so smoothing adds no lag to them.
             match (t.estimates(subject), shown) {
@@ -614,16 +607,16 @@ impl WipSolver {
     }
 }
 
-/// Puts the site tracker's causal estimates (anchor frame, metres; `None`: lost) into the graph's
+/// Puts the site tracker's causal estimates (anchor frame, metres; lost ones are skipped) into the graph's
 /// measured-prior positions `pos` (normalised by `scale`), for every site the frame's own placement
 /// ranged (`avail`): the tracker has weighed the ranges robustly and over time, so the network starts
 /// from steadier geometry than one frame's least squares (live jerk about halved on the training lab and
 /// a third lower on another; the model card). A site the placement left unranged
 /// stays unranged, as the network was trained.
-fn prior_from_tracker(pos: &mut [f32], avail: &[f32], live: &[Option<DVec3>], scale: f64) {
-    for (k, p) in live.iter().enumerate() {
-        if let Some(p) = p.filter(|_| avail.get(k).is_some_and(|&a| a > 0.5)) {
-            let n = p / scale;
+fn prior_from_tracker(pos: &mut [f32], avail: &[f32], live: &[SiteEstimate], scale: f64) {
+    for (k, e) in live.iter().enumerate() {
+        if e.status != SiteStatus::Lost && avail.get(k).is_some_and(|&a| a > 0.5) {
+            let n = e.position / scale;
             pos[k * 3..k * 3 + 3].copy_from_slice(&[n.x as f32, n.y as f32, n.z as f32]);
         }
     }
