@@ -1878,11 +1878,13 @@ fn the_tags_find_their_sites_from_a_walk() {
 #[test]
 fn a_raised_right_hand_settles_the_sides_and_the_assignment_is_used_and_saved() {
     use wip_mocap::skeleton::smpl;
-    // 12 s of the walk, then 4 s standing still with the right hand held 60 cm up.
+    // 12 s of the walk, then 4 s standing still with the right hand held 60 cm up and the right knee
+    // lifted (the foot 30 cm up).
     let mut clip = demo(12.0);
     let n = clip.skeleton.len();
     let mut pose = clip.frame(clip.frame_count() - 1).to_vec();
     pose[smpl::R_WRIST].y += 0.6;
+    pose[smpl::R_FOOT].y += 0.3;
     for _ in 0..(4.0 * clip.fps) as usize {
         clip.joints.extend_from_slice(&pose);
     }
@@ -1952,6 +1954,13 @@ fn a_raised_right_hand_settles_the_sides_and_the_assignment_is_used_and_saved() 
         .find(|d| d.what.contains("raised right hand"))
         .expect("the sides are settled by the prompt");
     assert!(sides.confidence > 0.9, "{sides:?}");
+    assert!(
+        settled
+            .decisions
+            .iter()
+            .any(|d| d.what.contains("lifted right knee")),
+        "the feet are settled by the knee: {settled:?}"
+    );
     let d = app.world().resource::<UwbDevices>();
     match d.tag_assignment(source) {
         Some(AssignStatus::Done { result, .. }) => assert_eq!(result.as_ref().unwrap(), &settled),

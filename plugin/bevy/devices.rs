@@ -633,8 +633,9 @@ impl UwbDevices {
     /// After a tag assignment that could not tell left from right (the performer never walked:
     /// [`crate::calibrate::assign::Assignment::sides_in_doubt`]), listens for `seconds`
     /// ([`crate::calibrate::assign::RAISED_HAND_S`] is enough) while the performer holds the right hand above
-    /// the head, and settles the sides by the higher wrist: the assignment's result is replaced by the
-    /// settled one. Poll [`UwbDevices::raised_hand`]; an error when no assignment has finished.
+    /// the head and the right knee lifted, and settles the sides by the higher wrist and the foot (or knee)
+    /// nearer the pelvis: the assignment's result is replaced by the settled one. Poll
+    /// [`UwbDevices::raised_hand`]; an error when no assignment has finished.
     pub fn start_raised_hand(&mut self, source: SourceId, seconds: f64) -> Result<(), MocapError> {
         let src = self.source_mut(source)?;
         let (subject, assignment) = finished_assignment(src)?;

@@ -190,7 +190,7 @@ enum Action {
     SaveAnchors(SourceId),
     /// Assign the subject's tags.
     Assign(SourceId, String),
-    /// Settle left and right from a raised right hand.
+    /// Settle left and right from a raised right hand and a lifted right knee.
     RaiseHand(SourceId),
     /// Use the finished assignment's tags.
     UseTags(SourceId),
@@ -240,7 +240,7 @@ fn apply(d: &mut UwbDevices, action: Action, exports: &mut TakeExports) -> Optio
             d.start_tag_assignment(id, &subject, ASSIGN_S),
         ),
         Action::RaiseHand(id) => failed(
-            "listen for the raised hand",
+            "listen for the raised hand and knee",
             d.start_raised_hand(id, crate::calibrate::assign::RAISED_HAND_S),
         ),
         Action::UseTags(id) => failed("use the assigned tags", d.use_tag_assignment(id))
@@ -364,10 +364,9 @@ fn assign_row(
     };
     match devices.raised_hand(id) {
         Some(AssignStatus::Running { progress, .. }) => {
-            ui.add(
-                egui::ProgressBar::new(progress as f32)
-                    .text("raise your right hand above your head and hold it there"),
-            );
+            ui.add(egui::ProgressBar::new(progress as f32).text(
+                "raise your right hand above your head, lift your right knee, and hold them there",
+            ));
             return;
         }
         Some(AssignStatus::Done { result: Err(e), .. }) => {
@@ -397,7 +396,7 @@ fn assign_row(
                     ));
                     if a.sides_in_doubt(MIN_CONFIDENCE) {
                         ui.label("left and right are in doubt (no steps were walked)");
-                        if ui.button("Raise right hand").clicked() {
+                        if ui.button("Raise right hand and knee").clicked() {
                             actions.push(Action::RaiseHand(id));
                         }
                     } else {

@@ -4,16 +4,21 @@
 //!
 //! Every 0.1 s the tags are placed from their binned ranges ([`crate::solve::multilateration::place_sites`],
 //! identities unneeded). Then, in turn:
-//! - **head**: the highest tag on average; **feet** (or knees): the two lowest;
-//! - **pelvis**: of the three left, the one nearest the body's axis (head to the feet's midpoint); the
-//!   wrists hang or reach beside it;
+//! - **feet** (or knees): the two lowest tags on average;
+//! - **head**: the top of the spine, which keeps its length and stands upright: of the pairs of the other
+//!   tags with one well above the other, the pair whose measured distance varies least and whose upper
+//!   tag stands most nearly above the lower (a hand held above the head makes it the highest tag, not
+//!   the head);
+//! - **pelvis**: of the three left, the one nearest the body's axis (head to the feet's midpoint), where
+//!   the wrists hang or reach beside it; the head's partner in that pair is a second witness;
 //! - **sides**: each wrist goes with the foot on its side (their offsets across the body, across the
 //!   path where the pelvis travels, point the same way in most moments); where it walks or runs, an arm
 //!   that does not swing against the leg it was paired with casts doubt on the pairing;
 //! - **left and right**: the body's forward is the pelvis's direction of travel where it walks (over 0.3
 //!   m/s), its left is up × forward, and the side further to that left is the left one. Where the
 //!   performer never walks, nothing in the ranges tells left from right, and the confidence says so:
-//!   [`TagAssigner::raised_tag`] settles it from a prompt ("raise your right hand").
+//!   [`Assignment::settle_by_raised_hand`] settles it from a prompt ("raise your right hand and lift
+//!   your right knee": the higher wrist and the foot nearer the pelvis are the right ones).
 //!
 //! A quadruped's six tags (withers, head, four feet) are told apart by [`TagAssigner::assign`] too: the
 //! feet are the four lowest, the head the upper tag further from the feet's centre (held no lower than the
@@ -33,6 +38,9 @@ use std::collections::BTreeMap;
 /// How the decision between left and right begins ([`Decision::what`]).
 const LEFT_AND_RIGHT: &str = "left and right";
 
+/// How the decision on which foot (or knee) goes with which wrist begins ([`Decision::what`]).
+const PAIRING: &str = "each wrist with the";
+
 /// Feet and hands further behind the pelvis than this along the direction of travel, metres (summed),
 /// cast doubt on the direction: forward walks mostly put them ahead (0–15 cm on simulated Bandai Namco
 /// walks), backward ones 10–35 cm behind; but so does the built-in demo walk, forwards.
@@ -49,6 +57,26 @@ const SWING_DOUBT_BELOW: f64 = 0.4;
 /// Walking moments the swing cue needs before it may doubt the pairing.
 const MIN_SWING_MOMENTS: usize = 10;
 
+/// How far the head stands above the pelvis at least, on average, metres: pairs of tags less far apart in
+/// height are not taken for the spine when the head is sought by its steady distance.
+const SPINE_RISE_M: f64 = 0.25;
+
+/// The ratio between the spine's fit and the best rival's at which the head's confidence is one half
+/// (set on Bandai Namco dataset 1 and 2 and the CMU sampler: the true spine fitted at least 1.27× better
+/// than any rival in every take of 10 s under paper noise).
+const SPINE_RATIO_MID: f64 = 1.2;
+
+/// The same ratio for the head's partner, against the best fit of the head with another tag, at which the
+/// partner's confidence of being the pelvis is one half (on the same sets, no take whose ratio
+/// reached 2 had another tag for the pelvis).
+const PARTNER_RATIO_MID: f64 = 1.5;
+
+/// Bins in one window of the distance spread's means.
+const SPREAD_WINDOW_BINS: i64 = 5;
+
+/// Windows a pair of tags must have ranged in for its distance's spread to count.
+const MIN_SPREAD_WINDOWS: usize = 4;
+
 /// Width of a time bin, seconds.
 pub const BIN_S: f64 = 0.1;
 
@@ -64,6 +92,15 @@ pub const RAISED_MIN_M: f64 = 0.2;
 /// How far the raised hand must stand above the other for a confidence of 1, metres (a hand above the
 /// head stands about half a metre over the other).
 pub const RAISED_MARGIN_M: f64 = 0.4;
+
+/// Less than this between the two feet's (or knees') ranges to the pelvis during the prompt, metres, and
+/// no knee was lifted (a foot set forwards in a stride comes a few centimetres nearer): the feet then
+/// follow the wrists they were paired with.
+pub const LIFTED_MIN_M: f64 = 0.15;
+
+/// How much nearer the pelvis the lifted foot must come than the other for a confidence of 1, metres (a
+/// knee lifted to hip height brings the foot 30–40 cm nearer).
+pub const LIFTED_MARGIN_M: f64 = 0.2;
 
 /// Why tags cannot be assigned.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -196,22 +233,24 @@ impl Assignment {
         Ok(self)
     }
 
-    /// Whether left and right are the one decision less sure than `min_confidence`: what the raised-hand
-    /// prompt settles ([`Assignment::settle_by_raised_hand`]). A performer who never walked leaves only
-    /// that in doubt.
+    /// Whether left and right are less sure than `min_confidence`: what the prompt settles
+    /// ([`Assignment::settle_by_raised_hand`]). A performer who never walked leaves them in doubt. Other
+    /// decisions may be in doubt too: the prompt settles the sides whatever they are, and the assignment
+    /// then stays as unsure as its least sure decision.
     pub fn sides_in_doubt(&self, min_confidence: f64) -> bool {
-        let mut doubtful = self
-            .decisions
+        self.decisions
             .iter()
-            .filter(|d| d.confidence < min_confidence);
-        matches!((doubtful.next(), doubtful.next()), (Some(d), None) if d.what.starts_with(LEFT_AND_RIGHT))
+            .any(|d| d.what.starts_with(LEFT_AND_RIGHT) && d.confidence < min_confidence)
     }
 
     /// Settles left and right from [`RAISED_HAND_S`] seconds of ranges (`raised`, a [`TagAssigner`] fed
-    /// them) while the performer held the right hand above the head: the higher wrist is the right one,
-    /// with a confidence that grows with how far it stood above the other (1 at [`RAISED_MARGIN_M`]).
-    /// Returns the settled assignment and that height margin, metres; an error when no hand stood
-    /// [`RAISED_MIN_M`] above the other or the wrists' tags were not heard.
+    /// them) while the performer held the right hand above the head and the right knee lifted: the higher
+    /// wrist is the right one, with a confidence that grows with how far it stood above the other (1 at
+    /// [`RAISED_MARGIN_M`]); the foot (or knee) nearer the pelvis is the right one, settling the feet on
+    /// their own where it came at least [`LIFTED_MIN_M`] nearer (confidence 1 at [`LIFTED_MARGIN_M`]), so
+    /// a wrong pairing of feet with wrists is corrected; a knee not lifted leaves the feet with the wrists
+    /// they were paired with. Returns the settled assignment and the hand's height margin, metres; an
+    /// error when no hand stood [`RAISED_MIN_M`] above the other or the wrists' tags were not heard.
     pub fn settle_by_raised_hand(self, raised: &TagAssigner) -> Result<(Self, f64), AssignError> {
         let (Some(l), Some(r)) = (self.tag_of("l_wrist"), self.tag_of("r_wrist")) else {
             return Err(AssignError::UnsupportedLayout(
@@ -225,7 +264,73 @@ impl Assignment {
             return Err(AssignError::NoHandRaised { margin_m: margin });
         }
         let confidence = (margin / RAISED_MARGIN_M).clamp(0.0, 1.0);
-        Ok((self.with_right_wrist(&tag, confidence)?, margin))
+        let mut settled = self.with_right_wrist(&tag, confidence)?;
+        if let Some((lifted, nearer)) = settled.lifted_foot(raised)
+            && nearer >= LIFTED_MIN_M
+        {
+            settled = settled.with_right_foot(&lifted, (nearer / LIFTED_MARGIN_M).min(1.0));
+        }
+        Ok((settled, margin))
+    }
+
+    /// The layout's two lower sites: `l_foot`/`r_foot` or `l_knee`/`r_knee`.
+    fn lower_sites(&self) -> Option<[&'static str; 2]> {
+        [["l_foot", "r_foot"], ["l_knee", "r_knee"]]
+            .into_iter()
+            .find(|pair| pair.iter().all(|s| self.tag_of(s).is_some()))
+    }
+
+    /// Of the two lower sites' tags, the one whose mean range to the pelvis was shorter over `raised`'s
+    /// samples (a lifted knee brings the foot up towards the hip), and by how much, metres.
+    fn lifted_foot(&self, raised: &TagAssigner) -> Option<(String, f64)> {
+        let [l, r] = self.lower_sites()?;
+        let pelvis = self.tag_of("pelvis")?;
+        let mut by_range: Vec<(&str, f64)> = [l, r]
+            .iter()
+            .map(|s| {
+                let tag = self.tag_of(s)?;
+                Some((tag, raised.mean_range(tag, pelvis)?))
+            })
+            .collect::<Option<_>>()?;
+        by_range.sort_by(|a, b| a.1.total_cmp(&b.1));
+        Some((by_range[0].0.to_string(), by_range[1].1 - by_range[0].1))
+    }
+
+    /// Settles the feet (or knees) alone from the tag known to be the right one: where it was taken for
+    /// the left, the two swap tags; the pairing decision then rests on the lifted knee, with `confidence`.
+    fn with_right_foot(mut self, tag: &str, confidence: f64) -> Self {
+        let Some([l, r]) = self.lower_sites() else {
+            return self;
+        };
+        if self.tag_of(l) == Some(tag) {
+            let (lt, rt) = (
+                self.tag_of(l).unwrap_or_default().to_string(),
+                self.tag_of(r).unwrap_or_default().to_string(),
+            );
+            for s in &mut self.sites {
+                if s.site == l {
+                    s.tag = rt.clone();
+                } else if s.site == r {
+                    s.tag = lt.clone();
+                }
+            }
+        }
+        if let Some(d) = self
+            .decisions
+            .iter_mut()
+            .find(|d| d.what.starts_with(PAIRING))
+        {
+            *d = Decision {
+                what: format!("{}: the lifted right knee", r.trim_start_matches("r_")),
+                confidence,
+            };
+        }
+        self.confidence = self
+            .decisions
+            .iter()
+            .map(|d| d.confidence)
+            .fold(1.0, f64::min);
+        self
     }
 
     /// The tag on `site`.
@@ -332,17 +437,11 @@ impl TagAssigner {
             .collect();
         let mut by_height: Vec<usize> = (0..n).collect();
         by_height.sort_by(|&a, &b| mean_y[b].total_cmp(&mean_y[a]));
-        let head = by_height[0];
         let low = [by_height[n - 1], by_height[n - 2]];
-        let middle: Vec<usize> = by_height[1..n - 2].to_vec();
-        decisions.push(Decision {
-            what: format!(
-                "head: the highest tag, {:.2} m on average, {:.2} m above the next",
-                mean_y[head],
-                mean_y[head] - mean_y[by_height[1]]
-            ),
-            confidence: logistic(mean_y[head] - mean_y[by_height[1]], 0.15, 0.04),
-        });
+        let upper = &by_height[..n - 2];
+        let (head, spine_partner, head_decision) = self.head(upper, &mean_y, &track);
+        decisions.push(head_decision);
+        let middle: Vec<usize> = upper.iter().copied().filter(|&k| k != head).collect();
         let low_gap = mean_y[by_height[n - 3]] - mean_y[by_height[n - 2]];
         decisions.push(Decision {
             what: format!(
@@ -371,13 +470,25 @@ impl TagAssigner {
         sorted.sort_by(|a, b| a.1.total_cmp(&b.1));
         let pelvis = sorted[0].0;
         let ratio = sorted[1].1 / sorted[0].1.max(1e-3);
+        // The head's steady partner is a second witness for the pelvis, where the head was found by it.
+        let axis = logistic(ratio, 1.6, 0.15);
+        let (partner_agrees, confidence) = match spine_partner {
+            None => (true, axis),
+            Some((p, sure)) if p == pelvis => (true, 1.0 - (1.0 - axis) * (1.0 - 0.5 * sure)),
+            Some((_, sure)) => (false, axis * (1.0 - sure)),
+        };
         decisions.push(Decision {
             what: format!(
-                "pelvis: {:.1} cm off the body's axis, the next tag {:.1} cm",
+                "pelvis: {:.1} cm off the body's axis, the next tag {:.1} cm{}",
                 sorted[0].1 * 100.0,
-                sorted[1].1 * 100.0
+                sorted[1].1 * 100.0,
+                if partner_agrees {
+                    "; it keeps the head's steadiest distance"
+                } else {
+                    "; but another tag keeps the head's steadiest distance"
+                }
             ),
-            confidence: logistic(ratio, 1.6, 0.15),
+            confidence,
         });
         let wrists: Vec<usize> = middle.iter().copied().filter(|&k| k != pelvis).collect();
 
@@ -439,13 +550,13 @@ impl TagAssigner {
         let side_b = [wrists[1], if paired { low[1] } else { low[0] }];
         decisions.push(Decision {
             what: format!(
-                "each wrist with the {} on its side: {:.0} % of the moments agree, and the arms swing against the legs in {:.0} % of {} walking moments",
+                "{PAIRING} {} on its side: {:.0} % of the moments agree, and the arms swing against the legs in {:.0} % of {} walking moments",
                 lower[0].trim_start_matches("l_"),
                 pairing.agree * 100.0,
                 swing_agree * 100.0,
                 swing.len()
             ),
-            confidence: logistic(pairing.agree, 0.7, 0.04) * swing_doubt,
+            confidence: logistic(pairing.agree, 0.75, 0.04) * swing_doubt,
         });
 
         // Which side is left: up × the direction of travel, wherever the pelvis walks.
@@ -536,6 +647,117 @@ impl TagAssigner {
             bins: track.len(),
             walking_bins,
         })
+    }
+
+    /// The head among the `upper` tags (all but the two lowest), and the decision. The spine stands upright
+    /// and keeps its length while an arm moves and reaches out: of the pairs of upper tags with one
+    /// standing at least [`SPINE_RISE_M`] above the other on average, the one whose measured distance
+    /// varies least and whose upper tag stands most nearly above the lower ([`TagAssigner::range_spread`]
+    /// plus their mean horizontal offset, metres) is the pelvis and the head, and the head is its upper
+    /// tag. The highest tag alone is fooled by a hand held above the head, or at the ear; it decides only
+    /// where no pair stands that far apart (a body lying down).
+    fn head(
+        &self,
+        upper: &[usize],
+        mean_y: &[f64],
+        track: &[Bin],
+    ) -> (usize, Option<(usize, f64)>, Decision) {
+        let mut pairs: Vec<(usize, usize, f64)> = Vec::new();
+        for &h in upper {
+            for &p in upper {
+                if mean_y[h] - mean_y[p] < SPINE_RISE_M {
+                    continue;
+                }
+                let Some(spread) = self.range_spread(h, p) else {
+                    continue;
+                };
+                let across = track
+                    .iter()
+                    .map(|b| {
+                        let d = b.pos[h] - b.pos[p];
+                        d.x.hypot(d.z)
+                    })
+                    .sum::<f64>()
+                    / track.len() as f64;
+                pairs.push((h, p, spread + across));
+            }
+        }
+        pairs.sort_by(|a, b| a.2.total_cmp(&b.2));
+        let Some(&(head, pelvis, cost)) = pairs.first() else {
+            let highest = upper[0];
+            let gap = mean_y[highest] - mean_y[upper[1]];
+            return (
+                highest,
+                None,
+                Decision {
+                    what: format!(
+                        "head: the highest tag, {:.2} m on average, {gap:.2} m above the next (no two upper tags stand {SPINE_RISE_M} m apart in height)",
+                        mean_y[highest]
+                    ),
+                    confidence: logistic(gap, 0.15, 0.04),
+                },
+            );
+        };
+        // The best pair with another tag on top: how much worse it fits; and the best with this head on
+        // another tag, which says how sure the partner is the pelvis.
+        let rival = pairs
+            .iter()
+            .find(|q| q.0 != head)
+            .map_or(f64::INFINITY, |q| q.2);
+        let ratio = rival / cost.max(1e-3);
+        let other_partner = pairs
+            .iter()
+            .find(|q| q.0 == head && q.1 != pelvis)
+            .map_or(f64::INFINITY, |q| q.2);
+        let partner = logistic(other_partner / cost.max(1e-3), PARTNER_RATIO_MID, 0.1);
+        (
+            head,
+            Some((pelvis, partner)),
+            Decision {
+                what: format!(
+                    "head: {:.2} m above tag {} on average, their distance and offset varying {:.1} cm, {ratio:.2}× less than with any other upper tag on top{}",
+                    mean_y[head] - mean_y[pelvis],
+                    self.tags[pelvis],
+                    cost * 100.0,
+                    if head == upper[0] {
+                        ""
+                    } else {
+                        " (a higher tag is taken for a raised hand)"
+                    }
+                ),
+                confidence: logistic(ratio, SPINE_RATIO_MID, 0.06),
+            },
+        )
+    }
+
+    /// How much two tags' measured distance varies over the take: the median absolute deviation of its
+    /// means over windows of [`SPREAD_WINDOW_BINS`] bins, scaled to a σ (robust to a few outliers), metres; `None` with fewer than
+    /// [`MIN_SPREAD_WINDOWS`] windows.
+    fn range_spread(&self, a: usize, b: usize) -> Option<f64> {
+        let key = (a.min(b), a.max(b));
+        // Means over half a second: the range noise (correlated over a few frames) averages down there,
+        // while the motion of an arm, slower, stays.
+        let mut windows: BTreeMap<i64, (f64, u32)> = BTreeMap::new();
+        for (&(bin, i, j), &(sum, count)) in &self.bins {
+            if (i, j) == key {
+                let w = windows
+                    .entry(bin.div_euclid(SPREAD_WINDOW_BINS))
+                    .or_default();
+                w.0 += sum / count as f64;
+                w.1 += 1;
+            }
+        }
+        let mut d: Vec<f64> = windows
+            .values()
+            .filter(|w| w.1 as i64 * 2 > SPREAD_WINDOW_BINS)
+            .map(|&(sum, count)| sum / count as f64)
+            .collect();
+        if d.len() < MIN_SPREAD_WINDOWS {
+            return None;
+        }
+        let median = median_of(&mut d);
+        let mut dev: Vec<f64> = d.iter().map(|v| (v - median).abs()).collect();
+        Some(1.4826 * median_of(&mut dev))
     }
 
     /// A quadruped's tags onto `names` (withers, head, front left, front right, rear left, rear right):
@@ -667,6 +889,24 @@ impl TagAssigner {
         }
     }
 
+    /// The mean of every range sample between tags `a` and `b` collected, metres; `None` where the pair
+    /// was never heard.
+    pub fn mean_range(&self, a: &str, b: &str) -> Option<f64> {
+        let (i, j) = (
+            self.tags.iter().position(|t| t == a)?,
+            self.tags.iter().position(|t| t == b)?,
+        );
+        let key = (i.min(j), i.max(j));
+        let (sum, count) = self
+            .bins
+            .iter()
+            .filter(|((_, x, y), _)| (*x, *y) == key)
+            .fold((0.0, 0u32), |(s, c), (_, &(sum, count))| {
+                (s + sum, c + count)
+            });
+        (count > 0).then(|| sum / count as f64)
+    }
+
     /// Of `candidates` (tag ids), the one that stood highest on average over the samples collected, and by
     /// how much it stood above the next (metres): after a prompt to raise one hand, that hand's wrist.
     /// `None` when no moment placed every tag, or a candidate is not a tag seen.
@@ -796,6 +1036,15 @@ fn sign_evidence(v: &[f64]) -> (bool, Evidence) {
     (mean >= 0.0, Evidence { mean, agree })
 }
 
+/// The median of `v` (reordered), 0 for none.
+fn median_of(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mid = v.len() / 2;
+    *v.select_nth_unstable_by(mid, f64::total_cmp).1
+}
+
 /// Distance from `p` to the segment from `a` to `b`.
 fn distance_to_segment(p: DVec3, a: DVec3, b: DVec3) -> f64 {
     let ab = b - a;
@@ -815,9 +1064,9 @@ mod tests {
     use crate::sim::{NoiseModel, SimConfig, simulate};
 
     /// The demo walk (or, `standing`, a still standing pose with the right hand `raised` by that many
-    /// metres) simulated under paper noise, the tags given shuffled ids: returns the assigner and the true
-    /// tag of each site.
-    fn take(standing: bool, raised: f64, seed: u64) -> (TagAssigner, Vec<String>) {
+    /// metres and the right foot lifted by `lifted`) simulated under paper noise, the tags given shuffled
+    /// ids: returns the assigner and the true tag of each site.
+    fn take(standing: bool, raised: f64, lifted: f64, seed: u64) -> (TagAssigner, Vec<String>) {
         let mut clip =
             clip_from_bvh(&demo_bvh(12.0), "demo", "<demo>", &ClipOptions::default()).unwrap();
         if standing {
@@ -831,7 +1080,7 @@ mod tests {
                 (smpl::L_WRIST, DVec3::new(0.22, 0.85, 0.03)),
                 (smpl::R_WRIST, DVec3::new(-0.22, 0.85 + raised, 0.03)),
                 (smpl::L_FOOT, DVec3::new(0.1, 0.05, 0.12)),
-                (smpl::R_FOOT, DVec3::new(-0.1, 0.05, 0.12)),
+                (smpl::R_FOOT, DVec3::new(-0.1, 0.05 + lifted, 0.12)),
             ] {
                 pose[joint] = p + at;
             }
@@ -932,7 +1181,7 @@ mod tests {
     #[test]
     fn a_walk_is_assigned_rightly() {
         for seed in 0..3 {
-            let (assigner, truth) = take(false, 0.0, seed);
+            let (assigner, truth) = take(false, 0.0, 0.0, seed);
             let a = assigner.assign(&SensorLayout::feet()).unwrap();
             let got: Vec<&str> = a.sites.iter().map(|s| s.tag.as_str()).collect();
             assert_eq!(got, truth, "seed {seed}: {:#?}", a.decisions);
@@ -956,12 +1205,12 @@ mod tests {
 
     #[test]
     fn standing_still_cannot_tell_left_from_right_and_a_raised_hand_can() {
-        let (assigner, truth) = take(true, 0.0, 1);
+        let (assigner, truth) = take(true, 0.0, 0.0, 1);
         let a = assigner.assign(&SensorLayout::feet()).unwrap();
         assert_eq!(a.walking_bins, 0);
         assert!(a.confidence < 0.1, "{:#?}", a.decisions);
         // The prompt: the right hand 60 cm up.
-        let (raised, _) = take(true, 0.6, 1);
+        let (raised, _) = take(true, 0.6, 0.0, 1);
         let wrists = [truth[2].as_str(), truth[3].as_str()];
         let (tag, margin) = raised.raised_tag(&wrists).unwrap();
         assert_eq!(tag, truth[3]);
@@ -989,8 +1238,61 @@ mod tests {
     }
 
     #[test]
+    fn a_hand_held_above_the_head_is_not_taken_for_it() {
+        // The right wrist 25 cm above the head for the whole take: the highest tag is a wrist.
+        let (assigner, truth) = take(true, 1.0, 0.0, 2);
+        let a = assigner.assign(&SensorLayout::feet()).unwrap();
+        assert_eq!(
+            a.tag_of("head"),
+            Some(truth[1].as_str()),
+            "{:#?}",
+            a.decisions
+        );
+        assert_eq!(
+            a.tag_of("pelvis"),
+            Some(truth[0].as_str()),
+            "{:#?}",
+            a.decisions
+        );
+        let head = &a.decisions[0];
+        assert!(head.what.starts_with("head:"), "{head:?}");
+        assert!(head.confidence > 0.9, "{head:?}");
+    }
+
+    #[test]
+    fn a_lifted_knee_settles_the_feet_where_the_pairing_was_wrong() {
+        let (assigner, truth) = take(true, 0.0, 0.0, 1);
+        let mut a = assigner.assign(&SensorLayout::feet()).unwrap();
+        // Pair the feet with the wrong wrists, as a pairing fooled by crossed feet would.
+        let (l, r) = (a.sites[4].tag.clone(), a.sites[5].tag.clone());
+        a.sites[4].tag = r;
+        a.sites[5].tag = l;
+        // The hand alone puts the wrists right and leaves the feet with the wrists they were paired with.
+        let (hand_only, _) = take(true, 0.6, 0.0, 1);
+        let (settled, _) = a.clone().settle_by_raised_hand(&hand_only).unwrap();
+        assert_eq!(settled.tag_of("r_wrist"), Some(truth[3].as_str()));
+        assert_eq!(settled.tag_of("r_foot"), Some(truth[4].as_str()));
+        // With the right foot lifted 30 cm too, the feet are settled on their own.
+        let (hand_and_knee, _) = take(true, 0.6, 0.3, 1);
+        let (settled, _) = a.settle_by_raised_hand(&hand_and_knee).unwrap();
+        for (k, site) in settled.sites.iter().enumerate() {
+            assert_eq!(
+                site.tag, truth[k],
+                "{}: {:#?}",
+                site.site, settled.decisions
+            );
+        }
+        let feet = settled
+            .decisions
+            .iter()
+            .find(|d| d.what.starts_with("foot: the lifted right knee"))
+            .expect("the feet's decision rests on the knee");
+        assert!(feet.confidence > 0.9, "{feet:?}");
+    }
+
+    #[test]
     fn what_cannot_be_assigned_says_why() {
-        let (assigner, _) = take(false, 0.0, 0);
+        let (assigner, _) = take(false, 0.0, 0.0, 0);
         let mut other = SensorLayout::feet();
         other.name = "spider".into();
         assert!(matches!(

@@ -6,6 +6,7 @@ use super::eval::EvalConfig;
 use crate::calibrate::assign::TagAssigner;
 use crate::motion::Clip;
 use crate::sim::{RangeSample, rng::Rng, simulate};
+use crate::skeleton::smpl;
 use glam::DVec3;
 
 /// What one simulated take's assignment came to.
@@ -19,7 +20,7 @@ pub struct AssignOutcome {
     pub walking_share: f64,
     /// Why no assignment was made, or which decisions were least sure, in words.
     pub note: String,
-    /// Whether left and right were in doubt and a simulated raised right hand settled them (see
+    /// Whether left and right were in doubt and a simulated raised right hand and knee settled them (see
     /// [`evaluate_assignment`]'s `prompt`).
     pub prompted: bool,
 }
@@ -27,7 +28,7 @@ pub struct AssignOutcome {
 /// Simulates the first `seconds` of `clip` (placed by `cfg`), gives the tags ids in an order shuffled by
 /// `shuffle_seed`, assigns them and checks the result against the truth. With `prompt` = `Some(c)`, an
 /// assignment whose sides alone are less sure than `c` goes on as `wip-mocap assign` does: the performer
-/// then stands as at the take's end with the right hand raised 60 cm, for
+/// then stands as at the take's end with the right hand raised 60 cm and the right knee lifted, for
 /// [`crate::calibrate::assign::RAISED_HAND_S`], and that settles the sides.
 pub fn evaluate_assignment(
     clip: &Clip,
@@ -112,14 +113,44 @@ pub fn evaluate_assignment(
     }
 }
 
-/// The ranges of the body standing as at `seconds` into `clip` with the right wrist raised 60 cm, for
-/// the raised-hand prompt's seconds, under the tags' `ids`.
+/// How far the prompt's lifted right knee raises the foot's tag above its floor, metres (a thigh lifted
+/// to 60°).
+const LIFTED_KNEE_M: f64 = 0.3;
+
+/// The ranges of the body standing as at `seconds` into `clip` with the right wrist raised 60 cm and the
+/// right knee lifted ([`LIFTED_KNEE_M`]), for the prompt's seconds, under the tags' `ids`.
 fn raised_hand_take(clip: &Clip, cfg: &EvalConfig, seconds: f64, ids: &[String]) -> TagAssigner {
     let sites = cfg.layout.sites.len();
     let f = ((seconds * clip.fps) as usize).min(clip.frame_count().saturating_sub(1));
     let mut pose = clip.frame(f).to_vec();
-    if let Some(k) = cfg.layout.site_names().iter().position(|n| n == "r_wrist") {
-        pose[cfg.layout.sites[k].joint].y += 0.6;
+    // The upper body as at that moment, the legs as asked: standing on the left, the right thigh
+    // lifted 60° forwards (whatever the take's legs were doing then: a kick, a crouch).
+    let (l_hip, r_hip) = (pose[smpl::L_HIP], pose[smpl::R_HIP]);
+    let left = DVec3::new(l_hip.x - r_hip.x, 0.0, l_hip.z - r_hip.z).normalize_or(DVec3::X);
+    let forward = left.cross(DVec3::Y);
+    let floor = |joint: usize| {
+        (0..clip.frame_count())
+            .map(|g| clip.frame(g)[joint].y)
+            .fold(f64::INFINITY, f64::min)
+    };
+    let below = |hip: DVec3, y: f64| DVec3::new(hip.x, y, hip.z);
+    let placed = [
+        ("r_wrist", pose[smpl::R_WRIST] + DVec3::Y * 0.6),
+        ("l_foot", below(l_hip, floor(smpl::L_FOOT)) + forward * 0.1),
+        (
+            "r_foot",
+            below(r_hip, floor(smpl::R_FOOT) + LIFTED_KNEE_M) + forward * 0.25,
+        ),
+        (
+            "l_knee",
+            l_hip + DVec3::new(0.0, -0.45, 0.0) + forward * 0.05,
+        ),
+        ("r_knee", r_hip + forward * 0.39 - DVec3::Y * 0.225),
+    ];
+    for (site, at) in placed {
+        if let Some(k) = cfg.layout.site_names().iter().position(|n| n == site) {
+            pose[cfg.layout.sites[k].joint] = at;
+        }
     }
     let frames = ((crate::calibrate::assign::RAISED_HAND_S + 0.5) * clip.fps).ceil() as usize;
     let still = Clip {

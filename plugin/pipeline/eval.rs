@@ -117,6 +117,9 @@ pub struct ClipMetrics {
     pub pelvis_from_anchors_max: f64,
     /// Each evaluated sensor site's error, in layout order (where the error sits).
     pub sites: Vec<SiteError>,
+    /// Each of the 24 joints' error, in SMPL order, for a solver that reconstructs the full body (empty
+    /// otherwise): where PE sits.
+    pub joints: Vec<SiteError>,
 }
 
 /// One sensor site's mean error over a clip or a report, metres.
@@ -300,7 +303,10 @@ pub fn evaluate_clip(
     out.eee = (!ee.is_empty() && valid[root]).then(|| metrics::pe(p, tr, &ee, root));
     out.gte = valid[root].then(|| metrics::gte(p, tr, root));
     out.gse = (evaluated.len() >= 2).then(|| metrics::gse(p, tr, &evaluated));
-    out.sites = site_errors(p, tr, &cfg.layout, &valid, root);
+    out.sites = joint_errors(p, tr, &cfg.layout.site_joints(), &valid, root);
+    if full {
+        out.joints = joint_errors(p, tr, &evaluated, &valid, root);
+    }
     out.jerk = metrics::jerk(p, &evaluated, clip.fps);
     out.jerk_truth = metrics::jerk(tr, &evaluated, clip.fps);
     let has = |js: &[usize]| js.iter().all(|&j| valid[j]);
@@ -349,6 +355,8 @@ pub struct Report {
     pub foot_skate_cm_s: Option<f64>,
     /// Each sensor site's error, cm, frame-weighted over the clips that evaluate it.
     pub sites_cm: Vec<SiteError>,
+    /// Each joint's error, cm, frame-weighted, for a full-body solver (empty otherwise).
+    pub joints_cm: Vec<SiteError>,
     /// Mean CEV(3) of the solver's input PWDs.
     pub input_cev: Option<f64>,
     /// Mean TIS of the solver's input PWDs.
@@ -400,12 +408,13 @@ impl ReportBuilder {
         (w > 0.0).then(|| s / w)
     }
 
-    /// Each site's error over every clip that evaluates it, frame-weighted, in centimetres.
-    fn site_errors_cm(&self) -> Vec<SiteError> {
+    /// Each site's (or joint's, as `of` picks) error over every clip that evaluates it, frame-weighted, in
+    /// centimetres.
+    fn errors_cm(&self, of: impl Fn(&ClipMetrics) -> &[SiteError]) -> Vec<SiteError> {
         let mut out: Vec<(SiteError, f64)> = Vec::new();
         for c in self.clips.iter().filter(|c| c.frames > 0) {
             let w = c.frames as f64;
-            for e in &c.sites {
+            for e in of(c) {
                 let at = match out.iter().position(|(o, _)| o.joint == e.joint) {
                     Some(k) => k,
                     None => {
@@ -469,7 +478,8 @@ impl ReportBuilder {
             aje_km_s3: jerk.zip(jerk_truth).map(|(a, b)| (a - b).abs() / 1000.0),
             foot_contact: self.weighted(|c| c.foot_contact),
             foot_skate_cm_s: self.weighted(|c| c.foot_skate).map(|v| v * 100.0),
-            sites_cm: self.site_errors_cm(),
+            sites_cm: self.errors_cm(|c| &c.sites),
+            joints_cm: self.errors_cm(|c| &c.joints),
             input_cev: self.weighted(|c| c.input_cev),
             input_tis: self.weighted(|c| c.input_tis),
             area: cfg.placement.name().into(),
@@ -494,18 +504,19 @@ impl ReportBuilder {
     }
 }
 
-/// Each valid site's mean aligned, world and vertical error over the frames of `pred` and `truth`.
-fn site_errors(
+/// Each valid joint of `joints`' mean aligned, world and vertical error over the frames of `pred` and
+/// `truth`.
+fn joint_errors(
     pred: Track,
     truth: Track,
-    layout: &SensorLayout,
+    joints: &[usize],
     valid: &[bool],
     root: usize,
 ) -> Vec<SiteError> {
     let n = truth.frames().max(1) as f64;
-    layout
-        .site_joints()
-        .into_iter()
+    joints
+        .iter()
+        .copied()
         .filter(|&j| valid[j])
         .map(|j| {
             let mut e = SiteError {

@@ -49,8 +49,8 @@ pub(crate) struct AssignArgs {
     /// often the assignment is right, and how sure the wrong ones were.
     #[arg(long)]
     simulate: bool,
-    /// With `--simulate`: leave out the raised-hand prompt (by default a take whose sides alone are in
-    /// doubt goes on, as a real one would, with the right hand raised for 3 s).
+    /// With `--simulate`: leave out the prompt (by default a take whose sides are in doubt goes on, as a
+    /// real one would, with the right hand raised and the right knee lifted for 3 s).
     #[arg(long)]
     no_prompt: bool,
     /// With `--simulate --layout quadruped`: the animal `SCALE` times as large (lengths ×SCALE, durations
@@ -102,10 +102,10 @@ pub(crate) fn run_assign(a: AssignArgs) -> Result<(), String> {
         .assign(&layout)
         .map_err(|e| format!("{uri}: {e}"))?;
     print_assignment(&result);
-    // Only the sides in doubt: a raised right hand settles them.
+    // Left and right in doubt: a raised right hand settles the wrists, a lifted right knee the feet.
     if result.sides_in_doubt(a.min_confidence) {
         eprintln!(
-            "left and right are in doubt: raise your right hand above your head and hold it there for {RAISED_HAND_S} s, now"
+            "left and right are in doubt: raise your right hand above your head, lift your right knee, and hold both there for {RAISED_HAND_S} s, now"
         );
         let mut raised = TagAssigner::new(anchors, anchor_ids);
         read_for(&source, RAISED_HAND_S, |s| {
@@ -245,7 +245,7 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
     }
     let takes = right + wrong + none;
     println!(
-        "{takes} takes of {} s ({} noise, seed {}): {right} right ({:.1} %), {right_sure} of them at confidence ≥ {}; {wrong} wrong, {wrong_sure} of them at confidence ≥ {}; {none} not assigned; {prompted} asked for a raised hand",
+        "{takes} takes of {} s ({} noise, seed {}): {right} right ({:.1} %), {right_sure} of them at confidence ≥ {}; {wrong} wrong, {wrong_sure} of them at confidence ≥ {}; {none} not assigned; {prompted} asked to raise the right hand and knee",
         a.seconds,
         cfg.noise.name(),
         cfg.seed,

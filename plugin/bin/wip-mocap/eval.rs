@@ -288,6 +288,14 @@ pub(crate) fn print_report(r: &wip_mocap::pipeline::eval::Report, source: &str) 
             sites.join(", ")
         );
     }
+    if !r.joints_cm.is_empty() {
+        let joints: Vec<String> = r
+            .joints_cm
+            .iter()
+            .map(|e| format!("{} {:.1}", e.joint, e.aligned))
+            .collect();
+        println!("by joint     {} (aligned cm)", joints.join(", "));
+    }
     println!(
         "input PWD    CEV {}  TIS {}",
         f(r.input_cev, "", 3),
