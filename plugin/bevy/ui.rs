@@ -395,7 +395,7 @@ fn assign_row(
                         a.confidence
                     ));
                     if a.sides_in_doubt(MIN_CONFIDENCE) {
-                        ui.label("left and right are in doubt (no steps were walked)");
+                        ui.label("left and right are in doubt");
                         if ui.button("Raise right hand and knee").clicked() {
                             actions.push(Action::RaiseHand(id));
                         }

@@ -233,14 +233,16 @@ impl Assignment {
         Ok(self)
     }
 
-    /// Whether left and right are less sure than `min_confidence`: what the prompt settles
-    /// ([`Assignment::settle_by_raised_hand`]). A performer who never walked leaves them in doubt. Other
-    /// decisions may be in doubt too: the prompt settles the sides whatever they are, and the assignment
-    /// then stays as unsure as its least sure decision.
+    /// Whether left and right, or which foot (or knee) goes with which wrist, are less sure than
+    /// `min_confidence`: what the prompt settles ([`Assignment::settle_by_raised_hand`]). A performer who
+    /// never walked leaves the sides in doubt, a runner who crosses the feet the pairing. Other decisions
+    /// may be in doubt too: the prompt settles the sides whatever they are, and the assignment then stays
+    /// as unsure as its least sure decision.
     pub fn sides_in_doubt(&self, min_confidence: f64) -> bool {
-        self.decisions
-            .iter()
-            .any(|d| d.what.starts_with(LEFT_AND_RIGHT) && d.confidence < min_confidence)
+        self.decisions.iter().any(|d| {
+            (d.what.starts_with(LEFT_AND_RIGHT) || d.what.starts_with(PAIRING))
+                && d.confidence < min_confidence
+        })
     }
 
     /// Settles left and right from [`RAISED_HAND_S`] seconds of ranges (`raised`, a [`TagAssigner`] fed
@@ -1176,6 +1178,8 @@ mod tests {
             a.decisions
         );
         assert!(a.confidence < 0.9, "{:#?}", a.decisions);
+        // The prompt, which settles the feet on their own, is asked for it.
+        assert!(a.sides_in_doubt(0.9), "{:#?}", a.decisions);
     }
 
     #[test]
