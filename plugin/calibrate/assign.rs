@@ -18,7 +18,7 @@
 //!   m/s), its left is up × forward, and the side further to that left is the left one. Where the
 //!   performer never walks, nothing in the ranges tells left from right, and the confidence says so:
 //!   [`Assignment::settle_by_raised_hand`] settles it from a prompt ("raise your right hand and lift
-//!   your right knee": the higher wrist and the foot nearer the pelvis are the right ones).
+//!   your right knee": the higher wrist and the lifted foot are the right ones).
 //!
 //! A quadruped's six tags (withers, head, four feet) are told apart by [`TagAssigner::assign`] too: the
 //! feet are the four lowest, the head the upper tag further from the feet's centre (held no lower than the
@@ -93,13 +93,13 @@ pub const RAISED_MIN_M: f64 = 0.2;
 /// head stands about half a metre over the other).
 pub const RAISED_MARGIN_M: f64 = 0.4;
 
-/// Less than this between the two feet's (or knees') ranges to the pelvis during the prompt, metres, and
-/// no knee was lifted (a foot set forwards in a stride comes a few centimetres nearer): the feet then
-/// follow the wrists they were paired with.
+/// Less than this between the lifted-knee scores of the two feet (or knees) during the prompt, metres
+/// ([`Assignment::settle_by_raised_hand`]), and no knee was lifted (a foot set forwards in a stride
+/// scores a few centimetres more): the feet then follow the wrists they were paired with.
 pub const LIFTED_MIN_M: f64 = 0.15;
 
-/// How much nearer the pelvis the lifted foot must come than the other for a confidence of 1, metres (a
-/// knee lifted to hip height brings the foot 30–40 cm nearer).
+/// How much the lifted foot (or knee) must score above the other for a confidence of 1, metres (a thigh
+/// lifted 60° raises the foot 30 cm and brings it 25 cm nearer the pelvis, and raises the knee 20 cm).
 pub const LIFTED_MARGIN_M: f64 = 0.2;
 
 /// Why tags cannot be assigned.
@@ -248,8 +248,9 @@ impl Assignment {
     /// Settles left and right from [`RAISED_HAND_S`] seconds of ranges (`raised`, a [`TagAssigner`] fed
     /// them) while the performer held the right hand above the head and the right knee lifted: the higher
     /// wrist is the right one, with a confidence that grows with how far it stood above the other (1 at
-    /// [`RAISED_MARGIN_M`]); the foot (or knee) nearer the pelvis is the right one, settling the feet on
-    /// their own where it came at least [`LIFTED_MIN_M`] nearer (confidence 1 at [`LIFTED_MARGIN_M`]), so
+    /// [`RAISED_MARGIN_M`]); the lifted foot (or knee: higher, and for a foot nearer the pelvis) is the
+    /// right one, settling the feet on their own where it scores at least [`LIFTED_MIN_M`] above the
+    /// other (confidence 1 at [`LIFTED_MARGIN_M`]), so
     /// a wrong pairing of feet with wrists is corrected; a knee not lifted leaves the feet with the wrists
     /// they were paired with. Returns the settled assignment and the hand's height margin, metres; an
     /// error when no hand stood [`RAISED_MIN_M`] above the other or the wrists' tags were not heard.
@@ -267,10 +268,10 @@ impl Assignment {
         }
         let confidence = (margin / RAISED_MARGIN_M).clamp(0.0, 1.0);
         let mut settled = self.with_right_wrist(&tag, confidence)?;
-        if let Some((lifted, nearer)) = settled.lifted_foot(raised)
-            && nearer >= LIFTED_MIN_M
+        if let Some((lifted, lead)) = settled.lifted_foot(raised)
+            && lead >= LIFTED_MIN_M
         {
-            settled = settled.with_right_foot(&lifted, (nearer / LIFTED_MARGIN_M).min(1.0));
+            settled = settled.with_right_foot(&lifted, (lead / LIFTED_MARGIN_M).min(1.0));
         }
         Ok((settled, margin))
     }
@@ -282,20 +283,22 @@ impl Assignment {
             .find(|pair| pair.iter().all(|s| self.tag_of(s).is_some()))
     }
 
-    /// Of the two lower sites' tags, the one whose mean range to the pelvis was shorter over `raised`'s
-    /// samples (a lifted knee brings the foot up towards the hip), and by how much, metres.
+    /// Of the two lower sites' tags, the lifted one over `raised`'s samples, and by how much, metres: a
+    /// lifted knee raises its foot and brings it towards the hip (the foot's range to the pelvis shortens),
+    /// and raises the knee itself (whose range to the pelvis, the thigh, stays), so each tag scores its
+    /// mean height less its mean range to the pelvis, and the margin is the difference of the scores.
     fn lifted_foot(&self, raised: &TagAssigner) -> Option<(String, f64)> {
         let [l, r] = self.lower_sites()?;
         let pelvis = self.tag_of("pelvis")?;
-        let mut by_range: Vec<(&str, f64)> = [l, r]
+        let tags = [self.tag_of(l)?, self.tag_of(r)?];
+        let heights = raised.mean_heights(&tags)?;
+        let mut scores: Vec<(&str, f64)> = tags
             .iter()
-            .map(|s| {
-                let tag = self.tag_of(s)?;
-                Some((tag, raised.mean_range(tag, pelvis)?))
-            })
+            .zip(heights)
+            .map(|(&tag, y)| Some((tag, y - raised.mean_range(tag, pelvis)?)))
             .collect::<Option<_>>()?;
-        by_range.sort_by(|a, b| a.1.total_cmp(&b.1));
-        Some((by_range[0].0.to_string(), by_range[1].1 - by_range[0].1))
+        scores.sort_by(|a, b| b.1.total_cmp(&a.1));
+        Some((scores[0].0.to_string(), scores[0].1 - scores[1].1))
     }
 
     /// Settles the feet (or knees) alone from the tag known to be the right one: where it was taken for
@@ -913,7 +916,17 @@ impl TagAssigner {
     /// how much it stood above the next (metres): after a prompt to raise one hand, that hand's wrist.
     /// `None` when no moment placed every tag, or a candidate is not a tag seen.
     pub fn raised_tag(&self, candidates: &[&str]) -> Option<(String, f64)> {
-        let index: Vec<usize> = candidates
+        let heights = self.mean_heights(candidates)?;
+        let mut by_height: Vec<(&str, f64)> = candidates.iter().copied().zip(heights).collect();
+        by_height.sort_by(|a, b| b.1.total_cmp(&a.1));
+        let margin = by_height.get(1).map_or(0.0, |next| by_height[0].1 - next.1);
+        Some((by_height.first()?.0.to_string(), margin))
+    }
+
+    /// Each of `tags`' mean height over the moments that placed every tag, metres; `None` when no moment
+    /// did, or a tag was not seen.
+    fn mean_heights(&self, tags: &[&str]) -> Option<Vec<f64>> {
+        let index: Vec<usize> = tags
             .iter()
             .map(|c| self.tags.iter().position(|t| t == c))
             .collect::<Option<_>>()?;
@@ -921,18 +934,12 @@ impl TagAssigner {
         if track.is_empty() {
             return None;
         }
-        let mut heights: Vec<(usize, f64)> = index
-            .iter()
-            .map(|&k| {
-                (
-                    k,
-                    track.iter().map(|b| b.pos[k].y).sum::<f64>() / track.len() as f64,
-                )
-            })
-            .collect();
-        heights.sort_by(|a, b| b.1.total_cmp(&a.1));
-        let margin = heights.get(1).map_or(0.0, |next| heights[0].1 - next.1);
-        Some((self.tags[heights[0].0].clone(), margin))
+        Some(
+            index
+                .iter()
+                .map(|&k| track.iter().map(|b| b.pos[k].y).sum::<f64>() / track.len() as f64)
+                .collect(),
+        )
     }
 
     /// The tags' places per bin, where every tag ranged the three reference anchors.
