@@ -250,10 +250,10 @@ impl Assignment {
     /// wrist is the right one, with a confidence that grows with how far it stood above the other (1 at
     /// [`RAISED_MARGIN_M`]); the lifted foot (or knee: higher, and for a foot nearer the pelvis) is the
     /// right one, settling the feet on their own where it scores at least [`LIFTED_MIN_M`] above the
-    /// other (confidence 1 at [`LIFTED_MARGIN_M`]), so
-    /// a wrong pairing of feet with wrists is corrected; a knee not lifted leaves the feet with the wrists
-    /// they were paired with. Returns the settled assignment and the hand's height margin, metres; an
-    /// error when no hand stood [`RAISED_MIN_M`] above the other or the wrists' tags were not heard.
+    /// other (confidence 1 at [`LIFTED_MARGIN_M`]), so a wrong pairing of feet with wrists is corrected;
+    /// a knee not lifted leaves the feet with the wrists they were paired with. Returns the settled
+    /// assignment and the hand's height margin, metres; an error when no hand stood [`RAISED_MIN_M`]
+    /// above the other or the wrists' tags were not heard.
     pub fn settle_by_raised_hand(self, raised: &TagAssigner) -> Result<(Self, f64), AssignError> {
         let (Some(l), Some(r)) = (self.tag_of("l_wrist"), self.tag_of("r_wrist")) else {
             return Err(AssignError::UnsupportedLayout(
@@ -475,7 +475,8 @@ impl TagAssigner {
         sorted.sort_by(|a, b| a.1.total_cmp(&b.1));
         let pelvis = sorted[0].0;
         let ratio = sorted[1].1 / sorted[0].1.max(1e-3);
-        // The head's steady partner is a second witness for the pelvis, where the head was found by it.
+        // The head's steady partner is a second witness for the pelvis, where the head was found by it;
+        // it counts half when it agrees, because a hand resting on the hip can fool both.
         let axis = logistic(ratio, 1.6, 0.15);
         let (partner_agrees, confidence) = match spine_partner {
             None => (true, axis),
@@ -736,8 +737,8 @@ impl TagAssigner {
     }
 
     /// How much two tags' measured distance varies over the take: the median absolute deviation of its
-    /// means over windows of [`SPREAD_WINDOW_BINS`] bins, scaled to a σ (robust to a few outliers), metres; `None` with fewer than
-    /// [`MIN_SPREAD_WINDOWS`] windows.
+    /// means over windows of [`SPREAD_WINDOW_BINS`] bins, scaled to a σ (robust to a few outliers),
+    /// metres; `None` with fewer than [`MIN_SPREAD_WINDOWS`] windows.
     fn range_spread(&self, a: usize, b: usize) -> Option<f64> {
         let key = (a.min(b), a.max(b));
         // Means over half a second: the range noise (correlated over a few frames) averages down there,
@@ -896,7 +897,7 @@ impl TagAssigner {
 
     /// The mean of every range sample between tags `a` and `b` collected, metres; `None` where the pair
     /// was never heard.
-    pub fn mean_range(&self, a: &str, b: &str) -> Option<f64> {
+    fn mean_range(&self, a: &str, b: &str) -> Option<f64> {
         let (i, j) = (
             self.tags.iter().position(|t| t == a)?,
             self.tags.iter().position(|t| t == b)?,
