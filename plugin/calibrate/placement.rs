@@ -6,8 +6,8 @@
 //! - **swapped tags**: the sites placed from the mean ranges must stand as a body does — the head the
 //!   highest, the feet (or knees) the two lowest, the pelvis nearest the body's axis, each wrist on the
 //!   side of its foot. A site that another tag's place fits better is named with that tag's site; a wrist
-//!   pair on the wrong side of the foot pair says that one of the two pairs is crossed (which one, only a
-//!   raised hand can tell);
+//!   pair on the wrong side of the foot pair says that one of the two pairs is crossed (which one, only
+//!   the assignment's prompt, a raised hand and a lifted knee, can tell);
 //! - **a tag off its place** (slid along its limb): the body is nearly symmetric, so the left and right
 //!   wrists (and feet) are about as far from the head and the other tags. The vertical part of that
 //!   asymmetry beyond [`PlacementOptions::shift_m`] names the pair: for the wrists, half the difference of
