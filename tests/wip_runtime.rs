@@ -843,3 +843,41 @@ fn one_bogus_pelvis_head_range_does_not_rescale_the_rest_of_the_take() {
         .fold(0.0, f64::max);
     assert!(worst < 0.01, "poses moved by up to {worst} m");
 }
+
+// ---- what `eval` reports of a full-body solver ----
+
+#[test]
+fn each_joints_error_is_reported_and_they_average_to_pe() {
+    use wip_mocap::motion::{ClipOptions, clip_from_bvh, demo::demo_bvh};
+    use wip_mocap::pipeline::eval::{EvalConfig, Placement, evaluate_clip};
+    use wip_mocap::sim::NoiseModel;
+    let clip = clip_from_bvh(&demo_bvh(4.0), "demo", "<demo>", &ClipOptions::default()).unwrap();
+    let cfg = EvalConfig {
+        layout: SensorLayout::feet(),
+        anchors: Anchors::square(3.0),
+        placement: Placement::Centred,
+        noise: NoiseModel::paper(),
+        seed: 0,
+        pair_timeout_s: 0.2,
+    };
+    let model = WipModel::from_file(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/wip_h_feet.onnx"),
+    )
+    .unwrap();
+    let mut opts = WipOptions::new(cfg.anchors.clone());
+    opts.backend = Backend::Tract;
+    let mut wip = WipSolver::new(&model, cfg.layout.clone(), opts).unwrap();
+    let m = evaluate_clip(&clip, &mut wip, 0, &cfg);
+    assert_eq!(m.joints.len(), 24, "{:?}", m.joints);
+    assert_eq!(m.joints[0].joint, "pelvis");
+    assert_eq!(m.joints[0].aligned, 0.0, "the root is aligned onto itself");
+    // PE is the mean over frames and joints; so is the mean of the joints' means.
+    let mean = m.joints.iter().map(|e| e.aligned).sum::<f64>() / 24.0;
+    let pe = m.pe.expect("a full body has a PE");
+    assert!((mean - pe).abs() < 1e-9 * pe.max(1.0), "{mean} vs {pe}");
+    // The sites' entries are the by-site figures.
+    for s in &m.sites {
+        let j = m.joints.iter().find(|j| j.joint == s.joint).unwrap();
+        assert_eq!(j, s);
+    }
+}
