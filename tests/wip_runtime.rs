@@ -864,8 +864,8 @@ fn each_joints_error_is_reported_and_they_average_to_pe() {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/wip_h_feet.onnx"),
     )
     .unwrap();
-    let mut opts = WipOptions::new(cfg.anchors.clone());
-    opts.backend = Backend::Tract;
+    // Whichever backend this process runs (one per process).
+    let opts = WipOptions::new(cfg.anchors.clone());
     let mut wip = WipSolver::new(&model, cfg.layout.clone(), opts).unwrap();
     let m = evaluate_clip(&clip, &mut wip, 0, &cfg);
     assert_eq!(m.joints.len(), 24, "{:?}", m.joints);

@@ -20,16 +20,17 @@ pub struct AssignOutcome {
     pub walking_share: f64,
     /// Why no assignment was made, or which decisions were least sure, in words.
     pub note: String,
-    /// Whether left and right were in doubt and a simulated raised right hand and knee settled them (see
+    /// Whether the sides were in doubt and a simulated raised right hand and lifted knee settled them (see
     /// [`evaluate_assignment`]'s `prompt`).
     pub prompted: bool,
 }
 
 /// Simulates the first `seconds` of `clip` (placed by `cfg`), gives the tags ids in an order shuffled by
 /// `shuffle_seed`, assigns them and checks the result against the truth. With `prompt` = `Some(c)`, an
-/// assignment whose sides alone are less sure than `c` goes on as `wip-mocap assign` does: the performer
-/// then stands as at the take's end with the right hand raised 60 cm and the right knee lifted, for
-/// [`crate::calibrate::assign::RAISED_HAND_S`], and that settles the sides.
+/// assignment whose sides or pairing are less sure than `c`
+/// ([`crate::calibrate::assign::Assignment::sides_in_doubt`]) goes on as `wip-mocap assign` does: the
+/// performer then stands, the upper body as at the take's end, with the right hand raised 60 cm and the
+/// right knee lifted, for [`crate::calibrate::assign::RAISED_HAND_S`], and that settles them.
 pub fn evaluate_assignment(
     clip: &Clip,
     cfg: &EvalConfig,
@@ -117,8 +118,9 @@ pub fn evaluate_assignment(
 /// to 60°).
 const LIFTED_KNEE_M: f64 = 0.3;
 
-/// The ranges of the body standing as at `seconds` into `clip` with the right wrist raised 60 cm and the
-/// right knee lifted ([`LIFTED_KNEE_M`]), for the prompt's seconds, under the tags' `ids`.
+/// The ranges of the body standing, its upper body as at `seconds` into `clip`, with the right wrist
+/// raised 60 cm and the right knee lifted ([`LIFTED_KNEE_M`]), for the prompt's seconds, under the tags'
+/// `ids`.
 fn raised_hand_take(clip: &Clip, cfg: &EvalConfig, seconds: f64, ids: &[String]) -> TagAssigner {
     let sites = cfg.layout.sites.len();
     let f = ((seconds * clip.fps) as usize).min(clip.frame_count().saturating_sub(1));

@@ -122,10 +122,10 @@ pub struct ClipMetrics {
     pub joints: Vec<SiteError>,
 }
 
-/// One sensor site's mean error over a clip or a report, metres.
+/// One sensor site's (or joint's) mean error over a clip or a report, metres.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct SiteError {
-    /// The site's joint (SMPL name).
+    /// The site's joint, or the joint (SMPL name).
     pub joint: String,
     /// With the root aligned, as EEE measures it (0 for the root itself).
     pub aligned: f64,
