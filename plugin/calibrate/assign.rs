@@ -215,22 +215,27 @@ impl Assignment {
                 }
             }
         }
+        self.replace_decision(
+            LEFT_AND_RIGHT,
+            Decision {
+                what: format!("{LEFT_AND_RIGHT}: the raised right hand"),
+                confidence,
+            },
+        );
+        Ok(self)
+    }
+
+    /// Replaces the decision whose words begin with `begins` by `settled` (a prompt's), and the
+    /// assignment's confidence by the least of its decisions' again.
+    fn replace_decision(&mut self, begins: &str, settled: Decision) {
         if let Some(d) = self
             .decisions
             .iter_mut()
-            .find(|d| d.what.starts_with(LEFT_AND_RIGHT))
+            .find(|d| d.what.starts_with(begins))
         {
-            *d = Decision {
-                what: format!("{LEFT_AND_RIGHT}: the raised right hand"),
-                confidence,
-            };
+            *d = settled;
         }
-        self.confidence = self
-            .decisions
-            .iter()
-            .map(|d| d.confidence)
-            .fold(1.0, f64::min);
-        Ok(self)
+        self.confidence = least_confidence(&self.decisions);
     }
 
     /// Whether left and right, or which foot (or knee) goes with which wrist, are less sure than
@@ -320,21 +325,13 @@ impl Assignment {
                 }
             }
         }
-        if let Some(d) = self
-            .decisions
-            .iter_mut()
-            .find(|d| d.what.starts_with(PAIRING))
-        {
-            *d = Decision {
+        self.replace_decision(
+            PAIRING,
+            Decision {
                 what: format!("{}: the lifted right knee", r.trim_start_matches("r_")),
                 confidence,
-            };
-        }
-        self.confidence = self
-            .decisions
-            .iter()
-            .map(|d| d.confidence)
-            .fold(1.0, f64::min);
+            },
+        );
         self
     }
 
@@ -645,7 +642,7 @@ impl TagAssigner {
                 tag: self.tags[tag_for(s)].clone(),
             })
             .collect();
-        let confidence = decisions.iter().map(|d| d.confidence).fold(1.0, f64::min);
+        let confidence = least_confidence(&decisions);
         Ok(Assignment {
             sites,
             decisions,
@@ -740,18 +737,15 @@ impl TagAssigner {
     /// means over windows of [`SPREAD_WINDOW_BINS`] bins, scaled to a σ (robust to a few outliers),
     /// metres; `None` with fewer than [`MIN_SPREAD_WINDOWS`] windows.
     fn range_spread(&self, a: usize, b: usize) -> Option<f64> {
-        let key = (a.min(b), a.max(b));
         // Means over half a second: the range noise (correlated over a few frames) averages down there,
         // while the motion of an arm, slower, stays.
         let mut windows: BTreeMap<i64, (f64, u32)> = BTreeMap::new();
-        for (&(bin, i, j), &(sum, count)) in &self.bins {
-            if (i, j) == key {
-                let w = windows
-                    .entry(bin.div_euclid(SPREAD_WINDOW_BINS))
-                    .or_default();
-                w.0 += sum / count as f64;
-                w.1 += 1;
-            }
+        for (bin, (sum, count)) in self.pair_bins(a, b) {
+            let w = windows
+                .entry(bin.div_euclid(SPREAD_WINDOW_BINS))
+                .or_default();
+            w.0 += sum / count as f64;
+            w.1 += 1;
         }
         let mut d: Vec<f64> = windows
             .values()
@@ -885,7 +879,7 @@ impl TagAssigner {
                 tag: self.tags[k].clone(),
             })
             .collect();
-        let confidence = decisions.iter().map(|d| d.confidence).fold(1.0, f64::min);
+        let confidence = least_confidence(&decisions);
         Assignment {
             sites,
             decisions,
@@ -902,15 +896,22 @@ impl TagAssigner {
             self.tags.iter().position(|t| t == a)?,
             self.tags.iter().position(|t| t == b)?,
         );
-        let key = (i.min(j), i.max(j));
         let (sum, count) = self
-            .bins
-            .iter()
-            .filter(|((_, x, y), _)| (*x, *y) == key)
-            .fold((0.0, 0u32), |(s, c), (_, &(sum, count))| {
+            .pair_bins(i, j)
+            .fold((0.0, 0u32), |(s, c), (_, (sum, count))| {
                 (s + sum, c + count)
             });
         (count > 0).then(|| sum / count as f64)
+    }
+
+    /// The bins tags `a` and `b` (tag indices, either order) ranged each other in: each bin's index, its
+    /// samples' sum (metres) and their count.
+    fn pair_bins(&self, a: usize, b: usize) -> impl Iterator<Item = (i64, (f64, u32))> + '_ {
+        let key = (a.min(b), a.max(b));
+        self.bins
+            .iter()
+            .filter(move |((_, i, j), _)| (*i, *j) == key)
+            .map(|(&(bin, _, _), &v)| (bin, v))
     }
 
     /// Of `candidates` (tag ids), the one that stood highest on average over the samples collected, and by
@@ -1044,6 +1045,11 @@ fn sign_evidence(v: &[f64]) -> (bool, Evidence) {
         .count() as f64
         / v.len().max(1) as f64;
     (mean >= 0.0, Evidence { mean, agree })
+}
+
+/// An assignment's confidence: the least of its decisions'.
+fn least_confidence(decisions: &[Decision]) -> f64 {
+    decisions.iter().map(|d| d.confidence).fold(1.0, f64::min)
 }
 
 /// The median of `v` (reordered), 0 for none.
