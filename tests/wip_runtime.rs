@@ -589,6 +589,9 @@ fn the_trackers_prior_steadies_the_pose_without_costing_accuracy_on_the_noisy_de
     let run = |tracker_prior: bool| {
         let mut opts = WipOptions::new(cfg.anchors.clone());
         opts.tracker_prior = tracker_prior;
+        // The prior alone: with the tracker's distances, each frame's least squares is the tracker's
+        // placement again.
+        opts.tracker_ranges = false;
         let mut wip =
             WipSolver::new(&WipModel::builtin_human(), SensorLayout::feet(), opts).unwrap();
         evaluate_clip(&clip, &mut wip, 0, &cfg)
@@ -609,6 +612,49 @@ fn the_trackers_prior_steadies_the_pose_without_costing_accuracy_on_the_noisy_de
     assert!(tracked.jerk.unwrap() < 0.85 * frame_ls.jerk.unwrap());
     assert!(cm(tracked.pe) < cm(frame_ls.pe) + 0.3);
     assert!(cm(tracked.eee) < cm(frame_ls.eee) + 0.3);
+}
+
+#[test]
+fn the_network_reads_the_trackers_distances_so_ranges_through_the_body_do_not_lift_it() {
+    use wip_mocap::pipeline::eval::evaluate_clip;
+    use wip_mocap::sim::NoiseModel;
+    let run = |noise: NoiseModel, tracker_ranges: bool| {
+        let (clip, cfg) = demo_walk(noise);
+        let mut opts = WipOptions::new(cfg.anchors.clone());
+        opts.tracker_ranges = tracker_ranges;
+        let mut wip =
+            WipSolver::new(&WipModel::builtin_human(), SensorLayout::feet(), opts).unwrap();
+        evaluate_clip(&clip, &mut wip, 0, &cfg)
+    };
+    let cm = |v: Option<f64>| v.unwrap() * 100.0;
+    let realistic = || NoiseModel::parse("realistic").unwrap();
+    let (raw_r, tracked_r) = (run(realistic(), false), run(realistic(), true));
+    let (raw_p, tracked_p) = (
+        run(NoiseModel::paper(), false),
+        run(NoiseModel::paper(), true),
+    );
+    eprintln!(
+        "demo walk, live, PE / EEE / GTE cm: realistic noise, measured distances {:.2} / {:.2} / {:.2}, \
+         the tracker's {:.2} / {:.2} / {:.2}; paper noise {:.2} / {:.2} / {:.2} and {:.2} / {:.2} / {:.2}",
+        cm(raw_r.pe),
+        cm(raw_r.eee),
+        cm(raw_r.gte),
+        cm(tracked_r.pe),
+        cm(tracked_r.eee),
+        cm(tracked_r.gte),
+        cm(raw_p.pe),
+        cm(raw_p.eee),
+        cm(raw_p.gte),
+        cm(tracked_p.pe),
+        cm(tracked_p.eee),
+        cm(tracked_p.gte)
+    );
+    assert_eq!(tracked_r.frames_without_pose, raw_r.frames_without_pose);
+    assert!(cm(tracked_r.eee) < cm(raw_r.eee) - 0.5);
+    assert!(cm(tracked_r.pe) < cm(raw_r.pe));
+    // Unbiased noise: the network barely reads the distances beside its prior; nothing is lost.
+    assert!(cm(tracked_p.eee) < cm(raw_p.eee) + 0.2);
+    assert!(cm(tracked_p.pe) < cm(raw_p.pe) + 0.2);
 }
 
 #[test]
@@ -803,9 +849,10 @@ fn one_bogus_pelvis_head_range_does_not_rescale_the_rest_of_the_take() {
             PwdFrame::from_positions(f as f64 / 30.0, &p, &cfg.anchors)
         })
         .collect();
-    let run = |bogus: bool| {
+    let run = |bogus: bool, tracker_ranges: bool| {
         let mut opts = WipOptions::new(cfg.anchors.clone());
         opts.smoothing = None;
+        opts.tracker_ranges = tracker_ranges;
         let mut wip =
             WipSolver::new(&WipModel::builtin_human(), SensorLayout::feet(), opts).unwrap();
         let poses: Vec<_> = frames
@@ -828,20 +875,30 @@ fn one_bogus_pelvis_head_range_does_not_rescale_the_rest_of_the_take() {
             (wip.rejected_distances(), wip.rejected_scale_ranges()),
         )
     };
-    let ((clean, none), (hit, rejected)) = (run(false), run(true));
+    let worst = |clean: &[wip_mocap::solve::Pose], hit: &[wip_mocap::solve::Pose]| {
+        clean[60..]
+            .iter()
+            .zip(&hit[60..])
+            .flat_map(|(a, b)| {
+                a.joints
+                    .iter()
+                    .zip(&b.joints)
+                    .map(|(p, q)| (*p - *q).length())
+            })
+            .fold(0.0, f64::max)
+    };
+    // The network reading the ranges themselves: the scale's own guard keeps the range out.
+    let ((clean, none), (hit, rejected)) = (run(false, false), run(true, false));
     assert_eq!((none, rejected), ((0, 0), (1, 1)));
     // Once the bogus frames have left the model's window, the poses are as if they had never come.
-    let worst = clean[60..]
-        .iter()
-        .zip(&hit[60..])
-        .flat_map(|(a, b)| {
-            a.joints
-                .iter()
-                .zip(&b.joints)
-                .map(|(p, q)| (*p - *q).length())
-        })
-        .fold(0.0, f64::max);
-    assert!(worst < 0.01, "poses moved by up to {worst} m");
+    let moved = worst(&clean, &hit);
+    assert!(moved < 0.01, "poses moved by up to {moved} m");
+    // The default, the tracker's distances: the tracker weighs the range no body has down before the
+    // scale sees it.
+    let ((clean, none), (hit, rejected)) = (run(false, true), run(true, true));
+    assert_eq!((none, rejected), ((0, 0), (1, 0)));
+    let moved = worst(&clean, &hit);
+    assert!(moved < 0.01, "poses moved by up to {moved} m");
 }
 
 // ---- what `eval` reports of a full-body solver ----

@@ -193,8 +193,10 @@ pub struct MocapSettings {
     pub site_fusion: Option<crate::solve::site_fusion::SiteFusion>,
     /// Where WiP's site fusion measures the sites: the site tracker with these settings (by default
     /// [`crate::solve::TrackerSettings::for_fusion`]; its mode follows `smoothing`; it also places the
-    /// geometry the network corrects, [`crate::solve::wip::WipOptions::tracker_prior`]), or, with `None`,
-    /// each frame's own multilateration.
+    /// geometry the network corrects and the distances it reads,
+    /// [`crate::solve::wip::WipOptions::tracker_prior`] and
+    /// [`crate::solve::wip::WipOptions::tracker_ranges`]), or, with `None`, each frame's own
+    /// multilateration.
     #[reflect(ignore)]
     pub site_tracker: Option<crate::solve::TrackerSettings>,
 }

@@ -160,6 +160,12 @@ pub(crate) struct RuntimeArgs {
     /// frame's own least squares, as the contract's `measured_prior` block describes).
     #[arg(long, default_value = "track")]
     pub(crate) prior: String,
+    /// What WiP's network reads as the current frame's distances: `track` (those between the site
+    /// tracker's causal estimates of each ranged pair's ends, where site fusion runs the tracker: a
+    /// range lengthened by the body is not read as the body's shape) or `measured` (the ranges as
+    /// measured, as the network was trained).
+    #[arg(long, default_value = "track")]
+    pub(crate) network_ranges: String,
     /// Site tracker settings, as `KEY=VALUE,...` over the tracker's defaults (`--solver track`) or over
     /// site fusion's faster-following ones (`TrackerSettings::for_fusion`, with a WiP solver): anchor_sigma,
     /// site_sigma (metres), root_accel, site_accel (m/s²), huber, nlos_huber, gate (normalised
@@ -378,6 +384,15 @@ pub(crate) fn make_wip(
         other => {
             return Err(format!(
                 "--prior must be `track` or `multilateration`, got `{other}`"
+            ));
+        }
+    };
+    opts.tracker_ranges = match rt.network_ranges.as_str() {
+        "track" => true,
+        "measured" => false,
+        other => {
+            return Err(format!(
+                "--network-ranges must be `track` or `measured`, got `{other}`"
             ));
         }
     };

@@ -149,6 +149,14 @@ pub struct WipOptions {
     /// and weighs outliers down). On by default: live jerk about halves on the training lab's held-out
     /// motion with EEE within 0.1 cm, for 0.25 cm of GTE on another lab's (the model card).
     pub tracker_prior: bool,
+    /// With a site tracker running, the distances of the current frame that the network reads are those
+    /// between the tracker's causal estimates of each ranged pair's two ends (a pair with a lost site
+    /// keeps its range) instead of the ranges themselves. The network was trained on unbiased range
+    /// noise; a range through the body (NLoS) is always longer, and read raw it is taken for the body's
+    /// shape, while the tracker weighs it down. On by default: under realistic noise, live EEE on the
+    /// training lab's held-out motion 16.5 → 13.5 cm, on another lab's 16.5 → 15.5 cm; under the paper's
+    /// unbiased noise it changes nothing measurable (the model card).
+    pub tracker_ranges: bool,
     /// A subject whose frames stop for longer than this (seconds) starts afresh.
     pub reset_after_s: f64,
     /// Threads one inference may use (1 keeps a game's other cores free).
@@ -166,6 +174,7 @@ impl WipOptions {
             site_fusion: Some(SiteFusion::default()),
             site_tracker: Some(crate::solve::TrackerSettings::for_fusion()),
             tracker_prior: true,
+            tracker_ranges: true,
             reset_after_s: 0.5,
             threads: 1,
         }

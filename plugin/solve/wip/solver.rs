@@ -374,10 +374,10 @@ impl WipSolver {
         // The tracker sees every frame, so its timeline has no holes; its estimates replace the frame's
         // own multilateration as fusion's measurements.
         let mut live_sites: Option<Vec<SiteEstimate>> = None;
-        let tracker_prior = self.opts.tracker_prior;
+        let wants_live = self.opts.tracker_prior || self.opts.tracker_ranges;
         let tracked: Option<(MeasuredSites, f64)> = self.tracker.as_mut().map(|t| {
             let shown = t.step(subject, frame).map(|p| p.t);
-            live_sites = tracker_prior.then(|| t.newest_estimates(subject)).flatten();
+            live_sites = wants_live.then(|| t.newest_estimates(subject)).flatten();
             // The tracker's estimates are already smooth: they fuse with the smoothed pose (live: of
             // this frame; fixed-lag: of the frame both show), so smoothing adds no lag to them.
             match (t.estimates(subject), shown) {
@@ -417,6 +417,12 @@ impl WipSolver {
             }
         }
         self.rejected += rejected;
+        // The network reads the tracker's distances in place of the ranges (`WipOptions::tracker_ranges`).
+        if self.opts.tracker_ranges
+            && let Some(live) = &live_sites
+        {
+            ranges_from_tracker(&mut d, &ok, live, &self.frame_anchors.positions[..3]);
+        }
         let measured = (0..ns)
             .map(|i| (i + 1..m).filter(|&j| ok[i * m + j]).count())
             .sum::<usize>();
@@ -464,7 +470,9 @@ impl WipSolver {
         let needs_seed = state.prev.is_empty();
         let seed = needs_seed.then(|| self.seed(&cur, &ok, s));
         let (mut pos, avail, sites) = self.measured_prior(&cur, &ok, s);
-        if let Some(live) = &live_sites {
+        if self.opts.tracker_prior
+            && let Some(live) = &live_sites
+        {
             prior_from_tracker(&mut pos, &avail, live, s);
         }
         let state = self.subjects.get_mut(&subject).expect("inserted above");
@@ -618,6 +626,34 @@ fn prior_from_tracker(pos: &mut [f32], avail: &[f32], live: &[SiteEstimate], sca
         if e.status != SiteStatus::Lost && avail.get(k).is_some_and(|&a| a > 0.5) {
             let n = e.position / scale;
             pos[k * 3..k * 3 + 3].copy_from_slice(&[n.x as f32, n.y as f32, n.z as f32]);
+        }
+    }
+}
+
+/// Replaces each accepted site–site and site–anchor range of the sanitised `d` (M × M, metres; `ok` says
+/// which are accepted) by the distance between the site tracker's causal estimates of its two ends
+/// (`anchors`: the reference anchors in the model's frame); a pair with a lost site keeps its range. The
+/// network was trained on unbiased range noise, and a range through the body (NLoS) is always longer:
+/// read raw, it is taken for the body's shape (the whole body too high); the tracker has weighed it down.
+fn ranges_from_tracker(d: &mut [f64], ok: &[bool], live: &[SiteEstimate], anchors: &[DVec3]) {
+    let m = d.len().isqrt();
+    let ns = m.saturating_sub(anchors.len());
+    let node = |j: usize| match j.checked_sub(ns) {
+        None => live
+            .get(j)
+            .filter(|e| e.status != SiteStatus::Lost)
+            .map(|e| e.position),
+        Some(a) => Some(anchors[a]),
+    };
+    for i in 0..ns {
+        let Some(a) = node(i) else { continue };
+        for j in i + 1..m {
+            let k = i * m + j;
+            if let (true, Some(b)) = (ok[k], node(j)) {
+                let v = (a - b).length();
+                d[k] = v;
+                d[j * m + i] = v;
+            }
         }
     }
 }
