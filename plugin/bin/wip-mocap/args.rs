@@ -387,15 +387,7 @@ pub(crate) fn make_wip(
             ));
         }
     };
-    opts.tracker_ranges = match rt.network_ranges.as_str() {
-        "track" => true,
-        "measured" => false,
-        other => {
-            return Err(format!(
-                "--network-ranges must be `track` or `measured`, got `{other}`"
-            ));
-        }
-    };
+    opts.tracker_ranges = tracker_ranges(&rt.network_ranges)?;
     let solver = WipSolver::new(&model, cfg.layout.clone(), opts).map_err(|e| e.to_string())?;
     eprintln!(
         "WiP model {} on {}",
@@ -403,6 +395,19 @@ pub(crate) fn make_wip(
         solver.backend().describe()
     );
     Ok(Box::new(solver))
+}
+
+/// Reads `--network-ranges`: whether WiP's network reads the site tracker's distances
+/// (`WipOptions::tracker_ranges`).
+#[cfg(feature = "wip-runtime")]
+pub(crate) fn tracker_ranges(text: &str) -> Result<bool, String> {
+    match text {
+        "track" => Ok(true),
+        "measured" => Ok(false),
+        other => Err(format!(
+            "--network-ranges must be `track` or `measured`, got `{other}`"
+        )),
+    }
 }
 
 #[cfg(not(feature = "wip-runtime"))]
