@@ -1949,9 +1949,7 @@ fn a_raised_right_hand_settles_the_sides_and_the_assignment_is_used_and_saved() 
         assert_eq!(s.site, s.tag, "{settled:?}");
     }
     let sides = settled
-        .decisions
-        .iter()
-        .find(|d| d.what.contains("raised right hand"))
+        .decision("left and right: the raised right hand")
         .expect("the sides are settled by the prompt");
     assert!(sides.confidence > 0.9, "{sides:?}");
     assert!(

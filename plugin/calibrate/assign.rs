@@ -228,12 +228,12 @@ impl Assignment {
     /// Replaces the decision whose words begin with `begins` by `settled` (a prompt's), and the
     /// assignment's confidence by the least of its decisions' again.
     fn replace_decision(&mut self, begins: &str, settled: Decision) {
-        if let Some(d) = self
+        if let Some(k) = self
             .decisions
-            .iter_mut()
-            .find(|d| d.what.starts_with(begins))
+            .iter()
+            .position(|d| d.what.starts_with(begins))
         {
-            *d = settled;
+            self.decisions[k] = settled;
         }
         self.confidence = least_confidence(&self.decisions);
     }
@@ -244,10 +244,10 @@ impl Assignment {
     /// may be in doubt too: the prompt settles the sides whatever they are, and the assignment then stays
     /// as unsure as its least sure decision.
     pub fn sides_in_doubt(&self, min_confidence: f64) -> bool {
-        self.decisions.iter().any(|d| {
-            (d.what.starts_with(LEFT_AND_RIGHT) || d.what.starts_with(PAIRING))
-                && d.confidence < min_confidence
-        })
+        [LEFT_AND_RIGHT, PAIRING]
+            .iter()
+            .filter_map(|begins| self.decision(begins))
+            .any(|d| d.confidence < min_confidence)
     }
 
     /// Settles left and right from [`RAISED_HAND_S`] seconds of ranges (`raised`, a [`TagAssigner`] fed
@@ -341,6 +341,13 @@ impl Assignment {
             .iter()
             .find(|s| s.site == site)
             .map(|s| s.tag.as_str())
+    }
+
+    /// The first decision whose words begin with `begins` (`"head"`, `"pelvis"`, `"left and right"`,
+    /// `"each wrist with the"`; a prompt's: `"left and right: the raised right hand"`, `"foot: the lifted
+    /// right knee"`).
+    pub fn decision(&self, begins: &str) -> Option<&Decision> {
+        self.decisions.iter().find(|d| d.what.starts_with(begins))
     }
 }
 
@@ -1170,13 +1177,7 @@ mod tests {
 
     #[test]
     fn a_runner_whose_feet_cross_the_midline_is_not_paired_surely_and_wrongly() {
-        let pairing = |a: &Assignment| {
-            a.decisions
-                .iter()
-                .find(|d| d.what.starts_with("each wrist with"))
-                .expect("a pairing decision")
-                .clone()
-        };
+        let pairing = |a: &Assignment| a.decision(PAIRING).expect("a pairing decision").clone();
         // Feet to their own sides: paired rightly and surely, by both cues.
         let a = runner(0.1).assign(&SensorLayout::feet()).unwrap();
         let right =
@@ -1301,9 +1302,7 @@ mod tests {
             );
         }
         let feet = settled
-            .decisions
-            .iter()
-            .find(|d| d.what.starts_with("foot: the lifted right knee"))
+            .decision("foot: the lifted right knee")
             .expect("the feet's decision rests on the knee");
         assert!(feet.confidence > 0.9, "{feet:?}");
     }
