@@ -8,6 +8,7 @@ use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use std::time::{Duration, Instant};
 use wip_mocap::bevy::*;
+use wip_mocap::calibrate::DecisionKind;
 use wip_mocap::motion::demo::demo_bvh;
 use wip_mocap::motion::{Clip, ClipOptions, clip_from_bvh};
 use wip_mocap::pwd::PwdFrame;
@@ -1949,14 +1950,18 @@ fn a_raised_right_hand_settles_the_sides_and_the_assignment_is_used_and_saved() 
         assert_eq!(s.site, s.tag, "{settled:?}");
     }
     let sides = settled
-        .decision("left and right: the raised right hand")
-        .expect("the sides are settled by the prompt");
+        .decision(DecisionKind::LeftAndRight)
+        .expect("a decision on the sides");
+    assert_eq!(
+        sides.what, "left and right: the raised right hand",
+        "{sides:?}"
+    );
     assert!(sides.confidence > 0.9, "{sides:?}");
     assert!(
         settled
             .decisions
             .iter()
-            .any(|d| d.what.contains("lifted right knee")),
+            .any(|d| d.kind == DecisionKind::Pairing && d.what.contains("lifted right knee")),
         "the feet are settled by the knee: {settled:?}"
     );
     let d = app.world().resource::<UwbDevices>();

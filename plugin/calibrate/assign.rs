@@ -35,10 +35,10 @@ use crate::solve::multilateration::{Multilateration, place_sites};
 use glam::DVec3;
 use std::collections::BTreeMap;
 
-/// How the decision between left and right begins ([`Decision::what`]).
+/// How the words of the decision between left and right begin ([`Decision::what`]).
 const LEFT_AND_RIGHT: &str = "left and right";
 
-/// How the decision on which foot (or knee) goes with which wrist begins ([`Decision::what`]).
+/// How the words of the decision on which foot (or knee) goes with which wrist begin ([`Decision::what`]).
 const PAIRING: &str = "each wrist with the";
 
 /// Feet and hands further behind the pelvis than this along the direction of travel, metres (summed),
@@ -155,10 +155,37 @@ pub struct SiteTag {
     pub tag: String,
 }
 
+/// Which question of the assignment a [`Decision`] answers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum DecisionKind {
+    /// People: which two tags are the lower sites (the feet, or the knees).
+    LowerSites,
+    /// People: which tag is the pelvis.
+    Pelvis,
+    /// Which tag is the head (of a person; of a quadruped, see [`DecisionKind::WithersAndHead`]).
+    Head,
+    /// People: which lower site goes with which wrist (the two on one side).
+    Pairing,
+    /// People: which side is left.
+    LeftAndRight,
+    /// Quadrupeds: which four tags are the feet.
+    Feet,
+    /// Quadrupeds: which of the two upper tags is the withers and which the head.
+    WithersAndHead,
+    /// Quadrupeds: which two feet are the front pair.
+    FrontAndRear,
+    /// Quadrupeds: the front feet's left and right.
+    FrontSides,
+    /// Quadrupeds: the rear feet's left and right.
+    RearSides,
+}
+
 /// One decision and how sure it is.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Decision {
-    /// What was decided, in words.
+    /// The question it answers.
+    pub kind: DecisionKind,
+    /// What was decided and on what evidence, in words (a prompt's decision names the prompt).
     pub what: String,
     /// Confidence in [0, 1].
     pub confidence: f64,
@@ -215,24 +242,18 @@ impl Assignment {
                 }
             }
         }
-        self.replace_decision(
-            LEFT_AND_RIGHT,
-            Decision {
-                what: format!("{LEFT_AND_RIGHT}: the raised right hand"),
-                confidence,
-            },
-        );
+        self.replace_decision(Decision {
+            kind: DecisionKind::LeftAndRight,
+            what: format!("{LEFT_AND_RIGHT}: the raised right hand"),
+            confidence,
+        });
         Ok(self)
     }
 
-    /// Replaces the decision whose words begin with `begins` by `settled` (a prompt's), and the
-    /// assignment's confidence by the least of its decisions' again.
-    fn replace_decision(&mut self, begins: &str, settled: Decision) {
-        if let Some(k) = self
-            .decisions
-            .iter()
-            .position(|d| d.what.starts_with(begins))
-        {
+    /// Replaces the decision of `settled`'s kind by it (a prompt's), and the assignment's confidence by
+    /// the least of its decisions' again.
+    fn replace_decision(&mut self, settled: Decision) {
+        if let Some(k) = self.decisions.iter().position(|d| d.kind == settled.kind) {
             self.decisions[k] = settled;
         }
         self.confidence = least_confidence(&self.decisions);
@@ -244,9 +265,9 @@ impl Assignment {
     /// may be in doubt too: the prompt settles the sides whatever they are, and the assignment then stays
     /// as unsure as its least sure decision.
     pub fn sides_in_doubt(&self, min_confidence: f64) -> bool {
-        [LEFT_AND_RIGHT, PAIRING]
-            .iter()
-            .filter_map(|begins| self.decision(begins))
+        [DecisionKind::LeftAndRight, DecisionKind::Pairing]
+            .into_iter()
+            .filter_map(|kind| self.decision(kind))
             .any(|d| d.confidence < min_confidence)
     }
 
@@ -325,13 +346,11 @@ impl Assignment {
                 }
             }
         }
-        self.replace_decision(
-            PAIRING,
-            Decision {
-                what: format!("{}: the lifted right knee", r.trim_start_matches("r_")),
-                confidence,
-            },
-        );
+        self.replace_decision(Decision {
+            kind: DecisionKind::Pairing,
+            what: format!("{}: the lifted right knee", r.trim_start_matches("r_")),
+            confidence,
+        });
         self
     }
 
@@ -343,11 +362,9 @@ impl Assignment {
             .map(|s| s.tag.as_str())
     }
 
-    /// The first decision whose words begin with `begins` (`"head"`, `"pelvis"`, `"left and right"`,
-    /// `"each wrist with the"`; a prompt's: `"left and right: the raised right hand"`, `"foot: the lifted
-    /// right knee"`).
-    pub fn decision(&self, begins: &str) -> Option<&Decision> {
-        self.decisions.iter().find(|d| d.what.starts_with(begins))
+    /// The decision that answers `kind`'s question, where the layout asks it.
+    pub fn decision(&self, kind: DecisionKind) -> Option<&Decision> {
+        self.decisions.iter().find(|d| d.kind == kind)
     }
 }
 
@@ -453,6 +470,7 @@ impl TagAssigner {
         let middle: Vec<usize> = upper.iter().copied().filter(|&k| k != head).collect();
         let low_gap = mean_y[by_height[n - 3]] - mean_y[by_height[n - 2]];
         decisions.push(Decision {
+            kind: DecisionKind::LowerSites,
             what: format!(
                 "{} and {}: the two lowest tags, {low_gap:.2} m below the next",
                 lower[0], lower[1]
@@ -488,6 +506,7 @@ impl TagAssigner {
             Some((_, sure)) => (false, axis * (1.0 - sure)),
         };
         decisions.push(Decision {
+            kind: DecisionKind::Pelvis,
             what: format!(
                 "pelvis: {:.1} cm off the body's axis, the next tag {:.1} cm{}",
                 sorted[0].1 * 100.0,
@@ -559,6 +578,7 @@ impl TagAssigner {
         let side_a = [wrists[0], if paired { low[0] } else { low[1] }];
         let side_b = [wrists[1], if paired { low[1] } else { low[0] }];
         decisions.push(Decision {
+            kind: DecisionKind::Pairing,
             what: format!(
                 "{PAIRING} {} on its side: {:.0} % of the moments agree, and the arms swing against the legs in {:.0} % of {} walking moments",
                 lower[0].trim_start_matches("l_"),
@@ -603,6 +623,7 @@ impl TagAssigner {
         let facing = facing.iter().sum::<f64>() / facing.len().max(1) as f64;
         let backwards = facing < BACKWARDS_M && speed < RUNNING_SPEED_M_S;
         decisions.push(Decision {
+            kind: DecisionKind::LeftAndRight,
             what: format!(
                 "{LEFT_AND_RIGHT}: wrist and foot offsets of {:.1} cm across the direction of travel over {} walking moments, {:.0} % of them agreeing; feet and hands {:.1} cm ahead of the pelvis along it ({})",
                 chirality.mean.abs() * 100.0,
@@ -700,6 +721,7 @@ impl TagAssigner {
                 highest,
                 None,
                 Decision {
+                    kind: DecisionKind::Head,
                     what: format!(
                         "head: the highest tag, {:.2} m on average, {gap:.2} m above the next (no two upper tags stand {SPINE_RISE_M} m apart in height)",
                         mean_y[highest]
@@ -724,6 +746,7 @@ impl TagAssigner {
             head,
             Some((pelvis, partner)),
             Decision {
+                kind: DecisionKind::Head,
                 what: format!(
                     "head: {:.2} m above tag {} on average, their distance and offset varying {:.1} cm, {ratio:.2}× less than with any other upper tag on top{}",
                     mean_y[head] - mean_y[pelvis],
@@ -789,6 +812,7 @@ impl TagAssigner {
         let feet = [by_height[2], by_height[3], by_height[4], by_height[5]];
         let gap = mean_y[upper[1]] - mean_y[feet[0]];
         decisions.push(Decision {
+            kind: DecisionKind::Feet,
             what: format!("feet: the four lowest tags, {gap:.2} m below the next"),
             confidence: logistic(gap, 0.12, 0.03),
         });
@@ -829,6 +853,7 @@ impl TagAssigner {
             1.0
         };
         decisions.push(Decision {
+            kind: DecisionKind::WithersAndHead,
             what: format!(
                 "withers and head: the head {:.0} cm further from the feet's centre across the floor and {:.0} cm higher; it led in {:.0} % of {walking} walking moments",
                 (r0 - r1).abs() * 100.0,
@@ -850,15 +875,22 @@ impl TagAssigner {
         by_along.sort_by(|&a, &b| along(b).total_cmp(&along(a)));
         let margin = along(by_along[1]) - along(by_along[2]);
         decisions.push(Decision {
+            kind: DecisionKind::FrontAndRear,
             what: format!(
                 "front and rear feet: the front pair {:.0} cm ahead of the rear along the body",
                 margin * 100.0
             ),
             confidence: logistic(margin, 0.12, 0.03),
         });
-        let sides = |pair: [usize; 2], what: &str, decisions: &mut Vec<Decision>| {
+        let sides = |pair: [usize; 2], kind: DecisionKind, decisions: &mut Vec<Decision>| {
             let (a, b) = (across(pair[0]), across(pair[1]));
+            let what = if kind == DecisionKind::FrontSides {
+                "front"
+            } else {
+                "rear"
+            };
             decisions.push(Decision {
+                kind,
                 what: format!(
                     "the {what} feet's left and right: {:.0} cm apart across the body",
                     (a - b).abs() * 100.0
@@ -867,8 +899,16 @@ impl TagAssigner {
             });
             if a >= b { pair } else { [pair[1], pair[0]] }
         };
-        let [front_left, front_right] = sides([by_along[0], by_along[1]], "front", &mut decisions);
-        let [rear_left, rear_right] = sides([by_along[2], by_along[3]], "rear", &mut decisions);
+        let [front_left, front_right] = sides(
+            [by_along[0], by_along[1]],
+            DecisionKind::FrontSides,
+            &mut decisions,
+        );
+        let [rear_left, rear_right] = sides(
+            [by_along[2], by_along[3]],
+            DecisionKind::RearSides,
+            &mut decisions,
+        );
 
         let order = [
             withers,
@@ -1177,7 +1217,11 @@ mod tests {
 
     #[test]
     fn a_runner_whose_feet_cross_the_midline_is_not_paired_surely_and_wrongly() {
-        let pairing = |a: &Assignment| a.decision(PAIRING).expect("a pairing decision").clone();
+        let pairing = |a: &Assignment| {
+            a.decision(DecisionKind::Pairing)
+                .expect("a pairing decision")
+                .clone()
+        };
         // Feet to their own sides: paired rightly and surely, by both cues.
         let a = runner(0.1).assign(&SensorLayout::feet()).unwrap();
         let right =
@@ -1215,7 +1259,7 @@ mod tests {
             for d in a
                 .decisions
                 .iter()
-                .filter(|d| !d.what.starts_with(LEFT_AND_RIGHT))
+                .filter(|d| d.kind != DecisionKind::LeftAndRight)
             {
                 assert!(d.confidence > 0.9, "seed {seed}: {d:?}");
             }
@@ -1275,6 +1319,7 @@ mod tests {
         );
         let head = &a.decisions[0];
         assert!(head.what.starts_with("head:"), "{head:?}");
+        assert_eq!(head.kind, DecisionKind::Head, "{head:?}");
         assert!(head.confidence > 0.9, "{head:?}");
     }
 
@@ -1302,8 +1347,9 @@ mod tests {
             );
         }
         let feet = settled
-            .decision("foot: the lifted right knee")
-            .expect("the feet's decision rests on the knee");
+            .decision(DecisionKind::Pairing)
+            .expect("a pairing decision");
+        assert_eq!(feet.what, "foot: the lifted right knee", "{feet:?}");
         assert!(feet.confidence > 0.9, "{feet:?}");
     }
 

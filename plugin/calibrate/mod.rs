@@ -14,6 +14,6 @@ pub mod assign;
 pub mod placement;
 pub mod survey;
 
-pub use assign::{AssignError, Assignment, TagAssigner};
+pub use assign::{AssignError, Assignment, Decision, DecisionKind, TagAssigner};
 pub use placement::{Finding, PlacementCheck, PlacementError, PlacementOptions, PlacementReport};
 pub use survey::{AnchorSurvey, SurveyError, SurveyOptions, SurveyResult};

@@ -266,7 +266,7 @@ impl SetupFile {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::calibrate::assign::{Decision, SiteTag};
+    use crate::calibrate::assign::{Decision, DecisionKind, SiteTag};
     use crate::calibrate::survey::SurveyedAnchor;
 
     const SETUP: &str = "# my studio\n[anchors]\nanchor_o = { id = \"A0\", position = [0, 0, 0] }\nanchor_x = { id = \"A1\", position = [3, 0, 0] }  # by the door\nanchor_z = { id = \"A2\", position = [0, 0, 3] }\n\n[[subject]]\nname = \"performer\"\nlayout = \"feet\"\n";
@@ -283,6 +283,7 @@ mod tests {
         Assignment {
             sites,
             decisions: vec![Decision {
+                kind: DecisionKind::Head,
                 what: "head".into(),
                 confidence: 1.0,
             }],
