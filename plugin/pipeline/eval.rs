@@ -496,7 +496,7 @@ impl ReportBuilder {
                 Reconstructs::FullBody => "full_body".into(),
                 Reconstructs::SitesOnly => "sites".into(),
             },
-            noise: cfg.noise.name().into(),
+            noise: cfg.noise.describe(),
             layout: cfg.layout.name.clone(),
             seed: cfg.seed,
             fps: self.fps,

@@ -88,6 +88,111 @@ impl Default for RealisticNoise {
     }
 }
 
+impl RealisticNoise {
+    /// Every parameter with its `KEY=VALUE` name (`realistic:KEY=VALUE,…`), in field order.
+    fn values(&self) -> [(&'static str, f64); 13] {
+        [
+            ("offset", self.offset_sigma),
+            ("sigma_clear", self.sigma_clear),
+            ("sigma_blocked", self.sigma_blocked),
+            ("nlos_bias", self.nlos_bias_per_m),
+            ("nlos_tail", self.nlos_tail_mean),
+            ("outliers", self.outlier_prob),
+            ("dropout", self.dropout_prob),
+            ("burst_enter", self.burst_enter_prob),
+            ("burst_leave", self.burst_leave_prob),
+            ("rate", self.rate_hz),
+            ("slot_jitter", self.slot_jitter_s),
+            ("latency", self.latency_s),
+            ("latency_jitter", self.latency_jitter_s),
+        ]
+    }
+
+    /// The parameter a `KEY=VALUE` name stands for.
+    fn field_mut(&mut self, key: &str) -> Option<&mut f64> {
+        Some(match key {
+            "offset" => &mut self.offset_sigma,
+            "sigma_clear" => &mut self.sigma_clear,
+            "sigma_blocked" => &mut self.sigma_blocked,
+            "nlos_bias" => &mut self.nlos_bias_per_m,
+            "nlos_tail" => &mut self.nlos_tail_mean,
+            "outliers" => &mut self.outlier_prob,
+            "dropout" => &mut self.dropout_prob,
+            "burst_enter" => &mut self.burst_enter_prob,
+            "burst_leave" => &mut self.burst_leave_prob,
+            "rate" => &mut self.rate_hz,
+            "slot_jitter" => &mut self.slot_jitter_s,
+            "latency" => &mut self.latency_s,
+            "latency_jitter" => &mut self.latency_jitter_s,
+            _ => return None,
+        })
+    }
+
+    /// These parameters with `KEY=VALUE` overrides separated by commas (`--noise realistic:KEY=VALUE,…`),
+    /// to measure what each part of the model costs or to match one's own radios: `offset`,
+    /// `sigma_clear`, `sigma_blocked`, `nlos_tail`, `slot_jitter`, `latency`, `latency_jitter` (metres or
+    /// seconds), `nlos_bias` (metres per metre of body), `outliers`, `dropout`, `burst_enter`,
+    /// `burst_leave` (probabilities), `rate` (Hz).
+    pub fn with_overrides(mut self, text: &str) -> Result<Self, crate::SettingError> {
+        for (item, key, v) in crate::error::numeric_overrides(text, "realistic noise")? {
+            let Some(slot) = self.field_mut(key) else {
+                let keys: Vec<&str> = self.values().iter().map(|(k, _)| *k).collect();
+                return Err(format!(
+                    "unknown realistic noise setting `{key}`: expected one of {}",
+                    keys.join(", ")
+                )
+                .into());
+            };
+            *slot = v;
+            self.validate()
+                .map_err(|e| format!("realistic noise setting `{item}`: {e}"))?;
+        }
+        Ok(self)
+    }
+
+    /// Checks that every value is finite and at least 0, the probabilities at most 1, a burst ends
+    /// (`burst_leave` above 0) and the rate is above 0 and at most 1 kHz.
+    pub fn validate(&self) -> Result<(), crate::SettingError> {
+        for (key, v) in self.values() {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("`{key}` = {v} must be finite and 0 or more").into());
+            }
+        }
+        for (key, p) in [
+            ("outliers", self.outlier_prob),
+            ("dropout", self.dropout_prob),
+            ("burst_enter", self.burst_enter_prob),
+            ("burst_leave", self.burst_leave_prob),
+        ] {
+            if p > 1.0 {
+                return Err(format!("`{key}` = {p} is a probability, at most 1").into());
+            }
+        }
+        if self.burst_leave_prob == 0.0 {
+            return Err("`burst_leave` = 0 would never end a dropout burst".into());
+        }
+        if !(self.rate_hz > 0.0 && self.rate_hz <= 1000.0) {
+            return Err(format!(
+                "`rate` = {} Hz must be above 0 and at most 1000",
+                self.rate_hz
+            )
+            .into());
+        }
+        Ok(())
+    }
+
+    /// The overrides that make `self` from the defaults, as `KEY=VALUE` items (empty for the defaults).
+    fn overrides(&self) -> String {
+        self.values()
+            .iter()
+            .zip(Self::default().values())
+            .filter(|((_, mine), (_, default))| mine != default)
+            .map(|((key, v), _)| format!("{key}={v}"))
+            .collect::<Vec<_>>()
+            .join(",")
+    }
+}
+
 /// How measured ranges differ from the truth.
 #[derive(Clone, Debug, PartialEq)]
 pub enum NoiseModel {
@@ -106,8 +211,14 @@ pub enum NoiseModel {
 
 impl NoiseModel {
     /// `clean`, `paper` (σ = 0.15 m, w = 5), `paper:SIGMA` (the paper's model with another σ in metres,
-    /// for noise sweeps) or `realistic` (defaults).
+    /// for noise sweeps), `realistic` (defaults) or `realistic:KEY=VALUE,…` (some of its parameters
+    /// changed: [`RealisticNoise::with_overrides`]).
     pub fn parse(s: &str) -> Result<Self, crate::SettingError> {
+        if let Some(v) = s.strip_prefix("realistic:") {
+            return Ok(Self::Realistic(
+                RealisticNoise::default().with_overrides(v)?,
+            ));
+        }
         if let Some(v) = s.strip_prefix("paper:") {
             let sigma: f64 = v
                 .parse()
@@ -122,7 +233,7 @@ impl NoiseModel {
             "paper" => Ok(Self::paper()),
             "realistic" => Ok(Self::Realistic(RealisticNoise::default())),
             _ => Err(format!(
-                "unknown noise model `{s}`: expected clean, paper, paper:SIGMA or realistic"
+                "unknown noise model `{s}`: expected clean, paper, paper:SIGMA, realistic or realistic:KEY=VALUE,…"
             )
             .into()),
         }
@@ -142,6 +253,20 @@ impl NoiseModel {
             Self::Clean => "clean",
             Self::Paper { .. } => "paper",
             Self::Realistic(_) => "realistic",
+        }
+    }
+
+    /// The model as [`NoiseModel::parse`] reads it back (`paper:SIGMA` for another σ, `realistic:…` with
+    /// the parameters that differ from the defaults); the paper's window other than 5 is not expressible
+    /// and reads `paper:SIGMA` too.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Paper { sigma, .. } if *sigma != 0.15 => format!("paper:{sigma}"),
+            Self::Realistic(p) => match p.overrides() {
+                o if o.is_empty() => "realistic".into(),
+                o => format!("realistic:{o}"),
+            },
+            other => other.name().into(),
         }
     }
 }
@@ -457,6 +582,65 @@ mod tests {
         let r1 = pair0.windows(2).map(|w| w[0] * w[1]).sum::<f64>()
             / pair0.iter().map(|e| e * e).sum::<f64>();
         assert!(r1 > 0.65, "lag-1 autocorrelation {r1}");
+    }
+
+    #[test]
+    fn realistic_noise_takes_overrides_reads_them_back_and_names_a_bad_one() {
+        let n = NoiseModel::parse("realistic:nlos_bias=0, latency=0.01").unwrap();
+        let NoiseModel::Realistic(p) = &n else {
+            panic!("{n:?}")
+        };
+        assert_eq!((p.nlos_bias_per_m, p.latency_s), (0.0, 0.01));
+        assert_eq!(p.offset_sigma, RealisticNoise::default().offset_sigma);
+        assert_eq!(n.describe(), "realistic:nlos_bias=0,latency=0.01");
+        assert_eq!(NoiseModel::parse(&n.describe()).unwrap(), n);
+        assert_eq!(
+            NoiseModel::parse("realistic").unwrap().describe(),
+            "realistic"
+        );
+        assert_eq!(
+            NoiseModel::parse("paper:0.05").unwrap().describe(),
+            "paper:0.05"
+        );
+        assert_eq!(NoiseModel::paper().describe(), "paper");
+        for (text, names) in [
+            ("realistic:tail=0", "unknown realistic noise setting `tail`"),
+            (
+                "realistic:dropout=2",
+                "`dropout=2`: `dropout` = 2 is a probability",
+            ),
+            ("realistic:offset=-1", "`offset=-1`"),
+            ("realistic:rate=0", "`rate=0`"),
+            ("realistic:burst_leave=0", "`burst_leave=0`"),
+            ("realistic:offset", "expected KEY=VALUE"),
+        ] {
+            let e = NoiseModel::parse(text).unwrap_err().to_string();
+            assert!(e.contains(names), "{text}: {e}");
+        }
+        // Without the body's bias and tail, a path through the torso reads no longer than a clear one.
+        let clip = demo_clip();
+        let mean = |noise: &str| {
+            let s = simulate(&clip, &cfg(NoiseModel::parse(noise).unwrap(), 1));
+            let mut joints = vec![DVec3::ZERO; 24];
+            let errs: Vec<f64> = s
+                .iter()
+                .filter(|r| r.node_a == 0 && r.node_b == 1)
+                .map(|r| {
+                    clip.sample(r.t - 0.035, &mut joints);
+                    r.distance_m - (joints[smpl::HEAD] - joints[smpl::PELVIS]).length()
+                })
+                .filter(|e| e.abs() < 0.25)
+                .collect();
+            errs.iter().sum::<f64>() / errs.len() as f64
+        };
+        let (biased, unbiased) = (
+            mean("realistic:offset=0"),
+            mean("realistic:offset=0,nlos_bias=0,nlos_tail=0"),
+        );
+        assert!(
+            biased > 0.03 && unbiased.abs() < 0.01,
+            "{biased} {unbiased}"
+        );
     }
 
     #[test]

@@ -35,28 +35,6 @@ pub enum Reconstructs {
     SitesOnly,
 }
 
-/// Parses `KEY=VALUE` items separated by commas (the CLI's `--tracker` and `--stance`) into
-/// `(item, key, value)`; `what` names the settings in errors. An empty text gives none.
-pub(crate) fn numeric_overrides<'a>(
-    text: &'a str,
-    what: &str,
-) -> Result<Vec<(&'a str, &'a str, f64)>, crate::SettingError> {
-    text.split(',')
-        .map(str::trim)
-        .filter(|i| !i.is_empty())
-        .map(|item| {
-            let (key, value) = item
-                .split_once('=')
-                .ok_or_else(|| format!("{what} setting `{item}`: expected KEY=VALUE"))?;
-            let v: f64 = value
-                .trim()
-                .parse()
-                .map_err(|e| format!("{what} setting `{item}`: {e}"))?;
-            Ok((item, key.trim(), v))
-        })
-        .collect()
-}
-
 /// One reconstructed pose.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Pose {

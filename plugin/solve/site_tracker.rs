@@ -246,7 +246,7 @@ impl TrackerSettings {
     /// `adapt_tau`, `adapt_ref`. An empty text changes nothing.
     pub fn with_overrides(self, text: &str) -> Result<Self, crate::SettingError> {
         let mut s = self;
-        for (item, key, v) in super::numeric_overrides(text, "tracker")? {
+        for (item, key, v) in crate::error::numeric_overrides(text, "tracker")? {
             let slot = match key {
                 "anchor_sigma" => &mut s.anchor_range_sigma_m,
                 "site_sigma" => &mut s.site_range_sigma_m,

@@ -51,7 +51,7 @@ impl StanceSettings {
     /// (m/s), `min_stance`, `min_swing` (s), `zero_sigma` (m/s), `accel` (m/s²).
     pub fn with_overrides(self, text: &str) -> Result<Self, crate::SettingError> {
         let mut s = self;
-        for (_, key, v) in super::numeric_overrides(text, "stance")? {
+        for (_, key, v) in crate::error::numeric_overrides(text, "stance")? {
             let slot = match key {
                 "on" => &mut s.speed_on_m_s,
                 "off" => &mut s.speed_off_m_s,

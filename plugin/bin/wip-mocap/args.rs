@@ -118,7 +118,9 @@ pub(crate) struct SetupArgs {
     /// (animals: found on the motion's own skeleton; WiP-SI measures the six sites of plain `quadruped`).
     #[arg(long, default_value = "feet")]
     pub(crate) layout: String,
-    /// Noise model: clean, paper or realistic.
+    /// Noise model: clean, paper, paper:SIGMA (metres), realistic, or realistic:KEY=VALUE,… with some of
+    /// its parameters changed (offset, sigma_clear, sigma_blocked, nlos_bias, nlos_tail, outliers,
+    /// dropout, burst_enter, burst_leave, rate, slot_jitter, latency, latency_jitter).
     #[arg(long, default_value = "paper")]
     pub(crate) noise: String,
     /// Seed of the noise.

@@ -247,7 +247,7 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
     println!(
         "{takes} takes of {} s ({} noise, seed {}): {right} right ({:.1} %), {right_sure} of them at confidence ≥ {}; {wrong} wrong, {wrong_sure} of them at confidence ≥ {}; {none} not assigned; {prompted} asked to raise the right hand and knee",
         a.seconds,
-        cfg.noise.name(),
+        cfg.noise.describe(),
         cfg.seed,
         100.0 * right as f64 / takes.max(1) as f64,
         a.min_confidence,

@@ -35,7 +35,7 @@ pub(crate) fn run_simulate(a: SimulateArgs) -> Result<(), String> {
             "source".to_string(),
             format!("wip-mocap simulate {}", clip.source),
         ),
-        ("noise".to_string(), cfg.noise.name().to_string()),
+        ("noise".to_string(), cfg.noise.describe()),
         ("seed".to_string(), cfg.seed.to_string()),
         ("layout".to_string(), cfg.layout.name.clone()),
     ];

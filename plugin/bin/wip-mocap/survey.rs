@@ -42,7 +42,7 @@ pub(crate) struct SurveyArgs {
     /// With `--simulate`: how many independent takes (noise seeds `--seed` onwards).
     #[arg(long, default_value_t = 100)]
     trials: u64,
-    /// With `--simulate`: noise model, clean, paper or realistic.
+    /// With `--simulate`: noise model, clean, paper, paper:SIGMA, realistic or realistic:KEY=VALUE,… (as `eval`'s).
     #[arg(long, default_value = "paper")]
     noise: String,
     /// With `--simulate`: seed of the first take.
@@ -171,7 +171,7 @@ fn run_simulated(a: &SurveyArgs) -> Result<(), String> {
         "{} simulated takes of {} s, {} noise, {n} anchors: error of the surveyed position, cm",
         a.trials,
         a.seconds,
-        noise.name()
+        noise.describe()
     );
     println!(
         "anchor     truth (m)                    median    p95     max   height median / p95 / max"
