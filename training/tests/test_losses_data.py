@@ -249,3 +249,46 @@ def test_sigma_only_training_keeps_the_pose_and_learns_a_spread(tiny_npz, tmp_pa
         raise AssertionError("train_only without the head must be refused")
     except ValueError as e:
         assert "uncertainty" in str(e)
+
+
+def _standing():
+    """A crude upright body along +Y at the origin (the Rust body test's)."""
+    j = np.zeros((24, 3))
+    for k, y in [(0, 1.0), (3, 1.1), (6, 1.25), (9, 1.3), (12, 1.5), (15, 1.6)]:
+        j[k] = [0, y, 0]
+    for s, x in [(0, 0.1), (1, -0.1)]:
+        j[1 + s] = [x, 0.92, 0]
+        j[4 + s] = [x, 0.5, 0]
+        j[7 + s] = [x, 0.08, 0]
+        j[10 + s] = [x, 0.03, 0.12]
+        j[13 + s] = [x * 0.7, 1.45, 0]
+        j[16 + s] = [x * 1.7, 1.42, 0]
+        j[18 + s] = [x * 1.9, 1.15, 0]
+        j[20 + s] = [x * 2.0, 0.9, 0]
+        j[22 + s] = [x * 2.0, 0.82, 0]
+    return j
+
+
+def test_a_path_through_the_torso_is_blocked_and_one_beside_it_is_not():
+    from wip_train.data import blocked_lengths
+    j = _standing()[None]
+    nodes = np.array([[[0, 1.2, -1.0], [0, 1.2, 1.0], [0.6, 1.2, -1.0], [0.6, 1.2, 1.0]]])
+    b = blocked_lengths(j, nodes)
+    assert 0.15 < b[0, 0, 1] < 0.35, b[0, 0, 1]  # the torso's 26 cm
+    assert b[0, 2, 3] == 0.0
+    assert np.allclose(b, np.swapaxes(b, -1, -2))
+
+
+def test_body_range_noise_lengthens_paths_through_the_body_and_is_symmetric():
+    from wip_train.data import body_range_noise
+    rng = np.random.default_rng(0)
+    j = np.repeat(_standing()[None], 400, axis=0)
+    nodes = np.repeat(np.array([[[0, 1.2, -1.0], [0, 1.2, 1.0], [0.6, 1.2, -1.0], [0.6, 1.2, 1.0]]]), 400, axis=0)
+    through, beside = [], []
+    for _ in range(40):
+        e = body_range_noise(rng, j[:10], nodes[:10])
+        assert np.allclose(e, np.swapaxes(e, -1, -2)) and np.all(np.diagonal(e, axis1=1, axis2=2) == 0)
+        through.append(e[:, 0, 1].mean())
+        beside.append(e[:, 2, 3].mean())
+    assert np.mean(through) > 0.1, np.mean(through)  # 0.3-0.9 m per metre of 26 cm, plus the tail
+    assert abs(np.mean(beside)) < 0.03, np.mean(beside)  # only the offset, zero on average

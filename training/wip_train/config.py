@@ -22,6 +22,9 @@ DEFAULTS = {
     "fusion_sigma_m": 0.0,
     # Where the anchors and the body are (data.Distribution.from_config): "narrow", "wide" or an object.
     "distribution": "narrow",
+    # The share of noisy windows whose ranges err as radios on a body do (data.body_range_noise: per-pair
+    # offsets, a positive bias through the body) instead of by the paper's eq. 15.
+    "body_bias_prob": 0.0,
     # Which validation picks best.pt: "other" (the second lab's PE, or EEE for WiP-SI) or "same" (the
     # training lab's held-out files: keeps the second lab unseen, for leave-one-lab-out figures).
     "select_on": "other",

@@ -9,7 +9,9 @@ spacing 1-5 m on each axis of a right angle and the body inside their rectangle;
 arbitrary anchor triangles 2-12 m a side, bodies up to 6 m beyond them, root paths that turn (a time-varying
 heading) and one clip's upper body over another's lower body.
 Noise on measured pairs follows the paper's eq. 15 (N(0, sigma^2) per pair and frame, averaged over a
-centred window of w frames). Scale normalisation: all distances divided by the window's mean measured
+centred window of w frames); with `body_bias_prob`, that share of the noisy windows gets ranges that err as
+radios on a body do instead (`body_range_noise`: a constant offset per pair, and a positive bias where the
+path crosses the body, its parameters drawn per window). Scale normalisation: all distances divided by the window's mean measured
 head-pelvis distance.
 """
 
@@ -157,6 +159,62 @@ def pwd_np(p):
     return np.sqrt((d * d).sum(-1))
 
 
+# Capsule radius (metres) of the bone ending at each SMPL joint, and the length at each end of a path that a
+# tag on the skin leaves clear: the body the Rust simulator's realistic noise uses (`plugin/sim/body.rs`).
+BONE_RADIUS_M = np.array([0.0, 0.10, 0.10, 0.13, 0.075, 0.075, 0.13, 0.05, 0.05, 0.13, 0.04, 0.04, 0.12, 0.06, 0.06,
+                          0.07, 0.05, 0.05, 0.045, 0.045, 0.035, 0.035, 0.03, 0.03])
+TAG_CLEARANCE_M = 0.10
+_BONE_PARENT = np.array([p for p, _ in BONES])
+_BONE_CHILD = np.array([c for _, c in BONES])
+_BONE_RADIUS_SQ = (BONE_RADIUS_M[_BONE_CHILD] ** 2).astype(np.float32)
+
+
+def blocked_lengths(joints, nodes, samples: int = 16):
+    """Length (metres) of the straight path between every two of `nodes` [T, M, 3] that lies inside the body
+    posed as `joints` [T, 24, 3] (SMPL-24; a capsule on each bone), [T, M, M]: sampled at `samples` points
+    between the clear ends, as the Rust simulator does. Anchors are nodes like any other."""
+    t, m = nodes.shape[:2]
+    ia, ib = np.triu_indices(m, 1)
+    a, b = nodes[:, ia].astype(np.float32), nodes[:, ib].astype(np.float32)  # [T, P, 3]
+    length = np.linalg.norm(b - a, axis=-1)
+    interior = length - 2 * TAG_CLEARANCE_M
+    direction = (b - a) / np.maximum(length, 1e-9)[..., None]
+    u = ((np.arange(samples) + 0.5) / samples).astype(np.float32)
+    along = TAG_CLEARANCE_M + np.maximum(interior, 0)[..., None] * u  # [T, P, S]
+    points = a[:, :, None] + direction[:, :, None] * along[..., None]  # [T, P, S, 3]
+    p0 = joints[:, _BONE_PARENT].astype(np.float32)[:, None, None]  # [T, 1, 1, B, 3]
+    seg = joints[:, _BONE_CHILD].astype(np.float32)[:, None, None] - p0
+    rel = points[:, :, :, None] - p0  # [T, P, S, B, 3]
+    along_bone = np.clip((rel * seg).sum(-1) / np.maximum((seg * seg).sum(-1), 1e-12), 0.0, 1.0)
+    dist2 = ((rel - along_bone[..., None] * seg) ** 2).sum(-1)  # [T, P, S, B]
+    inside = (dist2 < _BONE_RADIUS_SQ).any(-1).mean(-1)
+    out = np.zeros((t, m, m))
+    out[:, ia, ib] = np.where(interior > 0, interior * inside, 0.0)
+    return out + np.swapaxes(out, -1, -2)
+
+
+def body_range_noise(rng, joints, nodes):
+    """Range errors [T, M, M] for `nodes` [T, M, 3] worn on (and around) the body posed as `joints` [T, 24, 3],
+    of the family the Rust simulator's realistic noise belongs to, its parameters drawn for this window so no
+    one radio's are learned: a constant offset per pair (antenna delay, σ up to 6 cm, clipped at 2σ), white
+    noise whose σ grows with the share of the path inside the body, and where the path crosses the body a
+    positive bias (0.3-0.9 m per metre inside, plus an exponential tail of mean up to 8 cm): a path through
+    the body is always longer."""
+    t, m = nodes.shape[:2]
+    blocked = blocked_lengths(joints, nodes)
+    length = np.maximum(pwd_np(nodes), 1e-9)
+    clear = 1.0 - blocked / length
+    offset_sigma = rng.uniform(0.0, 0.06)
+    offset = np.clip(rng.normal(0.0, offset_sigma, size=(m, m)), -2 * offset_sigma, 2 * offset_sigma)
+    sigma_clear, sigma_blocked = rng.uniform(0.01, 0.05), rng.uniform(0.1, 0.3)
+    sigma = np.where(clear >= 0.9, sigma_clear, sigma_clear + (sigma_blocked - sigma_clear) * (0.9 - clear) / 0.9)
+    err = offset + rng.normal(0.0, 1.0, size=(t, m, m)) * sigma
+    tail = rng.exponential(rng.uniform(1e-3, 0.08), size=(t, m, m))
+    err = err + np.where(blocked > 0, rng.uniform(0.3, 0.9) * blocked + tail, 0.0)
+    err = np.triu(err, 1)
+    return err + np.swapaxes(err, -1, -2)
+
+
 def paper_noise(rng, shape, sigma, window):
     """Eq. 15 noise for `shape` = (T, M, M): per pair and frame, centred moving average over `window` frames."""
     t = shape[0]
@@ -176,11 +234,12 @@ class WindowSampler:
 
     def __init__(self, data: MotionData, window: int, layout: str = "feet", variant: str = "h", noise_sigma: float = 0.15,
                  noise_window: int = 5, noise_prob: float = 1.0, dropout_max: float = 0.3, augment: bool = True, seed: int = 0,
-                 distribution: Distribution | None = None):
+                 distribution: Distribution | None = None, body_bias_prob: float = 0.0):
         self.data, self.window, self.variant = data, window, variant
         self.dist = distribution or Distribution()
         self.sites = LAYOUTS[layout]
         self.noise_sigma, self.noise_window, self.noise_prob = noise_sigma, noise_window, noise_prob
+        self.body_bias_prob = body_bias_prob
         self.dropout_max, self.augment = dropout_max, augment
         self.rng = np.random.default_rng(seed)
         self.p = data.frames / data.frames.sum()
@@ -257,7 +316,10 @@ class WindowSampler:
             m = d_true.shape[1]
             d = d_true.copy()
             if rng.random() < self.noise_prob and self.noise_sigma > 0:
-                d = d + paper_noise(rng, d.shape, self.noise_sigma, self.noise_window)
+                if rng.random() < self.body_bias_prob:
+                    d = d + body_range_noise(rng, j[1:], meas_nodes[1:])
+                else:
+                    d = d + paper_noise(rng, d.shape, self.noise_sigma, self.noise_window)
             d[:, -3:, -3:] = d_true[:, -3:, -3:]
             d = np.maximum(d, 0.0)
             mask = np.ones_like(d)

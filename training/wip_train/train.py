@@ -101,7 +101,8 @@ def main(argv=None):
     end_effectors = end_effector_nodes(cfg["variant"], cfg["layout"])
     train = MotionData(cfg["data"], "train")
     sampler = WindowSampler(train, cfg["window"], cfg["layout"], cfg["variant"], cfg["noise_sigma"], cfg["noise_window"],
-                            seed=cfg["seed"] + 1000 * rank, distribution=Distribution.from_config(cfg))
+                            seed=cfg["seed"] + 1000 * rank, distribution=Distribution.from_config(cfg),
+                            body_bias_prob=cfg["body_bias_prob"])
     if cfg["select_on"] not in ("other", "same"):
         raise ValueError(f"select_on: expected \"other\" or \"same\", got {cfg['select_on']!r}")
     ckpt_path = os.path.join(args.out, "ckpt.pt")
