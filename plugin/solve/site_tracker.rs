@@ -234,7 +234,8 @@ impl TrackerSettings {
             root_accel_m_s2: 2.0,
             site_accel_m_s2: 12.0,
             adapt_max: 1.0,
-            // The shipped figures of WiP-H were measured without it.
+            // Off, as every WiP-H figure was measured; at 0.05 m it gains 0.1-0.2 cm of EEE on the labs
+            // the network never saw for 0.2-0.3 cm of GTE on its own (the model card's tried table).
             torso_sigma_m: 0.0,
             ..Self::default()
         }
