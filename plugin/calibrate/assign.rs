@@ -1255,6 +1255,20 @@ mod tests {
                 a.walking_bins,
                 a.bins
             );
+            // One decision per question, each of a person's five asked.
+            let mut kinds: Vec<DecisionKind> = a.decisions.iter().map(|d| d.kind).collect();
+            kinds.sort_by_key(|k| *k as u8);
+            assert_eq!(
+                kinds,
+                [
+                    DecisionKind::LowerSites,
+                    DecisionKind::Pelvis,
+                    DecisionKind::Head,
+                    DecisionKind::Pairing,
+                    DecisionKind::LeftAndRight
+                ],
+                "seed {seed}"
+            );
             // Head, feet, pelvis and sides are sure; which side is left rests on the walk.
             for d in a
                 .decisions

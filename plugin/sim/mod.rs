@@ -603,6 +603,12 @@ mod tests {
             "paper:0.05"
         );
         assert_eq!(NoiseModel::paper().describe(), "paper");
+        // Every name reads and writes the same parameter (the two lists are kept apart for the borrow).
+        let mut q = RealisticNoise::default();
+        for (k, (key, _)) in RealisticNoise::default().values().into_iter().enumerate() {
+            *q.field_mut(key).expect("every listed name is settable") = 100.0 + k as f64;
+            assert_eq!(q.values()[k], (key, 100.0 + k as f64), "{key}");
+        }
         for (text, names) in [
             ("realistic:tail=0", "unknown realistic noise setting `tail`"),
             (
