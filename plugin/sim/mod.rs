@@ -89,43 +89,29 @@ impl Default for RealisticNoise {
 }
 
 impl RealisticNoise {
-    /// Every parameter with its `KEY=VALUE` name (`realistic:KEY=VALUE,…`), in field order.
-    fn values(&self) -> [(&'static str, f64); 13] {
+    /// Every parameter with its `KEY=VALUE` name (`realistic:KEY=VALUE,…`), in field order: the one list
+    /// of the names.
+    fn fields_mut(&mut self) -> [(&'static str, &mut f64); 13] {
         [
-            ("offset", self.offset_sigma),
-            ("sigma_clear", self.sigma_clear),
-            ("sigma_blocked", self.sigma_blocked),
-            ("nlos_bias", self.nlos_bias_per_m),
-            ("nlos_tail", self.nlos_tail_mean),
-            ("outliers", self.outlier_prob),
-            ("dropout", self.dropout_prob),
-            ("burst_enter", self.burst_enter_prob),
-            ("burst_leave", self.burst_leave_prob),
-            ("rate", self.rate_hz),
-            ("slot_jitter", self.slot_jitter_s),
-            ("latency", self.latency_s),
-            ("latency_jitter", self.latency_jitter_s),
+            ("offset", &mut self.offset_sigma),
+            ("sigma_clear", &mut self.sigma_clear),
+            ("sigma_blocked", &mut self.sigma_blocked),
+            ("nlos_bias", &mut self.nlos_bias_per_m),
+            ("nlos_tail", &mut self.nlos_tail_mean),
+            ("outliers", &mut self.outlier_prob),
+            ("dropout", &mut self.dropout_prob),
+            ("burst_enter", &mut self.burst_enter_prob),
+            ("burst_leave", &mut self.burst_leave_prob),
+            ("rate", &mut self.rate_hz),
+            ("slot_jitter", &mut self.slot_jitter_s),
+            ("latency", &mut self.latency_s),
+            ("latency_jitter", &mut self.latency_jitter_s),
         ]
     }
 
-    /// The parameter a `KEY=VALUE` name stands for.
-    fn field_mut(&mut self, key: &str) -> Option<&mut f64> {
-        Some(match key {
-            "offset" => &mut self.offset_sigma,
-            "sigma_clear" => &mut self.sigma_clear,
-            "sigma_blocked" => &mut self.sigma_blocked,
-            "nlos_bias" => &mut self.nlos_bias_per_m,
-            "nlos_tail" => &mut self.nlos_tail_mean,
-            "outliers" => &mut self.outlier_prob,
-            "dropout" => &mut self.dropout_prob,
-            "burst_enter" => &mut self.burst_enter_prob,
-            "burst_leave" => &mut self.burst_leave_prob,
-            "rate" => &mut self.rate_hz,
-            "slot_jitter" => &mut self.slot_jitter_s,
-            "latency" => &mut self.latency_s,
-            "latency_jitter" => &mut self.latency_jitter_s,
-            _ => return None,
-        })
+    /// Every parameter's value with its name, in field order.
+    fn values(&self) -> [(&'static str, f64); 13] {
+        self.clone().fields_mut().map(|(key, v)| (key, *v))
     }
 
     /// These parameters with `KEY=VALUE` overrides separated by commas (`--noise realistic:KEY=VALUE,…`),
@@ -135,7 +121,7 @@ impl RealisticNoise {
     /// `burst_leave` (probabilities), `rate` (Hz).
     pub fn with_overrides(mut self, text: &str) -> Result<Self, crate::SettingError> {
         for (item, key, v) in crate::error::numeric_overrides(text, "realistic noise")? {
-            let Some(slot) = self.field_mut(key) else {
+            let Some((_, slot)) = self.fields_mut().into_iter().find(|(k, _)| *k == key) else {
                 let keys: Vec<&str> = self.values().iter().map(|(k, _)| *k).collect();
                 return Err(format!(
                     "unknown realistic noise setting `{key}`: expected one of {}",
@@ -603,12 +589,13 @@ mod tests {
             "paper:0.05"
         );
         assert_eq!(NoiseModel::paper().describe(), "paper");
-        // Every name reads and writes the same parameter (the two lists are kept apart for the borrow).
+        // Every name sets its own parameter.
         let mut q = RealisticNoise::default();
         for (k, (key, _)) in RealisticNoise::default().values().into_iter().enumerate() {
-            *q.field_mut(key).expect("every listed name is settable") = 100.0 + k as f64;
-            assert_eq!(q.values()[k], (key, 100.0 + k as f64), "{key}");
+            q = q.with_overrides(&format!("{key}=0.5")).unwrap();
+            assert_eq!(q.values()[k], (key, 0.5), "{key}");
         }
+        assert_eq!(q.values().map(|(_, v)| v), [0.5; 13]);
         for (text, names) in [
             ("realistic:tail=0", "unknown realistic noise setting `tail`"),
             (

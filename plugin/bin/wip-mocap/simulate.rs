@@ -44,7 +44,7 @@ pub(crate) fn run_simulate(a: SimulateArgs) -> Result<(), String> {
         "wrote {} samples ({:.1} s, {} noise) to {}",
         samples,
         clip.seconds(),
-        cfg.noise.name(),
+        cfg.noise.describe(),
         a.out.display()
     );
     Ok(())
