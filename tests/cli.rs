@@ -1070,7 +1070,9 @@ fn the_site_tracker_is_a_solver_of_its_own_and_its_settings_are_checked() {
     if cfg!(feature = "wip-runtime") {
         let o = run(&["eval", "--solver", "wip", "--fusion-measure", "radar"]);
         assert!(
-            !o.status.success() && stderr(&o).contains("--fusion-measure must be"),
+            !o.status.success()
+                && stderr(&o).contains("invalid value 'radar' for '--fusion-measure")
+                && stderr(&o).contains("[possible values: track, multilateration]"),
             "{}",
             stderr(&o)
         );

@@ -190,6 +190,62 @@ pub fn true_contacts(positions: &[DVec3], fps: f64, height: f64) -> Vec<bool> {
         .collect()
 }
 
+/// Thresholds of [`centred_contacts`], the contact test that looks at both sides of each frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CentredContactParams {
+    /// Half the window, seconds: how far before and past each frame the test looks.
+    pub half_window_s: f64,
+    /// A foot stands where its horizontal displacement across the window, over the window's duration, is
+    /// below this, m/s.
+    pub speed_on: f64,
+}
+
+impl CentredContactParams {
+    /// For a body whose withers (or hips) stand `height` metres high, looking at most `lookahead_s` past
+    /// each frame: the half window is 0.25 s at 0.9 m and scales with the square root of the height (as a
+    /// step's duration does), never beyond the lookahead; the speed, like the site tracker's stance
+    /// thresholds, is set by the range noise and not by the body. Both were chosen on half of the MANN
+    /// dog clips and measured on the other half (`docs/measurements.md`).
+    pub fn for_height(height: f64, lookahead_s: f64) -> Self {
+        Self {
+            half_window_s: (0.25 * (height.max(0.1) / 0.9).sqrt()).min(lookahead_s),
+            speed_on: 0.6,
+        }
+    }
+}
+
+/// Contacts of one foot decided from both sides of each frame, for a take processed offline or an output
+/// shown late enough (a fixed-lag one): the foot stands where its horizontal displacement across a window
+/// centred on the frame is slow. Under UWB noise a foot's position is centimetres off at every frame, so
+/// a causal test, which sees only the latest speed, takes a short swing for noise; across the window a
+/// swing moves the foot a step's length, which stands out. `valid` marks the frames that measured the
+/// foot: the window spans the measured frames nearest its ends; a frame with none on either side stands
+/// nowhere (false). The speed threshold is fixed, where [`ContactDetector`]'s rise with the noise it
+/// sees: on positions far noisier than the site tracker's (white noise of 10 cm or more per frame) the
+/// causal detector can do better.
+pub fn centred_contacts(
+    positions: &[DVec3],
+    valid: &[bool],
+    fps: f64,
+    p: &CentredContactParams,
+) -> Vec<bool> {
+    let n = positions.len().min(valid.len());
+    let w = ((p.half_window_s * fps).round() as usize).max(1);
+    (0..n)
+        .map(|f| {
+            let first = (f.saturating_sub(w)..=f).find(|&i| valid[i]);
+            let last = (f..=(f + w).min(n - 1)).rev().find(|&i| valid[i]);
+            match (first, last) {
+                (Some(a), Some(b)) if b > a => {
+                    let d = positions[b] - positions[a];
+                    d.x.hypot(d.z) * fps / ((b - a) as f64) < p.speed_on
+                }
+                _ => false,
+            }
+        })
+        .collect()
+}
+
 /// Keeps planted feet in place in the world.
 ///
 /// When a foot plants, its position is recorded; while planted the output moves from the live position to
@@ -298,6 +354,70 @@ mod tests {
         // 1 and 3 cm of white noise per frame on the foot's position.
         assert!(accuracy(0.01, 2) > 0.85, "1 cm {}", accuracy(0.01, 2));
         assert!(accuracy(0.03, 3) > 0.75, "3 cm {}", accuracy(0.03, 3));
+    }
+
+    #[test]
+    fn a_centred_window_tells_steps_from_noise_that_fools_the_causal_test() {
+        let fps = 60.0;
+        let (p, truth) = stepping(20.0, fps);
+        let params = CentredContactParams::for_height(0.5, 1.0);
+        assert!((params.half_window_s - 0.25 * (0.5f64 / 0.9).sqrt()).abs() < 1e-12);
+        assert_eq!(
+            CentredContactParams::for_height(0.5, 0.1).half_window_s,
+            0.1
+        );
+        let score = |sigma: f64, seed: u64| {
+            let mut rng = Rng::stream(seed, 0);
+            let noisy: Vec<DVec3> = p
+                .iter()
+                .map(|q| *q + DVec3::new(rng.normal(), rng.normal(), rng.normal()) * sigma)
+                .collect();
+            let got = centred_contacts(&noisy, &vec![true; p.len()], fps, &params);
+            let ok = got.iter().zip(&truth).filter(|(g, t)| g == t).count();
+            ok as f64 / p.len() as f64
+        };
+        // Clean, only the window's edges at each touch-down and lift-off disagree.
+        assert!(score(0.0, 1) > 0.9, "clean {}", score(0.0, 1));
+        // 5 cm of white noise per frame (about what the site tracker's filtered feet carry).
+        let causal = {
+            let mut rng = Rng::stream(4, 0);
+            let mut det = ContactDetector::new(ContactParams::for_height(0.5), 1);
+            let ok = p
+                .iter()
+                .zip(&truth)
+                .enumerate()
+                .filter(|(f, (q, c))| {
+                    let noisy = **q + DVec3::new(rng.normal(), rng.normal(), rng.normal()) * 0.05;
+                    det.update(*f as f64 / fps, &[Some(noisy)])[0] == **c
+                })
+                .count();
+            ok as f64 / p.len() as f64
+        };
+        let centred = score(0.05, 4);
+        assert!(
+            centred > 0.88 && centred > causal + 0.04,
+            "centred {centred}, causal {causal}"
+        );
+        // Unmeasured frames: the window spans the measured ones; with none at all nothing stands.
+        let mut valid = vec![true; p.len()];
+        for v in valid.iter_mut().skip(100).take(5) {
+            *v = false;
+        }
+        let gappy = centred_contacts(&p, &valid, fps, &params);
+        let whole = centred_contacts(&p, &vec![true; p.len()], fps, &params);
+        assert_eq!(gappy.len(), p.len());
+        let w = (params.half_window_s * fps).round() as usize;
+        let differ: Vec<usize> = (0..p.len()).filter(|&f| gappy[f] != whole[f]).collect();
+        assert!(
+            differ.iter().all(|f| (100 - w..105 + w).contains(f)),
+            "{differ:?}"
+        );
+        assert!(
+            centred_contacts(&p, &vec![false; p.len()], fps, &params)
+                .iter()
+                .all(|c| !c)
+        );
+        assert!(centred_contacts(&[], &[], fps, &params).is_empty());
     }
 
     #[test]

@@ -5,7 +5,10 @@
 //! so the report can say what each one changed.
 
 use super::eval::{EvalConfig, reconstruct_clip};
-use crate::animal::contact::{ContactDetector, ContactParams, FootLock, foot_skate, true_contacts};
+use crate::animal::contact::{
+    CentredContactParams, ContactDetector, ContactParams, FootLock, centred_contacts, foot_skate,
+    true_contacts,
+};
 use crate::animal::gait::{GaitAnalysis, GaitParams, GaitTemplate, noise_variance};
 use crate::animal::{BodyFrame, QuadrupedSetup, withers_height};
 use crate::motion::Clip;
@@ -26,6 +29,11 @@ pub struct AnimalOptions {
     pub gait_weight: f64,
     /// Cycle analysis settings.
     pub gait: GaitParams,
+    /// How far past each frame its contacts may look, seconds. 0 decides them causally, as live: the
+    /// solver's own stance test where it has one, else [`ContactDetector`] on the positions. Above 0 (a
+    /// take processed offline, or a fixed-lag output shown that late) each foot stands where it moves
+    /// slowly across a window centred on the frame ([`centred_contacts`]), whatever the solver.
+    pub contact_lookahead_s: f64,
 }
 
 impl Default for AnimalOptions {
@@ -35,6 +43,7 @@ impl Default for AnimalOptions {
             blend_frames: 3,
             gait_weight: 1.0,
             gait: GaitParams::default(),
+            contact_lookahead_s: 0.0,
         }
     }
 }
@@ -151,10 +160,23 @@ pub fn after_solver(
     opts: &AnimalOptions,
 ) -> AnimalTrack {
     let h = withers_height(&raw).max(0.05);
-    // The solver's own stance test where it has one (it sees each foot's velocity and its uncertainty),
-    // else the detector on the reconstructed positions; a frame the solver says nothing about keeps the
-    // previous frame's contacts.
-    let contacts: Vec<[bool; 4]> = if solver_contacts.iter().any(Option::is_some) {
+    // With a lookahead, the centred window on the reconstructed feet (it sees a step's length, where a
+    // causal test sees one noisy speed). Causally, the solver's own stance test where it has one (it sees
+    // each foot's velocity and its uncertainty), else the detector on the reconstructed positions; a frame
+    // the solver says nothing about keeps the previous frame's contacts.
+    let contacts: Vec<[bool; 4]> = if opts.contact_lookahead_s > 0.0 {
+        let p = CentredContactParams::for_height(h, opts.contact_lookahead_s);
+        let feet: Vec<Vec<bool>> = (0..4)
+            .map(|k| {
+                let pos: Vec<DVec3> = raw.iter().map(|s| s[2 + k]).collect();
+                let measured: Vec<bool> = valid.iter().map(|v| v[2 + k]).collect();
+                centred_contacts(&pos, &measured, fps, &p)
+            })
+            .collect();
+        (0..raw.len())
+            .map(|f| [0, 1, 2, 3].map(|k| feet[k][f]))
+            .collect()
+    } else if solver_contacts.iter().any(Option::is_some) {
         let mut last = [false; 4];
         solver_contacts
             .iter()
@@ -493,6 +515,44 @@ mod tests {
         assert!(r.sensor_error_averaged_cm < 0.3, "{r:?}");
         assert!(r.foot_skate_averaged_cm_s < 0.5, "{r:?}");
         assert!(r.foot_skate_locked_cm_s < 0.5, "{r:?}");
+    }
+
+    #[test]
+    fn with_a_lookahead_contacts_come_from_the_centred_window_and_not_the_solver() {
+        let (sites, truth) = trot_sites(20.0);
+        let valid = vec![vec![true; 6]; sites.len()];
+        // A solver that calls every foot planted at every frame.
+        let planted = vec![Some([true; 4]); sites.len()];
+        let agree = |c: &[[bool; 4]]| {
+            let n = c
+                .iter()
+                .zip(&truth)
+                .map(|(a, b)| (0..4).filter(|&k| a[k] == b[k]).count());
+            n.sum::<usize>() as f64 / (4 * c.len()) as f64
+        };
+        let causal = after_solver(
+            sites.clone(),
+            valid.clone(),
+            &planted,
+            30.0,
+            &Default::default(),
+        );
+        assert!(
+            causal.contacts.iter().all(|c| *c == [true; 4]),
+            "the solver's own"
+        );
+        let opts = AnimalOptions {
+            contact_lookahead_s: 0.2,
+            ..Default::default()
+        };
+        let centred = after_solver(sites, valid, &planted, 30.0, &opts);
+        assert!(
+            agree(&centred.contacts) > 0.8
+                && agree(&centred.contacts) > agree(&causal.contacts) + 0.2,
+            "centred {} vs the solver's {}",
+            agree(&centred.contacts),
+            agree(&causal.contacts)
+        );
     }
 
     #[test]

@@ -228,15 +228,14 @@ impl TrackerSettings {
     /// supply the smoothness; fusion's measurements must above all not lag. (Chosen over the defaults on
     /// CMU motion, where live fusion with them lost to per-frame fusion.) Weak links are weighed down
     /// (`quality_sigma_m`) as by default; fusion tells that from the tracker's own uncertainty by each
-    /// estimate's [`SiteEstimate::clear_share`].
+    /// estimate's [`SiteEstimate::clear_share`]. The torso's length is held as by default
+    /// (`torso_sigma_m`): 0.2 cm of EEE on labs the network never saw, the training lab's fixed-lag EEE
+    /// under 7 cm (the model card's stage table).
     pub fn for_fusion() -> Self {
         Self {
             root_accel_m_s2: 2.0,
             site_accel_m_s2: 12.0,
             adapt_max: 1.0,
-            // Off, as every WiP-H figure was measured; at 0.05 m it gains 0.1-0.2 cm of EEE on the labs
-            // the network never saw for 0.2-0.3 cm of GTE on its own (the model card's tried table).
-            torso_sigma_m: 0.0,
             ..Self::default()
         }
     }

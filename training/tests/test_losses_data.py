@@ -292,3 +292,23 @@ def test_body_range_noise_lengthens_paths_through_the_body_and_is_symmetric():
         beside.append(e[:, 2, 3].mean())
     assert np.mean(through) > 0.1, np.mean(through)  # 0.3-0.9 m per metre of 26 cm, plus the tail
     assert abs(np.mean(beside)) < 0.03, np.mean(beside)  # only the offset, zero on average
+
+
+def _rust_array(path, name):
+    """The numbers of the Rust constant array `name` in `path` (relative to the repository root)."""
+    import os
+    import re
+    root = os.path.join(os.path.dirname(__file__), "..", "..")
+    text = open(os.path.join(root, path), encoding="utf-8").read()
+    m = re.search(r"pub const " + name + r"\s*:\s*[^=]+=\s*(\[[^\]]*\]|[-0-9.e]+)\s*;", text)
+    assert m, f"{name} not found in {path}"
+    return [float(v) for v in re.findall(r"-?[0-9]+(?:\.[0-9]+)?(?:e-?[0-9]+)?", m.group(1))]
+
+
+def test_the_python_body_and_skeleton_are_the_rust_ones():
+    # The Rust core is the reference; these tables are copied by hand and must not drift.
+    from wip_train.data import BONE_RADIUS_M, TAG_CLEARANCE_M
+    from wip_train.skeleton import SMPL24_PARENTS
+    assert list(BONE_RADIUS_M) == _rust_array("plugin/sim/body.rs", "BONE_RADIUS_M")
+    assert [TAG_CLEARANCE_M] == _rust_array("plugin/sim/body.rs", "TAG_CLEARANCE_M")
+    assert SMPL24_PARENTS == [int(v) for v in _rust_array("plugin/skeleton.rs", "SMPL24_PARENTS")]

@@ -57,7 +57,17 @@ impl AnimalArgs {
         clip.scaled(self.scale).map_err(|e| format!("--scale: {e}"))
     }
 
-    pub(crate) fn options(&self) -> Result<wip_mocap::pipeline::animal::AnimalOptions, String> {
+    /// The pipeline's options; `smoothing` (`--smoothing`) says how late each frame is shown, which is how
+    /// far past it contacts may look (`fixed-lag[:S]`; live otherwise).
+    pub(crate) fn options(
+        &self,
+        smoothing: &str,
+    ) -> Result<wip_mocap::pipeline::animal::AnimalOptions, String> {
+        let contact_lookahead_s = if smoothing.trim().starts_with("fixed-lag") {
+            TrackerMode::parse(smoothing)?.delay_s()
+        } else {
+            0.0
+        };
         if !(0.0..=1.0).contains(&self.gait_weight) {
             return Err(format!(
                 "--gait-weight must be within 0..1, got {}",
@@ -67,6 +77,7 @@ impl AnimalArgs {
         Ok(wip_mocap::pipeline::animal::AnimalOptions {
             lock: !self.no_foot_lock,
             gait_weight: self.gait_weight,
+            contact_lookahead_s,
             ..Default::default()
         })
     }
@@ -142,7 +153,8 @@ pub(crate) struct RuntimeArgs {
     /// WiP pose smoothing: off; MIN_CUTOFF_HZ,BETA[,DERIVATIVE_CUTOFF_HZ] for the live One-Euro filter
     /// (beta in Hz per m/s); or fixed-lag[:DELAY_S] (default 0.2 s) to show each pose DELAY_S late as a
     /// smooth mean of the poses around it (smoother and more accurate; `eval` and `drive` measure each
-    /// pose against the frame it shows).
+    /// pose against the frame it shows). `--solver track` is fixed-lag the same way. Fixed-lag,
+    /// quadrupeds' contacts look at both sides of each frame (a window centred on it, within the delay).
     #[arg(long, default_value = "1,3")]
     pub(crate) smoothing: String,
     /// Measured-site fusion: `adaptive`, `adaptive:FLOOR_M`, a fixed model site uncertainty in metres
@@ -153,21 +165,18 @@ pub(crate) struct RuntimeArgs {
     /// the model's own σ for each site and frame, for a model with a `sigma` output.
     #[arg(long)]
     pub(crate) site_fusion: Option<String>,
-    /// Where site fusion's measurements come from: `track` (the site tracker, with `--tracker`'s
-    /// settings) or `multilateration` (each frame's own least squares).
-    #[arg(long, default_value = "track")]
-    pub(crate) fusion_measure: String,
-    /// Where WiP's measured prior (the geometry its pose corrects) comes from: `track` (the site
-    /// tracker's causal estimates, where site fusion runs the tracker) or `multilateration` (each
-    /// frame's own least squares, as the contract's `measured_prior` block describes).
-    #[arg(long, default_value = "track")]
-    pub(crate) prior: String,
-    /// What WiP's network reads as the current frame's distances: `track` (those between the site
-    /// tracker's causal estimates of each ranged pair's ends, where site fusion runs the tracker: a
-    /// range lengthened by the body is not read as the body's shape) or `measured` (the ranges as
-    /// measured, as the network was trained).
-    #[arg(long, default_value = "track")]
-    pub(crate) network_ranges: String,
+    /// Where site fusion's measurements come from: the site tracker (with `--tracker`'s settings) or
+    /// each frame's own least squares.
+    #[arg(long, value_enum, default_value_t = Geometry::Track)]
+    pub(crate) fusion_measure: Geometry,
+    /// Where WiP's measured prior (the geometry its pose corrects) comes from: the site tracker's causal
+    /// estimates (where site fusion runs the tracker) or each frame's own least squares (as the
+    /// contract's `measured_prior` block describes).
+    #[arg(long, value_enum, default_value_t = Geometry::Track)]
+    pub(crate) prior: Geometry,
+    /// What WiP's network reads as the current frame's distances.
+    #[arg(long, value_enum, default_value_t = NetworkRanges::Track)]
+    pub(crate) network_ranges: NetworkRanges,
     /// Site tracker settings, as `KEY=VALUE,...` over the tracker's defaults (`--solver track`) or over
     /// site fusion's faster-following ones (`TrackerSettings::for_fusion`, with a WiP solver): anchor_sigma,
     /// site_sigma (metres), root_accel, site_accel (m/s²), huber, nlos_huber, gate (normalised
@@ -181,6 +190,25 @@ pub(crate) struct RuntimeArgs {
     /// scaled to the body: on, off (m/s), min_stance, min_swing (s), zero_sigma (m/s), accel (m/s²).
     #[arg(long, default_value = "auto")]
     pub(crate) stance: String,
+}
+
+/// Where a WiP solver's geometry (its site fusion's measurements, its measured prior) comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum Geometry {
+    /// The site tracker, with `--tracker`'s settings.
+    Track,
+    /// Each frame's own least-squares multilateration.
+    Multilateration,
+}
+
+/// What WiP's network reads as the current frame's distances (`WipOptions::tracker_ranges`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum NetworkRanges {
+    /// Those between the site tracker's causal estimates of each ranged pair's ends, where site fusion
+    /// runs the tracker: a range lengthened by the body is not read as the body's shape.
+    Track,
+    /// The ranges as measured, as the network was trained.
+    Measured,
 }
 
 /// The feet the site tracker tests for stance (site indices in layout order), and the height of the body
@@ -371,25 +399,12 @@ pub(crate) fn make_wip(
     if let Some(fusion) = &rt.site_fusion {
         opts.site_fusion = wip_mocap::solve::site_fusion::SiteFusion::parse(fusion)?;
     }
-    opts.site_tracker = match rt.fusion_measure.as_str() {
-        "track" => Some(TrackerSettings::for_fusion().with_overrides(&rt.tracker)?),
-        "multilateration" => None,
-        other => {
-            return Err(format!(
-                "--fusion-measure must be `track` or `multilateration`, got `{other}`"
-            ));
-        }
+    opts.site_tracker = match rt.fusion_measure {
+        Geometry::Track => Some(TrackerSettings::for_fusion().with_overrides(&rt.tracker)?),
+        Geometry::Multilateration => None,
     };
-    opts.tracker_prior = match rt.prior.as_str() {
-        "track" => true,
-        "multilateration" => false,
-        other => {
-            return Err(format!(
-                "--prior must be `track` or `multilateration`, got `{other}`"
-            ));
-        }
-    };
-    opts.tracker_ranges = tracker_ranges(&rt.network_ranges)?;
+    opts.tracker_prior = rt.prior == Geometry::Track;
+    opts.tracker_ranges = rt.network_ranges == NetworkRanges::Track;
     let solver = WipSolver::new(&model, cfg.layout.clone(), opts).map_err(|e| e.to_string())?;
     eprintln!(
         "WiP model {} on {}",
@@ -397,19 +412,6 @@ pub(crate) fn make_wip(
         solver.backend().describe()
     );
     Ok(Box::new(solver))
-}
-
-/// Reads `--network-ranges`: whether WiP's network reads the site tracker's distances
-/// (`WipOptions::tracker_ranges`).
-#[cfg(feature = "wip-runtime")]
-pub(crate) fn tracker_ranges(text: &str) -> Result<bool, String> {
-    match text {
-        "track" => Ok(true),
-        "measured" => Ok(false),
-        other => Err(format!(
-            "--network-ranges must be `track` or `measured`, got `{other}`"
-        )),
-    }
 }
 
 #[cfg(not(feature = "wip-runtime"))]

@@ -22,10 +22,10 @@ pub(crate) struct BenchArgs {
     /// Intra-op threads per inference.
     #[arg(long, default_value_t = 1)]
     pub(crate) threads: usize,
-    /// What the network reads as the current frame's distances: `track` (the site tracker's, the
-    /// runtime's default) or `measured` (the ranges), so the two can be timed side by side.
-    #[arg(long, default_value = "track")]
-    pub(crate) network_ranges: String,
+    /// What the network reads as the current frame's distances (the site tracker's by default), so the
+    /// two can be timed side by side.
+    #[arg(long, value_enum, default_value_t = crate::args::NetworkRanges::Track)]
+    pub(crate) network_ranges: crate::args::NetworkRanges,
     /// Write the results as a JSON array here.
     #[arg(long)]
     pub(crate) json: Option<PathBuf>,
@@ -56,7 +56,12 @@ pub(crate) fn run_bench(a: BenchArgs) -> Result<(), String> {
                     "--steps",
                     &a.steps.to_string(),
                 ])
-                .args(["--network-ranges", &a.network_ranges])
+                .arg("--network-ranges")
+                .arg(
+                    clap::ValueEnum::to_possible_value(&a.network_ranges)
+                        .expect("no variant is skipped")
+                        .get_name(),
+                )
                 .args(["--threads", &a.threads.to_string(), "--json"])
                 .arg(&dir)
                 .status()
@@ -83,7 +88,7 @@ pub(crate) fn run_bench(a: BenchArgs) -> Result<(), String> {
         let mut opts = WipOptions::new(Anchors::square(3.0));
         opts.backend = Backend::parse(backends[0])?;
         opts.threads = a.threads;
-        opts.tracker_ranges = crate::args::tracker_ranges(&a.network_ranges)?;
+        opts.tracker_ranges = a.network_ranges == crate::args::NetworkRanges::Track;
         let r = bench::run(&model, layout, opts, a.subjects, a.steps)?;
         println!(
             "{:<12} {}: step p50 {:.3} ms  p99 {:.3} ms  (bare Session::run {:.3} ms, runtime {:+.1} %)  {} subjects batched: {:.3} ms/step = {:.0} subject-frames/s",

@@ -82,7 +82,7 @@ pub(crate) fn run_drive(a: DriveArgs) -> Result<(), String> {
                 procedural_clip(&rt, ProceduralGait::Trot, 10.0, a.fps)
             }
         };
-        let opts = a.animal.options()?;
+        let opts = a.animal.options(&a.runtime.smoothing)?;
         let driven = if solver_name == "truth" {
             wip_mocap::pipeline::drive::drive_quadruped(
                 &rig,
@@ -243,7 +243,7 @@ fn drive_animal_take(
         &take,
         solver.as_mut(),
         a.fps,
-        &a.animal.options()?,
+        &a.animal.options(&a.runtime.smoothing)?,
     )?;
     write_driven(a, driven)
 }

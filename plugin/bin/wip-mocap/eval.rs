@@ -162,7 +162,7 @@ pub(crate) fn run_eval_quadruped(a: EvalArgs) -> Result<(), String> {
         .as_ref()
         .ok_or("--layout quadruped needs --motion (a quadruped BVH file or a directory of them)")?;
     let files = split_side(&a, path)?;
-    let opts = a.animal.options()?;
+    let opts = a.animal.options(&a.runtime.smoothing)?;
     let mut reports = Vec::new();
     let pb = bar(files.len(), "files");
     for (k, f) in files.iter().enumerate() {
