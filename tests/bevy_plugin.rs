@@ -1454,36 +1454,90 @@ fn a_rig_that_is_not_a_humanoid_says_which_bones_it_lacks() {
     assert!(!app.world().get::<MocapRig>(root).unwrap().is_bound());
 }
 
-#[test]
-fn a_quadruped_under_noise_is_averaged_towards_its_steady_gait_unless_turned_off() {
-    use bevy::gltf::GltfAssetLabel;
-    use bevy::world_serialization::WorldAssetRoot;
-    let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
-    let (clip, layout) = camel_trot(16.0);
-    let mut app = mocap_gltf_app(assets);
+/// An app with the project's assets and a subject trotting as the camel for `seconds`, simulated under
+/// the paper's noise over 10 m anchors and reconstructed by `solver`.
+fn noisy_camel_trot(seconds: f64, seed: u64, solver: SubjectSolver) -> (App, Entity) {
+    let (clip, layout) = camel_trot(seconds);
+    let mut app = mocap_gltf_app(concat!(env!("CARGO_MANIFEST_DIR"), "/assets"));
     let cfg = SimConfig {
         layout,
         anchors: Anchors::square(10.0),
         noise: NoiseModel::parse("paper").unwrap(),
-        seed: 5,
+        seed,
     };
     let source = app
         .world_mut()
         .resource_mut::<UwbDevices>()
         .add_simulated(&clip, &cfg);
-    // MDS: each frame's own geometry, whose errors are white enough for the noise estimate to see.
     let subject = app
         .world_mut()
-        .spawn(MocapSubject::new(source, "subject").with_solver(SubjectSolver::Mds))
+        .spawn(MocapSubject::new(source, "subject").with_solver(solver))
         .id();
+    (app, subject)
+}
+
+/// The camel rig's scene spawned with `rig` on its root.
+fn spawn_camel(app: &mut App, rig: MocapQuadruped) -> Entity {
+    use bevy::gltf::GltfAssetLabel;
+    use bevy::world_serialization::WorldAssetRoot;
+    let scene = app
+        .world()
+        .resource::<AssetServer>()
+        .load(GltfAssetLabel::Scene(0).from_asset("rigs/camel.glb"));
+    app.world_mut().spawn((WorldAssetRoot(scene), rig)).id()
+}
+
+#[test]
+fn the_site_tracker_tests_a_quadrupeds_paws_and_the_rig_takes_its_contacts() {
+    use wip_mocap::solve::TrackerSettings;
+    let solver = SubjectSolver::Track(TrackerSettings::default());
+    let (mut app, subject) = noisy_camel_trot(10.0, 2, solver);
+    let root = spawn_camel(&mut app, MocapQuadruped::for_subject(subject));
+    let (mut checked, mut planted, mut lifted) = (0, 0, 0);
+    let mut last = u64::MAX;
+    for _ in 0..(9.0 / STEP) as usize {
+        app.update();
+        std::thread::sleep(Duration::from_millis(1));
+        let pose = app.world().get::<MocapPose>(subject).unwrap();
+        if pose.updates == last || pose.stance.len() < 6 {
+            continue;
+        }
+        last = pose.updates;
+        // The withers and head are no feet; every placed paw carries its stance.
+        assert!(pose.stance[0].is_none() && pose.stance[1].is_none());
+        let Some(paws) = (2..6)
+            .map(|k| pose.stance[k].map(|s| s.planted))
+            .collect::<Option<Vec<bool>>>()
+        else {
+            continue;
+        };
+        let gait = app.world().get::<MocapGait>(root).unwrap();
+        if app.world().get::<MocapQuadruped>(root).unwrap().is_bound() && gait.targets.is_some() {
+            assert_eq!(
+                gait.contacts.to_vec(),
+                paws,
+                "the rig's contacts are the tracker's"
+            );
+            checked += 1;
+        }
+        planted += paws.iter().filter(|p| **p).count();
+        lifted += paws.iter().filter(|p| !**p).count();
+    }
+    assert!(checked > 30, "{checked} poses checked");
+    assert!(
+        planted > 0 && lifted > 0,
+        "planted {planted}, lifted {lifted}"
+    );
+}
+
+#[test]
+fn a_quadruped_under_noise_is_averaged_towards_its_steady_gait_unless_turned_off() {
+    // MDS: each frame's own geometry, whose errors are white enough for the noise estimate to see.
+    let (mut app, subject) = noisy_camel_trot(16.0, 5, SubjectSolver::Mds);
     let mut rig = |weight: f64| {
-        let scene = app
-            .world()
-            .resource::<AssetServer>()
-            .load(GltfAssetLabel::Scene(0).from_asset("rigs/camel.glb"));
         let mut q = MocapQuadruped::for_subject(subject);
         q.gait_weight = weight;
-        app.world_mut().spawn((WorldAssetRoot(scene), q)).id()
+        spawn_camel(&mut app, q)
     };
     let (averaged, off) = (rig(1.0), rig(0.0));
     let mut most = 0.0f64;

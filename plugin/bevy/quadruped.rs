@@ -3,8 +3,9 @@
 //!
 //! Put [`MocapQuadruped`] on the root entity of a spawned quadruped rig. The subject's pose must carry the
 //! quadruped layout's sites (withers, head, four feet first: [`crate::animal::quadruped_layout`]), from
-//! WiP-SI or the geometric solvers. Each new pose goes through the core's [`ContactDetector`], gait
-//! averaging ([`OnlineGaitAverage`]: towards the averaged cycle of the last ten seconds' steady gait) and
+//! WiP-SI or the geometric solvers. Each new pose's contacts come from the solver's own stance test where
+//! it has one (the site tracker, [`super::SubjectSolver::Track`], tests a quadruped's paws), else from the
+//! core's [`ContactDetector`] on the positions; then gait averaging ([`OnlineGaitAverage`]: towards the averaged cycle of the last ten seconds' steady gait) and
 //! [`FootLock`]; the reference foot's strikes give the phase and period, and the last ten seconds of
 //! contacts the gait pattern, all in the [`MocapGait`] component. The subject's proportions (withers height,
 //! body length) are measured over its first three seconds and mapped onto the rig
@@ -303,9 +304,16 @@ fn quadruped_gait(
         let feet: Vec<Option<DVec3>> = (0..4)
             .map(|k| valid[2 + k].then_some(sites[2 + k]))
             .collect();
-        let c = st.detector.update(pose.t, &feet);
-        let contacts = [c[0], c[1], c[2], c[3]];
+        // The solver's own stance test where it has one (the site tracker's: it sees each paw's
+        // velocity and its uncertainty; a paw it says nothing about keeps its last contact), else the
+        // detector on the positions, as offline.
+        let detected = st.detector.update(pose.t, &feet);
         let prev = st.history.back().copied().unwrap_or([false; 4]);
+        let contacts = if pose.stance.len() >= 6 {
+            [0, 1, 2, 3].map(|k| pose.stance[2 + k].map_or(prev[k], |s| s.planted))
+        } else {
+            [detected[0], detected[1], detected[2], detected[3]]
+        };
         for k in 0..4 {
             if contacts[k] && !prev[k] {
                 gait.strikes[k] += 1;
@@ -349,7 +357,7 @@ fn quadruped_gait(
         gait.averaging = st.average.weight();
         if lock_feet {
             let averaged = out[2..6].to_vec();
-            for (k, p) in st.lock.update(&averaged, &c).into_iter().enumerate() {
+            for (k, p) in st.lock.update(&averaged, &contacts).into_iter().enumerate() {
                 out[2 + k] = p;
             }
         }

@@ -28,7 +28,9 @@ pub enum SubjectSolver {
     Mds,
     /// The site tracker ([`crate::solve::site_tracker`]) with these settings: every sensor site from the
     /// ranges alone, with its uncertainty, on any layout (sites only; no model; live or fixed-lag as the
-    /// settings' `mode` says).
+    /// settings' `mode` says). On a `quadruped…` layout it tests the four paws for stance and holds a
+    /// planted paw still ([`crate::solve::SiteTracker::with_feet`], minimum times for a 0.9 m body),
+    /// and the pose's [`MocapPose::stance`] says which stand.
     Track(crate::solve::TrackerSettings),
     /// Anything implementing [`Solver`]; `name` tells workers apart.
     Custom {
@@ -121,6 +123,10 @@ pub struct MocapPose {
     pub confidence: f32,
     /// Poses applied so far.
     pub updates: u64,
+    /// Per sensor site (layout order), whether it stands on the ground, for the sites the solver tests
+    /// (the site tracker's feet on a quadruped layout); empty when it tests none.
+    #[reflect(ignore)]
+    pub stance: Vec<Option<crate::solve::Stance>>,
 }
 
 /// Bookkeeping of a subject's reconstruction.
@@ -391,9 +397,19 @@ fn spawn_worker(
         SubjectSolver::Track(tracker) => {
             let tracker = *tracker;
             SolverWorker::spawn_with("track", Reconstructs::SitesOnly, move || {
-                crate::solve::SiteTracker::new(layout, anchors, tracker)
-                    .map(|s| Box::new(s) as Box<dyn Solver>)
-                    .map_err(String::from)
+                // A quadruped's paws are tested for stance and held still while they stand, as
+                // `wip-mocap eval` and `drive` do. A live subject's height is not known when the tracker
+                // starts: the stance test's minimum times are set for a 0.9 m body.
+                let quadruped = layout.name.starts_with("quadruped") && layout.sites.len() >= 6;
+                let t = crate::solve::SiteTracker::new(layout, anchors, tracker)
+                    .map_err(String::from)?;
+                let t = if quadruped {
+                    t.with_feet(&[2, 3, 4, 5], crate::solve::StanceSettings::for_height(0.9))
+                        .map_err(|e| e.to_string())?
+                } else {
+                    t
+                };
+                Ok(Box::new(t) as Box<dyn Solver>)
             })
         }
         SubjectSolver::BuiltinWip => wip(
@@ -461,6 +477,7 @@ fn collect_poses(
                     pose.t = p.t;
                     pose.latency_s = out.latency.as_secs_f32();
                     pose.confidence = p.confidence;
+                    pose.stance = p.stance;
                     pose.updates += 1;
                     if pose.joint_names.is_empty() {
                         pose.joint_names = rt.layout.joints.names.clone();

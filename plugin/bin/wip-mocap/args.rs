@@ -240,19 +240,39 @@ impl Feet {
         }
     }
 
-    /// A quadruped layout's four feet; the withers' height over the lowest foot in the clip's first frame.
-    pub(crate) fn quadruped(setup: &wip_mocap::animal::QuadrupedSetup, clip: &Clip) -> Self {
-        let sites = (2..6).collect();
-        let joints = setup.layout.site_joints();
-        let frame = clip.frame(0);
-        let lowest = joints[2..6]
-            .iter()
-            .map(|&j| frame[j].y)
-            .fold(f64::INFINITY, f64::min);
+    /// A quadruped layout's four feet, the body's height measured as a field take's is: the withers over
+    /// the feet ([`wip_mocap::animal::withers_height`]) in a first pass of per-frame multilateration over
+    /// the ranges the solver will see (`cfg` simulates the same ones), never from the clip itself, which
+    /// a solver is not to know.
+    pub(crate) fn quadruped(clip: &Clip, cfg: &EvalConfig) -> Self {
+        let mut first = MultilaterationSolver::new(cfg.layout.clone(), cfg.anchors.clone(), 8);
+        let (_, poses) =
+            wip_mocap::pipeline::eval::reconstruct_clip(clip, &mut first, 0, cfg, |_, _| {});
+        let joints = cfg.layout.site_joints();
+        let sites: Vec<Vec<glam::DVec3>> = poses
+            .into_iter()
+            .flatten()
+            .map(|p| joints.iter().map(|&j| p.joints[j]).collect())
+            .collect();
+        Self::quadruped_measured(&sites)
+    }
+
+    /// A quadruped layout's four feet, the body's height from reconstructed sites (layout order: withers,
+    /// head, feet).
+    pub(crate) fn quadruped_measured(sites: &[Vec<glam::DVec3>]) -> Self {
         Self {
-            sites,
-            height_m: (frame[joints[0]].y - lowest).max(0.1),
+            sites: (2..6).collect(),
+            height_m: wip_mocap::animal::withers_height(sites).max(0.1),
             by_default: true,
+        }
+    }
+
+    /// No feet: for solvers without a stance test.
+    pub(crate) fn none() -> Self {
+        Self {
+            sites: Vec::new(),
+            height_m: 1.0,
+            by_default: false,
         }
     }
 }

@@ -95,7 +95,11 @@ pub(crate) fn run_drive(a: DriveArgs) -> Result<(), String> {
         } else {
             let setup = QuadrupedSetup::for_clip(&clip, &a.setup.layout)?;
             let cfg = setup_for_layout(&a.setup, setup.layout.clone())?;
-            let feet = Feet::quadruped(&setup, &clip);
+            let feet = if solver_name == "track" {
+                Feet::quadruped(&clip, &cfg)
+            } else {
+                Feet::none()
+            };
             let mut solver = make_solver(&solver_name, &cfg, &a.runtime, &feet)?;
             wip_mocap::pipeline::drive::drive_quadruped(
                 &rig,
@@ -223,14 +227,10 @@ fn drive_animal_take(
         ));
     }
     // The body's height for the stance test: the withers over the feet, from a first pass.
-    let mut first = make_solver("multilateration", &cfg, &a.runtime, &no_feet())?;
+    let mut first = make_solver("multilateration", &cfg, &a.runtime, &Feet::none())?;
     let (poses, _) = solve_recording(&rec, &remap, &anchors, first.as_mut(), a.fps);
     let sites: Vec<Vec<glam::DVec3>> = poses.into_iter().flatten().map(|p| p.joints).collect();
-    let feet = Feet {
-        sites: (2..6).collect(),
-        height_m: wip_mocap::animal::withers_height(&sites).max(0.1),
-        by_default: true,
-    };
+    let feet = Feet::quadruped_measured(&sites);
     let mut solver = make_solver(&solver_name, &cfg, &a.runtime, &feet)?;
     let take = path
         .file_stem()
@@ -249,14 +249,6 @@ fn drive_animal_take(
 }
 
 /// No feet to test for stance.
-fn no_feet() -> Feet {
-    Feet {
-        sites: Vec::new(),
-        height_m: 1.0,
-        by_default: false,
-    }
-}
-
 pub(crate) fn write_driven(
     a: &DriveArgs,
     driven: wip_mocap::pipeline::drive::Driven,

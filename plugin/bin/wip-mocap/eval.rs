@@ -179,7 +179,12 @@ pub(crate) fn run_eval_quadruped(a: EvalArgs) -> Result<(), String> {
         let t = if a.solver == "truth" {
             track(&clip, &setup, None, &opts)?
         } else {
-            let feet = Feet::quadruped(&setup, &clip);
+            // Only the tracker tests feet for stance; its first pass measures the body's height.
+            let feet = if a.solver == "track" {
+                Feet::quadruped(&clip, &cfg)
+            } else {
+                Feet::none()
+            };
             let mut solver = make_solver(&a.solver, &cfg, &a.runtime, &feet)?;
             track(&clip, &setup, Some((solver.as_mut(), &cfg)), &opts)?
         };
