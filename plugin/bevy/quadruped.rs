@@ -5,7 +5,8 @@
 //! quadruped layout's sites (withers, head, four feet first: [`crate::animal::quadruped_layout`]), from
 //! WiP-SI or the geometric solvers. Each new pose's contacts come from the solver's own stance test where
 //! it has one (the site tracker, [`super::SubjectSolver::Track`], tests a quadruped's paws), else from the
-//! core's [`ContactDetector`] on the positions; then gait averaging ([`OnlineGaitAverage`]: towards the averaged cycle of the last ten seconds' steady gait) and
+//! core's [`ContactDetector`] on the positions; then gait averaging ([`OnlineGaitAverage`]: towards the
+//! averaged cycle of the last ten seconds' steady gait) and
 //! [`FootLock`]; the reference foot's strikes give the phase and period, and the last ten seconds of
 //! contacts the gait pattern, all in the [`MocapGait`] component. The subject's proportions (withers height,
 //! body length) are measured over its first three seconds and mapped onto the rig

@@ -248,7 +248,6 @@ fn drive_animal_take(
     write_driven(a, driven)
 }
 
-/// No feet to test for stance.
 pub(crate) fn write_driven(
     a: &DriveArgs,
     driven: wip_mocap::pipeline::drive::Driven,
