@@ -1001,6 +1001,31 @@ fn drive_turns_an_animals_recorded_take_into_a_quadruped_animation() {
     let doc = gltf::Gltf::from_slice(&std::fs::read(&out).unwrap()).unwrap();
     assert_eq!(doc.animations().count(), 1);
     assert!(std::fs::metadata(&bvh).unwrap().len() > 1000);
+    // Fixed-lag: the tracker smooths, contacts look at both sides of each frame, and every frame is
+    // still shown (0.2 s late).
+    let o = run(&[
+        "drive",
+        "--rig",
+        rig,
+        "--recording",
+        take.to_str().unwrap(),
+        "--smoothing",
+        "fixed-lag",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+        rep.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let lag = json(&rep);
+    assert!(
+        lag["solver"].as_str().unwrap().contains("fixed-lag"),
+        "{lag}"
+    );
+    assert!(
+        (355..=361).contains(&lag["frames"].as_u64().unwrap()),
+        "{lag}"
+    );
     // A full-body solver cannot reconstruct an animal.
     let o = run(&[
         "drive",
