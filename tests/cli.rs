@@ -970,14 +970,21 @@ fn drive_turns_an_animals_recorded_take_into_a_quadruped_animation() {
         dir.path().join("r.json"),
         dir.path().join("trot.bvh"),
     );
-    let o = run(&[
-        "drive",
-        "--rig",
-        rig,
-        "--recording",
-        take.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
+    // `drive --rig RIG --recording TAKE --out OUT` and more.
+    let drive = |more: &[&str]| {
+        let take = take.to_str().unwrap();
+        let args = [
+            "drive",
+            "--rig",
+            rig,
+            "--recording",
+            take,
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        run(&[&args[..], more].concat())
+    };
+    let o = drive(&[
         "--bvh",
         bvh.to_str().unwrap(),
         "--json",
@@ -1003,19 +1010,7 @@ fn drive_turns_an_animals_recorded_take_into_a_quadruped_animation() {
     assert!(std::fs::metadata(&bvh).unwrap().len() > 1000);
     // Fixed-lag: the tracker smooths, contacts look at both sides of each frame, and every frame is
     // still shown (0.2 s late).
-    let o = run(&[
-        "drive",
-        "--rig",
-        rig,
-        "--recording",
-        take.to_str().unwrap(),
-        "--smoothing",
-        "fixed-lag",
-        "--out",
-        out.to_str().unwrap(),
-        "--json",
-        rep.to_str().unwrap(),
-    ]);
+    let o = drive(&["--smoothing", "fixed-lag", "--json", rep.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let lag = json(&rep);
     assert!(
@@ -1027,17 +1022,7 @@ fn drive_turns_an_animals_recorded_take_into_a_quadruped_animation() {
         "{lag}"
     );
     // A full-body solver cannot reconstruct an animal.
-    let o = run(&[
-        "drive",
-        "--rig",
-        rig,
-        "--recording",
-        take.to_str().unwrap(),
-        "--solver",
-        "wip",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = drive(&["--solver", "wip"]);
     assert!(
         !o.status.success() && stderr(&o).contains("sites-only"),
         "{}",

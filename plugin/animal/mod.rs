@@ -23,6 +23,10 @@ use glam::DVec3;
 /// Foot order used everywhere in this module: front left, front right, rear left, rear right.
 pub const FEET: [&str; 4] = ["front_left", "front_right", "rear_left", "rear_right"];
 
+/// The four feet's places among a quadruped layout's sites ([`quadruped_layout`]: withers, head, then the
+/// feet in [`FEET`] order).
+pub const FOOT_SITES: [usize; 4] = [2, 3, 4, 5];
+
 /// The parts of a quadruped skeleton, as joint indices.
 #[derive(Clone, Debug, PartialEq)]
 pub struct QuadrupedParts {

@@ -302,18 +302,18 @@ fn quadruped_gait(
             st.measured.push(sites.clone());
             st.mapping = Some(SiteMapping::new(&rt, &st.measured, None, None));
         }
-        let feet: Vec<Option<DVec3>> = (0..4)
-            .map(|k| valid[2 + k].then_some(sites[2 + k]))
-            .collect();
         // The solver's own stance test where it has one (the site tracker's: it sees each paw's
         // velocity and its uncertainty; a paw it says nothing about keeps its last contact), else the
         // detector on the positions, as offline.
-        let detected = st.detector.update(pose.t, &feet);
         let prev = st.history.back().copied().unwrap_or([false; 4]);
         let contacts = if pose.stance.len() >= 6 {
             [0, 1, 2, 3].map(|k| pose.stance[2 + k].map_or(prev[k], |s| s.planted))
         } else {
-            [detected[0], detected[1], detected[2], detected[3]]
+            let feet: Vec<Option<DVec3>> = (0..4)
+                .map(|k| valid[2 + k].then_some(sites[2 + k]))
+                .collect();
+            let c = st.detector.update(pose.t, &feet);
+            [c[0], c[1], c[2], c[3]]
         };
         for k in 0..4 {
             if contacts[k] && !prev[k] {

@@ -404,8 +404,11 @@ fn spawn_worker(
                 let t = crate::solve::SiteTracker::new(layout, anchors, tracker)
                     .map_err(String::from)?;
                 let t = if quadruped {
-                    t.with_feet(&[2, 3, 4, 5], crate::solve::StanceSettings::for_height(0.9))
-                        .map_err(|e| e.to_string())?
+                    t.with_feet(
+                        &crate::animal::FOOT_SITES,
+                        crate::solve::StanceSettings::for_height(0.9),
+                    )
+                    .map_err(|e| e.to_string())?
                 } else {
                     t
                 };

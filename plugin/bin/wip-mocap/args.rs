@@ -63,11 +63,7 @@ impl AnimalArgs {
         &self,
         smoothing: &str,
     ) -> Result<wip_mocap::pipeline::animal::AnimalOptions, String> {
-        let contact_lookahead_s = if smoothing.trim().starts_with("fixed-lag") {
-            TrackerMode::parse(smoothing)?.delay_s()
-        } else {
-            0.0
-        };
+        let contact_lookahead_s = tracker_mode(smoothing)?.delay_s();
         if !(0.0..=1.0).contains(&self.gait_weight) {
             return Err(format!(
                 "--gait-weight must be within 0..1, got {}",
@@ -261,7 +257,7 @@ impl Feet {
     /// head, feet).
     pub(crate) fn quadruped_measured(sites: &[Vec<glam::DVec3>]) -> Self {
         Self {
-            sites: (2..6).collect(),
+            sites: wip_mocap::animal::FOOT_SITES.to_vec(),
             height_m: wip_mocap::animal::withers_height(sites).max(0.1),
             by_default: true,
         }
@@ -365,6 +361,16 @@ pub(crate) fn measured_config(layout: SensorLayout, anchors: Anchors) -> EvalCon
     }
 }
 
+/// How late `--smoothing` shows each frame, as the site tracker reads it: `fixed-lag[:S]`, else live (the
+/// One-Euro settings and `off` are WiP's alone).
+fn tracker_mode(smoothing: &str) -> Result<TrackerMode, String> {
+    if smoothing.trim().starts_with("fixed-lag") {
+        Ok(TrackerMode::parse(smoothing)?)
+    } else {
+        Ok(TrackerMode::Live)
+    }
+}
+
 pub(crate) fn make_solver(
     name: &str,
     cfg: &EvalConfig,
@@ -383,11 +389,7 @@ pub(crate) fn make_solver(
         ))),
         "track" => {
             let mut settings = TrackerSettings::default().with_overrides(&rt.tracker)?;
-            settings.mode = if rt.smoothing.trim().starts_with("fixed-lag") {
-                TrackerMode::parse(&rt.smoothing)?
-            } else {
-                TrackerMode::Live
-            };
+            settings.mode = tracker_mode(&rt.smoothing)?;
             let tracker = SiteTracker::new(cfg.layout.clone(), cfg.anchors.clone(), settings)?;
             let stance = StanceSettings::for_height(feet.height_m);
             Ok(Box::new(match rt.stance.trim() {
