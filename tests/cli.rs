@@ -943,18 +943,17 @@ fn drive_turns_a_recorded_take_into_an_animation() {
     );
 }
 
-#[test]
-fn drive_turns_an_animals_recorded_take_into_a_quadruped_animation() {
+/// The project's camel rig, and a field take of its trot written into `dir`: its tags named after its joints,
+/// paper noise, anchors 10 m apart, `seconds` long.
+fn camel_trot_take(dir: &Path, seconds: f64) -> (&'static str, std::path::PathBuf) {
     use wip_mocap::animal::QuadrupedSetup;
     use wip_mocap::animal::procedural::{ProceduralGait, procedural_clip};
-    let dir = tempfile::tempdir().unwrap();
     let rig = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/rigs/camel.glb");
     let rt = wip_mocap::animal::retarget::QuadrupedRetargeter::new(
         wip_mocap::rig::RigSkeleton::from_gltf(&std::fs::read(rig).unwrap(), "camel").unwrap(),
     )
     .unwrap();
-    // A field take: the camel's trot, its tags named after its joints, paper noise, anchors 10 m apart.
-    let mut clip = procedural_clip(&rt, ProceduralGait::Trot, 12.0, 30.0);
+    let mut clip = procedural_clip(&rt, ProceduralGait::Trot, seconds, 30.0);
     let anchors = wip_mocap::skeleton::Anchors::square(10.0);
     clip.center_at(anchors.centroid().x, anchors.centroid().z);
     let cfg = wip_mocap::sim::SimConfig {
@@ -963,8 +962,81 @@ fn drive_turns_an_animals_recorded_take_into_a_quadruped_animation() {
         noise: wip_mocap::sim::NoiseModel::parse("paper").unwrap(),
         seed: 2,
     };
-    let take = dir.path().join("trot.csv");
+    let take = dir.join("trot.csv");
     wip_mocap::recording::write_simulated(&take, &clip, &cfg, &[]).unwrap();
+    (rig, take)
+}
+
+#[test]
+fn dataset_build_keeps_an_animals_sites_in_the_layouts_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let (rig, take) = camel_trot_take(dir.path(), 4.0);
+    // The driven camel as a BVH of its own skeleton: an animal's clip as a user's files would hold it.
+    let motion = dir.path().join("motion");
+    std::fs::create_dir(&motion).unwrap();
+    let bvh = motion.join("trot.bvh");
+    let o = run(&[
+        "drive",
+        "--rig",
+        rig,
+        "--recording",
+        take.to_str().unwrap(),
+        "--out",
+        dir.path().join("trot.glb").to_str().unwrap(),
+        "--bvh",
+        bvh.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    std::fs::write(motion.join("broken.bvh"), "HIERARCHY\nROOT x\n{\n").unwrap();
+    let out = dir.path().join("camel.npz");
+    let build = |layout: &str| {
+        run(&[
+            "dataset",
+            "build",
+            "--motion",
+            motion.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--layout",
+            layout,
+            "--split",
+            "val=0",
+        ])
+    };
+    let o = build("quadruped");
+    let err = stderr(&o);
+    assert!(
+        o.status.success() && err.contains("broken.bvh") && err.contains("1 clips (0 val)"),
+        "{err}"
+    );
+    let bytes = std::fs::read(&out).unwrap();
+    let h = npz_header(&bytes, "joints");
+    assert!(h.contains(", 6, 3)") && !h.contains("(0, "), "{h}");
+    assert!(npz_header(&bytes, "nodes").contains("'shape': (1,)"));
+    assert!(npz_header(&bytes, "parents").contains("'shape': (6,)"));
+    // The names are the layout's roles, whatever the skeleton calls its joints (UTF-32 in the archive).
+    let utf32 = |s: &str| {
+        s.chars()
+            .flat_map(|c| (c as u32).to_le_bytes())
+            .collect::<Vec<u8>>()
+    };
+    for role in ["quadruped", "withers", "front_left", "rear_right"] {
+        let needle = utf32(role);
+        assert!(bytes.windows(needle.len()).any(|w| w == needle), "{role}");
+    }
+    // A layout that is not an animal's is refused, saying what is expected.
+    let o = build("feet");
+    assert!(
+        !o.status.success() && stderr(&o).contains("quadruped") && stderr(&o).contains("SMPL-24"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn drive_turns_an_animals_recorded_take_into_a_quadruped_animation() {
+    let dir = tempfile::tempdir().unwrap();
+    let (rig, take) = camel_trot_take(dir.path(), 12.0);
     let (out, rep, bvh) = (
         dir.path().join("trot.glb"),
         dir.path().join("r.json"),

@@ -252,6 +252,23 @@ impl QuadrupedExtras {
         }
         Ok(x)
     }
+
+    /// What each site of the layout is, in [`quadruped_layout`]'s order: `withers`, `head`, the feet
+    /// ([`FEET`]), then `pelvis`, `tail`, and the knees (`front_left_knee`, …) where present.
+    pub fn site_roles(&self) -> Vec<String> {
+        let mut roles = vec!["withers".to_string(), "head".to_string()];
+        roles.extend(FEET.iter().map(|f| f.to_string()));
+        if self.pelvis {
+            roles.push("pelvis".into());
+        }
+        if self.tail {
+            roles.push("tail".into());
+        }
+        if self.knees {
+            roles.extend(FEET.iter().map(|f| format!("{f}_knee")));
+        }
+        roles
+    }
 }
 
 /// The quadruped layout on `skeleton`: withers (the root site), head, the four feet in [`FEET`] order,

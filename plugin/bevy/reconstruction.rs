@@ -355,6 +355,18 @@ fn anchors_key(a: &Anchors) -> Vec<u64> {
         .collect()
 }
 
+/// A quadruped layout's paws and their stance test, for the site tracker alone or in WiP's site fusion:
+/// a planted paw is held still and on the floor, as `wip-mocap eval` and `drive` do. A live subject's
+/// height is not known when the tracker starts: the settings are those of a 0.9 m body.
+fn quadruped_stance(layout: &SensorLayout) -> Option<(Vec<usize>, crate::solve::StanceSettings)> {
+    (layout.name.starts_with("quadruped") && layout.sites.len() >= 6).then(|| {
+        (
+            crate::animal::FOOT_SITES.to_vec(),
+            crate::solve::StanceSettings::for_height(0.9),
+        )
+    })
+}
+
 /// Starts a worker for a solver choice; the solver is built on the worker thread.
 fn spawn_worker(
     solver: &SubjectSolver,
@@ -364,12 +376,14 @@ fn spawn_worker(
     models: &Assets<WipModelAsset>,
 ) -> Option<SolverWorker> {
     let (layout, anchors) = (layout.clone(), anchors.clone());
+    let paws = quadruped_stance(&layout);
     let wip_opts = {
         let mut o = crate::solve::wip::WipOptions::new(anchors.clone());
         o.backend = settings.backend;
         o.smoothing = settings.smoothing;
         o.site_fusion = settings.site_fusion;
         o.site_tracker = settings.site_tracker;
+        o.tracker_feet = paws.clone();
         o
     };
     let wip = |model: Option<crate::solve::wip::WipModel>, name: &str| -> SolverWorker {
@@ -397,20 +411,13 @@ fn spawn_worker(
         SubjectSolver::Track(tracker) => {
             let tracker = *tracker;
             SolverWorker::spawn_with("track", Reconstructs::SitesOnly, move || {
-                // A quadruped's paws are tested for stance and held still while they stand, as
-                // `wip-mocap eval` and `drive` do. A live subject's height is not known when the tracker
-                // starts: the stance test's minimum times are set for a 0.9 m body.
-                let quadruped = layout.name.starts_with("quadruped") && layout.sites.len() >= 6;
                 let t = crate::solve::SiteTracker::new(layout, anchors, tracker)
                     .map_err(String::from)?;
-                let t = if quadruped {
-                    t.with_feet(
-                        &crate::animal::FOOT_SITES,
-                        crate::solve::StanceSettings::for_height(0.9),
-                    )
-                    .map_err(|e| e.to_string())?
-                } else {
-                    t
+                let t = match paws {
+                    Some((feet, stance)) => {
+                        t.with_feet(&feet, stance).map_err(|e| e.to_string())?
+                    }
+                    None => t,
                 };
                 Ok(Box::new(t) as Box<dyn Solver>)
             })

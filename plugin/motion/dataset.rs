@@ -4,16 +4,20 @@
 //!
 //! | array | dtype | shape | meaning |
 //! |---|---|---|---|
-//! | `joints` | `<f4` | (N, 24, 3) | SMPL-24 positions of all clips, concatenated; metres, Y up, floor y = 0 |
+//! | `joints` | `<f4` | (N, K, 3) | node positions of all clips, concatenated; metres, Y up, floor y = 0 |
 //! | `clip_start` | `<i8` | (C,) | first row of each clip in `joints` |
 //! | `clip_frames` | `<i8` | (C,) | frames of each clip |
 //! | `clip_name` | `<U…` | (C,) | file stem |
 //! | `clip_source` | `<U…` | (C,) | path relative to the `--motion` directory |
 //! | `clip_split` | `<U5` | (C,) | `train` or `val` |
 //! | `clip_family` | `<U…` | (C,) | recognised skeleton family (e.g. `bandai-namco`, `cmu-daz`) |
-//! | `joint_names` | `<U10` | (24,) | SMPL-24 names |
-//! | `parents` | `<i8` | (24,) | SMPL-24 parents (−1 for the pelvis) |
+//! | `joint_names` | `<U…` | (K,) | the nodes' names |
+//! | `parents` | `<i8` | (K,) | each node's parent (−1 for a root, and for every site of a sensor layout) |
+//! | `nodes` | `<U…` | (1,) | what the nodes are: `smpl24` (the SMPL-24 joints, K = 24) or a sensor layout's name (its sites, in the layout's order) |
 //! | `fps` | `<f8` | () | frame rate of every clip |
+//!
+//! Human motion ([`build_dataset`]) is SMPL-24; an animal's ([`build_dataset_of`] with the sites of a
+//! `quadruped` layout) keeps only its sensor sites, since no one skeleton fits every animal.
 //!
 //! The split is by file: files are ordered by a hash of (seed, relative path) and the first
 //! `round(val × files)` go to `val`. A file's split therefore depends only on its path and the seed.
@@ -21,6 +25,7 @@
 use super::MotionError;
 use super::clip::{ClipOptions, load_clip};
 use crate::skeleton::{SMPL24_NAMES, SMPL24_PARENTS};
+use glam::DVec3;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -123,49 +128,139 @@ pub struct DatasetSummary {
     pub skipped: Vec<String>,
 }
 
-/// Converts every BVH under `motion` into one `.npz` at `out`. Bad files are skipped and reported.
+/// The nodes every frame of a dataset holds (the `nodes`, `joint_names` and `parents` arrays).
+#[derive(Clone, Debug, PartialEq)]
+pub struct DatasetNodes {
+    /// `smpl24`, or the name of the sensor layout whose sites these are.
+    pub kind: String,
+    /// One name per node.
+    pub names: Vec<String>,
+    /// Each node's parent, −1 for none.
+    pub parents: Vec<i64>,
+}
+
+impl DatasetNodes {
+    /// The SMPL-24 joints (human motion).
+    pub fn smpl24() -> Self {
+        Self {
+            kind: "smpl24".into(),
+            names: SMPL24_NAMES.iter().map(|s| s.to_string()).collect(),
+            parents: SMPL24_PARENTS.iter().map(|&p| p as i64).collect(),
+        }
+    }
+
+    /// The sites of the sensor layout `kind`, named `names` (no parents: sites are not a skeleton).
+    pub fn sites(kind: &str, names: Vec<String>) -> Self {
+        let parents = vec![-1; names.len()];
+        Self {
+            kind: kind.into(),
+            names,
+            parents,
+        }
+    }
+}
+
+/// One file converted for a dataset.
+#[derive(Clone, Debug)]
+pub struct DatasetClip {
+    /// The clip's name (file stem).
+    pub name: String,
+    /// The recognised skeleton family, or empty.
+    pub family: String,
+    /// Node positions, frame-major, as many per frame as the dataset's [`DatasetNodes`].
+    pub positions: Vec<DVec3>,
+}
+
+/// Converts every BVH under `motion` into one `.npz` of SMPL-24 joints at `out`. Bad files are skipped and
+/// reported.
 pub fn build_dataset(
     motion: &Path,
     out: &Path,
     opts: &ClipOptions,
     val_fraction: f64,
     seed: u64,
+    progress: impl FnMut(usize, usize),
+) -> Result<DatasetSummary, MotionError> {
+    let convert = |f: &Path| {
+        load_clip(f, opts).map(|clip| DatasetClip {
+            family: clip
+                .notes
+                .first()
+                .and_then(|n| n.strip_prefix("skeleton family: "))
+                .unwrap_or("")
+                .to_string(),
+            name: clip.name,
+            positions: clip.joints,
+        })
+    };
+    let fps = opts.fps.unwrap_or(f64::NAN);
+    let nodes = DatasetNodes::smpl24();
+    build_dataset_of(
+        motion,
+        out,
+        &nodes,
+        fps,
+        val_fraction,
+        seed,
+        convert,
+        progress,
+    )
+}
+
+/// Converts every BVH under `motion` into one `.npz` at `out` with `convert`, which turns a file into the
+/// positions of `nodes` (at `fps`). A file `convert` fails on, or one whose frames do not hold the nodes, is
+/// skipped and reported. The split is by file, as [`split_files`] gives it.
+#[allow(clippy::too_many_arguments)]
+pub fn build_dataset_of(
+    motion: &Path,
+    out: &Path,
+    nodes: &DatasetNodes,
+    fps: f64,
+    val_fraction: f64,
+    seed: u64,
+    mut convert: impl FnMut(&Path) -> Result<DatasetClip, MotionError>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<DatasetSummary, MotionError> {
     let files = find_bvh_files(motion)?;
     let rel = relative_paths(motion, &files);
     let val = split_files(&rel, val_fraction, seed);
+    let per_frame = nodes.names.len();
     let mut summary = DatasetSummary::default();
     let mut joints: Vec<f32> = Vec::new();
     let (mut starts, mut counts, mut names, mut sources, mut splits, mut families) =
         (vec![], vec![], vec![], vec![], vec![], vec![]);
     for (k, f) in files.iter().enumerate() {
         progress(k, files.len());
-        match load_clip(f, opts) {
+        let clip = match convert(f) {
+            Ok(clip) if per_frame > 0 && clip.positions.len() % per_frame == 0 => clip,
             Ok(clip) => {
-                starts.push((joints.len() / 72) as i64);
-                counts.push(clip.frame_count() as i64);
-                joints.extend(
-                    clip.joints
-                        .iter()
-                        .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32]),
-                );
-                names.push(clip.name.clone());
-                sources.push(rel[k].clone());
-                splits.push(if val[k] { "val" } else { "train" }.to_string());
-                families.push(
-                    clip.notes
-                        .first()
-                        .and_then(|n| n.strip_prefix("skeleton family: "))
-                        .unwrap_or("")
-                        .to_string(),
-                );
-                summary.clips += 1;
-                summary.frames += clip.frame_count();
-                summary.val_clips += val[k] as usize;
+                summary.skipped.push(format!(
+                    "{}: {} positions are not whole frames of {per_frame} nodes",
+                    f.display(),
+                    clip.positions.len()
+                ));
+                continue;
             }
-            Err(e) => summary.skipped.push(e.to_string()),
-        }
+            Err(e) => {
+                summary.skipped.push(e.to_string());
+                continue;
+            }
+        };
+        let frames = clip.positions.len() / per_frame;
+        starts.push((joints.len() / (3 * per_frame)) as i64);
+        counts.push(frames as i64);
+        joints.extend(
+            clip.positions
+                .iter()
+                .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32]),
+        );
+        names.push(clip.name);
+        sources.push(rel[k].clone());
+        splits.push(if val[k] { "val" } else { "train" }.to_string());
+        families.push(clip.family);
+        summary.clips += 1;
+        summary.frames += frames;
+        summary.val_clips += val[k] as usize;
     }
     progress(files.len(), files.len());
     if summary.clips == 0 {
@@ -175,55 +270,26 @@ pub fn build_dataset(
             files.len()
         )));
     }
-    let fps = opts.fps.unwrap_or(f64::NAN);
+    let le_i64 = |v: &[i64]| v.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<_>>();
     let mut npz = NpzWriter::default();
     npz.add(
         "joints",
         "<f4",
-        &[summary.frames, 24, 3],
+        &[summary.frames, per_frame, 3],
         &joints
             .iter()
             .flat_map(|v| v.to_le_bytes())
             .collect::<Vec<_>>(),
     );
-    npz.add(
-        "clip_start",
-        "<i8",
-        &[starts.len()],
-        &starts
-            .iter()
-            .flat_map(|v| v.to_le_bytes())
-            .collect::<Vec<_>>(),
-    );
-    npz.add(
-        "clip_frames",
-        "<i8",
-        &[counts.len()],
-        &counts
-            .iter()
-            .flat_map(|v| v.to_le_bytes())
-            .collect::<Vec<_>>(),
-    );
+    npz.add("clip_start", "<i8", &[starts.len()], &le_i64(&starts));
+    npz.add("clip_frames", "<i8", &[counts.len()], &le_i64(&counts));
     npz.add_strings("clip_name", &names);
     npz.add_strings("clip_source", &sources);
     npz.add_strings("clip_split", &splits);
     npz.add_strings("clip_family", &families);
-    npz.add_strings(
-        "joint_names",
-        &SMPL24_NAMES
-            .iter()
-            .map(|s| s.to_string())
-            .collect::<Vec<_>>(),
-    );
-    npz.add(
-        "parents",
-        "<i8",
-        &[24],
-        &SMPL24_PARENTS
-            .iter()
-            .flat_map(|&p| (p as i64).to_le_bytes())
-            .collect::<Vec<_>>(),
-    );
+    npz.add_strings("joint_names", &nodes.names);
+    npz.add("parents", "<i8", &[per_frame], &le_i64(&nodes.parents));
+    npz.add_strings("nodes", std::slice::from_ref(&nodes.kind));
     npz.add("fps", "<f8", &[], &fps.to_le_bytes());
     let bytes = npz
         .finish()
@@ -391,6 +457,39 @@ mod tests {
         std::os::unix::fs::symlink(dir.path().join("gone"), dir.path().join("dangling")).unwrap();
         let found = find_bvh_files(dir.path()).unwrap();
         assert_eq!(found.len(), 1, "{found:?}");
+    }
+
+    #[test]
+    fn a_dataset_of_sites_skips_files_whose_frames_do_not_hold_them() {
+        let dir = tempfile::tempdir().unwrap();
+        for f in ["a.bvh", "b.bvh", "c.bvh"] {
+            std::fs::write(dir.path().join(f), "").unwrap();
+        }
+        let names: Vec<String> = (0..6).map(|k| format!("s{k}")).collect();
+        let nodes = DatasetNodes::sites("quadruped", names);
+        let out = dir.path().join("d.npz");
+        let convert = |f: &Path| {
+            let name = f.file_stem().unwrap().to_string_lossy().to_string();
+            let n = match name.as_str() {
+                "a" => 12,
+                "b" => 7,
+                _ => return Err(MotionError::Invalid(format!("{}: unreadable", f.display()))),
+            };
+            Ok(DatasetClip {
+                name,
+                family: String::new(),
+                positions: vec![DVec3::ONE; n],
+            })
+        };
+        let summary =
+            build_dataset_of(dir.path(), &out, &nodes, 30.0, 0.0, 0, convert, |_, _| {}).unwrap();
+        assert_eq!((summary.clips, summary.frames), (1, 2));
+        assert_eq!(summary.skipped.len(), 2, "{:?}", summary.skipped);
+        assert!(summary.skipped[0].contains("b.bvh") && summary.skipped[0].contains("6 nodes"));
+        assert!(summary.skipped[1].contains("c.bvh: unreadable"));
+        let bytes = std::fs::read(&out).unwrap();
+        let header = String::from_utf8_lossy(&bytes);
+        assert!(header.contains("'shape': (2, 6, 3)") && header.contains("nodes.npy"));
     }
 
     #[test]

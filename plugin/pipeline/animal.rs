@@ -4,13 +4,13 @@
 //! the template at each frame's phase, filling unmeasured sites) → foot locking. Each stage's sites are kept
 //! so the report can say what each one changed.
 
-use super::eval::{EvalConfig, reconstruct_clip};
+use super::eval::{EvalConfig, SiteError, reconstruct_clip};
 use crate::animal::contact::{
     CentredContactParams, ContactDetector, ContactParams, FootLock, centred_contacts, foot_skate,
     true_contacts,
 };
 use crate::animal::gait::{GaitAnalysis, GaitParams, GaitTemplate, noise_variance};
-use crate::animal::{BodyFrame, QuadrupedSetup, withers_height};
+use crate::animal::{BodyFrame, QuadrupedExtras, QuadrupedSetup, withers_height};
 use crate::motion::Clip;
 use crate::solve::Solver;
 use glam::DVec3;
@@ -77,6 +77,9 @@ pub struct AnimalTrack {
     pub frames_without_pose: usize,
     /// The subject's withers height (median over the reconstruction), metres.
     pub withers_height: f64,
+    /// What each site is (`withers`, `head`, `front_left`, …; [`QuadrupedExtras::site_roles`]), for
+    /// reports; empty where the caller named none.
+    pub site_roles: Vec<String>,
 }
 
 /// Runs the pipeline on `clip`. `solver` None takes the true sites.
@@ -145,6 +148,9 @@ pub fn track(
     track.solver = solver_name;
     track.truth = truth;
     track.frames_without_pose = missing;
+    track.site_roles = QuadrupedExtras::parse(&setup.layout.name)
+        .map(|x| x.site_roles())
+        .unwrap_or_else(|_| setup.layout.site_names());
     Ok(track)
 }
 
@@ -257,6 +263,7 @@ pub fn after_solver(
         template,
         frames_without_pose: 0,
         withers_height: h,
+        site_roles: Vec::new(),
     }
 }
 
@@ -309,6 +316,40 @@ pub struct AnimalReport {
     pub pattern: String,
     /// The gait pattern of the true contacts.
     pub pattern_truth: String,
+    /// Each site's error in cm, in the layout's order (withers, head, the feet, …), the reconstruction
+    /// before gait averaging: `aligned` with the withers on the true withers, `world`, its `vertical`
+    /// part and the `height_bias` (where the error sits: floor anchors see a paw's height worst).
+    pub sites: Vec<SiteError>,
+}
+
+/// Each site's mean errors (cm) of `pred` against `truth`, named by the layout's roles.
+fn site_errors(pred: &[Vec<DVec3>], truth: &[Vec<DVec3>], roles: &[String]) -> Vec<SiteError> {
+    let n = truth.len().max(1) as f64;
+    let sites = truth.first().map_or(0, |f| f.len());
+    (0..sites)
+        .map(|i| {
+            let mut e = SiteError {
+                joint: roles.get(i).cloned().unwrap_or_else(|| format!("site {i}")),
+                ..SiteError::default()
+            };
+            for (p, q) in pred.iter().zip(truth) {
+                let d = p[i] - q[i];
+                e.world += d.length();
+                e.vertical += d.y.abs();
+                e.height_bias += d.y;
+                e.aligned += (d - (p[0] - q[0])).length();
+            }
+            for v in [
+                &mut e.aligned,
+                &mut e.world,
+                &mut e.vertical,
+                &mut e.height_bias,
+            ] {
+                *v *= 100.0 / n;
+            }
+            e
+        })
+        .collect()
 }
 
 fn site_error(a: &[Vec<DVec3>], b: &[Vec<DVec3>]) -> f64 {
@@ -375,6 +416,7 @@ impl AnimalReport {
             cycles: t.gait.cycles.len(),
             pattern: t.gait.pattern.describe().into(),
             pattern_truth: truth_gait.pattern.describe().into(),
+            sites: site_errors(&t.raw, &t.truth, &t.site_roles),
         }
     }
 
@@ -402,6 +444,26 @@ impl AnimalReport {
             cycles: reports.iter().map(|r| r.cycles).sum(),
             pattern: String::new(),
             pattern_truth: String::new(),
+            sites: reports
+                .first()
+                .map(|first| {
+                    let mut all = first.sites.clone();
+                    for (i, e) in all.iter_mut().enumerate() {
+                        let mean = |f: fn(&SiteError) -> f64| {
+                            reports
+                                .iter()
+                                .filter_map(|r| r.sites.get(i).map(|s| f(s) * r.frames as f64))
+                                .sum::<f64>()
+                                / n.max(1) as f64
+                        };
+                        e.aligned = mean(|s| s.aligned);
+                        e.world = mean(|s| s.world);
+                        e.vertical = mean(|s| s.vertical);
+                        e.height_bias = mean(|s| s.height_bias);
+                    }
+                    all
+                })
+                .unwrap_or_default(),
         }
     }
 }
@@ -584,5 +646,24 @@ mod tests {
         );
         assert!(r.contact_accuracy > 0.65, "{r:?}");
         assert!(r.pattern.starts_with("trot"), "{r:?}");
+        // Each site's error, named by its role; their world errors average to the site error, the
+        // withers' aligned error is zero, and the clips' report combines them frame-weighted.
+        let names: Vec<&str> = r.sites.iter().map(|e| e.joint.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "withers",
+                "head",
+                "front_left",
+                "front_right",
+                "rear_left",
+                "rear_right"
+            ]
+        );
+        let mean_world = r.sites.iter().map(|e| e.world).sum::<f64>() / 6.0;
+        assert!((mean_world - r.sensor_error_cm).abs() < 1e-9, "{r:?}");
+        assert!(r.sites[0].aligned == 0.0 && r.sites.iter().all(|e| e.vertical <= e.world));
+        let both = AnimalReport::combine(&[r.clone(), r.clone()]);
+        assert!((both.sites[3].height_bias - r.sites[3].height_bias).abs() < 1e-9);
     }
 }

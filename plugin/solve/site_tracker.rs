@@ -504,6 +504,25 @@ impl SiteFilter {
         symmetrise(&mut self.p);
     }
 
+    /// Measures the height as `height` with σ `sigma` (a planted foot on the floor), unless the two
+    /// disagree by more than `gate` σs of their combined spread (a foot planted on something else).
+    fn hold_height(&mut self, height: f64, sigma: f64, gate: f64) {
+        let ph: V6 = std::array::from_fn(|i| self.p[i][1]);
+        let sv = ph[1] + sigma * sigma;
+        let innovation = height - self.x[1];
+        if innovation.abs() > gate * sv.sqrt() {
+            return;
+        }
+        let k: V6 = std::array::from_fn(|i| ph[i] / sv);
+        for ((x, row), &ki) in self.x.iter_mut().zip(self.p.iter_mut()).zip(&k) {
+            *x += ki * innovation;
+            for (pij, &phj) in row.iter_mut().zip(&ph) {
+                *pij -= ki * phj;
+            }
+        }
+        symmetrise(&mut self.p);
+    }
+
     /// A lifting foot: the velocity and its covariance of `free`, the unconstrained twin, with this
     /// filter's position (the one the stance averaged); position and velocity start uncorrelated.
     fn take_velocity_of(&mut self, free: &SiteFilter) {
@@ -981,6 +1000,13 @@ impl SiteTracker {
             }
             if st.planted {
                 f.hold_still(stance.zero_velocity_sigma_m_s);
+                if stance.planted_height_sigma_m > 0.0 {
+                    f.hold_height(
+                        stance.planted_height_m,
+                        stance.planted_height_sigma_m,
+                        s.gate,
+                    );
+                }
             }
             foot.stance = Some(st);
         }
@@ -1925,18 +1951,27 @@ mod tests {
         assert_eq!(t.estimates(0).unwrap()[0].status, SiteStatus::Coasting);
     }
 
-    /// A body standing still for `count` frames, its feet at `feet_x` forwards, every range with σ 5 cm.
+    /// A body standing still for `count` frames, every range with σ 5 cm.
     fn standing_frames(count: usize, seed: u64) -> Vec<(PwdFrame, Vec<DVec3>)> {
+        standing_still(body_sites(), count, seed, 0.05)
+    }
+
+    /// `sites` standing still for `count` frames, every range with σ `sigma` (metres).
+    fn standing_still(
+        sites: Vec<DVec3>,
+        count: usize,
+        seed: u64,
+        sigma: f64,
+    ) -> Vec<(PwdFrame, Vec<DVec3>)> {
         let anchors = Anchors::square(3.0);
         let mut rng = crate::sim::rng::Rng::stream(seed, 0);
-        let sites = body_sites();
         (0..count)
             .map(|f| {
                 let mut frame = PwdFrame::from_positions(f as f64 / 30.0, &sites, &anchors);
                 let n = frame.sites + frame.anchors;
                 for i in 0..frame.sites {
                     for j in i + 1..n {
-                        let d = (frame.distances[i * n + j] + 0.05 * rng.normal()).max(0.01);
+                        let d = (frame.distances[i * n + j] + sigma * rng.normal()).max(0.01);
                         frame.distances[i * n + j] = d;
                         frame.distances[j * n + i] = d;
                     }
@@ -1944,6 +1979,73 @@ mod tests {
                 (frame, sites.clone())
             })
             .collect()
+    }
+
+    #[test]
+    fn a_planted_paw_stands_on_the_floor_and_one_on_a_ledge_keeps_its_height() {
+        // A dog-sized body (withers 42 cm high) whose paws floor anchors barely see in height; ranges
+        // with UWB's σ of 10 cm.
+        let dog = |front_y: f64| {
+            vec![
+                DVec3::new(1.5, 0.42, 1.5),
+                DVec3::new(1.5, 0.5, 1.85),
+                DVec3::new(1.4, front_y, 1.75),
+                DVec3::new(1.6, front_y, 1.75),
+                DVec3::new(1.4, 0.04, 1.2),
+                DVec3::new(1.6, 0.04, 1.2),
+            ]
+        };
+        let paws = [2, 3, 4, 5];
+        let stance = StanceSettings::for_height(0.42);
+        // Mean signed height error of the front and of the rear paws over the last 5 s.
+        let run = |stance: StanceSettings, front_y: f64, seed: u64| {
+            let mut t = tracker(TrackerMode::Live).with_feet(&paws, stance).unwrap();
+            let (mut front, mut rear, mut n) = (0.0, 0.0, 0);
+            for (f, (frame, truth)) in standing_still(dog(front_y), 240, seed, 0.1)
+                .iter()
+                .enumerate()
+            {
+                let Ok(pose) = t.step(0, frame) else { continue };
+                if f >= 90 {
+                    let dy =
+                        |k: usize| pose.joints[SensorLayout::feet().sites[k].joint].y - truth[k].y;
+                    front += (dy(2) + dy(3)) / 2.0;
+                    rear += (dy(4) + dy(5)) / 2.0;
+                    n += 1;
+                }
+            }
+            (front / n as f64, rear / n as f64)
+        };
+        let off = StanceSettings {
+            planted_height_sigma_m: 0.0,
+            ..stance
+        };
+        let (mut lifted_off, mut lifted_on) = (0.0, 0.0);
+        for seed in 0..4 {
+            lifted_off += run(off, 0.04, seed).1 / 4.0;
+            lifted_on += run(stance, 0.04, seed).1 / 4.0;
+        }
+        // Range noise near the floor only ever lifts a site; on the floor the paws come back down.
+        assert!(
+            lifted_off > 0.03,
+            "without the floor the rear paws hover {lifted_off} m"
+        );
+        assert!(
+            lifted_on.abs() < 0.5 * lifted_off,
+            "planted on the floor {lifted_on} m vs {lifted_off} m without"
+        );
+        // Front paws planted on a ledge twice the withers' height are left to their ranges (the gate); a
+        // lower step is taken for the floor (the level ground `planted_height_m` assumes).
+        let (on_ledge, _) = run(stance, 0.84, 1);
+        assert!(
+            on_ledge.abs() < 0.03,
+            "front paws on a ledge off by {on_ledge} m"
+        );
+        let (on_step, _) = run(stance, 0.3, 1);
+        assert!(
+            on_step < -0.1,
+            "a 30 cm step is pulled towards the floor: {on_step} m"
+        );
     }
 
     #[test]

@@ -11,6 +11,10 @@
 //! Horizontal speed only: with the anchors on the floor a site's height is its least observed coordinate,
 //! and its vertical velocity the noisiest.
 
+/// σ of a planted foot's height pseudo-measurement as a share of the body's height (see
+/// [`StanceSettings::for_height`]).
+const PLANTED_HEIGHT_SIGMA_SHARE: f64 = 0.35;
+
 /// Thresholds of the stance test. [`StanceSettings::for_height`] scales them to a body.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StanceSettings {
@@ -27,16 +31,27 @@ pub struct StanceSettings {
     pub zero_velocity_sigma_m_s: f64,
     /// White-acceleration process noise of a planted foot, m/s² per √Hz.
     pub stance_accel_m_s2: f64,
+    /// Where a planted foot's tag stands above the floor, metres: while a foot is planted its height is
+    /// measured as this (floor anchors see least of a height near the floor, and their noise only ever
+    /// lifts a site there, so a foot would otherwise hover).
+    pub planted_height_m: f64,
+    /// σ of that height pseudo-measurement, metres; 0 turns it off. It assumes level ground at the
+    /// anchors' floor: a foot planted higher than the tracker's gate of σs (about twice a dog's withers
+    /// height on a ledge) is left to its ranges, but one on a lower step or a slope is drawn towards the
+    /// floor; turn it off there.
+    pub planted_height_sigma_m: f64,
 }
 
 impl StanceSettings {
     /// Settings for a body whose hips (a human's) or withers (an animal's) stand `height` metres high:
     /// the minimum times scale with the square root of the height (a pendulum's period; dynamic
     /// similarity). The speeds do not: they separate a swing from what UWB range noise makes of a foot
-    /// that stands, and that noise does not shrink or grow with the animal. What they give is measured by
-    /// `wip-mocap eval` (figures in `docs/measurements.md`).
+    /// that stands, and that noise does not shrink or grow with the animal. A planted foot's tag stands at
+    /// a tenth of the height (a lower leg's share: 4 cm on a dog, 8 cm on a person's ankle). What they
+    /// give is measured by `wip-mocap eval` (figures in `docs/measurements.md`).
     pub fn for_height(height: f64) -> Self {
-        let scale = (height.max(0.1) / 0.9).sqrt();
+        let height = height.max(0.1);
+        let scale = (height / 0.9).sqrt();
         Self {
             speed_on_m_s: 0.8,
             speed_off_m_s: 1.2,
@@ -44,11 +59,14 @@ impl StanceSettings {
             min_swing_s: 0.1 * scale,
             zero_velocity_sigma_m_s: 0.02,
             stance_accel_m_s2: 0.3,
+            planted_height_m: 0.09 * height,
+            planted_height_sigma_m: PLANTED_HEIGHT_SIGMA_SHARE * height,
         }
     }
 
     /// These settings with `KEY=VALUE` overrides separated by commas (the CLI's `--stance`): `on`, `off`
-    /// (m/s), `min_stance`, `min_swing` (s), `zero_sigma` (m/s), `accel` (m/s²).
+    /// (m/s), `min_stance`, `min_swing` (s), `zero_sigma` (m/s), `accel` (m/s²), `floor`, `floor_sigma`
+    /// (m; `floor_sigma=0` turns the planted height off).
     pub fn with_overrides(self, text: &str) -> Result<Self, crate::SettingError> {
         let mut s = self;
         for (_, key, v) in crate::error::numeric_overrides(text, "stance")? {
@@ -59,9 +77,11 @@ impl StanceSettings {
                 "min_swing" => &mut s.min_swing_s,
                 "zero_sigma" => &mut s.zero_velocity_sigma_m_s,
                 "accel" => &mut s.stance_accel_m_s2,
+                "floor" => &mut s.planted_height_m,
+                "floor_sigma" => &mut s.planted_height_sigma_m,
                 other => {
                     return Err(format!(
-                        "unknown stance setting `{other}`: expected on, off, min_stance, min_swing, zero_sigma or accel"
+                        "unknown stance setting `{other}`: expected on, off, min_stance, min_swing, zero_sigma, accel, floor or floor_sigma"
                     ).into());
                 }
             };
@@ -83,14 +103,22 @@ impl StanceSettings {
         if let Some((name, v)) = positive.iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
             return Err(format!("stance setting `{name}` = {v} must be finite and above 0").into());
         }
-        for (name, v) in [
-            ("min_stance_s", self.min_stance_s),
-            ("min_swing_s", self.min_swing_s),
+        for (name, v, max, unit) in [
+            ("min_stance_s", self.min_stance_s, 10.0, "s"),
+            ("min_swing_s", self.min_swing_s, 10.0, "s"),
+            ("planted_height_m", self.planted_height_m, 2.0, "m"),
+            (
+                "planted_height_sigma_m",
+                self.planted_height_sigma_m,
+                2.0,
+                "m",
+            ),
         ] {
-            if !(v.is_finite() && (0.0..=10.0).contains(&v)) {
-                return Err(
-                    format!("stance setting `{name}` = {v} must be between 0 and 10 s").into(),
-                );
+            if !(v.is_finite() && (0.0..=max).contains(&v)) {
+                return Err(format!(
+                    "stance setting `{name}` = {v} must be between 0 and {max} {unit}"
+                )
+                .into());
             }
         }
         if self.speed_off_m_s < self.speed_on_m_s {
@@ -209,6 +237,21 @@ mod tests {
         let camel = StanceSettings::for_height(0.9 * 4.0);
         assert!((camel.min_stance_s / human.min_stance_s - 2.0).abs() < 1e-9);
         assert_eq!(camel.speed_on_m_s, human.speed_on_m_s);
+        // A planted foot's height and its σ grow with the body.
+        assert!((camel.planted_height_m / human.planted_height_m - 4.0).abs() < 1e-9);
+        assert!((camel.planted_height_sigma_m / human.planted_height_sigma_m - 4.0).abs() < 1e-9);
+        let floor = human.with_overrides("floor=0.05,floor_sigma=0").unwrap();
+        assert_eq!(
+            (floor.planted_height_m, floor.planted_height_sigma_m),
+            (0.05, 0.0)
+        );
+        assert!(
+            human
+                .with_overrides("floor=-0.1")
+                .unwrap_err()
+                .to_string()
+                .contains("planted_height_m")
+        );
         let o = human
             .with_overrides("on=0.2, off=0.5,min_stance=0")
             .unwrap();

@@ -22,3 +22,18 @@ def tiny_npz(tmp_path_factory):
         fps=np.float64(30.0),
     )
     return str(path)
+
+
+@pytest.fixture(scope="session")
+def quadruped_npz(tmp_path_factory, tiny_npz):
+    """A sites-only dataset as `wip-mocap dataset build --layout quadruped` writes it: six sites per frame
+    (withers, head, four feet), here a synthetic walker's pelvis, head, wrists lowered to the floor and feet,
+    shrunk to a dog's size."""
+    z = np.load(tiny_npz)
+    j = z["joints"][:, [0, 15, 20, 21, 10, 11]] * 0.4
+    j[:, 2:4, 1] = j[:, 4:6, 1]
+    path = tmp_path_factory.mktemp("data") / "dog.npz"
+    np.savez(path, **{k: z[k] for k in z.files if k not in ("joints", "joint_names", "parents")}, joints=j.astype(np.float32),
+             joint_names=np.array(["withers", "head", "front_left", "front_right", "rear_left", "rear_right"]),
+             parents=np.full(6, -1, dtype=np.int64), nodes=np.array(["quadruped"]))
+    return str(path)

@@ -312,3 +312,47 @@ def test_the_python_body_and_skeleton_are_the_rust_ones():
     assert list(BONE_RADIUS_M) == _rust_array("plugin/sim/body.rs", "BONE_RADIUS_M")
     assert [TAG_CLEARANCE_M] == _rust_array("plugin/sim/body.rs", "TAG_CLEARANCE_M")
     assert SMPL24_PARENTS == [int(v) for v in _rust_array("plugin/skeleton.rs", "SMPL24_PARENTS")]
+
+
+def test_an_animals_sites_train_wip_si_scaled_with_its_anchors(quadruped_npz, tiny_npz):
+    data = MotionData(quadruped_npz, "train")
+    assert data.nodes == "quadruped" and data.clips[0].shape[1:] == (6, 3)
+    with pytest.raises(ValueError, match="WiP-SI only"):
+        WindowSampler(data, window=4, variant="h")
+    with pytest.raises(ValueError, match="nodes are"):
+        MotionData([tiny_npz, quadruped_npz])
+    dog = WindowSampler(data, window=4, variant="si", seed=3).sample(64)
+    assert dog["target"].shape == (64, 4, 9, 3) and np.isfinite(dog["meas_pwd"]).all()
+    assert 0.1 < np.median(dog["scale"]) < 0.3, "a dog's withers-head distance, metres"
+    # The scale is the withers-head distance wherever the permutation puts those two sites (without noise:
+    # exactly): in every window the two highest sites (withers and head; the feet are on the floor) are 1
+    # apart on average, wherever they are in the order.
+    exact = WindowSampler(data, window=4, variant="si", seed=3, noise_sigma=0.0, dropout_max=0.0).sample(64)
+    t = exact["target"][:, :, :6]
+    upper = np.argsort(t[..., 1].mean(1), axis=-1)[:, -2:]
+    d = pwd_np(t).mean(1)[np.arange(64), upper[:, 0], upper[:, 1]]
+    assert np.allclose(d, 1.0, atol=1e-4), d
+    assert len({tuple(sorted(u)) for u in upper}) > 5
+    # Scaled windows: a camel's body, its anchors spaced to match (in normalised units the same picture).
+    big = WindowSampler(data, window=4, variant="si", seed=3, animal_scale=(4.0, 4.0)).sample(64)
+    assert 3.0 < np.median(big["scale"]) / np.median(dog["scale"]) < 5.5
+    spacing = lambda b: np.linalg.norm(b["anchors"][:, 1] - b["anchors"][:, 0], axis=-1) * b["scale"]
+    assert 3.0 < np.median(spacing(big)) / np.median(spacing(dog)) < 5.5
+    # People's windows keep the pelvis-head scale with the sites permuted.
+    si = WindowSampler(MotionData(tiny_npz, "train"), window=4, variant="si", seed=4).sample(32)
+    assert 0.3 < np.median(si["scale"]) < 0.8
+
+
+def test_training_mixes_an_animals_windows_into_each_batch(quadruped_npz, tiny_npz, tmp_path):
+    import json
+
+    cfg = load_config(None)
+    cfg.update(variant="si", window=4, d=16, heads=2, layers=1, ff=32, batch=4, steps_stage1=2, steps_stage2=0, log_every=1,
+               eval_every=2, eval_segments=2, data=tiny_npz, val_same_lab=tiny_npz, val_other_lab=tiny_npz, threads=1,
+               extra_data=[{"data": quadruped_npz, "share": 0.5}])
+    conf = tmp_path / "c.json"
+    conf.write_text(json.dumps(cfg))
+    main(["--config", str(conf), "--out", str(tmp_path / "run")])
+    assert torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)["step"] == 2
+    with pytest.raises(ValueError, match="leave nothing"):
+        main(["--config", str(conf), "--out", str(tmp_path / "full"), "--set", 'extra_data=[{"data": "%s", "share": 1.0}]' % quadruped_npz])

@@ -73,6 +73,7 @@ def test_masked_entries_do_not_matter_and_all_masked_stays_finite():
 
 
 def test_wip_si_is_equivariant_to_permuting_the_sites():
+    torch.manual_seed(0)  # the weights, whatever tests ran before
     sym = lambda x: 0.5 * (x + x.transpose(-1, -2))
     prev, meas, mask = inputs(1, 4, 9, 9, seed=3)
     check_si_equivariance(build_model(cfg_for("si")).eval(), sym(prev), sym(meas), mask)
@@ -89,8 +90,10 @@ def check_si_equivariance(m, prev, meas, mask):
     mp = meas[..., perm, :][..., :, perm]
     pose, pwd = m(prev, meas, mask)
     pose_p, pwd_p = m(pp, mp, mask)
-    assert torch.allclose(pose[..., perm, :], pose_p, atol=1e-5)
-    assert torch.allclose(pwd[..., perm, :][..., :, perm], pwd_p, atol=1e-5)
+    # float32 rounding differs between the two orders by up to 3e-5 (over 20 random initialisations);
+    # a site the network treated by its place would be off by the inputs' own scale.
+    assert torch.allclose(pose[..., perm, :], pose_p, atol=1e-4)
+    assert torch.allclose(pwd[..., perm, :][..., :, perm], pwd_p, atol=1e-4)
 
 
 def test_inverse_sym3_inverts():

@@ -31,6 +31,11 @@ DEFAULTS = {
     # An uncertainty head (a σ per node, trained with the Gaussian NLL weighted `nll_weight`); with
     # `train_only` = "sigma" every other parameter stays frozen (an uncertainty head for trained weights).
     "uncertainty": False, "nll_weight": 0.0, "train_only": None,
+    # More training data drawn beside `data`: [{"data": npz or list, "share": fraction of each batch}], e.g.
+    # an animal's sites (`dataset build --layout quadruped`) for WiP-SI. Their train split is used.
+    "extra_data": [],
+    # An animal's windows are scaled by a factor drawn log-uniformly from [low, high] (data.WindowSampler).
+    "animal_scale": [1.0, 5.0],
 }
 
 

@@ -19,23 +19,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .skeleton import BONES, LAYOUTS, MIRROR, SMPL24_PARENTS, UPPER_BODY
+from .skeleton import BONES, LAYOUTS, MIRROR, SITE_MIRROR, SMPL24_PARENTS, UPPER_BODY
 
 
 class MotionData:
-    """Clips of one split of one or more .npz datasets (`path` a file or a list of files of one frame rate)."""
+    """Clips of one split of one or more .npz datasets (`path` a file or a list of files of one frame rate and
+    one kind of node). `nodes` is "smpl24" (people's joints) or the sensor layout whose sites an animal's
+    dataset holds (the file's `nodes` array; files from before it are SMPL-24)."""
 
     def __init__(self, path: str | list, split: str | None = None, min_frames: int = 40):
         paths = [path] if isinstance(path, str) else list(path)
         self.clips = []
         self.names = []
         self.fps = None
+        self.nodes = None
         for one in paths:
             z = np.load(one)
             fps = float(z["fps"])
             if self.fps is not None and fps != self.fps:
                 raise ValueError(f"{one}: {fps} fps, but {paths[0]} has {self.fps}")
             self.fps = fps
+            nodes = str(z["nodes"][0]) if "nodes" in z.files else "smpl24"
+            if self.nodes is not None and nodes != self.nodes:
+                raise ValueError(f"{one}: its nodes are {nodes!r}, but {paths[0]}'s are {self.nodes!r}")
+            if nodes != "smpl24" and nodes not in SITE_MIRROR:
+                raise ValueError(f"{one}: nodes {nodes!r} are neither SMPL-24 nor a known layout's sites {sorted(SITE_MIRROR)}")
+            self.nodes = nodes
             joints = z["joints"].astype(np.float32)
             for s, n, sp, name in zip(z["clip_start"], z["clip_frames"], z["clip_split"], z["clip_source"]):
                 if split is not None and str(sp) != split:
@@ -108,10 +117,11 @@ class Distribution:
             if lo <= np.linalg.norm(z - np.array([a, 0, 0])) <= hi:
                 return np.array([[0, 0, 0], [a, 0, 0], z], dtype=np.float32)
 
-    def placement(self, rng, anchors: np.ndarray) -> np.ndarray:
-        """The window's mean pelvis (on the floor): uniform over the anchors' bounding box grown by `beyond_m`."""
-        lo = anchors.min(0) - self.beyond_m
-        hi = anchors.max(0) + self.beyond_m
+    def placement(self, rng, anchors: np.ndarray, grow: float = 1.0) -> np.ndarray:
+        """The window's mean pelvis (on the floor): uniform over the anchors' bounding box grown by `beyond_m`
+        (times `grow`: an animal scaled up roams as far in its own lengths)."""
+        lo = anchors.min(0) - self.beyond_m * grow
+        hi = anchors.max(0) + self.beyond_m * grow
         return np.array([rng.uniform(lo[0], hi[0]), 0.0, rng.uniform(lo[2], hi[2])], dtype=np.float32)
 
 
@@ -230,13 +240,30 @@ class WindowSampler:
     """Draws augmented training windows.
 
     `variant` is "h" (24 joints + anchors) or "si" (the layout's sites + anchors, sites randomly permuted).
+    An animal's data (sites only, `data.nodes` a layout) trains WiP-SI alone: each window is mirrored, turned,
+    and scaled by a factor drawn log-uniformly from `animal_scale` (lengths and the anchors' spacing times
+    the factor, durations times its square root: a dog's clip as a donkey's or a camel's, with UWB noise
+    that does not shrink or grow with the body); its ranges get the paper's noise (a body's bias needs the
+    SMPL body).
     """
 
     def __init__(self, data: MotionData, window: int, layout: str = "feet", variant: str = "h", noise_sigma: float = 0.15,
                  noise_window: int = 5, noise_prob: float = 1.0, dropout_max: float = 0.3, augment: bool = True, seed: int = 0,
-                 distribution: Distribution | None = None, body_bias_prob: float = 0.0):
+                 distribution: Distribution | None = None, body_bias_prob: float = 0.0,
+                 animal_scale: tuple[float, float] = (1.0, 1.0)):
         self.data, self.window, self.variant = data, window, variant
         self.dist = distribution or Distribution()
+        self.sites_only = data.nodes != "smpl24"
+        if self.sites_only:
+            if variant != "si":
+                raise ValueError(f"a dataset of {data.nodes} sites trains WiP-SI only (variant \"si\"), not {variant!r}")
+            if len(LAYOUTS[data.nodes]) != len(LAYOUTS[layout]):
+                raise ValueError(f"{data.nodes} has {len(LAYOUTS[data.nodes])} sites, the {layout} model {len(LAYOUTS[layout])}")
+            layout = data.nodes
+        if not 0 < animal_scale[0] <= animal_scale[1]:
+            raise ValueError(f"animal_scale: expected 0 < low <= high, got {animal_scale}")
+        self.animal_scale = animal_scale
+        self.site_mirror = SITE_MIRROR.get(layout)
         self.sites = LAYOUTS[layout]
         self.noise_sigma, self.noise_window, self.noise_prob = noise_sigma, noise_window, noise_prob
         self.body_bias_prob = body_bias_prob
@@ -249,12 +276,13 @@ class WindowSampler:
             key = min(c, MIRROR[c])
             self.bone_group.setdefault(key, len(self.bone_group))
 
-    def _frames(self):
+    def _frames(self, time_scale: float = 1.0):
+        """A window of T+1 frames from a random clip, time-warped (and played `time_scale` times as fast)."""
         rng, t = self.rng, self.window + 1
         while True:
             k = rng.choice(len(self.data.clips), p=self.p)
             clip = self.data.clips[k]
-            speed = rng.uniform(0.8, 1.25) if self.augment else 1.0
+            speed = (rng.uniform(0.8, 1.25) if self.augment else 1.0) * time_scale
             span = (t - 1) * speed
             if len(clip) - 1 > span:
                 break
@@ -293,30 +321,55 @@ class WindowSampler:
         centre = np.array([centre[0], 0, centre[2]], dtype=np.float32)
         return (yaw_about(out, centre, rng.uniform(0, 2 * np.pi)) - centre).astype(np.float32)
 
+    def _augment_sites(self, j, size: float):
+        """An animal's sites [T, S, 3]: mirrored half the time, `size` times as large, turned about the
+        vertical and centred (the root site over the origin on average)."""
+        rng = self.rng
+        if rng.random() < 0.5:
+            j = j[:, self.site_mirror].copy()
+            j[..., 0] *= -1
+        out = j * size
+        centre = out[:, 0].mean(0)
+        centre = np.array([centre[0], 0, centre[2]], dtype=np.float32)
+        return (yaw_about(out, centre, rng.uniform(0, 2 * np.pi)) - centre).astype(np.float32)
+
     def sample(self, batch: int):
         """Returns a dict of float32 arrays: prev_pwd [B,T,N,N], meas_pwd [B,T,M,M], meas_mask, target [B,T,N,3],
         scale [B] (metres per normalised unit), anchors [B,3,3] (normalised)."""
         rng, t = self.rng, self.window
         out = {k: [] for k in ("prev_pwd", "meas_pwd", "meas_mask", "target", "scale", "anchors")}
         for _ in range(batch):
-            j = self._frames()
-            j = self._augment(j) if self.augment else j - np.array([j[:, 0, 0].mean(), 0, j[:, 0, 2].mean()], dtype=np.float32)
+            size = 1.0
+            if self.sites_only and self.augment:
+                lo, hi = self.animal_scale
+                size = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+                j = self._augment_sites(self._frames(1.0 / np.sqrt(size)), size)
+            elif self.augment:
+                j = self._augment(self._frames())
+            else:
+                j = self._frames()
+                j = j - np.array([j[:, 0, 0].mean(), 0, j[:, 0, 2].mean()], dtype=np.float32)
             if self.augment:
-                anchors = self.dist.anchors(rng)
-                j = j + self.dist.placement(rng, anchors)
+                anchors = self.dist.anchors(rng) * np.float32(size)
+                j = j + self.dist.placement(rng, anchors, grow=size)
             else:
                 anchors = np.array([[0, 0, 0], [3, 0, 0], [0, 0, 3]], dtype=np.float32)
                 j = j + np.array([1, 0, 1], dtype=np.float32)
             body = j if self.variant == "h" else j[:, self.sites]
-            if self.variant == "si":
-                body = body[:, rng.permutation(body.shape[1])] if self.augment else body
+            # Where the layout's root and head sites sit among the measured nodes: the scale below is their
+            # distance, as the runtime's is (sites 0 and 1 of the layout, whatever order the network sees).
+            root, head = 0, 1
+            if self.variant == "si" and self.augment:
+                order = rng.permutation(body.shape[1])
+                body = body[:, order]
+                root, head = (int(i) for i in np.argsort(order)[:2])
             nodes = np.concatenate([body, np.broadcast_to(anchors, (t + 1, 3, 3))], axis=1)
             meas_nodes = np.concatenate([j[:, self.sites] if self.variant == "h" else body, np.broadcast_to(anchors, (t + 1, 3, 3))], axis=1)
             d_true = pwd_np(meas_nodes[1:])
             m = d_true.shape[1]
             d = d_true.copy()
             if rng.random() < self.noise_prob and self.noise_sigma > 0:
-                if rng.random() < self.body_bias_prob:
+                if rng.random() < self.body_bias_prob and not self.sites_only:
                     d = d + body_range_noise(rng, j[1:], meas_nodes[1:])
                 else:
                     d = d + paper_noise(rng, d.shape, self.noise_sigma, self.noise_window)
@@ -329,9 +382,9 @@ class WindowSampler:
                 drop = drop | np.swapaxes(drop, -1, -2)
                 drop[:, -3:, -3:] = False
                 mask[drop] = 0.0
-            # Scale: mean measured pelvis-head distance over the window (sites 0 and 1 of every layout).
-            ph = d[:, 0, 1][mask[:, 0, 1] > 0]
-            scale = float(ph.mean()) if len(ph) else float(d_true[:, 0, 1].mean())
+            # Scale: mean measured distance of the layout's root and head (pelvis-head; withers-head).
+            ph = d[:, root, head][mask[:, root, head] > 0]
+            scale = float(ph.mean()) if len(ph) else float(d_true[:, root, head].mean())
             scale = max(scale, 0.2)
             hist = nodes[:-1].copy()
             if self.augment:

@@ -11,7 +11,13 @@ ANCHOR_NAMES = ["anchor_o", "anchor_x", "anchor_z"]
 LAYOUTS = {
     "feet": [0, 15, 20, 21, 10, 11],
     "knees": [0, 15, 20, 21, 4, 5],
+    # An animal's dataset holds only its sites (`wip-mocap dataset build --layout quadruped`: withers, head,
+    # front left, front right, rear left, rear right), so these index the dataset's nodes, not SMPL joints.
+    "quadruped": [0, 1, 2, 3, 4, 5],
 }
+
+# Left/right partner of each site of a sites-only layout, for mirroring.
+SITE_MIRROR = {"quadruped": [0, 1, 3, 2, 5, 4]}
 
 PELVIS, HEAD = 0, 15
 

@@ -100,9 +100,18 @@ def main(argv=None):
     full = cfg["variant"] == "h"
     end_effectors = end_effector_nodes(cfg["variant"], cfg["layout"])
     train = MotionData(cfg["data"], "train")
-    sampler = WindowSampler(train, cfg["window"], cfg["layout"], cfg["variant"], cfg["noise_sigma"], cfg["noise_window"],
-                            seed=cfg["seed"] + 1000 * rank, distribution=Distribution.from_config(cfg),
-                            body_bias_prob=cfg["body_bias_prob"])
+
+    def sampler_for(data, k):
+        return WindowSampler(data, cfg["window"], cfg["layout"], cfg["variant"], cfg["noise_sigma"], cfg["noise_window"],
+                             seed=cfg["seed"] + 1000 * rank + 100 * k, distribution=Distribution.from_config(cfg),
+                             body_bias_prob=cfg["body_bias_prob"], animal_scale=tuple(cfg["animal_scale"]))
+
+    sampler = sampler_for(train, 0)
+    # Each extra dataset fills its share of every batch; the main one the rest.
+    extras = [(sampler_for(MotionData(e["data"], "train"), k + 1), int(round(e["share"] * cfg["batch"])))
+              for k, e in enumerate(cfg["extra_data"])]
+    if sum(n for _, n in extras) >= cfg["batch"]:
+        raise ValueError(f"extra_data: the shares leave nothing of a batch of {cfg['batch']} for {cfg['data']}")
     if cfg["select_on"] not in ("other", "same"):
         raise ValueError(f"select_on: expected \"other\" or \"same\", got {cfg['select_on']!r}")
     ckpt_path = os.path.join(args.out, "ckpt.pt")
@@ -165,12 +174,14 @@ def main(argv=None):
             if rank == 0:
                 frac = sum(p.numel() for p in model.parameters() if p.requires_grad) / sum(p.numel() for p in model.parameters())
                 print(f"stage {stage}: training {frac:.0%} of the parameters")
-        sampler.noise_prob = cfg["stage1_noise_prob"] if stage == 1 else cfg["stage2_noise_prob"]
+        for one in [sampler] + [e for e, _ in extras]:
+            one.noise_prob = cfg["stage1_noise_prob"] if stage == 1 else cfg["stage2_noise_prob"]
         lr_scale = 0.5 * (1 + np.cos(np.pi * min(step / total_steps, 1.0)))
         for g in opt.param_groups:
             g["lr"] = cfg["lr"] * (1.0 if stage == 1 else 0.5) * max(lr_scale, 0.05)
         model.train()
-        b = to_t(sampler.sample(cfg["batch"]), device)
+        parts = [sampler.sample(cfg["batch"] - sum(n for _, n in extras))] + [e.sample(n) for e, n in extras if n > 0]
+        b = to_t({k: np.concatenate([p[k] for p in parts]) for k in parts[0]}, device)
         # Self-feeding against exposure bias: at run time the history is the model's own output, so after a
         # warm-up most windows replace the teacher-forced history by the model's own (detached) PWD
         # predictions, iterated `self_feed_passes` times.

@@ -181,9 +181,11 @@ pub(crate) struct RuntimeArgs {
     /// adapt_ref. `--solver track` is live unless `--smoothing fixed-lag[:S]`.
     #[arg(long, default_value = "")]
     pub(crate) tracker: String,
-    /// `--solver track`: the stance test on the feet (a planted foot is held still): `auto` (on for
-    /// quadrupeds, off for humans, whose EEE it raises), `on`, `off`, or `KEY=VALUE,...` over the settings
-    /// scaled to the body: on, off (m/s), min_stance, min_swing (s), zero_sigma (m/s), accel (m/s²).
+    /// The site tracker's stance test on the feet (`--solver track`, and WiP's site fusion): a planted foot
+    /// is held still and on the floor. `auto` (on for quadrupeds, off for humans, whose EEE it raises),
+    /// `on`, `off`, or `KEY=VALUE,...` over the settings scaled to the body: on, off (m/s), min_stance,
+    /// min_swing (s), zero_sigma (m/s), accel (m/s²), floor, floor_sigma (m: a planted foot's height and
+    /// its σ; `floor_sigma=0` where the ground is not level).
     #[arg(long, default_value = "auto")]
     pub(crate) stance: String,
 }
@@ -391,20 +393,35 @@ pub(crate) fn make_solver(
             let mut settings = TrackerSettings::default().with_overrides(&rt.tracker)?;
             settings.mode = tracker_mode(&rt.smoothing)?;
             let tracker = SiteTracker::new(cfg.layout.clone(), cfg.anchors.clone(), settings)?;
-            let stance = StanceSettings::for_height(feet.height_m);
-            Ok(Box::new(match rt.stance.trim() {
-                "auto" if feet.by_default => tracker.with_feet(&feet.sites, stance)?,
-                "off" | "auto" => tracker,
-                "on" => tracker.with_feet(&feet.sites, stance)?,
-                overrides => tracker.with_feet(&feet.sites, stance.with_overrides(overrides)?)?,
+            Ok(Box::new(match stance_test(rt, feet)? {
+                Some(stance) => tracker.with_feet(&feet.sites, stance)?,
+                None => tracker,
             }))
         }
-        "wip" | "wip-h" | "wip-si" => make_wip(name, cfg, rt),
-        other if other.ends_with(".onnx") => make_wip(name, cfg, rt),
+        "wip" | "wip-h" | "wip-si" => make_wip(name, cfg, rt, feet),
+        other if other.ends_with(".onnx") => make_wip(name, cfg, rt, feet),
         other => Err(format!(
             "unknown solver `{other}`: expected `wip`, `wip-si`, `track`, `multilateration`, `mds` or a WiP model file `PATH.onnx`"
         )),
     }
+}
+
+/// Whether `solver` runs the site tracker, whose stance test a quadruped's paws get (alone, or in WiP's
+/// site fusion); the others have no stance test, and need no first pass to measure the body's height.
+pub(crate) fn runs_the_tracker(solver: &str) -> bool {
+    solver == "track" || solver.starts_with("wip") || solver.ends_with(".onnx")
+}
+
+/// The stance test `--stance` asks for on `feet`, if any: `auto` where the feet test by default
+/// (quadrupeds), `on`, `off`, or overrides of the settings scaled to the body.
+fn stance_test(rt: &RuntimeArgs, feet: &Feet) -> Result<Option<StanceSettings>, String> {
+    let stance = StanceSettings::for_height(feet.height_m);
+    Ok(match rt.stance.trim() {
+        "auto" if feet.by_default => Some(stance),
+        "off" | "auto" => None,
+        "on" => Some(stance),
+        overrides => Some(stance.with_overrides(overrides)?),
+    })
 }
 
 #[cfg(feature = "wip-runtime")]
@@ -412,6 +429,7 @@ pub(crate) fn make_wip(
     name: &str,
     cfg: &EvalConfig,
     rt: &RuntimeArgs,
+    feet: &Feet,
 ) -> Result<Box<dyn Solver>, String> {
     use wip_mocap::solve::wip::{Backend, WipModel, WipOptions, WipSolver};
     let model = WipModel::open(name).map_err(|e| e.to_string())?;
@@ -427,6 +445,7 @@ pub(crate) fn make_wip(
     };
     opts.tracker_prior = rt.prior == Geometry::Track;
     opts.tracker_ranges = rt.network_ranges == NetworkRanges::Track;
+    opts.tracker_feet = stance_test(rt, feet)?.map(|stance| (feet.sites.clone(), stance));
     let solver = WipSolver::new(&model, cfg.layout.clone(), opts).map_err(|e| e.to_string())?;
     eprintln!(
         "WiP model {} on {}",
@@ -441,6 +460,7 @@ pub(crate) fn make_wip(
     name: &str,
     _: &EvalConfig,
     _: &RuntimeArgs,
+    _: &Feet,
 ) -> Result<Box<dyn Solver>, String> {
     Err(format!(
         "--solver {name}: this build has no WiP runtime (build with the `wip-runtime` feature); use --solver mds"

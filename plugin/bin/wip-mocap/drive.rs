@@ -6,7 +6,7 @@ use wip_mocap::motion::load_clip;
 
 use crate::args::{
     AnimalArgs, ConversionArgs, Feet, RuntimeArgs, SetupArgs, animal_clip, clip_options, demo_clip,
-    make_solver, read_map, setup, setup_for_layout,
+    make_solver, read_map, runs_the_tracker, setup, setup_for_layout,
 };
 
 #[derive(Args)]
@@ -95,7 +95,7 @@ pub(crate) fn run_drive(a: DriveArgs) -> Result<(), String> {
         } else {
             let setup = QuadrupedSetup::for_clip(&clip, &a.setup.layout)?;
             let cfg = setup_for_layout(&a.setup, setup.layout.clone())?;
-            let feet = if solver_name == "track" {
+            let feet = if runs_the_tracker(&solver_name) {
                 Feet::quadruped(&clip, &cfg)
             } else {
                 Feet::none()

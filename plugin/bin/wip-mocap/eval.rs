@@ -8,7 +8,7 @@ use wip_mocap::pipeline::eval::{ReportBuilder, evaluate_clip, joints_evaluated};
 
 use crate::args::{
     AnimalArgs, ConversionArgs, Feet, RuntimeArgs, SetupArgs, animal_clip, bar, clip_options,
-    demo_clip, make_solver, parse_split, setup, setup_for_layout,
+    demo_clip, make_solver, parse_split, runs_the_tracker, setup, setup_for_layout,
 };
 
 #[derive(Args)]
@@ -179,8 +179,9 @@ pub(crate) fn run_eval_quadruped(a: EvalArgs) -> Result<(), String> {
         let t = if a.solver == "truth" {
             track(&clip, &setup, None, &opts)?
         } else {
-            // Only the tracker tests feet for stance; its first pass measures the body's height.
-            let feet = if a.solver == "track" {
+            // The site tracker tests the paws for stance, alone or under WiP; a first pass measures the
+            // body's height.
+            let feet = if runs_the_tracker(&a.solver) {
                 Feet::quadruped(&clip, &cfg)
             } else {
                 Feet::none()
@@ -231,6 +232,17 @@ pub(crate) fn run_eval_quadruped(a: EvalArgs) -> Result<(), String> {
     println!(
         "contacts     accuracy {:.3}, precision {:.3}, recall {:.3}",
         all.contact_accuracy, all.contact_precision, all.contact_recall
+    );
+    println!(
+        "by site      {} (withers-aligned/world/height/height bias cm)",
+        all.sites
+            .iter()
+            .map(|e| format!(
+                "{} {:.1}/{:.1}/{:.1}/{:+.1}",
+                e.joint, e.aligned, e.world, e.vertical, e.height_bias
+            ))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     if let Some(out) = a.json {
         let text =

@@ -139,7 +139,8 @@ enum Command {
 
 #[derive(Subcommand)]
 enum DatasetCommand {
-    /// Convert a tree of BVH files into one .npz of SMPL-24 joint positions.
+    /// Convert a tree of BVH files into one .npz: SMPL-24 joint positions of people, or the sensor sites of
+    /// an animal (`--layout quadruped`).
     Build {
         /// A BVH file or a directory searched recursively.
         #[arg(long)]
@@ -155,6 +156,10 @@ enum DatasetCommand {
         /// Seed of the split.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Animal clips: keep the sites of this quadruped layout (`quadruped`: withers, head, four feet),
+        /// found on each file's own skeleton, instead of mapping a person onto SMPL-24.
+        #[arg(long)]
+        layout: Option<String>,
     },
 }
 
@@ -171,8 +176,9 @@ fn main() -> ExitCode {
                     conv,
                     split,
                     seed,
+                    layout,
                 },
-        } => run_dataset(&motion, &out, &conv, &split, seed),
+        } => run_dataset(&motion, &out, &conv, &split, seed, layout.as_deref()),
         Command::Record {
             source,
             setup,

@@ -157,6 +157,11 @@ pub struct WipOptions {
     /// training lab's held-out motion 16.5 → 13.5 cm, on another lab's 16.5 → 15.5 cm; under the paper's
     /// unbiased noise it changes nothing measurable (the model card).
     pub tracker_ranges: bool,
+    /// With a site tracker running, these sites (indices into the layout) are feet whose stance the
+    /// tracker tests with these settings ([`crate::solve::SiteTracker::with_feet`]): a planted foot is
+    /// held still and on the floor in what fusion measures. `None` by default; a quadruped's four paws,
+    /// whose heights floor anchors barely see, gain most.
+    pub tracker_feet: Option<(Vec<usize>, crate::solve::StanceSettings)>,
     /// A subject whose frames stop for longer than this (seconds) starts afresh.
     pub reset_after_s: f64,
     /// Threads one inference may use (1 keeps a game's other cores free).
@@ -175,6 +180,7 @@ impl WipOptions {
             site_tracker: Some(crate::solve::TrackerSettings::for_fusion()),
             tracker_prior: true,
             tracker_ranges: true,
+            tracker_feet: None,
             reset_after_s: 0.5,
             threads: 1,
         }

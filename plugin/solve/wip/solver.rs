@@ -234,7 +234,10 @@ impl WipSolver {
                     _ => TrackerMode::Live,
                 };
                 let t = SiteTracker::new(layout.clone(), frame_anchors.clone(), settings)?;
-                Some(t)
+                Some(match &opts.tracker_feet {
+                    Some((feet, stance)) => t.with_feet(feet, *stance)?,
+                    None => t,
+                })
             }
             _ => None,
         };
