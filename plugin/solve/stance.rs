@@ -6,7 +6,9 @@
 //! lifts once that speed exceeds [`StanceSettings::speed_off_m_s`]. Hysteresis and minimum stance and swing
 //! times keep range noise from flickering the state. While a foot is planted the tracker holds its velocity
 //! at zero (a pseudo-measurement), so its position becomes the mean of every range since it landed rather
-//! than of the last few, and the sites ranged against it gain from that.
+//! than of the last few, and the sites ranged against it gain from that. It also measures the planted
+//! foot's height as [`StanceSettings::planted_height_m`] (level ground at the anchors' floor): near the
+//! floor the anchors' ranges have no vertical gradient, and their noise only ever lifts a site there.
 //!
 //! Horizontal speed only: with the anchors on the floor a site's height is its least observed coordinate,
 //! and its vertical velocity the noisiest.
