@@ -938,3 +938,68 @@ fn each_joints_error_is_reported_and_they_average_to_pe() {
         assert_eq!(j, s);
     }
 }
+
+#[test]
+fn wip_si_fusion_stands_a_planted_paw_on_the_floor_where_given_the_feet() {
+    // A dog-sized body standing still (withers 42 cm high, paws 4 cm), every range with σ 10 cm: floor
+    // anchors barely see the paws' height, and their noise only ever lifts them.
+    let sites = [
+        DVec3::new(1.5, 0.42, 1.5),
+        DVec3::new(1.5, 0.5, 1.85),
+        DVec3::new(1.4, 0.04, 1.75),
+        DVec3::new(1.6, 0.04, 1.75),
+        DVec3::new(1.4, 0.04, 1.2),
+        DVec3::new(1.6, 0.04, 1.2),
+    ];
+    let anchors = Anchors::square(3.0);
+    let layout = SensorLayout::feet();
+    let mut rng = wip_mocap::sim::rng::Rng::stream(4, 0);
+    let frames: Vec<PwdFrame> = (0..240)
+        .map(|f| {
+            let mut frame = PwdFrame::from_positions(f as f64 / 30.0, &sites, &anchors);
+            let n = frame.nodes();
+            for i in 0..frame.sites {
+                for j in i + 1..n {
+                    let d = (frame.distances[i * n + j] + 0.1 * rng.normal()).max(0.01);
+                    frame.distances[i * n + j] = d;
+                    frame.distances[j * n + i] = d;
+                }
+            }
+            frame
+        })
+        .collect();
+    // The paws' mean signed height error over the last 5 s.
+    let paw_lift = |feet: bool| {
+        let mut opts = WipOptions::new(anchors.clone());
+        if feet {
+            opts.tracker_feet = Some((
+                vec![2, 3, 4, 5],
+                wip_mocap::solve::StanceSettings::for_height(0.42),
+            ));
+        }
+        let model = WipModel::builtin_shape_invariant();
+        let mut s = WipSolver::new(&model, layout.clone(), opts).unwrap();
+        let joints = layout.site_joints();
+        let (mut lift, mut n) = (0.0, 0);
+        for (k, f) in frames.iter().enumerate() {
+            let Ok(p) = s.step(0, f) else { continue };
+            if k >= 90 {
+                lift += (2..6)
+                    .map(|i| p.joints[joints[i]].y - sites[i].y)
+                    .sum::<f64>()
+                    / 4.0;
+                n += 1;
+            }
+        }
+        lift / n as f64
+    };
+    let (without, with) = (paw_lift(false), paw_lift(true));
+    assert!(
+        without > 0.03,
+        "without the feet the paws hover {without} m"
+    );
+    assert!(
+        with.abs() < 0.5 * without,
+        "with the feet {with} m against {without} m"
+    );
+}
