@@ -296,6 +296,21 @@ impl SensorLayout {
         self.sites.iter().skip(1).map(|s| s.joint).collect()
     }
 
+    /// The sites on a person's feet or ankles (SMPL-24 layouts only; none on other bodies), in site order:
+    /// where the site tracker tests a person's stance.
+    pub fn person_foot_sites(&self) -> Vec<usize> {
+        if self.joints.name != "smpl24" {
+            return Vec::new();
+        }
+        let feet = [smpl::L_FOOT, smpl::R_FOOT, smpl::L_ANKLE, smpl::R_ANKLE];
+        self.sites
+            .iter()
+            .enumerate()
+            .filter(|(_, site)| feet.contains(&site.joint))
+            .map(|(k, _)| k)
+            .collect()
+    }
+
     /// Site names, in order.
     pub fn site_names(&self) -> Vec<String> {
         self.sites.iter().map(|s| s.name.clone()).collect()
@@ -561,6 +576,13 @@ mod tests {
             SensorLayout::feet().end_effectors(),
             vec![15, 20, 21, 10, 11]
         );
+        // A person's stance is tested on the feet; the knees layout has none, nor does a bare-site body
+        // whose joint indices happen to be the SMPL feet's.
+        assert_eq!(SensorLayout::feet().person_foot_sites(), vec![4, 5]);
+        assert!(SensorLayout::knees().person_foot_sites().is_empty());
+        let names: Vec<String> = (0..12).map(|k| format!("s{k}")).collect();
+        let bare = SensorLayout::sites_only("bare", &names).unwrap();
+        assert!(bare.person_foot_sites().is_empty());
     }
 
     #[test]

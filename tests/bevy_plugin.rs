@@ -157,8 +157,12 @@ fn a_simulated_subject_follows_the_truth_with_mds_the_site_tracker_and_the_wip_m
         let pose = app.world().get::<MocapPose>(subject).unwrap();
         assert!(pose.latency_s >= 0.0 && pose.latency_s < 1.0);
         match solver {
-            SubjectSolver::Mds | SubjectSolver::Track(_) => {
-                assert_eq!(pose.valid.iter().filter(|v| **v).count(), 6)
+            SubjectSolver::Mds => assert_eq!(pose.valid.iter().filter(|v| **v).count(), 6),
+            SubjectSolver::Track(_) => {
+                assert_eq!(pose.valid.iter().filter(|v| **v).count(), 6);
+                // Live, the tracker tests a person's feet (the `feet` layout's last two sites) for stance.
+                let tested: Vec<bool> = pose.stance.iter().map(Option::is_some).collect();
+                assert_eq!(tested, [false, false, false, false, true, true]);
             }
             _ => assert!(pose.valid.iter().all(|v| *v)),
         }

@@ -29,8 +29,9 @@ pub enum SubjectSolver {
     /// The site tracker ([`crate::solve::site_tracker`]) with these settings: every sensor site from the
     /// ranges alone, with its uncertainty, on any layout (sites only; no model; live or fixed-lag as the
     /// settings' `mode` says). On a `quadruped…` layout it tests the four paws for stance and holds a
-    /// planted paw still ([`crate::solve::SiteTracker::with_feet`], minimum times for a 0.9 m body),
-    /// and the pose's [`MocapPose::stance`] says which stand.
+    /// planted paw still ([`crate::solve::SiteTracker::with_feet`], minimum times for a 0.9 m body); on a
+    /// human layout, live, a person's feet ([`crate::solve::person_stance`]). The pose's
+    /// [`MocapPose::stance`] says which stand. WiP's site fusion tests the same feet.
     Track(crate::solve::TrackerSettings),
     /// Anything implementing [`Solver`]; `name` tells workers apart.
     Custom {
@@ -124,7 +125,8 @@ pub struct MocapPose {
     /// Poses applied so far.
     pub updates: u64,
     /// Per sensor site (layout order), whether it stands on the ground, for the sites the solver tests
-    /// (the site tracker's feet on a quadruped layout); empty when it tests none.
+    /// (the site tracker's paws on a quadruped layout, a person's feet on a human one while live); empty
+    /// when it tests none.
     #[reflect(ignore)]
     pub stance: Vec<Option<crate::solve::Stance>>,
 }
@@ -376,14 +378,21 @@ fn spawn_worker(
     models: &Assets<WipModelAsset>,
 ) -> Option<SolverWorker> {
     let (layout, anchors) = (layout.clone(), anchors.clone());
-    let paws = quadruped_stance(&layout);
+    // The feet the tracker tests for stance: a quadruped's paws, or a person's feet where the output is
+    // live (`person_stance`).
+    let feet_for = |fixed_lag: bool| {
+        quadruped_stance(&layout).or_else(|| crate::solve::person_stance(&layout, fixed_lag))
+    };
     let wip_opts = {
         let mut o = crate::solve::wip::WipOptions::new(anchors.clone());
         o.backend = settings.backend;
         o.smoothing = settings.smoothing;
         o.site_fusion = settings.site_fusion;
         o.site_tracker = settings.site_tracker;
-        o.tracker_feet = paws.clone();
+        o.tracker_feet = feet_for(matches!(
+            settings.smoothing,
+            Some(crate::solve::smoothing::Smoothing::FixedLag(_))
+        ));
         o
     };
     let wip = |model: Option<crate::solve::wip::WipModel>, name: &str| -> SolverWorker {
@@ -410,10 +419,11 @@ fn spawn_worker(
         SubjectSolver::Mds => SolverWorker::spawn(Box::new(MdsProcrustes::new(layout, anchors))),
         SubjectSolver::Track(tracker) => {
             let tracker = *tracker;
+            let feet = feet_for(tracker.mode != crate::solve::TrackerMode::Live);
             SolverWorker::spawn_with("track", Reconstructs::SitesOnly, move || {
                 let t = crate::solve::SiteTracker::new(layout, anchors, tracker)
                     .map_err(String::from)?;
-                let t = match paws {
+                let t = match feet {
                     Some((feet, stance)) => {
                         t.with_feet(&feet, stance).map_err(|e| e.to_string())?
                     }

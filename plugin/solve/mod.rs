@@ -17,7 +17,7 @@ pub mod worker;
 pub use mds::MdsProcrustes;
 pub use multilateration::MultilaterationSolver;
 pub use site_tracker::{SiteTracker, TrackerMode, TrackerSettings};
-pub use stance::{Stance, StanceSettings};
+pub use stance::{Stance, StanceSettings, person_stance};
 pub use worker::{SolverWorker, WorkerOutput, WorkerStats};
 
 use crate::pwd::PwdFrame;

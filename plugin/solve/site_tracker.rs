@@ -35,7 +35,8 @@
 //! [`StanceSettings::stance_accel_m_s2`] and its velocity is measured as zero, so its position averages
 //! every range since it landed and the sites ranged against it gain from that. An unconstrained twin of
 //! its filter takes the same ranges meanwhile: its speed is what tells when the foot lifts (the
-//! constrained one's is held at zero), and the lifting foot leaves with the twin's velocity.
+//! constrained one's is held at zero), and the lifting foot leaves with the twin's velocity — or, where
+//! the twin has slid away from it ([`StanceSettings::slide_m`]), with the twin's whole state.
 //!
 //! Two modes ([`TrackerMode`]): live (causal, the filter's own estimate at each frame) and fixed-lag (a
 //! Rauch–Tung–Striebel smoother over the last `delay_s` of filter steps, showing each frame `delay_s`
@@ -987,13 +988,22 @@ impl SiteTracker {
             };
             let unconstrained = foot.free.as_ref().unwrap_or(f);
             let (speed, speed_sigma) = unconstrained.horizontal_speed();
+            // Whether the unconstrained twin has slid away from where the planted foot is held.
+            let slid = stance.slide_m > 0.0 && {
+                let d = unconstrained.position() - f.position();
+                d.x.hypot(d.z) > stance.slide_m
+            };
             let was_planted = foot.detector.planted();
-            let st = foot.detector.update(t, speed, speed_sigma, &stance);
+            let st = foot.detector.update(t, speed, speed_sigma, slid, &stance);
             match (was_planted, st.planted) {
                 (false, true) => foot.free = Some(*f),
                 (true, false) => {
                     if let Some(free) = foot.free.take() {
-                        f.take_velocity_of(&free);
+                        if slid {
+                            *f = free;
+                        } else {
+                            f.take_velocity_of(&free);
+                        }
                     }
                 }
                 _ => {}
@@ -2045,6 +2055,48 @@ mod tests {
         assert!(
             on_step < -0.1,
             "a 30 cm step is pulled towards the floor: {on_step} m"
+        );
+    }
+
+    #[test]
+    fn a_persons_foot_that_slides_slower_than_a_step_is_followed_and_an_animals_is_held_back() {
+        // Exact ranges; the body stands 2 s, then its left foot slides along +X at 0.4 m/s (a pivot or a
+        // shuffle: below every lift speed) for 2 s.
+        let anchors = Anchors::square(3.0);
+        let frames: Vec<(PwdFrame, Vec<DVec3>)> = (0..120)
+            .map(|f| {
+                let t = f as f64 / 30.0;
+                let mut sites = body_sites();
+                sites[4].x += 0.4 * (t - 2.0).max(0.0);
+                (PwdFrame::from_positions(t, &sites, &anchors), sites)
+            })
+            .collect();
+        // The left foot's mean error over the slide's second half.
+        let run = |stance: StanceSettings| {
+            let mut t = tracker(TrackerMode::Live)
+                .with_feet(&[4, 5], stance)
+                .unwrap();
+            let (mut err, mut n) = (0.0, 0);
+            for (f, (frame, truth)) in frames.iter().enumerate() {
+                let Ok(pose) = t.step(0, frame) else { continue };
+                if f >= 90 {
+                    err += (pose.joints[SensorLayout::feet().sites[4].joint] - truth[4]).length();
+                    n += 1;
+                }
+            }
+            err / n as f64
+        };
+        let person = run(StanceSettings::for_person(0.9));
+        let held = run(StanceSettings {
+            slide_m: 0.0,
+            ..StanceSettings::for_person(0.9)
+        });
+        let animal = run(StanceSettings::for_height(0.9));
+        // Released each time it has slid 0.135 m, then planted again: it trails by about that much
+        // (measured 0.14 m, against 0.19 without the slide test and 0.36 with an animal's settings).
+        assert!(
+            person < 0.16 && person < 0.8 * held && person < 0.5 * animal,
+            "sliding foot off by {person} m with the slide test, {held} without, {animal} with an animal's settings"
         );
     }
 

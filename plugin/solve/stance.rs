@@ -9,6 +9,8 @@
 //! than of the last few, and the sites ranged against it gain from that. It also measures the planted
 //! foot's height as [`StanceSettings::planted_height_m`] (level ground at the anchors' floor): near the
 //! floor the anchors' ranges have no vertical gradient, and their noise only ever lifts a site there.
+//! A person's planted foot also lifts where its unconstrained estimate slides away from where it is held
+//! ([`StanceSettings::slide_m`], [`StanceSettings::for_person`]).
 //!
 //! Horizontal speed only: with the anchors on the floor a site's height is its least observed coordinate,
 //! and its vertical velocity the noisiest.
@@ -42,6 +44,10 @@ pub struct StanceSettings {
     /// height on a ledge) is left to its ranges, but one on a lower step or a slope is drawn towards the
     /// floor; turn it off there.
     pub planted_height_sigma_m: f64,
+    /// A planted foot also lifts once its unconstrained twin stands more than this far from it
+    /// horizontally, metres (a foot that pivots or shuffles slower than the lift speed); 0 turns it off.
+    /// It then takes the twin's position too, not only its velocity.
+    pub slide_m: f64,
 }
 
 impl StanceSettings {
@@ -63,12 +69,31 @@ impl StanceSettings {
             stance_accel_m_s2: 0.3,
             planted_height_m: 0.09 * height,
             planted_height_sigma_m: PLANTED_HEIGHT_SIGMA_SHARE * height,
+            slide_m: 0.0,
+        }
+    }
+
+    /// Settings for a person whose hips stand `hips_height` metres high ([`Self::for_height`] changed
+    /// where people differ from animals, measured with `wip-mocap eval` on Bandai Namco dataset 1, figures
+    /// in `docs/measurements.md`): a person's ankle tag rolls, pivots and shuffles on a planted foot (turns,
+    /// dances), so a plant may end as soon as it began (a minimum stance of 0.05 s at 0.9 m), the foot's
+    /// velocity is held near zero loosely (0.2 m/s), and a foot whose unconstrained estimate has moved 15 %
+    /// of the hips' height from where it stands lifts whatever its speed. On the quadrupeds' paws, whose
+    /// sites are noisier against their size, the slide test raised the site error.
+    pub fn for_person(hips_height: f64) -> Self {
+        let base = Self::for_height(hips_height);
+        let scale = (hips_height.max(0.1) / 0.9).sqrt();
+        Self {
+            min_stance_s: 0.05 * scale,
+            zero_velocity_sigma_m_s: 0.2,
+            slide_m: 0.15 * hips_height.max(0.1),
+            ..base
         }
     }
 
     /// These settings with `KEY=VALUE` overrides separated by commas (the CLI's `--stance`): `on`, `off`
     /// (m/s), `min_stance`, `min_swing` (s), `zero_sigma` (m/s), `accel` (m/s²), `floor`, `floor_sigma`
-    /// (m; `floor_sigma=0` turns the planted height off).
+    /// (m; `floor_sigma=0` turns the planted height off), `slide` (m; 0 turns the slide test off).
     pub fn with_overrides(self, text: &str) -> Result<Self, crate::SettingError> {
         let mut s = self;
         for (_, key, v) in crate::error::numeric_overrides(text, "stance")? {
@@ -81,9 +106,10 @@ impl StanceSettings {
                 "accel" => &mut s.stance_accel_m_s2,
                 "floor" => &mut s.planted_height_m,
                 "floor_sigma" => &mut s.planted_height_sigma_m,
+                "slide" => &mut s.slide_m,
                 other => {
                     return Err(format!(
-                        "unknown stance setting `{other}`: expected on, off, min_stance, min_swing, zero_sigma, accel, floor or floor_sigma"
+                        "unknown stance setting `{other}`: expected on, off, min_stance, min_swing, zero_sigma, accel, floor, floor_sigma or slide"
                     ).into());
                 }
             };
@@ -115,6 +141,7 @@ impl StanceSettings {
                 2.0,
                 "m",
             ),
+            ("slide_m", self.slide_m, 2.0, "m"),
         ] {
             if !(v.is_finite() && (0.0..=max).contains(&v)) {
                 return Err(format!(
@@ -132,6 +159,19 @@ impl StanceSettings {
         }
         Ok(())
     }
+}
+
+/// A person's stance test as the CLI and the Bevy plugin run it by default: the layout's sites on the feet
+/// or ankles ([`SensorLayout::person_foot_sites`]) with [`StanceSettings::for_person`] for hips 0.9 m
+/// high. None where the poses are smoothed fixed-lag (`fixed_lag`): a smoother that sees the frames after
+/// each one places a person's feet better without the test (measured with `wip-mocap eval`, figures in
+/// `docs/measurements.md`), nor where the layout has no feet.
+pub fn person_stance(
+    layout: &crate::skeleton::SensorLayout,
+    fixed_lag: bool,
+) -> Option<(Vec<usize>, StanceSettings)> {
+    let feet = layout.person_foot_sites();
+    (!fixed_lag && !feet.is_empty()).then(|| (feet, StanceSettings::for_person(0.9)))
 }
 
 /// A foot's stance at one frame.
@@ -166,12 +206,15 @@ impl StanceDetector {
         self.planted
     }
 
-    /// Feeds one frame: the foot's unconstrained horizontal speed and its σ (m/s). Returns the new stance.
+    /// Feeds one frame: the foot's unconstrained horizontal speed and its σ (m/s), and whether its
+    /// unconstrained estimate has slid farther than [`StanceSettings::slide_m`] from where a planted foot
+    /// is held. Returns the new stance.
     pub(crate) fn update(
         &mut self,
         t: f64,
         speed: f64,
         speed_sigma: f64,
+        slid: bool,
         s: &StanceSettings,
     ) -> Stance {
         let held = t - self.since;
@@ -181,7 +224,7 @@ impl StanceDetector {
             s.speed_on_m_s
         };
         let switch = if self.planted {
-            speed > threshold && held >= s.min_stance_s
+            (speed > threshold || slid) && held >= s.min_stance_s
         } else {
             speed < threshold && held >= s.min_swing_s
         };
@@ -212,25 +255,65 @@ mod tests {
         // Fast: swing. Slow: planted after the minimum swing time.
         for _ in 0..5 {
             t += dt;
-            assert!(!d.update(t, 2.0, 0.1, &s).planted);
+            assert!(!d.update(t, 2.0, 0.1, false, &s).planted);
         }
         t += dt;
-        let st = d.update(t, 0.05, 0.1, &s);
+        let st = d.update(t, 0.05, 0.1, false, &s);
         assert!(st.planted && st.probability > 0.9, "{st:?}");
         // A burst of speed right after landing does not lift it before the minimum stance time...
         t += dt;
-        assert!(d.update(t, 2.0, 0.1, &s).planted);
+        assert!(d.update(t, 2.0, 0.1, false, &s).planted);
         // ...and a speed between the thresholds keeps it planted (hysteresis).
         for _ in 0..10 {
             t += dt;
             assert!(
-                d.update(t, 0.5 * (s.speed_on_m_s + s.speed_off_m_s), 0.05, &s)
+                d.update(t, 0.5 * (s.speed_on_m_s + s.speed_off_m_s), 0.05, false, &s)
                     .planted
             );
         }
         t += dt;
-        let st = d.update(t, 2.0, 0.1, &s);
+        let st = d.update(t, 2.0, 0.1, false, &s);
         assert!(!st.planted && st.probability < 0.1, "{st:?}");
+    }
+
+    #[test]
+    fn a_planted_foot_that_slid_lifts_after_its_minimum_stance_whatever_its_speed() {
+        let s = StanceSettings::for_person(0.9);
+        let dt = 1.0 / 30.0;
+        let mut d = StanceDetector::new(0.0);
+        let mut t = 0.0;
+        for _ in 0..10 {
+            t += dt;
+            d.update(t, 0.05, 0.05, false, &s);
+        }
+        assert!(d.planted());
+        // Slower than either speed threshold: planted until the twin is said to have slid.
+        for _ in 0..10 {
+            t += dt;
+            assert!(d.update(t, 0.3, 0.05, false, &s).planted);
+        }
+        t += dt;
+        assert!(!d.update(t, 0.3, 0.05, true, &s).planted);
+        // It plants again after its minimum swing, and a slide right away waits out the minimum stance.
+        t += s.min_swing_s + dt;
+        assert!(d.update(t, 0.3, 0.05, false, &s).planted);
+        if s.min_stance_s > 0.0 {
+            assert!(
+                d.update(t + 0.5 * s.min_stance_s, 0.3, 0.05, true, &s)
+                    .planted
+            );
+        }
+    }
+
+    #[test]
+    fn a_persons_feet_are_tested_live_only_and_only_where_the_layout_has_feet() {
+        use crate::skeleton::SensorLayout;
+        let (feet, stance) = person_stance(&SensorLayout::feet(), false).expect("live");
+        assert_eq!(feet, vec![4, 5]);
+        assert_eq!(stance, StanceSettings::for_person(0.9));
+        assert!(person_stance(&SensorLayout::feet(), true).is_none());
+        assert!(person_stance(&SensorLayout::knees(), false).is_none());
+        assert!(person_stance(&SensorLayout::quadruped_sites(), false).is_none());
     }
 
     #[test]

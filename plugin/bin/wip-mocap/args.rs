@@ -182,10 +182,11 @@ pub(crate) struct RuntimeArgs {
     #[arg(long, default_value = "")]
     pub(crate) tracker: String,
     /// The site tracker's stance test on the feet (`--solver track`, and WiP's site fusion): a planted foot
-    /// is held still and on the floor. `auto` (on for quadrupeds, off for humans, whose EEE it raises),
-    /// `on`, `off`, or `KEY=VALUE,...` over the settings scaled to the body: on, off (m/s), min_stance,
-    /// min_swing (s), zero_sigma (m/s), accel (m/s²), floor, floor_sigma (m: a planted foot's height and
-    /// its σ; `floor_sigma=0` where the ground is not level).
+    /// is held still and on the floor. `auto` (a quadruped's paws always; a person's feet live, not under
+    /// `--smoothing fixed-lag`, where they are placed better without it), `on`, `off`, or `KEY=VALUE,...`
+    /// over the settings for the body: on, off (m/s), min_stance, min_swing (s), zero_sigma (m/s), accel
+    /// (m/s²), floor, floor_sigma (m: a planted foot's height and its σ; `floor_sigma=0` where the ground
+    /// is not level), slide (m; 0 turns the slide test off).
     #[arg(long, default_value = "auto")]
     pub(crate) stance: String,
 }
@@ -209,32 +210,26 @@ pub(crate) enum NetworkRanges {
     Measured,
 }
 
-/// The feet the site tracker tests for stance (site indices in layout order), and the height of the body
-/// its thresholds scale with (hips or withers, metres).
+/// The feet the site tracker tests for stance (site indices in layout order), and the stance settings for
+/// the body they carry.
 pub(crate) struct Feet {
     pub(crate) sites: Vec<usize>,
-    pub(crate) height_m: f64,
-    /// Whether `--stance auto` tests them.
-    pub(crate) by_default: bool,
+    pub(crate) stance: StanceSettings,
+    /// Whether `--stance auto` tests them under fixed-lag smoothing too (a quadruped's; a person's are
+    /// tested live only, [`wip_mocap::solve::person_stance`]).
+    pub(crate) fixed_lag_too: bool,
 }
 
 impl Feet {
-    /// A human layout's sites on the ankles or feet; hips 0.9 m high.
+    /// A human layout's sites on the ankles or feet, with a person's settings
+    /// ([`wip_mocap::solve::person_stance`]).
     pub(crate) fn human(layout: &SensorLayout) -> Self {
-        use wip_mocap::skeleton::smpl;
-        let sites = layout
-            .sites
-            .iter()
-            .enumerate()
-            .filter(|(_, site)| {
-                [smpl::L_FOOT, smpl::R_FOOT, smpl::L_ANKLE, smpl::R_ANKLE].contains(&site.joint)
-            })
-            .map(|(k, _)| k)
-            .collect();
+        let (sites, stance) = wip_mocap::solve::person_stance(layout, false)
+            .unwrap_or_else(|| (Vec::new(), StanceSettings::for_person(0.9)));
         Self {
             sites,
-            height_m: 0.9,
-            by_default: false,
+            stance,
+            fixed_lag_too: false,
         }
     }
 
@@ -260,8 +255,8 @@ impl Feet {
     pub(crate) fn quadruped_measured(sites: &[Vec<glam::DVec3>]) -> Self {
         Self {
             sites: wip_mocap::animal::FOOT_SITES.to_vec(),
-            height_m: wip_mocap::animal::withers_height(sites).max(0.1),
-            by_default: true,
+            stance: StanceSettings::for_height(wip_mocap::animal::withers_height(sites).max(0.1)),
+            fixed_lag_too: true,
         }
     }
 
@@ -269,8 +264,8 @@ impl Feet {
     pub(crate) fn none() -> Self {
         Self {
             sites: Vec::new(),
-            height_m: 1.0,
-            by_default: false,
+            stance: StanceSettings::for_height(1.0),
+            fixed_lag_too: false,
         }
     }
 }
@@ -412,15 +407,18 @@ pub(crate) fn runs_the_tracker(solver: &str) -> bool {
     solver == "track" || solver.starts_with("wip") || solver.ends_with(".onnx")
 }
 
-/// The stance test `--stance` asks for on `feet`, if any: `auto` where the feet test by default
-/// (quadrupeds), `on`, `off`, or overrides of the settings scaled to the body.
+/// The stance test `--stance` asks for on `feet`, if any: `auto` (a quadruped's always, a person's where
+/// the output is live), `on`, `off`, or overrides of the settings for the body.
 fn stance_test(rt: &RuntimeArgs, feet: &Feet) -> Result<Option<StanceSettings>, String> {
-    let stance = StanceSettings::for_height(feet.height_m);
+    if feet.sites.is_empty() {
+        return Ok(None);
+    }
+    let fixed_lag = tracker_mode(&rt.smoothing)? != TrackerMode::Live;
     Ok(match rt.stance.trim() {
-        "auto" if feet.by_default => Some(stance),
-        "off" | "auto" => None,
-        "on" => Some(stance),
-        overrides => Some(stance.with_overrides(overrides)?),
+        "auto" if fixed_lag && !feet.fixed_lag_too => None,
+        "auto" | "on" => Some(feet.stance),
+        "off" => None,
+        overrides => Some(feet.stance.with_overrides(overrides)?),
     })
 }
 
