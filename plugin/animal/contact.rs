@@ -165,20 +165,32 @@ impl ContactDetector {
     }
 }
 
+/// How far before and after a frame the metrics' rule looks for the floor under a foot, seconds: several
+/// strides, so the lowest heights are a stance's, and short enough that a body that climbs onto a
+/// platform stands on the platform within the second.
+pub const TRUE_FLOOR_WINDOW_S: f64 = 1.0;
+
 /// Contacts by the metrics' rule (`docs/metrics.md`, scaled to the body): a foot is in contact when it moves
 /// slower than 0.2 m/s and lies within `0.1 · height` of its floor level (10 cm for a 1 m body). The floor
-/// level is the foot's own 5th-percentile height over the clip, because a marker or tag sits above the sole
-/// by a different amount on each foot. Non-causal (central differences); used on ground truth only.
+/// level is the foot's own 5th-percentile height within [`TRUE_FLOOR_WINDOW_S`] of the frame, because a
+/// marker or tag sits above the sole by a different amount on each foot, and the ground under a foot is
+/// not one level through a take (a dog that jumps onto a table stands on the table). `height` is the
+/// standing body's ([`super::withers_height`]). Non-causal (central differences); used on ground truth
+/// only.
 pub fn true_contacts(positions: &[DVec3], fps: f64, height: f64) -> Vec<bool> {
     let n = positions.len();
-    if n == 0 {
-        return Vec::new();
-    }
-    let mut ys: Vec<f64> = positions.iter().map(|p| p.y).collect();
-    ys.sort_by(f64::total_cmp);
-    let floor = ys[(n - 1) / 20];
+    let w = (TRUE_FLOOR_WINDOW_S * fps).round().max(1.0) as usize;
+    let mut window: Vec<f64> = Vec::with_capacity(2 * w + 1);
     (0..n)
         .map(|f| {
+            window.clear();
+            window.extend(
+                positions[f.saturating_sub(w)..(f + w + 1).min(n)]
+                    .iter()
+                    .map(|p| p.y),
+            );
+            window.sort_by(f64::total_cmp);
+            let floor = window[(window.len() - 1) / 20];
             let (a, b) = (f.saturating_sub(1), (f + 1).min(n - 1));
             let speed = if b > a {
                 (positions[b] - positions[a]).length() * fps / (b - a) as f64
@@ -461,6 +473,25 @@ mod tests {
         assert!((out[16].x - 0.16).abs() < 1e-12);
         let planted = [true; 20];
         assert!(foot_skate(&out[3..12], &planted[3..12], 30.0).unwrap() < 1e-9);
+    }
+
+    #[test]
+    fn the_metrics_rule_stands_a_foot_on_a_raised_floor() {
+        // Four strides on the ground, four on a 0.75 m platform (a dog on a table), four on the ground:
+        // a foot planted on the platform touches its floor, although it is far above the take's lowest.
+        let (mut p, c) = stepping(12.0, 30.0);
+        for (f, q) in p.iter_mut().enumerate() {
+            if (120..240).contains(&f) {
+                q.y += 0.75;
+            }
+        }
+        let t = true_contacts(&p, 30.0, 0.45);
+        let on_platform: Vec<usize> = (150..210).filter(|&f| c[f]).collect();
+        let agree = on_platform.iter().filter(|&&f| t[f]).count() as f64 / on_platform.len() as f64;
+        assert!(
+            agree > 0.8,
+            "{agree} of the planted platform frames in contact"
+        );
     }
 
     #[test]

@@ -387,14 +387,37 @@ impl BodyFrame {
 }
 
 /// Withers height above the feet (sites in the `quadruped` layout's order: withers, head, four feet),
-/// median over frames.
+/// median over frames: the scale the pipeline's thresholds (stance, contacts) were chosen with. A body
+/// that rests for much of a take gets a smaller one than it stands at, which holds its resting paws to
+/// the floor more firmly; scaling them by [`standing_withers_height`] instead was measured and not kept
+/// (`docs/measurements.md`).
 pub fn withers_height(frames: &[Vec<DVec3>]) -> f64 {
-    let mut v: Vec<f64> = frames
-        .iter()
-        .map(|s| s[0].y - (s[2].y + s[3].y + s[4].y + s[5].y) / 4.0)
-        .collect();
+    let mut v = heights_over_feet(frames);
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied().unwrap_or(0.0)
+}
+
+/// The height the withers stand above the feet (layout order as [`withers_height`]): the median over the
+/// frames where the body stands, those at least half as high as its 95th-percentile height. An animal
+/// that lies down for much of a take (a resting dog's withers sit a fifth as high as they stand) keeps
+/// its standing body's height. The metrics' contact rule is scaled by it (`docs/metrics.md`).
+pub fn standing_withers_height(frames: &[Vec<DVec3>]) -> f64 {
+    let mut v = heights_over_feet(frames);
+    v.sort_by(f64::total_cmp);
+    let Some(&high) = v.get(v.len() * 19 / 20) else {
+        return 0.0;
+    };
+    let standing: Vec<f64> = v.into_iter().filter(|&h| h >= 0.5 * high).collect();
+    standing.get(standing.len() / 2).copied().unwrap_or(high)
+}
+
+/// The withers' height over the mean of the four feet, frame by frame (finite ones only).
+fn heights_over_feet(frames: &[Vec<DVec3>]) -> Vec<f64> {
+    frames
+        .iter()
+        .map(|s| s[0].y - (s[2].y + s[3].y + s[4].y + s[5].y) / 4.0)
+        .filter(|h| h.is_finite())
+        .collect()
 }
 
 #[cfg(test)]
@@ -476,6 +499,28 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.to_string().contains("head"), "{e}");
+    }
+
+    #[test]
+    fn the_withers_height_is_the_standing_bodys_though_it_lies_down_for_most_of_the_take() {
+        // Withers 0.45 m above the paws for 30 frames, then lying (0.08 m) for 70.
+        let frame = |h: f64| {
+            let mut s = vec![
+                DVec3::new(0.0, h + 0.03, 0.0),
+                DVec3::new(0.0, h + 0.1, 0.3),
+            ];
+            s.extend([DVec3::new(0.0, 0.03, 0.0); 4]);
+            s
+        };
+        let frames: Vec<Vec<DVec3>> = (0..100)
+            .map(|f| frame(if f < 30 { 0.45 } else { 0.08 }))
+            .collect();
+        assert!((standing_withers_height(&frames) - 0.45).abs() < 1e-12);
+        assert!((standing_withers_height(&frames[30..]) - 0.08).abs() < 1e-12);
+        assert!((standing_withers_height(&frames[..1]) - 0.45).abs() < 1e-12);
+        assert_eq!(standing_withers_height(&[]), 0.0);
+        // The pipeline's scale is the plain median.
+        assert!((withers_height(&frames) - 0.08).abs() < 1e-12);
     }
 
     #[test]

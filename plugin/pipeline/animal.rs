@@ -10,7 +10,9 @@ use crate::animal::contact::{
     true_contacts,
 };
 use crate::animal::gait::{GaitAnalysis, GaitParams, GaitTemplate, noise_variance};
-use crate::animal::{BodyFrame, QuadrupedExtras, QuadrupedSetup, withers_height};
+use crate::animal::{
+    BodyFrame, QuadrupedExtras, QuadrupedSetup, standing_withers_height, withers_height,
+};
 use crate::motion::Clip;
 use crate::solve::Solver;
 use glam::DVec3;
@@ -367,7 +369,7 @@ impl AnimalReport {
     /// Measures a track against its truth.
     pub fn measure(name: &str, t: &AnimalTrack) -> Self {
         let n = t.truth.len();
-        let h_truth = withers_height(&t.truth).max(0.05);
+        let h_truth = standing_withers_height(&t.truth).max(0.05);
         let truth_feet: Vec<Vec<bool>> = (0..4)
             .map(|k| {
                 let p: Vec<DVec3> = t.truth.iter().map(|s| s[2 + k]).collect();
@@ -495,7 +497,7 @@ mod tests {
         let sites: Vec<Vec<DVec3>> = (0..clip.frame_count())
             .map(|f| joints.iter().map(|&j| clip.frame(f)[j]).collect())
             .collect();
-        let h = withers_height(&sites);
+        let h = standing_withers_height(&sites);
         let per_foot: Vec<Vec<bool>> = (0..4)
             .map(|k| {
                 let p: Vec<DVec3> = sites.iter().map(|s| s[2 + k]).collect();
