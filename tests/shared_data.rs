@@ -323,6 +323,37 @@ fn real_files_round_trip_through_the_bvh_writer() {
     }
 }
 
+#[test]
+fn a_resting_dogs_paws_and_a_dogs_on_a_table_touch_the_floor() {
+    // MANN D1_045_KAN01_001: the dog lies for most of the clip (its withers' median height a seventh of
+    // its standing one); D1_ex03_KAN02_006: it stands for minutes on a 0.76 m table. The metrics' rule
+    // takes the standing body's height and each foot's floor near the frame, so the pipeline's contacts
+    // on the true sites agree with it (by a clip-wide floor and the median height: 0.53 and 0.59).
+    use wip_mocap::animal::{QuadrupedSetup, standing_withers_height, withers_height};
+    use wip_mocap::pipeline::animal::{AnimalOptions, AnimalReport, track};
+    let members = [
+        "dog-mann/MotionCapture/D1_045_KAN01_001.bvh",
+        "dog-mann/MotionCapture/D1_ex03_KAN02_006.bvh",
+    ];
+    let (_dir, paths) = or_skip!(extract("dog-mann-train.tar.xz", &members));
+    for path in &paths {
+        let clip = wip_mocap::motion::load_skeleton_clip(
+            path,
+            wip_mocap::motion::Units::Auto,
+            wip_mocap::motion::UpAxis::Auto,
+            Some(30.0),
+        )
+        .unwrap_or_else(|e| panic!("{} does not load: {e}", path.display()));
+        let setup = QuadrupedSetup::for_clip(&clip, "quadruped").unwrap();
+        let t = track(&clip, &setup, None, &AnimalOptions::default()).unwrap();
+        let standing = standing_withers_height(&t.truth);
+        assert!((0.35..0.5).contains(&standing), "{standing}");
+        assert!(withers_height(&t.truth) <= standing);
+        let r = AnimalReport::measure(&clip.name, &t);
+        assert!(r.contact_accuracy > 0.75, "{}: {r:?}", clip.name);
+    }
+}
+
 /// A walking dog clip (MANN D1_047z_KAN01_004: walk and pace) from the dog archive.
 fn dog_clip() -> Result<(tempfile::TempDir, Clip), String> {
     let member = "dog-mann/MotionCapture/D1_047z_KAN01_004.bvh";
