@@ -175,8 +175,8 @@ pub const TRUE_FLOOR_WINDOW_S: f64 = 1.0;
 /// level is the foot's own 5th-percentile height within [`TRUE_FLOOR_WINDOW_S`] of the frame, because a
 /// marker or tag sits above the sole by a different amount on each foot, and the ground under a foot is
 /// not one level through a take (a dog that jumps onto a table stands on the table). `height` is the
-/// standing body's ([`super::withers_height`]). Non-causal (central differences); used on ground truth
-/// only.
+/// standing body's ([`super::standing_withers_height`]). Non-causal (central differences); used on
+/// ground truth only.
 pub fn true_contacts(positions: &[DVec3], fps: f64, height: f64) -> Vec<bool> {
     let n = positions.len();
     let w = (TRUE_FLOOR_WINDOW_S * fps).round().max(1.0) as usize;

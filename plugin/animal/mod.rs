@@ -399,8 +399,9 @@ pub fn withers_height(frames: &[Vec<DVec3>]) -> f64 {
 
 /// The height the withers stand above the feet (layout order as [`withers_height`]): the median over the
 /// frames where the body stands, those at least half as high as its 95th-percentile height. An animal
-/// that lies down for much of a take (a resting dog's withers sit a fifth as high as they stand) keeps
-/// its standing body's height. The metrics' contact rule is scaled by it (`docs/metrics.md`).
+/// that lies down for much of a take (a resting dog's withers sit a tenth to a fifth as high as they
+/// stand) keeps its standing body's height. The metrics' contact rule is scaled by it
+/// (`docs/metrics.md`).
 pub fn standing_withers_height(frames: &[Vec<DVec3>]) -> f64 {
     let mut v = heights_over_feet(frames);
     v.sort_by(f64::total_cmp);
