@@ -354,6 +354,69 @@ fn a_resting_dogs_paws_and_a_dogs_on_a_table_touch_the_floor() {
     }
 }
 
+#[test]
+fn a_dog_that_walks_past_the_anchors_keeps_its_paws_on_the_floor() {
+    // MANN D1_031_KAN01_001: the dog travels 8 m, 2.5 m past each side of the 3 m anchor square. There
+    // the frame's own multilateration puts a paw on the floor tens of centimetres up; the site tracker
+    // checks a quadruped's paws against it across the floor only (`StanceSettings::check_height`).
+    use wip_mocap::animal::{FOOT_SITES, QuadrupedSetup};
+    use wip_mocap::pipeline::animal::{AnimalOptions, AnimalReport, track};
+    use wip_mocap::solve::{SiteTracker, StanceSettings, TrackerSettings};
+    let member = "dog-mann/MotionCapture/D1_031_KAN01_001.bvh";
+    let (_dir, paths) = or_skip!(extract("dog-mann-train.tar.xz", &[member]));
+    let clip = wip_mocap::motion::load_skeleton_clip(
+        &paths[0],
+        wip_mocap::motion::Units::Auto,
+        wip_mocap::motion::UpAxis::Auto,
+        Some(30.0),
+    )
+    .unwrap_or_else(|e| panic!("the dog clip is present but does not load: {e}"));
+    let setup = QuadrupedSetup::for_clip(&clip, "quadruped").unwrap();
+    // Site error, cm, over three seeds, with the paws' stance settings `stance`.
+    let run = |stance: StanceSettings| {
+        (0..3)
+            .map(|seed| {
+                let cfg = EvalConfig {
+                    layout: setup.layout.clone(),
+                    anchors: Anchors::square(3.0),
+                    placement: wip_mocap::pipeline::eval::Placement::Centred,
+                    noise: NoiseModel::paper(),
+                    seed,
+                    pair_timeout_s: 0.2,
+                };
+                let mut tracker = SiteTracker::new(
+                    cfg.layout.clone(),
+                    cfg.anchors.clone(),
+                    TrackerSettings::default(),
+                )
+                .unwrap()
+                .with_feet(&FOOT_SITES, stance)
+                .unwrap();
+                let t = track(
+                    &clip,
+                    &setup,
+                    Some((&mut tracker, &cfg)),
+                    &AnimalOptions::default(),
+                )
+                .unwrap();
+                AnimalReport::measure(&clip.name, &t).sensor_error_cm / 3.0
+            })
+            .sum::<f64>()
+    };
+    // The dog sits through much of the clip: its median height, as a field take would measure it.
+    let stance = StanceSettings::for_height(0.25);
+    assert!(!stance.check_height);
+    let across = run(stance);
+    let full = run(StanceSettings {
+        check_height: true,
+        ..stance
+    });
+    assert!(
+        across < 12.0 && across < 0.7 * full,
+        "site error {across} cm checked across the floor, {full} cm checked in height too"
+    );
+}
+
 /// A walking dog clip (MANN D1_047z_KAN01_004: walk and pace) from the dog archive.
 fn dog_clip() -> Result<(tempfile::TempDir, Clip), String> {
     let member = "dog-mann/MotionCapture/D1_047z_KAN01_004.bvh";

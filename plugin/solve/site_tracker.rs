@@ -1045,10 +1045,16 @@ impl SiteTracker {
                 let Some(f) = &track.sites[i] else {
                     return false;
                 };
+                // A foot near the anchors' plane is checked across the floor only where the stance
+                // settings say so (see `StanceSettings::check_height`).
+                let across_only = !stance.check_height && feet.contains(&i);
                 let diverged = placement.as_ref().is_some_and(|pl| {
                     let sigma = (f.p[0][0] + f.p[1][1] + f.p[2][2]).max(0.0).sqrt();
-                    fully_ranged[i]
-                        && (pl.sites[i] - f.position()).length() > DIVERGED_M + 3.0 * sigma
+                    let mut apart = pl.sites[i] - f.position();
+                    if across_only {
+                        apart.y = 0.0;
+                    }
+                    fully_ranged[i] && apart.length() > DIVERGED_M + 3.0 * sigma
                 });
                 rejected[i] > used[i] || diverged
             })

@@ -48,6 +48,14 @@ pub struct StanceSettings {
     /// horizontally, metres (a foot that pivots or shuffles slower than the lift speed); 0 turns it off.
     /// It then takes the twin's position too, not only its velocity.
     pub slide_m: f64,
+    /// Whether the tracker's check that a site has not settled into a wrong solution (a site far from the
+    /// frame's own multilateration is placed afresh from it) counts this foot's height, or only its place
+    /// across the floor. Near the anchors' plane that multilateration's height is nearly singular: it
+    /// grows as the square root of the range error (a paw on the floor 2 m beyond floor anchors 3 m apart
+    /// is put 0.45 m up by a 2 cm error), so a paw checked on its height is re-placed in the air, where
+    /// the floor's gate then takes it for a paw on a ledge. A person's feet, ranged from the pelvis and
+    /// head above them, keep the full check.
+    pub check_height: bool,
 }
 
 impl StanceSettings {
@@ -70,6 +78,7 @@ impl StanceSettings {
             planted_height_m: 0.09 * height,
             planted_height_sigma_m: PLANTED_HEIGHT_SIGMA_SHARE * height,
             slide_m: 0.0,
+            check_height: false,
         }
     }
 
@@ -87,13 +96,15 @@ impl StanceSettings {
             min_stance_s: 0.05 * scale,
             zero_velocity_sigma_m_s: 0.2,
             slide_m: 0.15 * hips_height.max(0.1),
+            check_height: true,
             ..base
         }
     }
 
     /// These settings with `KEY=VALUE` overrides separated by commas (the CLI's `--stance`): `on`, `off`
     /// (m/s), `min_stance`, `min_swing` (s), `zero_sigma` (m/s), `accel` (m/s²), `floor`, `floor_sigma`
-    /// (m; `floor_sigma=0` turns the planted height off), `slide` (m; 0 turns the slide test off).
+    /// (m; `floor_sigma=0` turns the planted height off), `slide` (m; 0 turns the slide test off),
+    /// `check_height` (1 or 0: [`Self::check_height`]).
     pub fn with_overrides(self, text: &str) -> Result<Self, crate::SettingError> {
         let mut s = self;
         for (_, key, v) in crate::error::numeric_overrides(text, "stance")? {
@@ -107,9 +118,13 @@ impl StanceSettings {
                 "floor" => &mut s.planted_height_m,
                 "floor_sigma" => &mut s.planted_height_sigma_m,
                 "slide" => &mut s.slide_m,
+                "check_height" => {
+                    s.check_height = v != 0.0;
+                    continue;
+                }
                 other => {
                     return Err(format!(
-                        "unknown stance setting `{other}`: expected on, off, min_stance, min_swing, zero_sigma, accel, floor, floor_sigma or slide"
+                        "unknown stance setting `{other}`: expected on, off, min_stance, min_swing, zero_sigma, accel, floor, floor_sigma, slide or check_height"
                     ).into());
                 }
             };
@@ -330,6 +345,10 @@ mod tests {
             (floor.planted_height_m, floor.planted_height_sigma_m),
             (0.05, 0.0)
         );
+        // A person's feet are checked in height against the frame's multilateration, an animal's paws
+        // across the floor only, unless told otherwise.
+        assert!(StanceSettings::for_person(0.9).check_height && !human.check_height);
+        assert!(human.with_overrides("check_height=1").unwrap().check_height);
         assert!(
             human
                 .with_overrides("floor=-0.1")
