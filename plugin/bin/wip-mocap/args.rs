@@ -186,7 +186,8 @@ pub(crate) struct RuntimeArgs {
     /// `--smoothing fixed-lag`, where they are placed better without it), `on`, `off`, or `KEY=VALUE,...`
     /// over the settings for the body: on, off (m/s), min_stance, min_swing (s), zero_sigma (m/s), accel
     /// (m/s²), floor, floor_sigma (m: a planted foot's height and its σ; `floor_sigma=0` where the ground
-    /// is not level), slide (m; 0 turns the slide test off).
+    /// is not level), slide (m; 0 turns the slide test off), check_height (1 or 0: whether a foot's height
+    /// counts when it is checked against the frame's own multilateration; 0 for a quadruped's paws).
     #[arg(long, default_value = "auto")]
     pub(crate) stance: String,
 }
