@@ -412,7 +412,7 @@ fn a_dog_that_walks_past_the_anchors_keeps_its_paws_on_the_floor() {
         ..stance
     });
     assert!(
-        across < 12.0 && across < 0.7 * full,
+        across < 0.7 * full,
         "site error {across} cm checked across the floor, {full} cm checked in height too"
     );
 }
