@@ -331,21 +331,10 @@ fn a_resting_dogs_paws_and_a_dogs_on_a_table_touch_the_floor() {
     // on the true sites agree with it (by a clip-wide floor and the median height: 0.53 and 0.59).
     use wip_mocap::animal::{QuadrupedSetup, standing_withers_height, withers_height};
     use wip_mocap::pipeline::animal::{AnimalOptions, AnimalReport, track};
-    let members = [
-        "dog-mann/MotionCapture/D1_045_KAN01_001.bvh",
-        "dog-mann/MotionCapture/D1_ex03_KAN02_006.bvh",
-    ];
-    let (_dir, paths) = or_skip!(extract("dog-mann-train.tar.xz", &members));
-    for path in &paths {
-        let clip = wip_mocap::motion::load_skeleton_clip(
-            path,
-            wip_mocap::motion::Units::Auto,
-            wip_mocap::motion::UpAxis::Auto,
-            Some(30.0),
-        )
-        .unwrap_or_else(|e| panic!("{} does not load: {e}", path.display()));
-        let setup = QuadrupedSetup::for_clip(&clip, "quadruped").unwrap();
-        let t = track(&clip, &setup, None, &AnimalOptions::default()).unwrap();
+    let (_dir, clips) = or_skip!(dog_clips(&["D1_045_KAN01_001", "D1_ex03_KAN02_006"]));
+    for clip in &clips {
+        let setup = QuadrupedSetup::for_clip(clip, "quadruped").unwrap();
+        let t = track(clip, &setup, None, &AnimalOptions::default()).unwrap();
         let standing = standing_withers_height(&t.truth);
         assert!((0.35..0.5).contains(&standing), "{standing}");
         assert!(withers_height(&t.truth) <= standing);
@@ -362,16 +351,9 @@ fn a_dog_that_walks_past_the_anchors_keeps_its_paws_on_the_floor() {
     use wip_mocap::animal::{FOOT_SITES, QuadrupedSetup};
     use wip_mocap::pipeline::animal::{AnimalOptions, AnimalReport, track};
     use wip_mocap::solve::{SiteTracker, StanceSettings, TrackerSettings};
-    let member = "dog-mann/MotionCapture/D1_031_KAN01_001.bvh";
-    let (_dir, paths) = or_skip!(extract("dog-mann-train.tar.xz", &[member]));
-    let clip = wip_mocap::motion::load_skeleton_clip(
-        &paths[0],
-        wip_mocap::motion::Units::Auto,
-        wip_mocap::motion::UpAxis::Auto,
-        Some(30.0),
-    )
-    .unwrap_or_else(|e| panic!("the dog clip is present but does not load: {e}"));
-    let setup = QuadrupedSetup::for_clip(&clip, "quadruped").unwrap();
+    let (_dir, clips) = or_skip!(dog_clips(&["D1_031_KAN01_001"]));
+    let clip = &clips[0];
+    let setup = QuadrupedSetup::for_clip(clip, "quadruped").unwrap();
     // Site error, cm, over three seeds, with the paws' stance settings `stance`.
     let run = |stance: StanceSettings| {
         (0..3)
@@ -393,7 +375,7 @@ fn a_dog_that_walks_past_the_anchors_keeps_its_paws_on_the_floor() {
                 .with_feet(&FOOT_SITES, stance)
                 .unwrap();
                 let t = track(
-                    &clip,
+                    clip,
                     &setup,
                     Some((&mut tracker, &cfg)),
                     &AnimalOptions::default(),
@@ -419,16 +401,31 @@ fn a_dog_that_walks_past_the_anchors_keeps_its_paws_on_the_floor() {
 
 /// A walking dog clip (MANN D1_047z_KAN01_004: walk and pace) from the dog archive.
 fn dog_clip() -> Result<(tempfile::TempDir, Clip), String> {
-    let member = "dog-mann/MotionCapture/D1_047z_KAN01_004.bvh";
-    let (dir, paths) = extract("dog-mann-train.tar.xz", &[member])?;
-    let clip = wip_mocap::motion::load_skeleton_clip(
-        &paths[0],
-        wip_mocap::motion::Units::Auto,
-        wip_mocap::motion::UpAxis::Auto,
-        Some(30.0),
-    )
-    .unwrap_or_else(|e| panic!("the dog clip is present but does not load: {e}"));
-    Ok((dir, clip))
+    let (dir, mut clips) = dog_clips(&["D1_047z_KAN01_004"])?;
+    Ok((dir, clips.remove(0)))
+}
+
+/// The MANN dog's clips of these names (without `.bvh`) from the dog archive, at 30 fps.
+fn dog_clips(names: &[&str]) -> Result<(tempfile::TempDir, Vec<Clip>), String> {
+    let members: Vec<String> = names
+        .iter()
+        .map(|n| format!("dog-mann/MotionCapture/{n}.bvh"))
+        .collect();
+    let members: Vec<&str> = members.iter().map(String::as_str).collect();
+    let (dir, paths) = extract("dog-mann-train.tar.xz", &members)?;
+    let clips = paths
+        .iter()
+        .map(|path| {
+            wip_mocap::motion::load_skeleton_clip(
+                path,
+                wip_mocap::motion::Units::Auto,
+                wip_mocap::motion::UpAxis::Auto,
+                Some(30.0),
+            )
+            .unwrap_or_else(|e| panic!("{} is present but does not load: {e}", path.display()))
+        })
+        .collect();
+    Ok((dir, clips))
 }
 
 #[test]
