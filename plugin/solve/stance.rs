@@ -119,7 +119,15 @@ impl StanceSettings {
                 "floor_sigma" => &mut s.planted_height_sigma_m,
                 "slide" => &mut s.slide_m,
                 "check_height" => {
-                    s.check_height = v != 0.0;
+                    s.check_height = if v == 0.0 {
+                        false
+                    } else if v == 1.0 {
+                        true
+                    } else {
+                        return Err(
+                            format!("stance setting `check_height` is 1 or 0, got {v}").into()
+                        );
+                    };
                     continue;
                 }
                 other => {
@@ -349,6 +357,13 @@ mod tests {
         // across the floor only, unless told otherwise.
         assert!(StanceSettings::for_person(0.9).check_height && !human.check_height);
         assert!(human.with_overrides("check_height=1").unwrap().check_height);
+        assert!(
+            human
+                .with_overrides("check_height=2")
+                .unwrap_err()
+                .to_string()
+                .contains("1 or 0")
+        );
         assert!(
             human
                 .with_overrides("floor=-0.1")
