@@ -189,8 +189,8 @@ pub fn true_contacts(positions: &[DVec3], fps: f64, height: f64) -> Vec<bool> {
                     .iter()
                     .map(|p| p.y),
             );
-            window.sort_by(f64::total_cmp);
-            let floor = window[(window.len() - 1) / 20];
+            let k = (window.len() - 1) / 20;
+            let floor = *window.select_nth_unstable_by(k, f64::total_cmp).1;
             let (a, b) = (f.saturating_sub(1), (f + 1).min(n - 1));
             let speed = if b > a {
                 (positions[b] - positions[a]).length() * fps / (b - a) as f64

@@ -1465,19 +1465,29 @@ mod tests {
         SiteTracker::new(SensorLayout::feet(), Anchors::square(3.0), settings).unwrap()
     }
 
-    /// Frames of a body walking at 1 m/s along +X with every range exact.
-    fn walking_frames(count: usize) -> Vec<(PwdFrame, Vec<DVec3>)> {
+    /// `count` frames at 30 fps of the sites `sites_at(t)`, every range exact, 3 m anchors.
+    fn exact_frames(
+        count: usize,
+        sites_at: impl Fn(f64) -> Vec<DVec3>,
+    ) -> Vec<(PwdFrame, Vec<DVec3>)> {
         let anchors = Anchors::square(3.0);
         (0..count)
             .map(|f| {
                 let t = f as f64 / 30.0;
-                let sites: Vec<DVec3> = body_sites()
-                    .into_iter()
-                    .map(|p| p + DVec3::new(t - 1.0, 0.0, 0.0))
-                    .collect();
+                let sites = sites_at(t);
                 (PwdFrame::from_positions(t, &sites, &anchors), sites)
             })
             .collect()
+    }
+
+    /// The body's sites moved by `d`.
+    fn body_moved(d: DVec3) -> Vec<DVec3> {
+        body_sites().into_iter().map(|p| p + d).collect()
+    }
+
+    /// Frames of a body walking at 1 m/s along +X with every range exact.
+    fn walking_frames(count: usize) -> Vec<(PwdFrame, Vec<DVec3>)> {
+        exact_frames(count, |t| body_moved(DVec3::new(t - 1.0, 0.0, 0.0)))
     }
 
     fn max_error(pose: &Pose, sites: &[DVec3]) -> f64 {
@@ -1811,17 +1821,13 @@ mod tests {
     fn surprising_motion_raises_the_process_noise_and_steady_motion_does_not() {
         let anchors = Anchors::square(3.0);
         // Every site swings ±15 cm sideways at 1.5 Hz (13 m/s² peaks, a dancer's hips), ranges exact.
-        let swing: Vec<(PwdFrame, Vec<DVec3>)> = (0..150)
-            .map(|f| {
-                let t = f as f64 / 30.0;
-                let dx = 0.15 * (std::f64::consts::TAU * 1.5 * t).sin();
-                let sites: Vec<DVec3> = body_sites()
-                    .into_iter()
-                    .map(|p| p + DVec3::new(dx, 0.0, 0.0))
-                    .collect();
-                (PwdFrame::from_positions(t, &sites, &anchors), sites)
-            })
-            .collect();
+        let swing = exact_frames(150, |t| {
+            body_moved(DVec3::new(
+                0.15 * (std::f64::consts::TAU * 1.5 * t).sin(),
+                0.0,
+                0.0,
+            ))
+        });
         let mean_error = |settings: TrackerSettings, frames: &[(PwdFrame, Vec<DVec3>)]| {
             let mut t = SiteTracker::new(SensorLayout::feet(), anchors.clone(), settings).unwrap();
             let (mut sum, mut n) = (0.0, 0);
@@ -2068,15 +2074,11 @@ mod tests {
     fn a_persons_foot_that_slides_slower_than_a_step_is_followed_and_an_animals_is_held_back() {
         // Exact ranges; the body stands 2 s, then its left foot slides along +X at 0.4 m/s (a pivot or a
         // shuffle: below every lift speed) for 2 s.
-        let anchors = Anchors::square(3.0);
-        let frames: Vec<(PwdFrame, Vec<DVec3>)> = (0..120)
-            .map(|f| {
-                let t = f as f64 / 30.0;
-                let mut sites = body_sites();
-                sites[4].x += 0.4 * (t - 2.0).max(0.0);
-                (PwdFrame::from_positions(t, &sites, &anchors), sites)
-            })
-            .collect();
+        let frames = exact_frames(120, |t| {
+            let mut sites = body_sites();
+            sites[4].x += 0.4 * (t - 2.0).max(0.0);
+            sites
+        });
         // The left foot's mean error over the slide's second half.
         let run = |stance: StanceSettings| {
             let mut t = tracker(TrackerMode::Live)
@@ -2157,17 +2159,7 @@ mod tests {
 
         // Feet gliding at 2.5 m/s (a swing's speed) never plant, and exact ranges are still followed to the
         // millimetre.
-        let anchors = Anchors::square(3.0);
-        let gliding: Vec<(PwdFrame, Vec<DVec3>)> = (0..90)
-            .map(|f| {
-                let t = f as f64 / 30.0;
-                let sites: Vec<DVec3> = body_sites()
-                    .into_iter()
-                    .map(|p| p + DVec3::new(2.5 * t - 3.0, 0.0, 0.0))
-                    .collect();
-                (PwdFrame::from_positions(t, &sites, &anchors), sites)
-            })
-            .collect();
+        let gliding = exact_frames(90, |t| body_moved(DVec3::new(2.5 * t - 3.0, 0.0, 0.0)));
         let mut t = with_stance();
         for (f, (frame, truth)) in gliding.iter().enumerate() {
             let Ok(pose) = t.step(0, frame) else { continue };

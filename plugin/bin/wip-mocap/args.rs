@@ -230,7 +230,8 @@ impl Feet {
         Self {
             sites,
             stance,
-            fixed_lag_too: false,
+            // `person_stance` says where a person's feet are tested; `auto` follows it.
+            fixed_lag_too: wip_mocap::solve::person_stance(layout, true).is_some(),
         }
     }
 
