@@ -203,33 +203,56 @@ pub fn solve_spd(a: &[f64], b: &[f64], n: usize) -> Option<Vec<f64>> {
         a.len() == n * n && b.len() == n,
         "solve_spd: sizes do not match n = {n}"
     );
-    let mut l = vec![0.0; n * n];
-    for i in 0..n {
-        for j in 0..=i {
-            let dot: f64 = (0..j).map(|k| l[i * n + k] * l[j * n + k]).sum();
-            if i == j {
-                let d = a[i * n + i] - dot;
-                if !(d > 0.0 && d.is_finite()) {
-                    return None;
+    Cholesky::factor(a, n)?.solve(b)
+}
+
+/// The Cholesky factor `L` of a symmetric positive-definite matrix (`a = L Lᵀ`), to solve with it for
+/// many right-hand sides.
+#[derive(Clone, Debug)]
+pub struct Cholesky {
+    l: Vec<f64>,
+    n: usize,
+}
+
+impl Cholesky {
+    /// Factors the `n × n` row-major `a`; `None` when it is not positive definite (or not finite).
+    pub fn factor(a: &[f64], n: usize) -> Option<Self> {
+        assert_eq!(a.len(), n * n, "Cholesky::factor: a is not {n} × {n}");
+        let mut l = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..=i {
+                let dot: f64 = (0..j).map(|k| l[i * n + k] * l[j * n + k]).sum();
+                if i == j {
+                    let d = a[i * n + i] - dot;
+                    if !(d > 0.0 && d.is_finite()) {
+                        return None;
+                    }
+                    l[i * n + i] = d.sqrt();
+                } else {
+                    l[i * n + j] = (a[i * n + j] - dot) / l[j * n + j];
                 }
-                l[i * n + i] = d.sqrt();
-            } else {
-                l[i * n + j] = (a[i * n + j] - dot) / l[j * n + j];
             }
         }
+        Some(Self { l, n })
     }
-    // L y = b, then Lᵀ x = y.
-    let mut y = vec![0.0; n];
-    for i in 0..n {
-        let dot: f64 = (0..i).map(|k| l[i * n + k] * y[k]).sum();
-        y[i] = (b[i] - dot) / l[i * n + i];
+
+    /// `x` with `a x = b`; `None` when the result is not finite.
+    pub fn solve(&self, b: &[f64]) -> Option<Vec<f64>> {
+        let (l, n) = (&self.l, self.n);
+        assert_eq!(b.len(), n, "Cholesky::solve: b is not of length {n}");
+        // L y = b, then Lᵀ x = y.
+        let mut y = vec![0.0; n];
+        for i in 0..n {
+            let dot: f64 = (0..i).map(|k| l[i * n + k] * y[k]).sum();
+            y[i] = (b[i] - dot) / l[i * n + i];
+        }
+        let mut x = vec![0.0; n];
+        for i in (0..n).rev() {
+            let dot: f64 = (i + 1..n).map(|k| l[k * n + i] * x[k]).sum();
+            x[i] = (y[i] - dot) / l[i * n + i];
+        }
+        x.iter().all(|v| v.is_finite()).then_some(x)
     }
-    let mut x = vec![0.0; n];
-    for i in (0..n).rev() {
-        let dot: f64 = (i + 1..n).map(|k| l[k * n + i] * x[k]).sum();
-        x[i] = (y[i] - dot) / l[i * n + i];
-    }
-    x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
 /// Slerp along the shorter arc: `b` and `-b` are the same rotation, so `b` is flipped into `a`'s hemisphere

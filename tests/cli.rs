@@ -1264,6 +1264,9 @@ fn survey_and_assign_fill_in_a_setup_from_the_simulator_and_keep_the_rest() {
         s,
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
+    // The simulator's performer walks meanwhile, and the tags' ranges refine the survey.
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("refined by a walk: 6 tags"), "{out}");
     let text = std::fs::read_to_string(&setup).unwrap();
     assert!(
         text.contains("# my studio") && text.contains("# by the door"),
@@ -1356,6 +1359,13 @@ fn survey_and_assign_fill_in_a_setup_from_the_simulator_and_keep_the_rest() {
     assert!(
         out.contains("5 simulated takes of 10 s, paper noise, 4 anchors")
             && out.contains("anchor_3"),
+        "{out}"
+    );
+    let o = run(&["survey", "--simulate", "--trials", "2", "--walk"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("walks that refined the survey: 2 (too short: 0)"),
         "{out}"
     );
     let o = run(&["assign", "--simulate"]);

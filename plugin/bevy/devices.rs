@@ -117,7 +117,8 @@ pub struct DeviceSource {
 /// A calibration listening to a source's samples for a while, then solved: the placement check
 /// ([`UwbDevices::start_placement_check`]), the tag assignment ([`UwbDevices::start_tag_assignment`]) or
 /// the anchors' survey ([`UwbDevices::start_anchor_survey`]). It is solved on the frame whose samples pass
-/// its seconds (in sample time; a source that stops before that leaves it running), once.
+/// its seconds (in sample time; a source that stops before that leaves it running), once; the survey,
+/// whose walk refinement takes a second or more, on a thread of its own.
 struct Calibration<C, R> {
     /// The subject checked (empty for a survey).
     subject: String,
@@ -126,6 +127,8 @@ struct Calibration<C, R> {
     started_t: Option<f64>,
     /// Collecting: the samples so far; `None` once solved.
     collecting: Option<Box<C>>,
+    /// Solving on a thread of its own: where its result comes.
+    solving: Option<crossbeam_channel::Receiver<R>>,
     result: Option<R>,
 }
 
@@ -140,6 +143,7 @@ impl<C, R> Calibration<C, R> {
             },
             started_t: None,
             collecting: Some(Box::new(collector)),
+            solving: None,
             result: None,
         }
     }
@@ -165,6 +169,51 @@ impl<C, R> Calibration<C, R> {
         }
     }
 
+    /// As [`Calibration::feed`], but solves on a thread of its own, so the frame does not wait for it; the
+    /// result is taken on the first call after it is ready.
+    fn feed_in_background(
+        &mut self,
+        batch: &[DeviceSample],
+        add: impl Fn(&mut C, &DeviceSample),
+        solve: impl FnOnce(C) -> R + Send + 'static,
+    ) where
+        C: Send + 'static,
+        R: Send + 'static,
+    {
+        if let Some(rx) = &self.solving {
+            match rx.try_recv() {
+                Ok(r) => {
+                    self.result = Some(r);
+                    self.solving = None;
+                }
+                Err(crossbeam_channel::TryRecvError::Empty) => {}
+                // The solver thread panicked: nothing will come; the calibration stays running, as
+                // one whose source stopped does.
+                Err(crossbeam_channel::TryRecvError::Disconnected) => self.solving = None,
+            }
+            return;
+        }
+        let Some(c) = self.collecting.as_mut() else {
+            return;
+        };
+        for s in batch {
+            let start = *self.started_t.get_or_insert(s.t);
+            if s.t - start > self.seconds {
+                let Some(c) = self.collecting.take() else {
+                    return;
+                };
+                let (tx, rx) = crossbeam_channel::bounded(1);
+                std::thread::spawn(move || {
+                    // The receiver may be gone (the calibration replaced): nothing to tell.
+                    let _ = tx.send(solve(*c));
+                });
+                self.solving = Some(rx);
+                return;
+            }
+            add(c, s);
+        }
+    }
+
     /// Running (with its progress at sample time `newest_t`) or done.
     fn status(&self, newest_t: Option<f64>) -> CalibrationStatus<'_, R> {
         match &self.result {
@@ -175,6 +224,7 @@ impl<C, R> Calibration<C, R> {
             None => CalibrationStatus::Running {
                 subject: &self.subject,
                 progress: match (self.started_t, newest_t) {
+                    _ if self.solving.is_some() => 1.0,
                     (Some(a), Some(b)) => ((b - a) / self.seconds).clamp(0.0, 1.0),
                     _ => 0.0,
                 },
@@ -596,8 +646,11 @@ impl UwbDevices {
     /// Starts surveying the source's anchors from the ranges they measure to each other over the next
     /// `seconds` ([`crate::calibrate::survey`]: anchor 0 at the origin, +X towards anchor 1, the floor
     /// through the first three; with four or more, every further anchor's height solved). The anchors
-    /// must range each other (CDP and NLink anchors can; the simulator with `anchor_ranges=1`). Poll
-    /// [`UwbDevices::anchor_survey`]; a new survey replaces a finished one.
+    /// must range each other (CDP and NLink anchors can; the simulator with `anchor_ranges=1`). Where a
+    /// performer wearing tags walks through the capture area meanwhile, the tags' ranges refine the
+    /// result ([`crate::calibrate::WalkOutcome`]). It is solved on a thread of its own (a walk's fit takes
+    /// a second or more), `Running` at progress 1 meanwhile. Poll [`UwbDevices::anchor_survey`]; a new
+    /// survey replaces a finished one.
     pub fn start_anchor_survey(
         &mut self,
         source: SourceId,
@@ -971,10 +1024,10 @@ fn read_devices(
             }
         }
         if let Some(run) = src.survey.as_mut() {
-            run.feed(
+            run.feed_in_background(
                 &batch,
                 |c, s| {
-                    c.add(&s.a, &s.b, s.distance_m);
+                    c.add(s.t, &s.a, &s.b, s.distance_m);
                 },
                 |c| c.solve(&crate::calibrate::survey::SurveyOptions::default()),
             );

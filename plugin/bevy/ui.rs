@@ -339,7 +339,8 @@ fn first_human_subject(src: &DeviceSource) -> Option<&crate::device::setup::Setu
 
 /// Seconds of standing still a placement check listens to.
 const PLACEMENT_CHECK_S: f64 = 5.0;
-/// Seconds of anchor–anchor ranges a survey listens to.
+/// Seconds of ranges a survey listens to (the anchors' to each other, and the tags' of anyone walking
+/// through the capture area meanwhile).
 const SURVEY_S: f64 = 10.0;
 /// Seconds of ordinary movement a tag assignment listens to.
 const ASSIGN_S: f64 = 10.0;
@@ -445,6 +446,20 @@ fn survey_row(
                             p.z,
                             a.residual_m * 100.0
                         ));
+                    }
+                    match &r.walk {
+                        crate::calibrate::WalkOutcome::Refined(w) => {
+                            ui.label(format!(
+                                "refined by {} tags walked across {:.1} m",
+                                w.tags, w.extent_m
+                            ));
+                        }
+                        crate::calibrate::WalkOutcome::TooShort { seconds } => {
+                            ui.label(format!(
+                                "tags ranged three anchors for only {seconds:.1} s: not refined"
+                            ));
+                        }
+                        crate::calibrate::WalkOutcome::NoTags => {}
                     }
                     for o in &r.outliers {
                         ui.colored_label(

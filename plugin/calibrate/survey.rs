@@ -11,7 +11,22 @@
 //! are a least-squares fit of every pair with a Huber loss, so one bad pair pulls its anchors less. With more
 //! ranges than unknowns the fit has residuals: each anchor's is reported, and pairs that disagree with the
 //! rest by more than [`SurveyOptions::outlier_m`] are named.
+//!
+//! Ranges between a tag and an anchor (or two tags) refine that fit where a performer wearing tags walks
+//! through the capture area during the survey: the tags seen from many places fix what the anchors' own
+//! ranges cannot, a lifted anchor's height and each pair's constant offset ([`WalkSummary`]). The
+//! refinement is one Gauss–Newton fit of the anchors, the tags' positions at each frame
+//! ([`SurveyOptions::frame_s`]) and an offset per pair, the tag ranges under a loss that gives least weight
+//! to ranges too long (a body in the path), the offsets under a Gaussian prior whose σ is fitted too. The
+//! anchor pairs' offsets are fitted only where a fit with them explains the ranges clearly better than one
+//! without (a likelihood-ratio test): a walk's ranges are noisier than the anchors' own, and offsets the
+//! radios do not have would only loosen the triangle those fix.
 
+pub use super::survey_walk::WalkSummary;
+use super::survey_walk::{
+    AnchorPairRange, NoWalk, TagRanges, WalkSettings, correlation_factor, free_coordinates,
+    refine_by_walk,
+};
 use crate::linalg::solve_spd;
 use glam::DVec3;
 use std::collections::BTreeMap;
@@ -26,6 +41,13 @@ pub struct SurveyOptions {
     pub outlier_m: f64,
     /// Fewest samples a pair needs to count.
     pub min_samples: usize,
+    /// Frame interval the tags' ranges are interpolated to for the walk's refinement, seconds.
+    pub frame_s: f64,
+    /// Initial σ of each pair's constant offset (antenna delays) in the walk's refinement, metres; the
+    /// refinement fits it to the ranges (a walk's ranges show how large the offsets are).
+    pub pair_offset_m: f64,
+    /// Fewest seconds of frames with a tag ranging three anchors for the walk to refine the survey.
+    pub min_walk_s: f64,
 }
 
 impl Default for SurveyOptions {
@@ -34,6 +56,9 @@ impl Default for SurveyOptions {
             heights: [0.0; 3],
             outlier_m: 0.15,
             min_samples: 5,
+            frame_s: 0.04,
+            pair_offset_m: 0.005,
+            min_walk_s: 2.0,
         }
     }
 }
@@ -118,6 +143,21 @@ pub struct PairOutlier {
     pub fitted_m: f64,
 }
 
+/// What a walk through the capture area added to a survey.
+#[derive(Clone, Debug, PartialEq)]
+pub enum WalkOutcome {
+    /// No tag ranged the anchors: the anchors' own ranges placed them.
+    NoTags,
+    /// Tags ranged the anchors, but three of them at once for fewer than
+    /// [`SurveyOptions::min_walk_s`] seconds: the anchors' own ranges placed them.
+    TooShort {
+        /// Seconds of frames with a tag ranging three anchors.
+        seconds: f64,
+    },
+    /// The tags' ranges refined the anchors.
+    Refined(WalkSummary),
+}
+
 /// A survey's result.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SurveyResult {
@@ -133,13 +173,26 @@ pub struct SurveyResult {
     /// Degrees of freedom left: pairs used minus unknowns (0: every range is fitted exactly, no residual
     /// can show an error).
     pub redundancy: i64,
+    /// What the tags' ranges added (the anchors' `residual_m` and `outliers` are their own ranges' either
+    /// way).
+    pub walk: WalkOutcome,
 }
 
-/// Collects anchor–anchor range samples and solves the anchors' positions.
+/// Most tags a survey keeps ranges of (ids beyond them are ignored and counted: forged ids).
+pub const MAX_SURVEY_TAGS: usize = 32;
+/// Most samples a survey keeps of one tag pair (ten minutes at 30 Hz); later ones are ignored and counted.
+pub const MAX_TAG_PAIR_SAMPLES: usize = 18_000;
+
+/// Collects range samples and solves the anchors' positions: anchor–anchor ranges place them, ranges
+/// between tags and anchors (a walk through the capture area) refine them.
 #[derive(Clone, Debug)]
 pub struct AnchorSurvey {
     names: Vec<String>,
     ranges: BTreeMap<(usize, usize), Vec<f64>>,
+    /// Devices that are not anchors, in order of first sight; node `names.len() + k` is `tags[k]`.
+    tags: Vec<String>,
+    /// (time, range) samples of every pair with a tag, by node pair (lower first).
+    tag_ranges: BTreeMap<(usize, usize), Vec<(f64, f64)>>,
     ignored: u64,
 }
 
@@ -149,6 +202,8 @@ impl AnchorSurvey {
         Self {
             names,
             ranges: BTreeMap::new(),
+            tags: Vec::new(),
+            tag_ranges: BTreeMap::new(),
             ignored: 0,
         }
     }
@@ -158,27 +213,65 @@ impl AnchorSurvey {
         &self.names
     }
 
-    /// Adds a sample between devices `a` and `b`; returns whether it was an anchor–anchor range that the
-    /// survey keeps (non-finite, non-positive and non-anchor samples are ignored and counted).
-    pub fn add(&mut self, a: &str, b: &str, distance_m: f64) -> bool {
-        let (Some(i), Some(j)) = (self.index(a), self.index(b)) else {
-            self.ignored += 1;
-            return false;
-        };
-        if i == j || !(distance_m.is_finite() && distance_m > 0.0) {
+    /// Adds a sample between devices `a` and `b` taken at `t` seconds; returns whether the survey keeps
+    /// it: an anchor–anchor range, or a range between a tag (any other device) and an anchor or another
+    /// tag. Non-finite or non-positive ranges, non-finite times, a device ranging itself, tags beyond
+    /// [`MAX_SURVEY_TAGS`] and a tag pair's samples beyond [`MAX_TAG_PAIR_SAMPLES`] are ignored and
+    /// counted.
+    pub fn add(&mut self, t: f64, a: &str, b: &str, distance_m: f64) -> bool {
+        if a == b || !(distance_m.is_finite() && distance_m > 0.0 && t.is_finite()) {
             self.ignored += 1;
             return false;
         }
-        self.ranges
-            .entry((i.min(j), i.max(j)))
-            .or_default()
-            .push(distance_m);
+        let (i, j) = match (self.index(a), self.index(b)) {
+            (Some(i), Some(j)) => {
+                self.ranges
+                    .entry((i.min(j), i.max(j)))
+                    .or_default()
+                    .push(distance_m);
+                return true;
+            }
+            (i, j) => {
+                let node = |s: &mut Self, k: Option<usize>, id: &str| k.or_else(|| s.tag_node(id));
+                match (node(self, i, a), node(self, j, b)) {
+                    (Some(i), Some(j)) => (i, j),
+                    _ => {
+                        self.ignored += 1;
+                        return false;
+                    }
+                }
+            }
+        };
+        let samples = self.tag_ranges.entry((i.min(j), i.max(j))).or_default();
+        if samples.len() >= MAX_TAG_PAIR_SAMPLES {
+            self.ignored += 1;
+            return false;
+        }
+        samples.push((t, distance_m));
         true
     }
 
-    /// Samples that were not anchor–anchor ranges, or not usable ones.
+    /// The node of tag `id`, registered at first sight while there is room.
+    fn tag_node(&mut self, id: &str) -> Option<usize> {
+        let k = match self.tags.iter().position(|t| t == id) {
+            Some(k) => k,
+            None if self.tags.len() < MAX_SURVEY_TAGS => {
+                self.tags.push(id.to_string());
+                self.tags.len() - 1
+            }
+            None => return None,
+        };
+        Some(self.names.len() + k)
+    }
+
+    /// Samples that were not kept.
     pub fn ignored(&self) -> u64 {
         self.ignored
+    }
+
+    /// The tags seen, in order of first sight.
+    pub fn tags(&self) -> &[String] {
+        &self.tags
     }
 
     /// Samples kept for each anchor pair (names), in pair order.
@@ -329,6 +422,48 @@ impl AnchorSurvey {
             }
         }
         let pairs = kept;
+        let walk = if self.tag_ranges.is_empty() {
+            WalkOutcome::NoTags
+        } else {
+            let anchor_pairs: Vec<AnchorPairRange> = pairs
+                .iter()
+                .map(|&(i, j, range_m)| {
+                    let samples = &self.ranges[&(i, j)];
+                    let spread_m = robust_spread(samples);
+                    let clip = 3.0 * spread_m;
+                    let deviations: Vec<(usize, f64)> = samples
+                        .iter()
+                        .enumerate()
+                        .map(|(k, d)| (k, (d - range_m).clamp(-clip, clip)))
+                        .collect();
+                    AnchorPairRange {
+                        i,
+                        j,
+                        range_m,
+                        samples: samples.len(),
+                        spread_m,
+                        correlation: correlation_factor(&[deviations]),
+                    }
+                })
+                .collect();
+            let tags = TagRanges {
+                anchors: n,
+                tags: self.tags.len(),
+                series: &self.tag_ranges,
+            };
+            let settings = WalkSettings {
+                frame_s: opts.frame_s,
+                pair_offset_m: opts.pair_offset_m,
+                min_walk_s: opts.min_walk_s,
+            };
+            match refine_by_walk(&pos, &anchor_pairs, &tags, &settings) {
+                Ok((refined, summary)) => {
+                    pos = refined;
+                    WalkOutcome::Refined(summary)
+                }
+                Err(NoWalk::TooShort { seconds }) => WalkOutcome::TooShort { seconds },
+            }
+        };
         let anchors = (0..n)
             .map(|k| {
                 let own: Vec<f64> = pairs
@@ -351,6 +486,7 @@ impl AnchorSurvey {
             pairs_used: pairs.len(),
             samples_used,
             redundancy: pairs.len() as i64 - unknowns,
+            walk,
         })
     }
 }
@@ -400,8 +536,7 @@ const HUBER_M: f64 = 0.05;
 fn refine(pos: &mut [DVec3], pairs: &[(usize, usize, f64)]) {
     let n = pos.len();
     // Free coordinates: (anchor, axis).
-    let mut free = vec![(1usize, 0usize), (2, 0), (2, 2)];
-    free.extend((3..n).flat_map(|k| [(k, 0), (k, 1), (k, 2)]));
+    let free = free_coordinates(n);
     let m = free.len();
     let col = |k: usize, axis: usize| free.iter().position(|&f| f == (k, axis));
     let cost = |pos: &[DVec3]| -> f64 {
@@ -486,6 +621,17 @@ fn interquartile_mean(v: &[f64]) -> f64 {
     middle.iter().sum::<f64>() / middle.len() as f64
 }
 
+/// 1.4826 × the median absolute deviation from the median: the σ of Gaussian samples, unmoved by a few
+/// gross ones.
+fn robust_spread(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let median = s[s.len() / 2];
+    let mut dev: Vec<f64> = s.iter().map(|x| (x - median).abs()).collect();
+    dev.sort_by(f64::total_cmp);
+    1.4826 * dev[dev.len() / 2]
+}
+
 fn huber(r: f64) -> f64 {
     if r.abs() <= HUBER_M {
         0.5 * r * r
@@ -505,7 +651,7 @@ mod tests {
             for j in i + 1..truth.len() {
                 for t in 0..20 {
                     let d = (truth[i] - truth[j]).length() + noise(i, j, t);
-                    assert!(s.add(&names[i], &names[j], d));
+                    assert!(s.add(t as f64 / 30.0, &names[i], &names[j], d));
                 }
             }
         }
@@ -607,17 +753,17 @@ mod tests {
         );
         let mut s = AnchorSurvey::new(names(3));
         for _ in 0..10 {
-            s.add("a0", "a1", 3.0);
-            s.add("a0", "a2", 3.0);
+            s.add(0.0, "a0", "a1", 3.0);
+            s.add(0.0, "a0", "a2", 3.0);
         }
-        s.add("a1", "a2", 4.2);
+        s.add(0.0, "a1", "a2", 4.2);
         let e = s.solve(&SurveyOptions::default()).unwrap_err();
         assert!(
             e.to_string().contains("`a1` and `a2`: 1 range samples"),
             "{e}"
         );
         for _ in 0..10 {
-            s.add("a1", "a2", 7.0); // longer than the other two together
+            s.add(0.0, "a1", "a2", 7.0); // longer than the other two together
         }
         let e = s.solve(&SurveyOptions::default()).unwrap_err();
         assert!(matches!(e, SurveyError::NoTriangle { .. }), "{e}");
@@ -630,15 +776,19 @@ mod tests {
         let mut s = survey_of(&truth, |_, _, _| 0.0);
         s.names.push("a3".into());
         for _ in 0..10 {
-            s.add("a3", "a0", 2.0);
-            s.add("a3", "a1", 2.0);
+            s.add(0.0, "a3", "a0", 2.0);
+            s.add(0.0, "a3", "a1", 2.0);
         }
         let e = s.solve(&SurveyOptions::default()).unwrap_err();
         assert!(e.to_string().contains("anchor `a3` ranges 2"), "{e}");
-        // Samples that are not anchor–anchor ranges are counted, not kept.
+        // Unusable samples are counted, not kept; a tag's range is kept for a walk.
         assert!(
-            !s.add("a0", "pelvis", 1.0) && !s.add("a0", "a1", f64::NAN) && !s.add("a0", "a0", 1.0)
+            !s.add(0.0, "a0", "a1", f64::NAN)
+                && !s.add(0.0, "a0", "a0", 1.0)
+                && !s.add(f64::INFINITY, "a0", "a1", 1.0)
         );
+        assert!(s.add(0.0, "a0", "pelvis", 1.0));
         assert_eq!(s.ignored(), 3);
+        assert_eq!(s.tags(), ["pelvis"]);
     }
 }

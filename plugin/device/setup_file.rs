@@ -325,6 +325,7 @@ mod tests {
             pairs_used: 3,
             samples_used: 30,
             redundancy: 0,
+            walk: crate::calibrate::WalkOutcome::NoTags,
         };
         file.set_anchor_positions(&survey).unwrap();
         file.save("assigned", SetupCheck::Setup).unwrap();

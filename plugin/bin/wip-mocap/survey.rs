@@ -1,14 +1,19 @@
 //! `wip-mocap survey`: the anchors' positions from the ranges they measure to each other, written into a
 //! capture setup; or, with `--simulate`, how well that works on simulated anchors.
 
-use crate::args::AnchorArgs;
+use crate::args::{AnchorArgs, demo_clip};
 use crate::read_source::read_for;
 use clap::Args;
 use std::path::PathBuf;
-use wip_mocap::calibrate::survey::{AnchorSurvey, SurveyOptions, SurveyResult};
+use wip_mocap::calibrate::survey::{
+    AnchorSurvey, SurveyOptions, SurveyResult, WalkOutcome, WalkSummary,
+};
 use wip_mocap::device;
 use wip_mocap::device::setup_file::{SetupCheck, SetupFile};
-use wip_mocap::sim::{NoiseModel, simulate_anchor_ranges};
+use wip_mocap::motion::dataset::find_bvh_files;
+use wip_mocap::motion::{Clip, ClipOptions, load_clip};
+use wip_mocap::sim::{NoiseModel, SimConfig, simulate, simulate_anchor_ranges};
+use wip_mocap::skeleton::{Anchors, SensorLayout};
 
 /// Flags of `wip-mocap survey`.
 #[derive(Args)]
@@ -48,6 +53,15 @@ pub(crate) struct SurveyArgs {
     /// With `--simulate`: seed of the first take.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// With `--simulate`: a performer wearing the six `feet` tags walks through the capture area during
+    /// each take, and the tags' ranges refine the survey: the built-in demo's figure of eight (each take
+    /// from another point of it), or `--motion`'s clips in turn.
+    #[arg(long, requires = "simulate")]
+    walk: bool,
+    /// With `--walk`: BVH file or folder of files walked instead of the demo (each take the first
+    /// `--seconds` of the next file, centred on the anchors).
+    #[arg(long, requires = "walk")]
+    motion: Option<PathBuf>,
     #[command(flatten)]
     anchors: AnchorArgs,
 }
@@ -73,7 +87,7 @@ pub(crate) fn run_survey(a: SurveyArgs) -> Result<(), String> {
         a.seconds
     );
     let samples = read_for(&source, a.seconds, |s| {
-        survey.add(&s.a, &s.b, s.distance_m);
+        survey.add(s.t, &s.a, &s.b, s.distance_m);
     });
     eprintln!(
         "{samples} samples read, {} of them not between two of the setup's anchors",
@@ -114,6 +128,13 @@ fn print_result(r: &SurveyResult, names: &[&str]) {
             r.anchors.len()
         );
     }
+    match &r.walk {
+        WalkOutcome::NoTags => {}
+        WalkOutcome::TooShort { seconds } => println!(
+            "tags ranged the anchors, but three at once for only {seconds:.1} s: the anchors' own ranges placed them"
+        ),
+        WalkOutcome::Refined(w) => print_walk(w, names),
+    }
     for o in &r.outliers {
         let name = |id: &str| {
             r.anchors
@@ -131,6 +152,36 @@ fn print_result(r: &SurveyResult, names: &[&str]) {
     }
 }
 
+fn print_walk(w: &WalkSummary, names: &[&str]) {
+    println!(
+        "refined by a walk: {} tags, {} frames, {} ranges ({:.1} % down-weighted), range σ {:.1} cm, offsets σ {:.1} cm between anchors, {:.1} cm with tags, walked across {:.1} m",
+        w.tags,
+        w.frames,
+        w.ranges,
+        w.downweighted_share * 100.0,
+        w.range_sigma_m * 100.0,
+        w.anchor_offset_sigma_m * 100.0,
+        w.tag_offset_sigma_m * 100.0,
+        w.extent_m
+    );
+    for ((name, moved), residual) in names.iter().zip(&w.moved_m).zip(&w.anchor_residuals_m) {
+        match residual {
+            Some(r) => println!(
+                "  {name:<10} moved {:5.1} cm by the walk; its tag ranges' residual {:.1} cm",
+                moved * 100.0,
+                r * 100.0
+            ),
+            None => println!("  {name:<10} no tag ranged it"),
+        }
+    }
+    if w.extent_m < 1.0 {
+        println!(
+            "the tags stayed within {:.1} m: walk across the capture area (a few metres) to refine the anchors more",
+            w.extent_m
+        );
+    }
+}
+
 /// `--simulate`: the survey against the truth over many simulated takes.
 fn run_simulated(a: &SurveyArgs) -> Result<(), String> {
     let anchors = a.anchors.anchors()?;
@@ -139,22 +190,47 @@ fn run_simulated(a: &SurveyArgs) -> Result<(), String> {
         return Err("--trials must be at least 1".into());
     }
     let n = anchors.len();
+    let walks = if a.walk { walk_clips(a)? } else { Vec::new() };
+    let layout = SensorLayout::feet();
+    let sites = layout.sites.len();
+    let name_of = |node: u16| match node as usize {
+        k if k < sites => format!("tag-{k}"),
+        k => anchors.names[k - sites].clone(),
+    };
     let mut errors: Vec<Vec<f64>> = vec![Vec::new(); n];
     let mut height_errors: Vec<Vec<f64>> = vec![Vec::new(); n];
-    let (mut flagged, mut failed) = (0u64, 0u64);
+    let (mut flagged, mut failed, mut unrefined) = (0u64, 0u64, 0u64);
+    let mut offset_sigmas = Vec::new();
     for trial in 0..a.trials {
-        let samples = simulate_anchor_ranges(&anchors, &noise, a.seed + trial, a.seconds, 30.0, 0);
+        let seed = a.seed + trial;
+        let mut samples =
+            simulate_anchor_ranges(&anchors, &noise, seed, a.seconds, 30.0, sites as u16);
+        if !walks.is_empty() {
+            let clip = walk_take(&walks, trial, a.seconds, &anchors);
+            let cfg = SimConfig {
+                layout: layout.clone(),
+                anchors: anchors.clone(),
+                noise: noise.clone(),
+                seed,
+            };
+            samples.extend(
+                simulate(&clip, &cfg)
+                    .into_iter()
+                    .filter(|s| s.t <= a.seconds),
+            );
+        }
         let mut survey = AnchorSurvey::new(anchors.names.clone());
         for s in &samples {
-            survey.add(
-                &anchors.names[s.node_a as usize],
-                &anchors.names[s.node_b as usize],
-                s.distance_m,
-            );
+            survey.add(s.t, &name_of(s.node_a), &name_of(s.node_b), s.distance_m);
         }
         match survey.solve(&SurveyOptions::default()) {
             Ok(r) => {
                 flagged += u64::from(!r.outliers.is_empty());
+                match &r.walk {
+                    WalkOutcome::Refined(w) => offset_sigmas.push(w.anchor_offset_sigma_m),
+                    _ if a.walk => unrefined += 1,
+                    _ => {}
+                }
                 for (k, got) in r.anchors.iter().enumerate() {
                     let truth = anchors.positions[k];
                     errors[k].push((got.position - truth).length());
@@ -163,7 +239,7 @@ fn run_simulated(a: &SurveyArgs) -> Result<(), String> {
             }
             Err(e) => {
                 failed += 1;
-                eprintln!("take {}: {e}", a.seed + trial);
+                eprintln!("take {seed}: {e}");
             }
         }
     }
@@ -196,7 +272,63 @@ fn run_simulated(a: &SurveyArgs) -> Result<(), String> {
     println!(
         "takes with a pair named an outlier: {flagged}; takes the survey could not solve: {failed}"
     );
+    if a.walk {
+        let q = quantiles(&offset_sigmas);
+        println!(
+            "walks that refined the survey: {} (too short: {unrefined}); the anchor pairs' offsets' fitted σ, cm: median {:.2}, max {:.2}",
+            offset_sigmas.len(),
+            q[0] * 100.0,
+            q[2] * 100.0
+        );
+    }
     Ok(())
+}
+
+/// The clips `--walk` walks: `--motion`'s files, or the built-in demo (two minutes of its figure of eight).
+fn walk_clips(a: &SurveyArgs) -> Result<Vec<Clip>, String> {
+    let opts = ClipOptions::default();
+    let Some(path) = &a.motion else {
+        return Ok(vec![demo_clip(&opts)]);
+    };
+    let files = find_bvh_files(path).map_err(|e| e.to_string())?;
+    let clips: Vec<Clip> = files
+        .iter()
+        .filter_map(|f| match load_clip(f, &opts) {
+            Ok(c) => Some(c),
+            Err(e) => {
+                eprintln!("warning: skipping {}: {e}", f.display());
+                None
+            }
+        })
+        .collect();
+    if clips.is_empty() {
+        return Err(format!(
+            "--motion {}: no BVH file could be read",
+            path.display()
+        ));
+    }
+    Ok(clips)
+}
+
+/// Take `trial`'s walk: `seconds` of one clip (the demo from a point 7.3 s further on each take; files in
+/// turn, from their start), centred on the anchors.
+fn walk_take(clips: &[Clip], trial: u64, seconds: f64, anchors: &Anchors) -> Clip {
+    let clip = &clips[trial as usize % clips.len()];
+    let frames = ((seconds * clip.fps).ceil() as usize + 1).min(clip.frame_count());
+    let spare = clip.frame_count() - frames;
+    let first = if clips.len() == 1 && spare > 0 {
+        ((trial as f64 * 7.3 * clip.fps) as usize) % spare
+    } else {
+        0
+    };
+    let nj = clip.skeleton.len();
+    let mut take = Clip {
+        joints: clip.joints[first * nj..(first + frames) * nj].to_vec(),
+        ..clip.clone()
+    };
+    let c = anchors.centroid();
+    take.center_at(c.x, c.z);
+    take
 }
 
 /// Median, 95th percentile and maximum (0 for none).
