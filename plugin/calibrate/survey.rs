@@ -123,8 +123,9 @@ pub struct SurveyedAnchor {
     pub name: String,
     /// Where it is, metres.
     pub position: DVec3,
-    /// The rms of its fitted pairs' residuals (fitted distance − measured range), metres. Zero where the ranges
-    /// fix it exactly (three anchors; or a fourth with three ranges).
+    /// The rms of its anchor pairs' residuals (fitted distance − measured range), metres. Zero where the
+    /// ranges fix it exactly (three anchors; or a fourth with three ranges) and no walk moved it; after a
+    /// walk, what it shows is the pairs' offsets the walk found.
     pub residual_m: f64,
     /// How many pairs placed it.
     pub pairs: usize,
