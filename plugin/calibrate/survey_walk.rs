@@ -14,7 +14,9 @@
 //! wall in the path only ever lengthens a range. Each range counts for less where its noise is correlated
 //! over frames (radios average; [`correlation_factor`]). The offsets have a zero-mean Gaussian prior whose
 //! σ is itself fitted (expectation–maximisation over the fitted offsets and their posterior variances, up
-//! to [`MAX_OFFSET_SIGMA_M`]), so radios without offsets pay little for them.
+//! to [`MAX_OFFSET_SIGMA_M`]), one for the anchors' pairs and one for the tags'; the anchors' pairs get
+//! offsets at all only where a likelihood-ratio test between a fit with them and one without calls for
+//! them ([`OFFSET_TEST_PER_PAIR`]), since a walk's ranges are noisier than the anchors' own.
 
 use crate::linalg::Cholesky;
 use glam::DVec3;
@@ -29,7 +31,8 @@ pub struct WalkSummary {
     pub frames: usize,
     /// Tag ranges fitted.
     pub ranges: usize,
-    /// Share of the tag ranges beyond the Huber threshold (bodies in the path, reflections, gross errors).
+    /// Share of the tag ranges beyond the loss's threshold of 1.5 robust σ (bodies in the path,
+    /// reflections, gross errors).
     pub downweighted_share: f64,
     /// The tag ranges' robust σ about the fit, metres.
     pub range_sigma_m: f64,
