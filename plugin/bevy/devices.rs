@@ -148,6 +148,23 @@ impl<C, R> Calibration<C, R> {
         }
     }
 
+    /// Feeds new samples with `add`; once its seconds have passed, hands the collector back (once).
+    fn collect(
+        &mut self,
+        batch: &[DeviceSample],
+        add: impl Fn(&mut C, &DeviceSample),
+    ) -> Option<Box<C>> {
+        let c = self.collecting.as_mut()?;
+        for s in batch {
+            let start = *self.started_t.get_or_insert(s.t);
+            if s.t - start > self.seconds {
+                return self.collecting.take();
+            }
+            add(c, s);
+        }
+        None
+    }
+
     /// Feeds new samples with `add`, and solves with `solve` once its seconds have passed.
     fn feed(
         &mut self,
@@ -155,17 +172,8 @@ impl<C, R> Calibration<C, R> {
         add: impl Fn(&mut C, &DeviceSample),
         solve: impl FnOnce(&C) -> R,
     ) {
-        let Some(c) = self.collecting.as_mut() else {
-            return;
-        };
-        for s in batch {
-            let start = *self.started_t.get_or_insert(s.t);
-            if s.t - start > self.seconds {
-                self.result = Some(solve(c));
-                self.collecting = None;
-                return;
-            }
-            add(c, s);
+        if let Some(c) = self.collect(batch, add) {
+            self.result = Some(solve(&c));
         }
     }
 
@@ -193,24 +201,13 @@ impl<C, R> Calibration<C, R> {
             }
             return;
         }
-        let Some(c) = self.collecting.as_mut() else {
-            return;
-        };
-        for s in batch {
-            let start = *self.started_t.get_or_insert(s.t);
-            if s.t - start > self.seconds {
-                let Some(c) = self.collecting.take() else {
-                    return;
-                };
-                let (tx, rx) = crossbeam_channel::bounded(1);
-                std::thread::spawn(move || {
-                    // The receiver may be gone (the calibration replaced): nothing to tell.
-                    let _ = tx.send(solve(*c));
-                });
-                self.solving = Some(rx);
-                return;
-            }
-            add(c, s);
+        if let Some(c) = self.collect(batch, add) {
+            let (tx, rx) = crossbeam_channel::bounded(1);
+            std::thread::spawn(move || {
+                // The receiver may be gone (the calibration replaced): nothing to tell.
+                let _ = tx.send(solve(*c));
+            });
+            self.solving = Some(rx);
         }
     }
 

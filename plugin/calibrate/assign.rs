@@ -30,6 +30,7 @@
 //! the axis, the lateral offset and how consistently the moments agree on it); the assignment's is the
 //! least of them. A wrong assignment comes with a low confidence.
 
+use super::robust::robust_sigma;
 use crate::skeleton::{Anchors, SensorLayout};
 use crate::solve::multilateration::{Multilateration, place_sites};
 use glam::DVec3;
@@ -777,7 +778,7 @@ impl TagAssigner {
             w.0 += sum / count as f64;
             w.1 += 1;
         }
-        let mut d: Vec<f64> = windows
+        let d: Vec<f64> = windows
             .values()
             .filter(|w| w.1 as i64 * 2 > SPREAD_WINDOW_BINS)
             .map(|&(sum, count)| sum / count as f64)
@@ -785,9 +786,7 @@ impl TagAssigner {
         if d.len() < MIN_SPREAD_WINDOWS {
             return None;
         }
-        let median = median_of(&mut d);
-        let mut dev: Vec<f64> = d.iter().map(|v| (v - median).abs()).collect();
-        Some(1.4826 * median_of(&mut dev))
+        Some(robust_sigma(&d))
     }
 
     /// A quadruped's tags onto `names` (withers, head, front left, front right, rear left, rear right):
@@ -1097,15 +1096,6 @@ fn sign_evidence(v: &[f64]) -> (bool, Evidence) {
 /// An assignment's confidence: the least of its decisions'.
 fn least_confidence(decisions: &[Decision]) -> f64 {
     decisions.iter().map(|d| d.confidence).fold(1.0, f64::min)
-}
-
-/// The median of `v` (reordered), 0 for none.
-fn median_of(v: &mut [f64]) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    let mid = v.len() / 2;
-    *v.select_nth_unstable_by(mid, f64::total_cmp).1
 }
 
 /// Distance from `p` to the segment from `a` to `b`.

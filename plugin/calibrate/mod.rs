@@ -12,6 +12,7 @@
 
 pub mod assign;
 pub mod placement;
+mod robust;
 pub mod survey;
 mod survey_walk;
 

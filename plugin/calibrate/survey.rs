@@ -22,6 +22,7 @@
 //! without (a likelihood-ratio test): a walk's ranges are noisier than the anchors' own, and offsets the
 //! radios do not have would only loosen the triangle those fix.
 
+use super::robust::robust_sigma;
 pub use super::survey_walk::WalkSummary;
 use super::survey_walk::{
     AnchorPairRange, NoWalk, TagRanges, WalkSettings, correlation_factor, free_coordinates,
@@ -430,7 +431,7 @@ impl AnchorSurvey {
                 .iter()
                 .map(|&(i, j, range_m)| {
                     let samples = &self.ranges[&(i, j)];
-                    let spread_m = robust_spread(samples);
+                    let spread_m = robust_sigma(samples);
                     let clip = 3.0 * spread_m;
                     let deviations: Vec<(usize, f64)> = samples
                         .iter()
@@ -620,17 +621,6 @@ fn interquartile_mean(v: &[f64]) -> f64 {
     let cut = s.len() / 4;
     let middle = &s[cut..s.len() - cut];
     middle.iter().sum::<f64>() / middle.len() as f64
-}
-
-/// 1.4826 × the median absolute deviation from the median: the σ of Gaussian samples, unmoved by a few
-/// gross ones.
-fn robust_spread(v: &[f64]) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    let median = s[s.len() / 2];
-    let mut dev: Vec<f64> = s.iter().map(|x| (x - median).abs()).collect();
-    dev.sort_by(f64::total_cmp);
-    1.4826 * dev[dev.len() / 2]
 }
 
 fn huber(r: f64) -> f64 {

@@ -18,7 +18,9 @@
 //! offsets at all only where a likelihood-ratio test between a fit with them and one without calls for
 //! them ([`OFFSET_TEST_PER_PAIR`]), since a walk's ranges are noisier than the anchors' own.
 
+use super::robust::median_of;
 use crate::linalg::Cholesky;
+use crate::solve::multilateration::outer;
 use glam::DVec3;
 use std::collections::BTreeMap;
 
@@ -237,13 +239,11 @@ pub(crate) fn refine_by_walk(
     for (c, &(k, axis)) in layout.free.iter().enumerate() {
         g0[c] = start[k][axis];
     }
-    let sigma_a = {
-        let mut s: Vec<f64> = pairs.iter().map(|p| p.spread_m).collect();
-        median(&mut s).unwrap_or(MIN_SIGMA_M).max(MIN_SIGMA_M)
-    };
-    let pair_correlation = {
-        let mut c: Vec<f64> = pairs.iter().map(|p| p.correlation).collect();
-        median(&mut c).unwrap_or(1.0)
+    let sigma_a =
+        median_of(&mut pairs.iter().map(|p| p.spread_m).collect::<Vec<_>>()).max(MIN_SIGMA_M);
+    let pair_correlation = match pairs.is_empty() {
+        true => 1.0,
+        false => median_of(&mut pairs.iter().map(|p| p.correlation).collect::<Vec<_>>()),
     };
     let setting = Setting {
         base: start,
@@ -335,46 +335,26 @@ fn residual(positions: &[DVec3], anchors: &[DVec3], me: &Measurement, g: &[f64])
     me.range_m - ((p - q).length() + g[me.offset_col])
 }
 
-/// [`correlation_factor`] of the tag ranges' residuals at `g` (clipped at the Huber threshold).
-fn tag_correlation(
-    base: &[DVec3],
-    layout: &Layout,
-    g: &[f64],
-    frames: &[Frame],
-    sigma_t: f64,
-) -> f64 {
+/// The tag ranges' robust σ at `g` (1.4826 × the median absolute residual) and the variance one range
+/// counts for: σ² × the [`correlation_factor`] of the residuals (clipped at the loss's threshold).
+fn tag_scale(base: &[DVec3], layout: &Layout, g: &[f64], frames: &[Frame]) -> (f64, f64) {
     let anchors = layout.anchors(base, g);
-    let k = HUBER_SIGMAS * sigma_t;
     let mut by_series: BTreeMap<usize, Vec<(usize, f64)>> = BTreeMap::new();
+    let mut magnitudes = Vec::new();
     for (fi, f) in frames.iter().enumerate() {
         for me in &f.measurements {
-            let r = residual(&f.positions, &anchors, me, g).clamp(-k, k);
+            let r = residual(&f.positions, &anchors, me, g);
+            magnitudes.push(r.abs());
             by_series.entry(me.offset_col).or_default().push((fi, r));
         }
     }
-    correlation_factor(&by_series.into_values().collect::<Vec<_>>())
-}
-
-/// The tag ranges' robust σ (1.4826 × the median absolute residual) at `g`.
-fn tag_sigma(base: &[DVec3], layout: &Layout, g: &[f64], frames: &[Frame]) -> f64 {
-    let anchors = layout.anchors(base, g);
-    let mut r: Vec<f64> = frames
-        .iter()
-        .flat_map(|f| {
-            f.measurements
-                .iter()
-                .map(|me| residual(&f.positions, &anchors, me, g).abs())
-        })
+    let sigma = (1.4826 * median_of(&mut magnitudes)).max(MIN_SIGMA_M);
+    let k = HUBER_SIGMAS * sigma;
+    let clipped: Vec<Vec<(usize, f64)>> = by_series
+        .into_values()
+        .map(|s| s.into_iter().map(|(f, r)| (f, r.clamp(-k, k))).collect())
         .collect();
-    (1.4826 * median(&mut r).unwrap_or(0.0)).max(MIN_SIGMA_M)
-}
-
-fn median(v: &mut [f64]) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    let mid = v.len() / 2;
-    Some(*v.select_nth_unstable_by(mid, f64::total_cmp).1)
+    (sigma, sigma.powi(2) * correlation_factor(&clipped))
 }
 
 /// Each frame's tags and ranges: every pair's samples interpolated at the frame's time, the tags with
@@ -481,7 +461,7 @@ fn multilaterate(anchors: &[DVec3], ranges: &[(usize, f64, usize)], start: DVec3
             let diff = p - anchors[a];
             let len = diff.length().max(1e-9);
             let u = diff / len;
-            h += glam::DMat3::from_cols(u * u.x, u * u.y, u * u.z);
+            h += outer(u, u);
             b += u * (d - len);
         }
         h += glam::DMat3::from_diagonal(DVec3::splat(1e-3));
@@ -523,14 +503,10 @@ struct Fit {
 impl Setting<'_> {
     fn problem(&self, sigma_t: f64, tag_var: f64, prior_sigma: [f64; 2]) -> Problem<'_> {
         Problem {
-            base: self.base,
-            layout: self.layout,
-            pairs: self.pairs,
-            pair_var: self.pair_var,
+            setting: self,
             sigma_t,
             tag_var,
             prior_sigma,
-            offsets: self.offsets.clone(),
         }
     }
 
@@ -552,8 +528,7 @@ impl Setting<'_> {
         let mut sigma_t = MIN_SIGMA_M;
         let mut tag_var = sigma_t.powi(2);
         for _ in 0..MAX_ITERATIONS {
-            sigma_t = tag_sigma(start, layout, &g, frames);
-            tag_var = sigma_t.powi(2) * tag_correlation(start, layout, &g, frames, sigma_t);
+            (sigma_t, tag_var) = tag_scale(start, layout, &g, frames);
             let problem = self.problem(sigma_t, tag_var, prior_sigma);
             let Some(Step {
                 global: step_g,
@@ -647,24 +622,19 @@ struct Step {
 
 /// The weighted least-squares problem at one iteration's σ.
 struct Problem<'a> {
-    base: &'a [DVec3],
-    layout: &'a Layout,
-    pairs: &'a [AnchorPairRange],
-    /// Variance of one anchor pair sample, with its correlation.
-    pair_var: f64,
+    setting: &'a Setting<'a>,
     /// The tag ranges' robust σ (the Huber scale).
     sigma_t: f64,
     /// Variance of one tag range, with its correlation.
     tag_var: f64,
     /// The offsets' prior σ: the anchor pairs', the tag pairs'.
     prior_sigma: [f64; 2],
-    offsets: std::ops::Range<usize>,
 }
 
 impl Problem<'_> {
     /// The prior σ of offset column `col`.
     fn prior_of(&self, col: usize) -> f64 {
-        self.prior_sigma[usize::from(col >= self.offsets.start + self.pairs.len())]
+        self.prior_sigma[usize::from(col >= self.setting.offsets.start + self.setting.pairs.len())]
     }
 
     fn huber_k(&self) -> f64 {
@@ -677,7 +647,7 @@ impl Problem<'_> {
 
     /// The robust cost at `g` and the frames' positions (or `positions` in their place).
     fn cost_with(&self, g: &[f64], frames: &[Frame], positions: Option<&[Vec<DVec3>]>) -> f64 {
-        let anchors = self.layout.anchors(self.base, g);
+        let anchors = self.setting.layout.anchors(self.setting.base, g);
         let k = self.huber_k();
         let mut c = 0.0;
         for (fi, f) in frames.iter().enumerate() {
@@ -686,12 +656,13 @@ impl Problem<'_> {
                 c += range_loss(residual(pos, &anchors, me, g), k) / self.tag_var;
             }
         }
-        for (pk, p) in self.pairs.iter().enumerate() {
-            let r =
-                p.range_m - ((anchors[p.i] - anchors[p.j]).length() + g[self.offsets.start + pk]);
-            c += 0.5 * p.samples as f64 * r * r / self.pair_var;
+        for (pk, p) in self.setting.pairs.iter().enumerate() {
+            let r = p.range_m
+                - ((anchors[p.i] - anchors[p.j]).length() + g[self.setting.offsets.start + pk]);
+            c += 0.5 * p.samples as f64 * r * r / self.setting.pair_var;
         }
         c + self
+            .setting
             .offsets
             .clone()
             .map(|col| 0.5 * g[col] * g[col] / self.prior_of(col).powi(2))
@@ -700,18 +671,18 @@ impl Problem<'_> {
 
     /// The Gauss–Newton step; `None` where the normal equations are singular.
     fn step(&self, g: &[f64], frames: &[Frame], m: usize) -> Option<Step> {
-        let anchors = self.layout.anchors(self.base, g);
+        let anchors = self.setting.layout.anchors(self.setting.base, g);
         let mut s = vec![0.0; m * m];
         let mut rhs = vec![0.0; m];
-        let anchor_cols = |a: usize| [0, 1, 2].map(|axis| self.layout.col(a, axis));
+        let anchor_cols = |a: usize| [0, 1, 2].map(|axis| self.setting.layout.col(a, axis));
         // The anchor pairs' ranges.
-        for (pk, p) in self.pairs.iter().enumerate() {
+        for (pk, p) in self.setting.pairs.iter().enumerate() {
             let diff = anchors[p.i] - anchors[p.j];
             let len = diff.length().max(1e-9);
             let u = diff / len;
-            let col_b = self.offsets.start + pk;
+            let col_b = self.setting.offsets.start + pk;
             let r = p.range_m - (len + g[col_b]);
-            let w = p.samples as f64 / self.pair_var;
+            let w = p.samples as f64 / self.setting.pair_var;
             let mut jg: Vec<(usize, f64)> = vec![(col_b, 1.0)];
             for axis in 0..3 {
                 if let Some(c) = anchor_cols(p.i)[axis] {
@@ -728,7 +699,7 @@ impl Problem<'_> {
                 }
             }
         }
-        for col in self.offsets.clone() {
+        for col in self.setting.offsets.clone() {
             s[col * m + col] += 1.0 / self.prior_of(col).powi(2);
             rhs[col] -= g[col] / self.prior_of(col).powi(2);
         }

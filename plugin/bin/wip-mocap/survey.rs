@@ -193,10 +193,11 @@ fn run_simulated(a: &SurveyArgs) -> Result<(), String> {
     let walks = if a.walk { walk_clips(a)? } else { Vec::new() };
     let layout = SensorLayout::feet();
     let sites = layout.sites.len();
-    let name_of = |node: u16| match node as usize {
-        k if k < sites => format!("tag-{k}"),
-        k => anchors.names[k - sites].clone(),
-    };
+    // The simulator's nodes: the tags, then the anchors.
+    let node_names: Vec<String> = (0..sites)
+        .map(|k| format!("tag-{k}"))
+        .chain(anchors.names.iter().cloned())
+        .collect();
     let mut errors: Vec<Vec<f64>> = vec![Vec::new(); n];
     let mut height_errors: Vec<Vec<f64>> = vec![Vec::new(); n];
     let (mut flagged, mut failed, mut unrefined) = (0u64, 0u64, 0u64);
@@ -221,7 +222,12 @@ fn run_simulated(a: &SurveyArgs) -> Result<(), String> {
         }
         let mut survey = AnchorSurvey::new(anchors.names.clone());
         for s in &samples {
-            survey.add(s.t, &name_of(s.node_a), &name_of(s.node_b), s.distance_m);
+            survey.add(
+                s.t,
+                &node_names[s.node_a as usize],
+                &node_names[s.node_b as usize],
+                s.distance_m,
+            );
         }
         match survey.solve(&SurveyOptions::default()) {
             Ok(r) => {
