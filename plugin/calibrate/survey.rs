@@ -182,8 +182,9 @@ pub struct SurveyResult {
 
 /// Most tags a survey keeps ranges of (ids beyond them are ignored and counted: forged ids).
 pub const MAX_SURVEY_TAGS: usize = 32;
-/// Most samples a survey keeps of one tag pair (ten minutes at 30 Hz); later ones are ignored and counted.
-pub const MAX_TAG_PAIR_SAMPLES: usize = 18_000;
+/// Most samples a survey keeps of one pair, anchors' or tags' (ten minutes at 30 Hz); later ones are
+/// ignored and counted, so a survey left running, or a flood, holds bounded memory.
+pub const MAX_PAIR_SAMPLES: usize = 18_000;
 
 /// Collects range samples and solves the anchors' positions: anchor–anchor ranges place them, ranges
 /// between tags and anchors (a walk through the capture area) refine them.
@@ -218,8 +219,7 @@ impl AnchorSurvey {
     /// Adds a sample between devices `a` and `b` taken at `t` seconds; returns whether the survey keeps
     /// it: an anchor–anchor range, or a range between a tag (any other device) and an anchor or another
     /// tag. Non-finite or non-positive ranges, non-finite times, a device ranging itself, tags beyond
-    /// [`MAX_SURVEY_TAGS`] and a tag pair's samples beyond [`MAX_TAG_PAIR_SAMPLES`] are ignored and
-    /// counted.
+    /// [`MAX_SURVEY_TAGS`] and a pair's samples beyond [`MAX_PAIR_SAMPLES`] are ignored and counted.
     pub fn add(&mut self, t: f64, a: &str, b: &str, distance_m: f64) -> bool {
         if a == b || !(distance_m.is_finite() && distance_m > 0.0 && t.is_finite()) {
             self.ignored += 1;
@@ -227,11 +227,13 @@ impl AnchorSurvey {
         }
         let (i, j) = match (self.index(a), self.index(b)) {
             (Some(i), Some(j)) => {
-                self.ranges
-                    .entry((i.min(j), i.max(j)))
-                    .or_default()
-                    .push(distance_m);
-                return true;
+                let samples = self.ranges.entry((i.min(j), i.max(j))).or_default();
+                let kept = samples.len() < MAX_PAIR_SAMPLES;
+                match kept {
+                    true => samples.push(distance_m),
+                    false => self.ignored += 1,
+                }
+                return kept;
             }
             (i, j) => {
                 let node = |s: &mut Self, k: Option<usize>, id: &str| k.or_else(|| s.tag_node(id));
@@ -245,7 +247,7 @@ impl AnchorSurvey {
             }
         };
         let samples = self.tag_ranges.entry((i.min(j), i.max(j))).or_default();
-        if samples.len() >= MAX_TAG_PAIR_SAMPLES {
+        if samples.len() >= MAX_PAIR_SAMPLES {
             self.ignored += 1;
             return false;
         }
@@ -781,5 +783,25 @@ mod tests {
         assert!(s.add(0.0, "a0", "pelvis", 1.0));
         assert_eq!(s.ignored(), 3);
         assert_eq!(s.tags(), ["pelvis"]);
+    }
+
+    #[test]
+    fn a_flood_of_anchor_ranges_is_bounded_and_counted() {
+        let truth = [
+            DVec3::ZERO,
+            DVec3::new(3.0, 0.0, 0.0),
+            DVec3::new(0.0, 0.0, 3.0),
+        ];
+        let mut s = survey_of(&truth, |_, _, _| 0.0);
+        let before = s.pair_counts()[0].2;
+        let flood = MAX_PAIR_SAMPLES + 500;
+        let kept = (0..flood).filter(|_| s.add(0.0, "a0", "a1", 3.0)).count();
+        assert_eq!(kept, MAX_PAIR_SAMPLES - before);
+        assert_eq!(s.pair_counts()[0].2, MAX_PAIR_SAMPLES);
+        assert_eq!(s.ignored(), (flood - kept) as u64);
+        // The pairs below the bound still count, and the survey still solves.
+        assert!(s.add(0.0, "a0", "a2", 3.0));
+        let r = s.solve(&SurveyOptions::default()).unwrap();
+        assert!((r.anchors[1].position - truth[1]).length() < 1e-6);
     }
 }
