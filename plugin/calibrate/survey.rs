@@ -228,12 +228,12 @@ impl AnchorSurvey {
         let (i, j) = match (self.index(a), self.index(b)) {
             (Some(i), Some(j)) => {
                 let samples = self.ranges.entry((i.min(j), i.max(j))).or_default();
-                let kept = samples.len() < MAX_PAIR_SAMPLES;
-                match kept {
-                    true => samples.push(distance_m),
-                    false => self.ignored += 1,
+                if samples.len() >= MAX_PAIR_SAMPLES {
+                    self.ignored += 1;
+                    return false;
                 }
-                return kept;
+                samples.push(distance_m);
+                return true;
             }
             (i, j) => {
                 let node = |s: &mut Self, k: Option<usize>, id: &str| k.or_else(|| s.tag_node(id));
