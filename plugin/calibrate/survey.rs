@@ -637,6 +637,13 @@ fn huber(r: f64) -> f64 {
 mod tests {
     use super::*;
 
+    /// Three floor anchors 3 m apart at a right angle.
+    const RIGHT_ANGLE_3M: [DVec3; 3] = [
+        DVec3::ZERO,
+        DVec3::new(3.0, 0.0, 0.0),
+        DVec3::new(0.0, 0.0, 3.0),
+    ];
+
     fn survey_of(truth: &[DVec3], noise: impl Fn(usize, usize, usize) -> f64) -> AnchorSurvey {
         let names: Vec<String> = (0..truth.len()).map(|k| format!("a{k}")).collect();
         let mut s = AnchorSurvey::new(names.clone());
@@ -724,11 +731,7 @@ mod tests {
 
     #[test]
     fn ranges_shrug_off_gross_samples() {
-        let truth = [
-            DVec3::ZERO,
-            DVec3::new(3.0, 0.0, 0.0),
-            DVec3::new(0.0, 0.0, 3.0),
-        ];
+        let truth = RIGHT_ANGLE_3M;
         // Every fifth sample is 2 m long.
         let s = survey_of(&truth, |_, _, t| if t % 5 == 0 { 2.0 } else { 0.0 });
         let r = s.solve(&SurveyOptions::default()).unwrap();
@@ -761,11 +764,7 @@ mod tests {
         let e = s.solve(&SurveyOptions::default()).unwrap_err();
         assert!(matches!(e, SurveyError::NoTriangle { .. }), "{e}");
         // A fourth anchor with two ranges.
-        let truth = [
-            DVec3::ZERO,
-            DVec3::new(3.0, 0.0, 0.0),
-            DVec3::new(0.0, 0.0, 3.0),
-        ];
+        let truth = RIGHT_ANGLE_3M;
         let mut s = survey_of(&truth, |_, _, _| 0.0);
         s.names.push("a3".into());
         for _ in 0..10 {
@@ -787,11 +786,7 @@ mod tests {
 
     #[test]
     fn a_flood_of_anchor_ranges_is_bounded_and_counted() {
-        let truth = [
-            DVec3::ZERO,
-            DVec3::new(3.0, 0.0, 0.0),
-            DVec3::new(0.0, 0.0, 3.0),
-        ];
+        let truth = RIGHT_ANGLE_3M;
         let mut s = survey_of(&truth, |_, _, _| 0.0);
         let before = s.pair_counts()[0].2;
         let flood = MAX_PAIR_SAMPLES + 500;
