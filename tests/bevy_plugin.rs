@@ -2135,6 +2135,59 @@ fn the_anchors_survey_themselves_from_a_source_that_ranges_them() {
 }
 
 #[test]
+fn a_survey_finishes_though_its_source_goes_quiet_right_after_its_seconds() {
+    use wip_mocap::device::{DeviceSample, SourceHandle};
+    let mut app = app();
+    let setup =
+        wip_mocap::device::setup::CaptureSetup::by_name(SensorLayout::feet(), Anchors::square(3.0));
+    let (ids, positions) = (setup.anchor_ids.clone(), setup.anchors.positions.clone());
+    // 1.2 s of the anchors' exact ranges at 30 Hz, then nothing more (still connected) until the test ends.
+    let (_hold, wait) = crossbeam_channel::bounded::<()>(1);
+    let handle = SourceHandle::spawn("anchors", 4096, move |out| {
+        for f in 0..=36 {
+            for i in 0..ids.len() {
+                for j in i + 1..ids.len() {
+                    out.sample(DeviceSample {
+                        t: f as f64 / 30.0,
+                        a: ids[i].clone(),
+                        b: ids[j].clone(),
+                        distance_m: (positions[i] - positions[j]).length(),
+                        quality: 1.0,
+                        rssi_dbm: None,
+                    });
+                }
+            }
+        }
+        let _ = wait.recv();
+    });
+    let source = app
+        .world_mut()
+        .resource_mut::<UwbDevices>()
+        .add_handle(handle, setup);
+    app.world_mut()
+        .resource_mut::<UwbDevices>()
+        .start_anchor_survey(source, 1.0)
+        .unwrap();
+    let t0 = Instant::now();
+    loop {
+        app.update();
+        std::thread::sleep(Duration::from_millis(2));
+        let d = app.world().resource::<UwbDevices>();
+        if let SurveyStatus::Done { result, .. } = d.anchor_survey(source).unwrap() {
+            let truth = &d.get(source).unwrap().setup.anchors.positions;
+            for (a, t) in result.as_ref().unwrap().anchors.iter().zip(truth) {
+                assert!((a.position - *t).length() < 0.01, "{a:?} vs {t}");
+            }
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the survey's result never came back once its source went quiet"
+        );
+    }
+}
+
+#[test]
 fn a_source_repeating_one_error_is_reported_once_a_second() {
     use wip_mocap::device::{SourceHandle, SourceStatus};
     let mut app = app();

@@ -177,8 +177,26 @@ impl<C, R> Calibration<C, R> {
         }
     }
 
-    /// As [`Calibration::feed`], but solves on a thread of its own, so the frame does not wait for it; the
-    /// result is taken on the first call after it is ready.
+    /// Takes the result of a solve running on its own thread ([`Calibration::feed_in_background`]) once
+    /// it is ready. Called every frame, samples or not: the source may have gone quiet meanwhile.
+    fn receive(&mut self) {
+        let Some(rx) = &self.solving else {
+            return;
+        };
+        match rx.try_recv() {
+            Ok(r) => {
+                self.result = Some(r);
+                self.solving = None;
+            }
+            Err(crossbeam_channel::TryRecvError::Empty) => {}
+            // The solver thread panicked: nothing will come; the calibration stays running, as one
+            // whose source stopped does.
+            Err(crossbeam_channel::TryRecvError::Disconnected) => self.solving = None,
+        }
+    }
+
+    /// As [`Calibration::feed`], but solves on a thread of its own, so the frame does not wait for it;
+    /// [`Calibration::receive`] takes the result.
     fn feed_in_background(
         &mut self,
         batch: &[DeviceSample],
@@ -188,17 +206,7 @@ impl<C, R> Calibration<C, R> {
         C: Send + 'static,
         R: Send + 'static,
     {
-        if let Some(rx) = &self.solving {
-            match rx.try_recv() {
-                Ok(r) => {
-                    self.result = Some(r);
-                    self.solving = None;
-                }
-                Err(crossbeam_channel::TryRecvError::Empty) => {}
-                // The solver thread panicked: nothing will come; the calibration stays running, as
-                // one whose source stopped does.
-                Err(crossbeam_channel::TryRecvError::Disconnected) => self.solving = None,
-            }
+        if self.solving.is_some() {
             return;
         }
         if let Some(c) = self.collect(batch, add) {
@@ -981,6 +989,9 @@ fn read_devices(
                     }
                 }
             }
+        }
+        if let Some(run) = src.survey.as_mut() {
+            run.receive();
         }
         if batch.is_empty() {
             continue;
