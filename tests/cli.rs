@@ -158,6 +158,49 @@ fn simulate_writes_a_readable_recording() {
 }
 
 #[test]
+fn survey_and_assign_skip_unreadable_motion_and_fail_when_none_is_left() {
+    let dir = tempfile::tempdir().unwrap();
+    demo_bvh(12.0).write(&dir.path().join("good.bvh")).unwrap();
+    std::fs::write(dir.path().join("garbage.bvh"), b"\x00\x01 not a bvh").unwrap();
+    let d = dir.path().to_str().unwrap();
+    let survey = [
+        "survey",
+        "--simulate",
+        "--walk",
+        "--trials",
+        "1",
+        "--motion",
+        d,
+    ];
+    let assign = ["assign", "--simulate", "--no-prompt", "--motion", d];
+    for args in [&survey[..], &assign[..]] {
+        let o = run(args);
+        let err = stderr(&o);
+        assert!(o.status.success(), "{args:?}: {err}");
+        // The broken file is named once, with its line.
+        assert_eq!(err.matches("garbage.bvh").count(), 1, "{args:?}: {err}");
+        assert!(
+            err.contains("garbage.bvh:1: expected `HIERARCHY`"),
+            "{args:?}: {err}"
+        );
+    }
+    std::fs::remove_file(dir.path().join("good.bvh")).unwrap();
+    let eval = ["eval", "--solver", "mds", "--motion", d];
+    for (args, message) in [
+        (&eval[..], "none of the 1 files under"),
+        (&survey[..], "no BVH file could be read"),
+        (&assign[..], "none of the 1 motion files could be read"),
+    ] {
+        let o = run(args);
+        let err = stderr(&o);
+        assert!(
+            !o.status.success() && err.contains(message),
+            "{args:?}: {err}"
+        );
+    }
+}
+
+#[test]
 #[cfg_attr(
     not(feature = "wip-runtime"),
     ignore = "runs the CLI's default WiP solver: needs the `wip-runtime` feature"

@@ -483,6 +483,18 @@ pub(crate) fn bar(len: usize, what: &str) -> ProgressBar {
     pb
 }
 
+/// A motion file that cannot be read is skipped with a warning (shown above `pb`), not fatal: a folder of
+/// motion capture often holds a few broken files. The error names the file. `None` for a skipped one.
+pub(crate) fn or_skip<T>(pb: &ProgressBar, loaded: Result<T, impl std::fmt::Display>) -> Option<T> {
+    match loaded {
+        Ok(v) => Some(v),
+        Err(e) => {
+            pb.suspend(|| eprintln!("warning: skipping {e}"));
+            None
+        }
+    }
+}
+
 /// The capture setup for a layout found on a clip (quadrupeds): anchors, noise and seed from the flags.
 pub(crate) fn setup_for_layout(s: &SetupArgs, layout: SensorLayout) -> Result<EvalConfig, String> {
     let mut cfg = setup(&SetupArgs {

@@ -2,7 +2,8 @@
 //! into a capture setup; or, with `--simulate`, how often that is right on motion capture.
 
 use crate::args::{
-    ConversionArgs, SetupArgs, animal_clip, bar, clip_options, demo_clip, setup, setup_for_layout,
+    ConversionArgs, SetupArgs, animal_clip, bar, clip_options, demo_clip, or_skip, setup,
+    setup_for_layout,
 };
 use crate::read_source::read_for;
 use clap::Args;
@@ -200,12 +201,8 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
     let pb = bar(clips.len(), "takes");
     for (k, (name, clip)) in clips.iter().enumerate() {
         pb.inc(1);
-        let clip = match clip {
-            Ok(c) => c,
-            Err(e) => {
-                pb.suspend(|| eprintln!("warning: skipping {e}"));
-                continue;
-            }
+        let Some(clip) = or_skip(&pb, clip.as_ref()) else {
+            continue;
         };
         let mut c = if quadruped {
             let setup = wip_mocap::animal::QuadrupedSetup::for_clip(clip, &a.setup.layout)?;
@@ -244,6 +241,12 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
         println!("{n}");
     }
     let takes = right + wrong + none;
+    if takes == 0 {
+        return Err(format!(
+            "none of the {} motion files could be read",
+            clips.len()
+        ));
+    }
     println!(
         "{takes} takes of {} s ({} noise, seed {}): {right} right ({:.1} %), {right_sure} of them at confidence ≥ {}; {wrong} wrong, {wrong_sure} of them at confidence ≥ {}; {none} not assigned; {prompted} asked to raise the right hand and knee",
         a.seconds,

@@ -8,7 +8,7 @@ use wip_mocap::pipeline::eval::{ReportBuilder, evaluate_clip, joints_evaluated};
 
 use crate::args::{
     AnimalArgs, ConversionArgs, Feet, RuntimeArgs, SetupArgs, animal_clip, bar, clip_options,
-    demo_clip, make_solver, parse_split, runs_the_tracker, setup, setup_for_layout,
+    demo_clip, make_solver, or_skip, parse_split, runs_the_tracker, setup, setup_for_layout,
 };
 
 #[derive(Args)]
@@ -76,16 +76,12 @@ pub(crate) fn run_eval(a: EvalArgs) -> Result<(), String> {
                         .map(|n| n.to_string_lossy().to_string())
                         .unwrap_or_default(),
                 );
-                match load_clip(f, &opts) {
-                    Ok(clip) => {
-                        let mut c = cfg.clone();
-                        c.seed = cfg.seed.wrapping_add(k as u64);
-                        report.add(evaluate_clip(&clip, solver.as_mut(), 0, &c), clip.fps);
-                    }
-                    Err(e) => {
-                        pb.suspend(|| eprintln!("warning: skipping {e}"));
-                        skipped += 1;
-                    }
+                if let Some(clip) = or_skip(&pb, load_clip(f, &opts)) {
+                    let mut c = cfg.clone();
+                    c.seed = cfg.seed.wrapping_add(k as u64);
+                    report.add(evaluate_clip(&clip, solver.as_mut(), 0, &c), clip.fps);
+                } else {
+                    skipped += 1;
                 }
                 pb.inc(1);
             }
@@ -166,12 +162,11 @@ pub(crate) fn run_eval_quadruped(a: EvalArgs) -> Result<(), String> {
     let mut reports = Vec::new();
     let pb = bar(files.len(), "files");
     for (k, f) in files.iter().enumerate() {
-        let clip = match animal_clip(f, &a.conv).and_then(|c| a.animal.resize(c)) {
-            Ok(c) => c,
-            Err(e) => {
-                pb.suspend(|| eprintln!("warning: skipping {e}"));
-                continue;
-            }
+        let Some(clip) = or_skip(
+            &pb,
+            animal_clip(f, &a.conv).and_then(|c| a.animal.resize(c)),
+        ) else {
+            continue;
         };
         let setup = QuadrupedSetup::for_clip(&clip, &a.setup.layout)?;
         let mut cfg = setup_for_layout(&a.setup, setup.layout.clone())?;

@@ -1,9 +1,10 @@
 //! `wip-mocap survey`: the anchors' positions from the ranges they measure to each other, written into a
 //! capture setup; or, with `--simulate`, how well that works on simulated anchors.
 
-use crate::args::{AnchorArgs, demo_clip};
+use crate::args::{AnchorArgs, demo_clip, or_skip};
 use crate::read_source::read_for;
 use clap::Args;
+use indicatif::ProgressBar;
 use std::path::PathBuf;
 use wip_mocap::calibrate::survey::{
     AnchorSurvey, SurveyOptions, SurveyResult, WalkOutcome, WalkSummary,
@@ -297,15 +298,10 @@ fn walk_clips(a: &SurveyArgs) -> Result<Vec<Clip>, String> {
         return Ok(vec![demo_clip(&opts)]);
     };
     let files = find_bvh_files(path).map_err(|e| e.to_string())?;
+    let quiet = ProgressBar::hidden();
     let clips: Vec<Clip> = files
         .iter()
-        .filter_map(|f| match load_clip(f, &opts) {
-            Ok(c) => Some(c),
-            Err(e) => {
-                eprintln!("warning: skipping {}: {e}", f.display());
-                None
-            }
-        })
+        .filter_map(|f| or_skip(&quiet, load_clip(f, &opts)))
         .collect();
     if clips.is_empty() {
         return Err(format!(
