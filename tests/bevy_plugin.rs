@@ -1935,14 +1935,15 @@ fn the_tags_find_their_sites_from_a_walk() {
 }
 
 #[test]
-fn a_raised_right_hand_settles_the_sides_and_the_assignment_is_used_and_saved() {
+fn the_prompt_settles_the_sides_and_the_assignment_is_used_and_saved() {
     use wip_mocap::skeleton::smpl;
-    // 12 s of the walk, then 4 s standing still with the right hand held 60 cm up and the right knee
-    // lifted (the foot 30 cm up).
+    // 12 s of the walk, then 4 s standing still as the prompt asks: the right hand 20 cm above the
+    // head, the left at the shoulder, the right knee lifted (the foot 30 cm up).
     let mut clip = demo(12.0);
     let n = clip.skeleton.len();
     let mut pose = clip.frame(clip.frame_count() - 1).to_vec();
-    pose[smpl::R_WRIST].y += 0.6;
+    pose[smpl::R_WRIST] = pose[smpl::R_SHOULDER].with_y(pose[smpl::HEAD].y + 0.2);
+    pose[smpl::L_WRIST] = pose[smpl::L_SHOULDER];
     pose[smpl::R_FOOT].y += 0.3;
     for _ in 0..(4.0 * clip.fps) as usize {
         clip.joints.extend_from_slice(&pose);

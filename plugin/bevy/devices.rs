@@ -688,11 +688,12 @@ impl UwbDevices {
         Ok(())
     }
 
-    /// After a tag assignment that could not tell left from right (the performer never walked:
-    /// [`crate::calibrate::assign::Assignment::sides_in_doubt`]), listens for `seconds`
-    /// ([`crate::calibrate::assign::RAISED_HAND_S`] is enough) while the performer holds the right hand above
-    /// the head and the right knee lifted, and settles the sides by the higher wrist and the foot (or knee)
-    /// nearer the pelvis: the assignment's result is replaced by the settled one. Poll
+    /// After a tag assignment unsure of the pelvis or of left and right (a hand resting by the hip, a
+    /// performer who never walked: [`crate::calibrate::assign::Assignment::needs_prompt`]), listens for
+    /// `seconds` ([`crate::calibrate::assign::RAISED_HAND_S`] is enough) while the performer does as
+    /// [`crate::calibrate::assign::PROMPT`] says, and settles them
+    /// ([`crate::calibrate::assign::Assignment::settle_by_raised_hand`]): the assignment's result is
+    /// replaced by the settled one. Poll
     /// [`UwbDevices::raised_hand`]; an error when no assignment has finished.
     pub fn start_raised_hand(&mut self, source: SourceId, seconds: f64) -> Result<(), MocapError> {
         let src = self.source_mut(source)?;

@@ -365,9 +365,10 @@ fn assign_row(
     };
     match devices.raised_hand(id) {
         Some(AssignStatus::Running { progress, .. }) => {
-            ui.add(egui::ProgressBar::new(progress as f32).text(
-                "raise your right hand above your head, lift your right knee, and hold them there",
-            ));
+            ui.add(egui::ProgressBar::new(progress as f32).text(format!(
+                "{}, and hold them there",
+                crate::calibrate::assign::PROMPT
+            )));
             return;
         }
         Some(AssignStatus::Done { result: Err(e), .. }) => {
@@ -395,9 +396,9 @@ fn assign_row(
                         sites.join(", "),
                         a.confidence
                     ));
-                    if a.sides_in_doubt(MIN_CONFIDENCE) {
-                        ui.label("left and right are in doubt");
-                        if ui.button("Raise right hand and knee").clicked() {
+                    if a.needs_prompt(MIN_CONFIDENCE) {
+                        ui.label("the pelvis or the sides are in doubt");
+                        if ui.button("Raise hands and right knee").clicked() {
                             actions.push(Action::RaiseHand(id));
                         }
                     } else {

@@ -10,15 +10,18 @@
 //!   tag stands most nearly above the lower (a hand held above the head makes it the highest tag, not
 //!   the head);
 //! - **pelvis**: of the three left, the one nearest the body's axis (head to the feet's midpoint), where
-//!   the wrists hang or reach beside it; the head's partner in that pair is a second witness;
+//!   the wrists hang or reach beside it; the head's partner in that pair is a second witness. A hand
+//!   resting by the hip can fool both, and the prompt below settles it: the pelvis stays low while both
+//!   hands rise;
 //! - **sides**: each wrist goes with the foot on its side (their offsets across the body, across the
 //!   path where the pelvis travels, point the same way in most moments); where it walks or runs, an arm
 //!   that does not swing against the leg it was paired with casts doubt on the pairing;
 //! - **left and right**: the body's forward is the pelvis's direction of travel where it walks (over 0.3
 //!   m/s), its left is up × forward, and the side further to that left is the left one. Where the
 //!   performer never walks, nothing in the ranges tells left from right, and the confidence says so:
-//!   [`Assignment::settle_by_raised_hand`] settles it from a prompt ("raise your right hand and lift
-//!   your right knee": the higher wrist and the lifted foot are the right ones).
+//!   [`Assignment::settle_by_raised_hand`] settles it from a prompt ([`PROMPT`]: the right hand above
+//!   the head, the left at the shoulder, the right knee lifted; the higher wrist and the lifted foot are
+//!   the right ones).
 //!
 //! A quadruped's six tags (withers, head, four feet) are told apart by [`TagAssigner::assign`] too: the
 //! feet are the four lowest, the head the upper tag further from the feet's centre (held no lower than the
@@ -87,12 +90,25 @@ pub const WALKING_SPEED_M_S: f64 = 0.3;
 /// Seconds of ranges the raised-hand prompt listens to ([`Assignment::settle_by_raised_hand`]).
 pub const RAISED_HAND_S: f64 = 3.0;
 
+/// Less than this between the lowest of the pelvis's and the wrists' tags during the prompt and the next,
+/// metres, and the left hand was not raised: the pelvis is left as decided. A hand hanging by the side
+/// stands about 10 cm below the pelvis's tag, one at the shoulder 30–50 cm above it (30 on a short or
+/// stooping performer).
+pub const SHOULDER_RISE_MIN_M: f64 = 0.2;
+
+/// How far the next of those tags must stand above the lowest for the pelvis's confidence to be 1, metres.
+pub const SHOULDER_RISE_SURE_M: f64 = 0.3;
+
+/// What the prompt asks the performer to do, and hold for [`RAISED_HAND_S`]: the pelvis is the tag that
+/// stays low, the higher hand the right one, the lifted foot the right one.
+pub const PROMPT: &str = "raise your right hand above your head and your left hand to your shoulder, and lift your right knee";
+
 /// Less than this between the wrists' heights, metres, and no hand was raised.
 pub const RAISED_MIN_M: f64 = 0.2;
 
 /// How far the raised hand must stand above the other for a confidence of 1, metres (a hand above the
-/// head stands about half a metre over the other).
-pub const RAISED_MARGIN_M: f64 = 0.4;
+/// head stands about 40 cm over one at the shoulder).
+pub const RAISED_MARGIN_M: f64 = 0.3;
 
 /// Less than this between the lifted-knee scores of the two feet (or knees) during the prompt, metres
 /// ([`Assignment::settle_by_raised_hand`]), and no knee was lifted (a foot set forwards in a stride
@@ -129,7 +145,7 @@ pub enum AssignError {
     },
     /// The raised-hand prompt heard no hand raised.
     #[error(
-        "no hand was raised (the wrists' tags stood {margin_m:.2} m apart in height; raise the right hand above the head and hold it)"
+        "no hand was raised (the wrists' tags stood {margin_m:.2} m apart in height; raise the right hand above the head, the left to the shoulder, and hold them)"
     )]
     NoHandRaised {
         /// How far the higher wrist stood above the other, metres.
@@ -251,6 +267,62 @@ impl Assignment {
         Ok(self)
     }
 
+    /// Settles the pelvis from the tag known to be it (after the prompt, where both hands rose and it
+    /// stayed low): where a wrist held it, the pelvis and that wrist exchange tags, the pelvis's decision
+    /// rests on the prompt, with `confidence`, and the wrists' pairing with the feet, decided with a wrist
+    /// taken for the pelvis, is no longer sure; where the pelvis held it already, the two witnesses agree
+    /// and the decision keeps the higher of their confidences. An error when `tag` is neither the
+    /// pelvis's nor a wrist's.
+    pub fn with_pelvis(mut self, tag: &str, confidence: f64) -> Result<Self, AssignError> {
+        let held_by = ["pelvis", "l_wrist", "r_wrist"]
+            .into_iter()
+            .find(|site| self.tag_of(site) == Some(tag));
+        let Some(site) = held_by else {
+            return Err(AssignError::NotAWrist {
+                tag: tag.into(),
+                wrists: [
+                    self.tag_of("pelvis"),
+                    self.tag_of("l_wrist"),
+                    self.tag_of("r_wrist"),
+                ]
+                .iter()
+                .map(|w| w.unwrap_or("none"))
+                .collect::<Vec<_>>()
+                .join(", "),
+            });
+        };
+        if site != "pelvis" {
+            let pelvis = self.tag_of("pelvis").unwrap_or_default().to_string();
+            for s in &mut self.sites {
+                if s.site == "pelvis" {
+                    s.tag = tag.to_string();
+                } else if s.site == site {
+                    s.tag = pelvis.clone();
+                }
+            }
+            if let Some(pairing) = self.decision(DecisionKind::Pairing).cloned() {
+                self.replace_decision(Decision {
+                    what: format!(
+                        "{}; decided with a wrist taken for the pelvis",
+                        pairing.what
+                    ),
+                    confidence: 0.0,
+                    ..pairing
+                });
+            }
+        }
+        let confidence = match (site, self.decision(DecisionKind::Pelvis)) {
+            ("pelvis", Some(before)) => confidence.max(before.confidence),
+            _ => confidence,
+        };
+        self.replace_decision(Decision {
+            kind: DecisionKind::Pelvis,
+            what: "pelvis: the tag that stayed low while both hands rose".into(),
+            confidence,
+        });
+        Ok(self)
+    }
+
     /// Replaces the decision of `settled`'s kind by it (a prompt's), and the assignment's confidence by
     /// the least of its decisions' again.
     fn replace_decision(&mut self, settled: Decision) {
@@ -260,41 +332,79 @@ impl Assignment {
         self.confidence = least_confidence(&self.decisions);
     }
 
-    /// Whether left and right, or which foot (or knee) goes with which wrist, are less sure than
-    /// `min_confidence`: what the prompt settles ([`Assignment::settle_by_raised_hand`]). A performer who
-    /// never walked leaves the sides in doubt, a runner who crosses the feet the pairing. Other decisions
-    /// may be in doubt too: the prompt settles the sides whatever they are, and the assignment then stays
-    /// as unsure as its least sure decision.
-    pub fn sides_in_doubt(&self, min_confidence: f64) -> bool {
-        [DecisionKind::LeftAndRight, DecisionKind::Pairing]
-            .into_iter()
-            .filter_map(|kind| self.decision(kind))
-            .any(|d| d.confidence < min_confidence)
+    /// Whether the pelvis, left and right, or which foot (or knee) goes with which wrist, are less sure
+    /// than `min_confidence`: what the prompt settles ([`Assignment::settle_by_raised_hand`]). A performer
+    /// who never walked leaves the sides in doubt, a runner who crosses the feet the pairing, a hand
+    /// resting by the hip the pelvis. Other decisions may be in doubt too: the prompt settles these
+    /// whatever they are, and the assignment then stays as unsure as its least sure decision.
+    pub fn needs_prompt(&self, min_confidence: f64) -> bool {
+        [
+            DecisionKind::Pelvis,
+            DecisionKind::LeftAndRight,
+            DecisionKind::Pairing,
+        ]
+        .into_iter()
+        .filter_map(|kind| self.decision(kind))
+        .any(|d| d.confidence < min_confidence)
     }
 
-    /// Settles left and right from [`RAISED_HAND_S`] seconds of ranges (`raised`, a [`TagAssigner`] fed
-    /// them) while the performer held the right hand above the head and the right knee lifted: the higher
-    /// wrist is the right one, with a confidence that grows with how far it stood above the other (1 at
-    /// [`RAISED_MARGIN_M`]); the lifted foot (or knee: higher, and for a foot nearer the pelvis) is the
-    /// right one, settling the feet on their own where it scores at least [`LIFTED_MIN_M`] above the
-    /// other (confidence 1 at [`LIFTED_MARGIN_M`]), so a wrong pairing of feet with wrists is corrected;
-    /// a knee not lifted leaves the feet with the wrists they were paired with. Returns the settled
-    /// assignment and the hand's height margin, metres; an error when no hand stood [`RAISED_MIN_M`]
-    /// above the other or the wrists' tags were not heard.
+    /// Settles the pelvis, left and right, and the feet from [`RAISED_HAND_S`] seconds of ranges
+    /// (`raised`, a [`TagAssigner`] fed them) while the performer held the right hand above the head, the
+    /// left hand at the shoulder and the right knee lifted ([`PROMPT`]):
+    /// - of the pelvis's and the wrists' tags the lowest is the pelvis, where the next stood at least
+    ///   [`SHOULDER_RISE_MIN_M`] above it (confidence 1 at [`SHOULDER_RISE_SURE_M`]): a hand resting by the hip, which
+    ///   the take may have taken for the pelvis, rises with the other ([`Assignment::with_pelvis`]); where
+    ///   nothing stood that far above the lowest (the left hand kept down), the pelvis stays as decided;
+    /// - the higher wrist is the right one, with a confidence that grows with how far it stood above the
+    ///   other (1 at [`RAISED_MARGIN_M`]);
+    /// - the lifted foot (or knee: higher, and for a foot nearer the pelvis) is the right one, settling the
+    ///   feet on their own where it scores at least [`LIFTED_MIN_M`] above the other (confidence 1 at
+    ///   [`LIFTED_MARGIN_M`]), so a wrong pairing of feet with wrists is corrected; a knee not lifted
+    ///   leaves the feet with the wrists they were paired with.
+    ///
+    /// Returns the settled assignment and the right hand's height margin over the left, metres: where
+    /// that margin is below [`RAISED_MIN_M`] the sides and the feet are left as they were (and as unsure),
+    /// and it is an error unless the pelvis was settled. An error too where the tags were not heard.
     pub fn settle_by_raised_hand(self, raised: &TagAssigner) -> Result<(Self, f64), AssignError> {
-        let (Some(l), Some(r)) = (self.tag_of("l_wrist"), self.tag_of("r_wrist")) else {
+        let (Some(p), Some(l), Some(r)) = (
+            self.tag_of("pelvis"),
+            self.tag_of("l_wrist"),
+            self.tag_of("r_wrist"),
+        ) else {
             return Err(AssignError::UnsupportedLayout(
-                "(a layout without wrists)".into(),
+                "(a layout without a pelvis and wrists)".into(),
             ));
         };
-        let Some((tag, margin)) = raised.raised_tag(&[l, r]) else {
+        let heights = raised
+            .mean_heights(&[p, l, r])
+            .ok_or(AssignError::TooLittle { bins: 0, needed: 1 })?;
+        let mut by_height: Vec<(&str, f64)> = [p, l, r].into_iter().zip(heights).collect();
+        by_height.sort_by(|a, b| a.1.total_cmp(&b.1));
+        let (lowest, rise) = (by_height[0].0.to_string(), by_height[1].1 - by_height[0].1);
+        let pelvis_settled = rise >= SHOULDER_RISE_MIN_M;
+        let mut settled = if pelvis_settled {
+            let sure = (rise - SHOULDER_RISE_MIN_M) / (SHOULDER_RISE_SURE_M - SHOULDER_RISE_MIN_M);
+            self.with_pelvis(&lowest, sure.clamp(0.0, 1.0))?
+        } else {
+            self
+        };
+        let wrists = [
+            settled.tag_of("l_wrist").unwrap_or_default().to_string(),
+            settled.tag_of("r_wrist").unwrap_or_default().to_string(),
+        ];
+        let Some((tag, margin)) = raised.raised_tag(&[&wrists[0], &wrists[1]]) else {
             return Err(AssignError::TooLittle { bins: 0, needed: 1 });
         };
         if margin < RAISED_MIN_M {
-            return Err(AssignError::NoHandRaised { margin_m: margin });
+            // Hands too close in height to tell the right one: the pelvis, where it was settled, stays
+            // settled, and left and right as unsure as they were.
+            return match pelvis_settled {
+                true => Ok((settled, margin)),
+                false => Err(AssignError::NoHandRaised { margin_m: margin }),
+            };
         }
         let confidence = (margin / RAISED_MARGIN_M).clamp(0.0, 1.0);
-        let mut settled = self.with_right_wrist(&tag, confidence)?;
+        settled = settled.with_right_wrist(&tag, confidence)?;
         if let Some((lifted, lead)) = settled.lifted_foot(raised)
             && lead >= LIFTED_MIN_M
         {
@@ -1116,10 +1226,15 @@ mod tests {
     use crate::motion::{ClipOptions, clip_from_bvh, demo::demo_bvh};
     use crate::sim::{NoiseModel, SimConfig, simulate};
 
-    /// The demo walk (or, `standing`, a still standing pose with the right hand `raised` by that many
-    /// metres and the right foot lifted by `lifted`) simulated under paper noise, the tags given shuffled
-    /// ids: returns the assigner and the true tag of each site.
-    fn take(standing: bool, raised: f64, lifted: f64, seed: u64) -> (TagAssigner, Vec<String>) {
+    /// The demo walk (or, `standing`, a still standing pose with the left and right hands `raised` by
+    /// that many metres and the right foot lifted by `lifted`) simulated under paper noise, the tags given
+    /// shuffled ids: returns the assigner and the true tag of each site.
+    fn take(
+        standing: bool,
+        raised: [f64; 2],
+        lifted: f64,
+        seed: u64,
+    ) -> (TagAssigner, Vec<String>) {
         let mut clip =
             clip_from_bvh(&demo_bvh(12.0), "demo", "<demo>", &ClipOptions::default()).unwrap();
         if standing {
@@ -1130,8 +1245,8 @@ mod tests {
             for (joint, at) in [
                 (smpl::PELVIS, DVec3::new(0.0, 0.95, 0.0)),
                 (smpl::HEAD, DVec3::new(0.0, 1.6, 0.02)),
-                (smpl::L_WRIST, DVec3::new(0.22, 0.85, 0.03)),
-                (smpl::R_WRIST, DVec3::new(-0.22, 0.85 + raised, 0.03)),
+                (smpl::L_WRIST, DVec3::new(0.22, 0.85 + raised[0], 0.03)),
+                (smpl::R_WRIST, DVec3::new(-0.22, 0.85 + raised[1], 0.03)),
                 (smpl::L_FOOT, DVec3::new(0.1, 0.05, 0.12)),
                 (smpl::R_FOOT, DVec3::new(-0.1, 0.05 + lifted, 0.12)),
             ] {
@@ -1228,13 +1343,13 @@ mod tests {
         );
         assert!(a.confidence < 0.9, "{:#?}", a.decisions);
         // The prompt, which settles the feet on their own, is asked for it.
-        assert!(a.sides_in_doubt(0.9), "{:#?}", a.decisions);
+        assert!(a.needs_prompt(0.9), "{:#?}", a.decisions);
     }
 
     #[test]
     fn a_walk_is_assigned_rightly() {
         for seed in 0..3 {
-            let (assigner, truth) = take(false, 0.0, 0.0, seed);
+            let (assigner, truth) = take(false, [0.0, 0.0], 0.0, seed);
             let a = assigner.assign(&SensorLayout::feet()).unwrap();
             let got: Vec<&str> = a.sites.iter().map(|s| s.tag.as_str()).collect();
             assert_eq!(got, truth, "seed {seed}: {:#?}", a.decisions);
@@ -1272,12 +1387,12 @@ mod tests {
 
     #[test]
     fn standing_still_cannot_tell_left_from_right_and_a_raised_hand_can() {
-        let (assigner, truth) = take(true, 0.0, 0.0, 1);
+        let (assigner, truth) = take(true, [0.0, 0.0], 0.0, 1);
         let a = assigner.assign(&SensorLayout::feet()).unwrap();
         assert_eq!(a.walking_bins, 0);
         assert!(a.confidence < 0.1, "{:#?}", a.decisions);
         // The prompt: the right hand 60 cm up.
-        let (raised, _) = take(true, 0.6, 0.0, 1);
+        let (raised, _) = take(true, [0.0, 0.6], 0.0, 1);
         let wrists = [truth[2].as_str(), truth[3].as_str()];
         let (tag, margin) = raised.raised_tag(&wrists).unwrap();
         assert_eq!(tag, truth[3]);
@@ -1294,7 +1409,7 @@ mod tests {
         ));
         assert_eq!(raised.raised_tag(&["nobody"]), None);
         // The same through the prompt's own rule; hands that hang say nothing was raised.
-        assert!(a.sides_in_doubt(0.9) && !settled.sides_in_doubt(0.9));
+        assert!(a.needs_prompt(0.9) && !settled.needs_prompt(0.9));
         let (by_prompt, margin) = a.clone().settle_by_raised_hand(&raised).unwrap();
         assert_eq!(by_prompt, settled);
         assert!(margin > 0.4, "{margin}");
@@ -1307,7 +1422,7 @@ mod tests {
     #[test]
     fn a_hand_held_above_the_head_is_not_taken_for_it() {
         // The right wrist 25 cm above the head for the whole take: the highest tag is a wrist.
-        let (assigner, truth) = take(true, 1.0, 0.0, 2);
+        let (assigner, truth) = take(true, [0.0, 1.0], 0.0, 2);
         let a = assigner.assign(&SensorLayout::feet()).unwrap();
         assert_eq!(
             a.tag_of("head"),
@@ -1329,19 +1444,19 @@ mod tests {
 
     #[test]
     fn a_lifted_knee_settles_the_feet_where_the_pairing_was_wrong() {
-        let (assigner, truth) = take(true, 0.0, 0.0, 1);
+        let (assigner, truth) = take(true, [0.0, 0.0], 0.0, 1);
         let mut a = assigner.assign(&SensorLayout::feet()).unwrap();
         // Pair the feet with the wrong wrists, as a pairing fooled by crossed feet would.
         let (l, r) = (a.sites[4].tag.clone(), a.sites[5].tag.clone());
         a.sites[4].tag = r;
         a.sites[5].tag = l;
         // The hand alone puts the wrists right and leaves the feet with the wrists they were paired with.
-        let (hand_only, _) = take(true, 0.6, 0.0, 1);
+        let (hand_only, _) = take(true, [0.0, 0.6], 0.0, 1);
         let (settled, _) = a.clone().settle_by_raised_hand(&hand_only).unwrap();
         assert_eq!(settled.tag_of("r_wrist"), Some(truth[3].as_str()));
         assert_eq!(settled.tag_of("r_foot"), Some(truth[4].as_str()));
         // With the right foot lifted 30 cm too, the feet are settled on their own.
-        let (hand_and_knee, _) = take(true, 0.6, 0.3, 1);
+        let (hand_and_knee, _) = take(true, [0.0, 0.6], 0.3, 1);
         let (settled, _) = a.settle_by_raised_hand(&hand_and_knee).unwrap();
         for (k, site) in settled.sites.iter().enumerate() {
             assert_eq!(
@@ -1358,8 +1473,48 @@ mod tests {
     }
 
     #[test]
+    fn a_wrist_taken_for_the_pelvis_is_put_right_when_both_hands_rise() {
+        let (assigner, truth) = take(true, [0.0, 0.0], 0.0, 1);
+        let mut a = assigner.assign(&SensorLayout::feet()).unwrap();
+        // The pelvis and the left wrist exchanged, as a hand resting by the hip can make them.
+        let (p, l) = (a.sites[0].tag.clone(), a.sites[2].tag.clone());
+        a.sites[0].tag = l;
+        a.sites[2].tag = p;
+        // The right hand alone raised: nothing tells the pelvis from the left hand, which stays as it was.
+        let (hand_only, _) = take(true, [0.0, 0.6], 0.3, 1);
+        let (unchanged, _) = a.clone().settle_by_raised_hand(&hand_only).unwrap();
+        assert_eq!(unchanged.tag_of("pelvis"), a.tag_of("pelvis"));
+        // The prompt: the left hand at the shoulder (1.4 m), the right above the head (1.9 m), the right
+        // knee lifted. The pelvis is the tag that stayed low, and every site is right.
+        let (prompt, _) = take(true, [0.55, 1.05], 0.3, 1);
+        let (settled, margin) = a.clone().settle_by_raised_hand(&prompt).unwrap();
+        for (k, site) in settled.sites.iter().enumerate() {
+            assert_eq!(
+                site.tag, truth[k],
+                "{}: {:#?}",
+                site.site, settled.decisions
+            );
+        }
+        assert!(margin > 0.35, "{margin}");
+        let pelvis = settled.decision(DecisionKind::Pelvis).unwrap();
+        assert!(pelvis.what.contains("stayed low"), "{pelvis:?}");
+        assert!(pelvis.confidence > 0.9, "{pelvis:?}");
+        assert!(!settled.needs_prompt(0.9), "{:#?}", settled.decisions);
+        // A pelvis the prompt confirms keeps the higher of the two confidences.
+        let right = settled.clone().with_pelvis(&truth[0], 0.5).unwrap();
+        assert_eq!(
+            right.decision(DecisionKind::Pelvis).unwrap().confidence,
+            pelvis.confidence
+        );
+        assert!(matches!(
+            settled.with_pelvis(&truth[1], 1.0),
+            Err(AssignError::NotAWrist { .. })
+        ));
+    }
+
+    #[test]
     fn what_cannot_be_assigned_says_why() {
-        let (assigner, _) = take(false, 0.0, 0.0, 0);
+        let (assigner, _) = take(false, [0.0, 0.0], 0.0, 0);
         let mut other = SensorLayout::feet();
         other.name = "spider".into();
         assert!(matches!(

@@ -23,14 +23,17 @@ pub struct AssignOutcome {
     /// Whether the sides were in doubt and a simulated raised right hand and lifted knee settled them (see
     /// [`evaluate_assignment`]'s `prompt`).
     pub prompted: bool,
+    /// How long the take was, seconds: the asked-for `seconds`, or the whole clip where it is shorter.
+    pub seconds: f64,
 }
 
 /// Simulates the first `seconds` of `clip` (placed by `cfg`), gives the tags ids in an order shuffled by
 /// `shuffle_seed`, assigns them and checks the result against the truth. With `prompt` = `Some(c)`, an
-/// assignment whose sides or pairing are less sure than `c`
-/// ([`crate::calibrate::assign::Assignment::sides_in_doubt`]) goes on as `wip-mocap assign` does: the
-/// performer then stands, the upper body as at the take's end, with the right hand raised 60 cm and the
-/// right knee lifted, for [`crate::calibrate::assign::RAISED_HAND_S`], and that settles them.
+/// assignment whose pelvis, sides or pairing are less sure than `c`
+/// ([`crate::calibrate::assign::Assignment::needs_prompt`]) goes on as `wip-mocap assign` does: the
+/// performer then stands, the upper body as at the take's end, with the right hand above the head, the
+/// left at the shoulder and the right knee lifted, for [`crate::calibrate::assign::RAISED_HAND_S`], and
+/// that settles them.
 pub fn evaluate_assignment(
     clip: &Clip,
     cfg: &EvalConfig,
@@ -39,6 +42,7 @@ pub fn evaluate_assignment(
     prompt: Option<f64>,
 ) -> AssignOutcome {
     let clip = cfg.place(clip);
+    let take_s = seconds.min(clip.seconds());
     let sites = cfg.layout.sites.len();
     // Tag ids in a shuffled order: site k wears `tag-{order[k]}`.
     let mut order: Vec<usize> = (0..sites).collect();
@@ -62,7 +66,7 @@ pub fn evaluate_assignment(
     let assigned =
         assigner
             .assign(&cfg.layout)
-            .map(|a| match prompt.filter(|&c| a.sides_in_doubt(c)) {
+            .map(|a| match prompt.filter(|&c| a.needs_prompt(c)) {
                 Some(_) => {
                     let raised = raised_hand_take(&clip, cfg, seconds, &ids);
                     match a.clone().settle_by_raised_hand(&raised) {
@@ -102,6 +106,7 @@ pub fn evaluate_assignment(
                 walking_share: a.walking_bins as f64 / a.bins.max(1) as f64,
                 note: least,
                 prompted,
+                seconds: take_s,
             }
         }
         Err(e) => AssignOutcome {
@@ -110,6 +115,7 @@ pub fn evaluate_assignment(
             walking_share: 0.0,
             note: e.to_string(),
             prompted: false,
+            seconds: take_s,
         },
     }
 }
@@ -119,8 +125,8 @@ pub fn evaluate_assignment(
 const LIFTED_KNEE_M: f64 = 0.3;
 
 /// The ranges of the body standing, its upper body as at `seconds` into `clip`, with the right wrist
-/// raised 60 cm and the right knee lifted ([`LIFTED_KNEE_M`]), for the prompt's seconds, under the tags'
-/// `ids`.
+/// 20 cm above the head (over the right shoulder), the left at the left shoulder and the right knee
+/// lifted ([`LIFTED_KNEE_M`]), for the prompt's seconds, under the tags' `ids`.
 fn raised_hand_take(clip: &Clip, cfg: &EvalConfig, seconds: f64, ids: &[String]) -> TagAssigner {
     let sites = cfg.layout.sites.len();
     let f = ((seconds * clip.fps) as usize).min(clip.frame_count().saturating_sub(1));
@@ -137,7 +143,15 @@ fn raised_hand_take(clip: &Clip, cfg: &EvalConfig, seconds: f64, ids: &[String])
     };
     let below = |hip: DVec3, y: f64| DVec3::new(hip.x, y, hip.z);
     let placed = [
-        ("r_wrist", pose[smpl::R_WRIST] + DVec3::Y * 0.6),
+        (
+            "r_wrist",
+            DVec3::new(
+                pose[smpl::R_SHOULDER].x,
+                pose[smpl::HEAD].y + 0.2,
+                pose[smpl::R_SHOULDER].z,
+            ),
+        ),
+        ("l_wrist", pose[smpl::L_SHOULDER] + forward * 0.08),
         ("l_foot", below(l_hip, floor(smpl::L_FOOT)) + forward * 0.1),
         (
             "r_foot",

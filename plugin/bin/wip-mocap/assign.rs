@@ -8,7 +8,7 @@ use crate::args::{
 use crate::read_source::read_for;
 use clap::Args;
 use std::path::PathBuf;
-use wip_mocap::calibrate::assign::{Assignment, RAISED_HAND_S, TagAssigner};
+use wip_mocap::calibrate::assign::{Assignment, PROMPT, RAISED_HAND_S, TagAssigner};
 use wip_mocap::device;
 use wip_mocap::device::setup_file::{SetupCheck, SetupFile};
 use wip_mocap::motion::dataset::find_bvh_files;
@@ -103,10 +103,11 @@ pub(crate) fn run_assign(a: AssignArgs) -> Result<(), String> {
         .assign(&layout)
         .map_err(|e| format!("{uri}: {e}"))?;
     print_assignment(&result);
-    // Left and right in doubt: a raised right hand settles the wrists, a lifted right knee the feet.
-    if result.sides_in_doubt(a.min_confidence) {
+    // The pelvis, left and right or the pairing in doubt: the hands settle the pelvis (the tag that stays
+    // low) and the wrists (the higher is the right), a lifted right knee the feet.
+    if result.needs_prompt(a.min_confidence) {
         eprintln!(
-            "left and right are in doubt: raise your right hand above your head, lift your right knee, and hold both there for {RAISED_HAND_S} s, now"
+            "the pelvis or the sides are in doubt: {PROMPT}, and hold them there for {RAISED_HAND_S} s, now"
         );
         let mut raised = TagAssigner::new(anchors, anchor_ids);
         read_for(&source, RAISED_HAND_S, |s| {
@@ -115,7 +116,8 @@ pub(crate) fn run_assign(a: AssignArgs) -> Result<(), String> {
         match result.clone().settle_by_raised_hand(&raised) {
             Ok((settled, margin)) => {
                 eprintln!(
-                    "the raised hand's tag is {}, {margin:.2} m above the other",
+                    "the pelvis's tag is {}; the right hand's is {}, {margin:.2} m above the left",
+                    settled.tag_of("pelvis").unwrap_or("?"),
                     settled.tag_of("r_wrist").unwrap_or("?")
                 );
                 result = settled;
@@ -195,8 +197,9 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
             })
             .collect(),
     };
-    let (mut right, mut right_sure, mut wrong, mut wrong_sure, mut none) = (0, 0, 0, 0, 0);
     let mut prompted = 0;
+    // Every take, and those as long as asked for (a clip shorter than `--seconds` is a shorter take).
+    let (mut all, mut full) = (Tally::default(), Tally::default());
     let mut notes = Vec::new();
     let pb = bar(clips.len(), "takes");
     for (k, (name, clip)) in clips.iter().enumerate() {
@@ -215,14 +218,13 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
         let o = evaluate_assignment(clip, &c, a.seconds, c.seed, prompt);
         prompted += usize::from(o.prompted);
         let sure = o.confidence >= a.min_confidence;
+        all.add(o.right, sure);
+        if o.seconds >= a.seconds {
+            full.add(o.right, sure);
+        }
         match o.right {
-            Some(true) => {
-                right += 1;
-                right_sure += usize::from(sure);
-            }
+            Some(true) => {}
             Some(false) => {
-                wrong += 1;
-                wrong_sure += usize::from(sure);
                 notes.push(format!(
                     "wrong, confidence {:.2}, walking {:.0} %: {name}: {}",
                     o.confidence,
@@ -231,7 +233,6 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
                 ));
             }
             None => {
-                none += 1;
                 notes.push(format!("not assigned: {name}: {}", o.note));
             }
         }
@@ -240,21 +241,68 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
     for n in &notes {
         println!("{n}");
     }
-    let takes = right + wrong + none;
-    if takes == 0 {
+    if all.takes() == 0 {
         return Err(format!(
             "none of the {} motion files could be read",
             clips.len()
         ));
     }
     println!(
-        "{takes} takes of {} s ({} noise, seed {}): {right} right ({:.1} %), {right_sure} of them at confidence ≥ {}; {wrong} wrong, {wrong_sure} of them at confidence ≥ {}; {none} not assigned; {prompted} asked to raise the right hand and knee",
+        "{} takes of {} s ({} noise, seed {}): {}; {prompted} asked for the prompt (hands raised, right knee lifted)",
+        all.takes(),
         a.seconds,
         cfg.noise.describe(),
         cfg.seed,
-        100.0 * right as f64 / takes.max(1) as f64,
-        a.min_confidence,
-        a.min_confidence
+        all.describe(a.min_confidence)
+    );
+    println!(
+        "of them {} takes a full {} s long: {}",
+        full.takes(),
+        a.seconds,
+        full.describe(a.min_confidence)
     );
     Ok(())
+}
+
+/// Counts of assigned takes: right or wrong (and how many of each were sure), or not assigned.
+#[derive(Default)]
+struct Tally {
+    right: usize,
+    right_sure: usize,
+    wrong: usize,
+    wrong_sure: usize,
+    none: usize,
+}
+
+impl Tally {
+    fn add(&mut self, right: Option<bool>, sure: bool) {
+        match right {
+            Some(true) => {
+                self.right += 1;
+                self.right_sure += usize::from(sure);
+            }
+            Some(false) => {
+                self.wrong += 1;
+                self.wrong_sure += usize::from(sure);
+            }
+            None => self.none += 1,
+        }
+    }
+
+    /// "R right (x %), S of them at confidence ≥ C; W wrong, …; N not assigned".
+    fn describe(&self, min_confidence: f64) -> String {
+        format!(
+            "{} right ({:.1} %), {} of them at confidence ≥ {min_confidence}; {} wrong, {} of them at confidence ≥ {min_confidence}; {} not assigned",
+            self.right,
+            100.0 * self.right as f64 / self.takes().max(1) as f64,
+            self.right_sure,
+            self.wrong,
+            self.wrong_sure,
+            self.none
+        )
+    }
+
+    fn takes(&self) -> usize {
+        self.right + self.wrong + self.none
+    }
 }
