@@ -12,7 +12,7 @@ use wip_mocap::calibrate::assign::{Assignment, PROMPT, RAISED_HAND_S, TagAssigne
 use wip_mocap::device;
 use wip_mocap::device::setup_file::{SetupCheck, SetupFile};
 use wip_mocap::motion::dataset::find_bvh_files;
-use wip_mocap::motion::load_clip;
+use wip_mocap::motion::{Clip, load_clip};
 use wip_mocap::pipeline::calibrate::evaluate_assignment;
 use wip_mocap::skeleton::LayoutRegistry;
 
@@ -50,10 +50,14 @@ pub(crate) struct AssignArgs {
     /// often the assignment is right, and how sure the wrong ones were.
     #[arg(long)]
     simulate: bool,
-    /// With `--simulate`: leave out the prompt (by default a take whose sides are in doubt goes on, as a
-    /// real one would, with the right hand raised and the right knee lifted for 3 s).
+    /// With `--simulate`: leave out the prompt (by default a take whose pelvis or sides are in doubt goes
+    /// on, as a real one would, with the hands raised and the right knee lifted for 3 s).
     #[arg(long)]
     no_prompt: bool,
+    /// With `--simulate`: every successive `--seconds` of each clip is a take of its own (a shorter rest
+    /// is left out), not only the clip's first `--seconds`.
+    #[arg(long)]
+    every_window: bool,
     /// With `--simulate --layout quadruped`: the animal `SCALE` times as large (lengths ×SCALE, durations
     /// ×√SCALE: a dog's clip as a donkey's at 2.5); space the anchors to match.
     #[arg(long, default_value_t = 1.0)]
@@ -174,7 +178,7 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
     } else {
         setup(&a.setup)?
     };
-    let clips: Vec<(String, Result<wip_mocap::motion::Clip, String>)> = match &a.motion {
+    let clips: Vec<(String, Result<Clip, String>)> = match &a.motion {
         None if quadruped => {
             return Err(
                 "--simulate --layout quadruped needs --motion (quadruped BVH files)".into(),
@@ -204,36 +208,47 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
     let pb = bar(clips.len(), "takes");
     for (k, (name, clip)) in clips.iter().enumerate() {
         pb.inc(1);
-        let Some(clip) = or_skip(&pb, clip.as_ref()) else {
+        let Some(whole) = or_skip(&pb, clip.as_ref()) else {
             continue;
         };
-        let mut c = if quadruped {
-            let setup = wip_mocap::animal::QuadrupedSetup::for_clip(clip, &a.setup.layout)?;
-            setup_for_layout(&a.setup, setup.layout)?
-        } else {
-            cfg.clone()
+        let takes = match a.every_window {
+            true => windows(whole, a.seconds),
+            false => vec![(0.0, whole.clone())],
         };
-        c.seed = cfg.seed.wrapping_add(k as u64);
-        let prompt = (!a.no_prompt).then_some(a.min_confidence);
-        let o = evaluate_assignment(clip, &c, a.seconds, c.seed, prompt);
-        prompted += usize::from(o.prompted);
-        let sure = o.confidence >= a.min_confidence;
-        all.add(o.right, sure);
-        if o.seconds >= a.seconds {
-            full.add(o.right, sure);
-        }
-        match o.right {
-            Some(true) => {}
-            Some(false) => {
-                notes.push(format!(
-                    "wrong, confidence {:.2}, walking {:.0} %: {name}: {}",
-                    o.confidence,
-                    o.walking_share * 100.0,
-                    o.note
-                ));
+        for (w, (start_s, clip)) in takes.iter().enumerate() {
+            let name = match a.every_window {
+                true => format!("{name} from {start_s:.0} s"),
+                false => name.clone(),
+            };
+            let mut c = if quadruped {
+                let setup = wip_mocap::animal::QuadrupedSetup::for_clip(clip, &a.setup.layout)?;
+                setup_for_layout(&a.setup, setup.layout)?
+            } else {
+                cfg.clone()
+            };
+            // Each take its own noise and shuffle; a clip's first take keeps the seed it has without windows.
+            c.seed = cfg.seed.wrapping_add(k as u64 + ((w as u64) << 32));
+            let prompt = (!a.no_prompt).then_some(a.min_confidence);
+            let o = evaluate_assignment(clip, &c, a.seconds, c.seed, prompt);
+            prompted += usize::from(o.prompted);
+            let sure = o.confidence >= a.min_confidence;
+            all.add(o.right, sure);
+            if o.seconds >= a.seconds {
+                full.add(o.right, sure);
             }
-            None => {
-                notes.push(format!("not assigned: {name}: {}", o.note));
+            match o.right {
+                Some(true) => {}
+                Some(false) => {
+                    notes.push(format!(
+                        "wrong, confidence {:.2}, walking {:.0} %: {name}: {}",
+                        o.confidence,
+                        o.walking_share * 100.0,
+                        o.note
+                    ));
+                }
+                None => {
+                    notes.push(format!("not assigned: {name}: {}", o.note));
+                }
             }
         }
     }
@@ -262,6 +277,25 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
         full.describe(a.min_confidence)
     );
     Ok(())
+}
+
+/// `clip` cut into successive windows of `seconds` (a shorter rest left out), each with its start time.
+fn windows(clip: &Clip, seconds: f64) -> Vec<(f64, Clip)> {
+    let frames = ((seconds * clip.fps).round() as usize).max(1);
+    let n = clip.skeleton.len();
+    (0..clip.frame_count() / frames)
+        .map(|w| {
+            let window = Clip {
+                name: clip.name.clone(),
+                source: clip.source.clone(),
+                fps: clip.fps,
+                skeleton: clip.skeleton.clone(),
+                joints: clip.joints[w * frames * n..(w + 1) * frames * n].to_vec(),
+                notes: clip.notes.clone(),
+            };
+            ((w * frames) as f64 / clip.fps, window)
+        })
+        .collect()
 }
 
 /// Counts of assigned takes: right or wrong (and how many of each were sure), or not assigned.
