@@ -50,6 +50,12 @@ const PAIRING: &str = "each wrist with the";
 /// walks), backward ones 10–35 cm behind; but so does the built-in demo walk, forwards.
 const BACKWARDS_M: f64 = -0.06;
 
+/// The head further behind the pelvis than this along the direction of travel, metres, casts doubt on
+/// the direction too: a walk leans the torso into its travel, a walk backwards away from it (on Bandai
+/// Namco dataset 1 under paper noise forward walks put the head 7 cm behind to 15 cm ahead, two backward
+/// walks whose feet did not trail 13–15 cm behind).
+const HEAD_BEHIND_M: f64 = -0.10;
+
 /// Above this mean walking speed, m/s, the travel is taken as forwards whatever the feet say.
 const RUNNING_SPEED_M_S: f64 = 1.6;
 
@@ -713,9 +719,9 @@ impl TagAssigner {
             .collect();
         let (a_is_left, chirality) = sign_evidence(&lateral);
         // Walking backwards turns the direction of travel against the body, and left and right with it.
-        // The feet sites (on the forefoot) and the hands mostly stay ahead of the pelvis: where they trail it
-        // at a walk, the performer may be walking backwards, and the decision is doubted (not reversed: the
-        // cue is too weak to act on). Running leaves the feet behind a leaning body, and nobody runs
+        // The feet sites (on the forefoot) and the hands mostly stay ahead of the pelvis, and the head does
+        // not lean far behind it: where they trail it at a walk, the performer may be walking backwards,
+        // and the decision is doubted (not reversed: the cues are too weak to act on). Running leaves the feet behind a leaning body, and nobody runs
         // backwards: at a run the cue is ignored.
         let facing: Vec<f64> = track
             .iter()
@@ -732,15 +738,25 @@ impl TagAssigner {
             })
             .collect();
         let facing = facing.iter().sum::<f64>() / facing.len().max(1) as f64;
-        let backwards = facing < BACKWARDS_M && speed < RUNNING_SPEED_M_S;
+        let head_ahead: Vec<f64> = track
+            .iter()
+            .zip(&lefts)
+            .filter_map(|(b, l)| {
+                l.map(|l| (b.pos[head] - b.pos[pelvis]).dot(DVec3::new(-l.z, 0.0, l.x)))
+            })
+            .collect();
+        let head_ahead = head_ahead.iter().sum::<f64>() / head_ahead.len().max(1) as f64;
+        let backwards =
+            (facing < BACKWARDS_M || head_ahead < HEAD_BEHIND_M) && speed < RUNNING_SPEED_M_S;
         decisions.push(Decision {
             kind: DecisionKind::LeftAndRight,
             what: format!(
-                "{LEFT_AND_RIGHT}: wrist and foot offsets of {:.1} cm across the direction of travel over {} walking moments, {:.0} % of them agreeing; feet and hands {:.1} cm ahead of the pelvis along it ({})",
+                "{LEFT_AND_RIGHT}: wrist and foot offsets of {:.1} cm across the direction of travel over {} walking moments, {:.0} % of them agreeing; feet and hands {:.1} cm ahead of the pelvis along it, the head {:.1} cm ({})",
                 chirality.mean.abs() * 100.0,
                 lateral.len(),
                 chirality.agree * 100.0,
                 facing * 100.0,
+                head_ahead * 100.0,
                 if backwards { "walking backwards?" } else { "walking forwards" }
             ),
             confidence: if lateral.len() < 10 {
@@ -748,6 +764,7 @@ impl TagAssigner {
             } else {
                 let facing_margin = if speed < RUNNING_SPEED_M_S {
                     logistic(facing - BACKWARDS_M, 0.03, 0.01)
+                        * logistic(head_ahead - HEAD_BEHIND_M, 0.0, 0.01)
                 } else {
                     1.0
                 };
