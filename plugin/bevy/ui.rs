@@ -460,6 +460,9 @@ fn survey_row(
                                 "tags ranged three anchors for only {seconds:.1} s: not refined"
                             ));
                         }
+                        crate::calibrate::WalkOutcome::Kept(_) => {
+                            ui.label("a walk found no offsets: the three anchors' own ranges kept");
+                        }
                         crate::calibrate::WalkOutcome::NoTags => {}
                     }
                     for o in &r.outliers {

@@ -158,6 +158,11 @@ pub enum WalkOutcome {
     },
     /// The tags' ranges refined the anchors.
     Refined(WalkSummary),
+    /// Three anchors whose own ranges the walk found no offsets in: those three ranges fix the triangle,
+    /// and the walk's noisier ranges would only loosen it, so the anchors' own places were kept. The
+    /// summary is the walk's fit, which was not used (its `moved_m`: how far it would have moved each
+    /// anchor).
+    Kept(WalkSummary),
 }
 
 /// A survey's result.
@@ -461,6 +466,11 @@ impl AnchorSurvey {
                 min_walk_s: opts.min_walk_s,
             };
             match refine_by_walk(&pos, &anchor_pairs, &tags, &settings) {
+                // Under the paper's noise, 100 takes of three floor anchors: the worst anchor 4.25 cm off
+                // by their own ranges, 5.20 refined by the walk.
+                Ok((_, summary)) if n == 3 && summary.anchor_offset_sigma_m == 0.0 => {
+                    WalkOutcome::Kept(summary)
+                }
                 Ok((refined, summary)) => {
                     pos = refined;
                     WalkOutcome::Refined(summary)

@@ -856,14 +856,23 @@ mod tests {
 
     /// A survey of `anchors()` whose every sample reads `offset(pair)` long, the anchors ranging each other
     /// and, for `walk_s` seconds, the tags ranging the anchors and each other, all at 30 Hz.
-    fn surveyed(walk_s: f64, mut offset: impl FnMut(usize) -> f64) -> AnchorSurvey {
-        let truth = anchors();
-        let names: Vec<String> = (0..4).map(|k| format!("a{k}")).collect();
+    fn surveyed(walk_s: f64, offset: impl FnMut(usize) -> f64) -> AnchorSurvey {
+        surveyed_over(&anchors(), walk_s, offset)
+    }
+
+    /// The same for the anchors at `truth`.
+    fn surveyed_over(
+        truth: &[DVec3],
+        walk_s: f64,
+        mut offset: impl FnMut(usize) -> f64,
+    ) -> AnchorSurvey {
+        let n = truth.len();
+        let names: Vec<String> = (0..n).map(|k| format!("a{k}")).collect();
         let tags: Vec<String> = (0..3).map(|k| format!("tag{k}")).collect();
         let mut s = AnchorSurvey::new(names.clone());
         let mut pair = 0;
-        for i in 0..4 {
-            for j in i + 1..4 {
+        for i in 0..n {
+            for j in i + 1..n {
                 for f in 0..300 {
                     let d = (truth[i] - truth[j]).length() + offset(pair);
                     s.add(f as f64 / 30.0, &names[i], &names[j], d);
@@ -891,12 +900,16 @@ mod tests {
     }
 
     fn worst_error(s: &AnchorSurvey) -> (f64, WalkOutcome) {
+        worst_error_over(s, &anchors())
+    }
+
+    fn worst_error_over(s: &AnchorSurvey, truth: &[DVec3]) -> (f64, WalkOutcome) {
         let r = s.solve(&SurveyOptions::default()).unwrap();
         let worst = r
             .anchors
             .iter()
-            .zip(anchors())
-            .map(|(a, t)| (a.position - t).length())
+            .zip(truth)
+            .map(|(a, t)| (a.position - *t).length())
             .fold(0.0, f64::max);
         (worst, r.walk)
     }
@@ -930,6 +943,37 @@ mod tests {
         };
         assert_eq!(summary.anchor_offset_sigma_m, 0.0, "{summary:?}");
         assert!(walked < 0.01, "{walked}");
+    }
+
+    #[test]
+    fn three_anchors_keep_their_own_triangle_unless_the_walk_finds_offsets_in_it() {
+        let three = &anchors()[..3];
+        // No offsets: the walk's fit is not used, and the anchors stand where their own ranges put them.
+        let noise = |seed| {
+            let mut rng = Rng::stream(seed, 1);
+            move |_: usize| 0.005 * rng.normal()
+        };
+        let alone = surveyed_over(three, 0.0, noise(7))
+            .solve(&SurveyOptions::default())
+            .unwrap();
+        let walked = surveyed_over(three, 10.0, noise(7))
+            .solve(&SurveyOptions::default())
+            .unwrap();
+        let WalkOutcome::Kept(summary) = &walked.walk else {
+            panic!("{:?}", walked.walk);
+        };
+        assert_eq!(summary.anchor_offset_sigma_m, 0.0, "{summary:?}");
+        assert_eq!(walked.anchors, alone.anchors);
+        // Antenna delays between the anchors (8 cm, −6 cm, 10 cm): the tags' ranges to each other do not
+        // fit the triangle they make, the walk finds them, and its fit is used.
+        let offset = |pair: usize| [0.08, -0.06, 0.1].get(pair).copied().unwrap_or(0.0);
+        let (alone, _) = worst_error_over(&surveyed_over(three, 0.0, offset), three);
+        let (walked, outcome) = worst_error_over(&surveyed_over(three, 10.0, offset), three);
+        assert!(matches!(outcome, WalkOutcome::Refined(_)), "{outcome:?}");
+        assert!(
+            alone > 0.04 && walked < 0.02,
+            "worst anchor {alone} m off by its own ranges, {walked} m with the walk"
+        );
     }
 
     #[test]

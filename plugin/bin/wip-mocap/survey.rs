@@ -135,6 +135,10 @@ fn print_result(r: &SurveyResult, names: &[&str]) {
             "tags ranged the anchors, but three at once for only {seconds:.1} s: the anchors' own ranges placed them"
         ),
         WalkOutcome::Refined(w) => print_walk(w, names),
+        WalkOutcome::Kept(w) => println!(
+            "a walk of {} tags across {:.1} m found no offsets in the three anchors' own ranges, which fix their triangle: their places were kept",
+            w.tags, w.extent_m
+        ),
     }
     for o in &r.outliers {
         let name = |id: &str| {
@@ -201,7 +205,7 @@ fn run_simulated(a: &SurveyArgs) -> Result<(), String> {
         .collect();
     let mut errors: Vec<Vec<f64>> = vec![Vec::new(); n];
     let mut height_errors: Vec<Vec<f64>> = vec![Vec::new(); n];
-    let (mut flagged, mut failed, mut unrefined) = (0u64, 0u64, 0u64);
+    let (mut flagged, mut failed, mut unrefined, mut kept) = (0u64, 0u64, 0u64, 0u64);
     let mut offset_sigmas = Vec::new();
     for trial in 0..a.trials {
         let seed = a.seed + trial;
@@ -235,6 +239,7 @@ fn run_simulated(a: &SurveyArgs) -> Result<(), String> {
                 flagged += u64::from(!r.outliers.is_empty());
                 match &r.walk {
                     WalkOutcome::Refined(w) => offset_sigmas.push(w.anchor_offset_sigma_m),
+                    WalkOutcome::Kept(_) => kept += 1,
                     _ if a.walk => unrefined += 1,
                     _ => {}
                 }
@@ -282,7 +287,7 @@ fn run_simulated(a: &SurveyArgs) -> Result<(), String> {
     if a.walk {
         let q = quantiles(&offset_sigmas);
         println!(
-            "walks that refined the survey: {} (too short: {unrefined}); the anchor pairs' offsets' fitted σ, cm: median {:.2}, max {:.2}",
+            "walks that refined the survey: {} (too short: {unrefined}; three anchors kept, no offsets in their ranges: {kept}); the anchor pairs' offsets' fitted σ, cm: median {:.2}, max {:.2}",
             offset_sigmas.len(),
             q[0] * 100.0,
             q[2] * 100.0
