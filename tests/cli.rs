@@ -1307,9 +1307,13 @@ fn survey_and_assign_fill_in_a_setup_from_the_simulator_and_keep_the_rest() {
         s,
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    // The simulator's performer walks meanwhile, and the tags' ranges refine the survey.
+    // The simulator's performer walks meanwhile, and the six tags' ranges join the survey: they refine
+    // it, or find no offsets in the three anchors' own ranges, which then keep their triangle.
     let out = String::from_utf8_lossy(&o.stdout);
-    assert!(out.contains("refined by a walk: 6 tags"), "{out}");
+    assert!(
+        out.contains("refined by a walk: 6 tags") || out.contains("a walk of 6 tags across"),
+        "{out}"
+    );
     let text = std::fs::read_to_string(&setup).unwrap();
     assert!(
         text.contains("# my studio") && text.contains("# by the door"),
@@ -1404,11 +1408,28 @@ fn survey_and_assign_fill_in_a_setup_from_the_simulator_and_keep_the_rest() {
             && out.contains("anchor_3"),
         "{out}"
     );
+    // Three anchors keep their own triangle where the walk finds no offsets in it (one take of these
+    // two); a lifted fourth anchor is always refined.
     let o = run(&["survey", "--simulate", "--trials", "2", "--walk"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(
-        out.contains("walks that refined the survey: 2 (too short: 0)"),
+        out.contains("walks that refined the survey: 1 (too short: 0; three anchors kept, no offsets in their ranges: 1)"),
+        "{out}"
+    );
+    let o = run(&[
+        "survey",
+        "--simulate",
+        "--trials",
+        "2",
+        "--walk",
+        "--extra-anchor",
+        "3,2,3",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("walks that refined the survey: 2 (too short: 0; three anchors kept, no offsets in their ranges: 0)"),
         "{out}"
     );
     let o = run(&["assign", "--simulate"]);
