@@ -149,6 +149,14 @@ pub enum AssignError {
         /// The wrists' tags.
         wrists: String,
     },
+    /// A tag that is neither the pelvis's nor a wrist's, given as the pelvis.
+    #[error("`{tag}` is not the pelvis's or a wrist's tag ({tags})")]
+    NotPelvisOrWrist {
+        /// The tag given.
+        tag: String,
+        /// The pelvis's and the wrists' tags.
+        tags: String,
+    },
     /// The raised-hand prompt heard no hand raised.
     #[error(
         "no hand was raised (the wrists' tags stood {margin_m:.2} m apart in height; raise the right hand above the head, the left to the shoulder, and hold them)"
@@ -277,16 +285,16 @@ impl Assignment {
     /// stayed low): where a wrist held it, the pelvis and that wrist exchange tags, the pelvis's decision
     /// rests on the prompt, with `confidence`, and the wrists' pairing with the feet, decided with a wrist
     /// taken for the pelvis, is no longer sure; where the pelvis held it already, the two witnesses agree
-    /// and the decision keeps the higher of their confidences. An error when `tag` is neither the
-    /// pelvis's nor a wrist's.
+    /// and the decision keeps the higher of their confidences. An error
+    /// ([`AssignError::NotPelvisOrWrist`]) when `tag` is neither the pelvis's nor a wrist's.
     pub fn with_pelvis(mut self, tag: &str, confidence: f64) -> Result<Self, AssignError> {
         let held_by = ["pelvis", "l_wrist", "r_wrist"]
             .into_iter()
             .find(|site| self.tag_of(site) == Some(tag));
         let Some(site) = held_by else {
-            return Err(AssignError::NotAWrist {
+            return Err(AssignError::NotPelvisOrWrist {
                 tag: tag.into(),
-                wrists: [
+                tags: [
                     self.tag_of("pelvis"),
                     self.tag_of("l_wrist"),
                     self.tag_of("r_wrist"),
@@ -358,9 +366,10 @@ impl Assignment {
     /// (`raised`, a [`TagAssigner`] fed them) while the performer held the right hand above the head, the
     /// left hand at the shoulder and the right knee lifted ([`PROMPT`]):
     /// - of the pelvis's and the wrists' tags the lowest is the pelvis, where the next stood at least
-    ///   [`SHOULDER_RISE_MIN_M`] above it (confidence 1 at [`SHOULDER_RISE_SURE_M`]): a hand resting by the hip, which
-    ///   the take may have taken for the pelvis, rises with the other ([`Assignment::with_pelvis`]); where
-    ///   nothing stood that far above the lowest (the left hand kept down), the pelvis stays as decided;
+    ///   [`SHOULDER_RISE_MIN_M`] above it (confidence 1 at [`SHOULDER_RISE_SURE_M`]): a hand resting by
+    ///   the hip, which the take may have taken for the pelvis, rises with the other
+    ///   ([`Assignment::with_pelvis`]); where nothing stood that far above the lowest (the left hand kept
+    ///   down), the pelvis stays as decided;
     /// - the higher wrist is the right one, with a confidence that grows with how far it stood above the
     ///   other (1 at [`RAISED_MARGIN_M`]);
     /// - the lifted foot (or knee: higher, and for a foot nearer the pelvis) is the right one, settling the
@@ -721,8 +730,8 @@ impl TagAssigner {
         // Walking backwards turns the direction of travel against the body, and left and right with it.
         // The feet sites (on the forefoot) and the hands mostly stay ahead of the pelvis, and the head does
         // not lean far behind it: where they trail it at a walk, the performer may be walking backwards,
-        // and the decision is doubted (not reversed: the cues are too weak to act on). Running leaves the feet behind a leaning body, and nobody runs
-        // backwards: at a run the cue is ignored.
+        // and the decision is doubted (not reversed: the cues are too weak to act on). Running leaves the
+        // feet behind a leaning body, and nobody runs backwards: at a run the cues are ignored.
         let facing: Vec<f64> = track
             .iter()
             .zip(&lefts)
@@ -1525,7 +1534,7 @@ mod tests {
         );
         assert!(matches!(
             settled.with_pelvis(&truth[1], 1.0),
-            Err(AssignError::NotAWrist { .. })
+            Err(AssignError::NotPelvisOrWrist { .. })
         ));
     }
 
