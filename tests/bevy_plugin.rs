@@ -2099,34 +2099,12 @@ fn the_anchors_survey_themselves_from_a_source_that_ranges_them() {
         // ranges, what the survey's target is stated for.
         .add("sim://demo?anchor_ranges=1&speed=10&noise=paper")
         .unwrap();
-    app.world_mut()
-        .resource_mut::<UwbDevices>()
-        .start_anchor_survey(source, 1.0)
-        .unwrap();
-    let t0 = Instant::now();
-    loop {
-        app.update();
-        std::thread::sleep(Duration::from_millis(2));
-        let d = app.world().resource::<UwbDevices>();
-        if let SurveyStatus::Done { result, .. } = d.anchor_survey(source).unwrap() {
-            let r = result.as_ref().unwrap();
-            // The setup's anchors (a 3 m square) within 5 cm.
-            let truth = &d.get(source).unwrap().setup.anchors.positions;
-            for (a, t) in r.anchors.iter().zip(truth) {
-                assert!((a.position - *t).length() < 0.05, "{a:?} vs {t}");
-            }
-            let surveyed: Vec<_> = r.anchors.iter().map(|a| a.position).collect();
-            let mut d = app.world_mut().resource_mut::<UwbDevices>();
-            // Used from now on: the setup's anchors are the surveyed ones.
-            d.use_anchor_survey(source).unwrap();
-            assert_eq!(d.get(source).unwrap().setup.anchors.positions, surveyed);
-            break;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "the survey never finished"
-        );
-    }
+    // The setup's anchors (a 3 m square) within 5 cm.
+    let surveyed = survey_within(&mut app, source, 0.05);
+    let mut d = app.world_mut().resource_mut::<UwbDevices>();
+    // Used from now on: the setup's anchors are the surveyed ones.
+    d.use_anchor_survey(source).unwrap();
+    assert_eq!(d.get(source).unwrap().setup.anchors.positions, surveyed);
     assert!(matches!(
         app.world_mut()
             .resource_mut::<UwbDevices>()
@@ -2165,6 +2143,12 @@ fn a_survey_finishes_though_its_source_goes_quiet_right_after_its_seconds() {
         .world_mut()
         .resource_mut::<UwbDevices>()
         .add_handle(handle, setup);
+    survey_within(&mut app, source, 0.01);
+}
+
+/// Surveys `source`'s anchors for 1 s of its samples, stepping `app` until the result comes back (20 s at
+/// most), checks every anchor within `tolerance_m` of the setup's and returns the surveyed positions.
+fn survey_within(app: &mut App, source: SourceId, tolerance_m: f64) -> Vec<glam::DVec3> {
     app.world_mut()
         .resource_mut::<UwbDevices>()
         .start_anchor_survey(source, 1.0)
@@ -2175,15 +2159,16 @@ fn a_survey_finishes_though_its_source_goes_quiet_right_after_its_seconds() {
         std::thread::sleep(Duration::from_millis(2));
         let d = app.world().resource::<UwbDevices>();
         if let SurveyStatus::Done { result, .. } = d.anchor_survey(source).unwrap() {
+            let r = result.as_ref().unwrap();
             let truth = &d.get(source).unwrap().setup.anchors.positions;
-            for (a, t) in result.as_ref().unwrap().anchors.iter().zip(truth) {
-                assert!((a.position - *t).length() < 0.01, "{a:?} vs {t}");
+            for (a, t) in r.anchors.iter().zip(truth) {
+                assert!((a.position - *t).length() < tolerance_m, "{a:?} vs {t}");
             }
-            break;
+            return r.anchors.iter().map(|a| a.position).collect();
         }
         assert!(
             t0.elapsed() < Duration::from_secs(20),
-            "the survey's result never came back once its source went quiet"
+            "the survey's result never came back"
         );
     }
 }
