@@ -366,7 +366,7 @@ fn assign_row(
     match devices.raised_hand(id) {
         Some(AssignStatus::Running { progress, .. }) => {
             ui.add(egui::ProgressBar::new(progress as f32).text(format!(
-                "{}, and hold them there",
+                "{}; hold them there",
                 crate::calibrate::assign::PROMPT
             )));
             return;

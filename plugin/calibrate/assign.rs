@@ -107,7 +107,7 @@ pub const SHOULDER_RISE_SURE_M: f64 = 0.3;
 
 /// What the prompt asks the performer to do, and hold for [`RAISED_HAND_S`]: the pelvis is the tag that
 /// stays low, the higher hand the right one, the lifted foot the right one.
-pub const PROMPT: &str = "raise your right hand above your head and your left hand to your shoulder, and lift your right knee";
+pub const PROMPT: &str = "raise your right hand above your head, your left hand to your shoulder, and lift your right knee";
 
 /// Less than this between the wrists' heights, metres, and no hand was raised.
 pub const RAISED_MIN_M: f64 = 0.2;

@@ -111,7 +111,7 @@ pub(crate) fn run_assign(a: AssignArgs) -> Result<(), String> {
     // low) and the wrists (the higher is the right), a lifted right knee the feet.
     if result.needs_prompt(a.min_confidence) {
         eprintln!(
-            "the pelvis or the sides are in doubt: {PROMPT}, and hold them there for {RAISED_HAND_S} s, now"
+            "the pelvis or the sides are in doubt: {PROMPT}; hold them there for {RAISED_HAND_S} s, now"
         );
         let mut raised = TagAssigner::new(anchors, anchor_ids);
         read_for(&source, RAISED_HAND_S, |s| {
