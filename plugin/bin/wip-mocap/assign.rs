@@ -8,7 +8,7 @@ use crate::args::{
 use crate::read_source::read_for;
 use clap::Args;
 use std::path::PathBuf;
-use wip_mocap::calibrate::assign::{Assignment, PROMPT, RAISED_HAND_S, TagAssigner};
+use wip_mocap::calibrate::assign::{Assignment, PROMPT, RAISED_HAND_S, RAISED_MIN_M, TagAssigner};
 use wip_mocap::device;
 use wip_mocap::device::setup_file::{SetupCheck, SetupFile};
 use wip_mocap::motion::dataset::find_bvh_files;
@@ -119,11 +119,17 @@ pub(crate) fn run_assign(a: AssignArgs) -> Result<(), String> {
         });
         match result.clone().settle_by_raised_hand(&raised) {
             Ok((settled, margin)) => {
-                eprintln!(
-                    "the pelvis's tag is {}; the right hand's is {}, {margin:.2} m above the left",
-                    settled.tag_of("pelvis").unwrap_or("?"),
-                    settled.tag_of("r_wrist").unwrap_or("?")
-                );
+                let pelvis = settled.tag_of("pelvis").unwrap_or("?");
+                if margin < RAISED_MIN_M {
+                    eprintln!(
+                        "the pelvis's tag is {pelvis}; the hands stood only {margin:.2} m apart in height, so left and right are as unsure as before"
+                    );
+                } else {
+                    eprintln!(
+                        "the pelvis's tag is {pelvis}; the right hand's is {}, {margin:.2} m above the left",
+                        settled.tag_of("r_wrist").unwrap_or("?")
+                    );
+                }
                 result = settled;
                 print_assignment(&result);
             }
