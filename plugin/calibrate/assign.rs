@@ -97,9 +97,9 @@ pub const WALKING_SPEED_M_S: f64 = 0.3;
 pub const RAISED_HAND_S: f64 = 3.0;
 
 /// Less than this between the lowest of the pelvis's and the wrists' tags during the prompt and the next,
-/// metres, and the left hand was not raised: the pelvis is left as decided. A hand hanging by the side
-/// stands about 10 cm below the pelvis's tag, one at the shoulder 30–50 cm above it (30 on a short or
-/// stooping performer).
+/// metres, and the left hand was not raised: the pelvis is left as decided. By an adult's proportions a
+/// hand hanging by the side stands about 10 cm below the pelvis's tag and one at the shoulder about 50 cm
+/// above it; on Bandai Namco dataset 1's stooping walks the shoulder stood 30 cm above.
 pub const SHOULDER_RISE_MIN_M: f64 = 0.2;
 
 /// How far the next of those tags must stand above the lowest for the pelvis's confidence to be 1, metres.
@@ -306,14 +306,7 @@ impl Assignment {
             });
         };
         if site != "pelvis" {
-            let pelvis = self.tag_of("pelvis").unwrap_or_default().to_string();
-            for s in &mut self.sites {
-                if s.site == "pelvis" {
-                    s.tag = tag.to_string();
-                } else if s.site == site {
-                    s.tag = pelvis.clone();
-                }
-            }
+            self.exchange_tags("pelvis", site);
             if let Some(pairing) = self.decision(DecisionKind::Pairing).cloned() {
                 self.replace_decision(Decision {
                     what: format!(
@@ -393,9 +386,13 @@ impl Assignment {
         let heights = raised
             .mean_heights(&[p, l, r])
             .ok_or(AssignError::TooLittle { bins: 0, needed: 1 })?;
-        let mut by_height: Vec<(&str, f64)> = [p, l, r].into_iter().zip(heights).collect();
+        let mut by_height: Vec<(String, f64)> = [p, l, r]
+            .into_iter()
+            .map(String::from)
+            .zip(heights)
+            .collect();
         by_height.sort_by(|a, b| a.1.total_cmp(&b.1));
-        let (lowest, rise) = (by_height[0].0.to_string(), by_height[1].1 - by_height[0].1);
+        let (lowest, rise) = (by_height[0].0.clone(), by_height[1].1 - by_height[0].1);
         let pelvis_settled = rise >= SHOULDER_RISE_MIN_M;
         let mut settled = if pelvis_settled {
             let sure = (rise - SHOULDER_RISE_MIN_M) / (SHOULDER_RISE_SURE_M - SHOULDER_RISE_MIN_M);
@@ -403,13 +400,10 @@ impl Assignment {
         } else {
             self
         };
-        let wrists = [
-            settled.tag_of("l_wrist").unwrap_or_default().to_string(),
-            settled.tag_of("r_wrist").unwrap_or_default().to_string(),
-        ];
-        let Some((tag, margin)) = raised.raised_tag(&[&wrists[0], &wrists[1]]) else {
-            return Err(AssignError::TooLittle { bins: 0, needed: 1 });
-        };
+        // The wrists are the other two, lower first: the higher is the right one.
+        let pelvis = settled.tag_of("pelvis").unwrap_or_default();
+        let wrists: Vec<&(String, f64)> = by_height.iter().filter(|(t, _)| t != pelvis).collect();
+        let (tag, margin) = (wrists[1].0.clone(), wrists[1].1 - wrists[0].1);
         if margin < RAISED_MIN_M {
             // Hands too close in height to tell the right one: the pelvis, where it was settled, stays
             // settled, and left and right as unsure as they were.
@@ -460,17 +454,7 @@ impl Assignment {
             return self;
         };
         if self.tag_of(l) == Some(tag) {
-            let (lt, rt) = (
-                self.tag_of(l).unwrap_or_default().to_string(),
-                self.tag_of(r).unwrap_or_default().to_string(),
-            );
-            for s in &mut self.sites {
-                if s.site == l {
-                    s.tag = rt.clone();
-                } else if s.site == r {
-                    s.tag = lt.clone();
-                }
-            }
+            self.exchange_tags(l, r);
         }
         self.replace_decision(Decision {
             kind: DecisionKind::Pairing,
@@ -478,6 +462,21 @@ impl Assignment {
             confidence,
         });
         self
+    }
+
+    /// Sites `a` and `b` exchange their tags.
+    fn exchange_tags(&mut self, a: &str, b: &str) {
+        let (ta, tb) = (
+            self.tag_of(a).unwrap_or_default().to_string(),
+            self.tag_of(b).unwrap_or_default().to_string(),
+        );
+        for s in &mut self.sites {
+            if s.site == a {
+                s.tag = tb.clone();
+            } else if s.site == b {
+                s.tag = ta.clone();
+            }
+        }
     }
 
     /// The tag on `site`.
@@ -732,29 +731,24 @@ impl TagAssigner {
         // not lean far behind it: where they trail it at a walk, the performer may be walking backwards,
         // and the decision is doubted (not reversed: the cues are too weak to act on). Running leaves the
         // feet behind a leaning body, and nobody runs backwards: at a run the cues are ignored.
-        let facing: Vec<f64> = track
+        // Per walking moment: how far the feet and hands (summed) and the head lie ahead of the pelvis.
+        let ahead: Vec<(f64, f64)> = track
             .iter()
             .zip(&lefts)
             .filter_map(|(b, l)| {
                 l.map(|l| {
                     let travel = DVec3::new(-l.z, 0.0, l.x);
                     let p = b.pos[pelvis];
-                    (0.5 * (b.pos[low[0]] + b.pos[low[1]]) - p
+                    let limbs = 0.5 * (b.pos[low[0]] + b.pos[low[1]]) - p
                         + 0.5 * (b.pos[wrists[0]] + b.pos[wrists[1]])
-                        - p)
-                        .dot(travel)
+                        - p;
+                    (limbs.dot(travel), (b.pos[head] - p).dot(travel))
                 })
             })
             .collect();
-        let facing = facing.iter().sum::<f64>() / facing.len().max(1) as f64;
-        let head_ahead: Vec<f64> = track
-            .iter()
-            .zip(&lefts)
-            .filter_map(|(b, l)| {
-                l.map(|l| (b.pos[head] - b.pos[pelvis]).dot(DVec3::new(-l.z, 0.0, l.x)))
-            })
-            .collect();
-        let head_ahead = head_ahead.iter().sum::<f64>() / head_ahead.len().max(1) as f64;
+        let moments = ahead.len().max(1) as f64;
+        let facing = ahead.iter().map(|a| a.0).sum::<f64>() / moments;
+        let head_ahead = ahead.iter().map(|a| a.1).sum::<f64>() / moments;
         let backwards =
             (facing < BACKWARDS_M || head_ahead < HEAD_BEHIND_M) && speed < RUNNING_SPEED_M_S;
         decisions.push(Decision {

@@ -25,8 +25,8 @@
 use super::robust::robust_sigma;
 pub use super::survey_walk::WalkSummary;
 use super::survey_walk::{
-    AnchorPairRange, NoWalk, TagRanges, WalkSettings, correlation_factor, free_coordinates,
-    refine_by_walk,
+    AnchorPairRange, NoWalk, Refinement, TagRanges, WalkSettings, correlation_factor,
+    free_coordinates, refine_by_walk,
 };
 use crate::linalg::solve_spd;
 use glam::DVec3;
@@ -466,12 +466,8 @@ impl AnchorSurvey {
                 min_walk_s: opts.min_walk_s,
             };
             match refine_by_walk(&pos, &anchor_pairs, &tags, &settings) {
-                // Under the paper's noise, 100 takes of three floor anchors: the worst anchor 4.25 cm off
-                // by their own ranges, 5.20 refined by the walk.
-                Ok((_, summary)) if n == 3 && summary.anchor_offset_sigma_m == 0.0 => {
-                    WalkOutcome::Kept(summary)
-                }
-                Ok((refined, summary)) => {
+                Ok((Refinement::Kept, summary)) => WalkOutcome::Kept(summary),
+                Ok((Refinement::Moved(refined), summary)) => {
                     pos = refined;
                     WalkOutcome::Refined(summary)
                 }

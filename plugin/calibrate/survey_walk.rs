@@ -213,14 +213,26 @@ impl Layout {
     }
 }
 
-/// Refines `start` (the anchors as their own ranges placed them) by the tags' ranges; the refined
-/// positions and what the walk showed.
+/// What a walk's fit did with the anchors.
+pub(crate) enum Refinement {
+    /// Moved them here.
+    Moved(Vec<DVec3>),
+    /// Left them where their own ranges placed them: three anchors whose ranges the likelihood-ratio
+    /// test found no offsets in. Those three ranges fix the triangle, and each tag's three ranges fix its
+    /// place in every frame, so only the tags' ranges to each other could show the triangle wrong, and
+    /// they are noisier (under the paper's noise, 100 takes: the worst anchor 4.25 cm off kept, 5.20
+    /// moved).
+    Kept,
+}
+
+/// Refines `start` (the anchors as their own ranges placed them) by the tags' ranges; what the fit did
+/// with them and what the walk showed.
 pub(crate) fn refine_by_walk(
     start: &[DVec3],
     pairs: &[AnchorPairRange],
     walk: &TagRanges<'_>,
     opts: &WalkSettings,
-) -> Result<(Vec<DVec3>, WalkSummary), NoWalk> {
+) -> Result<(Refinement, WalkSummary), NoWalk> {
     let n = start.len();
     let layout = Layout::new(n);
     // Offsets: the anchor pairs' first, then each tag series'.
@@ -322,7 +334,11 @@ pub(crate) fn refine_by_walk(
             .map(|(a, b)| (*a - *b).length())
             .collect(),
     };
-    Ok((anchors, summary))
+    let refinement = match n == 3 && !anchor_offsets {
+        true => Refinement::Kept,
+        false => Refinement::Moved(anchors),
+    };
+    Ok((refinement, summary))
 }
 
 /// The residual of one of a frame's ranges: measured − fitted (the fitted distance and its pair's offset).

@@ -7,6 +7,7 @@ use crate::args::{
 };
 use crate::read_source::read_for;
 use clap::Args;
+use std::borrow::Cow;
 use std::path::PathBuf;
 use wip_mocap::calibrate::assign::{Assignment, PROMPT, RAISED_HAND_S, RAISED_MIN_M, TagAssigner};
 use wip_mocap::device;
@@ -217,9 +218,12 @@ fn run_simulated(a: &AssignArgs) -> Result<(), String> {
         let Some(whole) = or_skip(&pb, clip.as_ref()) else {
             continue;
         };
-        let takes = match a.every_window {
-            true => windows(whole, a.seconds),
-            false => vec![(0.0, whole.clone())],
+        let takes: Vec<(f64, Cow<Clip>)> = match a.every_window {
+            true => windows(whole, a.seconds)
+                .into_iter()
+                .map(|(t, c)| (t, Cow::Owned(c)))
+                .collect(),
+            false => vec![(0.0, Cow::Borrowed(whole))],
         };
         for (w, (start_s, clip)) in takes.iter().enumerate() {
             let name = match a.every_window {
