@@ -1001,7 +1001,7 @@ fn read_devices(
         if let Some(run) = src.placement.as_mut() {
             run.feed(
                 &batch,
-                |c, s| c.add(s.t, &s.a, &s.b, s.distance_m),
+                |c, s| c.add(s.t, &s.a, &s.b, s.distance_m, s.quality),
                 |c| c.check(&crate::calibrate::placement::PlacementOptions::default()),
             );
         }

@@ -10,15 +10,19 @@
 //!   the assignment's prompt, a raised hand and a lifted knee, can tell);
 //! - **a tag off its place** (slid along its limb): the body is nearly symmetric, so the left and right
 //!   wrists (and feet) are about as far from the head and the other tags. The vertical part of that
-//!   asymmetry beyond [`PlacementOptions::shift_m`] names the pair: for the wrists, half the difference of
-//!   their asymmetries to the lower pair and to the head (a wrist slid up its forearm comes nearer the head
-//!   and goes further from the feet; an arm held further out goes further from both); for the lower pair,
-//!   their asymmetry to the head and the pelvis, which stand above them;
+//!   asymmetry beyond [`PlacementOptions::wrist_shift_m`] or [`PlacementOptions::lower_shift_m`] names the
+//!   pair: for the wrists, half the difference of their asymmetries to the lower pair and to the head and
+//!   the pelvis (a wrist slid up its forearm comes nearer the head and goes further from the feet; an arm
+//!   held further out goes further from both); for the lower pair, their mean asymmetry to the head, the
+//!   pelvis and the wrists, which stand above them;
 //! - **loose tags**: a tag whose ranges to the other tags and the anchors move over time (the scatter of
-//!   their 0.2 s means beyond what the scatter within each bin accounts for, as an RMS over its lines) [`PlacementOptions::loose_ratio`] times more
-//!   than the other tags' do, and by more than [`PlacementOptions::loose_m`]. Standing still, a body
-//!   hardly moves its tags against each other; a tag swinging on its strap does. Noise correlated over
-//!   several samples (the paper's) looks like motion too, which hides all but large swings.
+//!   their 0.2 s means beyond what the scatter within each bin accounts for, as an RMS over its lines)
+//!   [`PlacementOptions::loose_ratio`] times more than the other tags' do, and by more than
+//!   [`PlacementOptions::loose_m`]. Standing still, a body hardly moves its tags against each other; a
+//!   tag swinging on its strap does. Lines the radios report weak
+//!   ([`PlacementOptions::weak_link_quality`]) are left out: they run through the body and read long by
+//!   an amount the body's sway moves. Noise correlated over several samples (the paper's) looks like
+//!   motion too, which hides all but large swings.
 //!
 //! Site–site ranges carry most of the evidence: they do not depend on where the anchors are, and a
 //! standing body keeps them constant.
@@ -37,8 +41,16 @@ pub struct PlacementOptions {
     pub dead_share: f64,
     /// Height margin by which the head must top, and the lower pair undercut, every other tag, metres.
     pub height_margin_m: f64,
-    /// Left–right asymmetry (vertical part) that marks a tag off its place, metres.
-    pub shift_m: f64,
+    /// Left–right asymmetry of the wrists (vertical part) that marks one off its place, metres.
+    pub wrist_shift_m: f64,
+    /// The same for the lower pair (feet or knees), metres: larger, since the lines that show it (to the
+    /// head, the pelvis and the wrists) run through or along the body and read long by amounts a standing
+    /// check cannot tell from the body's shape.
+    pub lower_shift_m: f64,
+    /// Lines whose mean reported link quality is below this run through the body (a weak first path): the
+    /// loose-tag test leaves them out of a tag's motion where it has at least three others, since the
+    /// body's sway moves such a line's excess length too.
+    pub weak_link_quality: f32,
     /// How many times more a loose tag's ranges move than the other tags' (median).
     pub loose_ratio: f64,
     /// ... and by at least this much more, metres (standard deviation of the motion).
@@ -52,7 +64,9 @@ impl Default for PlacementOptions {
         Self {
             dead_share: 0.2,
             height_margin_m: 0.1,
-            shift_m: 0.07,
+            wrist_shift_m: 0.08,
+            lower_shift_m: 0.10,
+            weak_link_quality: 0.9,
             loose_ratio: 1.8,
             loose_m: 0.015,
             min_seconds: 2.0,
@@ -204,6 +218,8 @@ pub struct PlacementCheck {
     anchors: Anchors,
     /// Per node pair (a < b, row-major over `ids`): the samples (t, distance).
     samples: Vec<Vec<(f64, f64)>>,
+    /// Per node pair: the sum of its samples' link qualities (for their mean).
+    quality_sums: Vec<f64>,
     t_range: Option<(f64, f64)>,
 }
 
@@ -239,13 +255,15 @@ impl PlacementCheck {
             sites: site_ids.len(),
             anchors,
             samples: vec![Vec::new(); n * n],
+            quality_sums: vec![0.0; n * n],
             t_range: None,
         })
     }
 
-    /// Adds a range between devices `a` and `b` at time `t`; devices the setup does not name, anchor–anchor
-    /// ranges and values no radio measures are ignored.
-    pub fn add(&mut self, t: f64, a: &str, b: &str, distance_m: f64) {
+    /// Adds a range between devices `a` and `b` at time `t` with the link quality the radios reported
+    /// (0–1; 1 where a device reports none); devices the setup does not name, anchor–anchor ranges and
+    /// values no radio measures are ignored.
+    pub fn add(&mut self, t: f64, a: &str, b: &str, distance_m: f64, quality: f32) {
         if !(t.is_finite() && distance_m.is_finite() && distance_m > 0.0 && distance_m < 1000.0) {
             return;
         }
@@ -260,6 +278,7 @@ impl PlacementCheck {
         }
         let n = self.ids.len();
         self.samples[i.min(j) * n + i.max(j)].push((t, distance_m));
+        self.quality_sums[i.min(j) * n + i.max(j)] += f64::from(quality.clamp(0.0, 1.0));
         self.t_range = Some(match self.t_range {
             None => (t, t),
             Some((lo, hi)) => (lo.min(t), hi.max(t)),
@@ -276,6 +295,16 @@ impl PlacementCheck {
 
     fn pair(&self, i: usize, j: usize) -> &[(f64, f64)] {
         &self.samples[i.min(j) * self.ids.len() + i.max(j)]
+    }
+
+    /// The mean reported link quality of a pair (0 where it never ranged).
+    fn link_quality(&self, i: usize, j: usize) -> f64 {
+        let count = self.pair(i, j).len();
+        if count == 0 {
+            0.0
+        } else {
+            self.quality_sums[i.min(j) * self.ids.len() + i.max(j)] / count as f64
+        }
     }
 
     fn mean(&self, i: usize, j: usize) -> Option<f64> {
@@ -447,18 +476,28 @@ impl PlacementCheck {
                     ],
                 });
             } else {
-                // Symmetry. A tag slid along its limb changes its distance to the head one way and to the
-                // other pair the other way; an arm held out moves both alike. Half the difference of the
-                // two asymmetries is the vertical part.
+                // Symmetry. A wrist slid up its forearm comes nearer the head and the pelvis (which the
+                // raised wrist reaches) and goes further from the lower pair; an arm held out moves away
+                // from all of them alike. Half the difference of the asymmetries is the vertical part.
                 let asym =
                     |l: usize, r: usize, reference: usize| dist(l, reference) - dist(r, reference);
-                let wrist_shift =
-                    0.5 * (0.5 * (asym(lw, rw, ll) + asym(lw, rw, rl)) - asym(lw, rw, head));
+                let wrist_shift = 0.5
+                    * (0.5 * (asym(lw, rw, ll) + asym(lw, rw, rl))
+                        - asym(lw, rw, head)
+                        - 0.5 * asym(lw, rw, pelvis));
                 // Everything else stands above the lower pair: a tag slid up its leg comes nearer to all of
-                // it, a foot set further out barely changes its distance to the head and the pelvis.
-                let lower_shift = -0.5 * (asym(ll, rl, head) + asym(ll, rl, pelvis));
-                for (pair, shift) in [([lw, rw], wrist_shift), ([ll, rl], lower_shift)] {
-                    if shift.abs() > opts.shift_m {
+                // it, a foot set further out barely changes its distance to what stands above it. The four
+                // lines' mean halves the share of each line's own constant error (its antenna delays).
+                let lower_shift = -0.25
+                    * (asym(ll, rl, head)
+                        + asym(ll, rl, pelvis)
+                        + asym(ll, rl, lw)
+                        + asym(ll, rl, rw));
+                for (pair, shift, limit) in [
+                    ([lw, rw], wrist_shift, opts.wrist_shift_m),
+                    ([ll, rl], lower_shift, opts.lower_shift_m),
+                ] {
+                    if shift.abs() > limit {
                         findings.push(Finding::OffPlace {
                             pair: [name(pair[0]), name(pair[1])],
                             shift_m: shift,
@@ -523,9 +562,14 @@ impl PlacementCheck {
                     .collect()
             })
             .collect();
+        let weak = |i: usize, j: usize| self.link_quality(i, j) < f64::from(opts.weak_link_quality);
         let rms = |i: usize, without: usize| -> Option<f64> {
+            let clear_lines = (0..n)
+                .filter(|&j| j != i && !weak(i, j) && motion[i][j].is_some())
+                .count();
             let v: Vec<f64> = (0..n)
                 .filter(|&j| j != without)
+                .filter(|&j| clear_lines < 3 || !weak(i, j))
                 .filter_map(|j| motion[i][j])
                 .collect();
             (!v.is_empty()).then(|| (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt())

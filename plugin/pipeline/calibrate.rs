@@ -437,7 +437,7 @@ pub fn evaluate_placement(
         if dead.is_some_and(|(x, y)| (a, b) == (x, y) || (b, a) == (x, y)) {
             continue;
         }
-        check.add(s.t, &true_ids[a], &true_ids[b], s.distance_m);
+        check.add(s.t, &true_ids[a], &true_ids[b], s.distance_m, s.quality);
     }
     match check.check(&PlacementOptions::default()) {
         Ok(report) => {
@@ -571,6 +571,24 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn realistic_ranges_raise_few_false_alarms_and_swapped_pairs_are_still_named() {
+        // The realistic model's constant per-pair offsets and the excess length of lines through the body
+        // make a symmetric body look a little asymmetric; the check's margins allow for them.
+        let mut c = cfg(SensorLayout::feet());
+        c.noise = NoiseModel::parse("realistic").unwrap();
+        let checks = 40;
+        let false_alarms = (0..checks)
+            .filter(|&seed| evaluate_placement(&c, 5.0, PlacementFault::None, seed).flagged)
+            .count();
+        eprintln!("{false_alarms} false alarms in {checks}");
+        assert!(false_alarms <= 8, "{false_alarms} false alarms in {checks}");
+        let swapped = (0..checks)
+            .filter(|&seed| evaluate_placement(&c, 5.0, PlacementFault::Swapped, seed).named)
+            .count();
+        assert!(swapped >= 38, "{swapped} of {checks} swapped pairs named");
     }
 
     #[test]

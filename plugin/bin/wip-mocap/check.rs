@@ -77,7 +77,7 @@ pub(crate) fn run_check(a: CheckArgs) -> Result<(), String> {
         a.seconds
     );
     read_for(&source, a.seconds, |s| {
-        check.add(s.t, &s.a, &s.b, s.distance_m)
+        check.add(s.t, &s.a, &s.b, s.distance_m, s.quality)
     });
     let report = check
         .check(&PlacementOptions::default())
