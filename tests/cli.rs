@@ -1408,13 +1408,29 @@ fn survey_and_assign_fill_in_a_setup_from_the_simulator_and_keep_the_rest() {
             && out.contains("anchor_3"),
         "{out}"
     );
-    // Three anchors keep their own triangle where the walk finds no offsets in it (one take of these
-    // two); a lifted fourth anchor is always refined.
+    // Three anchors keep their own triangle where the walk calls for no offsets in it (radios without
+    // antenna delays, the paper's noise) and are refined where it does (the realistic model's delays); a
+    // lifted fourth anchor is always refined.
     let o = run(&["survey", "--simulate", "--trials", "2", "--walk"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(
-        out.contains("walks that refined the survey: 1 (too short: 0; three anchors kept, no offsets in their ranges: 1)"),
+        out.contains("walks that refined the survey: 0 (too short: 0; three anchors kept, no offsets in their ranges: 2)"),
+        "{out}"
+    );
+    let o = run(&[
+        "survey",
+        "--simulate",
+        "--trials",
+        "2",
+        "--walk",
+        "--noise",
+        "realistic",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("walks that refined the survey: 2 (too short: 0; three anchors kept, no offsets in their ranges: 0)"),
         "{out}"
     );
     let o = run(&[

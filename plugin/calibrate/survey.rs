@@ -18,9 +18,10 @@
 //! refinement is one Gauss–Newton fit of the anchors, the tags' positions at each frame
 //! ([`SurveyOptions::frame_s`]) and an offset per pair, the tag ranges under a loss that gives least weight
 //! to ranges too long (a body in the path), the offsets under a Gaussian prior whose σ is fitted too. The
-//! anchor pairs' offsets are fitted only where a fit with them explains the ranges clearly better than one
-//! without (a likelihood-ratio test): a walk's ranges are noisier than the anchors' own, and offsets the
-//! radios do not have would only loosen the triangle those fix.
+//! anchor pairs' offsets are fitted only where the walk calls for them: with the anchors held where their
+//! own ranges put them, the tags' pairs need offsets (radios with antenna delays, or a triangle misplaced
+//! by them) to explain it. A walk's ranges are noisier than the anchors' own, and offsets the radios do
+//! not have would only loosen the triangle those fix.
 
 use super::robust::robust_sigma;
 pub use super::survey_walk::WalkSummary;
@@ -158,8 +159,9 @@ pub enum WalkOutcome {
     },
     /// The tags' ranges refined the anchors.
     Refined(WalkSummary),
-    /// Three anchors whose own ranges the walk found no offsets in: those three ranges fix the triangle,
-    /// and the walk's noisier ranges would only loosen it, so the anchors' own places were kept. The
+    /// Three anchors where the walk called for no offsets between them (its tags' pairs needed none
+    /// with the anchors held): those three ranges fix the triangle, and the walk's noisier ranges would
+    /// only loosen it, so the anchors' own places were kept. The
     /// summary is the walk's fit, which was not used (its `moved_m`: how far it would have moved each
     /// anchor).
     Kept(WalkSummary),

@@ -15,8 +15,8 @@
 //! over frames (radios average; [`correlation_factor`]). The offsets have a zero-mean Gaussian prior whose
 //! σ is itself fitted (expectation–maximisation over the fitted offsets and their posterior variances, up
 //! to [`MAX_OFFSET_SIGMA_M`]), one for the anchors' pairs and one for the tags'; the anchors' pairs get
-//! offsets at all only where a likelihood-ratio test between a fit with them and one without calls for
-//! them ([`OFFSET_TEST_PER_PAIR`]), since a walk's ranges are noisier than the anchors' own.
+//! offsets at all only where the tags' pairs show radios with antenna delays
+//! ([`DELAYED_RADIOS_SIGMA_M`]), since a walk's ranges are noisier than the anchors' own.
 
 use super::robust::median_of;
 use crate::linalg::Cholesky;
@@ -38,8 +38,8 @@ pub struct WalkSummary {
     pub downweighted_share: f64,
     /// The tag ranges' robust σ about the fit, metres.
     pub range_sigma_m: f64,
-    /// The anchor pairs' constant offsets' σ as the fit found it, metres; 0 where the ranges did not call
-    /// for them (the fit with them explained the ranges hardly better than the fit without).
+    /// The anchor pairs' constant offsets' σ as the fit found it, metres; 0 where the walk did not call
+    /// for them (with the anchors held, its tags' pairs needed offsets of σ under 3 cm).
     pub anchor_offset_sigma_m: f64,
     /// The tag pairs' constant offsets' σ as the fit found it, metres (their radios' delays, and what
     /// bodies in the paths add on average).
@@ -118,11 +118,11 @@ const MIN_OFFSET_SIGMA_M: f64 = 0.002;
 const MAX_OFFSET_SIGMA_M: f64 = 0.04;
 /// The prior σ that holds an offset at 0 (metres).
 const NO_OFFSET_SIGMA_M: f64 = 1e-5;
-/// The likelihood-ratio test for the anchor pairs' offsets: how much lower (in cost, half a χ²) the fit
-/// with them must explain the ranges, per pair and in all: about a 10⁻⁴ chance that offsets radios do not
-/// have pass it.
-const OFFSET_TEST_PER_PAIR: f64 = 2.0;
-const OFFSET_TEST_BASE: f64 = 6.0;
+/// The tag pairs' offsets' fitted σ (with the anchors held) from which a walk calls for offsets in the
+/// anchors' pairs too (metres). Without delays (the paper's noise model) a 10 s
+/// walk's tag pairs still fit offsets from their noise alone, of σ 1.9 cm in the median take (1–4 cm);
+/// with delays of σ 4 cm (the realistic model) every take reaches the ceiling.
+const DELAYED_RADIOS_SIGMA_M: f64 = 0.03;
 /// Most Gauss–Newton iterations, each followed by an update of the offsets' prior σ.
 const MAX_ITERATIONS: usize = 40;
 
@@ -217,11 +217,10 @@ impl Layout {
 pub(crate) enum Refinement {
     /// Moved them here.
     Moved(Vec<DVec3>),
-    /// Left them where their own ranges placed them: three anchors whose ranges the likelihood-ratio
-    /// test found no offsets in. Those three ranges fix the triangle, and each tag's three ranges fix its
-    /// place in every frame, so only the tags' ranges to each other could show the triangle wrong, and
-    /// they are noisier (under the paper's noise, 100 takes: the worst anchor 4.25 cm off kept, 5.20
-    /// moved).
+    /// Left them where their own ranges placed them: three anchors between which the walk called for no
+    /// offsets. Those three ranges fix the triangle, and each tag's three ranges fix its place in every
+    /// frame, so only the tags' ranges to each other could show the triangle wrong, and they are noisier
+    /// (docs/measurements.md, "Setup from the ranges").
     Kept,
 }
 
@@ -240,7 +239,7 @@ pub(crate) fn refine_by_walk(
     let offset0 = layout.free.len();
     let series_col = |k: usize| offset0 + pairs.len() + k;
     let m = offset0 + pairs.len() + series.len();
-    let mut frames = build_frames(start, walk, &series, opts.frame_s, series_col);
+    let frames = build_frames(start, walk, &series, opts.frame_s, series_col);
     let needed = (opts.min_walk_s / opts.frame_s).ceil() as usize;
     if frames.len() < needed.max(1) {
         return Err(NoWalk::TooShort {
@@ -265,21 +264,18 @@ pub(crate) fn refine_by_walk(
         offsets: offset0..m,
         initial_offset_sigma: opts.pair_offset_m.max(MIN_OFFSET_SIGMA_M),
     };
-    // The anchors' own pairs' offsets are fitted only where the ranges call for them: a fit with them
-    // and one without are compared by how much better the first explains the ranges (a likelihood-ratio
-    // test). Where the anchors' ranges carry no offsets, fitting three or six of them from a walk's
-    // noisier ranges would only loosen the triangle they fix well.
-    let mut without = frames.clone();
-    let fit_without = setting.fit(g0.clone(), &mut without, false);
-    let fit_with = setting.fit(g0, &mut frames, true);
-    let gain = setting.data_cost(&fit_without, &without, &fit_without)
-        - setting.data_cost(&fit_with, &frames, &fit_without);
-    let needed_gain = OFFSET_TEST_PER_PAIR * pairs.len() as f64 + OFFSET_TEST_BASE;
-    let anchor_offsets = !pairs.is_empty() && gain > needed_gain;
-    let (fit, frames) = if anchor_offsets {
-        (fit_with, frames)
-    } else {
-        (fit_without, without)
+    // The anchors' own pairs get offsets only where the walk calls for them: fitted with the anchors
+    // held where their own ranges put them, the tags' pairs must need offsets of σ at least
+    // `DELAYED_RADIOS_SIGMA_M` to explain it (radios with antenna delays, which the anchors share, or a
+    // triangle misplaced by them). Otherwise fitting the anchors' offsets from a walk's noisier ranges
+    // would only loosen the triangle their own ranges fix well. The fit with them starts from the one
+    // without: started afresh it often settled short of it.
+    let mut frames = frames;
+    let fit_without = setting.fit(g0, &mut frames, false);
+    let anchor_offsets = !pairs.is_empty() && fit_without.prior_sigma[1] >= DELAYED_RADIOS_SIGMA_M;
+    let fit = match anchor_offsets {
+        true => setting.fit(fit_without.g.clone(), &mut frames, true),
+        false => fit_without,
     };
     let Fit {
         g,
@@ -510,8 +506,6 @@ struct Fit {
     g: Vec<f64>,
     /// The tag ranges' robust σ at the end.
     sigma_t: f64,
-    /// Their variance with its correlation.
-    tag_var: f64,
     /// The offsets' prior σ: the anchor pairs', the tag pairs'.
     prior_sigma: [f64; 2],
 }
@@ -542,8 +536,8 @@ impl Setting<'_> {
             self.initial_offset_sigma,
         ];
         let mut sigma_t = MIN_SIGMA_M;
-        let mut tag_var = sigma_t.powi(2);
         for _ in 0..MAX_ITERATIONS {
+            let tag_var;
             (sigma_t, tag_var) = tag_scale(start, layout, &g, frames);
             let problem = self.problem(sigma_t, tag_var, prior_sigma);
             let Some(Step {
@@ -612,17 +606,8 @@ impl Setting<'_> {
         Fit {
             g,
             sigma_t,
-            tag_var,
             prior_sigma,
         }
-    }
-
-    /// How badly `fit` explains the ranges: its cost without the offsets' prior, at the tag ranges' σ of
-    /// `scale` (fits are compared at one σ).
-    fn data_cost(&self, fit: &Fit, frames: &[Frame], scale: &Fit) -> f64 {
-        let mut problem = self.problem(scale.sigma_t, scale.tag_var, fit.prior_sigma);
-        problem.prior_sigma = [f64::INFINITY; 2];
-        problem.cost(&fit.g, frames)
     }
 }
 
