@@ -1411,43 +1411,21 @@ fn survey_and_assign_fill_in_a_setup_from_the_simulator_and_keep_the_rest() {
     // Three anchors keep their own triangle where the walk calls for no offsets in it (radios without
     // antenna delays, the paper's noise) and are refined where it does (the realistic model's delays); a
     // lifted fourth anchor is always refined.
-    let o = run(&["survey", "--simulate", "--trials", "2", "--walk"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let out = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        out.contains("walks that refined the survey: 0 (too short: 0; three anchors kept, no offsets in their ranges: 2)"),
-        "{out}"
-    );
-    let o = run(&[
-        "survey",
-        "--simulate",
-        "--trials",
-        "2",
-        "--walk",
-        "--noise",
-        "realistic",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let out = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        out.contains("walks that refined the survey: 2 (too short: 0; three anchors kept, no offsets in their ranges: 0)"),
-        "{out}"
-    );
-    let o = run(&[
-        "survey",
-        "--simulate",
-        "--trials",
-        "2",
-        "--walk",
-        "--extra-anchor",
-        "3,2,3",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let out = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        out.contains("walks that refined the survey: 2 (too short: 0; three anchors kept, no offsets in their ranges: 0)"),
-        "{out}"
-    );
+    for (extra, refined, kept) in [
+        (&[][..], 0, 2),
+        (&["--noise", "realistic"][..], 2, 0),
+        (&["--extra-anchor", "3,2,3"][..], 2, 0),
+    ] {
+        let mut args = vec!["survey", "--simulate", "--trials", "2", "--walk"];
+        args.extend_from_slice(extra);
+        let o = run(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            out.contains(&format!("walks that refined the survey: {refined} (too short: 0; three anchors kept, no offsets in their ranges: {kept})")),
+            "{extra:?}: {out}"
+        );
+    }
     let o = run(&["assign", "--simulate"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
