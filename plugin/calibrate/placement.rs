@@ -48,8 +48,8 @@ pub struct PlacementOptions {
     /// check cannot tell from the body's shape.
     pub lower_shift_m: f64,
     /// Lines whose mean reported link quality is below this run through the body (a weak first path): the
-    /// loose-tag test leaves them out of a tag's motion where it has at least three others, since the
-    /// body's sway moves such a line's excess length too.
+    /// loose-tag test leaves them out of a tag's motion where at least three of its lines are clear, since
+    /// the body's sway moves such a line's excess length too.
     pub weak_link_quality: f32,
     /// How many times more a loose tag's ranges move than the other tags' (median).
     pub loose_ratio: f64,
@@ -278,7 +278,12 @@ impl PlacementCheck {
         }
         let n = self.ids.len();
         self.samples[i.min(j) * n + i.max(j)].push((t, distance_m));
-        self.quality_sums[i.min(j) * n + i.max(j)] += f64::from(quality.clamp(0.0, 1.0));
+        let quality = if quality.is_finite() {
+            quality.clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        self.quality_sums[i.min(j) * n + i.max(j)] += f64::from(quality);
         self.t_range = Some(match self.t_range {
             None => (t, t),
             Some((lo, hi)) => (lo.min(t), hi.max(t)),
@@ -476,9 +481,10 @@ impl PlacementCheck {
                     ],
                 });
             } else {
-                // Symmetry. A wrist slid up its forearm comes nearer the head and the pelvis (which the
-                // raised wrist reaches) and goes further from the lower pair; an arm held out moves away
-                // from all of them alike. Half the difference of the asymmetries is the vertical part.
+                // Symmetry. A wrist slid up its forearm comes nearer the head and the pelvis (a hanging
+                // wrist sits a little below the pelvis tag) and goes further from the lower pair; an arm
+                // held out moves away from all of them alike. Half the difference of the asymmetries is
+                // the vertical part.
                 let asym =
                     |l: usize, r: usize, reference: usize| dist(l, reference) - dist(r, reference);
                 let wrist_shift = 0.5

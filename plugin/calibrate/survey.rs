@@ -161,9 +161,8 @@ pub enum WalkOutcome {
     Refined(WalkSummary),
     /// Three anchors where the walk called for no offsets between them (its tags' pairs needed none
     /// with the anchors held): those three ranges fix the triangle, and the walk's noisier ranges would
-    /// only loosen it, so the anchors' own places were kept. The
-    /// summary is the walk's fit, which was not used (its `moved_m`: how far it would have moved each
-    /// anchor).
+    /// only loosen it, so the anchors' own places were kept. The summary is the walk's fit, which was not
+    /// used (its `moved_m`: how far it would have moved each anchor).
     Kept(WalkSummary),
 }
 

@@ -15,7 +15,7 @@
 //! over frames (radios average; [`correlation_factor`]). The offsets have a zero-mean Gaussian prior whose
 //! σ is itself fitted (expectation–maximisation over the fitted offsets and their posterior variances, up
 //! to [`MAX_OFFSET_SIGMA_M`]), one for the anchors' pairs and one for the tags'; the anchors' pairs get
-//! offsets at all only where the tags' pairs show radios with antenna delays
+//! offsets at all only where the tags' pairs need offsets to explain the walk with the anchors held
 //! ([`DELAYED_RADIOS_SIGMA_M`]), since a walk's ranges are noisier than the anchors' own.
 
 use super::robust::median_of;
@@ -119,9 +119,9 @@ const MAX_OFFSET_SIGMA_M: f64 = 0.04;
 /// The prior σ that holds an offset at 0 (metres).
 const NO_OFFSET_SIGMA_M: f64 = 1e-5;
 /// The tag pairs' offsets' fitted σ (with the anchors held) from which a walk calls for offsets in the
-/// anchors' pairs too (metres). Without delays (the paper's noise model) a 10 s
-/// walk's tag pairs still fit offsets from their noise alone, of σ 1.9 cm in the median take (1–4 cm);
-/// with delays of σ 4 cm (the realistic model) every take reaches the ceiling.
+/// anchors' pairs too (metres). Without delays (the paper's noise model) a 10 s walk's tag pairs still
+/// fit offsets from their noise alone, of σ 1.9 cm in the median take (1–4 cm); with delays of σ 4 cm
+/// (the realistic model) every take reaches the ceiling.
 const DELAYED_RADIOS_SIGMA_M: f64 = 0.03;
 /// Most Gauss–Newton iterations, each followed by an update of the offsets' prior σ.
 const MAX_ITERATIONS: usize = 40;
@@ -239,7 +239,7 @@ pub(crate) fn refine_by_walk(
     let offset0 = layout.free.len();
     let series_col = |k: usize| offset0 + pairs.len() + k;
     let m = offset0 + pairs.len() + series.len();
-    let frames = build_frames(start, walk, &series, opts.frame_s, series_col);
+    let mut frames = build_frames(start, walk, &series, opts.frame_s, series_col);
     let needed = (opts.min_walk_s / opts.frame_s).ceil() as usize;
     if frames.len() < needed.max(1) {
         return Err(NoWalk::TooShort {
@@ -270,7 +270,6 @@ pub(crate) fn refine_by_walk(
     // triangle misplaced by them). Otherwise fitting the anchors' offsets from a walk's noisier ranges
     // would only loosen the triangle their own ranges fix well. The fit with them starts from the one
     // without: started afresh it often settled short of it.
-    let mut frames = frames;
     let fit_without = setting.fit(g0, &mut frames, false);
     let anchor_offsets = !pairs.is_empty() && fit_without.prior_sigma[1] >= DELAYED_RADIOS_SIGMA_M;
     let fit = match anchor_offsets {
