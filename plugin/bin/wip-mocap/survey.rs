@@ -136,7 +136,7 @@ fn print_result(r: &SurveyResult, names: &[&str]) {
         ),
         WalkOutcome::Refined(w) => print_walk(w, names),
         WalkOutcome::Kept(w) => println!(
-            "a walk of {} tags across {:.1} m found no offsets in the three anchors' own ranges, which fix their triangle: their places were kept",
+            "a walk of {} tags across {:.1} m called for no offsets between the three anchors, whose own ranges fix their triangle: their places were kept",
             w.tags, w.extent_m
         ),
     }
