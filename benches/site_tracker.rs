@@ -3,7 +3,9 @@
 //!
 //! The built-in demo walk (20 s at 30 fps) through the simulator with the paper's noise is assembled into
 //! frames once (the WiP benchmark's `demo_frames`, hence the `wip-runtime` feature); each run then steps
-//! every frame through a fresh solver. Median of `WIP_BENCH_RUNS`
+//! every frame through a fresh solver. Those frames carry no link quality, so the body in the paths
+//! (`TrackerSettings::shadow`) is off by default; one more live run forces it on, at the cost it has on
+//! radios that report quality. Median of `WIP_BENCH_RUNS`
 //! (default 7) runs. `cargo bench --bench site_tracker`
 
 use std::hint::black_box;
@@ -11,7 +13,9 @@ use std::time::Instant;
 use wip_mocap::pipeline::bench::demo_frames;
 use wip_mocap::pwd::PwdFrame;
 use wip_mocap::skeleton::{Anchors, SensorLayout};
-use wip_mocap::solve::{MultilaterationSolver, SiteTracker, Solver, TrackerMode, TrackerSettings};
+use wip_mocap::solve::{
+    BodyShadow, MultilaterationSolver, ShadowUse, SiteTracker, Solver, TrackerMode, TrackerSettings,
+};
 
 fn time(frames: &[PwdFrame], runs: usize, make: impl Fn() -> Box<dyn Solver>) -> f64 {
     let mut per_frame: Vec<f64> = (0..runs)
@@ -35,10 +39,14 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(7);
     let frames = demo_frames(&SensorLayout::feet(), &Anchors::square(3.0), 600, 0);
-    let tracker = |mode: TrackerMode| {
+    let tracker = |mode: TrackerMode, shadow: ShadowUse| {
         move || -> Box<dyn Solver> {
             let settings = TrackerSettings {
                 mode,
+                shadow: BodyShadow {
+                    when: shadow,
+                    ..BodyShadow::default()
+                },
                 ..TrackerSettings::default()
             };
             Box::new(
@@ -47,11 +55,13 @@ fn main() {
             )
         }
     };
-    let live = time(&frames, runs, tracker(TrackerMode::Live));
+    let auto = ShadowUse::WhereQualityReported;
+    let live = time(&frames, runs, tracker(TrackerMode::Live, auto));
+    let shadowed = time(&frames, runs, tracker(TrackerMode::Live, ShadowUse::On));
     let lag = time(
         &frames,
         runs,
-        tracker(TrackerMode::FixedLag { delay_s: 0.2 }),
+        tracker(TrackerMode::FixedLag { delay_s: 0.2 }, auto),
     );
     let multilateration = time(&frames, runs, || {
         Box::new(MultilaterationSolver::new(
@@ -61,7 +71,7 @@ fn main() {
         ))
     });
     println!(
-        "site tracker, {} frames, {runs} runs, median ms per subject-frame: live {live:.4}, fixed-lag 0.2 s {lag:.4}; per-frame multilateration {multilateration:.4} (live / multilateration {:.2}x)",
+        "site tracker, {} frames, {runs} runs, median ms per subject-frame: live {live:.4}, live with the body in the paths {shadowed:.4}, fixed-lag 0.2 s {lag:.4}; per-frame multilateration {multilateration:.4} (live / multilateration {:.2}x)",
         frames.len(),
         live / multilateration
     );

@@ -255,6 +255,18 @@ impl Cholesky {
     }
 }
 
+/// Squared distance from `p` to the segment `a`–`b` (to `a` where the two ends coincide).
+pub fn point_segment_distance_sq(p: DVec3, a: DVec3, b: DVec3) -> f64 {
+    let ab = b - a;
+    let len2 = ab.length_squared();
+    let t = if len2 > 0.0 {
+        ((p - a).dot(ab) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (a + ab * t - p).length_squared()
+}
+
 /// Slerp along the shorter arc: `b` and `-b` are the same rotation, so `b` is flipped into `a`'s hemisphere
 /// first (keyframes and averaged cycles may store either sign).
 pub fn slerp_short(a: glam::DQuat, b: glam::DQuat, t: f64) -> glam::DQuat {

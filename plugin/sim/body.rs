@@ -6,6 +6,7 @@
 //! 15 cm — a rough body, good enough to make paths under a belly or through a neck NLoS. A tag sits on the
 //! surface of its own body part, so the first and last [`TAG_CLEARANCE_M`] of a path never count as blocked.
 
+use crate::linalg::point_segment_distance_sq;
 use crate::skeleton::{JointSet, smpl};
 use glam::DVec3;
 
@@ -17,17 +18,6 @@ pub const BONE_RADIUS_M: [f64; smpl::COUNT] = [
     0.0, 0.10, 0.10, 0.13, 0.075, 0.075, 0.13, 0.05, 0.05, 0.13, 0.04, 0.04, 0.12, 0.06, 0.06,
     0.07, 0.05, 0.05, 0.045, 0.045, 0.035, 0.035, 0.03, 0.03,
 ];
-
-fn point_segment_distance_sq(p: DVec3, a: DVec3, b: DVec3) -> f64 {
-    let ab = b - a;
-    let len2 = ab.length_squared();
-    let t = if len2 > 0.0 {
-        ((p - a).dot(ab) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (a + ab * t - p).length_squared()
-}
 
 /// A body's capsules: `(parent joint, child joint, radius in metres)`.
 #[derive(Clone, Debug, PartialEq)]

@@ -4,6 +4,7 @@
 //! Geometric solvers reconstruct the sensor sites only; learned ones (WiP) the full body — a [`Pose`] says
 //! which of its joints are real through [`Pose::valid`] and the solver through [`Solver::reconstructs`].
 
+pub mod body_shadow;
 pub mod mds;
 pub mod multilateration;
 pub mod site_fusion;
@@ -14,6 +15,7 @@ pub mod trilateration;
 pub mod wip;
 pub mod worker;
 
+pub use body_shadow::{BodyShadow, ShadowUse};
 pub use mds::MdsProcrustes;
 pub use multilateration::MultilaterationSolver;
 pub use site_tracker::{SiteTracker, TrackerMode, TrackerSettings};

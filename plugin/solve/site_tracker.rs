@@ -17,6 +17,10 @@
 //!   lengthens a range — and one beyond [`TrackerSettings::gate`] is rejected and counted. Values that no radio can produce (not finite,
 //!   negative, beyond [`TrackerSettings::max_range_m`]) are rejected before they reach the filter, so one
 //!   bogus range never skews a later frame;
+//! - **the body in the paths** ([`TrackerSettings::shadow`], [`super::body_shadow`]): on a person's
+//!   layout, each range is first reduced by the excess a path crossing the body is expected to carry, the
+//!   body sketched from the sites' predicted places (the torso for every range, the legs too for the
+//!   anchors' ranges);
 //! - **held values**: a frame assembler repeats a pair's latest sample until it times out; a value equal to
 //!   the previous frame's, bit for bit, is not a new measurement and is not used again (a stuck radio that
 //!   keeps sending one value adds nothing either).
@@ -46,6 +50,7 @@
 //! filter can only trade them for lag, so the live mode's gain is smoothness at equal accuracy; the
 //! fixed-lag mode sees both sides of each frame and removes more of the noise.
 
+use super::body_shadow::{BodyShadow, ShadowSites};
 use super::multilateration::{Multilateration, place_sites};
 use super::stance::{Stance, StanceDetector, StanceSettings};
 use super::{Pose, Reconstructs, SolveError, Solver, SubjectId};
@@ -144,8 +149,9 @@ impl TrackerMode {
 }
 
 /// The tracker's settings. The defaults were swept on simulated Bandai Namco dataset 1 (the WiP models'
-/// training lab) under the paper's and the realistic noise (`quality_sigma_m` too: live EEE 20.00 cm
-/// without it, 16.52 / 16.00 / 16.14 cm at 1 / 2 / 3 m); `nlos_huber` and the adaptive process noise
+/// training lab) under the paper's and the realistic noise (`shadow` and `quality_sigma_m` too: realistic,
+/// live EEE 15.80 cm without the shadow, 12.78 with it; `quality_sigma_m` 1 / 1.25 / 1.5 / 2 m with it
+/// 12.72 / 12.71 / 12.78 / 13.05, 1.5 for the better global position); `nlos_huber` and the adaptive process noise
 /// (`site_accel`, `adapt_max`, `adapt_ref`) were then set between what that lab's walks and CMU's dances
 /// favoured. The range σ exceed the paper noise's per-frame 6.7 cm because its errors are correlated over
 /// five frames: each frame carries less new information than an independent range would.
@@ -176,6 +182,9 @@ pub struct TrackerSettings {
     /// two sites each frame. For layouts on the SMPL skeleton with a head site, and quadruped layouts
     /// (`quadruped…`: withers first, head second).
     pub torso_sigma_m: f64,
+    /// The excess each range is expected to carry where its path crosses the wearer's body, taken from it
+    /// before it updates a site (a person's layouts only: [`ShadowSites::of`]).
+    pub shadow: BodyShadow,
     /// Longest range any radio reports, metres; longer ones are rejected as corrupt.
     pub max_range_m: f64,
     /// A site no accepted range has reached for this long is reported lost, seconds.
@@ -209,8 +218,9 @@ impl Default for TrackerSettings {
             huber: 1.5,
             nlos_huber: 1.0,
             gate: 4.0,
-            quality_sigma_m: 2.0,
+            quality_sigma_m: 1.5,
             torso_sigma_m: 0.05,
+            shadow: BodyShadow::default(),
             max_range_m: crate::pwd::MAX_RANGE_M,
             lost_after_s: 0.5,
             coast_decay_s: 0.3,
@@ -244,10 +254,22 @@ impl TrackerSettings {
     /// These settings with `KEY=VALUE` overrides separated by commas (the CLI's `--tracker`):
     /// `anchor_sigma`, `site_sigma`, `root_accel`, `site_accel`, `huber`, `nlos_huber`, `gate`,
     /// `quality_sigma`, `torso_sigma`, `max_range`, `lost_after`, `coast_decay`, `reinit_after`, `adapt_max`,
-    /// `adapt_tau`, `adapt_ref`. An empty text changes nothing.
+    /// `adapt_tau`, `adapt_ref`; the body's shadow ([`BodyShadow`]): `shadow=off|auto|on`, `shadow_excess`,
+    /// `shadow_per_m`, `shadow_torso`, `shadow_leg`, `shadow_clearance`. An empty text changes nothing.
     pub fn with_overrides(self, text: &str) -> Result<Self, crate::SettingError> {
         let mut s = self;
-        for (item, key, v) in crate::error::numeric_overrides(text, "tracker")? {
+        // The one setting that is a word; the rest are numbers.
+        let mut numeric = Vec::new();
+        for item in text.split(',') {
+            match item.split_once('=') {
+                Some((key, value)) if key.trim() == "shadow" => {
+                    s.shadow.when = super::ShadowUse::parse(value)
+                        .map_err(|e| format!("tracker setting `{}`: {e}", item.trim()))?;
+                }
+                _ => numeric.push(item),
+            }
+        }
+        for (item, key, v) in crate::error::numeric_overrides(&numeric.join(","), "tracker")? {
             let slot = match key {
                 "anchor_sigma" => &mut s.anchor_range_sigma_m,
                 "site_sigma" => &mut s.site_range_sigma_m,
@@ -264,6 +286,11 @@ impl TrackerSettings {
                 "adapt_max" => &mut s.adapt_max,
                 "adapt_tau" => &mut s.adapt_tau_s,
                 "adapt_ref" => &mut s.adapt_ref,
+                "shadow_excess" => &mut s.shadow.excess_m,
+                "shadow_per_m" => &mut s.shadow.excess_per_m,
+                "shadow_torso" => &mut s.shadow.torso_radius_m,
+                "shadow_leg" => &mut s.shadow.leg_radius_m,
+                "shadow_clearance" => &mut s.shadow.clearance_m,
                 "reinit_after" => {
                     if !(v >= 1.0 && v.fract() == 0.0 && v <= 1e6) {
                         return Err(format!(
@@ -276,7 +303,7 @@ impl TrackerSettings {
                 }
                 other => {
                     return Err(format!(
-                        "unknown tracker setting `{other}`: expected anchor_sigma, site_sigma, root_accel, site_accel, huber, nlos_huber, gate, quality_sigma, torso_sigma, max_range, lost_after, coast_decay, reinit_after, adapt_max, adapt_tau or adapt_ref"
+                        "unknown tracker setting `{other}`: expected anchor_sigma, site_sigma, root_accel, site_accel, huber, nlos_huber, gate, quality_sigma, torso_sigma, max_range, lost_after, coast_decay, reinit_after, adapt_max, adapt_tau, adapt_ref, shadow, shadow_excess, shadow_per_m, shadow_torso, shadow_leg or shadow_clearance"
                     ).into());
                 }
             };
@@ -314,9 +341,15 @@ impl TrackerSettings {
             )
             .into());
         }
+        let [excess, per_m, torso, leg, clearance] = self.shadow.values();
         for (name, v) in [
             ("quality_sigma_m", self.quality_sigma_m),
             ("torso_sigma_m", self.torso_sigma_m),
+            excess,
+            per_m,
+            torso,
+            leg,
+            clearance,
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!(
@@ -645,6 +678,8 @@ struct SubjectTrack {
     /// median is taken in.
     torso: VecDeque<f64>,
     torso_scratch: Vec<f64>,
+    /// Whether the subject's radios have reported a link quality below 1 ([`BodyShadow::applies`]).
+    quality_reported: bool,
 }
 
 /// The site tracker as a [`Solver`] of the sensor sites (see the module docs).
@@ -659,6 +694,8 @@ pub struct SiteTracker {
     subjects: HashMap<SubjectId, SubjectTrack>,
     /// The head's site on a human or quadruped layout (see [`TrackerSettings::torso_sigma_m`]).
     head_site: Option<usize>,
+    /// The sites a person's body is sketched from ([`TrackerSettings::shadow`]); `None` on other bodies.
+    shadow_sites: Option<ShadowSites>,
 }
 
 impl SiteTracker {
@@ -683,6 +720,7 @@ impl SiteTracker {
         };
         Ok(Self {
             head_site,
+            shadow_sites: ShadowSites::of(&layout),
             layout,
             anchors,
             settings,
@@ -906,6 +944,26 @@ impl SiteTracker {
             predicted[i] = Some((f.x, f.p, fm));
         }
 
+        // The body in the paths, sketched from where the sites are predicted before any range moves them.
+        track.quality_reported |= frame.quality.iter().any(|&q| q < 1.0);
+        let predicted_at: Vec<Option<DVec3>> = track
+            .sites
+            .iter()
+            .map(|f| f.map(|f| f.position()))
+            .collect();
+        let sketch = self
+            .shadow_sites
+            .as_ref()
+            .filter(|_| s.shadow.applies(track.quality_reported))
+            .and_then(|sites| sites.sketch(&predicted_at));
+        let excess = |i: usize, other: DVec3, with_legs: bool| match (sketch, predicted_at[i]) {
+            (Some(body), Some(at)) => body.excess(&s.shadow, at, other, with_legs),
+            _ => 0.0,
+        };
+        // Between two sites the torso alone counts (see `BodySketch::inside_length`).
+        let excess_between =
+            |i: usize, j: usize| predicted_at[j].map_or(0.0, |at| excess(i, at, false));
+
         // Site–anchor ranges.
         let mut used = vec![0usize; ns];
         let mut rejected = vec![0usize; ns];
@@ -915,6 +973,7 @@ impl SiteTracker {
             };
             for (a, &anchor) in anchors.iter().enumerate() {
                 if let Some(r) = range(i, ns + a) {
+                    let r = r - excess(i, anchor, true);
                     let var = s.anchor_range_sigma_m * s.anchor_range_sigma_m + weak(i, ns + a);
                     if f.update_range(anchor, r, var, &s) {
                         used[i] += 1;
@@ -934,6 +993,7 @@ impl SiteTracker {
                 let (Some(fi), Some(fj)) = (track.sites[i], track.sites[j]) else {
                     continue;
                 };
+                let r = r - excess_between(i, j);
                 for (me, other, mine) in [(i, fj, fi), (j, fi, fj)] {
                     let u = (mine.position() - other.position()).normalize_or_zero();
                     let var = s.site_range_sigma_m * s.site_range_sigma_m
@@ -1787,6 +1847,42 @@ mod tests {
     }
 
     #[test]
+    fn the_body_in_the_paths_is_taken_from_graded_ranges_and_ungraded_ones_are_left_alone() {
+        use crate::solve::{BodyShadow, ShadowUse};
+        let clip = demo(20.0);
+        let eee = |noise: &str, when: ShadowUse| {
+            let settings = TrackerSettings {
+                shadow: BodyShadow {
+                    when,
+                    ..BodyShadow::default()
+                },
+                ..TrackerSettings::default()
+            };
+            let mut t =
+                SiteTracker::new(SensorLayout::feet(), Anchors::square(3.0), settings).unwrap();
+            let report = evaluate_clip(&clip, &mut t, 0, &cfg(NoiseModel::parse(noise).unwrap()));
+            report.eee.unwrap()
+        };
+        // The realistic model's radios report link quality, and its paths through the body read long.
+        let (auto, off) = (
+            eee("realistic", ShadowUse::WhereQualityReported),
+            eee("realistic", ShadowUse::Off),
+        );
+        assert!(
+            auto < 0.9 * off,
+            "realistic: {auto} with the shadow, {off} without"
+        );
+        // The paper's radios report none, and their errors are unbiased: left alone unless forced.
+        let (auto, off, on) = (
+            eee("paper", ShadowUse::WhereQualityReported),
+            eee("paper", ShadowUse::Off),
+            eee("paper", ShadowUse::On),
+        );
+        assert_eq!(auto, off);
+        assert!(on > off, "paper: {on} forced on, {off} off");
+    }
+
+    #[test]
     fn a_lifted_fourth_anchor_improves_every_site() {
         let clip = demo(20.0);
         let lifted = Anchors::square(3.0)
@@ -2208,6 +2304,11 @@ mod tests {
             .unwrap();
         assert_eq!((s.gate, s.site_accel_m_s2), (8.0, 20.0));
         assert_eq!((s.torso_sigma_m, s.quality_sigma_m), (0.0, 1.0));
+        let s = TrackerSettings::default()
+            .with_overrides("shadow=off, shadow_excess=0.05, shadow_leg=0.1")
+            .unwrap();
+        assert_eq!(s.shadow.when, crate::solve::ShadowUse::Off);
+        assert_eq!((s.shadow.excess_m, s.shadow.leg_radius_m), (0.05, 0.1));
         // Overrides apply to the settings they are given, not to the defaults.
         let f = TrackerSettings::for_fusion()
             .with_overrides("gate=8")
@@ -2222,6 +2323,8 @@ mod tests {
             ("huber", "KEY=VALUE"),
             ("root_accel=nan", "root_accel"),
             ("torso_sigma=-0.1", "torso_sigma_m"),
+            ("shadow=maybe", "expected off, auto or on"),
+            ("shadow_per_m=-1", "shadow.excess_per_m"),
             ("quality_sigma=-1", "quality_sigma_m"),
         ] {
             let err = TrackerSettings::default().with_overrides(bad).unwrap_err();

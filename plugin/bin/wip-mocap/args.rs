@@ -178,7 +178,9 @@ pub(crate) struct RuntimeArgs {
     /// site_sigma (metres), root_accel, site_accel (m/s²), huber, nlos_huber, gate (normalised
     /// innovations), quality_sigma (m per unit of link quality below 0.95), torso_sigma (m; 0 = off),
     /// max_range (m), lost_after, coast_decay (s), reinit_after (frames), adapt_max, adapt_tau (s),
-    /// adapt_ref. `--solver track` is live unless `--smoothing fixed-lag[:S]`.
+    /// adapt_ref; the body in the paths: shadow (off, auto = where the radios report link quality, on),
+    /// shadow_excess (m), shadow_per_m, shadow_torso, shadow_leg, shadow_clearance (m). `--solver track` is
+    /// live unless `--smoothing fixed-lag[:S]`.
     #[arg(long, default_value = "")]
     pub(crate) tracker: String,
     /// The site tracker's stance test on the feet (`--solver track`, and WiP's site fusion): a planted foot
