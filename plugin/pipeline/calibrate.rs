@@ -583,7 +583,6 @@ mod tests {
         let false_alarms = (0..checks)
             .filter(|&seed| evaluate_placement(&c, 5.0, PlacementFault::None, seed).flagged)
             .count();
-        eprintln!("{false_alarms} false alarms in {checks}");
         assert!(false_alarms <= 8, "{false_alarms} false alarms in {checks}");
         let swapped = (0..checks)
             .filter(|&seed| evaluate_placement(&c, 5.0, PlacementFault::Swapped, seed).named)

@@ -944,25 +944,30 @@ impl SiteTracker {
             predicted[i] = Some((f.x, f.p, fm));
         }
 
-        // The body in the paths, sketched from where the sites are predicted before any range moves them.
-        track.quality_reported |= frame.quality.iter().any(|&q| q < 1.0);
-        let predicted_at: Vec<Option<DVec3>> = track
-            .sites
-            .iter()
-            .map(|f| f.map(|f| f.position()))
-            .collect();
-        let sketch = self
+        // The body in the paths, sketched from where the sites are predicted before any range moves them
+        // (nothing is gathered where it does not apply: other bodies, radios that report no quality).
+        track.quality_reported = track.quality_reported || frame.quality.iter().any(|&q| q < 1.0);
+        let shadow_sites = self
             .shadow_sites
             .as_ref()
-            .filter(|_| s.shadow.applies(track.quality_reported))
-            .and_then(|sites| sites.sketch(&predicted_at));
-        let excess = |i: usize, other: DVec3, with_legs: bool| match (sketch, predicted_at[i]) {
+            .filter(|_| s.shadow.applies(track.quality_reported));
+        let predicted_at: Vec<Option<DVec3>> = match shadow_sites {
+            Some(_) => track
+                .sites
+                .iter()
+                .map(|f| f.map(|f| f.position()))
+                .collect(),
+            None => Vec::new(),
+        };
+        let sketch = shadow_sites.and_then(|sites| sites.sketch(&predicted_at));
+        let predicted_place = |i: usize| predicted_at.get(i).copied().flatten();
+        let excess = |i: usize, other: DVec3, with_legs: bool| match (sketch, predicted_place(i)) {
             (Some(body), Some(at)) => body.excess(&s.shadow, at, other, with_legs),
             _ => 0.0,
         };
         // Between two sites the torso alone counts (see `BodySketch::inside_length`).
         let excess_between =
-            |i: usize, j: usize| predicted_at[j].map_or(0.0, |at| excess(i, at, false));
+            |i: usize, j: usize| predicted_place(j).map_or(0.0, |at| excess(i, at, false));
 
         // Site–anchor ranges.
         let mut used = vec![0usize; ns];
